@@ -1,0 +1,13 @@
+//! One module per subcommand.
+
+pub mod cycle;
+pub mod vehicle;
+
+use anyhow::Result;
+use ptbd::vehicle::GenericVehicle;
+
+/// The generic vehicle, with the CLI's wording for a bad rated power.
+pub fn vehicle_for(rated_power_kw: f64) -> Result<GenericVehicle> {
+    GenericVehicle::from_rated_power_kw(rated_power_kw)
+        .map_err(|e| anyhow::anyhow!("--rated-power-kw: {e}"))
+}

@@ -1,0 +1,23 @@
+//! ptbd: the gtr No. 4 Annex 10 powertrain-method test-bed controller.
+//!
+//! The crate has a pure core and thin edges.
+//!
+//! **Core** (no I/O, no clock, no threads; inputs + `dt` -> outputs, deterministic):
+//! [`vehicle`] (generic vehicle, eq. 1-6), [`schedule`] (target speed and gradient; official
+//! table, traces, Minicycle method), [`reference`] (reference WHTC), [`cycle_work`] (work of a
+//! schedule, eq. 7-8), [`chassis`] (road load, final drive, brake, set-point), [`driver`]
+//! (look-ahead, PID and replay drivers), [`evaluation`] (work, eq. 10, tolerance, regression),
+//! [`ideal`] (an ideal powertrain for tests and benchmarks).
+//!
+//! **Edges** (files, terminal): [`catalog`] resolves schedule names and files.
+
+pub mod catalog;
+pub mod chassis;
+pub mod cycle_work;
+pub mod driver;
+pub mod evaluation;
+pub mod ideal;
+pub mod reference;
+pub mod schedule;
+pub mod units;
+pub mod vehicle;
