@@ -1,0 +1,106 @@
+//! Key expressions, versioned and parameterised by bed id.
+//!
+//! Every key is `ptb/v1/<bed_id>/<suffix>`. The bed id is one chunk of
+//! ASCII letters, digits, `_` and `-`, so a key never contains wildcards or
+//! extra `/` chunks.
+
+use crate::Message;
+
+/// First chunks of every key; the `v1` is [`PROTOCOL_VERSION`](crate::PROTOCOL_VERSION).
+pub const PREFIX: &str = "ptb/v1";
+
+/// Longest accepted bed id, in characters.
+const MAX_BED_ID_LEN: usize = 64;
+
+/// The key message `M` is published on for bed `bed_id`, e.g.
+/// `key::<DynoSetpoint>("bed1") == "ptb/v1/bed1/dyno/setpoint"`.
+///
+/// Does not check `bed_id`; check it once with [`validate_bed_id`].
+pub fn key<M: Message>(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/{}", M::KEY_SUFFIX)
+}
+
+/// The liveliness token the bed declares while it is up:
+/// `ptb/v1/<bed_id>/alive/bed`. Its loss makes the daemon safe-stop.
+pub fn bed_liveliness(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/alive/bed")
+}
+
+/// The liveliness token the daemon declares while it is up:
+/// `ptb/v1/<bed_id>/alive/daemon`. Its loss makes the bed ramp the dyno to
+/// a stop.
+pub fn daemon_liveliness(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/alive/daemon")
+}
+
+/// Checks a bed id: non-empty, at most 64 characters, only ASCII letters,
+/// digits, `_` and `-`. The error says what is wrong and where.
+pub fn validate_bed_id(bed_id: &str) -> Result<(), String> {
+    if bed_id.is_empty() {
+        return Err("bed id must not be empty".to_owned());
+    }
+    let chars = bed_id.chars().count();
+    if chars > MAX_BED_ID_LEN {
+        return Err(format!(
+            "bed id is {chars} characters long; at most {MAX_BED_ID_LEN} are allowed"
+        ));
+    }
+    match bed_id
+        .chars()
+        .enumerate()
+        .find(|(_, c)| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
+    {
+        Some((position, c)) => Err(format!(
+            "bed id {bed_id:?} contains {c:?} at position {position}; \
+             only ASCII letters, digits, '_' and '-' are allowed"
+        )),
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+
+    #[test]
+    fn keys_are_versioned_and_per_bed() {
+        assert_eq!(PREFIX, format!("ptb/v{}", crate::PROTOCOL_VERSION));
+        assert_eq!(key::<DynoSetpoint>("bed1"), "ptb/v1/bed1/dyno/setpoint");
+        assert_eq!(
+            key::<DynoMeasurement>("bed1"),
+            "ptb/v1/bed1/dyno/measurement"
+        );
+        assert_eq!(key::<DriverPedals>("b-2"), "ptb/v1/b-2/driver/pedals");
+        assert_eq!(
+            key::<PowertrainTelemetry>("b_3"),
+            "ptb/v1/b_3/powertrain/telemetry"
+        );
+        assert_eq!(key::<DaemonState>("X"), "ptb/v1/X/daemon/state");
+        assert_eq!(bed_liveliness("bed1"), "ptb/v1/bed1/alive/bed");
+        assert_eq!(daemon_liveliness("bed1"), "ptb/v1/bed1/alive/daemon");
+    }
+
+    #[test]
+    fn bed_ids_are_checked() {
+        assert_eq!(validate_bed_id("Bed_01-a"), Ok(()));
+        assert_eq!(validate_bed_id(&"a".repeat(64)), Ok(()));
+        assert_eq!(
+            validate_bed_id(""),
+            Err("bed id must not be empty".to_owned())
+        );
+        assert_eq!(
+            validate_bed_id(&"a".repeat(65)),
+            Err("bed id is 65 characters long; at most 64 are allowed".to_owned())
+        );
+        assert_eq!(
+            validate_bed_id("bed/1"),
+            Err("bed id \"bed/1\" contains '/' at position 3; \
+                 only ASCII letters, digits, '_' and '-' are allowed"
+                .to_owned())
+        );
+        for bad in ["bed*", "bed 1", "bed$", "bé", "**", "a?b", "a#b"] {
+            assert!(validate_bed_id(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,343 @@
+//! The message types, their common [`Header`] and the [`Message`] trait.
+//!
+//! Field order here *is* the wire order: every struct is encoded field by
+//! field as plain CDR (see [`crate::codec`] and `idl/ptb.idl`). Units are SI
+//! and part of each field name.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::flags::{present, status};
+use crate::wire::Wire;
+use crate::{DecodeError, DriveMode, RunPhase, SetpointMode, PROTOCOL_VERSION};
+
+/// The first field of every message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Header {
+    /// [`PROTOCOL_VERSION`] of the sender; a receiver rejects any other value.
+    pub protocol_version: u16,
+    /// Message counter of the publisher on this key, incremented by one per
+    /// message; a gap reveals lost messages.
+    pub sequence: u64,
+    /// Wall-clock time of publication, in ns since the UNIX epoch (UTC);
+    /// 0 in virtual-time runs.
+    pub publish_time_ns: u64,
+}
+
+impl Header {
+    /// A header of the current [`PROTOCOL_VERSION`].
+    pub fn new(sequence: u64, publish_time_ns: u64) -> Self {
+        Self {
+            protocol_version: PROTOCOL_VERSION,
+            sequence,
+            publish_time_ns,
+        }
+    }
+}
+
+/// A message of the protocol: its IDL type name, the key suffix it is
+/// published on, and its own range checks.
+///
+/// The trait is sealed: the message set is the closed list of this crate.
+pub trait Message: Serialize + DeserializeOwned + Wire {
+    /// The IDL `module::struct` name, e.g. `"ptb::DynoSetpoint"`; this is the
+    /// MCAP schema name for the `omgidl` schema [`IDL`](crate::IDL).
+    const TYPE_NAME: &'static str;
+    /// The key expression suffix after `ptb/v1/<bed>/`, e.g. `"dyno/setpoint"`.
+    const KEY_SUFFIX: &'static str;
+
+    /// The message's header.
+    fn header(&self) -> &Header;
+
+    /// Range and finiteness checks beyond the encoding: every `f64` finite,
+    /// times non-negative, pedals in `0..=1`, no unknown flag bits, ...
+    /// (the rules of each message are listed on its type).
+    ///
+    /// [`decode`](crate::decode) calls this; a sender may call it before
+    /// [`encode`](crate::encode), which does not.
+    fn validate(&self) -> Result<(), DecodeError>;
+}
+
+/// Dynamometer speed set-point, published by the daemon every control step.
+///
+/// Validation: every `f64` finite, `test_time_s >= 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "crate::wire::DynoSetpointWire")]
+pub struct DynoSetpoint {
+    /// Common header.
+    pub header: Header,
+    /// Test (cycle) time this set-point belongs to, in s since the start of the run.
+    pub test_time_s: f64,
+    /// Demanded shaft speed in rad/s.
+    pub speed_rad_s: f64,
+    /// Demanded shaft acceleration in rad/s² (feed-forward for the dyno controller).
+    pub acceleration_rad_s2: f64,
+    /// What the dyno is asked to do.
+    pub mode: SetpointMode,
+}
+
+/// Dynamometer measurement, published by the bed in answer to set-points.
+///
+/// Validation: every `f64` finite, `bed_time_s >= 0`, `status` has no bit
+/// outside [`status`](crate::status).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DynoMeasurement {
+    /// Common header.
+    pub header: Header,
+    /// `header.sequence` of the latest set-point the bed had applied when
+    /// measuring (in lock-step: the set-point this measurement answers).
+    pub setpoint_sequence: u64,
+    /// Bed time of the measurement in s since the start of the run.
+    pub bed_time_s: f64,
+    /// Measured shaft torque in N·m, positive when the powertrain drives the dyno.
+    pub shaft_torque_nm: f64,
+    /// Measured shaft speed in rad/s.
+    pub speed_rad_s: f64,
+    /// Bit flags of [`status`](crate::status); [`status::OK`] is 0.
+    pub status: u32,
+}
+
+/// Driver commands (pedals and drive selector), published by the daemon
+/// every control step.
+///
+/// Validation: every `f64` finite, `test_time_s >= 0`, `accelerator` and
+/// `brake` in `0..=1`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "crate::wire::DriverPedalsWire")]
+pub struct DriverPedals {
+    /// Common header.
+    pub header: Header,
+    /// Test (cycle) time these commands belong to, in s since the start of the run.
+    pub test_time_s: f64,
+    /// Accelerator pedal position, fraction `0..=1` (1 = fully pressed).
+    pub accelerator: f64,
+    /// Brake pedal position, fraction `0..=1` (1 = fully pressed).
+    pub brake: f64,
+    /// Drive selector.
+    pub drive_mode: DriveMode,
+}
+
+/// Powertrain signals measured at the bed, published by the bed.
+///
+/// Groups of fields are optional: [`present`](Self::present) says which
+/// carry data, and the fields of an absent group are zero.
+///
+/// Validation: every `f64` finite, `bed_time_s >= 0`, no unknown bit in
+/// `present`, `storage_soc` in `0..=1` when [`present::STORAGE`] is set, and
+/// the fields of every absent group zero.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PowertrainTelemetry {
+    /// Common header.
+    pub header: Header,
+    /// Bed time of the sample in s since the start of the run.
+    pub bed_time_s: f64,
+    /// Bit flags of [`present`](crate::present).
+    pub present: u32,
+    /// Energy storage state of charge, fraction `0..=1`.
+    pub storage_soc: f64,
+    /// Energy storage terminal voltage in V.
+    pub storage_voltage_v: f64,
+    /// Energy storage current in A, positive when discharging.
+    pub storage_current_a: f64,
+    /// Energy storage net energy in J delivered since the start of the run
+    /// (positive when discharged).
+    pub storage_energy_j: f64,
+    /// Engine crankshaft speed in rad/s.
+    pub engine_speed_rad_s: f64,
+    /// Engine torque in N·m.
+    pub engine_torque_nm: f64,
+    /// Electric machine speed in rad/s.
+    pub emachine_speed_rad_s: f64,
+    /// Electric machine torque in N·m, positive when motoring.
+    pub emachine_torque_nm: f64,
+    /// Engaged gear: 0 neutral, negative reverse.
+    pub gear: i8,
+    /// True while a gear shift is in progress.
+    pub shifting: bool,
+}
+
+/// The daemon's run state, published for monitoring and recording.
+///
+/// Validation: every `f64` finite, `test_time_s >= 0`,
+/// `target_speed_mps >= 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "crate::wire::DaemonStateWire")]
+pub struct DaemonState {
+    /// Common header.
+    pub header: Header,
+    /// Current run phase.
+    pub phase: RunPhase,
+    /// Test (cycle) time in s since the start of the run.
+    pub test_time_s: f64,
+    /// Cycle target vehicle speed in m/s.
+    pub target_speed_mps: f64,
+    /// Simulated vehicle speed in m/s.
+    pub vehicle_speed_mps: f64,
+    /// Road gradient in percent (100 · rise / run), positive uphill.
+    pub gradient_percent: f64,
+    /// Force at the wheels in N, positive when propelling.
+    pub wheel_force_n: f64,
+    /// Power at the wheels in W, positive when propelling.
+    pub wheel_power_w: f64,
+    /// Accumulated positive system work in J since the start of the run.
+    pub system_work_j: f64,
+    /// Control steps executed since the start of the run.
+    pub steps: u64,
+    /// Received messages rejected by decoding or validation since start.
+    pub rejected_messages: u64,
+}
+
+impl Message for DynoSetpoint {
+    const TYPE_NAME: &'static str = "ptb::DynoSetpoint";
+    const KEY_SUFFIX: &'static str = "dyno/setpoint";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("test_time_s", self.test_time_s)?;
+        finite("speed_rad_s", self.speed_rad_s)?;
+        finite("acceleration_rad_s2", self.acceleration_rad_s2)
+    }
+}
+
+impl Message for DynoMeasurement {
+    const TYPE_NAME: &'static str = "ptb::DynoMeasurement";
+    const KEY_SUFFIX: &'static str = "dyno/measurement";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("bed_time_s", self.bed_time_s)?;
+        finite("shaft_torque_nm", self.shaft_torque_nm)?;
+        finite("speed_rad_s", self.speed_rad_s)?;
+        known_bits("status", self.status, status::KNOWN)
+    }
+}
+
+impl Message for DriverPedals {
+    const TYPE_NAME: &'static str = "ptb::DriverPedals";
+    const KEY_SUFFIX: &'static str = "driver/pedals";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("test_time_s", self.test_time_s)?;
+        fraction("accelerator", self.accelerator)?;
+        fraction("brake", self.brake)
+    }
+}
+
+impl Message for PowertrainTelemetry {
+    const TYPE_NAME: &'static str = "ptb::PowertrainTelemetry";
+    const KEY_SUFFIX: &'static str = "powertrain/telemetry";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("bed_time_s", self.bed_time_s)?;
+        known_bits("present", self.present, present::KNOWN)?;
+        let storage = Group::new(self.present, present::STORAGE);
+        storage.check("storage_soc", self.storage_soc)?;
+        if storage.present {
+            fraction("storage_soc", self.storage_soc)?;
+        }
+        storage.check("storage_voltage_v", self.storage_voltage_v)?;
+        storage.check("storage_current_a", self.storage_current_a)?;
+        storage.check("storage_energy_j", self.storage_energy_j)?;
+        let engine = Group::new(self.present, present::ENGINE);
+        engine.check("engine_speed_rad_s", self.engine_speed_rad_s)?;
+        engine.check("engine_torque_nm", self.engine_torque_nm)?;
+        let emachine = Group::new(self.present, present::EMACHINE);
+        emachine.check("emachine_speed_rad_s", self.emachine_speed_rad_s)?;
+        emachine.check("emachine_torque_nm", self.emachine_torque_nm)?;
+        let gear = Group::new(self.present, present::GEAR);
+        gear.check("gear", f64::from(self.gear))?;
+        gear.check("shifting", f64::from(u8::from(self.shifting)))
+    }
+}
+
+impl Message for DaemonState {
+    const TYPE_NAME: &'static str = "ptb::DaemonState";
+    const KEY_SUFFIX: &'static str = "daemon/state";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("test_time_s", self.test_time_s)?;
+        non_negative("target_speed_mps", self.target_speed_mps)?;
+        finite("vehicle_speed_mps", self.vehicle_speed_mps)?;
+        finite("gradient_percent", self.gradient_percent)?;
+        finite("wheel_force_n", self.wheel_force_n)?;
+        finite("wheel_power_w", self.wheel_power_w)?;
+        finite("system_work_j", self.system_work_j)
+    }
+}
+
+fn finite(field: &'static str, value: f64) -> Result<(), DecodeError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(DecodeError::NonFinite { field })
+    }
+}
+
+fn within(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), DecodeError> {
+    finite(field, value)?;
+    if (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(DecodeError::OutOfRange { field, value })
+    }
+}
+
+fn non_negative(field: &'static str, value: f64) -> Result<(), DecodeError> {
+    within(field, value, 0.0, f64::MAX)
+}
+
+fn fraction(field: &'static str, value: f64) -> Result<(), DecodeError> {
+    within(field, value, 0.0, 1.0)
+}
+
+fn known_bits(field: &'static str, bits: u32, known: u32) -> Result<(), DecodeError> {
+    if bits & !known == 0 {
+        Ok(())
+    } else {
+        Err(DecodeError::OutOfRange {
+            field,
+            value: f64::from(bits),
+        })
+    }
+}
+
+/// An optional group of [`PowertrainTelemetry`] fields.
+struct Group {
+    present: bool,
+}
+
+impl Group {
+    fn new(present_bits: u32, flag: u32) -> Self {
+        Self {
+            present: present_bits & flag != 0,
+        }
+    }
+
+    /// A field must be finite, and zero when its group is absent.
+    fn check(&self, field: &'static str, value: f64) -> Result<(), DecodeError> {
+        finite(field, value)?;
+        if self.present || value == 0.0 {
+            Ok(())
+        } else {
+            Err(DecodeError::OutOfRange { field, value })
+        }
+    }
+}

@@ -1,0 +1,247 @@
+//! Property tests: valid messages round trip, and `decode` of any bytes
+//! (random, or mutated valid payloads) never panics and either fails or
+//! yields a message that validates and re-encodes to bytes that decode equal.
+
+use std::fmt::Debug;
+
+use proptest::prelude::*;
+use ptb_protocol::{
+    decode, encode, present, status, DaemonState, DriveMode, DriverPedals, DynoMeasurement,
+    DynoSetpoint, Header, Message, PowertrainTelemetry, RunPhase, SetpointMode,
+};
+
+fn header() -> impl Strategy<Value = Header> {
+    (any::<u64>(), any::<u64>()).prop_map(|(sequence, time)| Header::new(sequence, time))
+}
+
+/// A time in s: non-negative.
+fn time_s() -> impl Strategy<Value = f64> {
+    prop_oneof![Just(0.0), 0.0..1e7, Just(f64::MAX)]
+}
+
+/// Any finite value, including the extremes.
+fn finite() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(0.0),
+        Just(-0.0),
+        Just(f64::MAX),
+        Just(f64::MIN),
+        Just(f64::MIN_POSITIVE),
+        -1e9..1e9,
+    ]
+}
+
+fn fraction() -> impl Strategy<Value = f64> {
+    prop_oneof![Just(0.0), Just(1.0), 0.0..=1.0]
+}
+
+fn setpoint() -> impl Strategy<Value = DynoSetpoint> {
+    (header(), time_s(), finite(), finite(), 0u8..3).prop_map(|(header, t, speed, accel, mode)| {
+        DynoSetpoint {
+            header,
+            test_time_s: t,
+            speed_rad_s: speed,
+            acceleration_rad_s2: accel,
+            mode: SetpointMode::try_from(mode).expect("valid mode"),
+        }
+    })
+}
+
+fn measurement() -> impl Strategy<Value = DynoMeasurement> {
+    (
+        header(),
+        any::<u64>(),
+        time_s(),
+        finite(),
+        finite(),
+        0u32..16,
+    )
+        .prop_map(
+            |(header, setpoint_sequence, t, torque, speed, status)| DynoMeasurement {
+                header,
+                setpoint_sequence,
+                bed_time_s: t,
+                shaft_torque_nm: torque,
+                speed_rad_s: speed,
+                status,
+            },
+        )
+}
+
+fn pedals() -> impl Strategy<Value = DriverPedals> {
+    (header(), time_s(), fraction(), fraction(), 0u8..3).prop_map(
+        |(header, t, accelerator, brake, mode)| DriverPedals {
+            header,
+            test_time_s: t,
+            accelerator,
+            brake,
+            drive_mode: DriveMode::try_from(mode).expect("valid drive mode"),
+        },
+    )
+}
+
+fn telemetry() -> impl Strategy<Value = PowertrainTelemetry> {
+    (
+        header(),
+        time_s(),
+        0u32..16,
+        (fraction(), finite(), finite(), finite()),
+        (finite(), finite(), finite(), finite()),
+        (any::<i8>(), any::<bool>()),
+    )
+        .prop_map(|(header, t, bits, storage, machines, (gear, shifting))| {
+            let on = |flag: u32, v: f64| if bits & flag != 0 { v } else { 0.0 };
+            let has_gear = bits & present::GEAR != 0;
+            PowertrainTelemetry {
+                header,
+                bed_time_s: t,
+                present: bits,
+                storage_soc: on(present::STORAGE, storage.0),
+                storage_voltage_v: on(present::STORAGE, storage.1),
+                storage_current_a: on(present::STORAGE, storage.2),
+                storage_energy_j: on(present::STORAGE, storage.3),
+                engine_speed_rad_s: on(present::ENGINE, machines.0),
+                engine_torque_nm: on(present::ENGINE, machines.1),
+                emachine_speed_rad_s: on(present::EMACHINE, machines.2),
+                emachine_torque_nm: on(present::EMACHINE, machines.3),
+                gear: if has_gear { gear } else { 0 },
+                shifting: has_gear && shifting,
+            }
+        })
+}
+
+fn state() -> impl Strategy<Value = DaemonState> {
+    (
+        header(),
+        0u8..6,
+        (time_s(), time_s(), finite(), finite()),
+        (finite(), finite(), finite()),
+        (any::<u64>(), any::<u64>()),
+    )
+        .prop_map(
+            |(header, phase, (t, target, speed, gradient), (force, power, work), (steps, rej))| {
+                DaemonState {
+                    header,
+                    phase: RunPhase::try_from(phase).expect("valid phase"),
+                    test_time_s: t,
+                    target_speed_mps: target,
+                    vehicle_speed_mps: speed,
+                    gradient_percent: gradient,
+                    wheel_force_n: force,
+                    wheel_power_w: power,
+                    system_work_j: work,
+                    steps,
+                    rejected_messages: rej,
+                }
+            },
+        )
+}
+
+/// The encoding of a valid message of any type.
+fn valid_payload() -> impl Strategy<Value = Vec<u8>> {
+    prop_oneof![
+        setpoint().prop_map(|m| encode(&m)),
+        measurement().prop_map(|m| encode(&m)),
+        pedals().prop_map(|m| encode(&m)),
+        telemetry().prop_map(|m| encode(&m)),
+        state().prop_map(|m| encode(&m)),
+    ]
+}
+
+/// If `bytes` decode as `M`, the message validates and survives a round trip.
+fn decodes_sanely<M: Message + PartialEq + Debug>(bytes: &[u8]) -> Result<(), TestCaseError> {
+    if let Ok(msg) = decode::<M>(bytes) {
+        prop_assert_eq!(msg.validate(), Ok(()));
+        prop_assert_eq!(
+            msg.header().protocol_version,
+            ptb_protocol::PROTOCOL_VERSION
+        );
+        prop_assert_eq!(decode::<M>(&encode(&msg)), Ok(msg));
+    }
+    Ok(())
+}
+
+fn decodes_sanely_as_any_type(bytes: &[u8]) -> Result<(), TestCaseError> {
+    decodes_sanely::<DynoSetpoint>(bytes)?;
+    decodes_sanely::<DynoMeasurement>(bytes)?;
+    decodes_sanely::<DriverPedals>(bytes)?;
+    decodes_sanely::<PowertrainTelemetry>(bytes)?;
+    decodes_sanely::<DaemonState>(bytes)
+}
+
+fn round_trips<M: Message + PartialEq + Debug>(msg: M, len: usize) -> Result<(), TestCaseError> {
+    prop_assert_eq!(msg.validate(), Ok(()));
+    let bytes = encode(&msg);
+    prop_assert_eq!(bytes.len(), len);
+    prop_assert_eq!(decode::<M>(&bytes), Ok(msg));
+    Ok(())
+}
+
+proptest! {
+    #[test]
+    fn valid_setpoints_round_trip(msg in setpoint()) {
+        round_trips(msg, 53)?;
+    }
+
+    #[test]
+    fn valid_measurements_round_trip(msg in measurement()) {
+        prop_assert_eq!(msg.status & !(status::DYNO_FAULT | status::TORQUE_OVERRANGE
+            | status::SPEED_OVERRANGE | status::NOT_READY), 0);
+        round_trips(msg, 64)?;
+    }
+
+    #[test]
+    fn valid_pedals_round_trip(msg in pedals()) {
+        round_trips(msg, 53)?;
+    }
+
+    #[test]
+    fn valid_telemetry_round_trips(msg in telemetry()) {
+        round_trips(msg, 110)?;
+    }
+
+    #[test]
+    fn valid_states_round_trip(msg in state()) {
+        round_trips(msg, 108)?;
+    }
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..200)) {
+        decodes_sanely_as_any_type(&bytes)?;
+    }
+
+    /// Random bodies behind a valid encapsulation and version, so decoding
+    /// gets past the first checks.
+    #[test]
+    fn random_bodies_never_panic(
+        big_endian in any::<bool>(),
+        body in proptest::collection::vec(any::<u8>(), 0..200),
+    ) {
+        let mut bytes = if big_endian {
+            vec![0x00, 0x00, 0x00, 0x00, 0x00, 0x01]
+        } else {
+            vec![0x00, 0x01, 0x00, 0x00, 0x01, 0x00]
+        };
+        bytes.extend_from_slice(&body);
+        decodes_sanely_as_any_type(&bytes)?;
+    }
+
+    #[test]
+    fn mutated_payloads_never_panic(
+        payload in valid_payload(),
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 0..4),
+        cut in proptest::option::of(any::<prop::sample::Index>()),
+        appended in proptest::collection::vec(any::<u8>(), 0..9),
+    ) {
+        let mut bytes = payload;
+        for (index, mask) in flips {
+            let i = index.index(bytes.len());
+            bytes[i] ^= mask;
+        }
+        if let Some(cut) = cut {
+            bytes.truncate(cut.index(bytes.len() + 1));
+        }
+        bytes.extend_from_slice(&appended);
+        decodes_sanely_as_any_type(&bytes)?;
+    }
+}
