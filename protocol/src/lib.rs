@@ -14,10 +14,11 @@
 //!     test_time_s: 1.5,
 //!     speed_rad_s: 42.0,
 //!     acceleration_rad_s2: 0.5,
+//!     hold_s: 0.001,
 //!     mode: SetpointMode::Speed,
 //! };
 //! let bytes = encode(&setpoint);
-//! assert_eq!(bytes.len(), 53);
+//! assert_eq!(bytes.len(), 61);
 //! assert_eq!(decode::<DynoSetpoint>(&bytes), Ok(setpoint));
 //! assert_eq!(keys::key::<DynoSetpoint>("bed1"), "ptb/v1/bed1/dyno/setpoint");
 //! ```

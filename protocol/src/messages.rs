@@ -60,7 +60,8 @@ pub trait Message: Serialize + DeserializeOwned + Wire {
 
 /// Dynamometer speed set-point, published by the daemon every control step.
 ///
-/// Validation: every `f64` finite, `test_time_s >= 0`.
+/// Validation: every `f64` finite, `test_time_s >= 0`, `hold_s` in
+/// `0..=1`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "crate::wire::DynoSetpointWire")]
 pub struct DynoSetpoint {
@@ -72,6 +73,13 @@ pub struct DynoSetpoint {
     pub speed_rad_s: f64,
     /// Demanded shaft acceleration in rad/s² (feed-forward for the dyno controller).
     pub acceleration_rad_s2: f64,
+    /// How long the bed holds this set-point before the next one, s.
+    ///
+    /// In lock-step (virtual time) runs the bed advances its simulation by
+    /// exactly this much and then answers with the measurement at the end of
+    /// the hold; in real-time runs it is the nominal loop period (the
+    /// set-point holds until the next arrives) and a dyno may ignore it.
+    pub hold_s: f64,
     /// What the dyno is asked to do.
     pub mode: SetpointMode,
 }
@@ -198,7 +206,8 @@ impl Message for DynoSetpoint {
     fn validate(&self) -> Result<(), DecodeError> {
         non_negative("test_time_s", self.test_time_s)?;
         finite("speed_rad_s", self.speed_rad_s)?;
-        finite("acceleration_rad_s2", self.acceleration_rad_s2)
+        finite("acceleration_rad_s2", self.acceleration_rad_s2)?;
+        within("hold_s", self.hold_s, 0.0, MAX_HOLD_S)
     }
 }
 
@@ -282,6 +291,9 @@ impl Message for DaemonState {
         finite("system_work_j", self.system_work_j)
     }
 }
+
+/// Largest accepted [`DynoSetpoint::hold_s`], s.
+const MAX_HOLD_S: f64 = 1.0;
 
 fn finite(field: &'static str, value: f64) -> Result<(), DecodeError> {
     if value.is_finite() {

@@ -59,6 +59,7 @@ pub struct DynoSetpointWire {
     test_time_s: f64,
     speed_rad_s: f64,
     acceleration_rad_s2: f64,
+    hold_s: f64,
     mode: u8,
 }
 
@@ -70,6 +71,7 @@ impl TryFrom<DynoSetpointWire> for DynoSetpoint {
             test_time_s: raw.test_time_s,
             speed_rad_s: raw.speed_rad_s,
             acceleration_rad_s2: raw.acceleration_rad_s2,
+            hold_s: raw.hold_s,
             mode: raw.mode.try_into()?,
         })
     }

@@ -6,8 +6,8 @@ use std::fmt::Debug;
 
 use proptest::prelude::*;
 use ptb_protocol::{
-    decode, encode, present, status, DaemonState, DriveMode, DriverPedals, DynoMeasurement,
-    DynoSetpoint, Header, Message, PowertrainTelemetry, RunPhase, SetpointMode,
+    decode, encode, present, status, DaemonState, DecodeError, DriveMode, DriverPedals,
+    DynoMeasurement, DynoSetpoint, Header, Message, PowertrainTelemetry, RunPhase, SetpointMode,
 };
 
 fn header() -> impl Strategy<Value = Header> {
@@ -35,16 +35,22 @@ fn fraction() -> impl Strategy<Value = f64> {
     prop_oneof![Just(0.0), Just(1.0), 0.0..=1.0]
 }
 
+/// A set-point hold in s: `0..=1`, including typical loop periods.
+fn hold_s() -> impl Strategy<Value = f64> {
+    prop_oneof![Just(0.0), Just(1e-4), Just(1e-3), Just(1.0), 0.0..=1.0]
+}
+
 fn setpoint() -> impl Strategy<Value = DynoSetpoint> {
-    (header(), time_s(), finite(), finite(), 0u8..3).prop_map(|(header, t, speed, accel, mode)| {
-        DynoSetpoint {
+    (header(), time_s(), finite(), finite(), hold_s(), 0u8..3).prop_map(
+        |(header, t, speed, accel, hold_s, mode)| DynoSetpoint {
             header,
             test_time_s: t,
             speed_rad_s: speed,
             acceleration_rad_s2: accel,
+            hold_s,
             mode: SetpointMode::try_from(mode).expect("valid mode"),
-        }
-    })
+        },
+    )
 }
 
 fn measurement() -> impl Strategy<Value = DynoMeasurement> {
@@ -180,7 +186,19 @@ fn round_trips<M: Message + PartialEq + Debug>(msg: M, len: usize) -> Result<(),
 proptest! {
     #[test]
     fn valid_setpoints_round_trip(msg in setpoint()) {
-        round_trips(msg, 53)?;
+        round_trips(msg, 61)?;
+    }
+
+    #[test]
+    fn holds_outside_zero_to_one_second_are_rejected(
+        msg in setpoint(),
+        hold_s in prop_oneof![-1e9..-1e-12, 1.000_000_001..1e9],
+    ) {
+        let msg = DynoSetpoint { hold_s, ..msg };
+        prop_assert_eq!(
+            decode::<DynoSetpoint>(&encode(&msg)),
+            Err(DecodeError::OutOfRange { field: "hold_s", value: hold_s })
+        );
     }
 
     #[test]

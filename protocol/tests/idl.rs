@@ -159,7 +159,7 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 5 + 6 + 5 + 13 + 11);
+    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 11);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
@@ -171,7 +171,7 @@ fn idl_offset_comments_are_right() {
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [49, 60, 49, 106, 104]);
+    assert_eq!(sizes, [57, 60, 49, 106, 104]);
 }
 
 /// Aligns `offset` for a value of IDL type `ty`, returns where it starts and
@@ -518,6 +518,7 @@ mod samples {
             test_time_s: 0.0,
             speed_rad_s: 0.0,
             acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
             mode: SetpointMode::Speed,
         }
     }

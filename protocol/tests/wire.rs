@@ -14,6 +14,7 @@ fn setpoint() -> DynoSetpoint {
         test_time_s: 1.5,
         speed_rad_s: 100.0,
         acceleration_rad_s2: -2.0,
+        hold_s: 0.001,
         mode: SetpointMode::SafeStop,
     }
 }
@@ -84,7 +85,7 @@ fn round_trip<M: Message + PartialEq + Debug>(msg: &M, encoded_len: usize) {
 
 #[test]
 fn every_message_round_trips_with_its_fixed_size() {
-    round_trip(&setpoint(), 53);
+    round_trip(&setpoint(), 61);
     round_trip(&measurement(), 64);
     round_trip(&pedals(), 53);
     round_trip(&telemetry(), 110);
@@ -94,7 +95,16 @@ fn every_message_round_trips_with_its_fixed_size() {
         SetpointMode::SafeStop,
         SetpointMode::Idle,
     ] {
-        round_trip(&DynoSetpoint { mode, ..setpoint() }, 53);
+        round_trip(&DynoSetpoint { mode, ..setpoint() }, 61);
+    }
+    for hold_s in [0.0, 1e-4, 0.02, 1.0] {
+        round_trip(
+            &DynoSetpoint {
+                hold_s,
+                ..setpoint()
+            },
+            61,
+        );
     }
     for drive_mode in [DriveMode::Off, DriveMode::Ready, DriveMode::Drive] {
         round_trip(
@@ -133,7 +143,7 @@ fn every_message_round_trips_with_its_fixed_size() {
 }
 
 #[rustfmt::skip]
-const SETPOINT_GOLDEN: [u8; 53] = [
+const SETPOINT_GOLDEN: [u8; 61] = [
     // encapsulation: CDR_LE, options 0
     0x00, 0x01, 0x00, 0x00,
     // body  0: header.protocol_version = 1 (uint16), then 6 padding bytes to align 8
@@ -148,7 +158,9 @@ const SETPOINT_GOLDEN: [u8; 53] = [
     0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x59, 0x40,
     // body 40: acceleration_rad_s2 = -2.0 (double)
     0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xc0,
-    // body 48: mode = SAFE_STOP (uint8); end of message, no trailing padding
+    // body 48: hold_s = 0.001 = 0x3f50624dd2f1a9fc (double)
+    0xfc, 0xa9, 0xf1, 0xd2, 0x4d, 0x62, 0x50, 0x3f,
+    // body 56: mode = SAFE_STOP (uint8); end of message, no trailing padding
     0x01,
 ];
 
@@ -254,6 +266,7 @@ fn hand_setpoint(m: &DynoSetpoint, big_endian: bool) -> Vec<u8> {
         .f64(m.test_time_s)
         .f64(m.speed_rad_s)
         .f64(m.acceleration_rad_s2)
+        .f64(m.hold_s)
         .u8(m.mode.into())
         .payload()
 }
@@ -395,6 +408,12 @@ fn non_finite_values_are_rejected() {
             field: "speed_rad_s"
         })
     );
+    let mut bytes = encode(&setpoint());
+    patch_f64(&mut bytes, 48, f64::NAN);
+    assert_eq!(
+        decode::<DynoSetpoint>(&bytes),
+        Err(DecodeError::NonFinite { field: "hold_s" })
+    );
     let mut bytes = encode(&measurement());
     patch_f64(&mut bytes, 40, f64::INFINITY);
     assert_eq!(
@@ -467,6 +486,29 @@ fn out_of_range_values_are_rejected() {
             value: -1.0
         })
     );
+    for hold_s in [-0.001, 1.001, 1e9] {
+        let mut bytes = encode(&setpoint());
+        patch_f64(&mut bytes, 48, hold_s);
+        assert_eq!(
+            decode::<DynoSetpoint>(&bytes),
+            Err(DecodeError::OutOfRange {
+                field: "hold_s",
+                value: hold_s
+            }),
+            "{hold_s}"
+        );
+    }
+    let long_hold = DynoSetpoint {
+        hold_s: 2.0,
+        ..setpoint()
+    };
+    assert_eq!(
+        decode::<DynoSetpoint>(&hand_setpoint(&long_hold, false)),
+        Err(DecodeError::OutOfRange {
+            field: "hold_s",
+            value: 2.0
+        })
+    );
     let unknown_status = DynoMeasurement {
         status: 16,
         ..measurement()
@@ -528,7 +570,7 @@ fn out_of_range_values_are_rejected() {
 #[test]
 fn unknown_enum_values_are_rejected() {
     let mut bytes = encode(&setpoint());
-    bytes[4 + 48] = 3;
+    bytes[4 + 56] = 3;
     assert_eq!(
         decode::<DynoSetpoint>(&bytes),
         Err(DecodeError::InvalidEnum {
@@ -606,7 +648,7 @@ fn oversized_payloads_are_rejected_unparsed() {
 
 #[test]
 fn trailing_bytes_beyond_padding_are_rejected() {
-    // A 49-byte body may be padded to 52, no further.
+    // A 57-byte body may be padded to 60, no further.
     let mut bytes = encode(&setpoint());
     for extra in 1..=3 {
         bytes.push(0);
@@ -653,14 +695,17 @@ fn unknown_encapsulations_are_rejected() {
 
 #[test]
 fn decoding_as_the_wrong_type_fails_cleanly() {
-    // A set-point (53 bytes) is too short for telemetry and too long for
-    // nothing: whatever the error, it is one.
+    // A set-point (61 bytes) is too short for telemetry and too short for
+    // a measurement: whatever the error, it is one.
     let setpoint = encode(&setpoint());
     assert_eq!(
         decode::<PowertrainTelemetry>(&setpoint),
-        Err(DecodeError::Truncated { len: 53 })
+        Err(DecodeError::Truncated { len: 61 })
     );
-    assert!(decode::<DynoMeasurement>(&setpoint).is_err());
+    assert_eq!(
+        decode::<DynoMeasurement>(&setpoint),
+        Err(DecodeError::Truncated { len: 61 })
+    );
 }
 
 #[test]
@@ -729,9 +774,9 @@ fn serde_deserialize_of_the_types_matches_decode() {
     let (msg, consumed) =
         cdr_encoding::from_bytes::<DynoSetpoint, byteorder::LittleEndian>(&bytes[4..])
             .expect("plain serde decode");
-    assert_eq!((msg, consumed), (setpoint(), 49));
+    assert_eq!((msg, consumed), (setpoint(), 57));
     let mut bad = bytes;
-    bad[4 + 48] = 9;
+    bad[4 + 56] = 9;
     let err = cdr_encoding::from_bytes::<DynoSetpoint, byteorder::LittleEndian>(&bad[4..])
         .expect_err("unknown mode");
     assert_eq!(
