@@ -25,7 +25,8 @@ pub enum Connection {
 }
 
 /// Drivetrain parameters of the chassis model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Drivetrain {
     /// Where the dyno is connected.
     pub connection: Connection,

@@ -9,15 +9,22 @@
 //! (look-ahead, PID and replay drivers), [`evaluation`] (work, eq. 10, tolerance, regression),
 //! [`ideal`] (an ideal powertrain for tests and benchmarks).
 //!
-//! **Edges** (files, terminal): [`catalog`] resolves schedule names and files.
+//! **Edges** (files, network, wall clock): [`catalog`] resolves schedule names and files,
+//! [`config`] parses run configurations, [`link`] reaches the bed (in process or over Zenoh),
+//! [`runner`] drives a run to its end, [`summary`] is its result.
 
 pub mod catalog;
 pub mod chassis;
+pub mod config;
+pub mod controller;
 pub mod cycle_work;
 pub mod driver;
 pub mod evaluation;
 pub mod ideal;
+pub mod link;
 pub mod reference;
+pub mod runner;
 pub mod schedule;
+pub mod summary;
 pub mod units;
 pub mod vehicle;

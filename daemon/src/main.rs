@@ -20,6 +20,10 @@ enum Command {
     Vehicle(cli::vehicle::Args),
     /// A vehicle schedule at 1 Hz with its work against the reference WHTC.
     Cycle(cli::cycle::Args),
+    /// The whole method on the embedded simulated bed over Zenoh (lock-step).
+    Demo(cli::demo::Args),
+    /// A configured run against a bed (in process or over Zenoh, lock-step).
+    Run(cli::run::Args),
 }
 
 fn main() -> ExitCode {
@@ -27,6 +31,8 @@ fn main() -> ExitCode {
     let result = match args.command {
         Command::Vehicle(a) => cli::vehicle::run(&a),
         Command::Cycle(a) => cli::cycle::run(&a),
+        Command::Demo(a) => cli::demo::run(&a),
+        Command::Run(a) => cli::run::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,6 +1,9 @@
 //! One module per subcommand.
 
 pub mod cycle;
+pub mod demo;
+pub mod run;
+pub mod session;
 pub mod vehicle;
 
 use anyhow::Result;

@@ -1,0 +1,95 @@
+//! `ptbd demo`: the whole method with one command. The simulated bed (embedded parallel
+//! hybrid) runs in this process on its own Zenoh session; the daemon drives it over Zenoh on
+//! 127.0.0.1 in lock-step through the embedded default schedule.
+
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use ptbd::config::RunConfig;
+use ptbd::link::lockstep::ZenohLockstep;
+use ptbd::runner::RunInfo;
+
+/// The embedded simulated bed.
+const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
+
+/// Arguments of `ptbd demo`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Output directory for summary.json.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Control rate, Hz (100-10000).
+    #[arg(long, default_value_t = 100.0)]
+    rate_hz: f64,
+    /// Schedule name or file (default: the official WHVC when installed, else the C-WTVC with
+    /// Minicycle gradients).
+    #[arg(long, default_value = "default")]
+    schedule: String,
+}
+
+/// A free TCP port on 127.0.0.1.
+pub fn free_port() -> Result<u16> {
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let bed_config =
+        bed_sim::BedConfig::from_toml_str(BED_CONFIG).map_err(|e| anyhow!("embedded bed: {e}"))?;
+    let rated_power_kw = (bed_sim::Bed::new(&bed_config)
+        .map_err(|e| anyhow!("{e}"))?
+        .rated_power_w()
+        / 100.0)
+        .round()
+        / 10.0;
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let text = format!(
+        "rated_power_kw = {rated_power_kw}\nschedule = {:?}\n[loop]\nrate_hz = {}\n[bed]\nid = \"demo\"\n[zenoh]\nlisten = [{endpoint:?}]\n",
+        args.schedule, args.rate_hz
+    );
+    let config = RunConfig::parse(&text, "demo")?;
+    let mut controller = super::run::controller_for(&config)?;
+    println!("ptbd demo: {} on a simulated parallel hybrid ({rated_power_kw:.0} kW), lock-step over Zenoh at {endpoint}", controller.schedule().name());
+
+    let daemon = bed_sim::net::open(&config.zenoh.listen, &[]).map_err(|e| anyhow!(e))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let bed_thread = {
+        let stop = stop.clone();
+        let endpoint = endpoint.clone();
+        std::thread::spawn(move || -> Result<bed_sim::node::NodeStats, String> {
+            let session = bed_sim::net::open(&[], &[endpoint])?;
+            let bed = bed_sim::Bed::new(&bed_config).map_err(|e| e.to_string())?;
+            bed_sim::node::serve_lockstep(&session, "demo", bed, &stop)
+        })
+    };
+    let result = ZenohLockstep::connect(&daemon, "demo", Duration::from_secs(10))
+        .map_err(anyhow::Error::from)
+        .and_then(|mut link| {
+            let info = RunInfo {
+                mode: "lockstep".into(),
+                bed: "demo (bed-sim parallel hybrid)".into(),
+                rate_hz: config.control_loop.rate_hz,
+            };
+            super::session::execute(&mut controller, &mut link, &info, &args.out)
+        });
+    stop.store(true, Ordering::Relaxed);
+    let stats = bed_thread
+        .join()
+        .map_err(|_| anyhow!("bed thread panicked"))?
+        .map_err(|e| anyhow!("bed: {e}"));
+    let summary = match (result, stats) {
+        (Ok(summary), Ok(stats)) => (summary, stats),
+        (_, Err(bed)) => return Err(bed),
+        (Err(daemon), _) => return Err(daemon),
+    };
+    let (summary, stats) = summary;
+    println!(
+        "bed-sim answered {} steps ({} repeats), rejected {} messages; daemon rejected {}",
+        stats.steps, stats.repeated, stats.rejected, summary.rejected_messages
+    );
+    Ok(())
+}

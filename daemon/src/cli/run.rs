@@ -1,0 +1,87 @@
+//! `ptbd run`: a configured run against a bed in process or over Zenoh in lock-step.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use clap::ValueEnum;
+use ptbd::catalog::{self, Purpose};
+use ptbd::config::RunConfig;
+use ptbd::controller::Controller;
+use ptbd::link::inproc::InProcess;
+use ptbd::link::lockstep::ZenohLockstep;
+use ptbd::runner::RunInfo;
+use ptbd::vehicle::GenericVehicle;
+
+/// How the bed is reached.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum BedMode {
+    /// Any bed on the configured Zenoh endpoints, virtual time.
+    Lockstep,
+    /// bed-sim linked into this process (`bed.sim_config`).
+    Inproc,
+}
+
+/// Arguments of `ptbd run`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Run configuration (TOML, see configs/daemon/).
+    #[arg(long)]
+    config: PathBuf,
+    /// How the bed is reached.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    bed: BedMode,
+    /// Output directory for summary.json.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+/// A controller for a configuration.
+pub fn controller_for(config: &RunConfig) -> Result<Controller> {
+    let schedule =
+        catalog::resolve(&config.schedule, config.rated_power_kw, Purpose::Drive)?.schedule;
+    let vehicle = GenericVehicle::from_rated_power_kw(config.rated_power_kw)?;
+    Controller::new(
+        schedule,
+        vehicle,
+        config.drivetrain,
+        &config.driver,
+        config.tolerance,
+        config.dt_s(),
+    )
+    .map_err(|e| anyhow!(e))
+}
+
+/// Loads a bed-sim configuration file.
+pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow!("cannot read bed-sim config {}: {e}", path.display()))?;
+    let config =
+        bed_sim::BedConfig::from_toml_str(&text).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    bed_sim::Bed::new(&config).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let config = RunConfig::load(&args.config)?;
+    let mut controller = controller_for(&config)?;
+    let info = |mode: &str| RunInfo {
+        mode: mode.into(),
+        bed: config.bed.id.clone(),
+        rate_hz: config.control_loop.rate_hz,
+    };
+    match args.bed {
+        BedMode::Inproc => {
+            let mut link = InProcess::new(load_bed(&config.bed.sim_config)?);
+            super::session::execute(&mut controller, &mut link, &info("inproc"), &args.out)?;
+        }
+        BedMode::Lockstep => {
+            let session = bed_sim::net::open(&config.zenoh.listen, &config.zenoh.connect)
+                .map_err(|e| anyhow!(e))?;
+            let timeout = Duration::from_millis(config.bed.timeout_ms);
+            let mut link = ZenohLockstep::connect(&session, &config.bed.id, timeout)?;
+            super::session::execute(&mut controller, &mut link, &info("lockstep"), &args.out)?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,221 @@
+//! Edge: the run configuration (`configs/daemon/*.toml`), parsed into plain structs and
+//! checked field by field. Every error names the field and the rule.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::chassis::Drivetrain;
+use crate::driver::DriverConfig;
+use crate::evaluation::Tolerance;
+use crate::vehicle::GenericVehicle;
+
+/// A configured run.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Rated power of the hybrid system, kW.
+    pub rated_power_kw: f64,
+    /// Schedule name or file (see [`crate::catalog`]).
+    #[serde(default = "default_schedule")]
+    pub schedule: String,
+    /// Control loop.
+    #[serde(default, rename = "loop")]
+    pub control_loop: LoopConfig,
+    /// Drivetrain downstream of the dyno connection.
+    #[serde(default)]
+    pub drivetrain: Drivetrain,
+    /// Driver model.
+    #[serde(default)]
+    pub driver: DriverConfig,
+    /// Speed tolerance of a valid test.
+    #[serde(default)]
+    pub tolerance: Tolerance,
+    /// The bed.
+    #[serde(default)]
+    pub bed: BedConfig,
+    /// Zenoh session.
+    #[serde(default)]
+    pub zenoh: ZenohConfig,
+}
+
+fn default_schedule() -> String {
+    "default".into()
+}
+
+/// Control loop settings.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopConfig {
+    /// Control rate, Hz (100 to 10000).
+    pub rate_hz: f64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self { rate_hz: 100.0 }
+    }
+}
+
+/// Which bed and how to reach it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BedConfig {
+    /// Bed id in the key expressions (`ptb/v1/<id>/...`).
+    pub id: String,
+    /// How long to wait for the bed's answer in lock-step, ms.
+    pub timeout_ms: u64,
+    /// bed-sim configuration for in-process runs and `ptbd demo` (relative to the config file).
+    pub sim_config: PathBuf,
+}
+
+impl Default for BedConfig {
+    fn default() -> Self {
+        Self {
+            id: "bed1".into(),
+            timeout_ms: 2000,
+            sim_config: "../bed-sim/parallel-hybrid.toml".into(),
+        }
+    }
+}
+
+/// Zenoh endpoints of the daemon's session.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohConfig {
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        Self {
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: vec![],
+        }
+    }
+}
+
+/// A configuration problem: what is wrong, where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct ConfigError(pub String);
+
+impl RunConfig {
+    /// Parses and checks TOML text; `source` names the file in messages.
+    pub fn parse(text: &str, source: &str) -> Result<Self, ConfigError> {
+        let config: Self =
+            toml::from_str(text).map_err(|e| ConfigError(format!("{source}: {e}")))?;
+        config
+            .validate()
+            .map_err(|e| ConfigError(format!("{source}: {e}")))?;
+        Ok(config)
+    }
+
+    /// Reads, parses and checks a file; a relative `bed.sim_config` is resolved against the
+    /// file's directory.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError(format!("cannot read {}: {e}", path.display())))?;
+        let mut config = Self::parse(&text, &path.display().to_string())?;
+        if config.bed.sim_config.is_relative() {
+            config.bed.sim_config = path
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(&config.bed.sim_config);
+        }
+        Ok(config)
+    }
+
+    /// Checks every field against its rule.
+    pub fn validate(&self) -> Result<(), String> {
+        GenericVehicle::from_rated_power_kw(self.rated_power_kw)
+            .map_err(|e| format!("rated_power_kw: {e}"))?;
+        let r = self.control_loop.rate_hz;
+        if !(100.0..=10_000.0).contains(&r) {
+            return Err(format!("loop.rate_hz = {r} must be in 100-10000 Hz (the recorded wheel-hub power needs >= 100 Hz, report ch. 7.1)"));
+        }
+        self.drivetrain.validate()?;
+        self.tolerance.validate()?;
+        match &self.driver {
+            DriverConfig::LookAhead(p) => p.validate()?,
+            DriverConfig::Pid(p) => p.validate()?,
+        }
+        ptb_protocol::keys::validate_bed_id(&self.bed.id).map_err(|e| format!("bed.id: {e}"))?;
+        if self.bed.timeout_ms == 0 || self.bed.timeout_ms > 60_000 {
+            return Err(format!(
+                "bed.timeout_ms = {} must be in 1-60000",
+                self.bed.timeout_ms
+            ));
+        }
+        if self.zenoh.listen.is_empty() && self.zenoh.connect.is_empty() {
+            return Err("zenoh: give at least one endpoint in `listen` or `connect`".into());
+        }
+        Ok(())
+    }
+
+    /// Loop step, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.control_loop.rate_hz
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minimal_config_takes_defaults() {
+        let c = RunConfig::parse("rated_power_kw = 200\n", "t").unwrap();
+        assert_eq!(c.schedule, "default");
+        assert_eq!(c.control_loop.rate_hz, 100.0);
+        assert_eq!(c.bed.id, "bed1");
+        assert_eq!(c.driver, DriverConfig::default());
+    }
+
+    #[test]
+    fn errors_name_the_field_and_rule() {
+        let cases = [
+            ("rated_power_kw = 5\n", "rated_power_kw"),
+            (
+                "rated_power_kw = 200\n[loop]\nrate_hz = 50\n",
+                "loop.rate_hz = 50",
+            ),
+            (
+                "rated_power_kw = 200\n[drivetrain]\ntyre_radius_m = -1\n",
+                "drivetrain.tyre_radius_m",
+            ),
+            (
+                "rated_power_kw = 200\n[drivetrain]\nconnection = \"axle\"\n",
+                "connection",
+            ),
+            (
+                "rated_power_kw = 200\n[driver]\nkind = \"look-ahead\"\nlook_ahead_s = 0\n",
+                "driver.look_ahead_s",
+            ),
+            ("rated_power_kw = 200\n[bed]\nid = \"a/b\"\n", "bed.id"),
+            (
+                "rated_power_kw = 200\n[tolerance]\nspeed_kmh = 0\n",
+                "tolerance.speed_kmh",
+            ),
+            ("rated_power_kw = 200\nbogus = 1\n", "unknown field `bogus`"),
+            ("schedule = \"cwtvc\"\n", "missing field `rated_power_kw`"),
+        ];
+        for (text, want) in cases {
+            let e = RunConfig::parse(text, "t.toml").unwrap_err();
+            assert!(e.0.contains(want), "{text:?}: got `{e}`");
+        }
+    }
+
+    #[test]
+    fn shipped_configs_are_valid() {
+        for text in [
+            include_str!("../../configs/daemon/lockstep.toml"),
+            include_str!("../../configs/daemon/conventional.toml"),
+        ] {
+            RunConfig::parse(text, "shipped").unwrap();
+        }
+    }
+}

@@ -1,0 +1,224 @@
+//! Lock-step over Zenoh (virtual time): for each step the daemon publishes the pedals and the
+//! set-point (with `hold_s` = the step) and waits for the measurement that echoes the
+//! set-point's sequence. Deterministic: the result depends only on the messages, never on when
+//! they arrive.
+
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use ptb_protocol::{
+    decode, encode_into, keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
+    Message, PowertrainTelemetry, SetpointMode,
+};
+use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::{Session, Wait};
+
+use super::{BedLink, BedReply, LinkError};
+use crate::controller::Command;
+
+/// Wall-clock time for message headers, ns since the UNIX epoch (never used in results).
+pub fn wall_time_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn transport(e: impl std::fmt::Display) -> LinkError {
+    LinkError::Transport(e.to_string())
+}
+
+/// A publisher with the protocol's real-time QoS for control traffic.
+pub fn control_publisher<M: Message>(
+    session: &Session,
+    bed_id: &str,
+) -> Result<Publisher<'static>, LinkError> {
+    session
+        .declare_publisher(keys::key::<M>(bed_id))
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(transport)
+}
+
+/// Waits until the liveliness token `key` is alive.
+pub fn wait_for_token(session: &Session, key: &str, timeout: Duration) -> Result<(), LinkError> {
+    let sub = session
+        .liveliness()
+        .declare_subscriber(key)
+        .history(true)
+        .wait()
+        .map_err(transport)?;
+    let deadline = Instant::now() + timeout;
+    while let Some(sample) = sub.recv_deadline(deadline).map_err(transport)? {
+        if sample.kind() == SampleKind::Put {
+            return Ok(());
+        }
+    }
+    Err(LinkError::Transport(format!(
+        "no liveliness token `{key}` within {} ms",
+        timeout.as_millis()
+    )))
+}
+
+/// The daemon's side of a lock-step run over Zenoh.
+pub struct ZenohLockstep {
+    bed_id: String,
+    setpoint: Publisher<'static>,
+    pedals: Publisher<'static>,
+    measurements: Subscriber<FifoChannelHandler<Sample>>,
+    /// A ring: telemetry is read only now and then, and a full FIFO would stall the session's
+    /// reception of measurements too.
+    telemetry: Subscriber<RingChannelHandler<Sample>>,
+    latest_telemetry: Option<PowertrainTelemetry>,
+    last_step: u64,
+    timeout: Duration,
+    buf: Vec<u8>,
+    rejected: u64,
+    resent: u64,
+}
+
+/// Quiet time after which a lock-step command is published again.
+const RESEND_AFTER: Duration = Duration::from_millis(20);
+
+impl ZenohLockstep {
+    /// Declares publishers and subscribers for `bed_id` and waits for the bed's liveliness token.
+    pub fn connect(session: &Session, bed_id: &str, timeout: Duration) -> Result<Self, LinkError> {
+        let measurements = session
+            .declare_subscriber(keys::key::<DynoMeasurement>(bed_id))
+            .wait()
+            .map_err(transport)?;
+        let telemetry = session
+            .declare_subscriber(keys::key::<PowertrainTelemetry>(bed_id))
+            .with(RingChannel::new(8))
+            .wait()
+            .map_err(transport)?;
+        let link = Self {
+            bed_id: bed_id.to_owned(),
+            setpoint: control_publisher::<DynoSetpoint>(session, bed_id)?,
+            pedals: control_publisher::<DriverPedals>(session, bed_id)?,
+            measurements,
+            telemetry,
+            latest_telemetry: None,
+            last_step: 0,
+            timeout,
+            buf: Vec::with_capacity(256),
+            rejected: 0,
+            resent: 0,
+        };
+        wait_for_token(session, &keys::bed_liveliness(bed_id), timeout)?;
+        Ok(link)
+    }
+
+    fn publish(&mut self, command: &Command, dt_s: f64) -> Result<(), LinkError> {
+        let now_ns = wall_time_ns();
+        let pedals = DriverPedals {
+            header: Header::new(command.step, now_ns),
+            test_time_s: command.time_s,
+            accelerator: command.pedals.accelerator,
+            brake: command.pedals.brake,
+            drive_mode: DriveMode::Drive,
+        };
+        encode_into(&pedals, &mut self.buf);
+        self.pedals
+            .put(self.buf.as_slice())
+            .wait()
+            .map_err(transport)?;
+        let setpoint = DynoSetpoint {
+            header: Header::new(command.step, now_ns),
+            test_time_s: command.time_s,
+            speed_rad_s: command.setpoint_speed_rad_s,
+            acceleration_rad_s2: command.setpoint_acceleration_rad_s2,
+            hold_s: dt_s,
+            mode: SetpointMode::Speed,
+        };
+        encode_into(&setpoint, &mut self.buf);
+        self.setpoint
+            .put(self.buf.as_slice())
+            .wait()
+            .map_err(transport)
+    }
+
+    /// How often a step had to be published again.
+    pub fn resent(&self) -> u64 {
+        self.resent
+    }
+
+    fn take_telemetry(&mut self, sample: &Sample) {
+        match decode::<PowertrainTelemetry>(&sample.payload().to_bytes()) {
+            Ok(t)
+                if self
+                    .latest_telemetry
+                    .is_none_or(|l| t.header.sequence >= l.header.sequence) =>
+            {
+                self.latest_telemetry = Some(t)
+            }
+            Ok(_) => {}
+            Err(_) => self.rejected += 1,
+        }
+    }
+}
+
+impl BedLink for ZenohLockstep {
+    fn exchange(&mut self, command: &Command, dt_s: f64) -> Result<BedReply, LinkError> {
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            self.publish(command, dt_s)?;
+            // Control traffic may be dropped under congestion (CongestionControl::Drop): after a
+            // quiet interval the same step is published again; the bed answers a repeated step
+            // from its cache without simulating it twice.
+            let resend_at = (Instant::now() + RESEND_AFTER).min(deadline);
+            while let Some(sample) = self
+                .measurements
+                .recv_deadline(resend_at)
+                .map_err(transport)?
+            {
+                match decode::<DynoMeasurement>(&sample.payload().to_bytes()) {
+                    Ok(m) if m.setpoint_sequence == command.step => {
+                        self.last_step = command.step;
+                        return Ok(BedReply {
+                            shaft_torque_nm: m.shaft_torque_nm,
+                            speed_rad_s: m.speed_rad_s,
+                            status: m.status,
+                            bed_time_s: m.bed_time_s,
+                        });
+                    }
+                    // An answer to another step (a repeat) or garbage: count, never use.
+                    _ => self.rejected += 1,
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(LinkError::Timeout {
+                    bed: self.bed_id.clone(),
+                    step: command.step,
+                    timeout_ms: self.timeout.as_millis() as u64,
+                });
+            }
+            self.resent += 1;
+        }
+    }
+
+    /// Telemetry travels at a lower priority than the measurement, so the telemetry of the
+    /// last step may still be on its way: wait for it (up to the timeout) to keep results
+    /// deterministic.
+    fn telemetry(&mut self) -> Option<PowertrainTelemetry> {
+        let deadline = Instant::now() + self.timeout;
+        while self
+            .latest_telemetry
+            .is_none_or(|t| t.header.sequence < self.last_step)
+        {
+            match self.telemetry.recv_deadline(deadline) {
+                Ok(Some(sample)) => self.take_telemetry(&sample),
+                _ => break,
+            }
+        }
+        self.latest_telemetry
+            .filter(|t| t.header.sequence == self.last_step)
+    }
+
+    fn rejected_messages(&self) -> u64 {
+        self.rejected
+    }
+}

@@ -1,0 +1,125 @@
+//! Edge: drives a [`Controller`] against a [`BedLink`] to the end of the schedule and sums it
+//! up. The only clock read is the wall time for the summary.
+
+use std::time::Instant;
+
+use crate::controller::{Controller, StepRecord};
+use crate::link::{BedLink, LinkError};
+use crate::reference::ReferenceWhtc;
+use crate::summary::{Summary, MIN_SPEED_R2};
+use crate::units::{j_to_kwh, mps_to_kmh};
+
+/// Which bed transport ran, for the summary.
+#[derive(Debug, Clone)]
+pub struct RunInfo {
+    /// `lockstep` or `inproc`.
+    pub mode: String,
+    /// Bed id.
+    pub bed: String,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+}
+
+/// Runs the controller to the end of its schedule; `observe` sees every step.
+pub fn run(
+    controller: &mut Controller,
+    link: &mut dyn BedLink,
+    info: &RunInfo,
+    mut observe: impl FnMut(&StepRecord),
+) -> Result<Summary, LinkError> {
+    let started = Instant::now();
+    let dt_s = controller.dt_s();
+    let mut first_telemetry = None;
+    while !controller.finished() {
+        let command = controller.command();
+        let reply = link.exchange(&command, dt_s)?;
+        if reply.status & ptb_protocol::status::DYNO_FAULT != 0 {
+            return Err(LinkError::Fault {
+                step: command.step,
+                status: reply.status,
+            });
+        }
+        let record = controller.advance(reply.shaft_torque_nm);
+        if command.step == 0 {
+            first_telemetry = link.telemetry();
+        }
+        observe(&record);
+    }
+    let last_telemetry = link.telemetry();
+    let wall_time_s = started.elapsed().as_secs_f64();
+    Ok(summarize(
+        controller,
+        info,
+        first_telemetry,
+        last_telemetry,
+        link.rejected_messages(),
+        wall_time_s,
+    ))
+}
+
+fn summarize(
+    c: &Controller,
+    info: &RunInfo,
+    first: Option<ptb_protocol::PowertrainTelemetry>,
+    last: Option<ptb_protocol::PowertrainTelemetry>,
+    rejected_messages: u64,
+    wall_time_s: f64,
+) -> Summary {
+    let e = c.evaluation();
+    let s = c.schedule();
+    let fit = e.speed_regression();
+    let reference_j = ReferenceWhtc::embedded().positive_work_j(
+        c.vehicle().rated_power_kw,
+        s.start_time_s().ceil() as usize,
+        s.end_time_s().floor() as usize,
+    );
+    let storage = |t: &Option<ptb_protocol::PowertrainTelemetry>| {
+        t.filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
+    };
+    let (storage_first, storage_last) = (storage(&first), storage(&last));
+    let violations = e.violations();
+    let speed_r2 = fit.map_or(0.0, |f| f.r2);
+    let mut invalid_reasons = Vec::new();
+    if !violations.is_empty() {
+        invalid_reasons.push(format!(
+            "{} stretches outside the speed tolerance",
+            violations.len()
+        ));
+    }
+    if speed_r2 < MIN_SPEED_R2 {
+        invalid_reasons.push(format!("speed R² {speed_r2:.4} below {MIN_SPEED_R2}"));
+    }
+    let duration_s = c.steps() as f64 * c.dt_s();
+    Summary {
+        schedule: s.name().to_owned(),
+        rated_power_kw: c.vehicle().rated_power_kw,
+        duration_s,
+        system_work_kwh: j_to_kwh(e.system_work_j()),
+        wheel_hub_positive_work_kwh: j_to_kwh(e.wheel_hub_positive_j()),
+        wheel_hub_negative_work_kwh: j_to_kwh(e.wheel_hub_negative_j()),
+        reference_work_kwh: j_to_kwh(reference_j),
+        work_ratio: e.system_work_j() / reference_j,
+        speed_r2,
+        speed_slope: fit.map_or(0.0, |f| f.slope),
+        speed_intercept_kmh: fit.map_or(0.0, |f| mps_to_kmh(f.intercept)),
+        max_speed_deviation_kmh: mps_to_kmh(e.max_deviation_mps()),
+        tolerance_violations: violations.len(),
+        violations,
+        excused_s: e.excused_s(),
+        steps: c.steps(),
+        rate_hz: info.rate_hz,
+        mode: info.mode.clone(),
+        bed: info.bed.clone(),
+        storage_soc_start: storage_first.map(|t| t.storage_soc),
+        storage_soc_end: storage_last.map(|t| t.storage_soc),
+        storage_energy_change_kwh: storage_first
+            .zip(storage_last)
+            .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
+        pedal_activity: *c.pedal_activity(),
+        rejected_messages,
+        valid: invalid_reasons.is_empty(),
+        invalid_reasons,
+        wall_time_s,
+        real_time_factor: duration_s / wall_time_s.max(1e-9),
+    }
+}

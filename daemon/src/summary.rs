@@ -1,0 +1,138 @@
+//! The results of a run as `summary.json` and as text for a person.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use crate::driver::PedalActivity;
+use crate::evaluation::Violation;
+
+/// Smallest speed R² of a valid test (report Table 9.1).
+pub const MIN_SPEED_R2: f64 = 0.97;
+
+/// Everything `summary.json` holds. Fields ending in `wall_time_s` or `real_time_factor`
+/// depend on the machine; all others are deterministic for a lock-step or in-process run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Schedule name.
+    pub schedule: String,
+    /// Rated power, kW.
+    pub rated_power_kw: f64,
+    /// Test time driven, s.
+    pub duration_s: f64,
+    /// System work W_sys = W_wheelhub / 0.95² (eq. 10), kWh.
+    pub system_work_kwh: f64,
+    /// Positive wheel-hub work, kWh.
+    pub wheel_hub_positive_work_kwh: f64,
+    /// Negative wheel-hub work (<= 0), kWh.
+    pub wheel_hub_negative_work_kwh: f64,
+    /// Reference WHTC positive work de-normalised with the rated power (crankshaft level,
+    /// comparable to system work), kWh.
+    pub reference_work_kwh: f64,
+    /// System work / reference work.
+    pub work_ratio: f64,
+    /// R² of actual vs target speed.
+    pub speed_r2: f64,
+    /// Slope of actual vs target speed.
+    pub speed_slope: f64,
+    /// Intercept of actual vs target speed, km/h.
+    pub speed_intercept_kmh: f64,
+    /// Largest |actual − target| speed, km/h.
+    pub max_speed_deviation_kmh: f64,
+    /// Number of stretches outside the tolerance envelope (not excused).
+    pub tolerance_violations: usize,
+    /// The stretches.
+    pub violations: Vec<Violation>,
+    /// Time below the envelope at full accelerator (excused), s.
+    pub excused_s: f64,
+    /// Control steps executed.
+    pub steps: u64,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// How the bed was reached: `lockstep` (Zenoh, virtual time) or `inproc`.
+    pub mode: String,
+    /// Bed id.
+    pub bed: String,
+    /// Storage state of charge at the start and end (hybrids).
+    pub storage_soc_start: Option<f64>,
+    /// See `storage_soc_start`.
+    pub storage_soc_end: Option<f64>,
+    /// Net energy change of the storage over the run, kWh (charge balance, spec section 8).
+    pub storage_energy_change_kwh: Option<f64>,
+    /// Pedal activity.
+    pub pedal_activity: PedalActivity,
+    /// Messages received and rejected.
+    pub rejected_messages: u64,
+    /// Whether the test is valid.
+    pub valid: bool,
+    /// Why not, if not.
+    pub invalid_reasons: Vec<String>,
+    /// Wall time of the run, s (machine-dependent).
+    pub wall_time_s: f64,
+    /// Test time per wall time (machine-dependent).
+    pub real_time_factor: f64,
+}
+
+impl fmt::Display for Summary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "schedule            {}", self.schedule)?;
+        writeln!(
+            f,
+            "bed                 {} ({}, {} Hz, {} steps)",
+            self.bed, self.mode, self.rate_hz, self.steps
+        )?;
+        writeln!(
+            f,
+            "duration            {:.1} s in {:.2} s wall time ({:.0}x real time)",
+            self.duration_s, self.wall_time_s, self.real_time_factor
+        )?;
+        writeln!(
+            f,
+            "system work         {:.3} kWh (eq. 10)",
+            self.system_work_kwh
+        )?;
+        writeln!(
+            f,
+            "reference work      {:.3} kWh (ratio {:.4})",
+            self.reference_work_kwh, self.work_ratio
+        )?;
+        writeln!(
+            f,
+            "wheel-hub work      +{:.3} / {:.3} kWh",
+            self.wheel_hub_positive_work_kwh, self.wheel_hub_negative_work_kwh
+        )?;
+        writeln!(
+            f,
+            "speed regression    R² {:.5}, slope {:.4}, intercept {:+.3} km/h",
+            self.speed_r2, self.speed_slope, self.speed_intercept_kmh
+        )?;
+        writeln!(f, "speed deviation     max {:.2} km/h, {} violations, {:.1} s excused at full accelerator", self.max_speed_deviation_kmh, self.tolerance_violations, self.excused_s)?;
+        if let (Some(a), Some(b), Some(e)) = (
+            self.storage_soc_start,
+            self.storage_soc_end,
+            self.storage_energy_change_kwh,
+        ) {
+            writeln!(
+                f,
+                "storage             SOC {:.3} -> {:.3}, net {:+.3} kWh",
+                a, b, e
+            )?;
+        }
+        writeln!(
+            f,
+            "pedal travel        accelerator {:.1}, brake {:.1}, {} reversals",
+            self.pedal_activity.accelerator_travel,
+            self.pedal_activity.brake_travel,
+            self.pedal_activity.reversals
+        )?;
+        if self.valid {
+            write!(f, "result              VALID")
+        } else {
+            write!(
+                f,
+                "result              INVALID: {}",
+                self.invalid_reasons.join("; ")
+            )
+        }
+    }
+}
