@@ -77,12 +77,12 @@ pub struct LookAheadParams {
 }
 
 impl Default for LookAheadParams {
-    /// Tuned on the C-WTVC with the ideal powertrain: against the default PID, 0.68x the
-    /// pedal travel, fewer reversals and half the largest speed deviation.
+    /// Tuned on the C-WTVC with the ideal powertrain: against the default PID, 0.74x the
+    /// pedal travel, fewer reversals and 0.38x the largest speed deviation.
     fn default() -> Self {
         Self {
             look_ahead_s: 3.0,
-            kp_per_s: 0.4,
+            kp_per_s: 0.6,
             ki_per_s2: 0.2,
             integral_limit_mps2: 0.5,
             accelerator_rate_per_s: 2.5,
@@ -408,14 +408,14 @@ impl PedalActivity {
         } else {
             self.anchor = now;
         }
-        for k in 0..2 {
-            let delta = now[k] - self.anchor[k];
+        for ((&value, anchor), trend) in now.iter().zip(&mut self.anchor).zip(&mut self.trend) {
+            let delta = value - *anchor;
             if delta.abs() > 0.01 {
-                if self.trend[k] != 0.0 && delta.signum() != self.trend[k] {
+                if *trend != 0.0 && delta.signum() != *trend {
                     self.reversals += 1;
                 }
-                self.trend[k] = delta.signum();
-                self.anchor[k] = now[k];
+                *trend = delta.signum();
+                *anchor = value;
             }
         }
         self.last = Some(pedals);

@@ -81,7 +81,7 @@ pub struct ZenohLockstep {
 }
 
 /// Quiet time after which a lock-step command is published again.
-const RESEND_AFTER: Duration = Duration::from_millis(20);
+const RESEND_AFTER: Duration = Duration::from_millis(100);
 
 impl ZenohLockstep {
     /// Declares publishers and subscribers for `bed_id` and waits for the bed's liveliness token.
@@ -185,7 +185,9 @@ impl BedLink for ZenohLockstep {
                             bed_time_s: m.bed_time_s,
                         });
                     }
-                    // An answer to another step (a repeat) or garbage: count, never use.
+                    // A repeated answer to an earlier step (after a resend): ignore.
+                    Ok(m) if m.setpoint_sequence < command.step => {}
+                    // An answer to no step sent yet, or garbage: count, never use.
                     _ => self.rejected += 1,
                 }
             }

@@ -1,0 +1,627 @@
+//! Configuration of the powertrain behind the shaft: engine, launch clutch,
+//! automated gearbox and, for a P2 parallel hybrid, e-machine, battery and
+//! energy-management strategy.
+
+use serde::{Deserialize, Serialize};
+
+use super::rules::{greater_than, join, non_negative, positive, require, speed_table, within};
+use super::ConfigError;
+use crate::powertrain::curve::{peak_power_w, Table};
+use crate::units::rpm_to_rad_s;
+
+/// Rated power must be within this fraction of the full-load curve's
+/// maximum power at the rated speed.
+const RATED_POWER_TOLERANCE: f64 = 0.05;
+
+/// The powertrain: the shared engine / clutch / gearbox, and the hybrid
+/// parts when `[powertrain.hybrid]` is present (a P2 parallel hybrid with the
+/// e-machine between the clutch and the gearbox). Without it the
+/// powertrain is conventional.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PowertrainConfig {
+    /// Inertia in kg·m² on the gearbox output side (output shaft, flange,
+    /// powertrain half of the test shaft): the smallest inertia the
+    /// powertrain presents at its output, with the gearbox in neutral.
+    pub output_inertia_kgm2: f64,
+    /// The combustion engine.
+    pub engine: EngineConfig,
+    /// The clutch between the engine and the gearbox input.
+    pub clutch: ClutchConfig,
+    /// The automated manual gearbox (AMT).
+    pub gearbox: GearboxConfig,
+    /// The hybrid parts; absent for a conventional powertrain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hybrid: Option<HybridConfig>,
+}
+
+/// A combustion engine: full-load and motoring curves, idle governor and a
+/// first-order torque response.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EngineConfig {
+    /// Inertia of the engine with flywheel and clutch driving plate in kg·m².
+    pub inertia_kgm2: f64,
+    /// Idle speed held by the idle governor in rpm.
+    pub idle_speed_rpm: f64,
+    /// Rated speed (speed of maximum power) in rpm.
+    pub rated_speed_rpm: f64,
+    /// Time constant in s of the torque response when the torque rises
+    /// (turbocharger lag).
+    pub torque_rise_time_constant_s: f64,
+    /// Time constant in s of the torque response when the torque falls.
+    pub torque_fall_time_constant_s: f64,
+    /// Speeds in rpm of the full-load curve points, strictly increasing.
+    /// The first must be <= idle; the last is the cut-off speed, above
+    /// which the full-load torque is 0.
+    pub full_load_speed_rpm: Vec<f64>,
+    /// Full-load torque in N·m at `full_load_speed_rpm` (>= 0; the last
+    /// point, at the cut-off speed, must be 0).
+    pub full_load_torque_nm: Vec<f64>,
+    /// Speeds in rpm of the motoring (drag) curve points, strictly
+    /// increasing; the first must be <= idle. Held constant beyond the ends.
+    pub motoring_speed_rpm: Vec<f64>,
+    /// Motoring torque in N·m at `motoring_speed_rpm` (<= 0).
+    pub motoring_torque_nm: Vec<f64>,
+}
+
+/// The clutch between engine and gearbox input: launch slip control and
+/// engagement after shifts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClutchConfig {
+    /// Torque capacity of the fully closed clutch in N·m (>= the engine's
+    /// maximum full-load torque).
+    pub max_torque_nm: f64,
+    /// Engine speed in rpm held by the slipping clutch during a launch.
+    pub launch_speed_rpm: f64,
+    /// Time in s over which the capacity rises from 0 to `max_torque_nm`
+    /// when the clutch engages at speed (after a shift).
+    pub engagement_time_s: f64,
+}
+
+/// The automated manual gearbox and its shift schedule. Speeds are engine
+/// (gearbox input) speeds; "load" is the accelerator pedal position, the
+/// thresholds are interpolated linearly between low load (0) and full load (1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GearboxConfig {
+    /// Gear ratios (input speed / output speed), first gear first, strictly
+    /// decreasing.
+    pub ratios: Vec<f64>,
+    /// Efficiency of the gear mesh, (0, 1]; losses apply in both directions.
+    pub efficiency: f64,
+    /// Inertia of the gearbox input side (input shaft, countershaft, clutch
+    /// driven plate) in kg·m², reflected through the engaged ratio.
+    pub input_inertia_kgm2: f64,
+    /// Gear (1-based) used to launch from standstill.
+    pub start_gear: usize,
+    /// Total duration of a shift in s, torque ramps included.
+    pub shift_time_s: f64,
+    /// Duration in s of the torque ramp-down before and of the ramp-up after
+    /// the neutral phase of a shift (each < shift_time_s / 2).
+    pub torque_ramp_time_s: f64,
+    /// Minimum time in s in a gear before the next scheduled shift.
+    pub min_time_in_gear_s: f64,
+    /// Upshift engine speed at zero load in rpm.
+    pub upshift_speed_low_load_rpm: f64,
+    /// Upshift engine speed at full load in rpm.
+    pub upshift_speed_full_load_rpm: f64,
+    /// Downshift engine speed at zero load in rpm (> idle speed).
+    pub downshift_speed_low_load_rpm: f64,
+    /// Downshift engine speed at full load in rpm.
+    pub downshift_speed_full_load_rpm: f64,
+}
+
+/// The hybrid parts of a P2 parallel hybrid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HybridConfig {
+    /// The e-machine on the gearbox input shaft.
+    pub emachine: EmachineConfig,
+    /// The traction battery.
+    pub battery: BatteryConfig,
+    /// The energy-management strategy.
+    pub strategy: StrategyConfig,
+}
+
+/// An e-machine with torque and power limits, an overload (peak) budget and
+/// a constant efficiency.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmachineConfig {
+    /// Rotor inertia in kg·m² (on the gearbox input shaft).
+    pub inertia_kgm2: f64,
+    /// Maximum motoring torque in N·m.
+    pub max_motor_torque_nm: f64,
+    /// Maximum generating torque in N·m (a magnitude, > 0).
+    pub max_generator_torque_nm: f64,
+    /// Peak (short-time) motoring mechanical power in W.
+    pub peak_motor_power_w: f64,
+    /// Peak (short-time) generating mechanical power in W (a magnitude).
+    pub peak_generator_power_w: f64,
+    /// Continuous mechanical power in W, both directions.
+    pub continuous_power_w: f64,
+    /// How long in s the machine can deliver peak instead of continuous
+    /// power from cold: the overload budget is
+    /// `(peak_motor_power_w − continuous_power_w) · overload_time_s`.
+    pub overload_time_s: f64,
+    /// Maximum speed in rpm; no torque above it.
+    pub max_speed_rpm: f64,
+    /// Efficiency of the machine with its inverter, (0, 1], both directions.
+    pub efficiency: f64,
+}
+
+/// A traction battery: linear open-circuit voltage versus SOC, internal
+/// resistance, SOC window and current limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatteryConfig {
+    /// Energy in Wh stored between SOC 0 and SOC 1 at open-circuit voltage.
+    pub capacity_wh: f64,
+    /// Open-circuit voltage at SOC 0 in V.
+    pub ocv_empty_v: f64,
+    /// Open-circuit voltage at SOC 1 in V.
+    pub ocv_full_v: f64,
+    /// Internal resistance in Ω.
+    pub internal_resistance_ohm: f64,
+    /// Lower end of the usable SOC window (fraction 0..1).
+    pub soc_min: f64,
+    /// Upper end of the usable SOC window (fraction 0..1).
+    pub soc_max: f64,
+    /// SOC at the start (fraction 0..1).
+    pub initial_soc: f64,
+    /// Maximum discharge current in A.
+    pub max_discharge_current_a: f64,
+    /// Maximum charge current in A (a magnitude).
+    pub max_charge_current_a: f64,
+}
+
+/// The energy-management strategy of the P2 hybrid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StrategyConfig {
+    /// SOC the charge-sustaining load-point shift steers to (fraction).
+    pub soc_target: f64,
+    /// Electric driving (engine decoupled) is allowed below this gearbox
+    /// output speed in rpm.
+    pub electric_drive_max_output_speed_rpm: f64,
+    /// Electric driving is allowed while the driver's torque demand is below
+    /// this fraction of the e-machine's available motoring torque (0..1).
+    pub electric_drive_max_demand_fraction: f64,
+    /// Electric driving is allowed above this SOC (fraction).
+    pub electric_drive_min_soc: f64,
+    /// Load-point shift gain in W of e-machine power per unit SOC deviation
+    /// (positive: assist when SOC > target, charge when below).
+    pub load_point_shift_gain_w_per_soc: f64,
+    /// Limit of the load-point shift power in W.
+    pub load_point_shift_max_power_w: f64,
+    /// Limit in W of e-machine motoring (boost) power while the engine is
+    /// connected.
+    pub max_boost_power_w: f64,
+    /// Generating torque in N·m at the e-machine demanded at full brake pedal
+    /// (proportional to the pedal; limited by the machine and the battery).
+    pub regen_torque_at_full_brake_nm: f64,
+    /// Below this e-machine speed in rpm the regenerative torque fades
+    /// linearly to 0 (no regeneration at standstill).
+    pub regen_min_speed_rpm: f64,
+}
+
+impl PowertrainConfig {
+    /// Checks every rule of the powertrain section (paths start with
+    /// `powertrain.`).
+    ///
+    /// # Errors
+    /// The first broken rule, as a [`ConfigError`].
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let section = "powertrain";
+        positive(
+            &join(section, "output_inertia_kgm2"),
+            self.output_inertia_kgm2,
+        )?;
+        let engine_section = join(section, "engine");
+        self.engine.validate(&engine_section)?;
+        self.clutch
+            .validate(&join(section, "clutch"), &self.engine, &self.gearbox)?;
+        self.gearbox
+            .validate(&join(section, "gearbox"), &self.engine)?;
+        if let Some(hybrid) = &self.hybrid {
+            hybrid.validate(&join(section, "hybrid"), &self.engine)?;
+        }
+        Ok(())
+    }
+}
+
+impl EngineConfig {
+    /// Full-load torque versus speed in rad/s (0 beyond the cut-off).
+    pub(crate) fn full_load_table(&self) -> Table {
+        Table::from_rpm(&self.full_load_speed_rpm, &self.full_load_torque_nm)
+    }
+
+    /// Motoring torque versus speed in rad/s.
+    pub(crate) fn motoring_table(&self) -> Table {
+        Table::from_rpm(&self.motoring_speed_rpm, &self.motoring_torque_nm)
+    }
+
+    /// The cut-off speed in rpm: the last full-load point.
+    pub(crate) fn cutoff_speed_rpm(&self) -> f64 {
+        self.full_load_speed_rpm.last().copied().unwrap_or(0.0)
+    }
+
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        positive(&path("inertia_kgm2"), self.inertia_kgm2)?;
+        positive(&path("idle_speed_rpm"), self.idle_speed_rpm)?;
+        greater_than(
+            &path("rated_speed_rpm"),
+            self.rated_speed_rpm,
+            "idle_speed_rpm",
+            self.idle_speed_rpm,
+        )?;
+        positive(
+            &path("torque_rise_time_constant_s"),
+            self.torque_rise_time_constant_s,
+        )?;
+        positive(
+            &path("torque_fall_time_constant_s"),
+            self.torque_fall_time_constant_s,
+        )?;
+
+        speed_table(
+            section,
+            "full_load",
+            &self.full_load_speed_rpm,
+            &self.full_load_torque_nm,
+        )?;
+        for (index, &torque) in self.full_load_torque_nm.iter().enumerate() {
+            non_negative(&format!("{}[{index}]", path("full_load_torque_nm")), torque)?;
+        }
+        let first_speed = self.full_load_speed_rpm[0];
+        require(
+            first_speed <= self.idle_speed_rpm,
+            &format!("{}[0]", path("full_load_speed_rpm")),
+            || {
+                format!(
+                    "must be <= idle_speed_rpm ({}), got {first_speed}",
+                    self.idle_speed_rpm
+                )
+            },
+        )?;
+        let last = self.full_load_torque_nm.len() - 1;
+        require(
+            self.full_load_torque_nm[last] == 0.0,
+            &format!("{}[{last}]", path("full_load_torque_nm")),
+            || {
+                format!(
+                    "must be 0: the last point is the cut-off speed, got {}",
+                    self.full_load_torque_nm[last]
+                )
+            },
+        )?;
+        greater_than(
+            &format!("{}[{last}]", path("full_load_speed_rpm")),
+            self.cutoff_speed_rpm(),
+            "rated_speed_rpm",
+            self.rated_speed_rpm,
+        )?;
+
+        speed_table(
+            section,
+            "motoring",
+            &self.motoring_speed_rpm,
+            &self.motoring_torque_nm,
+        )?;
+        for (index, &torque) in self.motoring_torque_nm.iter().enumerate() {
+            require(
+                torque <= 0.0,
+                &format!("{}[{index}]", path("motoring_torque_nm")),
+                || format!("must be <= 0 (a drag torque), got {torque}"),
+            )?;
+        }
+        let first_motoring = self.motoring_speed_rpm[0];
+        require(
+            first_motoring <= self.idle_speed_rpm,
+            &format!("{}[0]", path("motoring_speed_rpm")),
+            || {
+                format!(
+                    "must be <= idle_speed_rpm ({}), got {first_motoring}",
+                    self.idle_speed_rpm
+                )
+            },
+        )?;
+
+        let full_load = self.full_load_table();
+        let idle_rad_s = rpm_to_rad_s(self.idle_speed_rpm);
+        require(
+            full_load.eval(idle_rad_s) > 0.0,
+            &path("full_load_torque_nm"),
+            || "must be > 0 at idle_speed_rpm".to_owned(),
+        )?;
+        let max_power_w = peak_power_w(
+            |speed| full_load.eval(speed),
+            rpm_to_rad_s(self.cutoff_speed_rpm()),
+        );
+        let rated_rad_s = rpm_to_rad_s(self.rated_speed_rpm);
+        let rated_power_w = full_load.eval(rated_rad_s) * rated_rad_s;
+        require(
+            rated_power_w >= (1.0 - RATED_POWER_TOLERANCE) * max_power_w,
+            &path("rated_speed_rpm"),
+            || {
+                format!(
+                    "must be the speed of maximum power: the full-load curve gives {:.1} kW there but {:.1} kW at its maximum",
+                    rated_power_w / 1e3,
+                    max_power_w / 1e3
+                )
+            },
+        )
+    }
+}
+
+impl ClutchConfig {
+    fn validate(
+        &self,
+        section: &str,
+        engine: &EngineConfig,
+        gearbox: &GearboxConfig,
+    ) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        let max_engine_torque = engine
+            .full_load_torque_nm
+            .iter()
+            .copied()
+            .fold(0.0, f64::max);
+        positive(&path("max_torque_nm"), self.max_torque_nm)?;
+        require(
+            self.max_torque_nm >= max_engine_torque,
+            &path("max_torque_nm"),
+            || {
+                format!(
+                    "must be >= the engine's maximum full-load torque ({max_engine_torque}), got {}",
+                    self.max_torque_nm
+                )
+            },
+        )?;
+        greater_than(
+            &path("launch_speed_rpm"),
+            self.launch_speed_rpm,
+            "engine.idle_speed_rpm",
+            engine.idle_speed_rpm,
+        )?;
+        require(
+            self.launch_speed_rpm < gearbox.upshift_speed_low_load_rpm,
+            &path("launch_speed_rpm"),
+            || {
+                format!(
+                    "must be < gearbox.upshift_speed_low_load_rpm ({}), got {}",
+                    gearbox.upshift_speed_low_load_rpm, self.launch_speed_rpm
+                )
+            },
+        )?;
+        positive(&path("engagement_time_s"), self.engagement_time_s)
+    }
+}
+
+impl GearboxConfig {
+    /// The largest ratio step between neighbouring gears.
+    pub(crate) fn largest_step(&self) -> f64 {
+        self.ratios
+            .windows(2)
+            .map(|pair| pair[0] / pair[1])
+            .fold(1.0, f64::max)
+    }
+
+    fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        require(!self.ratios.is_empty(), &path("ratios"), || {
+            "must list at least one gear".to_owned()
+        })?;
+        for (index, &ratio) in self.ratios.iter().enumerate() {
+            let ratio_path = format!("{}[{index}]", path("ratios"));
+            positive(&ratio_path, ratio)?;
+            if index > 0 {
+                let previous = self.ratios[index - 1];
+                require(ratio < previous, &ratio_path, || {
+                    format!("must be strictly decreasing, got {ratio} after {previous}")
+                })?;
+            }
+        }
+        within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)?;
+        non_negative(&path("input_inertia_kgm2"), self.input_inertia_kgm2)?;
+        let gears = self.ratios.len();
+        require(
+            (1..=gears).contains(&self.start_gear),
+            &path("start_gear"),
+            || format!("must be within 1..={gears}, got {}", self.start_gear),
+        )?;
+        positive(&path("torque_ramp_time_s"), self.torque_ramp_time_s)?;
+        greater_than(
+            &path("shift_time_s"),
+            self.shift_time_s,
+            "2 · torque_ramp_time_s",
+            2.0 * self.torque_ramp_time_s,
+        )?;
+        non_negative(&path("min_time_in_gear_s"), self.min_time_in_gear_s)?;
+        greater_than(
+            &path("downshift_speed_low_load_rpm"),
+            self.downshift_speed_low_load_rpm,
+            "engine.idle_speed_rpm",
+            engine.idle_speed_rpm,
+        )?;
+        greater_than(
+            &path("downshift_speed_full_load_rpm"),
+            self.downshift_speed_full_load_rpm,
+            "engine.idle_speed_rpm",
+            engine.idle_speed_rpm,
+        )?;
+        let cutoff = engine.cutoff_speed_rpm();
+        for (field, value) in [
+            (
+                "upshift_speed_low_load_rpm",
+                self.upshift_speed_low_load_rpm,
+            ),
+            (
+                "upshift_speed_full_load_rpm",
+                self.upshift_speed_full_load_rpm,
+            ),
+        ] {
+            require(value.is_finite() && value < cutoff, &path(field), || {
+                format!("must be < the engine cut-off speed ({cutoff} rpm), got {value}")
+            })?;
+        }
+        let step = self.largest_step();
+        for (up_field, up, down_field, down) in [
+            (
+                "upshift_speed_low_load_rpm",
+                self.upshift_speed_low_load_rpm,
+                "downshift_speed_low_load_rpm",
+                self.downshift_speed_low_load_rpm,
+            ),
+            (
+                "upshift_speed_full_load_rpm",
+                self.upshift_speed_full_load_rpm,
+                "downshift_speed_full_load_rpm",
+                self.downshift_speed_full_load_rpm,
+            ),
+        ] {
+            require(up > down * step, &path(up_field), || {
+                format!(
+                    "must be > {down_field} × the largest ratio step ({down} × {step:.3} = {:.0}) so that shifts cannot hunt, got {up}",
+                    down * step
+                )
+            })?;
+        }
+        Ok(())
+    }
+}
+
+impl HybridConfig {
+    fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
+        self.emachine.validate(&join(section, "emachine"), engine)?;
+        self.battery.validate(&join(section, "battery"))?;
+        self.strategy
+            .validate(&join(section, "strategy"), &self.battery)
+    }
+}
+
+impl EmachineConfig {
+    fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        non_negative(&path("inertia_kgm2"), self.inertia_kgm2)?;
+        positive(&path("max_motor_torque_nm"), self.max_motor_torque_nm)?;
+        positive(
+            &path("max_generator_torque_nm"),
+            self.max_generator_torque_nm,
+        )?;
+        positive(&path("peak_motor_power_w"), self.peak_motor_power_w)?;
+        positive(&path("peak_generator_power_w"), self.peak_generator_power_w)?;
+        positive(&path("continuous_power_w"), self.continuous_power_w)?;
+        require(
+            self.continuous_power_w <= self.peak_motor_power_w,
+            &path("continuous_power_w"),
+            || {
+                format!(
+                    "must be <= peak_motor_power_w ({}), got {}",
+                    self.peak_motor_power_w, self.continuous_power_w
+                )
+            },
+        )?;
+        positive(&path("overload_time_s"), self.overload_time_s)?;
+        let cutoff = engine.cutoff_speed_rpm();
+        require(
+            self.max_speed_rpm.is_finite() && self.max_speed_rpm >= cutoff,
+            &path("max_speed_rpm"),
+            || {
+                format!(
+                    "must be >= the engine cut-off speed ({cutoff} rpm): the P2 machine turns with the engine, got {}",
+                    self.max_speed_rpm
+                )
+            },
+        )?;
+        within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)
+    }
+}
+
+impl BatteryConfig {
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        positive(&path("capacity_wh"), self.capacity_wh)?;
+        positive(&path("ocv_empty_v"), self.ocv_empty_v)?;
+        require(
+            self.ocv_full_v.is_finite() && self.ocv_full_v >= self.ocv_empty_v,
+            &path("ocv_full_v"),
+            || {
+                format!(
+                    "must be >= ocv_empty_v ({}), got {}",
+                    self.ocv_empty_v, self.ocv_full_v
+                )
+            },
+        )?;
+        positive(
+            &path("internal_resistance_ohm"),
+            self.internal_resistance_ohm,
+        )?;
+        within(&path("soc_min"), self.soc_min, 0.0, 1.0)?;
+        within(&path("soc_max"), self.soc_max, 0.0, 1.0)?;
+        greater_than(&path("soc_max"), self.soc_max, "soc_min", self.soc_min)?;
+        within(&path("initial_soc"), self.initial_soc, 0.0, 1.0)?;
+        positive(
+            &path("max_discharge_current_a"),
+            self.max_discharge_current_a,
+        )?;
+        let current_bound = self.ocv_empty_v / (2.0 * self.internal_resistance_ohm);
+        require(
+            self.max_discharge_current_a <= current_bound,
+            &path("max_discharge_current_a"),
+            || {
+                format!(
+                    "must be <= ocv_empty_v / (2 · internal_resistance_ohm) ({current_bound:.1} A, the current of maximum power), got {}",
+                    self.max_discharge_current_a
+                )
+            },
+        )?;
+        positive(&path("max_charge_current_a"), self.max_charge_current_a)
+    }
+}
+
+impl StrategyConfig {
+    fn validate(&self, section: &str, battery: &BatteryConfig) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        let target_path = path("soc_target");
+        within(
+            &target_path,
+            self.soc_target,
+            battery.soc_min,
+            battery.soc_max,
+        )?;
+        non_negative(
+            &path("electric_drive_max_output_speed_rpm"),
+            self.electric_drive_max_output_speed_rpm,
+        )?;
+        within(
+            &path("electric_drive_max_demand_fraction"),
+            self.electric_drive_max_demand_fraction,
+            0.0,
+            1.0,
+        )?;
+        within(
+            &path("electric_drive_min_soc"),
+            self.electric_drive_min_soc,
+            battery.soc_min,
+            battery.soc_max,
+        )?;
+        non_negative(
+            &path("load_point_shift_gain_w_per_soc"),
+            self.load_point_shift_gain_w_per_soc,
+        )?;
+        non_negative(
+            &path("load_point_shift_max_power_w"),
+            self.load_point_shift_max_power_w,
+        )?;
+        non_negative(&path("max_boost_power_w"), self.max_boost_power_w)?;
+        non_negative(
+            &path("regen_torque_at_full_brake_nm"),
+            self.regen_torque_at_full_brake_nm,
+        )?;
+        positive(&path("regen_min_speed_rpm"), self.regen_min_speed_rpm)
+    }
+}

@@ -1,0 +1,115 @@
+//! Small validation rules shared by the configuration sections. Each returns
+//! a [`ConfigError`] naming the field and the rule it breaks.
+
+use super::ConfigError;
+
+/// Joins a section path and a field name: `("dyno", "inertia_kgm2")` gives
+/// `dyno.inertia_kgm2`.
+pub(crate) fn join(section: &str, field: &str) -> String {
+    format!("{section}.{field}")
+}
+
+/// `value` must be finite and > 0.
+pub(crate) fn positive(path: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            path,
+            format!("must be a finite number > 0, got {value}"),
+        ))
+    }
+}
+
+/// `value` must be finite and >= 0.
+pub(crate) fn non_negative(path: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            path,
+            format!("must be a finite number >= 0, got {value}"),
+        ))
+    }
+}
+
+/// `value` must lie in the closed interval `[low, high]`.
+pub(crate) fn within(path: &str, value: f64, low: f64, high: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= low && value <= high {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            path,
+            format!("must be within [{low}, {high}], got {value}"),
+        ))
+    }
+}
+
+/// `value` must be strictly greater than `bound`, named `bound_name` in the
+/// message (e.g. "idle_speed_rpm").
+pub(crate) fn greater_than(
+    path: &str,
+    value: f64,
+    bound_name: &str,
+    bound: f64,
+) -> Result<(), ConfigError> {
+    if value > bound {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            path,
+            format!("must be > {bound_name} ({bound}), got {value}"),
+        ))
+    }
+}
+
+/// `condition` must hold; otherwise the error carries `rule`.
+pub(crate) fn require(
+    condition: bool,
+    path: &str,
+    rule: impl FnOnce() -> String,
+) -> Result<(), ConfigError> {
+    if condition {
+        Ok(())
+    } else {
+        Err(ConfigError::new(path, rule()))
+    }
+}
+
+/// A table given as two arrays (`<name>_speed_rpm`, `<name>_torque_nm`):
+/// at least two points, equal lengths, finite values, speeds >= 0 and
+/// strictly increasing.
+pub(crate) fn speed_table(
+    section: &str,
+    name: &str,
+    speeds_rpm: &[f64],
+    values: &[f64],
+) -> Result<(), ConfigError> {
+    let speed_path = join(section, &format!("{name}_speed_rpm"));
+    let value_path = join(section, &format!("{name}_torque_nm"));
+    require(speeds_rpm.len() >= 2, &speed_path, || {
+        format!("must have at least 2 points, got {}", speeds_rpm.len())
+    })?;
+    require(values.len() == speeds_rpm.len(), &value_path, || {
+        format!(
+            "must have as many points as {name}_speed_rpm ({}), got {}",
+            speeds_rpm.len(),
+            values.len()
+        )
+    })?;
+    for (index, &speed) in speeds_rpm.iter().enumerate() {
+        non_negative(&format!("{speed_path}[{index}]"), speed)?;
+        if index > 0 {
+            let previous = speeds_rpm[index - 1];
+            require(speed > previous, &format!("{speed_path}[{index}]"), || {
+                format!("must be strictly increasing, got {speed} after {previous}")
+            })?;
+        }
+    }
+    for (index, &value) in values.iter().enumerate() {
+        require(value.is_finite(), &format!("{value_path}[{index}]"), || {
+            format!("must be finite, got {value}")
+        })?;
+    }
+    Ok(())
+}

@@ -1,0 +1,36 @@
+//! `bed-sim`: a simulated powertrain test bed for the powertrain method of
+//! UNECE gtr No. 4 Annex 10 — a dynamometer under speed control, an elastic
+//! shaft with a load cell, and a simulated conventional or P2 parallel-hybrid
+//! truck powertrain behind it.
+//!
+//! The library is a pure, deterministic, sans-I/O plant: no clock, threads,
+//! sockets or files. The caller reads the configuration text
+//! ([`BedConfig::from_toml_str`]), builds a [`Bed`] and calls
+//! [`Bed::step`] at its loop rate; the bed integrates internally at
+//! `physics_rate_hz` (10 kHz by default). The same inputs and seed give
+//! bit-identical outputs.
+//!
+//! Units are SI and carried in the names (`torque_nm`, `speed_rad_s`,
+//! `time_s`); rpm appears only in configuration fields named `*_rpm`.
+//!
+//! The powertrain's "output" is the gearbox output shaft: the caller's
+//! vehicle model applies the final drive and the wheels.
+
+#![warn(missing_docs)]
+
+mod bed;
+pub mod config;
+mod dyno;
+mod load_cell;
+pub mod net;
+pub mod node;
+mod noise;
+pub mod powertrain;
+mod shaft;
+mod telemetry;
+mod units;
+
+pub use bed::{Bed, BedInput, BedOutput};
+pub use config::{BedConfig, ConfigError};
+pub use powertrain::{Powertrain, PowertrainCommand, PowertrainState};
+pub use telemetry::Telemetry;

@@ -1,0 +1,93 @@
+//! The powertrain behind the shaft, as a trait so that richer models can
+//! replace the built-in ones, and the two built-in models: a conventional
+//! diesel with an AMT and a P2 parallel hybrid. Both are built from the same
+//! engine, clutch and gearbox pieces (module `driveline`).
+
+mod battery;
+mod clutch;
+mod conventional;
+pub(crate) mod curve;
+mod driveline;
+mod emachine;
+mod engine;
+mod gearbox;
+mod hybrid;
+mod strategy;
+
+pub use conventional::ConventionalPowertrain;
+pub use hybrid::ParallelHybridPowertrain;
+
+use crate::config::{ConfigError, PowertrainConfig};
+use crate::telemetry::Telemetry;
+
+/// The driver's commands as the bed passes them to the powertrain.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PowertrainCommand {
+    /// Accelerator pedal, 0..1.
+    pub accelerator: f64,
+    /// Brake pedal, 0..1 (the friction brakes are the vehicle model's; the
+    /// powertrain uses the pedal for regeneration and to open the clutch
+    /// when braking to a stop).
+    pub brake: f64,
+    /// False: neutral, engine idling.
+    pub drive: bool,
+}
+
+/// What the powertrain presents to the bed at its output shaft for one
+/// physics sub-step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PowertrainState {
+    /// Torque in N·m the powertrain applies to its output shaft, excluding
+    /// the inertial reaction of the parts counted in `output_inertia_kgm2`.
+    pub output_torque_nm: f64,
+    /// Inertia in kg·m² reflected to the output shaft for this sub-step
+    /// (depends on the gear and on the clutch state).
+    pub output_inertia_kgm2: f64,
+}
+
+/// A powertrain model as the bed drives it.
+///
+/// Once per physics sub-step the bed calls [`Powertrain::step`] with the
+/// output shaft speed at the start of the sub-step, then integrates the
+/// output shaft itself: `J_out · dω/dt = T_out − T_shaft`, with `T_out` and
+/// `J_out` from the returned [`PowertrainState`]. Parts rigidly coupled to
+/// the output (engine and rotors through a locked clutch and an engaged
+/// gear) belong in `J_out`; parts not coupled (a slipping engine) are
+/// integrated by the powertrain and act through the torque only.
+pub trait Powertrain {
+    /// Advances the internal states by `dt_s` with the output shaft at
+    /// `output_speed_rad_s` and returns the torque and inertia at the output
+    /// for this sub-step.
+    fn step(
+        &mut self,
+        command: &PowertrainCommand,
+        output_speed_rad_s: f64,
+        dt_s: f64,
+    ) -> PowertrainState;
+
+    /// The smallest inertia in kg·m² the powertrain ever presents at its
+    /// output (the bed checks its integration stability with it).
+    fn min_output_inertia_kgm2(&self) -> f64;
+
+    /// Telemetry after the last step.
+    fn telemetry(&self) -> Telemetry;
+
+    /// Rated power in W (of the engine, or of the hybrid system).
+    fn rated_power_w(&self) -> f64;
+
+    /// True when the powertrain is in drive and takes the pedals.
+    fn ready(&self) -> bool;
+}
+
+/// Builds the powertrain a configuration describes: a P2 parallel hybrid if
+/// it has a `hybrid` section, a conventional powertrain otherwise.
+///
+/// # Errors
+/// A [`ConfigError`] if the configuration breaks a rule.
+pub fn build(config: &PowertrainConfig) -> Result<Box<dyn Powertrain + Send>, ConfigError> {
+    Ok(if config.hybrid.is_some() {
+        Box::new(ParallelHybridPowertrain::new(config)?)
+    } else {
+        Box::new(ConventionalPowertrain::new(config)?)
+    })
+}

@@ -1,0 +1,234 @@
+//! Configuration errors name the field path and the rule.
+
+mod common;
+
+use bed_sim::{Bed, BedConfig, ConfigError};
+use common::{CONVENTIONAL, HYBRID};
+
+/// The shipped text with `from` replaced by `to` (which must occur once).
+fn edited(text: &str, from: &str, to: &str) -> String {
+    assert_eq!(text.matches(from).count(), 1, "`{from}` must occur once");
+    text.replacen(from, to, 1)
+}
+
+fn error(text: &str) -> ConfigError {
+    BedConfig::from_toml_str(text).expect_err("the edited configuration must be refused")
+}
+
+#[test]
+fn shipped_configurations_are_valid() {
+    for text in [CONVENTIONAL, HYBRID] {
+        let config = BedConfig::from_toml_str(text).unwrap();
+        assert_eq!(config.physics_rate_hz, 10_000.0);
+        Bed::new(&config).unwrap();
+    }
+}
+
+#[test]
+fn missing_field_is_named() {
+    let text = edited(CONVENTIONAL, "inertia_kgm2 = 4.0\n", "");
+    let error = error(&text);
+    assert_eq!(error.field(), "dyno.inertia_kgm2");
+    assert_eq!(error.to_string(), "dyno.inertia_kgm2 is missing");
+}
+
+#[test]
+fn missing_section_is_named() {
+    let text = edited(
+        HYBRID,
+        "[powertrain.hybrid.battery]",
+        "[powertrain.hybrid.accumulator]",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.hybrid.accumulator");
+    assert!(error.rule().starts_with("is not a known field"), "{error}");
+}
+
+#[test]
+fn negative_inertia_is_refused() {
+    let text = edited(CONVENTIONAL, "inertia_kgm2 = 3.0", "inertia_kgm2 = -3.0");
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.engine.inertia_kgm2");
+    assert_eq!(error.rule(), "must be a finite number > 0, got -3");
+}
+
+#[test]
+fn non_monotonic_torque_table_is_refused() {
+    let text = edited(
+        CONVENTIONAL,
+        "full_load_speed_rpm = [500.0, 600.0, 800.0, 1000.0, 1400.0,",
+        "full_load_speed_rpm = [500.0, 600.0, 800.0, 1400.0, 1000.0,",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.engine.full_load_speed_rpm[4]");
+    assert!(error.rule().contains("strictly increasing"), "{error}");
+}
+
+#[test]
+fn table_lengths_must_match() {
+    let text = edited(
+        CONVENTIONAL,
+        "[-55.0, -75.0, -100.0, -135.0, -175.0]",
+        "[-55.0, -75.0]",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.engine.motoring_torque_nm");
+}
+
+#[test]
+fn rated_speed_must_exceed_idle() {
+    let text = edited(
+        CONVENTIONAL,
+        "rated_speed_rpm = 1900.0",
+        "rated_speed_rpm = 500.0",
+    );
+    assert_eq!(
+        error(&text).to_string(),
+        "powertrain.engine.rated_speed_rpm must be > idle_speed_rpm (600), got 500"
+    );
+}
+
+#[test]
+fn rated_speed_must_be_the_speed_of_maximum_power() {
+    let text = edited(
+        CONVENTIONAL,
+        "rated_speed_rpm = 1900.0",
+        "rated_speed_rpm = 1200.0",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.engine.rated_speed_rpm");
+    assert!(error.rule().contains("maximum power"), "{error}");
+}
+
+#[test]
+fn full_load_must_end_at_zero_torque() {
+    let text = edited(CONVENTIONAL, "900.0, 600.0, 0.0]", "900.0, 600.0, 100.0]");
+    assert_eq!(
+        error(&text).field(),
+        "powertrain.engine.full_load_torque_nm[10]"
+    );
+}
+
+#[test]
+fn gear_ratios_must_decrease() {
+    let text = edited(
+        CONVENTIONAL,
+        "2.05, 1.60, 1.28, 1.00]",
+        "2.05, 1.60, 1.70, 1.00]",
+    );
+    assert_eq!(error(&text).field(), "powertrain.gearbox.ratios[10]");
+}
+
+#[test]
+fn shift_speeds_must_not_hunt() {
+    for (from, to, field) in [
+        (
+            "upshift_speed_low_load_rpm = 1200.0",
+            "upshift_speed_low_load_rpm = 900.0",
+            "powertrain.gearbox.upshift_speed_low_load_rpm",
+        ),
+        (
+            "downshift_speed_full_load_rpm = 1100.0",
+            "downshift_speed_full_load_rpm = 1500.0",
+            "powertrain.gearbox.upshift_speed_full_load_rpm",
+        ),
+    ] {
+        let error = error(&edited(CONVENTIONAL, from, to));
+        assert_eq!(error.field(), field);
+        assert!(error.rule().contains("largest ratio step"), "{error}");
+    }
+    let text = edited(
+        CONVENTIONAL,
+        "launch_speed_rpm = 800.0",
+        "launch_speed_rpm = 1300.0",
+    );
+    assert_eq!(error(&text).field(), "powertrain.clutch.launch_speed_rpm");
+}
+
+#[test]
+fn unknown_field_is_named() {
+    let text = edited(
+        CONVENTIONAL,
+        "[shaft]\n",
+        "[shaft]\nstiffnes_nm_per_rad = 1.0\n",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "shaft.stiffnes_nm_per_rad");
+    assert!(error.rule().starts_with("is not a known field"), "{error}");
+}
+
+#[test]
+fn wrong_type_is_named() {
+    let text = edited(CONVENTIONAL, "noise_seed = 1", "noise_seed = \"one\"");
+    let error = error(&text);
+    assert_eq!(error.field(), "load_cell.noise_seed");
+    assert!(error.rule().starts_with("is invalid"), "{error}");
+}
+
+#[test]
+fn syntax_error_gives_the_line() {
+    let error = error("physics_rate_hz = = 3\n");
+    assert_eq!(error.field(), "(document)");
+    assert!(error.rule().contains("line 1"), "{error}");
+}
+
+#[test]
+fn too_low_physics_rate_is_refused_for_stability() {
+    let text = edited(
+        CONVENTIONAL,
+        "physics_rate_hz = 10000",
+        "physics_rate_hz = 2000",
+    );
+    let error = error(&text);
+    assert_eq!(error.field(), "physics_rate_hz");
+    assert!(error.rule().starts_with("must be >= "), "{error}");
+}
+
+#[test]
+fn load_cell_cutoff_must_be_below_nyquist() {
+    let text = edited(CONVENTIONAL, "cutoff_hz = 200.0", "cutoff_hz = 6000.0");
+    assert_eq!(error(&text).field(), "load_cell.cutoff_hz");
+}
+
+#[test]
+fn hybrid_rules_name_their_fields() {
+    let text = edited(HYBRID, "soc_target = 0.5", "soc_target = 0.95");
+    let error = error(&text);
+    assert_eq!(error.field(), "powertrain.hybrid.strategy.soc_target");
+    let text = edited(
+        HYBRID,
+        "max_speed_rpm = 3000.0\n# Efficiency",
+        "max_speed_rpm = 2000.0\n# Efficiency",
+    );
+    let error = self::error(&text);
+    assert_eq!(error.field(), "powertrain.hybrid.emachine.max_speed_rpm");
+    let text = edited(HYBRID, "soc_max = 0.85", "soc_max = 0.1");
+    assert_eq!(
+        self::error(&text).field(),
+        "powertrain.hybrid.battery.soc_max"
+    );
+}
+
+#[test]
+fn validation_of_a_changed_config_is_repeated_by_the_bed() {
+    let mut config = BedConfig::from_toml_str(CONVENTIONAL).unwrap();
+    config.shaft.stiffness_nm_per_rad = f64::NAN;
+    let error = Bed::new(&config).err().expect("NaN stiffness is refused");
+    assert_eq!(error.field(), "shaft.stiffness_nm_per_rad");
+}
+
+#[test]
+fn shaft_mode_is_far_below_nyquist_and_damped() {
+    // Documented numbers of the shipped bed: J_dyno = 4 kg·m², k = 1e4 N·m/rad,
+    // c = 2500 N·m·s/rad; output inertia 0.5 kg·m² in neutral, about 3.7 in
+    // 12th gear and 714 in 1st gear (engine 3.0 + gearbox input 0.2, × 14.93²).
+    let config = BedConfig::from_toml_str(CONVENTIONAL).unwrap();
+    let neutral = config.shaft_natural_frequency_hz(0.5);
+    let top = config.shaft_natural_frequency_hz(0.5 + 3.2);
+    let first = config.shaft_natural_frequency_hz(0.5 + 3.2 * 14.93 * 14.93);
+    assert!((neutral - 23.9).abs() < 0.1, "{neutral}");
+    assert!((top - 11.4).abs() < 0.1, "{top}");
+    assert!((first - 8.0).abs() < 0.1, "{first}");
+    assert!(neutral < config.physics_rate_hz / 2.0 / 100.0);
+    assert!(config.shaft_damping_ratio(0.5 + 3.2 * 14.93 * 14.93) > 2.0);
+}
