@@ -36,6 +36,68 @@ pub fn free_port() -> Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
+/// Raw Zenoh round trip between the daemon's session and an echo session on the same
+/// endpoint, with the set-point's payload size and QoS: the transport's own cost, for comparison
+/// with the lock-step rate. Returns (median, p99) in µs.
+fn raw_round_trip_us(
+    daemon: &zenoh::Session,
+    endpoint: &str,
+    payload_len: usize,
+) -> Result<(f64, f64)> {
+    use zenoh::qos::{CongestionControl, Priority};
+    use zenoh::Wait;
+    let echo = bed_sim::net::open(&[], &[endpoint.to_owned()]).map_err(|e| anyhow!(e))?;
+    let pong = echo
+        .declare_publisher("ptb/v1/demo/ping/pong")
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let _echo_sub = echo
+        .declare_subscriber("ptb/v1/demo/ping/ping")
+        .callback(move |s| {
+            let _ = pong.put(s.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let ping = daemon
+        .declare_publisher("ptb/v1/demo/ping/ping")
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let replies = daemon
+        .declare_subscriber("ptb/v1/demo/ping/pong")
+        .wait()
+        .map_err(|e| anyhow!("{e}"))?;
+    let payload = vec![0u8; payload_len];
+    let mut samples_us = Vec::with_capacity(2000);
+    let give_up = std::time::Instant::now() + Duration::from_secs(10);
+    while samples_us.len() < 2000 && std::time::Instant::now() < give_up {
+        let t0 = std::time::Instant::now();
+        ping.put(payload.as_slice())
+            .wait()
+            .map_err(|e| anyhow!("{e}"))?;
+        if replies
+            .recv_timeout(Duration::from_millis(200))
+            .map_err(|e| anyhow!("{e}"))?
+            .is_some()
+        {
+            samples_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    samples_us.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        samples_us
+            .get(((samples_us.len() as f64 - 1.0) * q) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    Ok((at(0.5), at(0.99)))
+}
+
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let bed_config =
@@ -87,6 +149,12 @@ pub fn run(args: &Args) -> Result<()> {
         (Err(daemon), _) => return Err(daemon),
     };
     let (summary, stats) = summary;
+    let (rtt_p50, rtt_p99) = raw_round_trip_us(&daemon, &endpoint, 61)?;
+    let step_us = summary.wall_time_s / summary.steps as f64 * 1e6;
+    println!(
+        "lock-step: {step_us:.0} µs per step (two messages out, two back, plus the bed's physics); \
+         raw Zenoh round trip on the same sessions: p50 {rtt_p50:.0} µs, p99 {rtt_p99:.0} µs"
+    );
     println!(
         "bed-sim answered {} steps ({} repeats), rejected {} messages; daemon rejected {}",
         stats.steps, stats.repeated, stats.rejected, summary.rejected_messages
