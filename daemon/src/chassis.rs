@@ -345,7 +345,6 @@ mod tests {
         // Decelerates at m_test·g·mu_r / m_eff from 20 m/s: stops at t = v0/a after v0²/(2a).
         let v = rolling_only();
         let mut c = Chassis::new(v, wheel_hub()).unwrap();
-        // Accelerate to exactly 20 m/s with a force that balances rolling resistance + ramp.
         let a_roll = v.test_mass_kg * GRAVITY_MPS2 * v.rolling_resistance_coefficient / c.mass_kg();
         c.speed_mps = 20.0;
         let x0 = c.distance_m();

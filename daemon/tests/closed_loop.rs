@@ -4,7 +4,7 @@
 use ptbd::catalog::{self, Purpose};
 use ptbd::chassis::Drivetrain;
 use ptbd::controller::Controller;
-use ptbd::driver::{DriverConfig, PidParams};
+use ptbd::driver::{Driver, DriverConfig, PidParams, ReplayDriver};
 use ptbd::evaluation::Tolerance;
 use ptbd::ideal;
 use ptbd::vehicle::GenericVehicle;
@@ -133,4 +133,64 @@ fn energy_balance_closes_over_the_cycle() {
     );
     // The run's positive wheel-hub work is the ledger's (the ideal powertrain never recuperates).
     assert!(rel(c.evaluation().wheel_hub_positive_j(), l.wheel_j) < 1e-9);
+}
+
+#[test]
+fn replayed_pedals_reproduce_the_run() {
+    // Record the look-ahead driver's pedals, replay them against the same plant: the vehicle
+    // must follow the identical trajectory (the core is deterministic, the replay exact at the
+    // recorded step times).
+    let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
+        .unwrap()
+        .schedule;
+    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+    let drivetrain = Drivetrain::default();
+    let new = || {
+        Controller::new(
+            schedule.clone(),
+            vehicle,
+            drivetrain,
+            &DriverConfig::default(),
+            Tolerance::default(),
+            0.01,
+        )
+        .unwrap()
+    };
+    let mut recorded = new();
+    let model = Controller::vehicle_model(&vehicle, recorded.chassis());
+    let mut csv = String::from("time_s,accelerator,brake\n");
+    let mut speeds = Vec::new();
+    while !recorded.finished() {
+        let cmd = recorded.command();
+        csv.push_str(&format!(
+            "{:?},{:?},{:?}\n",
+            cmd.time_s, cmd.pedals.accelerator, cmd.pedals.brake
+        ));
+        let torque = ideal::shaft_torque_nm(
+            &model,
+            &drivetrain,
+            cmd.pedals,
+            recorded.chassis().speed_mps(),
+        );
+        speeds.push(recorded.advance(torque).chassis.speed_mps);
+    }
+    let mut replayed = new();
+    replayed.set_driver(Driver::Replay(
+        ReplayDriver::parse(&csv, "recorded").unwrap(),
+    ));
+    for &want in &speeds {
+        let cmd = replayed.command();
+        let torque = ideal::shaft_torque_nm(
+            &model,
+            &drivetrain,
+            cmd.pedals,
+            replayed.chassis().speed_mps(),
+        );
+        assert_eq!(replayed.advance(torque).chassis.speed_mps, want);
+    }
+    assert!(replayed.finished());
+    assert_eq!(
+        replayed.evaluation().wheel_hub_positive_j(),
+        recorded.evaluation().wheel_hub_positive_j()
+    );
 }

@@ -143,12 +143,9 @@ pub fn run(args: &Args) -> Result<()> {
         .join()
         .map_err(|_| anyhow!("bed thread panicked"))?
         .map_err(|e| anyhow!("bed: {e}"));
-    let summary = match (result, stats) {
-        (Ok(summary), Ok(stats)) => (summary, stats),
-        (_, Err(bed)) => return Err(bed),
-        (Err(daemon), _) => return Err(daemon),
-    };
-    let (summary, stats) = summary;
+    // A bed error explains a daemon timeout, so it is reported first.
+    let stats = stats?;
+    let summary = result?;
     let (rtt_p50, rtt_p99) = raw_round_trip_us(&daemon, &endpoint, 61)?;
     let step_us = summary.wall_time_s / summary.steps as f64 * 1e6;
     println!(

@@ -8,6 +8,7 @@ use clap::ValueEnum;
 use ptbd::catalog::{self, Purpose};
 use ptbd::config::RunConfig;
 use ptbd::controller::Controller;
+use ptbd::driver::{Driver, ReplayDriver};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::runner::RunInfo;
@@ -34,6 +35,9 @@ pub struct Args {
     /// Output directory for summary.json.
     #[arg(long, default_value = "out")]
     out: PathBuf,
+    /// Replay recorded pedals (CSV `time_s,accelerator,brake`) instead of the configured driver.
+    #[arg(long)]
+    replay_pedals: Option<PathBuf>,
 }
 
 /// A controller for a configuration.
@@ -65,6 +69,14 @@ pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
 pub fn run(args: &Args) -> Result<()> {
     let config = RunConfig::load(&args.config)?;
     let mut controller = controller_for(&config)?;
+    if let Some(path) = &args.replay_pedals {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;
+        controller.set_driver(Driver::Replay(ReplayDriver::parse(
+            &text,
+            &path.display().to_string(),
+        )?));
+    }
     let info = |mode: &str| RunInfo {
         mode: mode.into(),
         bed: config.bed.id.clone(),
