@@ -26,6 +26,8 @@ pub mod net;
 pub mod node;
 mod noise;
 pub mod powertrain;
+pub mod realtime;
+pub mod rt;
 mod shaft;
 mod telemetry;
 mod units;

@@ -2,9 +2,35 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use clap::Parser;
+use bed_sim::realtime::RealtimeOptions;
+use clap::{Parser, ValueEnum};
+
+/// Set by SIGINT/SIGTERM: the serving loop stops and the process prints its statistics.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn install_signal_handlers() {
+    let handler = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+    for signal in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe { libc::signal(signal, handler) };
+    }
+}
+
+/// How the bed keeps time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Clock {
+    /// Virtual time: advance by each set-point's `hold_s`, answer each set-point once.
+    Lockstep,
+    /// Real time: the bed's own loop at `--rate-hz`, following the newest set-point.
+    Realtime,
+}
 
 /// Simulated dynamometer with a simulated powertrain, answering a ptbd daemon over Zenoh.
 #[derive(Parser)]
@@ -22,31 +48,84 @@ struct Args {
     /// Zenoh endpoints to listen on.
     #[arg(long)]
     listen: Vec<String>,
+    /// Lock-step (virtual time) or real time.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    clock: Clock,
+    /// Real time: loop and measurement rate, Hz.
+    #[arg(long, default_value_t = RealtimeOptions::default().rate_hz)]
+    rate_hz: f64,
+    /// Real time: SCHED_FIFO priority of the loop thread (1-99; 0 = normal scheduling).
+    #[arg(long, default_value_t = 0)]
+    rt_priority: i32,
+    /// Real time: pin the loop thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
 }
 
 fn run(args: &Args) -> Result<(), String> {
     ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(|e| format!("--bed-id: {e}"))?;
+    let options = RealtimeOptions {
+        rate_hz: args.rate_hz,
+        rt_priority: args.rt_priority,
+        cpu: args.cpu,
+        ..RealtimeOptions::default()
+    };
+    if args.clock == Clock::Realtime {
+        // Only `rate_hz`, `rt_priority` and `cpu` come from the command line.
+        options.validate().map_err(|e| {
+            let flag = if e.starts_with("rt_priority") {
+                "--rt-priority"
+            } else {
+                "--rate-hz"
+            };
+            format!("{flag}: {e}")
+        })?;
+    }
     let text = std::fs::read_to_string(&args.config)
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
     let config = bed_sim::BedConfig::from_toml_str(&text)
         .map_err(|e| format!("{}: {e}", args.config.display()))?;
     let bed = bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     let session = bed_sim::net::open(&args.listen, &args.connect)?;
-    eprintln!(
-        "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh",
-        args.bed_id,
-        bed.rated_power_w() / 1e3
-    );
-    let stop = AtomicBool::new(false);
-    let stats = bed_sim::node::serve_lockstep(&session, &args.bed_id, bed, &stop)?;
-    eprintln!(
-        "bed-sim: {} steps, {} messages rejected",
-        stats.steps, stats.rejected
-    );
+    install_signal_handlers();
+    match args.clock {
+        Clock::Lockstep => {
+            eprintln!(
+                "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh",
+                args.bed_id,
+                bed.rated_power_w() / 1e3
+            );
+            let stats = bed_sim::node::serve_lockstep(&session, &args.bed_id, bed, &STOP)?;
+            eprintln!(
+                "bed-sim: {} steps, {} messages rejected",
+                stats.steps, stats.rejected
+            );
+        }
+        Clock::Realtime => {
+            eprintln!(
+                "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh",
+                args.bed_id,
+                bed.rated_power_w() / 1e3,
+                options.rate_hz
+            );
+            let stats =
+                bed_sim::realtime::serve_realtime(&session, &args.bed_id, bed, &options, &STOP)?;
+            eprintln!(
+                "bed-sim: {} steps, {} set-points received, {} messages rejected, {} safe stops",
+                stats.steps, stats.setpoints_received, stats.rejected, stats.safe_stops
+            );
+        }
+    }
     Ok(())
 }
 
 fn main() -> ExitCode {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
     match run(&Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

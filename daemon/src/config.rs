@@ -8,6 +8,7 @@ use serde::Deserialize;
 use crate::chassis::Drivetrain;
 use crate::driver::DriverConfig;
 use crate::evaluation::Tolerance;
+use crate::realtime::RealtimeOptions;
 use crate::vehicle::GenericVehicle;
 
 /// A configured run.
@@ -37,6 +38,9 @@ pub struct RunConfig {
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,
+    /// Real-time loop settings (`ptbd run --clock realtime`).
+    #[serde(default)]
+    pub realtime: RealtimeOptions,
 }
 
 fn default_schedule() -> String {
@@ -150,6 +154,11 @@ impl RunConfig {
                 self.bed.timeout_ms
             ));
         }
+        RealtimeOptions {
+            rate_hz: self.control_loop.rate_hz,
+            ..self.realtime.clone()
+        }
+        .validate()?;
         if self.zenoh.listen.is_empty() && self.zenoh.connect.is_empty() {
             return Err("zenoh: give at least one endpoint in `listen` or `connect`".into());
         }
@@ -201,6 +210,14 @@ mod tests {
                 "tolerance.speed_kmh",
             ),
             ("rated_power_kw = 200\nbogus = 1\n", "unknown field `bogus`"),
+            (
+                "rated_power_kw = 200\n[realtime]\nmax_measurement_age_ms = 0\n",
+                "realtime.max_measurement_age_ms",
+            ),
+            (
+                "rated_power_kw = 200\n[realtime]\nrt_priority = 120\n",
+                "realtime.rt_priority",
+            ),
             ("schedule = \"cwtvc\"\n", "missing field `rated_power_kw`"),
         ];
         for (text, want) in cases {

@@ -11,7 +11,8 @@
 //!
 //! **Edges** (files, network, wall clock): [`catalog`] resolves schedule names and files,
 //! [`config`] parses run configurations, [`link`] reaches the bed (in process or over Zenoh),
-//! [`runner`] drives a run to its end, [`summary`] is its result.
+//! [`runner`] drives a run to its end, [`realtime`] runs the loop on its own thread at a fixed
+//! rate against a live bed, [`summary`] is its result.
 
 pub mod catalog;
 pub mod chassis;
@@ -22,6 +23,7 @@ pub mod driver;
 pub mod evaluation;
 pub mod ideal;
 pub mod link;
+pub mod realtime;
 pub mod reference;
 pub mod runner;
 pub mod schedule;

@@ -22,17 +22,26 @@ enum Command {
     Cycle(cli::cycle::Args),
     /// The whole method on the embedded simulated bed over Zenoh (lock-step).
     Demo(cli::demo::Args),
-    /// A configured run against a bed (in process or over Zenoh, lock-step).
+    /// A configured run against a bed (lock-step in process or over Zenoh, or real time).
     Run(cli::run::Args),
+    /// The real-time loop against bed-sim on loopback beside a raw Zenoh ping-pong.
+    Bench(cli::bench::Args),
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "info,zenoh=warn".into());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
     let result = match args.command {
         Command::Vehicle(a) => cli::vehicle::run(&a),
         Command::Cycle(a) => cli::cycle::run(&a),
         Command::Demo(a) => cli::demo::run(&a),
         Command::Run(a) => cli::run::run(&a),
+        Command::Bench(a) => cli::bench::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

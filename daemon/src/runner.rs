@@ -57,7 +57,8 @@ pub fn run(
     ))
 }
 
-fn summarize(
+/// The summary of a finished (or stopped) run.
+pub(crate) fn summarize(
     c: &Controller,
     info: &RunInfo,
     first: Option<ptb_protocol::PowertrainTelemetry>,
@@ -68,11 +69,12 @@ fn summarize(
     let e = c.evaluation();
     let s = c.schedule();
     let fit = e.speed_regression();
-    let reference_j = ReferenceWhtc::embedded().positive_work_j(
-        c.vehicle().rated_power_kw,
-        s.start_time_s().ceil() as usize,
-        s.end_time_s().floor() as usize,
-    );
+    // The reference over the part of the schedule driven (a real-time run may stop early).
+    let start_s = s.start_time_s().ceil() as usize;
+    let end_s = (s.end_time_s().floor() as usize)
+        .min(start_s + (c.steps() as f64 * c.dt_s()).round() as usize);
+    let reference_j =
+        ReferenceWhtc::embedded().positive_work_j(c.vehicle().rated_power_kw, start_s, end_s);
     let storage = |t: &Option<ptb_protocol::PowertrainTelemetry>| {
         t.filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
     };
@@ -121,5 +123,7 @@ fn summarize(
         invalid_reasons,
         wall_time_s,
         real_time_factor: duration_s / wall_time_s.max(1e-9),
+        loop_stats: None,
+        watchdog: None,
     }
 }

@@ -6,12 +6,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::driver::PedalActivity;
 use crate::evaluation::Violation;
+use crate::realtime::stats::LoopSummary;
+use crate::realtime::watchdog::WatchdogEvent;
 
 /// Smallest speed R² of a valid test (report Table 9.1).
 pub const MIN_SPEED_R2: f64 = 0.97;
 
-/// Everything `summary.json` holds. Fields ending in `wall_time_s` or `real_time_factor`
-/// depend on the machine; all others are deterministic for a lock-step or in-process run.
+/// Everything `summary.json` holds. `wall_time_s`, `real_time_factor` and `loop` depend on
+/// the machine; all others are deterministic for a lock-step or in-process run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     /// Schedule name.
@@ -71,6 +73,12 @@ pub struct Summary {
     pub wall_time_s: f64,
     /// Test time per wall time (machine-dependent).
     pub real_time_factor: f64,
+    /// Statistics of the real-time loop (real-time runs only; machine-dependent).
+    #[serde(rename = "loop", default, skip_serializing_if = "Option::is_none")]
+    pub loop_stats: Option<LoopSummary>,
+    /// Why the watchdog stopped the run, if it did.
+    #[serde(default)]
+    pub watchdog: Option<WatchdogEvent>,
 }
 
 impl fmt::Display for Summary {
@@ -125,6 +133,25 @@ impl fmt::Display for Summary {
             self.pedal_activity.brake_travel,
             self.pedal_activity.reversals
         )?;
+        if let Some(l) = &self.loop_stats {
+            writeln!(
+                f,
+                "loop                {} Hz, {} steps, {} missed deadlines",
+                l.rate_hz, l.steps, l.missed_deadlines
+            )?;
+            for (name, p) in [
+                ("jitter", l.jitter_us),
+                ("compute", l.compute_us),
+                ("measurement age", l.measurement_age_us),
+                ("round trip", l.rtt_us),
+            ] {
+                writeln!(
+                    f,
+                    "  {name:<17} p50 {:>8.1} µs  p99 {:>8.1} µs  p99.9 {:>8.1} µs  max {:>9.1} µs",
+                    p.p50, p.p99, p.p999, p.max
+                )?;
+            }
+        }
         if self.valid {
             write!(f, "result              VALID")
         } else {

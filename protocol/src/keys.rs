@@ -61,7 +61,10 @@ pub fn validate_bed_id(bed_id: &str) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+    use crate::{
+        DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics,
+        PowertrainTelemetry,
+    };
 
     #[test]
     fn keys_are_versioned_and_per_bed() {
@@ -77,6 +80,7 @@ mod tests {
             "ptb/v1/b_3/powertrain/telemetry"
         );
         assert_eq!(key::<DaemonState>("X"), "ptb/v1/X/daemon/state");
+        assert_eq!(key::<LoopStatistics>("bed1"), "ptb/v1/bed1/daemon/loop");
         assert_eq!(bed_liveliness("bed1"), "ptb/v1/bed1/alive/bed");
         assert_eq!(daemon_liveliness("bed1"), "ptb/v1/bed1/alive/daemon");
     }

@@ -38,7 +38,8 @@ pub use enums::{DriveMode, RunPhase, SetpointMode};
 pub use error::DecodeError;
 pub use flags::{present, status};
 pub use messages::{
-    DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Message, PowertrainTelemetry,
+    DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message,
+    Percentiles, PowertrainTelemetry,
 };
 
 /// Version of this protocol, carried in every [`Header`] and in the key

@@ -195,6 +195,59 @@ pub struct DaemonState {
     pub rejected_messages: u64,
 }
 
+/// Four order statistics of one loop quantity, in µs.
+///
+/// Carried in [`LoopStatistics`]; on the wire four `double`s in this order
+/// (IDL `ptb::Percentiles`, 32 bytes). All zero while there is no sample.
+///
+/// Validation (as part of its message): every value finite and `>= 0`, and
+/// `p50 <= p99 <= p999 <= max`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+/// Timing of the daemon's real-time control loop, published by the daemon
+/// about once per second during real-time runs (not in lock-step runs).
+///
+/// Counters and percentiles cover the run so far, from its first control
+/// step: a lost message loses nothing, and the last one sums up the run.
+///
+/// Validation: every `f64` finite and `>= 0`, `rate_hz` in `(0, 100000]`,
+/// and each [`Percentiles`] monotone (`p50 <= p99 <= p999 <= max`); a
+/// violation is reported as `OutOfRange` with the field named as in
+/// `"jitter_us.p99"` (the first value below its predecessor).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopStatistics {
+    /// Common header.
+    pub header: Header,
+    /// Test (cycle) time of publication, in s since the start of the run.
+    pub test_time_s: f64,
+    /// Nominal control loop rate in Hz (1 / loop period).
+    pub rate_hz: f64,
+    /// Control steps executed since the start of the run.
+    pub steps: u64,
+    /// Control steps since the start of the run that missed their deadline:
+    /// the step was not done when the next step's deadline passed.
+    pub missed_deadlines: u64,
+    /// Step start minus its absolute deadline, µs (how late steps start).
+    pub jitter_us: Percentiles,
+    /// Time spent computing a step, µs.
+    pub compute_us: Percentiles,
+    /// Age of the newest measurement when a step used it, µs.
+    pub measurement_age_us: Percentiles,
+    /// Round-trip time from a set-point's publication to the first
+    /// measurement that echoes it (`setpoint_sequence`), µs.
+    pub rtt_us: Percentiles,
+}
+
 impl Message for DynoSetpoint {
     const TYPE_NAME: &'static str = "ptb::DynoSetpoint";
     const KEY_SUFFIX: &'static str = "dyno/setpoint";
@@ -289,6 +342,67 @@ impl Message for DaemonState {
         finite("wheel_force_n", self.wheel_force_n)?;
         finite("wheel_power_w", self.wheel_power_w)?;
         finite("system_work_j", self.system_work_j)
+    }
+}
+
+/// The names `"<field>.p50"`, `"<field>.p99"`, `"<field>.p999"` and
+/// `"<field>.max"` of the members of a [`Percentiles`] field.
+macro_rules! percentile_fields {
+    ($field:literal) => {
+        [
+            concat!($field, ".p50"),
+            concat!($field, ".p99"),
+            concat!($field, ".p999"),
+            concat!($field, ".max"),
+        ]
+    };
+}
+
+impl Message for LoopStatistics {
+    const TYPE_NAME: &'static str = "ptb::LoopStatistics";
+    const KEY_SUFFIX: &'static str = "daemon/loop";
+
+    fn header(&self) -> &Header {
+        &self.header
+    }
+
+    fn validate(&self) -> Result<(), DecodeError> {
+        non_negative("test_time_s", self.test_time_s)?;
+        finite("rate_hz", self.rate_hz)?;
+        if !(self.rate_hz > 0.0 && self.rate_hz <= MAX_RATE_HZ) {
+            return Err(DecodeError::OutOfRange {
+                field: "rate_hz",
+                value: self.rate_hz,
+            });
+        }
+        self.jitter_us.check(percentile_fields!("jitter_us"))?;
+        self.compute_us.check(percentile_fields!("compute_us"))?;
+        self.measurement_age_us
+            .check(percentile_fields!("measurement_age_us"))?;
+        self.rtt_us.check(percentile_fields!("rtt_us"))
+    }
+}
+
+/// Largest accepted [`LoopStatistics::rate_hz`], Hz.
+const MAX_RATE_HZ: f64 = 100_000.0;
+
+impl Percentiles {
+    /// Every value finite and non-negative, then each at least its
+    /// predecessor; `fields` names `p50`, `p99`, `p999`, `max`.
+    fn check(&self, fields: [&'static str; 4]) -> Result<(), DecodeError> {
+        let values = [self.p50, self.p99, self.p999, self.max];
+        for (field, value) in fields.into_iter().zip(values) {
+            non_negative(field, value)?;
+        }
+        for (pair, &field) in values.windows(2).zip(&fields[1..]) {
+            if pair[1] < pair[0] {
+                return Err(DecodeError::OutOfRange {
+                    field,
+                    value: pair[1],
+                });
+            }
+        }
+        Ok(())
     }
 }
 

@@ -10,7 +10,7 @@ use serde::de::DeserializeOwned;
 use serde::Deserialize;
 
 use crate::{
-    DaemonState, DecodeError, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
+    DaemonState, DecodeError, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics,
     PowertrainTelemetry,
 };
 
@@ -33,7 +33,7 @@ macro_rules! wire_is_self {
         }
     )+};
 }
-wire_is_self!(DynoMeasurement, PowertrainTelemetry);
+wire_is_self!(DynoMeasurement, PowertrainTelemetry, LoopStatistics);
 
 /// Implements [`Wire`] for a message read through a raw mirror.
 macro_rules! wire_via_mirror {

@@ -7,7 +7,8 @@ use std::fmt::Debug;
 use proptest::prelude::*;
 use ptb_protocol::{
     decode, encode, present, status, DaemonState, DecodeError, DriveMode, DriverPedals,
-    DynoMeasurement, DynoSetpoint, Header, Message, PowertrainTelemetry, RunPhase, SetpointMode,
+    DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message, Percentiles,
+    PowertrainTelemetry, RunPhase, SetpointMode,
 };
 
 fn header() -> impl Strategy<Value = Header> {
@@ -143,6 +144,63 @@ fn state() -> impl Strategy<Value = DaemonState> {
         )
 }
 
+/// A duration in µs: non-negative, including the extremes.
+fn duration_us() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(0.0),
+        Just(f64::MIN_POSITIVE),
+        Just(f64::MAX),
+        0.0..1e3,
+        0.0..1e7,
+    ]
+}
+
+/// Monotone percentiles: four durations, sorted.
+fn percentiles() -> impl Strategy<Value = Percentiles> {
+    [duration_us(), duration_us(), duration_us(), duration_us()].prop_map(|mut v| {
+        v.sort_by(f64::total_cmp);
+        Percentiles {
+            p50: v[0],
+            p99: v[1],
+            p999: v[2],
+            max: v[3],
+        }
+    })
+}
+
+/// A loop rate in Hz: `(0, 100000]`.
+fn rate_hz() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        Just(f64::MIN_POSITIVE),
+        Just(1000.0),
+        Just(100_000.0),
+        1e-6..=100_000.0,
+    ]
+}
+
+fn loop_statistics() -> impl Strategy<Value = LoopStatistics> {
+    (
+        header(),
+        time_s(),
+        rate_hz(),
+        (any::<u64>(), any::<u64>()),
+        [percentiles(), percentiles(), percentiles(), percentiles()],
+    )
+        .prop_map(
+            |(header, t, rate_hz, (steps, missed), [jitter, compute, age, rtt])| LoopStatistics {
+                header,
+                test_time_s: t,
+                rate_hz,
+                steps,
+                missed_deadlines: missed,
+                jitter_us: jitter,
+                compute_us: compute,
+                measurement_age_us: age,
+                rtt_us: rtt,
+            },
+        )
+}
+
 /// The encoding of a valid message of any type.
 fn valid_payload() -> impl Strategy<Value = Vec<u8>> {
     prop_oneof![
@@ -151,6 +209,7 @@ fn valid_payload() -> impl Strategy<Value = Vec<u8>> {
         pedals().prop_map(|m| encode(&m)),
         telemetry().prop_map(|m| encode(&m)),
         state().prop_map(|m| encode(&m)),
+        loop_statistics().prop_map(|m| encode(&m)),
     ]
 }
 
@@ -172,7 +231,8 @@ fn decodes_sanely_as_any_type(bytes: &[u8]) -> Result<(), TestCaseError> {
     decodes_sanely::<DynoMeasurement>(bytes)?;
     decodes_sanely::<DriverPedals>(bytes)?;
     decodes_sanely::<PowertrainTelemetry>(bytes)?;
-    decodes_sanely::<DaemonState>(bytes)
+    decodes_sanely::<DaemonState>(bytes)?;
+    decodes_sanely::<LoopStatistics>(bytes)
 }
 
 fn round_trips<M: Message + PartialEq + Debug>(msg: M, len: usize) -> Result<(), TestCaseError> {
@@ -221,6 +281,87 @@ proptest! {
     #[test]
     fn valid_states_round_trip(msg in state()) {
         round_trips(msg, 108)?;
+    }
+
+    #[test]
+    fn valid_loop_statistics_round_trip(msg in loop_statistics()) {
+        round_trips(msg, 188)?;
+    }
+
+    /// Swapping two different percentiles of one field breaks the order, and
+    /// the error names the first member below its predecessor.
+    #[test]
+    fn unordered_percentiles_are_rejected(
+        msg in loop_statistics(),
+        field in 0usize..4,
+        (i, j) in (0usize..4, 0usize..4),
+    ) {
+        let mut msg = msg;
+        let fields = [
+            &mut msg.jitter_us,
+            &mut msg.compute_us,
+            &mut msg.measurement_age_us,
+            &mut msg.rtt_us,
+        ];
+        let p = fields.into_iter().nth(field).expect("four fields");
+        let mut v = [p.p50, p.p99, p.p999, p.max];
+        prop_assume!(v[i.min(j)] < v[i.max(j)]);
+        v.swap(i, j);
+        (p.p50, p.p99, p.p999, p.max) = (v[0], v[1], v[2], v[3]);
+        let first = (1..4).find(|&k| v[k] < v[k - 1]).expect("out of order");
+        let name = ["jitter_us", "compute_us", "measurement_age_us", "rtt_us"][field];
+        let member = ["p50", "p99", "p999", "max"][first];
+        match decode::<LoopStatistics>(&encode(&msg)) {
+            Err(DecodeError::OutOfRange { field, value }) => {
+                prop_assert_eq!(field, format!("{name}.{member}"));
+                prop_assert_eq!(value, v[first]);
+            }
+            other => prop_assert!(false, "expected OutOfRange, got {:?}", other),
+        }
+    }
+
+    /// Bodies of exactly the length of `LoopStatistics` (plus padding) with
+    /// random content behind a valid header never panic, and whatever
+    /// decodes is valid.
+    #[test]
+    fn random_loop_statistics_bodies_never_panic(
+        big_endian in any::<bool>(),
+        body in proptest::collection::vec(any::<u8>(), 182..=185),
+    ) {
+        let mut bytes = if big_endian {
+            vec![0x00, 0x00, 0x00, 0x00, 0x00, 0x01]
+        } else {
+            vec![0x00, 0x01, 0x00, 0x00, 0x01, 0x00]
+        };
+        bytes.extend_from_slice(&body);
+        decodes_sanely::<LoopStatistics>(&bytes)?;
+    }
+
+    /// Random doubles (any bit pattern) in every `LoopStatistics` field:
+    /// decoding never panics and accepts exactly what validates.
+    #[test]
+    fn loop_statistics_of_arbitrary_doubles(
+        msg in loop_statistics(),
+        bits in proptest::collection::vec(any::<u64>(), 18),
+    ) {
+        let f = |k: usize| f64::from_bits(bits[k]);
+        let p = |k: usize| Percentiles { p50: f(k), p99: f(k + 1), p999: f(k + 2), max: f(k + 3) };
+        let msg = LoopStatistics {
+            test_time_s: f(0),
+            rate_hz: f(1),
+            jitter_us: p(2),
+            compute_us: p(6),
+            measurement_age_us: p(10),
+            rtt_us: p(14),
+            ..msg
+        };
+        let bytes = encode(&msg);
+        prop_assert_eq!(bytes.len(), 188);
+        match msg.validate() {
+            Ok(()) => prop_assert_eq!(decode::<LoopStatistics>(&bytes), Ok(msg)),
+            Err(err) => prop_assert_eq!(decode::<LoopStatistics>(&bytes), Err(err)),
+        }
+        decodes_sanely::<LoopStatistics>(&bytes)?;
     }
 
     #[test]

@@ -8,7 +8,7 @@ use std::fmt;
 
 use ptb_protocol::{
     present, status, DaemonState, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
-    Message, PowertrainTelemetry, RunPhase, SetpointMode, IDL,
+    LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase, SetpointMode, IDL,
 };
 use serde::ser::{self, Impossible, Serialize};
 
@@ -40,6 +40,10 @@ fn idl_structs_match_rust_serialization() {
         PowertrainTelemetry::TYPE_NAME,
     );
     record(layouts_of(&samples::state()), DaemonState::TYPE_NAME);
+    record(
+        layouts_of(&samples::loop_statistics()),
+        LoopStatistics::TYPE_NAME,
+    );
 
     assert_eq!(
         rust.keys().collect::<Vec<_>>(),
@@ -49,6 +53,8 @@ fn idl_structs_match_rust_serialization() {
             "DynoMeasurement",
             "DynoSetpoint",
             "Header",
+            "LoopStatistics",
+            "Percentiles",
             "PowertrainTelemetry"
         ]
     );
@@ -59,6 +65,29 @@ fn idl_structs_match_rust_serialization() {
             ("uint16".to_owned(), "protocol_version".to_owned()),
             ("uint64".to_owned(), "sequence".to_owned()),
             ("uint64".to_owned(), "publish_time_ns".to_owned()),
+        ]
+    );
+    let doubles = |names: &[&str]| -> Vec<(String, String)> {
+        names
+            .iter()
+            .map(|n| ("double".to_owned(), (*n).to_owned()))
+            .collect()
+    };
+    assert_eq!(rust["Percentiles"], doubles(&["p50", "p99", "p999", "max"]));
+    let member = |ty: &str, name: &str| (ty.to_owned(), name.to_owned());
+    let percentiles = |name: &str| member("Percentiles", name);
+    assert_eq!(
+        rust["LoopStatistics"],
+        [
+            member("Header", "header"),
+            member("double", "test_time_s"),
+            member("double", "rate_hz"),
+            member("uint64", "steps"),
+            member("uint64", "missed_deadlines"),
+            percentiles("jitter_us"),
+            percentiles("compute_us"),
+            percentiles("measurement_age_us"),
+            percentiles("rtt_us"),
         ]
     );
 }
@@ -159,19 +188,47 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 11);
+    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 11 + 4 + 9);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
         "DriverPedals",
         "PowertrainTelemetry",
         "DaemonState",
+        "LoopStatistics",
     ];
     let sizes: Vec<usize> = messages
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [57, 60, 49, 106, 104]);
+    assert_eq!(sizes, [57, 60, 49, 106, 104, 184]);
+    assert_eq!(body_len_comment(IDL, "Percentiles"), None, "not a message");
+}
+
+/// `Percentiles` members start at 8-aligned body offsets, so its own
+/// offset comments (relative to its start) are body offsets less that start.
+#[test]
+fn percentiles_start_eight_aligned() {
+    let layouts = parse_idl_structs(IDL);
+    let mut offset = 0;
+    let mut starts = Vec::new();
+    for (ty, name) in &layouts["LoopStatistics"] {
+        let start = place(&layouts, ty, &mut offset);
+        if ty == "Percentiles" {
+            starts.push((name.as_str(), start));
+        }
+    }
+    assert_eq!(offset, 184);
+    assert_eq!(
+        starts,
+        [
+            ("jitter_us", 56),
+            ("compute_us", 88),
+            ("measurement_age_us", 120),
+            ("rtt_us", 152)
+        ]
+    );
+    assert!(starts.iter().all(|(_, start)| start % 8 == 0));
 }
 
 /// Aligns `offset` for a value of IDL type `ty`, returns where it starts and
@@ -575,6 +632,20 @@ mod samples {
             system_work_j: 0.0,
             steps: 0,
             rejected_messages: 0,
+        }
+    }
+
+    pub fn loop_statistics() -> LoopStatistics {
+        LoopStatistics {
+            header: Header::new(1, 2),
+            test_time_s: 0.0,
+            rate_hz: 1000.0,
+            steps: 0,
+            missed_deadlines: 0,
+            jitter_us: Percentiles::default(),
+            compute_us: Percentiles::default(),
+            measurement_age_us: Percentiles::default(),
+            rtt_us: Percentiles::default(),
         }
     }
 }

@@ -4,8 +4,8 @@ use std::fmt::Debug;
 
 use ptb_protocol::{
     decode, encode, encode_into, present, status, DaemonState, DecodeError, DriveMode,
-    DriverPedals, DynoMeasurement, DynoSetpoint, Header, Message, PowertrainTelemetry, RunPhase,
-    SetpointMode, MAX_PAYLOAD_BYTES,
+    DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message, Percentiles,
+    PowertrainTelemetry, RunPhase, SetpointMode, MAX_PAYLOAD_BYTES,
 };
 
 fn setpoint() -> DynoSetpoint {
@@ -74,6 +74,51 @@ fn state() -> DaemonState {
     }
 }
 
+fn loop_statistics() -> LoopStatistics {
+    LoopStatistics {
+        header: Header::new(3600, 1_700_000_000_000_000_000),
+        test_time_s: 60.0,
+        rate_hz: 1000.0,
+        steps: 60_000,
+        missed_deadlines: 2,
+        jitter_us: Percentiles {
+            p50: 2.0,
+            p99: 12.5,
+            p999: 40.0,
+            max: 95.0,
+        },
+        compute_us: Percentiles {
+            p50: 8.0,
+            p99: 16.0,
+            p999: 24.0,
+            max: 31.25,
+        },
+        measurement_age_us: Percentiles {
+            p50: 100.0,
+            p99: 500.0,
+            p999: 750.0,
+            max: 1000.0,
+        },
+        rtt_us: Percentiles {
+            p50: 250.0,
+            p99: 400.0,
+            p999: 600.0,
+            max: 1200.0,
+        },
+    }
+}
+
+/// The `Percentiles` fields of `LoopStatistics` and their body offsets.
+const PERCENTILE_FIELDS: [(&str, usize); 4] = [
+    ("jitter_us", 56),
+    ("compute_us", 88),
+    ("measurement_age_us", 120),
+    ("rtt_us", 152),
+];
+
+/// The members of `Percentiles`, 8 bytes apart.
+const PERCENTILE_MEMBERS: [&str; 4] = ["p50", "p99", "p999", "max"];
+
 /// Encodes, checks the encoded length and decodes back.
 fn round_trip<M: Message + PartialEq + Debug>(msg: &M, encoded_len: usize) {
     msg.validate().expect("sample is valid");
@@ -90,6 +135,7 @@ fn every_message_round_trips_with_its_fixed_size() {
     round_trip(&pedals(), 53);
     round_trip(&telemetry(), 110);
     round_trip(&state(), 108);
+    round_trip(&loop_statistics(), 188);
     for mode in [
         SetpointMode::Speed,
         SetpointMode::SafeStop,
@@ -140,6 +186,37 @@ fn every_message_round_trips_with_its_fixed_size() {
         ..telemetry()
     };
     round_trip(&no_groups, 110);
+    // No samples yet; equal percentiles; the extremes of the rate.
+    let empty = LoopStatistics {
+        header: Header::new(0, 0),
+        test_time_s: 0.0,
+        rate_hz: 100_000.0,
+        steps: 0,
+        missed_deadlines: 0,
+        jitter_us: Percentiles::default(),
+        compute_us: Percentiles::default(),
+        measurement_age_us: Percentiles::default(),
+        rtt_us: Percentiles::default(),
+    };
+    round_trip(&empty, 188);
+    let flat = Percentiles {
+        p50: 7.0,
+        p99: 7.0,
+        p999: 7.0,
+        max: 7.0,
+    };
+    for rate_hz in [f64::MIN_POSITIVE, 1e-3, 1.0, 10_000.0, 100_000.0] {
+        round_trip(
+            &LoopStatistics {
+                rate_hz,
+                jitter_us: flat,
+                steps: u64::MAX,
+                missed_deadlines: u64::MAX,
+                ..loop_statistics()
+            },
+            188,
+        );
+    }
 }
 
 #[rustfmt::skip]
@@ -185,6 +262,58 @@ const MEASUREMENT_GOLDEN: [u8; 64] = [
     0x0a, 0x00, 0x00, 0x00,
 ];
 
+#[rustfmt::skip]
+const LOOP_STATISTICS_GOLDEN: [u8; 188] = [
+    // encapsulation: CDR_LE, options 0
+    0x00, 0x01, 0x00, 0x00,
+    // body   0: header.protocol_version = 1, 6 padding bytes
+    0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body   8: header.sequence = 3600
+    0x10, 0x0e, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body  16: header.publish_time_ns = 1_700_000_000_000_000_000
+    0x00, 0x00, 0x2a, 0x36, 0xfe, 0x9c, 0x97, 0x17,
+    // body  24: test_time_s = 60.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x4e, 0x40,
+    // body  32: rate_hz = 1000.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x8f, 0x40,
+    // body  40: steps = 60_000 = 0xea60 (uint64)
+    0x60, 0xea, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body  48: missed_deadlines = 2 (uint64)
+    0x02, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body  56: jitter_us.p50 = 2.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x40,
+    // body  64: jitter_us.p99 = 12.5
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x29, 0x40,
+    // body  72: jitter_us.p999 = 40.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x44, 0x40,
+    // body  80: jitter_us.max = 95.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0x57, 0x40,
+    // body  88: compute_us.p50 = 8.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x20, 0x40,
+    // body  96: compute_us.p99 = 16.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x30, 0x40,
+    // body 104: compute_us.p999 = 24.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x38, 0x40,
+    // body 112: compute_us.max = 31.25
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x3f, 0x40,
+    // body 120: measurement_age_us.p50 = 100.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x59, 0x40,
+    // body 128: measurement_age_us.p99 = 500.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x7f, 0x40,
+    // body 136: measurement_age_us.p999 = 750.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x70, 0x87, 0x40,
+    // body 144: measurement_age_us.max = 1000.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x8f, 0x40,
+    // body 152: rtt_us.p50 = 250.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x6f, 0x40,
+    // body 160: rtt_us.p99 = 400.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x79, 0x40,
+    // body 168: rtt_us.p999 = 600.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0x82, 0x40,
+    // body 176: rtt_us.max = 1200.0
+    0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0x92, 0x40,
+];
+
 #[test]
 fn setpoint_golden_bytes() {
     assert_eq!(encode(&setpoint()), SETPOINT_GOLDEN);
@@ -197,6 +326,15 @@ fn measurement_golden_bytes() {
     assert_eq!(
         decode::<DynoMeasurement>(&MEASUREMENT_GOLDEN),
         Ok(measurement())
+    );
+}
+
+#[test]
+fn loop_statistics_golden_bytes() {
+    assert_eq!(encode(&loop_statistics()), LOOP_STATISTICS_GOLDEN);
+    assert_eq!(
+        decode::<LoopStatistics>(&LOOP_STATISTICS_GOLDEN),
+        Ok(loop_statistics())
     );
 }
 
@@ -250,6 +388,10 @@ impl Cdr {
         self.u16(h.protocol_version)
             .u64(h.sequence)
             .u64(h.publish_time_ns)
+    }
+
+    fn percentiles(&mut self, p: &Percentiles) -> &mut Self {
+        self.f64(p.p50).f64(p.p99).f64(p.p999).f64(p.max)
     }
 
     fn payload(&self) -> Vec<u8> {
@@ -326,6 +468,20 @@ fn hand_state(m: &DaemonState, big_endian: bool) -> Vec<u8> {
         .payload()
 }
 
+fn hand_loop_statistics(m: &LoopStatistics, big_endian: bool) -> Vec<u8> {
+    Cdr::new(big_endian)
+        .header(&m.header)
+        .f64(m.test_time_s)
+        .f64(m.rate_hz)
+        .u64(m.steps)
+        .u64(m.missed_deadlines)
+        .percentiles(&m.jitter_us)
+        .percentiles(&m.compute_us)
+        .percentiles(&m.measurement_age_us)
+        .percentiles(&m.rtt_us)
+        .payload()
+}
+
 #[test]
 fn encoding_matches_a_hand_written_cdr_layout() {
     assert_eq!(encode(&setpoint()), hand_setpoint(&setpoint(), false));
@@ -336,6 +492,10 @@ fn encoding_matches_a_hand_written_cdr_layout() {
     assert_eq!(encode(&pedals()), hand_pedals(&pedals(), false));
     assert_eq!(encode(&telemetry()), hand_telemetry(&telemetry(), false));
     assert_eq!(encode(&state()), hand_state(&state(), false));
+    assert_eq!(
+        encode(&loop_statistics()),
+        hand_loop_statistics(&loop_statistics(), false)
+    );
 }
 
 #[test]
@@ -358,6 +518,10 @@ fn big_endian_payloads_decode() {
     assert_eq!(
         decode::<DaemonState>(&hand_state(&state(), true)),
         Ok(state())
+    );
+    assert_eq!(
+        decode::<LoopStatistics>(&hand_loop_statistics(&loop_statistics(), true)),
+        Ok(loop_statistics())
     );
     // A big-endian version 1 read as little endian is version 256.
     let mut mislabelled = be;
@@ -568,6 +732,119 @@ fn out_of_range_values_are_rejected() {
 }
 
 #[test]
+fn loop_statistics_out_of_range_values_are_rejected() {
+    let mut bytes = encode(&loop_statistics());
+    patch_f64(&mut bytes, 24, -0.5);
+    assert_eq!(
+        decode::<LoopStatistics>(&bytes),
+        Err(DecodeError::OutOfRange {
+            field: "test_time_s",
+            value: -0.5
+        })
+    );
+    for rate_hz in [0.0, -0.0, -1.0, 100_000.001, 1e9] {
+        let mut bytes = encode(&loop_statistics());
+        patch_f64(&mut bytes, 32, rate_hz);
+        assert_eq!(
+            decode::<LoopStatistics>(&bytes),
+            Err(DecodeError::OutOfRange {
+                field: "rate_hz",
+                value: rate_hz
+            }),
+            "{rate_hz}"
+        );
+    }
+    for (group, at) in PERCENTILE_FIELDS {
+        let sample = encode(&loop_statistics());
+        let read = |member: usize| {
+            let start = 4 + at + 8 * member;
+            f64::from_le_bytes(sample[start..start + 8].try_into().expect("8 bytes"))
+        };
+        for (member, name) in PERCENTILE_MEMBERS.iter().enumerate() {
+            let field = format!("{group}.{name}");
+            // Negative (the sign is checked before the order).
+            let mut bytes = sample.clone();
+            patch_f64(&mut bytes, at + 8 * member, -1.0);
+            assert_eq!(
+                out_of_range(decode::<LoopStatistics>(&bytes)),
+                (field.clone(), -1.0)
+            );
+            // Below its predecessor (p50 has none).
+            if member > 0 {
+                let below = read(member - 1) - 0.5;
+                let mut bytes = sample.clone();
+                patch_f64(&mut bytes, at + 8 * member, below);
+                assert_eq!(
+                    out_of_range(decode::<LoopStatistics>(&bytes)),
+                    (field.clone(), below)
+                );
+            }
+        }
+    }
+    // The first member out of order is named: p999 < p99 although max < p50 too.
+    let unordered = LoopStatistics {
+        rtt_us: Percentiles {
+            p50: 5.0,
+            p99: 6.0,
+            p999: 1.0,
+            max: 0.5,
+        },
+        ..loop_statistics()
+    };
+    assert_eq!(
+        unordered.validate(),
+        Err(DecodeError::OutOfRange {
+            field: "rtt_us.p999",
+            value: 1.0
+        })
+    );
+    assert_eq!(
+        decode::<LoopStatistics>(&hand_loop_statistics(&unordered, false)),
+        Err(DecodeError::OutOfRange {
+            field: "rtt_us.p999",
+            value: 1.0
+        })
+    );
+}
+
+/// The field name and value of an `OutOfRange` error.
+fn out_of_range<M: Debug>(result: Result<M, DecodeError>) -> (String, f64) {
+    match result {
+        Err(DecodeError::OutOfRange { field, value }) => (field.to_owned(), value),
+        other => panic!("expected OutOfRange, got {other:?}"),
+    }
+}
+
+#[test]
+fn loop_statistics_non_finite_values_are_rejected() {
+    for (at, field) in [(24, "test_time_s"), (32, "rate_hz")] {
+        for value in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let mut bytes = encode(&loop_statistics());
+            patch_f64(&mut bytes, at, value);
+            assert_eq!(
+                decode::<LoopStatistics>(&bytes),
+                Err(DecodeError::NonFinite { field }),
+                "{field} {value}"
+            );
+        }
+    }
+    for (group, at) in PERCENTILE_FIELDS {
+        for (member, name) in PERCENTILE_MEMBERS.iter().enumerate() {
+            for value in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut bytes = encode(&loop_statistics());
+                patch_f64(&mut bytes, at + 8 * member, value);
+                match decode::<LoopStatistics>(&bytes) {
+                    Err(DecodeError::NonFinite { field }) => {
+                        assert_eq!(field, format!("{group}.{name}"), "{value}");
+                    }
+                    other => panic!("{group}.{name} = {value}: {other:?}"),
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn unknown_enum_values_are_rejected() {
     let mut bytes = encode(&setpoint());
     bytes[4 + 56] = 3;
@@ -624,6 +901,14 @@ fn truncated_payloads_are_rejected() {
         decode::<PowertrainTelemetry>(&bytes[..109]),
         Err(DecodeError::Truncated { len: 109 })
     );
+    let bytes = encode(&loop_statistics());
+    for len in 0..bytes.len() {
+        assert_eq!(
+            decode::<LoopStatistics>(&bytes[..len]),
+            Err(DecodeError::Truncated { len }),
+            "len {len}"
+        );
+    }
 }
 
 #[test]
@@ -675,6 +960,13 @@ fn trailing_bytes_beyond_padding_are_rejected() {
         decode::<PowertrainTelemetry>(&bytes),
         Err(DecodeError::TrailingBytes { extra: 3 })
     );
+    // So is a 184-byte body.
+    let mut bytes = encode(&loop_statistics());
+    bytes.push(0);
+    assert_eq!(
+        decode::<LoopStatistics>(&bytes),
+        Err(DecodeError::TrailingBytes { extra: 1 })
+    );
 }
 
 #[test]
@@ -706,6 +998,16 @@ fn decoding_as_the_wrong_type_fails_cleanly() {
         decode::<DynoMeasurement>(&setpoint),
         Err(DecodeError::Truncated { len: 61 })
     );
+    assert_eq!(
+        decode::<LoopStatistics>(&encode(&state())),
+        Err(DecodeError::Truncated { len: 108 })
+    );
+    // Loop statistics are too long for any other message.
+    let stats = encode(&loop_statistics());
+    assert_eq!(
+        decode::<DaemonState>(&stats),
+        Err(DecodeError::TrailingBytes { extra: 80 })
+    );
 }
 
 #[test]
@@ -724,6 +1026,13 @@ fn encode_into_reuses_the_buffer() {
     assert_eq!(buf, encode(&telemetry()));
     assert_eq!(buf.as_ptr(), before, "no reallocation");
     assert_eq!(buf.capacity(), 128);
+    // The largest message fits in 192 bytes.
+    let mut buf = Vec::with_capacity(192);
+    let before = buf.as_ptr();
+    encode_into(&loop_statistics(), &mut buf);
+    assert_eq!(buf, LOOP_STATISTICS_GOLDEN);
+    encode_into(&telemetry(), &mut buf);
+    assert_eq!(buf.as_ptr(), before, "no reallocation");
 }
 
 #[test]

@@ -14,7 +14,7 @@ use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::runner::RunInfo;
 
 /// The embedded simulated bed.
-const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
+pub const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
 
 /// Arguments of `ptbd demo`.
 #[derive(clap::Args)]

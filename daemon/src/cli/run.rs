@@ -11,6 +11,7 @@ use ptbd::controller::Controller;
 use ptbd::driver::{Driver, ReplayDriver};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::lockstep::ZenohLockstep;
+use ptbd::realtime::RealtimeOptions;
 use ptbd::runner::RunInfo;
 use ptbd::vehicle::GenericVehicle;
 
@@ -23,15 +24,33 @@ pub enum BedMode {
     Inproc,
 }
 
+/// Which clock drives the run.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Clock {
+    /// Virtual time: each step waits for the bed's answer.
+    Lockstep,
+    /// Wall clock: the loop runs at its rate on its own thread against a live bed.
+    Realtime,
+}
+
 /// Arguments of `ptbd run`.
 #[derive(clap::Args)]
 pub struct Args {
     /// Run configuration (TOML, see configs/daemon/).
     #[arg(long)]
     config: PathBuf,
-    /// How the bed is reached.
+    /// How the bed is reached (lock-step clock only).
     #[arg(long, value_enum, default_value = "lockstep")]
     bed: BedMode,
+    /// Which clock drives the run.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    clock: Clock,
+    /// Control rate, Hz (overrides `loop.rate_hz`).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Stop after this much test time, s (real-time clock).
+    #[arg(long)]
+    duration_s: Option<f64>,
     /// Output directory for summary.json.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -67,7 +86,11 @@ pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let config = RunConfig::load(&args.config)?;
+    let mut config = RunConfig::load(&args.config)?;
+    if let Some(rate_hz) = args.rate_hz {
+        config.control_loop.rate_hz = rate_hz;
+        config.validate().map_err(|e| anyhow!("--rate-hz: {e}"))?;
+    }
     let mut controller = controller_for(&config)?;
     if let Some(path) = &args.replay_pedals {
         let text = std::fs::read_to_string(path)
@@ -82,6 +105,9 @@ pub fn run(args: &Args) -> Result<()> {
         bed: config.bed.id.clone(),
         rate_hz: config.control_loop.rate_hz,
     };
+    if args.clock == Clock::Realtime {
+        return run_realtime(&config, controller, args);
+    }
     match args.bed {
         BedMode::Inproc => {
             let mut link = InProcess::new(load_bed(&config.bed.sim_config)?);
@@ -96,4 +122,29 @@ pub fn run(args: &Args) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Result<()> {
+    if matches!(args.bed, BedMode::Inproc) {
+        return Err(anyhow!("--clock realtime needs a live bed on Zenoh (e.g. `bed-sim --clock realtime`), not --bed inproc"));
+    }
+    let options = RealtimeOptions {
+        rate_hz: config.control_loop.rate_hz,
+        duration_s: args.duration_s,
+        ..config.realtime.clone()
+    };
+    options.validate().map_err(|e| anyhow!(e))?;
+    let session =
+        bed_sim::net::open(&config.zenoh.listen, &config.zenoh.connect).map_err(|e| anyhow!(e))?;
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: config.bed.id.clone(),
+        rate_hz: options.rate_hz,
+    };
+    eprintln!(
+        "real-time run at {} Hz; waiting for bed `{}`",
+        options.rate_hz, config.bed.id
+    );
+    let summary = ptbd::realtime::run(controller, &session, &config.bed.id, &options, &info)?;
+    super::session::write_summary(&summary, &args.out)
 }

@@ -35,10 +35,18 @@ pub fn execute(
         }
     })?;
     bar.finish_and_clear();
+    write_summary(&summary, out)?;
+    Ok(summary)
+}
+
+/// Writes `out/summary.json` and prints the summary.
+pub fn write_summary(summary: &Summary, out: &Path) -> Result<()> {
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let path = out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+    std::fs::write(&path, serde_json::to_string_pretty(summary)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
     println!("{summary}");
     println!("summary written to {}", path.display());
-    Ok(summary)
+    Ok(())
 }

@@ -1,0 +1,214 @@
+//! `ptbd bench`: the real-time loop against bed-sim in real time on loopback, then a raw Zenoh
+//! ping-pong at the same rate with the set-point's payload size and QoS, in the same run on
+//! the same machine, so ptbd's overhead over the transport is a ratio.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use bed_sim::realtime::{serve_realtime, RealtimeOptions as BedOptions};
+use bed_sim::rt::{self, PeriodTimer};
+use ptbd::config::RunConfig;
+use ptbd::realtime::stats::{LatencyHistogram, Percentiles};
+use ptbd::realtime::RealtimeOptions;
+use ptbd::runner::RunInfo;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// Set-point payload size on the wire, bytes.
+const PAYLOAD_BYTES: usize = 61;
+
+/// Arguments of `ptbd bench`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Test time of each phase, s.
+    #[arg(long, default_value_t = 20.0)]
+    duration_s: f64,
+    /// Control rate (and ping rate), Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// The bed's rate, Hz (default: the control rate).
+    #[arg(long)]
+    bed_rate_hz: Option<f64>,
+    /// SCHED_FIFO priority for the loop threads (0: normal scheduling; on 2 cores FIFO starves
+    /// Zenoh's I/O threads).
+    #[arg(long, default_value_t = 0)]
+    rt_priority: i32,
+    /// Output directory for summary.json of the loop phase.
+    #[arg(long, default_value = "out/bench")]
+    out: PathBuf,
+}
+
+/// CPU time of this process (user + system), s.
+fn cpu_time_s() -> f64 {
+    // SAFETY: getrusage fills a zeroed rusage for RUSAGE_SELF.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+/// Raw ping-pong at `rate_hz` for `duration_s`: round-trip histogram and ping losses.
+fn ping_pong(
+    endpoint: &str,
+    rate_hz: f64,
+    duration_s: f64,
+    rt_priority: i32,
+) -> Result<(LatencyHistogram, u64, u64)> {
+    let e = |e: zenoh::Error| anyhow!("{e}");
+    let a = bed_sim::net::open(&[endpoint.to_owned()], &[]).map_err(|e| anyhow!(e))?;
+    let b = bed_sim::net::open(&[], &[endpoint.to_owned()]).map_err(|e| anyhow!(e))?;
+    let qos_pub = |s: &zenoh::Session, key: &'static str| {
+        s.declare_publisher(key)
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
+            .wait()
+    };
+    let pong = qos_pub(&b, "ptb/bench/pong").map_err(e)?;
+    let _echo = b
+        .declare_subscriber("ptb/bench/ping")
+        .callback(move |s| {
+            let _ = pong.put(s.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(e)?;
+    let hist = Arc::new(Mutex::new(LatencyHistogram::default()));
+    let _replies = {
+        let hist = hist.clone();
+        a.declare_subscriber("ptb/bench/pong")
+            .callback(move |s| {
+                let now = rt::monotonic_ns();
+                let bytes = s.payload().to_bytes();
+                if let Some(sent) = bytes
+                    .get(..8)
+                    .and_then(|b| b.try_into().ok())
+                    .map(u64::from_le_bytes)
+                {
+                    if let Ok(mut h) = hist.lock() {
+                        h.record_ns(now.saturating_sub(sent));
+                    }
+                }
+            })
+            .wait()
+            .map_err(e)?
+    };
+    let ping = qos_pub(&a, "ptb/bench/ping").map_err(e)?;
+    std::thread::sleep(Duration::from_millis(500)); // let the sessions connect
+    let _ = rt::setup_current_thread(rt_priority, None);
+    let n = (duration_s * rate_hz).round() as u64;
+    let mut timer = PeriodTimer::new(
+        Duration::from_secs_f64(1.0 / rate_hz),
+        Duration::from_micros(50),
+    );
+    let mut payload = [0u8; PAYLOAD_BYTES];
+    for _ in 0..n {
+        timer.wait();
+        payload[..8].copy_from_slice(&rt::monotonic_ns().to_le_bytes());
+        let _ = ping.put(&payload[..]).wait();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let h = hist
+        .lock()
+        .map_err(|_| anyhow!("histogram poisoned"))?
+        .clone();
+    let received = h.len();
+    Ok((h, n, received))
+}
+
+fn row(name: &str, p: Percentiles) {
+    println!(
+        "  {name:<30} p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>9.1} µs",
+        p.p50, p.p99, p.p999, p.max
+    );
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let bed_config = bed_sim::BedConfig::from_toml_str(super::demo::BED_CONFIG)
+        .map_err(|e| anyhow!("embedded bed: {e}"))?;
+    let rated_power_kw = (bed_sim::Bed::new(&bed_config)
+        .map_err(|e| anyhow!("{e}"))?
+        .rated_power_w()
+        / 100.0)
+        .round()
+        / 10.0;
+    let endpoint = format!("tcp/127.0.0.1:{}", super::demo::free_port()?);
+    let text = format!("rated_power_kw = {rated_power_kw}\n[loop]\nrate_hz = {}\n[bed]\nid = \"bench\"\n[zenoh]\nlisten = [{endpoint:?}]\n", args.rate_hz);
+    let config = RunConfig::parse(&text, "bench")?;
+    let controller = super::run::controller_for(&config)?;
+    let options = RealtimeOptions {
+        rate_hz: args.rate_hz,
+        duration_s: Some(args.duration_s),
+        rt_priority: args.rt_priority,
+        ..RealtimeOptions::default()
+    };
+    let bed_options = BedOptions {
+        rate_hz: args.bed_rate_hz.unwrap_or(args.rate_hz),
+        rt_priority: args.rt_priority,
+        ..BedOptions::default()
+    };
+    bed_options.validate().map_err(|e| anyhow!("bed: {e}"))?;
+    println!(
+        "ptbd bench: {} s at {} Hz (bed at {} Hz), SCHED_FIFO priority {} requested",
+        args.duration_s, args.rate_hz, bed_options.rate_hz, args.rt_priority
+    );
+
+    let daemon = bed_sim::net::open(&config.zenoh.listen, &[]).map_err(|e| anyhow!(e))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let bed_thread = {
+        let (stop, endpoint, bed_options) = (stop.clone(), endpoint.clone(), bed_options.clone());
+        std::thread::spawn(move || -> Result<_, String> {
+            let session = bed_sim::net::open(&[], &[endpoint])?;
+            let bed = bed_sim::Bed::new(&bed_config).map_err(|e| e.to_string())?;
+            serve_realtime(&session, "bench", bed, &bed_options, &stop)
+        })
+    };
+    let (cpu0, t0) = (cpu_time_s(), rt::monotonic_ns());
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "bench (bed-sim parallel hybrid, real time)".into(),
+        rate_hz: args.rate_hz,
+    };
+    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info);
+    let loop_cpu = (cpu_time_s() - cpu0) / ((rt::monotonic_ns() - t0) as f64 / 1e9);
+    stop.store(true, Ordering::Relaxed);
+    let bed_stats = bed_thread
+        .join()
+        .map_err(|_| anyhow!("bed thread panicked"))?
+        .map_err(|e| anyhow!("bed: {e}"))?;
+    let summary = result?;
+    drop(daemon);
+
+    let (cpu1, t1) = (cpu_time_s(), rt::monotonic_ns());
+    let (raw, sent, received) = ping_pong(
+        &format!("tcp/127.0.0.1:{}", super::demo::free_port()?),
+        args.rate_hz,
+        args.duration_s,
+        args.rt_priority,
+    )?;
+    let raw_cpu = (cpu_time_s() - cpu1) / ((rt::monotonic_ns() - t1) as f64 / 1e9);
+
+    super::session::write_summary(&summary, &args.out)?;
+    let l = summary
+        .loop_stats
+        .ok_or_else(|| anyhow!("no loop statistics"))?;
+    let raw_p = raw.percentiles_us();
+    println!("\nloop vs raw Zenoh, same machine, same run, {PAYLOAD_BYTES}-byte payloads, RealTime/express/Drop:");
+    row("ptbd set-point -> measurement", l.rtt_us);
+    row("raw Zenoh ping -> pong", raw_p);
+    println!(
+        "  ratio p50 {:.2}, p99 {:.2}",
+        l.rtt_us.p50 / raw_p.p50,
+        l.rtt_us.p99 / raw_p.p99
+    );
+    println!("  raw pings: {sent} sent, {received} answered");
+    println!(
+        "  bed: {} steps, {} set-points received, {} rejected, {} safe stops",
+        bed_stats.steps, bed_stats.setpoints_received, bed_stats.rejected, bed_stats.safe_stops
+    );
+    println!("  CPU (whole process, cores): loop phase {loop_cpu:.2}, ping phase {raw_cpu:.2}");
+    Ok(())
+}

@@ -1,0 +1,94 @@
+//! The minimum safety layer of a real-time run (pure): when the newest measurement is older
+//! than a limit, or the bed's liveliness token is gone, the loop leaves normal operation for a
+//! safe stop — pedals to zero, the set-point ramped down at a fixed deceleration — and the test
+//! is invalid.
+
+use serde::{Deserialize, Serialize};
+
+/// Watchdog settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Watchdog {
+    /// Oldest measurement the loop accepts, ns.
+    pub max_measurement_age_ns: u64,
+}
+
+/// Why the watchdog fired, and when.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WatchdogEvent {
+    /// Test time, s.
+    pub time_s: f64,
+    /// Step number.
+    pub step: u64,
+    /// What happened.
+    pub reason: String,
+}
+
+impl Watchdog {
+    /// `Some(reason)` when the loop must stop: the measurement is too old, or the bed is gone.
+    pub fn check(&self, measurement_age_ns: u64, bed_alive: bool) -> Option<String> {
+        if !bed_alive {
+            return Some("the bed's liveliness token disappeared".to_owned());
+        }
+        if measurement_age_ns > self.max_measurement_age_ns {
+            return Some(format!(
+                "newest measurement is {:.1} ms old (limit {:.1} ms)",
+                measurement_age_ns as f64 / 1e6,
+                self.max_measurement_age_ns as f64 / 1e6
+            ));
+        }
+        None
+    }
+}
+
+/// The set-point ramp of a safe stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SafeStopRamp {
+    /// Set-point speed when the stop began, rad/s.
+    pub start_speed_rad_s: f64,
+    /// Deceleration at the connection, rad/s².
+    pub decel_rad_s2: f64,
+}
+
+impl SafeStopRamp {
+    /// Set-point speed `elapsed_s` after the stop began, rad/s (never below zero).
+    pub fn speed_rad_s(&self, elapsed_s: f64) -> f64 {
+        (self.start_speed_rad_s - self.decel_rad_s2 * elapsed_s).max(0.0)
+    }
+
+    /// Set-point acceleration `elapsed_s` after the stop began, rad/s².
+    pub fn acceleration_rad_s2(&self, elapsed_s: f64) -> f64 {
+        if self.speed_rad_s(elapsed_s) > 0.0 {
+            -self.decel_rad_s2
+        } else {
+            0.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fires_on_stale_data_or_lost_bed() {
+        let w = Watchdog {
+            max_measurement_age_ns: 50_000_000,
+        };
+        assert_eq!(w.check(49_000_000, true), None);
+        assert!(w.check(51_000_000, true).unwrap().contains("51.0 ms old"));
+        assert!(w.check(0, false).unwrap().contains("liveliness"));
+    }
+
+    #[test]
+    fn ramp_reaches_zero_and_stays() {
+        let r = SafeStopRamp {
+            start_speed_rad_s: 100.0,
+            decel_rad_s2: 20.0,
+        };
+        assert_eq!(r.speed_rad_s(1.0), 80.0);
+        assert_eq!(r.speed_rad_s(5.0), 0.0);
+        assert_eq!(r.speed_rad_s(9.0), 0.0);
+        assert_eq!(r.acceleration_rad_s2(1.0), -20.0);
+        assert_eq!(r.acceleration_rad_s2(6.0), 0.0);
+    }
+}

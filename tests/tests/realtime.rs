@@ -1,0 +1,121 @@
+//! The real-time loop against bed-sim in real time over Zenoh on 127.0.0.1: both on their own
+//! clocks, nothing waits for anybody. Only robust facts are asserted (every step executed,
+//! tolerance held, watchdog silent, no missed-deadline storm); timings are reported, not
+//! asserted.
+
+use std::net::TcpListener;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use bed_sim::realtime::{serve_realtime, RealtimeOptions as BedOptions};
+use ptbd::catalog::{self, Purpose};
+use ptbd::chassis::Drivetrain;
+use ptbd::controller::Controller;
+use ptbd::driver::DriverConfig;
+use ptbd::evaluation::Tolerance;
+use ptbd::realtime::RealtimeOptions;
+use ptbd::runner::RunInfo;
+use ptbd::summary::Summary;
+use ptbd::vehicle::GenericVehicle;
+
+const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
+
+/// One real-time test at a time: they measure the machine.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Runs `duration_s` of the schedule at 1 kHz; the bed stops after `bed_lifetime` if given.
+fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> Summary {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let endpoint = format!(
+        "tcp/127.0.0.1:{}",
+        TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    );
+    let daemon = bed_sim::net::open(std::slice::from_ref(&endpoint), &[]).unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let bed = {
+        let (stop, endpoint) = (stop.clone(), endpoint.clone());
+        std::thread::spawn(move || {
+            let session = bed_sim::net::open(&[], &[endpoint]).unwrap();
+            let bed =
+                bed_sim::Bed::new(&bed_sim::BedConfig::from_toml_str(HYBRID).unwrap()).unwrap();
+            serve_realtime(&session, "rt", bed, &BedOptions::default(), &stop).unwrap()
+        })
+    };
+    let killer = bed_lifetime.map(|t| {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(t);
+            stop.store(true, Ordering::Relaxed);
+        })
+    });
+    let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
+        .unwrap()
+        .schedule;
+    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+    let controller = Controller::new(
+        schedule,
+        vehicle,
+        Drivetrain::default(),
+        &DriverConfig::default(),
+        Tolerance::default(),
+        0.001,
+    )
+    .unwrap();
+    let options = RealtimeOptions {
+        rate_hz: 1000.0,
+        duration_s: Some(duration_s),
+        ..RealtimeOptions::default()
+    };
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "rt".into(),
+        rate_hz: 1000.0,
+    };
+    let summary = ptbd::realtime::run(controller, &daemon, "rt", &options, &info).unwrap();
+    stop.store(true, Ordering::Relaxed);
+    bed.join().unwrap();
+    if let Some(k) = killer {
+        k.join().unwrap();
+    }
+    eprintln!("{summary}");
+    summary
+}
+
+#[test]
+fn twenty_seconds_in_real_time_hold_the_tolerance() {
+    let s = run(20.0, None);
+    let l = s.loop_stats.unwrap();
+    assert_eq!(s.steps, 20_000, "every step executed: duration x rate");
+    assert_eq!(l.steps, 20_000);
+    assert!(s.watchdog.is_none(), "{:?}", s.watchdog);
+    assert_eq!(s.tolerance_violations, 0, "{:?}", s.violations);
+    assert!(s.valid, "{:?}", s.invalid_reasons);
+    // No storm: a busy CI machine may miss some deadlines, never a large share.
+    assert!(
+        l.missed_deadlines < l.steps / 20,
+        "{} missed of {}",
+        l.missed_deadlines,
+        l.steps
+    );
+    assert!(l.rtt_us.p50 > 0.0 && l.measurement_age_us.p50 > 0.0);
+}
+
+#[test]
+fn lost_bed_stops_safely_and_invalidates_the_test() {
+    let s = run(30.0, Some(Duration::from_secs(3)));
+    let w = s.watchdog.as_ref().expect("watchdog fired");
+    assert!(
+        w.reason.contains("liveliness") || w.reason.contains("old"),
+        "{}",
+        w.reason
+    );
+    assert!(w.time_s > 1.0 && w.time_s < 10.0, "fired at {} s", w.time_s);
+    assert!(!s.valid);
+    assert!(s.invalid_reasons.iter().any(|r| r.contains("watchdog")));
+    assert!(s.steps < 30_000, "the run ended early");
+}
