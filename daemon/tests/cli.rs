@@ -144,3 +144,31 @@ fn bad_schedule_files_exit_2_naming_line_and_rule() {
     assert!(stderr(&o).contains("cannot read schedule file"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn realtime_needs_a_live_bed_not_inproc() {
+    let config = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../configs/daemon/realtime.toml"
+    );
+    let o = ptbd(&[
+        "run", "--config", config, "--clock", "realtime", "--bed", "inproc",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("needs a live bed"), "{}", stderr(&o));
+    let o = ptbd(&[
+        "run",
+        "--config",
+        config,
+        "--clock",
+        "realtime",
+        "--rate-hz",
+        "20000",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("loop.rate_hz = 20000"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -521,7 +521,7 @@ fn control_loop(
     };
     let rejected = inbox.rejected.load(Ordering::Relaxed);
     outbox.publish_state(&state_message(
-        u64::MAX,
+        stats.steps,
         phase,
         &controller,
         last_record.as_ref(),
