@@ -24,6 +24,7 @@ pub mod evaluation;
 pub mod ideal;
 pub mod link;
 pub mod realtime;
+pub mod record;
 pub mod reference;
 pub mod runner;
 pub mod schedule;

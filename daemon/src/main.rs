@@ -26,6 +26,10 @@ enum Command {
     Run(cli::run::Args),
     /// The real-time loop against bed-sim on loopback beside a raw Zenoh ping-pong.
     Bench(cli::bench::Args),
+    /// Results recomputed from a recording alone (report.json).
+    Report(cli::report::Args),
+    /// A readable copy of a recording that lost its end (killed process).
+    Recover(cli::report::RecoverArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +46,8 @@ fn main() -> ExitCode {
         Command::Demo(a) => cli::demo::run(&a),
         Command::Run(a) => cli::run::run(&a),
         Command::Bench(a) => cli::bench::run(&a),
+        Command::Report(a) => cli::report::run(&a),
+        Command::Recover(a) => cli::report::recover(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,13 +1,36 @@
 //! Edge: drives a [`Controller`] against a [`BedLink`] to the end of the schedule and sums it
 //! up. The only clock read is the wall time for the summary.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::controller::{Controller, StepRecord};
 use crate::link::{BedLink, LinkError};
+use crate::record::{Event, RecordSink, StepRow};
 use crate::reference::ReferenceWhtc;
 use crate::summary::{Summary, MIN_SPEED_R2};
 use crate::units::{j_to_kwh, mps_to_kmh};
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::Relaxed);
+}
+
+/// Makes SIGINT and SIGTERM end a run early and cleanly (the recording is finalised, the
+/// summary says the run was interrupted) instead of killing the process.
+pub fn stop_on_signals() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// Whether SIGINT or SIGTERM arrived since [`stop_on_signals`].
+pub fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::Relaxed)
+}
 
 /// Which bed transport ran, for the summary.
 #[derive(Debug, Clone)]
@@ -25,6 +48,7 @@ pub fn run(
     controller: &mut Controller,
     link: &mut dyn BedLink,
     info: &RunInfo,
+    record: Option<&RecordSink>,
     mut observe: impl FnMut(&StepRecord),
 ) -> Result<Summary, LinkError> {
     let started = Instant::now();
@@ -39,22 +63,42 @@ pub fn run(
                 status: reply.status,
             });
         }
-        let record = controller.advance(reply.shaft_torque_nm);
+        let step = controller.advance(reply.shaft_torque_nm);
         if command.step == 0 {
             first_telemetry = link.telemetry();
+            if let (Some(sink), Some(t)) = (record, first_telemetry) {
+                sink.send(Event::Telemetry(t));
+            }
         }
-        observe(&record);
+        if let Some(sink) = record {
+            sink.send(Event::Step(StepRow::new(&step, dt_s)));
+        }
+        observe(&step);
+        if interrupted() {
+            break;
+        }
     }
     let last_telemetry = link.telemetry();
+    if let (Some(sink), Some(t)) = (record, last_telemetry) {
+        sink.send(Event::Telemetry(t));
+    }
     let wall_time_s = started.elapsed().as_secs_f64();
-    Ok(summarize(
+    let mut summary = summarize(
         controller,
         info,
         first_telemetry,
         last_telemetry,
         link.rejected_messages(),
         wall_time_s,
-    ))
+    );
+    if !controller.finished() {
+        summary.valid = false;
+        summary.invalid_reasons.push(format!(
+            "interrupted by a signal at {:.2} s",
+            controller.time_s()
+        ));
+    }
+    Ok(summary)
 }
 
 /// The summary of a finished (or stopped) run.
@@ -66,15 +110,44 @@ pub(crate) fn summarize(
     rejected_messages: u64,
     wall_time_s: f64,
 ) -> Summary {
-    let e = c.evaluation();
-    let s = c.schedule();
+    let run = RunState {
+        schedule: c.schedule(),
+        rated_power_kw: c.vehicle().rated_power_kw,
+        evaluation: c.evaluation(),
+        pedal_activity: c.pedal_activity(),
+        steps: c.steps(),
+        dt_s: c.dt_s(),
+    };
+    summarize_state(&run, info, first, last, rejected_messages, wall_time_s)
+}
+
+/// What a summary is computed from: the live controller, or a recording replayed.
+pub(crate) struct RunState<'a> {
+    pub schedule: &'a crate::schedule::Schedule,
+    pub rated_power_kw: f64,
+    pub evaluation: &'a crate::evaluation::Evaluation,
+    pub pedal_activity: &'a crate::driver::PedalActivity,
+    pub steps: u64,
+    pub dt_s: f64,
+}
+
+/// The summary of a run state.
+pub(crate) fn summarize_state(
+    c: &RunState<'_>,
+    info: &RunInfo,
+    first: Option<ptb_protocol::PowertrainTelemetry>,
+    last: Option<ptb_protocol::PowertrainTelemetry>,
+    rejected_messages: u64,
+    wall_time_s: f64,
+) -> Summary {
+    let e = c.evaluation;
+    let s = c.schedule;
     let fit = e.speed_regression();
     // The reference over the part of the schedule driven (a real-time run may stop early).
     let start_s = s.start_time_s().ceil() as usize;
-    let end_s = (s.end_time_s().floor() as usize)
-        .min(start_s + (c.steps() as f64 * c.dt_s()).round() as usize);
-    let reference_j =
-        ReferenceWhtc::embedded().positive_work_j(c.vehicle().rated_power_kw, start_s, end_s);
+    let end_s =
+        (s.end_time_s().floor() as usize).min(start_s + (c.steps as f64 * c.dt_s).round() as usize);
+    let reference_j = ReferenceWhtc::embedded().positive_work_j(c.rated_power_kw, start_s, end_s);
     let storage = |t: &Option<ptb_protocol::PowertrainTelemetry>| {
         t.filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
     };
@@ -91,10 +164,10 @@ pub(crate) fn summarize(
     if speed_r2 < MIN_SPEED_R2 {
         invalid_reasons.push(format!("speed R² {speed_r2:.4} below {MIN_SPEED_R2}"));
     }
-    let duration_s = c.steps() as f64 * c.dt_s();
+    let duration_s = c.steps as f64 * c.dt_s;
     Summary {
         schedule: s.name().to_owned(),
-        rated_power_kw: c.vehicle().rated_power_kw,
+        rated_power_kw: c.rated_power_kw,
         duration_s,
         system_work_kwh: j_to_kwh(e.system_work_j()),
         wheel_hub_positive_work_kwh: j_to_kwh(e.wheel_hub_positive_j()),
@@ -108,7 +181,7 @@ pub(crate) fn summarize(
         tolerance_violations: violations.len(),
         violations,
         excused_s: e.excused_s(),
-        steps: c.steps(),
+        steps: c.steps,
         rate_hz: info.rate_hz,
         mode: info.mode.clone(),
         bed: info.bed.clone(),
@@ -117,7 +190,7 @@ pub(crate) fn summarize(
         storage_energy_change_kwh: storage_first
             .zip(storage_last)
             .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
-        pedal_activity: *c.pedal_activity(),
+        pedal_activity: *c.pedal_activity,
         rejected_messages,
         valid: invalid_reasons.is_empty(),
         invalid_reasons,
@@ -125,5 +198,6 @@ pub(crate) fn summarize(
         real_time_factor: duration_s / wall_time_s.max(1e-9),
         loop_stats: None,
         watchdog: None,
+        recording: None,
     }
 }

@@ -79,6 +79,20 @@ pub struct Summary {
     /// Why the watchdog stopped the run, if it did.
     #[serde(default)]
     pub watchdog: Option<WatchdogEvent>,
+    /// The run's recording, when one was written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingInfo>,
+}
+
+/// Where a run was recorded and how completely.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingInfo {
+    /// The MCAP file.
+    pub path: String,
+    /// Records written.
+    pub records: u64,
+    /// Records dropped because the writer fell behind (must be 0).
+    pub dropped: u64,
 }
 
 impl fmt::Display for Summary {
@@ -151,6 +165,13 @@ impl fmt::Display for Summary {
                     p.p50, p.p99, p.p999, p.max
                 )?;
             }
+        }
+        if let Some(r) = &self.recording {
+            writeln!(
+                f,
+                "recording           {} ({} records, {} dropped)",
+                r.path, r.records, r.dropped
+            )?;
         }
         if self.valid {
             write!(f, "result              VALID")

@@ -68,7 +68,7 @@ fn run_over_zenoh(bed_toml: &'static str) -> Summary {
         bed: "it".into(),
         rate_hz: 100.0,
     };
-    let summary = runner::run(&mut controller, &mut link, &info, |_| {}).unwrap();
+    let summary = runner::run(&mut controller, &mut link, &info, None, |_| {}).unwrap();
     stop.store(true, Ordering::Relaxed);
     let stats = bed.join().unwrap();
     assert_eq!(stats.steps, summary.steps);

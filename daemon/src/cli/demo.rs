@@ -133,10 +133,11 @@ pub fn run(args: &Args) -> Result<()> {
         .and_then(|mut link| {
             let info = RunInfo {
                 mode: "lockstep".into(),
-                bed: "demo (bed-sim parallel hybrid)".into(),
+                bed: "demo".into(),
                 rate_hz: config.control_loop.rate_hz,
             };
-            super::session::execute(&mut controller, &mut link, &info, &args.out)
+            let meta = super::session::run_meta(&controller, &info, config.tolerance, &text);
+            super::session::execute(&mut controller, &mut link, &info, &args.out, meta)
         });
     stop.store(true, Ordering::Relaxed);
     let stats = bed_thread

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod cycle;
 pub mod demo;
+pub mod report;
 pub mod run;
 pub mod session;
 pub mod vehicle;

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use super::session;
 use anyhow::{anyhow, Result};
 use clap::ValueEnum;
 use ptbd::catalog::{self, Purpose};
@@ -108,17 +109,32 @@ pub fn run(args: &Args) -> Result<()> {
     if args.clock == Clock::Realtime {
         return run_realtime(&config, controller, args);
     }
+    let config_text = std::fs::read_to_string(&args.config).unwrap_or_default();
     match args.bed {
         BedMode::Inproc => {
             let mut link = InProcess::new(load_bed(&config.bed.sim_config)?);
-            super::session::execute(&mut controller, &mut link, &info("inproc"), &args.out)?;
+            let meta =
+                session::run_meta(&controller, &info("inproc"), config.tolerance, &config_text);
+            session::execute(&mut controller, &mut link, &info("inproc"), &args.out, meta)?;
         }
         BedMode::Lockstep => {
             let session = bed_sim::net::open(&config.zenoh.listen, &config.zenoh.connect)
                 .map_err(|e| anyhow!(e))?;
             let timeout = Duration::from_millis(config.bed.timeout_ms);
             let mut link = ZenohLockstep::connect(&session, &config.bed.id, timeout)?;
-            super::session::execute(&mut controller, &mut link, &info("lockstep"), &args.out)?;
+            let meta = session::run_meta(
+                &controller,
+                &info("lockstep"),
+                config.tolerance,
+                &config_text,
+            );
+            session::execute(
+                &mut controller,
+                &mut link,
+                &info("lockstep"),
+                &args.out,
+                meta,
+            )?;
         }
     }
     Ok(())
@@ -146,5 +162,5 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
         options.rate_hz, config.bed.id
     );
     let summary = ptbd::realtime::run(controller, &session, &config.bed.id, &options, &info)?;
-    super::session::write_summary(&summary, &args.out)
+    session::write_summary(&summary, &args.out)
 }

@@ -5,19 +5,46 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ptbd::controller::Controller;
+use ptbd::evaluation::Tolerance;
 use ptbd::link::BedLink;
+use ptbd::record::{Recorder, RunMeta};
 use ptbd::runner::{self, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::summary::{RecordingInfo, Summary};
 
-/// Runs to the end with a progress bar on stderr, writes `out/summary.json`, prints the summary.
+/// The recording's metadata for a run.
+pub fn run_meta(
+    controller: &Controller,
+    info: &RunInfo,
+    tolerance: Tolerance,
+    config: &str,
+) -> RunMeta {
+    RunMeta {
+        schedule: controller.schedule().name().to_owned(),
+        rate_hz: info.rate_hz,
+        rated_power_kw: controller.vehicle().rated_power_kw,
+        dt_s: controller.dt_s(),
+        tolerance,
+        bed: info.bed.clone(),
+        mode: info.mode.clone(),
+        version: env!("CARGO_PKG_VERSION").to_owned(),
+        config: config.to_owned(),
+    }
+}
+
+/// Runs to the end with a progress bar on stderr, records the run to `out/recording.mcap`,
+/// writes `out/summary.json`, prints the summary.
 pub fn execute(
     controller: &mut Controller,
     link: &mut dyn BedLink,
     info: &RunInfo,
     out: &Path,
+    meta: RunMeta,
 ) -> Result<Summary> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
+    let recording = out.join("recording.mcap");
+    let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
+    runner::stop_on_signals();
     let total = controller.total_steps();
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -28,13 +55,24 @@ pub fn execute(
         .progress_chars("=> "),
     );
     let every = (total / 200).max(1);
-    let summary = runner::run(controller, link, info, |r| {
+    let sink = recorder.sink();
+    let result = runner::run(controller, link, info, sink.as_ref(), |r| {
         if r.command.step % every == 0 {
             bar.set_position(r.command.step);
             bar.set_message(format!("t={:.0} s", r.time_s));
         }
-    })?;
+    });
+    drop(sink);
     bar.finish_and_clear();
+    let (records, dropped) = recorder
+        .finish()
+        .map_err(|e| anyhow::anyhow!("recording: {e}"))?;
+    let mut summary = result?;
+    summary.recording = Some(RecordingInfo {
+        path: recording.display().to_string(),
+        records,
+        dropped,
+    });
     write_summary(&summary, out)?;
     Ok(summary)
 }

@@ -1,0 +1,57 @@
+//! `ptbd report` and `ptbd recover`: results from a recording alone, and rescue of a
+//! recording that lost its end.
+
+use std::path::PathBuf;
+
+use anyhow::{anyhow, Context, Result};
+use ptbd::record::{self, report};
+
+/// Arguments of `ptbd report`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The recording (MCAP).
+    recording: PathBuf,
+    /// Output directory for report.json.
+    #[arg(long, default_value = "out/report")]
+    out: PathBuf,
+}
+
+/// Arguments of `ptbd recover`.
+#[derive(clap::Args)]
+pub struct RecoverArgs {
+    /// The damaged recording (MCAP, e.g. from a killed process).
+    recording: PathBuf,
+    /// Where to write the readable copy.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Runs `ptbd report`.
+pub fn run(args: &Args) -> Result<()> {
+    let bytes = std::fs::read(&args.recording)
+        .with_context(|| format!("cannot read {}", args.recording.display()))?;
+    let recording =
+        report::read(&bytes).map_err(|e| anyhow!("{}: {e}", args.recording.display()))?;
+    let summary = report::summarize(&recording);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let path = args.out.join("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    println!("{summary}");
+    println!(
+        "recomputed from {} ({} steps, {} telemetry messages); report written to {}",
+        args.recording.display(),
+        recording.steps.len(),
+        recording.telemetry.len(),
+        path.display()
+    );
+    Ok(())
+}
+
+/// Runs `ptbd recover`.
+pub fn recover(args: &RecoverArgs) -> Result<()> {
+    let n = record::recover(&args.recording, &args.out).map_err(|e| anyhow!(e))?;
+    println!("recovered {n} messages into {}", args.out.display());
+    Ok(())
+}

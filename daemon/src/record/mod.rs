@@ -1,0 +1,416 @@
+//! Edge: every run on disk as one MCAP file. The control step hands its records to a writer
+//! thread through a bounded queue and never waits for the disk (a full queue drops the record
+//! and counts it). The file is chunked (zstd): a killed process loses at most the chunk being
+//! filled, and [`recover`] turns such a file into a readable one. [`report`] recomputes the
+//! results from a recording alone.
+//!
+//! Contents: a metadata record `ptbd.run` (rated power, step, tolerance, software version, the
+//! configuration), the schedule as the attachment `schedule.csv` (knots in SI, full
+//! precision), and the topics
+//! - `ptb/v1/<bed>/daemon/step` (`ptbd::Step`, CDR with the OMG IDL in [`STEP_IDL`]): every
+//!   signal of every control step;
+//! - `ptb/v1/<bed>/powertrain/telemetry` (`ptb::PowertrainTelemetry`, the protocol's IDL).
+
+pub mod report;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use byteorder::LittleEndian;
+use ptb_protocol::{keys, Message, PowertrainTelemetry};
+use serde::{Deserialize, Serialize};
+
+use crate::controller::StepRecord;
+use crate::evaluation::{EnvelopeState, Tolerance};
+use crate::schedule::Schedule;
+
+/// OMG IDL of the step record (schema `ptbd::Step`).
+pub const STEP_IDL: &str = "module ptbd {
+  // One control step of the Annex 10 loop; SI units as in the field names.
+  struct Step {
+    uint64 step;                  // step number from 0
+    double time_s;                // test time at the end of the step
+    double dt_s;                  // step length
+    double target_speed_mps;
+    double target_acceleration_mps2;
+    double gradient_percent;
+    double speed_mps;             // simulated vehicle speed at the end of the step
+    double acceleration_mps2;
+    double distance_m;            // distance in the step
+    double wheel_force_n;
+    double wheel_power_w;
+    double wheel_work_j;          // wheel-hub work of the step
+    double friction_brake_force_n;
+    double road_load_n;
+    double setpoint_speed_rad_s;
+    double setpoint_acceleration_rad_s2;
+    double shaft_torque_nm;       // measured torque used
+    double accelerator;
+    double brake;
+    uint8 envelope;               // 0 inside, 1 excused (full accelerator), 2 outside
+  };
+};
+";
+
+/// One step as recorded (field order = [`STEP_IDL`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepRow {
+    /// Step number.
+    pub step: u64,
+    /// Test time at the end of the step, s.
+    pub time_s: f64,
+    /// Step length, s.
+    pub dt_s: f64,
+    /// Target speed, m/s.
+    pub target_speed_mps: f64,
+    /// Target acceleration, m/s².
+    pub target_acceleration_mps2: f64,
+    /// Gradient, %.
+    pub gradient_percent: f64,
+    /// Vehicle speed, m/s.
+    pub speed_mps: f64,
+    /// Vehicle acceleration, m/s².
+    pub acceleration_mps2: f64,
+    /// Distance in the step, m.
+    pub distance_m: f64,
+    /// Wheel-hub force, N.
+    pub wheel_force_n: f64,
+    /// Wheel-hub power, W.
+    pub wheel_power_w: f64,
+    /// Wheel-hub work of the step, J.
+    pub wheel_work_j: f64,
+    /// Friction brake force, N.
+    pub friction_brake_force_n: f64,
+    /// Road load, N.
+    pub road_load_n: f64,
+    /// Dyno set-point, rad/s.
+    pub setpoint_speed_rad_s: f64,
+    /// Dyno set-point acceleration, rad/s².
+    pub setpoint_acceleration_rad_s2: f64,
+    /// Measured shaft torque, N·m.
+    pub shaft_torque_nm: f64,
+    /// Accelerator pedal, 0..1.
+    pub accelerator: f64,
+    /// Brake pedal, 0..1.
+    pub brake: f64,
+    /// Envelope state: 0 inside, 1 excused, 2 outside.
+    pub envelope: u8,
+}
+
+impl StepRow {
+    /// The row of a step record.
+    pub fn new(r: &StepRecord, dt_s: f64) -> Self {
+        Self {
+            step: r.command.step,
+            time_s: r.time_s,
+            dt_s,
+            target_speed_mps: r.target.speed_mps,
+            target_acceleration_mps2: r.target.acceleration_mps2,
+            gradient_percent: r.target.gradient_percent,
+            speed_mps: r.chassis.speed_mps,
+            acceleration_mps2: r.chassis.acceleration_mps2,
+            distance_m: r.chassis.distance_m,
+            wheel_force_n: r.chassis.wheel_force_n,
+            wheel_power_w: r.chassis.wheel_power_w,
+            wheel_work_j: r.chassis.wheel_work_j,
+            friction_brake_force_n: r.chassis.friction_brake_force_n,
+            road_load_n: r.chassis.road_load_n,
+            setpoint_speed_rad_s: r.command.setpoint_speed_rad_s,
+            setpoint_acceleration_rad_s2: r.command.setpoint_acceleration_rad_s2,
+            shaft_torque_nm: r.shaft_torque_nm,
+            accelerator: r.command.pedals.accelerator,
+            brake: r.command.pedals.brake,
+            envelope: match r.envelope {
+                EnvelopeState::Inside => 0,
+                EnvelopeState::Excused => 1,
+                EnvelopeState::Outside => 2,
+            },
+        }
+    }
+}
+
+/// What a recording says about its run (the `ptbd.run` metadata).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunMeta {
+    /// Schedule name.
+    pub schedule: String,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Rated power, kW.
+    pub rated_power_kw: f64,
+    /// Control step, s.
+    pub dt_s: f64,
+    /// Speed tolerance.
+    pub tolerance: Tolerance,
+    /// Bed id.
+    pub bed: String,
+    /// `lockstep`, `inproc` or `realtime`.
+    pub mode: String,
+    /// ptbd version.
+    pub version: String,
+    /// The run configuration (TOML), for the record.
+    pub config: String,
+}
+
+/// Something to record.
+#[derive(Debug, Clone, Copy)]
+pub enum Event {
+    /// A control step.
+    Step(StepRow),
+    /// Powertrain telemetry.
+    Telemetry(PowertrainTelemetry),
+}
+
+/// A cheap handle for the producer side; never blocks.
+#[derive(Clone)]
+pub struct RecordSink {
+    tx: SyncSender<Event>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl RecordSink {
+    /// Queues an event; a full queue drops it (counted).
+    pub fn send(&self, event: Event) {
+        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = self.tx.try_send(event)
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The writer thread of one recording.
+pub struct Recorder {
+    sink: Option<RecordSink>,
+    thread: Option<JoinHandle<Result<u64, String>>>,
+    dropped: Arc<AtomicU64>,
+    path: PathBuf,
+}
+
+/// Records the queue holds before it drops (a few seconds at 10 kHz).
+const QUEUE_LEN: usize = 65_536;
+
+fn schedule_csv(schedule: &Schedule) -> String {
+    let mut s = String::from("time_s,speed_mps,gradient_percent\n");
+    for (t, v, g) in schedule.points() {
+        s.push_str(&format!("{t:?},{v:?},{g:?}\n"));
+    }
+    s
+}
+
+fn cdr<T: Serialize>(value: &T) -> Vec<u8> {
+    let mut out = vec![0x00, 0x01, 0x00, 0x00];
+    // Serializing plain structs of numbers cannot fail.
+    out.extend(cdr_encoding::to_vec::<T, LittleEndian>(value).unwrap_or_default());
+    out
+}
+
+fn mcap_err(e: mcap::McapError) -> String {
+    e.to_string()
+}
+
+fn write_all(
+    path: &Path,
+    meta: &RunMeta,
+    schedule: &Schedule,
+    rx: Receiver<Event>,
+) -> Result<u64, String> {
+    let file = File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let options = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .chunk_size(Some(256 * 1024))
+        .profile("ptbd");
+    let mut w = options.create(BufWriter::new(file)).map_err(mcap_err)?;
+    let json = serde_json::to_value(meta).map_err(|e| e.to_string())?;
+    let metadata: BTreeMap<String, String> = json
+        .as_object()
+        .into_iter()
+        .flatten()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                v.as_str().map_or_else(|| v.to_string(), str::to_owned),
+            )
+        })
+        .collect();
+    w.write_metadata(&mcap::records::Metadata {
+        name: "ptbd.run".into(),
+        metadata,
+    })
+    .map_err(mcap_err)?;
+    w.attach(&mcap::Attachment {
+        log_time: 0,
+        create_time: 0,
+        name: "schedule.csv".into(),
+        media_type: "text/csv".into(),
+        data: schedule_csv(schedule).into_bytes().into(),
+    })
+    .map_err(mcap_err)?;
+    let step_schema = w
+        .add_schema("ptbd::Step", "omgidl", STEP_IDL.as_bytes())
+        .map_err(mcap_err)?;
+    let telemetry_schema = w
+        .add_schema(
+            PowertrainTelemetry::TYPE_NAME,
+            "omgidl",
+            ptb_protocol::IDL.as_bytes(),
+        )
+        .map_err(mcap_err)?;
+    let none = BTreeMap::new();
+    let step_topic = format!("{}/{}/daemon/step", keys::PREFIX, meta.bed);
+    let step_channel = w
+        .add_channel(step_schema, &step_topic, "cdr", &none)
+        .map_err(mcap_err)?;
+    let telemetry_channel = w
+        .add_channel(
+            telemetry_schema,
+            &keys::key::<PowertrainTelemetry>(&meta.bed),
+            "cdr",
+            &none,
+        )
+        .map_err(mcap_err)?;
+    let mut count = 0u64;
+    for event in rx {
+        let (channel_id, time_s, data) = match event {
+            Event::Step(row) => (step_channel, row.time_s, cdr(&row)),
+            Event::Telemetry(t) => (telemetry_channel, t.bed_time_s, ptb_protocol::encode(&t)),
+        };
+        let log_time = (time_s.max(0.0) * 1e9) as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: count as u32,
+            log_time,
+            publish_time: log_time,
+        };
+        w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+        count += 1;
+    }
+    w.finish().map_err(mcap_err)?;
+    Ok(count)
+}
+
+impl Recorder {
+    /// Creates `path` and starts the writer thread.
+    pub fn start(path: &Path, meta: RunMeta, schedule: Schedule) -> Self {
+        let (tx, rx) = sync_channel(QUEUE_LEN);
+        let dropped = Arc::new(AtomicU64::new(0));
+        let owned = path.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("ptbd-recorder".into())
+            .spawn(move || write_all(&owned, &meta, &schedule, rx))
+            .ok();
+        Self {
+            sink: Some(RecordSink {
+                tx,
+                dropped: dropped.clone(),
+            }),
+            thread,
+            dropped,
+            path: path.to_path_buf(),
+        }
+    }
+
+    /// The producer handle.
+    pub fn sink(&self) -> Option<RecordSink> {
+        self.sink.clone()
+    }
+
+    /// Closes the queue, waits for the writer and finalises the file; returns (records
+    /// written, records dropped).
+    pub fn finish(mut self) -> Result<(u64, u64), String> {
+        self.sink = None;
+        let written = match self.thread.take() {
+            Some(t) => t
+                .join()
+                .map_err(|_| "recorder thread panicked".to_owned())??,
+            None => {
+                return Err(format!(
+                    "could not start the recorder for {}",
+                    self.path.display()
+                ))
+            }
+        };
+        Ok((written, self.dropped.load(Ordering::Relaxed)))
+    }
+}
+
+/// Reads every message of a possibly truncated recording and writes a complete copy.
+pub fn recover(input: &Path, output: &Path) -> Result<u64, String> {
+    let bytes =
+        std::fs::read(input).map_err(|e| format!("cannot read {}: {e}", input.display()))?;
+    let file =
+        File::create(output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .profile("ptbd")
+        .create(BufWriter::new(file))
+        .map_err(mcap_err)?;
+    let mut count = 0;
+    let mut channels = BTreeMap::new();
+    for record in mcap::read::LinearReader::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(mcap_err)?
+    {
+        let Ok(record) = record else { break };
+        match record {
+            mcap::records::Record::Metadata(m) => w.write_metadata(&m).map_err(mcap_err)?,
+            mcap::records::Record::Attachment { header, data, .. } => w
+                .attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })
+                .map_err(mcap_err)?,
+            _ => {}
+        }
+    }
+    for message in
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+            .map_err(mcap_err)?
+    {
+        let Ok(message) = message else { break };
+        let id = match channels.get(&message.channel.id) {
+            Some(&id) => id,
+            None => {
+                let schema = message
+                    .channel
+                    .schema
+                    .as_ref()
+                    .ok_or("a channel without schema")?;
+                let s = w
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .map_err(mcap_err)?;
+                let c = w
+                    .add_channel(
+                        s,
+                        &message.channel.topic,
+                        &message.channel.message_encoding,
+                        &message.channel.metadata,
+                    )
+                    .map_err(mcap_err)?;
+                channels.insert(message.channel.id, c);
+                c
+            }
+        };
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: message.sequence,
+            log_time: message.log_time,
+            publish_time: message.publish_time,
+        };
+        w.write_to_known_channel(&header, &message.data)
+            .map_err(mcap_err)?;
+        count += 1;
+    }
+    w.finish().map_err(mcap_err)?;
+    Ok(count)
+}

@@ -1,0 +1,156 @@
+//! `ptbd report`: the results recomputed from a recording alone — the same evaluation code
+//! over the recorded steps, never the daemon's memory — so the report agrees with the run's
+//! own summary.
+
+use std::collections::BTreeMap;
+
+use byteorder::LittleEndian;
+use ptb_protocol::{Message, PowertrainTelemetry};
+
+use super::{RunMeta, StepRow};
+use crate::driver::{PedalActivity, Pedals};
+use crate::evaluation::Evaluation;
+use crate::runner::{summarize_state, RunInfo, RunState};
+use crate::schedule::trace::Table;
+use crate::schedule::Schedule;
+use crate::summary::Summary;
+
+/// Everything a recording holds, decoded.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The run's metadata.
+    pub meta: RunMeta,
+    /// The schedule driven.
+    pub schedule: Schedule,
+    /// Every recorded step, in order.
+    pub steps: Vec<StepRow>,
+    /// Every recorded telemetry message, in order.
+    pub telemetry: Vec<PowertrainTelemetry>,
+}
+
+fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
+    let get = |k: &str| {
+        map.get(k)
+            .ok_or_else(|| format!("recording metadata lacks `{k}`"))
+    };
+    let num = |k: &str| -> Result<f64, String> {
+        get(k)?
+            .parse()
+            .map_err(|_| format!("metadata `{k}` is not a number"))
+    };
+    Ok(RunMeta {
+        schedule: get("schedule")?.clone(),
+        rate_hz: num("rate_hz")?,
+        rated_power_kw: num("rated_power_kw")?,
+        dt_s: num("dt_s")?,
+        tolerance: serde_json::from_str(get("tolerance")?)
+            .map_err(|e| format!("metadata `tolerance`: {e}"))?,
+        bed: get("bed")?.clone(),
+        mode: get("mode")?.clone(),
+        version: get("version")?.clone(),
+        config: get("config")?.clone(),
+    })
+}
+
+fn parse_schedule(csv: &str, name: &str) -> Result<Schedule, String> {
+    let table = Table::parse(csv, "schedule.csv").map_err(|e| e.0)?;
+    let col = |c: &str| table.required(c).map_err(|e| e.0);
+    Schedule::new(
+        name,
+        col("time_s")?,
+        col("speed_mps")?,
+        col("gradient_percent")?,
+    )
+    .map_err(|e| e.0)
+}
+
+/// Decodes a recording from its bytes.
+pub fn read(bytes: &[u8]) -> Result<Recording, String> {
+    let e = |e: mcap::McapError| e.to_string();
+    let (mut meta, mut schedule_csv) = (None, None);
+    for record in mcap::read::LinearReader::new(bytes).map_err(e)? {
+        match record.map_err(e)? {
+            mcap::records::Record::Metadata(m) if m.name == "ptbd.run" => {
+                meta = Some(parse_meta(&m.metadata)?)
+            }
+            mcap::records::Record::Attachment { header, data, .. }
+                if header.name == "schedule.csv" =>
+            {
+                schedule_csv = Some(String::from_utf8_lossy(&data).into_owned())
+            }
+            _ => {}
+        }
+    }
+    let meta = meta.ok_or("not a ptbd recording: no `ptbd.run` metadata")?;
+    let schedule_csv = schedule_csv.ok_or("the recording has no schedule.csv attachment")?;
+    let schedule = parse_schedule(&schedule_csv, "recorded schedule")?;
+    let (mut steps, mut telemetry) = (Vec::new(), Vec::new());
+    for message in mcap::MessageStream::new(bytes).map_err(e)? {
+        let message = message.map_err(e)?;
+        let body = message
+            .data
+            .get(4..)
+            .ok_or("a message shorter than its encapsulation header")?;
+        match message.channel.schema.as_ref().map(|s| s.name.as_str()) {
+            Some("ptbd::Step") => steps.push(
+                cdr_encoding::from_bytes::<StepRow, LittleEndian>(body)
+                    .map_err(|e| e.to_string())?
+                    .0,
+            ),
+            Some(ptb_protocol::PowertrainTelemetry::TYPE_NAME) => telemetry.push(
+                ptb_protocol::decode::<PowertrainTelemetry>(&message.data)
+                    .map_err(|e| e.to_string())?,
+            ),
+            _ => {}
+        }
+    }
+    Ok(Recording {
+        meta,
+        schedule,
+        steps,
+        telemetry,
+    })
+}
+
+/// Recomputes the run's results from the recording.
+pub fn summarize(rec: &Recording) -> Summary {
+    let mut evaluation = Evaluation::new(rec.meta.tolerance);
+    let mut activity = PedalActivity::default();
+    for row in &rec.steps {
+        evaluation.record(
+            &rec.schedule,
+            row.time_s,
+            row.dt_s,
+            row.speed_mps,
+            row.accelerator,
+            row.wheel_work_j,
+        );
+        activity.record(Pedals {
+            accelerator: row.accelerator,
+            brake: row.brake,
+        });
+    }
+    let state = RunState {
+        schedule: &rec.schedule,
+        rated_power_kw: rec.meta.rated_power_kw,
+        evaluation: &evaluation,
+        pedal_activity: &activity,
+        steps: rec.steps.len() as u64,
+        dt_s: rec.meta.dt_s,
+    };
+    let info = RunInfo {
+        mode: rec.meta.mode.clone(),
+        bed: rec.meta.bed.clone(),
+        rate_hz: rec.meta.rate_hz,
+    };
+    let mut s = summarize_state(
+        &state,
+        &info,
+        rec.telemetry.first().copied(),
+        rec.telemetry.last().copied(),
+        0,
+        0.0,
+    );
+    s.schedule = rec.meta.schedule.clone();
+    s
+}
