@@ -15,6 +15,7 @@ use ptbd::controller::Controller;
 use ptbd::driver::DriverConfig;
 use ptbd::evaluation::Tolerance;
 use ptbd::realtime::RealtimeOptions;
+use ptbd::record::{report, Recorder, RunMeta};
 use ptbd::runner::RunInfo;
 use ptbd::summary::Summary;
 use ptbd::vehicle::GenericVehicle;
@@ -24,8 +25,9 @@ const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 /// One real-time test at a time: they measure the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-/// Runs `duration_s` of the schedule at 1 kHz; the bed stops after `bed_lifetime` if given.
-fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> Summary {
+/// Runs `duration_s` of the schedule at 1 kHz, recorded; the bed stops after `bed_lifetime`
+/// if given. Returns the summary and the recording's report.
+fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Summary) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let endpoint = format!(
         "tcp/127.0.0.1:{}",
@@ -76,19 +78,42 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> Summary {
         bed: "rt".into(),
         rate_hz: 1000.0,
     };
-    let summary = ptbd::realtime::run(controller, &daemon, "rt", &options, &info).unwrap();
+    let path =
+        std::env::temp_dir().join(format!("ptbd-rt-{}-{duration_s}.mcap", std::process::id()));
+    let meta = RunMeta {
+        schedule: controller.schedule().name().to_owned(),
+        rate_hz: 1000.0,
+        rated_power_kw: 200.0,
+        dt_s: 0.001,
+        tolerance: Tolerance::default(),
+        bed: "rt".into(),
+        mode: "realtime".into(),
+        version: "test".into(),
+        config: String::new(),
+    };
+    let recorder = Recorder::start(&path, meta, controller.schedule().clone());
+    let summary =
+        ptbd::realtime::run(controller, &daemon, "rt", &options, &info, recorder.sink()).unwrap();
+    let (records, dropped) = recorder.finish().unwrap();
+    assert_eq!(dropped, 0, "the recorder keeps up at 1 kHz");
+    assert!(records >= summary.steps);
+    let report = report::summarize(&report::read(&std::fs::read(&path).unwrap()).unwrap());
+    let _ = std::fs::remove_file(&path);
     stop.store(true, Ordering::Relaxed);
     bed.join().unwrap();
     if let Some(k) = killer {
         k.join().unwrap();
     }
     eprintln!("{summary}");
-    summary
+    (summary, report)
 }
 
 #[test]
 fn twenty_seconds_in_real_time_hold_the_tolerance() {
-    let s = run(20.0, None);
+    let (s, report) = run(20.0, None);
+    assert_eq!(report.steps, s.steps);
+    assert!((report.system_work_kwh - s.system_work_kwh).abs() <= 1e-6 * s.system_work_kwh);
+    assert_eq!(report.tolerance_violations, s.tolerance_violations);
     let l = s.loop_stats.unwrap();
     assert_eq!(s.steps, 20_000, "every step executed: duration x rate");
     assert_eq!(l.steps, 20_000);
@@ -107,7 +132,7 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
 
 #[test]
 fn lost_bed_stops_safely_and_invalidates_the_test() {
-    let s = run(30.0, Some(Duration::from_secs(3)));
+    let (s, _) = run(30.0, Some(Duration::from_secs(3)));
     let w = s.watchdog.as_ref().expect("watchdog fired");
     assert!(
         w.reason.contains("liveliness") || w.reason.contains("old"),

@@ -172,7 +172,7 @@ pub fn run(args: &Args) -> Result<()> {
         bed: "bench (bed-sim parallel hybrid, real time)".into(),
         rate_hz: args.rate_hz,
     };
-    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info);
+    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, None);
     let loop_cpu = (cpu_time_s() - cpu0) / ((rt::monotonic_ns() - t0) as f64 / 1e9);
     stop.store(true, Ordering::Relaxed);
     let bed_stats = bed_thread

@@ -13,7 +13,9 @@ use ptbd::driver::{Driver, ReplayDriver};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::realtime::RealtimeOptions;
+use ptbd::record::Recorder;
 use ptbd::runner::RunInfo;
+use ptbd::summary::RecordingInfo;
 use ptbd::vehicle::GenericVehicle;
 
 /// How the bed is reached.
@@ -161,6 +163,26 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
         "real-time run at {} Hz; waiting for bed `{}`",
         options.rate_hz, config.bed.id
     );
-    let summary = ptbd::realtime::run(controller, &session, &config.bed.id, &options, &info)?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| anyhow!("cannot create {}: {e}", args.out.display()))?;
+    let recording = args.out.join("recording.mcap");
+    let config_text = std::fs::read_to_string(&args.config).unwrap_or_default();
+    let meta = session::run_meta(&controller, &info, config.tolerance, &config_text);
+    let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
+    let result = ptbd::realtime::run(
+        controller,
+        &session,
+        &config.bed.id,
+        &options,
+        &info,
+        recorder.sink(),
+    );
+    let (records, dropped) = recorder.finish().map_err(|e| anyhow!("recording: {e}"))?;
+    let mut summary = result?;
+    summary.recording = Some(RecordingInfo {
+        path: recording.display().to_string(),
+        records,
+        dropped,
+    });
     session::write_summary(&summary, &args.out)
 }

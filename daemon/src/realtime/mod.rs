@@ -32,6 +32,7 @@ use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
 use crate::link::lockstep::{control_publisher, wall_time_ns};
 use crate::link::LinkError;
+use crate::record::{Event, RecordSink, StepRow};
 use crate::runner::{summarize, RunInfo};
 use crate::summary::Summary;
 
@@ -224,6 +225,7 @@ pub fn run(
     bed_id: &str,
     options: &RealtimeOptions,
     info: &RunInfo,
+    record: Option<RecordSink>,
 ) -> Result<Summary, LinkError> {
     options.validate().map_err(LinkError::Transport)?;
     let inbox = Arc::new(Inbox::default());
@@ -247,11 +249,17 @@ pub fn run(
     };
     let _telemetry = {
         let inbox = inbox.clone();
+        let record = record.clone();
         session
             .declare_subscriber(keys::key::<PowertrainTelemetry>(bed_id))
             .callback(
                 move |s| match decode::<PowertrainTelemetry>(&s.payload().to_bytes()) {
-                    Ok(t) => inbox.telemetry.store(Some(t)),
+                    Ok(t) => {
+                        inbox.telemetry.store(Some(t));
+                        if let Some(sink) = &record {
+                            sink.send(Event::Telemetry(t));
+                        }
+                    }
                     Err(_) => {
                         inbox.rejected.fetch_add(1, Ordering::Relaxed);
                     }
@@ -315,7 +323,7 @@ pub fn run(
         let options = options.clone();
         std::thread::Builder::new()
             .name("ptbd-rt".into())
-            .spawn(move || control_loop(controller, &inbox, &mut outbox, &options))
+            .spawn(move || control_loop(controller, &inbox, &mut outbox, &options, record.as_ref()))
             .map_err(transport)?
             .join()
             .map_err(|_| LinkError::Transport("the real-time loop panicked".into()))?
@@ -372,6 +380,7 @@ fn control_loop(
     inbox: &Inbox,
     outbox: &mut Outbox,
     options: &RealtimeOptions,
+    record: Option<&RecordSink>,
 ) -> LoopResult {
     let setup = rt::setup_current_thread(options.rt_priority, options.cpu).to_string();
     let dt_s = controller.dt_s();
@@ -443,7 +452,11 @@ fn control_loop(
         let phase = match safe_stop {
             None => {
                 if issued.take().is_some() {
-                    last_record = Some(controller.advance(torque_nm));
+                    let step = controller.advance(torque_nm);
+                    if let Some(sink) = record {
+                        sink.send(Event::Step(StepRow::new(&step, dt_s)));
+                    }
+                    last_record = Some(step);
                 }
                 if controller.steps() >= total_steps {
                     break;
