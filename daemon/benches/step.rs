@@ -39,5 +39,72 @@ fn step(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, step);
+/// Recorder throughput: 100 000 step records through the queue into a finished MCAP file.
+fn recorder(c: &mut Criterion) {
+    use ptbd::record::{Event, Recorder, RunMeta, StepRow};
+    let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
+        .unwrap()
+        .schedule;
+    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+    let drivetrain = Drivetrain::default();
+    let mut ctl = Controller::new(
+        schedule.clone(),
+        vehicle,
+        drivetrain,
+        &DriverConfig::default(),
+        Tolerance::default(),
+        0.001,
+    )
+    .unwrap();
+    let model = Controller::vehicle_model(&vehicle, ctl.chassis());
+    let rows: Vec<StepRow> = (0..100_000)
+        .map(|_| {
+            let cmd = ctl.command();
+            let torque =
+                ideal::shaft_torque_nm(&model, &drivetrain, cmd.pedals, ctl.chassis().speed_mps());
+            StepRow::new(&ctl.advance(torque), 0.001)
+        })
+        .collect();
+    let path = std::env::temp_dir().join(format!("ptbd-bench-{}.mcap", std::process::id()));
+    let mut group = c.benchmark_group("recorder");
+    group.sample_size(10);
+    group.throughput(criterion::Throughput::Elements(rows.len() as u64));
+    group.bench_function("100k step records to MCAP", |b| {
+        b.iter(|| {
+            let meta = RunMeta {
+                schedule: "bench".into(),
+                rate_hz: 1000.0,
+                rated_power_kw: 200.0,
+                dt_s: 0.001,
+                tolerance: Tolerance::default(),
+                bed: "bench".into(),
+                mode: "bench".into(),
+                version: "bench".into(),
+                config: String::new(),
+            };
+            let recorder = Recorder::start(&path, meta, schedule.clone());
+            let sink = recorder.sink().unwrap();
+            for &row in &rows {
+                // As fast as the writer takes them (a real-time producer would drop instead).
+                while !sink.try_send(Event::Step(row)) {
+                    std::thread::yield_now();
+                }
+            }
+            drop(sink);
+            let (written, dropped) = recorder.finish().unwrap();
+            assert_eq!(written, 100_000, "dropped {dropped}");
+        })
+    });
+    group.finish();
+    if let Ok(m) = std::fs::metadata(&path) {
+        eprintln!(
+            "100k records at 1 kHz (100 s of cycle): {} bytes, {:.0} bytes per second of cycle",
+            m.len(),
+            m.len() as f64 / 100.0
+        );
+    }
+    let _ = std::fs::remove_file(&path);
+}
+
+criterion_group!(benches, step, recorder);
 criterion_main!(benches);

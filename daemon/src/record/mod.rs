@@ -177,10 +177,17 @@ pub struct RecordSink {
 impl RecordSink {
     /// Queues an event; a full queue drops it (counted).
     pub fn send(&self, event: Event) {
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = self.tx.try_send(event)
-        {
+        if !self.try_send(event) {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Queues an event if there is room; `false` (nothing counted) when the queue is full.
+    pub fn try_send(&self, event: Event) -> bool {
+        !matches!(
+            self.tx.try_send(event),
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_))
+        )
     }
 }
 
