@@ -30,6 +30,8 @@ enum Command {
     Report(cli::report::Args),
     /// A readable copy of a recording that lost its end (killed process).
     Recover(cli::report::RecoverArgs),
+    /// A recording as CSV files, one per topic.
+    Export(cli::report::ExportArgs),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => cli::bench::run(&a),
         Command::Report(a) => cli::report::run(&a),
         Command::Recover(a) => cli::report::recover(&a),
+        Command::Export(a) => cli::report::export(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -77,6 +77,42 @@ fn report_from_the_recording_agrees_with_the_summary() {
         compared += 1;
     }
     assert!(compared >= 20, "compared {compared} keys");
+
+    // The CSV export has every step with its unit-named columns, values as recorded.
+    let csv_dir = out.join("csv");
+    let o = ptbd(&[
+        "export",
+        out.join("recording.mcap").to_str().unwrap(),
+        "--format",
+        "csv",
+        "--out",
+        csv_dir.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(csv_dir.join("step.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..3], &["step", "time_s", "dt_s"]);
+    assert!(header.contains(&"wheel_work_j") && header.contains(&"shaft_torque_nm"));
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len() as u64, summary["steps"].as_u64().unwrap());
+    let work_col = header.iter().position(|h| *h == "wheel_work_j").unwrap();
+    let positive_j: f64 = rows
+        .iter()
+        .map(|r| {
+            r.split(',')
+                .nth(work_col)
+                .unwrap()
+                .parse::<f64>()
+                .unwrap()
+                .max(0.0)
+        })
+        .sum();
+    let kwh = summary["wheel_hub_positive_work_kwh"].as_f64().unwrap();
+    assert!(
+        (positive_j / 3.6e6 - kwh).abs() <= 1e-9 * kwh,
+        "{positive_j} J vs {kwh} kWh"
+    );
 }
 
 #[test]

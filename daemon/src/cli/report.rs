@@ -26,6 +26,41 @@ pub struct RecoverArgs {
     out: PathBuf,
 }
 
+/// Export formats.
+#[derive(Clone, Copy, clap::ValueEnum)]
+pub enum Format {
+    /// One CSV file per topic, units in the column names.
+    Csv,
+}
+
+/// Arguments of `ptbd export`.
+#[derive(clap::Args)]
+pub struct ExportArgs {
+    /// The recording (MCAP).
+    recording: PathBuf,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "csv")]
+    format: Format,
+    /// Output directory.
+    #[arg(long, default_value = "out/export")]
+    out: PathBuf,
+}
+
+/// Runs `ptbd export`.
+pub fn export(args: &ExportArgs) -> Result<()> {
+    let bytes = std::fs::read(&args.recording)
+        .with_context(|| format!("cannot read {}", args.recording.display()))?;
+    let recording =
+        report::read(&bytes).map_err(|e| anyhow!("{}: {e}", args.recording.display()))?;
+    let files = match args.format {
+        Format::Csv => report::export_csv(&recording, &args.out).map_err(|e| anyhow!(e))?,
+    };
+    for f in files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
 /// Runs `ptbd report`.
 pub fn run(args: &Args) -> Result<()> {
     let bytes = std::fs::read(&args.recording)

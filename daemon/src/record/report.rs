@@ -154,3 +154,60 @@ pub fn summarize(rec: &Recording) -> Summary {
     s.schedule = rec.meta.schedule.clone();
     s
 }
+
+/// Writes one CSV per topic into `dir`: `step.csv` (every field of `ptbd::Step`, units in the
+/// column names) and, when present, `telemetry.csv`. Returns the files written.
+pub fn export_csv(
+    rec: &Recording,
+    dir: &std::path::Path,
+) -> Result<Vec<std::path::PathBuf>, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let err = |e: csv::Error| e.to_string();
+    let steps = dir.join("step.csv");
+    let mut w = csv::Writer::from_path(&steps).map_err(err)?;
+    for row in &rec.steps {
+        w.serialize(row).map_err(err)?;
+    }
+    w.flush().map_err(|e| e.to_string())?;
+    let mut files = vec![steps];
+    if !rec.telemetry.is_empty() {
+        let path = dir.join("telemetry.csv");
+        let mut w = csv::Writer::from_path(&path).map_err(err)?;
+        w.write_record([
+            "bed_time_s",
+            "present",
+            "storage_soc",
+            "storage_voltage_v",
+            "storage_current_a",
+            "storage_energy_j",
+            "engine_speed_rad_s",
+            "engine_torque_nm",
+            "emachine_speed_rad_s",
+            "emachine_torque_nm",
+            "gear",
+            "shifting",
+        ])
+        .map_err(err)?;
+        for t in &rec.telemetry {
+            let f = |v: f64| format!("{v:?}");
+            w.write_record([
+                f(t.bed_time_s),
+                t.present.to_string(),
+                f(t.storage_soc),
+                f(t.storage_voltage_v),
+                f(t.storage_current_a),
+                f(t.storage_energy_j),
+                f(t.engine_speed_rad_s),
+                f(t.engine_torque_nm),
+                f(t.emachine_speed_rad_s),
+                f(t.emachine_torque_nm),
+                t.gear.to_string(),
+                u8::from(t.shifting).to_string(),
+            ])
+            .map_err(err)?;
+        }
+        w.flush().map_err(|e| e.to_string())?;
+        files.push(path);
+    }
+    Ok(files)
+}
