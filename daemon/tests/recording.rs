@@ -78,6 +78,22 @@ fn report_from_the_recording_agrees_with_the_summary() {
     }
     assert!(compared >= 20, "compared {compared} keys");
 
+    // report.html: self-contained (no scripts, nothing fetched), with the plots.
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    assert!(html.matches("<svg").count() >= 5, "plots missing");
+    assert!(
+        !html.contains("<script") && !html.contains("src=\"http") && !html.contains("href=\"http")
+    );
+    for title in [
+        "Vehicle speed and tolerance envelope",
+        "Road gradient",
+        "Wheel-hub power",
+        "Cumulative positive wheel-hub work",
+        "Pedals",
+    ] {
+        assert!(html.contains(title), "no plot `{title}`");
+    }
+
     // The CSV export has every step with its unit-named columns, values as recorded.
     let csv_dir = out.join("csv");
     let o = ptbd(&[

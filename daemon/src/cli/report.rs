@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Context, Result};
 use ptbd::record::{self, report};
 
-/// Arguments of `ptbd report`.
+/// Arguments of `ptbd report` (writes report.json and a self-contained report.html).
 #[derive(clap::Args)]
 pub struct Args {
     /// The recording (MCAP).
@@ -73,6 +73,10 @@ pub fn run(args: &Args) -> Result<()> {
     let path = args.out.join("report.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
+    let html =
+        record::html::report_html(&recording, &summary).map_err(|e| anyhow!("report.html: {e}"))?;
+    std::fs::write(args.out.join("report.html"), html)
+        .with_context(|| format!("cannot write report.html in {}", args.out.display()))?;
     println!("{summary}");
     println!(
         "recomputed from {} ({} steps, {} telemetry messages); report written to {}",

@@ -11,6 +11,7 @@
 //!   signal of every control step;
 //! - `ptb/v1/<bed>/powertrain/telemetry` (`ptb::PowertrainTelemetry`, the protocol's IDL).
 
+pub mod html;
 pub mod report;
 
 use std::collections::BTreeMap;

@@ -1,0 +1,247 @@
+//! The self-contained `report.html`: the report's numbers and SVG plots (made with plotters,
+//! inlined; no scripts, no downloads — it opens offline).
+
+use std::fmt::Write;
+
+use plotters::prelude::*;
+
+use super::report::Recording;
+use crate::reference::ReferenceWhtc;
+use crate::summary::Summary;
+use crate::units::{j_to_kwh, mps_to_kmh};
+
+/// Points per plotted curve at most (the recording is thinned evenly for drawing only).
+const MAX_POINTS: usize = 4000;
+
+/// One line of a plot.
+struct Line {
+    label: &'static str,
+    color: RGBColor,
+    points: Vec<(f64, f64)>,
+}
+
+fn thin<T>(items: &[T]) -> impl Iterator<Item = &T> {
+    let step = items.len().div_ceil(MAX_POINTS).max(1);
+    items.iter().step_by(step)
+}
+
+fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, String> {
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (1000, 320)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let all = lines.iter().flat_map(|l| l.points.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(x, y) in all {
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+        if x0 >= x1 {
+            x1 = x0 + 1.0;
+        }
+        if y0 >= y1 {
+            y1 = y0 + 1.0;
+        }
+        let pad = 0.05 * (y1 - y0);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("test time, s")
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for l in lines {
+            let color = l.color;
+            chart
+                .draw_series(LineSeries::new(
+                    l.points.iter().copied(),
+                    color.stroke_width(1),
+                ))
+                .map_err(|e| e.to_string())?
+                .label(l.label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// The report page for a recording and its recomputed summary.
+pub fn report_html(rec: &Recording, summary: &Summary) -> Result<String, String> {
+    let series = |f: fn(&super::StepRow) -> f64| {
+        thin(&rec.steps)
+            .map(|r| (r.time_s, f(r)))
+            .collect::<Vec<_>>()
+    };
+    let band = rec.meta.tolerance;
+    let (lo, hi): (Vec<_>, Vec<_>) = thin(&rec.steps)
+        .map(|r| {
+            let (lo, hi) = band.envelope_mps(&rec.schedule, r.time_s);
+            ((r.time_s, mps_to_kmh(lo)), (r.time_s, mps_to_kmh(hi)))
+        })
+        .unzip();
+    let mut cumulative = Vec::new();
+    let mut work = 0.0;
+    let thin_every = rec.steps.len().div_ceil(MAX_POINTS).max(1);
+    for (i, r) in rec.steps.iter().enumerate() {
+        work += r.wheel_work_j.max(0.0);
+        if i % thin_every == 0 {
+            cumulative.push((r.time_s, j_to_kwh(work)));
+        }
+    }
+    let reference = ReferenceWhtc::embedded();
+    let start = rec.schedule.start_time_s().ceil() as usize;
+    let end = rec
+        .steps
+        .last()
+        .map_or(start, |r| r.time_s.floor() as usize);
+    let reference_curve: Vec<_> = (start..=end)
+        .map(|t| {
+            (
+                t as f64,
+                j_to_kwh(reference.positive_wheel_hub_work_j(rec.meta.rated_power_kw, start, t)),
+            )
+        })
+        .collect();
+    let mut plots = vec![
+        svg(
+            "Vehicle speed and tolerance envelope",
+            "km/h",
+            &[
+                Line {
+                    label: "lower limit",
+                    color: RGBColor(200, 200, 200),
+                    points: lo,
+                },
+                Line {
+                    label: "upper limit",
+                    color: RGBColor(200, 200, 200),
+                    points: hi,
+                },
+                Line {
+                    label: "target",
+                    color: BLUE,
+                    points: series(|r| mps_to_kmh(r.target_speed_mps)),
+                },
+                Line {
+                    label: "actual",
+                    color: RED,
+                    points: series(|r| mps_to_kmh(r.speed_mps)),
+                },
+            ],
+        )?,
+        svg(
+            "Road gradient",
+            "%",
+            &[Line {
+                label: "gradient",
+                color: GREEN,
+                points: series(|r| r.gradient_percent),
+            }],
+        )?,
+        svg(
+            "Wheel-hub power",
+            "kW",
+            &[Line {
+                label: "wheel-hub power",
+                color: MAGENTA,
+                points: series(|r| r.wheel_power_w / 1e3),
+            }],
+        )?,
+        svg(
+            "Cumulative positive wheel-hub work vs reference WHTC x 0.95²",
+            "kWh",
+            &[
+                Line {
+                    label: "reference",
+                    color: BLUE,
+                    points: reference_curve,
+                },
+                Line {
+                    label: "actual",
+                    color: RED,
+                    points: cumulative,
+                },
+            ],
+        )?,
+        svg(
+            "Pedals",
+            "0..1",
+            &[
+                Line {
+                    label: "accelerator",
+                    color: GREEN,
+                    points: series(|r| r.accelerator),
+                },
+                Line {
+                    label: "brake",
+                    color: RED,
+                    points: series(|r| r.brake),
+                },
+            ],
+        )?,
+    ];
+    let soc: Vec<_> = thin(&rec.telemetry)
+        .filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
+        .map(|t| (t.bed_time_s, t.storage_soc))
+        .collect();
+    if soc.len() > 1 {
+        plots.push(svg(
+            "Storage state of charge",
+            "SOC",
+            &[Line {
+                label: "SOC",
+                color: BLUE,
+                points: soc,
+            }],
+        )?);
+    }
+    let mut html = String::new();
+    let _ = write!(
+        html,
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>ptbd report</title>\
+         <style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}\
+         td{{border:1px solid #ccc;padding:2px 8px}}</style></head><body>\
+         <h1>ptbd test report</h1><p>Recomputed from the recording alone (gtr No. 4 Annex 10, \
+         powertrain method). ptbd {}</p><pre>{}</pre><h2>Plots</h2>",
+        rec.meta.version,
+        escape(&summary.to_string())
+    );
+    for p in plots {
+        let _ = write!(html, "<div>{p}</div>");
+    }
+    let _ = write!(
+        html,
+        "<h2>Violations</h2><table><tr><td>start s</td><td>end s</td><td>max excess km/h</td></tr>"
+    );
+    for v in &summary.violations {
+        let _ = write!(
+            html,
+            "<tr><td>{:.2}</td><td>{:.2}</td><td>{:.3}</td></tr>",
+            v.start_s, v.end_s, v.max_excess_kmh
+        );
+    }
+    let _ = writeln!(
+        html,
+        "</table><h2>Configuration</h2><pre>{}</pre></body></html>",
+        escape(&rec.meta.config)
+    );
+    Ok(html)
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
