@@ -12,6 +12,8 @@ use ptb_protocol::{
     decode, encode_into, keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
     PowertrainTelemetry,
 };
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::{Session, Wait};
 
@@ -37,6 +39,41 @@ fn wall_time_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// What every bed publishes: measurements (real-time QoS), telemetry, and its liveliness
+/// token for as long as this lives.
+pub(crate) struct BedOutputs {
+    pub(crate) measurement: Publisher<'static>,
+    pub(crate) telemetry: Publisher<'static>,
+    _token: LivelinessToken,
+}
+
+impl BedOutputs {
+    /// Declares the publishers and the token of bed `bed_id`.
+    pub(crate) fn declare(session: &Session, bed_id: &str) -> Result<Self, String> {
+        let z = |e: zenoh::Error| e.to_string();
+        Ok(Self {
+            measurement: session
+                .declare_publisher(keys::key::<DynoMeasurement>(bed_id))
+                .priority(Priority::RealTime)
+                .congestion_control(CongestionControl::Drop)
+                .express(true)
+                .wait()
+                .map_err(z)?,
+            telemetry: session
+                .declare_publisher(keys::key::<PowertrainTelemetry>(bed_id))
+                .priority(Priority::DataHigh)
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(z)?,
+            _token: session
+                .liveliness()
+                .declare_token(keys::bed_liveliness(bed_id))
+                .wait()
+                .map_err(z)?,
+        })
+    }
 }
 
 /// The protocol's telemetry message for the bed's telemetry.
@@ -87,24 +124,8 @@ pub fn serve_lockstep(
         })
         .wait()
         .map_err(z)?;
-    let measurement = session
-        .declare_publisher(keys::key::<DynoMeasurement>(bed_id))
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(z)?;
-    let telemetry = session
-        .declare_publisher(keys::key::<PowertrainTelemetry>(bed_id))
-        .priority(Priority::DataHigh)
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(z)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::bed_liveliness(bed_id))
-        .wait()
-        .map_err(z)?;
+    let outputs = BedOutputs::declare(session, bed_id)?;
+    let (measurement, telemetry) = (&outputs.measurement, &outputs.telemetry);
 
     let mut stats = NodeStats::default();
     let mut pedals: Option<DriverPedals> = None;

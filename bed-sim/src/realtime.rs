@@ -27,13 +27,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use crossbeam_utils::atomic::AtomicCell;
 use ptb_protocol::{
     decode, encode_into, keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
-    Message, PowertrainTelemetry, SetpointMode,
+    Message, SetpointMode,
 };
-use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::node::telemetry_message;
+use crate::node::{telemetry_message, BedOutputs};
 use crate::rt::{monotonic_ns, setup_current_thread, PeriodTimer};
 use crate::{Bed, BedInput};
 
@@ -301,24 +300,8 @@ pub fn serve_realtime(
         })
         .wait()
         .map_err(z)?;
-    let measurement = session
-        .declare_publisher(keys::key::<DynoMeasurement>(bed_id))
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(z)?;
-    let telemetry = session
-        .declare_publisher(keys::key::<PowertrainTelemetry>(bed_id))
-        .priority(Priority::DataHigh)
-        .congestion_control(CongestionControl::Drop)
-        .wait()
-        .map_err(z)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::bed_liveliness(bed_id))
-        .wait()
-        .map_err(z)?;
+    let outputs = BedOutputs::declare(session, bed_id)?;
+    let (measurement, telemetry) = (&outputs.measurement, &outputs.telemetry);
 
     let rt = setup_current_thread(options.rt_priority, options.cpu);
     tracing::info!(bed_id, rate_hz = options.rate_hz, "real-time loop: {rt}");

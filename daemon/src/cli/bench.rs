@@ -127,14 +127,7 @@ fn row(name: &str, p: Percentiles) {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let bed_config = bed_sim::BedConfig::from_toml_str(super::demo::BED_CONFIG)
-        .map_err(|e| anyhow!("embedded bed: {e}"))?;
-    let rated_power_kw = (bed_sim::Bed::new(&bed_config)
-        .map_err(|e| anyhow!("{e}"))?
-        .rated_power_w()
-        / 100.0)
-        .round()
-        / 10.0;
+    let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
     let endpoint = format!("tcp/127.0.0.1:{}", super::demo::free_port()?);
     let text = format!("rated_power_kw = {rated_power_kw}\n[loop]\nrate_hz = {}\n[bed]\nid = \"bench\"\n[zenoh]\nlisten = [{endpoint:?}]\n", args.rate_hz);
     let config = RunConfig::parse(&text, "bench")?;

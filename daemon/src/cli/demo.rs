@@ -14,7 +14,7 @@ use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::runner::RunInfo;
 
 /// The embedded simulated bed.
-pub const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
+const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
 
 /// Arguments of `ptbd demo`.
 #[derive(clap::Args)]
@@ -29,6 +29,16 @@ pub struct Args {
     /// Minicycle gradients).
     #[arg(long, default_value = "default")]
     schedule: String,
+}
+
+/// The embedded bed and its rated power, kW (to 0.1 kW: the declared rated power).
+pub fn embedded_bed() -> Result<(bed_sim::BedConfig, f64)> {
+    let config =
+        bed_sim::BedConfig::from_toml_str(BED_CONFIG).map_err(|e| anyhow!("embedded bed: {e}"))?;
+    let rated_w = bed_sim::Bed::new(&config)
+        .map_err(|e| anyhow!("{e}"))?
+        .rated_power_w();
+    Ok((config, (rated_w / 100.0).round() / 10.0))
 }
 
 /// A free TCP port on 127.0.0.1.
@@ -100,14 +110,7 @@ fn raw_round_trip_us(
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let bed_config =
-        bed_sim::BedConfig::from_toml_str(BED_CONFIG).map_err(|e| anyhow!("embedded bed: {e}"))?;
-    let rated_power_kw = (bed_sim::Bed::new(&bed_config)
-        .map_err(|e| anyhow!("{e}"))?
-        .rated_power_w()
-        / 100.0)
-        .round()
-        / 10.0;
+    let (bed_config, rated_power_kw) = embedded_bed()?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
     let text = format!(
         "rated_power_kw = {rated_power_kw}\nschedule = {:?}\n[loop]\nrate_hz = {}\n[bed]\nid = \"demo\"\n[zenoh]\nlisten = [{endpoint:?}]\n",
