@@ -95,6 +95,20 @@ pub struct RecordingInfo {
     pub dropped: u64,
 }
 
+impl Summary {
+    /// Records why the watchdog stopped the run, if it did: such a test is invalid.
+    pub fn set_watchdog(&mut self, event: Option<WatchdogEvent>) {
+        if let Some(event) = &event {
+            self.valid = false;
+            self.invalid_reasons.push(format!(
+                "watchdog at {:.3} s: {}",
+                event.time_s, event.reason
+            ));
+        }
+        self.watchdog = event;
+    }
+}
+
 impl fmt::Display for Summary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "schedule            {}", self.schedule)?;

@@ -15,7 +15,8 @@ use ptbd::controller::Controller;
 use ptbd::driver::DriverConfig;
 use ptbd::evaluation::Tolerance;
 use ptbd::realtime::RealtimeOptions;
-use ptbd::record::{report, Recorder, RunMeta};
+use ptbd::record::report::{self, Recording};
+use ptbd::record::{Recorder, RunMeta};
 use ptbd::runner::RunInfo;
 use ptbd::summary::Summary;
 use ptbd::vehicle::GenericVehicle;
@@ -26,8 +27,8 @@ const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 static SERIAL: Mutex<()> = Mutex::new(());
 
 /// Runs `duration_s` of the schedule at 1 kHz, recorded; the bed stops after `bed_lifetime`
-/// if given. Returns the summary and the recording's report.
-fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Summary) {
+/// if given. Returns the summary, the recording and the recording's report.
+fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, Summary) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let endpoint = format!(
         "tcp/127.0.0.1:{}",
@@ -97,7 +98,8 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Summary) {
     let (records, dropped) = recorder.finish().unwrap();
     assert_eq!(dropped, 0, "the recorder keeps up at 1 kHz");
     assert!(records >= summary.steps);
-    let report = report::summarize(&report::read(&std::fs::read(&path).unwrap()).unwrap());
+    let recording = report::read(&std::fs::read(&path).unwrap()).unwrap();
+    let report = report::summarize(&recording);
     let _ = std::fs::remove_file(&path);
     stop.store(true, Ordering::Relaxed);
     bed.join().unwrap();
@@ -105,13 +107,22 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Summary) {
         k.join().unwrap();
     }
     eprintln!("{summary}");
-    (summary, report)
+    (summary, recording, report)
 }
 
 #[test]
 fn twenty_seconds_in_real_time_hold_the_tolerance() {
-    let (s, report) = run(20.0, None);
+    let (s, recording, report) = run(20.0, None);
     assert_eq!(report.steps, s.steps);
+    // The loop's timing is recorded tick by tick: the report rebuilds the same histograms.
+    assert_eq!(report.loop_stats, s.loop_stats);
+    assert_eq!(recording.timing.len() as u64, s.loop_stats.unwrap().steps);
+    // State at 20 Hz and statistics at 1 Hz, every message the monitors got.
+    assert_eq!(recording.states.len(), 401, "400 in the loop, 1 at the end");
+    assert_eq!(recording.loop_statistics.len(), 19);
+    assert!(recording.watchdog.is_none());
+    let html = ptbd::record::html::report_html(&recording, &report).unwrap();
+    assert!(html.contains("Loop period jitter") && html.contains("Round trip set-point"));
     assert!((report.system_work_kwh - s.system_work_kwh).abs() <= 1e-6 * s.system_work_kwh);
     assert_eq!(report.tolerance_violations, s.tolerance_violations);
     let l = s.loop_stats.unwrap();
@@ -132,8 +143,16 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
 
 #[test]
 fn lost_bed_stops_safely_and_invalidates_the_test() {
-    let (s, _) = run(30.0, Some(Duration::from_secs(3)));
+    let (s, recording, report) = run(30.0, Some(Duration::from_secs(3)));
     let w = s.watchdog.as_ref().expect("watchdog fired");
+    // The recording holds the event: the report comes to the same verdict on its own.
+    assert_eq!(recording.watchdog.as_ref(), Some(w));
+    assert_eq!(report.watchdog, s.watchdog);
+    assert_eq!(report.invalid_reasons, s.invalid_reasons);
+    assert!(recording
+        .states
+        .iter()
+        .any(|m| m.phase == ptb_protocol::RunPhase::SafeStop));
     assert!(
         w.reason.contains("liveliness") || w.reason.contains("old"),
         "{}",

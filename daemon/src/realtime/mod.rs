@@ -27,7 +27,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use self::stats::LoopStats;
+use self::stats::{LoopStats, TickTiming};
 use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
 use crate::link::lockstep::{control_publisher, wall_time_ns};
@@ -340,14 +340,7 @@ pub fn run(
         wall_time_s,
     );
     summary.loop_stats = Some(result.stats.summary(options.rate_hz));
-    if let Some(event) = &result.watchdog {
-        summary.valid = false;
-        summary.invalid_reasons.push(format!(
-            "watchdog at {:.3} s: {}",
-            event.time_s, event.reason
-        ));
-    }
-    summary.watchdog = result.watchdog;
+    summary.set_watchdog(result.watchdog);
     Ok(summary)
 }
 
@@ -409,7 +402,12 @@ fn control_loop(
     );
     loop {
         let tick = timer.wait();
-        stats.jitter.record_ns(tick.jitter_ns());
+        let mut timing = TickTiming {
+            tick: tick.index,
+            time_ns: (controller.time_s() * 1e9).round() as u64,
+            jitter_ns: tick.jitter_ns(),
+            ..TickTiming::default()
+        };
         let newest = inbox.measurement.load();
         let (torque_nm, age_ns) = match newest {
             Some(r) => (
@@ -424,21 +422,25 @@ fn control_loop(
                 .sent_ns(r.measurement.setpoint_sequence)
                 .filter(|&t| t <= r.received_ns)
             {
-                stats.rtt.record_ns(r.received_ns - t);
+                timing.rtt_ns = r.received_ns - t;
             }
         }
-        stats.measurement_age.record_ns(age_ns);
+        timing.measurement_age_ns = age_ns;
         if safe_stop.is_none() {
             if let Some(reason) = watchdog.check(age_ns, inbox.bed_alive.load(Ordering::Relaxed)) {
                 tracing::warn!(
                     "watchdog at {:.3} s: {reason}; safe stop",
                     controller.time_s()
                 );
-                event = Some(WatchdogEvent {
+                let fired = WatchdogEvent {
                     time_s: controller.time_s(),
                     step: controller.steps(),
                     reason,
-                });
+                };
+                if let Some(sink) = record {
+                    sink.send(Event::Watchdog(fired.clone()));
+                }
+                event = Some(fired);
                 let from = issued.map_or(0.0, |c| c.setpoint_speed_rad_s);
                 safe_stop = Some((
                     SafeStopRamp {
@@ -498,7 +500,7 @@ fn control_loop(
         };
         if tick.index % stats_every == 0 && tick.index > 0 {
             let l = stats.summary(options.rate_hz);
-            outbox.publish_loop_stats(&LoopStatistics {
+            let message = LoopStatistics {
                 header: Header::new(tick.index, wall_time_ns()),
                 test_time_s: controller.time_s(),
                 rate_hz: l.rate_hz,
@@ -508,23 +510,32 @@ fn control_loop(
                 compute_us: l.compute_us,
                 measurement_age_us: l.measurement_age_us,
                 rtt_us: l.rtt_us,
-            });
+            };
+            outbox.publish_loop_stats(&message);
+            if let Some(sink) = record {
+                sink.send(Event::LoopStatistics(message));
+            }
         }
         if tick.index % state_every == 0 {
             let rejected = inbox.rejected.load(Ordering::Relaxed);
-            outbox.publish_state(&state_message(
+            let message = state_message(
                 tick.index,
                 phase,
                 &controller,
                 last_record.as_ref(),
                 rejected,
-            ));
+            );
+            outbox.publish_state(&message);
+            if let Some(sink) = record {
+                sink.send(Event::State(message));
+            }
         }
-        stats.steps += 1;
         let done_ns = rt::monotonic_ns();
-        stats.compute.record_ns(done_ns - tick.woke_ns);
-        if done_ns > tick.deadline_ns + period_ns {
-            stats.missed_deadlines += 1;
+        timing.compute_ns = done_ns - tick.woke_ns;
+        timing.missed = u8::from(done_ns > tick.deadline_ns + period_ns);
+        stats.add(&timing);
+        if let Some(sink) = record {
+            sink.send(Event::Timing(timing));
         }
     }
     let phase = if event.is_some() {
@@ -533,13 +544,17 @@ fn control_loop(
         RunPhase::Finished
     };
     let rejected = inbox.rejected.load(Ordering::Relaxed);
-    outbox.publish_state(&state_message(
+    let last = state_message(
         stats.steps,
         phase,
         &controller,
         last_record.as_ref(),
         rejected,
-    ));
+    );
+    outbox.publish_state(&last);
+    if let Some(sink) = record {
+        sink.send(Event::State(last));
+    }
     LoopResult {
         controller,
         stats,

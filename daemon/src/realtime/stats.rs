@@ -69,6 +69,27 @@ impl LatencyHistogram {
     }
 }
 
+/// The timing of one tick of the loop, as the loop measured it and the recording keeps it
+/// (schema `ptbd::Timing`, field order = [`crate::record::TIMING_IDL`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct TickTiming {
+    /// Tick number from 0 (safe-stop ticks included).
+    pub tick: u64,
+    /// Test time at the tick, ns.
+    pub time_ns: u64,
+    /// Wake-up minus the tick's absolute deadline, ns.
+    pub jitter_ns: u64,
+    /// Wake-up to the end of the tick's work (read, step, publish), ns.
+    pub compute_ns: u64,
+    /// Age of the newest measurement at wake-up, ns (`u64::MAX` before the first one).
+    pub measurement_age_ns: u64,
+    /// Set-point publication to this tick's new measurement that echoes it, ns; 0 when no
+    /// new echoing measurement arrived for this tick.
+    pub rtt_ns: u64,
+    /// 1 when the work ended after the next deadline.
+    pub missed: u8,
+}
+
 /// All loop statistics.
 #[derive(Debug, Clone, Default)]
 pub struct LoopStats {
@@ -87,6 +108,18 @@ pub struct LoopStats {
 }
 
 impl LoopStats {
+    /// Adds one tick (the loop and a report of its recording share this, so they agree).
+    pub fn add(&mut self, t: &TickTiming) {
+        self.jitter.record_ns(t.jitter_ns);
+        self.compute.record_ns(t.compute_ns);
+        self.measurement_age.record_ns(t.measurement_age_ns);
+        if t.rtt_ns > 0 {
+            self.rtt.record_ns(t.rtt_ns);
+        }
+        self.steps += 1;
+        self.missed_deadlines += u64::from(t.missed);
+    }
+
     /// The summary at a rate.
     pub fn summary(&self, rate_hz: f64) -> LoopSummary {
         LoopSummary {

@@ -77,6 +77,86 @@ fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, String> {
     Ok(out)
 }
 
+/// Bins of a histogram plot.
+const BINS: usize = 60;
+
+/// A histogram of `values_us` (log count axis): `BINS` equal bins up to the 99.9th
+/// percentile, the last bin also holding everything above it.
+fn histogram_svg(title: &str, x_label: &str, values_us: &[f64]) -> Result<String, String> {
+    let mut sorted = values_us.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let p999 = sorted
+        .get((sorted.len().saturating_sub(1) as f64 * 0.999) as usize)
+        .copied()
+        .unwrap_or(1.0);
+    let top_us = p999.max(1.0);
+    let width_us = top_us / BINS as f64;
+    let mut counts = [0u64; BINS];
+    for &v in &sorted {
+        counts[((v / width_us) as usize).min(BINS - 1)] += 1;
+    }
+    let peak = counts.iter().copied().max().unwrap_or(1).max(1);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (1000, 320)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..top_us, (0.5..(peak as f64 * 2.0)).log_scale())
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc("ticks")
+            .draw()
+            .map_err(|e| e.to_string())?;
+        chart
+            .draw_series(
+                counts
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &c)| c > 0)
+                    .map(|(i, &c)| {
+                        let x0 = i as f64 * width_us;
+                        Rectangle::new([(x0, 0.5), (x0 + width_us, c as f64)], BLUE.filled())
+                    }),
+            )
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(out)
+}
+
+/// The real-time loop's histograms, when the recording has its timing.
+fn loop_plots(rec: &Recording) -> Result<Vec<String>, String> {
+    if rec.timing.is_empty() {
+        return Ok(Vec::new());
+    }
+    let us = |ns: u64| ns as f64 / 1e3;
+    let jitter: Vec<_> = rec.timing.iter().map(|t| us(t.jitter_ns)).collect();
+    let rtt: Vec<_> = rec
+        .timing
+        .iter()
+        .filter(|t| t.rtt_ns > 0)
+        .map(|t| us(t.rtt_ns))
+        .collect();
+    Ok(vec![
+        histogram_svg(
+            "Loop period jitter (wake-up minus deadline), last bin: above p99.9",
+            "jitter, µs",
+            &jitter,
+        )?,
+        histogram_svg(
+            "Round trip set-point to echoing measurement, last bin: above p99.9",
+            "round trip, µs",
+            &rtt,
+        )?,
+    ])
+}
+
 /// The report page for a recording and its recomputed summary.
 pub fn report_html(rec: &Recording, summary: &Summary) -> Result<String, String> {
     let series = |f: fn(&super::StepRow) -> f64| {
@@ -207,6 +287,7 @@ pub fn report_html(rec: &Recording, summary: &Summary) -> Result<String, String>
             }],
         )?);
     }
+    plots.extend(loop_plots(rec)?);
     let mut html = String::new();
     let _ = write!(
         html,

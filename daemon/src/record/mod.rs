@@ -9,7 +9,14 @@
 //! precision), and the topics
 //! - `ptb/v1/<bed>/daemon/step` (`ptbd::Step`, CDR with the OMG IDL in [`STEP_IDL`]): every
 //!   signal of every control step;
-//! - `ptb/v1/<bed>/powertrain/telemetry` (`ptb::PowertrainTelemetry`, the protocol's IDL).
+//! - `ptb/v1/<bed>/powertrain/telemetry` (`ptb::PowertrainTelemetry`, the protocol's IDL);
+//!
+//! and, in real-time runs, the loop's own timing and what it told monitors:
+//! - `ptb/v1/<bed>/daemon/timing` (`ptbd::Timing`, IDL in [`TIMING_IDL`]): jitter, compute
+//!   time, measurement age and round trip of every tick;
+//! - `ptb/v1/<bed>/daemon/state` and `ptb/v1/<bed>/daemon/loop` (`ptb::DaemonState`,
+//!   `ptb::LoopStatistics`): every message published on those keys;
+//! - `ptb/v1/<bed>/daemon/event` (JSON, schema in [`EVENT_SCHEMA`]): the watchdog's safe stop.
 
 pub mod html;
 pub mod report;
@@ -24,11 +31,13 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use byteorder::LittleEndian;
-use ptb_protocol::{keys, Message, PowertrainTelemetry};
+use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::{Deserialize, Serialize};
 
 use crate::controller::StepRecord;
 use crate::evaluation::{EnvelopeState, Tolerance};
+use crate::realtime::stats::TickTiming;
+use crate::realtime::watchdog::WatchdogEvent;
 use crate::schedule::Schedule;
 
 /// OMG IDL of the step record (schema `ptbd::Step`).
@@ -58,6 +67,24 @@ pub const STEP_IDL: &str = "module ptbd {
   };
 };
 ";
+
+/// OMG IDL of a tick's timing (schema `ptbd::Timing`, [`TickTiming`]).
+pub const TIMING_IDL: &str = "module ptbd {
+  // Timing of one tick of the real-time loop; all durations in ns.
+  struct Timing {
+    uint64 tick;                  // tick number from 0 (safe-stop ticks included)
+    uint64 time_ns;               // test time at the tick
+    uint64 jitter_ns;             // wake-up minus the absolute deadline
+    uint64 compute_ns;            // wake-up to the end of the tick's work
+    uint64 measurement_age_ns;    // age of the newest measurement at wake-up
+    uint64 rtt_ns;                // set-point to its echo, for a new measurement; 0 = none
+    uint8 missed;                 // 1 when the work ended after the next deadline
+  };
+};
+";
+
+/// JSON Schema of the event topic (a [`WatchdogEvent`]).
+pub const EVENT_SCHEMA: &str = r#"{"title":"ptbd.WatchdogEvent","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
 
 /// One step as recorded (field order = [`STEP_IDL`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -160,12 +187,20 @@ pub struct RunMeta {
 }
 
 /// Something to record.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum Event {
     /// A control step.
     Step(StepRow),
     /// Powertrain telemetry.
     Telemetry(PowertrainTelemetry),
+    /// The timing of a real-time tick.
+    Timing(TickTiming),
+    /// A state message the loop published.
+    State(DaemonState),
+    /// Loop statistics the loop published.
+    LoopStatistics(LoopStatistics),
+    /// The watchdog fired.
+    Watchdog(WatchdogEvent),
 }
 
 /// A cheap handle for the producer side; never blocks.
@@ -259,34 +294,69 @@ fn write_all(
         data: schedule_csv(schedule).into_bytes().into(),
     })
     .map_err(mcap_err)?;
-    let step_schema = w
-        .add_schema("ptbd::Step", "omgidl", STEP_IDL.as_bytes())
-        .map_err(mcap_err)?;
-    let telemetry_schema = w
-        .add_schema(
-            PowertrainTelemetry::TYPE_NAME,
-            "omgidl",
-            ptb_protocol::IDL.as_bytes(),
-        )
-        .map_err(mcap_err)?;
     let none = BTreeMap::new();
-    let step_topic = format!("{}/{}/daemon/step", keys::PREFIX, meta.bed);
-    let step_channel = w
-        .add_channel(step_schema, &step_topic, "cdr", &none)
-        .map_err(mcap_err)?;
-    let telemetry_channel = w
-        .add_channel(
-            telemetry_schema,
-            &keys::key::<PowertrainTelemetry>(&meta.bed),
-            "cdr",
-            &none,
-        )
-        .map_err(mcap_err)?;
+    let mut channel = |schema: &str, encoding: &str, text: &str, topic: &str, message: &str| {
+        let id = w
+            .add_schema(schema, encoding, text.as_bytes())
+            .map_err(mcap_err)?;
+        w.add_channel(id, topic, message, &none).map_err(mcap_err)
+    };
+    let daemon_topic = |name: &str| format!("{}/{}/daemon/{name}", keys::PREFIX, meta.bed);
+    let step_channel = channel(
+        "ptbd::Step",
+        "omgidl",
+        STEP_IDL,
+        &daemon_topic("step"),
+        "cdr",
+    )?;
+    let telemetry_channel = channel(
+        PowertrainTelemetry::TYPE_NAME,
+        "omgidl",
+        ptb_protocol::IDL,
+        &keys::key::<PowertrainTelemetry>(&meta.bed),
+        "cdr",
+    )?;
+    let timing_channel = channel(
+        "ptbd::Timing",
+        "omgidl",
+        TIMING_IDL,
+        &daemon_topic("timing"),
+        "cdr",
+    )?;
+    let state_channel = channel(
+        DaemonState::TYPE_NAME,
+        "omgidl",
+        ptb_protocol::IDL,
+        &keys::key::<DaemonState>(&meta.bed),
+        "cdr",
+    )?;
+    let loop_channel = channel(
+        LoopStatistics::TYPE_NAME,
+        "omgidl",
+        ptb_protocol::IDL,
+        &keys::key::<LoopStatistics>(&meta.bed),
+        "cdr",
+    )?;
+    let event_channel = channel(
+        "ptbd.WatchdogEvent",
+        "jsonschema",
+        EVENT_SCHEMA,
+        &daemon_topic("event"),
+        "json",
+    )?;
     let mut count = 0u64;
     for event in rx {
         let (channel_id, time_s, data) = match event {
             Event::Step(row) => (step_channel, row.time_s, cdr(&row)),
             Event::Telemetry(t) => (telemetry_channel, t.bed_time_s, ptb_protocol::encode(&t)),
+            Event::Timing(t) => (timing_channel, t.time_ns as f64 / 1e9, cdr(&t)),
+            Event::State(m) => (state_channel, m.test_time_s, ptb_protocol::encode(&m)),
+            Event::LoopStatistics(m) => (loop_channel, m.test_time_s, ptb_protocol::encode(&m)),
+            Event::Watchdog(e) => (
+                event_channel,
+                e.time_s,
+                serde_json::to_vec(&e).map_err(|e| e.to_string())?,
+            ),
         };
         let log_time = (time_s.max(0.0) * 1e9) as u64;
         let header = mcap::records::MessageHeader {

@@ -5,11 +5,13 @@
 use std::collections::BTreeMap;
 
 use byteorder::LittleEndian;
-use ptb_protocol::{Message, PowertrainTelemetry};
+use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 
 use super::{RunMeta, StepRow};
 use crate::driver::{PedalActivity, Pedals};
 use crate::evaluation::Evaluation;
+use crate::realtime::stats::{LoopStats, TickTiming};
+use crate::realtime::watchdog::WatchdogEvent;
 use crate::runner::{summarize_state, RunInfo, RunState};
 use crate::schedule::trace::Table;
 use crate::schedule::Schedule;
@@ -26,6 +28,14 @@ pub struct Recording {
     pub steps: Vec<StepRow>,
     /// Every recorded telemetry message, in order.
     pub telemetry: Vec<PowertrainTelemetry>,
+    /// The timing of every tick (real-time runs).
+    pub timing: Vec<TickTiming>,
+    /// Every state message the loop published (real-time runs).
+    pub states: Vec<DaemonState>,
+    /// Every loop-statistics message the loop published (real-time runs).
+    pub loop_statistics: Vec<LoopStatistics>,
+    /// The watchdog's safe stop, if it fired.
+    pub watchdog: Option<WatchdogEvent>,
 }
 
 fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
@@ -84,32 +94,47 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
     let meta = meta.ok_or("not a ptbd recording: no `ptbd.run` metadata")?;
     let schedule_csv = schedule_csv.ok_or("the recording has no schedule.csv attachment")?;
     let schedule = parse_schedule(&schedule_csv, "recorded schedule")?;
-    let (mut steps, mut telemetry) = (Vec::new(), Vec::new());
+    let mut rec = Recording {
+        meta,
+        schedule,
+        steps: Vec::new(),
+        telemetry: Vec::new(),
+        timing: Vec::new(),
+        states: Vec::new(),
+        loop_statistics: Vec::new(),
+        watchdog: None,
+    };
     for message in mcap::MessageStream::new(bytes).map_err(e)? {
         let message = message.map_err(e)?;
-        let body = message
-            .data
-            .get(4..)
-            .ok_or("a message shorter than its encapsulation header")?;
+        let data = &message.data[..];
         match message.channel.schema.as_ref().map(|s| s.name.as_str()) {
-            Some("ptbd::Step") => steps.push(
-                cdr_encoding::from_bytes::<StepRow, LittleEndian>(body)
-                    .map_err(|e| e.to_string())?
-                    .0,
-            ),
-            Some(ptb_protocol::PowertrainTelemetry::TYPE_NAME) => telemetry.push(
-                ptb_protocol::decode::<PowertrainTelemetry>(&message.data)
-                    .map_err(|e| e.to_string())?,
-            ),
+            Some("ptbd::Step") => rec.steps.push(own_cdr(data)?),
+            Some("ptbd::Timing") => rec.timing.push(own_cdr(data)?),
+            Some("ptbd.WatchdogEvent") => {
+                rec.watchdog = Some(serde_json::from_slice(data).map_err(|e| e.to_string())?)
+            }
+            Some(PowertrainTelemetry::TYPE_NAME) => rec.telemetry.push(protocol(data)?),
+            Some(DaemonState::TYPE_NAME) => rec.states.push(protocol(data)?),
+            Some(LoopStatistics::TYPE_NAME) => rec.loop_statistics.push(protocol(data)?),
             _ => {}
         }
     }
-    Ok(Recording {
-        meta,
-        schedule,
-        steps,
-        telemetry,
-    })
+    Ok(rec)
+}
+
+/// Decodes one of ptbd's own CDR records (after the 4-byte encapsulation header).
+fn own_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
+    let body = data
+        .get(4..)
+        .ok_or("a message shorter than its encapsulation header")?;
+    Ok(cdr_encoding::from_bytes::<T, LittleEndian>(body)
+        .map_err(|e| e.to_string())?
+        .0)
+}
+
+/// Decodes a protocol message (checked like any received message).
+fn protocol<M: Message>(data: &[u8]) -> Result<M, String> {
+    ptb_protocol::decode::<M>(data).map_err(|e| e.to_string())
 }
 
 /// Recomputes the run's results from the recording.
@@ -152,6 +177,14 @@ pub fn summarize(rec: &Recording) -> Summary {
         0.0,
     );
     s.schedule = rec.meta.schedule.clone();
+    if !rec.timing.is_empty() {
+        let mut stats = LoopStats::default();
+        for t in &rec.timing {
+            stats.add(t);
+        }
+        s.loop_stats = Some(stats.summary(rec.meta.rate_hz));
+    }
+    s.set_watchdog(rec.watchdog.clone());
     s
 }
 
