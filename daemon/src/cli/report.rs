@@ -31,6 +31,8 @@ pub struct RecoverArgs {
 pub enum Format {
     /// One CSV file per topic, units in the column names.
     Csv,
+    /// One ASAM MDF 4 file (`recording.mf4`), a channel group per topic, units on every channel.
+    Mdf4,
 }
 
 /// Arguments of `ptbd export`.
@@ -54,6 +56,7 @@ pub fn export(args: &ExportArgs) -> Result<()> {
         report::read(&bytes).map_err(|e| anyhow!("{}: {e}", args.recording.display()))?;
     let files = match args.format {
         Format::Csv => report::export_csv(&recording, &args.out).map_err(|e| anyhow!(e))?,
+        Format::Mdf4 => vec![record::mdf4::export(&recording, &args.out).map_err(|e| anyhow!(e))?],
     };
     for f in files {
         println!("wrote {}", f.display());

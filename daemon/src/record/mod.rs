@@ -19,6 +19,7 @@
 //! - `ptb/v1/<bed>/daemon/event` (JSON, schema in [`EVENT_SCHEMA`]): the watchdog's safe stop.
 
 pub mod html;
+pub mod mdf4;
 pub mod report;
 
 use std::collections::BTreeMap;

@@ -1,0 +1,227 @@
+//! Edge: a recording as one ASAM MDF 4 file (`recording.mf4`) for measurement tools
+//! (asammdf, CANape, …). One channel group per topic, each on its own time axis (the master,
+//! `Time` in s: the step's `time_s`, the telemetry's `bed_time_s`); every recorded field is a
+//! channel of the same name as its CSV column, written as f64, with the unit its name's suffix
+//! names ([`unit`]). The file's start time is fixed at the epoch, so the same recording always
+//! exports to the same bytes.
+//!
+//! Written with `falcon_mdf`, whose writer names every group's master `Time` and gives groups
+//! no acquisition name: the groups are the topics in the order of [`export`] (`step` first),
+//! and the recorded times stay channels of their own (`time_s`, `bed_time_s`). The records are
+//! not compressed (plain `##DT` blocks, which every MDF 4 reader takes; deflate would save
+//! about 40 % on a full cycle).
+//!
+//! A topic is a [`Topic`] table: its name, its time and one [`Channel`] per field. Adding a
+//! topic is one table and one line in [`export`].
+
+use std::path::{Path, PathBuf};
+
+use falcon_mdf::Mf4Writer;
+use ptb_protocol::PowertrainTelemetry;
+
+use super::report::Recording;
+use super::StepRow;
+
+/// Name of the file [`export`] writes.
+const FILE_NAME: &str = "recording.mf4";
+
+/// Start time of the measurement, ns since the Unix epoch: fixed, for identical output.
+const START_TIME_NS: i64 = 0;
+
+/// Units by name suffix, longest first where one suffix ends another (`_rad_s` before `_s`).
+const SUFFIX_UNITS: &[(&str, &str)] = &[
+    ("_rad_s2", "rad/s²"),
+    ("_rad_s", "rad/s"),
+    ("_mps2", "m/s²"),
+    ("_mps", "m/s"),
+    ("_percent", "%"),
+    ("_nm", "Nm"),
+    ("_s", "s"),
+    ("_m", "m"),
+    ("_n", "N"),
+    ("_w", "W"),
+    ("_j", "J"),
+    ("_v", "V"),
+    ("_a", "A"),
+];
+
+/// Fields without a unit: counts, pedal positions and fractions, flags and enumerations.
+const DIMENSIONLESS: &[&str] = &[
+    "step",
+    "accelerator",
+    "brake",
+    "envelope",
+    "present",
+    "storage_soc",
+    "gear",
+    "shifting",
+];
+
+/// The unit written for a dimensionless channel.
+const NO_UNIT: &str = "-";
+
+/// The unit of a channel named after a recorded field: from the SI suffix of its name
+/// (`_mps2` → m/s², `_nm` → Nm, …), `-` for a known dimensionless field, `None` for a name
+/// without a rule (the export refuses it rather than guess).
+pub fn unit(name: &str) -> Option<&'static str> {
+    SUFFIX_UNITS
+        .iter()
+        .find(|(suffix, _)| name.ends_with(suffix))
+        .map(|&(_, unit)| unit)
+        .or_else(|| DIMENSIONLESS.contains(&name).then_some(NO_UNIT))
+}
+
+/// One channel of a topic: the field's name and its value in a row.
+struct Channel<R> {
+    name: &'static str,
+    value: fn(&R) -> f64,
+}
+
+/// A channel named after a field of the row, converted to f64 without loss.
+macro_rules! field {
+    ($field:ident) => {
+        Channel {
+            name: stringify!($field),
+            value: |r| f64::from(r.$field),
+        }
+    };
+}
+
+/// One topic as a channel group: its name (for messages), its time axis and its channels.
+struct Topic<R: 'static> {
+    name: &'static str,
+    time_s: fn(&R) -> f64,
+    channels: &'static [Channel<R>],
+}
+
+impl<R> Topic<R> {
+    /// Adds the group of `rows` to `writer`; no group for a topic without rows.
+    fn add_to(&self, writer: &mut Mf4Writer, rows: &[R]) -> Result<(), String> {
+        if rows.is_empty() {
+            return Ok(());
+        }
+        let err = |e: falcon_mdf::Mf4Error| format!("MDF4 group `{}`: {e}", self.name);
+        let times: Vec<f64> = rows.iter().map(self.time_s).collect();
+        let group = writer.add_group(&times).map_err(err)?;
+        for channel in self.channels {
+            let unit = unit(channel.name).ok_or_else(|| {
+                format!(
+                    "MDF4 group `{}`: no unit rule for channel `{}`",
+                    self.name, channel.name
+                )
+            })?;
+            let values: Vec<f64> = rows.iter().map(channel.value).collect();
+            group
+                .add_channel(channel.name, unit, &values)
+                .map_err(err)?;
+        }
+        Ok(())
+    }
+}
+
+/// The `ptbd::Step` topic, field by field.
+const STEP: Topic<StepRow> = Topic {
+    name: "step",
+    time_s: |r| r.time_s,
+    channels: &[
+        Channel {
+            name: "step",
+            // Exact below 2^53 steps.
+            value: |r| r.step as f64,
+        },
+        field!(time_s),
+        field!(dt_s),
+        field!(target_speed_mps),
+        field!(target_acceleration_mps2),
+        field!(gradient_percent),
+        field!(speed_mps),
+        field!(acceleration_mps2),
+        field!(distance_m),
+        field!(wheel_force_n),
+        field!(wheel_power_w),
+        field!(wheel_work_j),
+        field!(friction_brake_force_n),
+        field!(road_load_n),
+        field!(setpoint_speed_rad_s),
+        field!(setpoint_acceleration_rad_s2),
+        field!(shaft_torque_nm),
+        field!(accelerator),
+        field!(brake),
+        field!(envelope),
+    ],
+};
+
+/// The `ptb::PowertrainTelemetry` topic (without its header), field by field.
+const TELEMETRY: Topic<PowertrainTelemetry> = Topic {
+    name: "telemetry",
+    time_s: |t| t.bed_time_s,
+    channels: &[
+        field!(bed_time_s),
+        field!(present),
+        field!(storage_soc),
+        field!(storage_voltage_v),
+        field!(storage_current_a),
+        field!(storage_energy_j),
+        field!(engine_speed_rad_s),
+        field!(engine_torque_nm),
+        field!(emachine_speed_rad_s),
+        field!(emachine_torque_nm),
+        field!(gear),
+        field!(shifting),
+    ],
+};
+
+/// Writes `recording.mf4` into `dir` (created if needed): the step group, then the telemetry
+/// group when the recording has telemetry. Returns the file written.
+pub fn export(rec: &Recording, dir: &Path) -> Result<PathBuf, String> {
+    let mut writer = Mf4Writer::with_start_time_ns(START_TIME_NS);
+    STEP.add_to(&mut writer, &rec.steps)?;
+    TELEMETRY.add_to(&mut writer, &rec.telemetry)?;
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let path = dir.join(FILE_NAME);
+    writer
+        .write_to_file(&path)
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_channel_has_a_unit() {
+        let names = STEP.channels.iter().map(|c| c.name);
+        for name in names.chain(TELEMETRY.channels.iter().map(|c| c.name)) {
+            assert!(unit(name).is_some(), "no unit for `{name}`");
+        }
+    }
+
+    #[test]
+    fn units_follow_the_name_suffix() {
+        for (name, expected) in [
+            ("time_s", "s"),
+            ("setpoint_speed_rad_s", "rad/s"),
+            ("setpoint_acceleration_rad_s2", "rad/s²"),
+            ("speed_mps", "m/s"),
+            ("target_acceleration_mps2", "m/s²"),
+            ("gradient_percent", "%"),
+            ("distance_m", "m"),
+            ("road_load_n", "N"),
+            ("shaft_torque_nm", "Nm"),
+            ("wheel_power_w", "W"),
+            ("wheel_work_j", "J"),
+            ("storage_voltage_v", "V"),
+            ("storage_current_a", "A"),
+            ("storage_soc", "-"),
+            ("shifting", "-"),
+        ] {
+            assert_eq!(unit(name), Some(expected), "{name}");
+        }
+        assert_eq!(
+            unit("engine_speed_rpm"),
+            None,
+            "no guess for an unknown suffix"
+        );
+    }
+}
