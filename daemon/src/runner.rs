@@ -66,12 +66,10 @@ pub fn run(
         let step = controller.advance(reply.shaft_torque_nm);
         if command.step == 0 {
             first_telemetry = link.telemetry();
-            if let (Some(sink), Some(t)) = (record, first_telemetry) {
-                sink.send(Event::Telemetry(t));
-            }
         }
         if let Some(sink) = record {
             sink.send(Event::Step(StepRow::new(&step, dt_s)));
+            link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
         }
         observe(&step);
         if interrupted() {
@@ -79,8 +77,8 @@ pub fn run(
         }
     }
     let last_telemetry = link.telemetry();
-    if let (Some(sink), Some(t)) = (record, last_telemetry) {
-        sink.send(Event::Telemetry(t));
+    if let Some(sink) = record {
+        link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
     }
     let wall_time_s = started.elapsed().as_secs_f64();
     let mut summary = summarize(

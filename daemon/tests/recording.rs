@@ -124,6 +124,9 @@ fn report_from_the_recording_agrees_with_the_summary() {
                 .max(0.0)
         })
         .sum();
+    // The powertrain telemetry of every step is recorded (the bed sends one per step).
+    let telemetry = std::fs::read_to_string(csv_dir.join("telemetry.csv")).unwrap();
+    assert_eq!(telemetry.lines().count() - 1, rows.len());
     let kwh = summary["wheel_hub_positive_work_kwh"].as_f64().unwrap();
     assert!(
         (positive_j / 3.6e6 - kwh).abs() <= 1e-9 * kwh,

@@ -11,6 +11,7 @@ use crate::controller::Command;
 pub struct InProcess {
     bed: Bed,
     telemetry: Option<PowertrainTelemetry>,
+    unread: Option<PowertrainTelemetry>,
 }
 
 impl InProcess {
@@ -19,6 +20,7 @@ impl InProcess {
         Self {
             bed,
             telemetry: None,
+            unread: None,
         }
     }
 }
@@ -43,6 +45,7 @@ impl BedLink for InProcess {
             self.bed.time_s(),
             0,
         ));
+        self.unread = self.telemetry;
         Ok(BedReply {
             shaft_torque_nm: out.shaft_torque_nm,
             speed_rad_s: out.dyno_speed_rad_s,
@@ -53,6 +56,12 @@ impl BedLink for InProcess {
 
     fn telemetry(&mut self) -> Option<PowertrainTelemetry> {
         self.telemetry
+    }
+
+    fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry)) {
+        if let Some(t) = self.unread.take() {
+            each(t);
+        }
     }
 
     fn rejected_messages(&self) -> u64 {

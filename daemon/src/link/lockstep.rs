@@ -3,6 +3,7 @@
 //! set-point's sequence. Deterministic: the result depends only on the messages, never on when
 //! they arrive.
 
+use std::collections::VecDeque;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use ptb_protocol::{
@@ -69,16 +70,22 @@ pub struct ZenohLockstep {
     setpoint: Publisher<'static>,
     pedals: Publisher<'static>,
     measurements: Subscriber<FifoChannelHandler<Sample>>,
-    /// A ring: telemetry is read only now and then, and a full FIFO would stall the session's
-    /// reception of measurements too.
+    /// A ring: a reader that falls behind loses the oldest telemetry, never stalls the
+    /// session's reception of measurements as a full FIFO would.
     telemetry: Subscriber<RingChannelHandler<Sample>>,
     latest_telemetry: Option<PowertrainTelemetry>,
+    /// Telemetry received and not yet drained, oldest first.
+    unread: VecDeque<PowertrainTelemetry>,
     last_step: u64,
     timeout: Duration,
     buf: Vec<u8>,
     rejected: u64,
     resent: u64,
 }
+
+/// Telemetry messages the subscriber keeps before it loses the oldest (one arrives per step
+/// and the runner drains them every step).
+const TELEMETRY_RING: usize = 64;
 
 /// Quiet time after which a lock-step command is published again.
 const RESEND_AFTER: Duration = Duration::from_millis(100);
@@ -92,7 +99,7 @@ impl ZenohLockstep {
             .map_err(transport)?;
         let telemetry = session
             .declare_subscriber(keys::key::<PowertrainTelemetry>(bed_id))
-            .with(RingChannel::new(8))
+            .with(RingChannel::new(TELEMETRY_RING))
             .wait()
             .map_err(transport)?;
         let link = Self {
@@ -102,6 +109,7 @@ impl ZenohLockstep {
             measurements,
             telemetry,
             latest_telemetry: None,
+            unread: VecDeque::new(),
             last_step: 0,
             timeout,
             buf: Vec::with_capacity(256),
@@ -148,12 +156,14 @@ impl ZenohLockstep {
 
     fn take_telemetry(&mut self, sample: &Sample) {
         match decode::<PowertrainTelemetry>(&sample.payload().to_bytes()) {
+            // A repeated step's telemetry (after a resend) is the one already taken.
             Ok(t)
                 if self
                     .latest_telemetry
-                    .is_none_or(|l| t.header.sequence >= l.header.sequence) =>
+                    .is_none_or(|l| t.header.sequence > l.header.sequence) =>
             {
-                self.latest_telemetry = Some(t)
+                self.latest_telemetry = Some(t);
+                self.unread.push_back(t);
             }
             Ok(_) => {}
             Err(_) => self.rejected += 1,
@@ -218,6 +228,15 @@ impl BedLink for ZenohLockstep {
         }
         self.latest_telemetry
             .filter(|t| t.header.sequence == self.last_step)
+    }
+
+    fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry)) {
+        while let Ok(Some(sample)) = self.telemetry.try_recv() {
+            self.take_telemetry(&sample);
+        }
+        for t in self.unread.drain(..) {
+            each(t);
+        }
     }
 
     fn rejected_messages(&self) -> u64 {

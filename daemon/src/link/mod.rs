@@ -56,6 +56,9 @@ pub trait BedLink {
     /// Powertrain telemetry of the last completed step, if the bed has any (a lock-step link
     /// waits for it, so call it at the steps that need it, not every step).
     fn telemetry(&mut self) -> Option<PowertrainTelemetry>;
+    /// Hands `each` every telemetry message received since the last call, oldest first, once
+    /// each, without waiting (for the recording).
+    fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry));
     /// Messages received and rejected (malformed, implausible, stale).
     fn rejected_messages(&self) -> u64;
 }
