@@ -7,6 +7,7 @@
 //! table, traces, Minicycle method), [`reference`] (reference WHTC), [`cycle_work`] (work of a
 //! schedule, eq. 7-8), [`chassis`] (road load, final drive, brake, set-point), [`driver`]
 //! (look-ahead, PID and replay drivers), [`evaluation`] (work, eq. 10, tolerance, regression),
+//! [`comparison`] (component work and regressions against a reference run, shifts excluded),
 //! [`ideal`] (an ideal powertrain for tests and benchmarks).
 //!
 //! **Edges** (files, network, wall clock): [`catalog`] resolves schedule names and files,
@@ -16,6 +17,7 @@
 
 pub mod catalog;
 pub mod chassis;
+pub mod comparison;
 pub mod config;
 pub mod controller;
 pub mod cycle_work;

@@ -3,9 +3,12 @@
 //! channel with its unit, as many samples as the CSV export has rows, the CSV's values; the
 //! same recording exports to the same bytes.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{hybrid_run, ptbd_ok as ptbd, scratch};
 use serde_json::Value;
 
 /// Channels of the step group in file order, with their units (the master `Time` first).
@@ -50,48 +53,14 @@ const TELEMETRY_CHANNELS: &[(&str, &str)] = &[
     ("shifting", "-"),
 ];
 
-fn ptbd(args: &[&str]) -> Output {
-    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    o
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ptbd-mdf4-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// A 22 s run of the parallel hybrid in process (schedule: start, accelerate uphill, cruise
-/// downhill, stop); returns its recording.
+/// A 22 s run of the parallel hybrid in process (start, accelerate uphill, cruise downhill,
+/// stop); returns its recording.
 fn short_recording(out: &Path) -> PathBuf {
-    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
-    let schedule = out.join("schedule.csv");
-    std::fs::write(
-        &schedule,
+    hybrid_run(
+        out,
         "time_s,speed_kmh,gradient_percent\n0,0,0\n2,0,0\n8,20,1\n14,20,-1\n20,0,0\n22,0,0\n",
+        "look-ahead",
     )
-    .unwrap();
-    let text = std::fs::read_to_string(format!("{configs}/daemon/lockstep.toml")).unwrap();
-    let mut config: toml::Table = text.parse().unwrap();
-    config["schedule"] = schedule.to_str().unwrap().into();
-    config["bed"]["sim_config"] = format!("{configs}/bed-sim/parallel-hybrid.toml").into();
-    let config_path = out.join("run.toml");
-    std::fs::write(&config_path, toml::to_string(&config).unwrap()).unwrap();
-    ptbd(&[
-        "run",
-        "--config",
-        config_path.to_str().unwrap(),
-        "--bed",
-        "inproc",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    out.join("recording.mcap")
 }
 
 fn export(recording: &Path, format: &str, out: &Path) {
@@ -187,7 +156,7 @@ fn check_group(group: &Value, expected: &[(&str, &str)], csv: &Path, time_column
 
 #[test]
 fn mdf4_export_reads_back_in_asammdf_with_units_and_the_csv_values() {
-    let out = dir("export");
+    let out = scratch("mdf4-export");
     let recording = short_recording(&out);
     export(&recording, "mdf4", &out.join("mdf4"));
     export(&recording, "csv", &out.join("csv"));

@@ -1,21 +1,12 @@
 //! Every run is recorded; the report recomputes the results from the recording alone and
 //! agrees with the run's own summary; a truncated recording is recovered; SIGINT finalises.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
 
-fn ptbd(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ptbd-rec-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+use common::{json, ptbd, scratch as dir};
 
 fn config() -> String {
     concat!(
@@ -23,10 +14,6 @@ fn config() -> String {
         "/../configs/daemon/conventional.toml"
     )
     .to_owned()
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn run_inproc(out: &Path) {
@@ -44,7 +31,7 @@ fn run_inproc(out: &Path) {
 
 #[test]
 fn report_from_the_recording_agrees_with_the_summary() {
-    let out = dir("agree");
+    let out = dir("rec-agree");
     run_inproc(&out);
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["recording"]["dropped"], 0);
@@ -136,7 +123,7 @@ fn report_from_the_recording_agrees_with_the_summary() {
 
 #[test]
 fn truncated_recording_is_recovered() {
-    let out = dir("recover");
+    let out = dir("rec-recover");
     run_inproc(&out);
     let bytes = std::fs::read(out.join("recording.mcap")).unwrap();
     // A killed process: the file ends somewhere in the data section.
@@ -178,7 +165,7 @@ fn truncated_recording_is_recovered() {
 
 #[test]
 fn sigint_finalises_the_recording_and_marks_the_run_interrupted() {
-    let out = dir("sigint");
+    let out = dir("rec-sigint");
     let child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
         .args([
             "run",
@@ -216,4 +203,120 @@ fn sigint_finalises_the_recording_and_marks_the_run_interrupted() {
         String::from_utf8_lossy(&o.stderr)
     );
     assert_eq!(json(&out.join("report.json"))["steps"], summary["steps"]);
+}
+
+/// 80 s: launch, accelerate through the gears to 60 km/h uphill, cruise, brake to a stop.
+const SHIFTING_SCHEDULE: &str =
+    "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
+
+#[test]
+fn report_regresses_components_against_a_reference_run_without_the_shifts() {
+    let out = dir("rec-compare");
+    let look_ahead = common::hybrid_run(&out.join("a"), SHIFTING_SCHEDULE, "look-ahead");
+    let pid = common::hybrid_run(&out.join("b"), SHIFTING_SCHEDULE, "pid");
+    let report = |run: &Path, reference: &Path, name: &str| {
+        let dir = out.join(name);
+        common::ptbd_ok(&[
+            "report",
+            run.to_str().unwrap(),
+            "--reference",
+            reference.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        json(&dir.join("report.json"))
+    };
+
+    // A run against itself: every fit exact; the shifts it made are excluded.
+    let own = report(&look_ahead, &look_ahead, "own");
+    let c = &own["comparison"];
+    let signals: Vec<&str> = c["regressions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["signal"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        signals,
+        [
+            "engine_torque_nm",
+            "engine_power_w",
+            "emachine_torque_nm",
+            "emachine_power_w",
+            "storage_power_w"
+        ]
+    );
+    for r in c["regressions"].as_array().unwrap() {
+        let fit = &r["fit"];
+        assert!((fit["r2"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{r}");
+        assert!((fit["slope"].as_f64().unwrap() - 1.0).abs() < 1e-9, "{r}");
+    }
+    assert_eq!(c["engine_positive_work_ratio"], 1.0);
+    let shifting_s = own["components"]["shifting_s"].as_f64().unwrap();
+    assert!(shifting_s > 0.0, "the schedule makes the gearbox shift");
+    let own_excluded = c["excluded_samples"].as_u64().unwrap();
+    // Each shift is widened by 1 s either side: at least the shift plus 2 s at 100 Hz.
+    assert!(own_excluded as f64 >= (shifting_s + 2.0) * 100.0 - 1.0);
+    assert_eq!(
+        c["samples"].as_u64().unwrap(),
+        own["steps"].as_u64().unwrap()
+    );
+
+    // Against the PID driver's run: the shifts of both runs are excluded, the fits are real.
+    let other = report(&look_ahead, &pid, "other");
+    let c = &other["comparison"];
+    assert!(c["excluded_samples"].as_u64().unwrap() >= own_excluded);
+    for r in c["regressions"].as_array().unwrap() {
+        let r2 = r["fit"]["r2"].as_f64().unwrap();
+        assert!(r2 > 0.0 && r2 < 1.0, "{r}");
+        assert_eq!(r["pass"], r2 >= 0.88, "{r}");
+    }
+    let ratio = c["engine_positive_work_ratio"].as_f64().unwrap();
+    assert!(ratio > 0.5 && ratio < 2.0, "{ratio}");
+    assert_eq!(
+        c["pass"],
+        c["regressions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["pass"] == true)
+            && ratio >= 0.97
+    );
+    let html = std::fs::read_to_string(out.join("other/report.html")).unwrap();
+    assert!(html.contains("Regressions against") && html.contains("storage_power_w"));
+
+    // Energy balance of the storage: what left the terminals (∫V·I dt) is the drop in the
+    // energy held less the resistive loss, so never more than the drop.
+    let storage = &own["components"]["storage"];
+    let terminal_j =
+        storage["positive_j"].as_f64().unwrap() + storage["negative_j"].as_f64().unwrap();
+    let throughput_j =
+        storage["positive_j"].as_f64().unwrap() - storage["negative_j"].as_f64().unwrap();
+    let held_drop_j = -own["storage_energy_change_kwh"].as_f64().unwrap() * 3.6e6;
+    assert!(
+        throughput_j > 1e5,
+        "the run exercises the battery: {throughput_j} J"
+    );
+    assert!(
+        terminal_j <= held_drop_j + 1e-3 * throughput_j,
+        "{terminal_j} vs {held_drop_j}"
+    );
+    assert!(
+        (held_drop_j - terminal_j) < 0.05 * throughput_j,
+        "{terminal_j} vs {held_drop_j}"
+    );
+
+    // A bad margin is refused with the flag and the rule.
+    let o = ptbd(&[
+        "report",
+        look_ahead.to_str().unwrap(),
+        "--shift-margin-s=-1",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("--shift-margin-s -1: must be between 0 and 10 s"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -147,8 +147,8 @@ pub struct PowertrainTelemetry {
     pub storage_voltage_v: f64,
     /// Energy storage current in A, positive when discharging.
     pub storage_current_a: f64,
-    /// Energy storage net energy in J delivered since the start of the run
-    /// (positive when discharged).
+    /// Energy held by the storage in J (at open-circuit voltage; falls when discharging):
+    /// its change over a run is the storage's net energy change (spec section 8).
     pub storage_energy_j: f64,
     /// Engine crankshaft speed in rad/s.
     pub engine_speed_rad_s: f64,

@@ -121,8 +121,20 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     assert_eq!(recording.states.len(), 401, "400 in the loop, 1 at the end");
     assert_eq!(recording.loop_statistics.len(), 19);
     assert!(recording.watchdog.is_none());
-    let html = ptbd::record::html::report_html(&recording, &report).unwrap();
+    let html = ptbd::record::html::report_html(&recording, &report::report(&recording, None, 1.0))
+        .unwrap();
     assert!(html.contains("Loop period jitter") && html.contains("Round trip set-point"));
+    // Exports carry the timing topic too: one CSV row per tick, and an MDF4 group.
+    let dir = std::env::temp_dir().join(format!("ptbd-rt-export-{}", std::process::id()));
+    let files = report::export_csv(&recording, &dir).unwrap();
+    let timing = std::fs::read_to_string(dir.join("timing.csv")).unwrap();
+    assert!(files.contains(&dir.join("timing.csv")));
+    assert_eq!(timing.lines().count() - 1, recording.timing.len());
+    assert!(
+        timing.starts_with("tick,time_ns,jitter_ns,compute_ns,measurement_age_ns,rtt_ns,missed")
+    );
+    ptbd::record::mdf4::export(&recording, &dir).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
     assert!((report.system_work_kwh - s.system_work_kwh).abs() <= 1e-6 * s.system_work_kwh);
     assert_eq!(report.tolerance_violations, s.tolerance_violations);
     let l = s.loop_stats.unwrap();

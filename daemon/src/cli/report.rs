@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use ptbd::record::{self, report};
 
 /// Arguments of `ptbd report` (writes report.json and a self-contained report.html).
@@ -14,6 +14,13 @@ pub struct Args {
     /// Output directory for report.json.
     #[arg(long, default_value = "out/report")]
     out: PathBuf,
+    /// A reference run (MCAP) of the same schedule: engine, e-machine and storage torque and
+    /// power of this run are regressed against it (report Table 9.1).
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Time excluded from those regressions before and after each gear shift, s.
+    #[arg(long, default_value_t = ptbd::comparison::DEFAULT_SHIFT_MARGIN_S)]
+    shift_margin_s: f64,
 }
 
 /// Arguments of `ptbd recover`.
@@ -50,10 +57,7 @@ pub struct ExportArgs {
 
 /// Runs `ptbd export`.
 pub fn export(args: &ExportArgs) -> Result<()> {
-    let bytes = std::fs::read(&args.recording)
-        .with_context(|| format!("cannot read {}", args.recording.display()))?;
-    let recording =
-        report::read(&bytes).map_err(|e| anyhow!("{}: {e}", args.recording.display()))?;
+    let recording = read_recording(&args.recording)?;
     let files = match args.format {
         Format::Csv => report::export_csv(&recording, &args.out).map_err(|e| anyhow!(e))?,
         Format::Mdf4 => vec![record::mdf4::export(&recording, &args.out).map_err(|e| anyhow!(e))?],
@@ -64,23 +68,40 @@ pub fn export(args: &ExportArgs) -> Result<()> {
     Ok(())
 }
 
+fn read_recording(path: &std::path::Path) -> Result<report::Recording> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    report::read(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
 /// Runs `ptbd report`.
 pub fn run(args: &Args) -> Result<()> {
-    let bytes = std::fs::read(&args.recording)
-        .with_context(|| format!("cannot read {}", args.recording.display()))?;
-    let recording =
-        report::read(&bytes).map_err(|e| anyhow!("{}: {e}", args.recording.display()))?;
-    let summary = report::summarize(&recording);
+    if !(args.shift_margin_s.is_finite() && (0.0..=10.0).contains(&args.shift_margin_s)) {
+        bail!(
+            "--shift-margin-s {}: must be between 0 and 10 s",
+            args.shift_margin_s
+        );
+    }
+    let recording = read_recording(&args.recording)?;
+    let reference = args.reference.as_deref().map(read_recording).transpose()?;
+    let name = args.reference.as_ref().map(|p| p.display().to_string());
+    let report = report::report(
+        &recording,
+        name.as_deref().zip(reference.as_ref()),
+        args.shift_margin_s,
+    );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let path = args.out.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))?;
     let html =
-        record::html::report_html(&recording, &summary).map_err(|e| anyhow!("report.html: {e}"))?;
+        record::html::report_html(&recording, &report).map_err(|e| anyhow!("report.html: {e}"))?;
     std::fs::write(args.out.join("report.html"), html)
         .with_context(|| format!("cannot write report.html in {}", args.out.display()))?;
-    println!("{summary}");
+    println!("{}", report.summary);
+    if let Some(c) = &report.comparison {
+        println!("{c}");
+    }
     println!(
         "recomputed from {} ({} steps, {} telemetry messages); report written to {}",
         args.recording.display(),

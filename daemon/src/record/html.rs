@@ -5,9 +5,8 @@ use std::fmt::Write;
 
 use plotters::prelude::*;
 
-use super::report::Recording;
+use super::report::{Recording, Report};
 use crate::reference::ReferenceWhtc;
-use crate::summary::Summary;
 use crate::units::{j_to_kwh, mps_to_kmh};
 
 /// Points per plotted curve at most (the recording is thinned evenly for drawing only).
@@ -158,7 +157,8 @@ fn loop_plots(rec: &Recording) -> Result<Vec<String>, String> {
 }
 
 /// The report page for a recording and its recomputed summary.
-pub fn report_html(rec: &Recording, summary: &Summary) -> Result<String, String> {
+pub fn report_html(rec: &Recording, report: &Report) -> Result<String, String> {
+    let summary = &report.summary;
     let series = |f: fn(&super::StepRow) -> f64| {
         thin(&rec.steps)
             .map(|r| (r.time_s, f(r)))
@@ -313,12 +313,81 @@ pub fn report_html(rec: &Recording, summary: &Summary) -> Result<String, String>
             v.start_s, v.end_s, v.max_excess_kmh
         );
     }
+    html.push_str("</table>");
+    component_tables(&mut html, report);
     let _ = writeln!(
         html,
-        "</table><h2>Configuration</h2><pre>{}</pre></body></html>",
+        "<h2>Configuration</h2><pre>{}</pre></body></html>",
         escape(&rec.meta.config)
     );
     Ok(html)
+}
+
+/// The component work and, with a reference run, the regressions.
+fn component_tables(html: &mut String, report: &Report) {
+    if let Some(c) = &report.components {
+        let _ = write!(
+            html,
+            "<h2>Powertrain components (telemetry, {} samples, {:.1} s shifting)</h2><table>\
+             <tr><td>component</td><td>positive kWh</td><td>negative kWh</td></tr>",
+            c.samples, c.shifting_s
+        );
+        for (name, w) in [
+            ("engine", c.engine),
+            ("e-machine", c.emachine),
+            ("storage", c.storage),
+        ] {
+            if let Some(w) = w {
+                let _ = write!(
+                    html,
+                    "<tr><td>{name}</td><td>{:.4}</td><td>{:.4}</td></tr>",
+                    j_to_kwh(w.positive_j),
+                    j_to_kwh(w.negative_j)
+                );
+            }
+        }
+        html.push_str("</table>");
+    }
+    if let Some(r) = &report.comparison {
+        let c = &r.comparison;
+        let _ = write!(
+            html,
+            "<h2>Regressions against {}</h2><p>{} samples, {} excluded as gear-shift periods \
+             (± {} s; excluded from regressions only, never from work).</p><table>\
+             <tr><td>signal</td><td>slope</td><td>intercept</td><td>R²</td><td>limit</td>\
+             <td></td></tr>",
+            escape(&r.reference),
+            c.samples,
+            c.excluded_samples,
+            c.shift_margin_s
+        );
+        for g in &c.regressions {
+            let _ = write!(
+                html,
+                "<tr><td>{}</td><td>{:.4}</td><td>{:.3}</td><td>{:.4}</td><td>{}</td><td>{}</td></tr>",
+                g.signal.name(),
+                g.fit.slope,
+                g.fit.intercept,
+                g.fit.r2,
+                g.min_r2,
+                if g.pass { "ok" } else { "FAIL" }
+            );
+        }
+        if let Some(ratio) = c.engine_positive_work_ratio {
+            let _ = write!(
+                html,
+                "<tr><td>positive engine work ratio</td><td colspan=\"3\">{ratio:.4}</td>\
+                 <td>{}</td><td>{}</td></tr>",
+                crate::comparison::MIN_ENGINE_WORK_RATIO,
+                if ratio >= crate::comparison::MIN_ENGINE_WORK_RATIO {
+                    "ok"
+                } else {
+                    "FAIL"
+                }
+            );
+        }
+        html.push_str("</table>");
+    }
 }
 
 fn escape(s: &str) -> String {

@@ -6,7 +6,8 @@
 //! exports to the same bytes.
 //!
 //! Written with `falcon_mdf`, whose writer names every group's master `Time` and gives groups
-//! no acquisition name: the groups are the topics in the order of [`export`] (`step` first),
+//! no acquisition name: the groups are the topics in the order of [`export`] (`step`, then
+//! `telemetry`, then a real-time run's `timing` with its master from `time_ns`),
 //! and the recorded times stay channels of their own (`time_s`, `bed_time_s`). The records are
 //! not compressed (plain `##DT` blocks, which every MDF 4 reader takes; deflate would save
 //! about 40 % on a full cycle).
@@ -21,6 +22,7 @@ use ptb_protocol::PowertrainTelemetry;
 
 use super::report::Recording;
 use super::StepRow;
+use crate::realtime::stats::TickTiming;
 
 /// Name of the file [`export`] writes.
 const FILE_NAME: &str = "recording.mf4";
@@ -36,6 +38,7 @@ const SUFFIX_UNITS: &[(&str, &str)] = &[
     ("_mps", "m/s"),
     ("_percent", "%"),
     ("_nm", "Nm"),
+    ("_ns", "ns"),
     ("_s", "s"),
     ("_m", "m"),
     ("_n", "N"),
@@ -48,6 +51,8 @@ const SUFFIX_UNITS: &[(&str, &str)] = &[
 /// Fields without a unit: counts, pedal positions and fractions, flags and enumerations.
 const DIMENSIONLESS: &[&str] = &[
     "step",
+    "tick",
+    "missed",
     "accelerator",
     "brake",
     "envelope",
@@ -83,6 +88,16 @@ macro_rules! field {
         Channel {
             name: stringify!($field),
             value: |r| f64::from(r.$field),
+        }
+    };
+}
+
+/// A channel named after a 64-bit integer field of the row (exact below 2^53).
+macro_rules! count {
+    ($field:ident) => {
+        Channel {
+            name: stringify!($field),
+            value: |r| r.$field as f64,
         }
     };
 }
@@ -124,11 +139,7 @@ const STEP: Topic<StepRow> = Topic {
     name: "step",
     time_s: |r| r.time_s,
     channels: &[
-        Channel {
-            name: "step",
-            // Exact below 2^53 steps.
-            value: |r| r.step as f64,
-        },
+        count!(step),
         field!(time_s),
         field!(dt_s),
         field!(target_speed_mps),
@@ -171,12 +182,28 @@ const TELEMETRY: Topic<PowertrainTelemetry> = Topic {
     ],
 };
 
+/// The `ptbd::Timing` topic of a real-time run, field by field.
+const TIMING: Topic<TickTiming> = Topic {
+    name: "timing",
+    time_s: |t| t.time_ns as f64 / 1e9,
+    channels: &[
+        count!(tick),
+        count!(time_ns),
+        count!(jitter_ns),
+        count!(compute_ns),
+        count!(measurement_age_ns),
+        count!(rtt_ns),
+        field!(missed),
+    ],
+};
+
 /// Writes `recording.mf4` into `dir` (created if needed): the step group, then the telemetry
-/// group when the recording has telemetry. Returns the file written.
+/// group when the recording has telemetry, then the timing group of a real-time run. Returns the file written.
 pub fn export(rec: &Recording, dir: &Path) -> Result<PathBuf, String> {
     let mut writer = Mf4Writer::with_start_time_ns(START_TIME_NS);
     STEP.add_to(&mut writer, &rec.steps)?;
     TELEMETRY.add_to(&mut writer, &rec.telemetry)?;
+    TIMING.add_to(&mut writer, &rec.timing)?;
     std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let path = dir.join(FILE_NAME);
     writer
@@ -192,7 +219,8 @@ mod tests {
     #[test]
     fn every_channel_has_a_unit() {
         let names = STEP.channels.iter().map(|c| c.name);
-        for name in names.chain(TELEMETRY.channels.iter().map(|c| c.name)) {
+        let names = names.chain(TELEMETRY.channels.iter().map(|c| c.name));
+        for name in names.chain(TIMING.channels.iter().map(|c| c.name)) {
             assert!(unit(name).is_some(), "no unit for `{name}`");
         }
     }

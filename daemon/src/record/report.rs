@@ -6,8 +6,12 @@ use std::collections::BTreeMap;
 
 use byteorder::LittleEndian;
 use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
+use serde::Serialize;
 
 use super::{RunMeta, StepRow};
+use crate::comparison::{
+    compare, component_work, Comparison, ComponentWork, MIN_ENGINE_WORK_RATIO,
+};
 use crate::driver::{PedalActivity, Pedals};
 use crate::evaluation::Evaluation;
 use crate::realtime::stats::{LoopStats, TickTiming};
@@ -188,6 +192,85 @@ pub fn summarize(rec: &Recording) -> Summary {
     s
 }
 
+/// `report.json`: the summary's keys (recomputed) plus what only the recording can tell.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    /// The results, recomputed: the same keys as `summary.json`.
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// Work of each powertrain component from the bed's telemetry (where it reports any).
+    pub components: Option<ComponentWork>,
+    /// The regressions against a reference run, when one was given.
+    pub comparison: Option<ReferenceComparison>,
+}
+
+/// A comparison with a reference recording.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReferenceComparison {
+    /// The reference recording.
+    pub reference: String,
+    /// Its schedule.
+    pub reference_schedule: String,
+    /// The numbers.
+    #[serde(flatten)]
+    pub comparison: Comparison,
+}
+
+/// The report of `rec`, compared with `reference` (named `reference_name`) if given.
+pub fn report(
+    rec: &Recording,
+    reference: Option<(&str, &Recording)>,
+    shift_margin_s: f64,
+) -> Report {
+    Report {
+        summary: summarize(rec),
+        components: (!rec.telemetry.is_empty()).then(|| component_work(&rec.telemetry)),
+        comparison: reference.map(|(name, r)| ReferenceComparison {
+            reference: name.to_owned(),
+            reference_schedule: r.meta.schedule.clone(),
+            comparison: compare(&rec.telemetry, &r.telemetry, shift_margin_s),
+        }),
+    }
+}
+
+impl std::fmt::Display for ReferenceComparison {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.comparison;
+        writeln!(
+            f,
+            "against {} ({}): {} samples, {} excluded as gear shifts (± {} s)",
+            self.reference,
+            self.reference_schedule,
+            c.samples,
+            c.excluded_samples,
+            c.shift_margin_s
+        )?;
+        for r in &c.regressions {
+            writeln!(
+                f,
+                "  {:<20} R² {:.4} (>= {})  slope {:.4}  intercept {:.3}  {}",
+                r.signal.name(),
+                r.fit.r2,
+                r.min_r2,
+                r.fit.slope,
+                r.fit.intercept,
+                if r.pass { "ok" } else { "FAIL" }
+            )?;
+        }
+        if let Some(ratio) = c.engine_positive_work_ratio {
+            writeln!(
+                f,
+                "  positive engine work ratio {ratio:.4} (>= {MIN_ENGINE_WORK_RATIO})"
+            )?;
+        }
+        write!(
+            f,
+            "  comparison {}",
+            if c.pass { "PASSES" } else { "FAILS" }
+        )
+    }
+}
+
 /// Writes one CSV per topic into `dir`: `step.csv` (every field of `ptbd::Step`, units in the
 /// column names) and, when present, `telemetry.csv`. Returns the files written.
 pub fn export_csv(
@@ -203,6 +286,15 @@ pub fn export_csv(
     }
     w.flush().map_err(|e| e.to_string())?;
     let mut files = vec![steps];
+    if !rec.timing.is_empty() {
+        let path = dir.join("timing.csv");
+        let mut w = csv::Writer::from_path(&path).map_err(err)?;
+        for t in &rec.timing {
+            w.serialize(t).map_err(err)?;
+        }
+        w.flush().map_err(|e| e.to_string())?;
+        files.push(path);
+    }
     if !rec.telemetry.is_empty() {
         let path = dir.join("telemetry.csv");
         let mut w = csv::Writer::from_path(&path).map_err(err)?;

@@ -1,0 +1,64 @@
+//! Helpers shared by the CLI-level tests: the `ptbd` binary, scratch directories, and short
+//! in-process runs of the parallel hybrid.
+
+// Each test binary uses a subset of these.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// Runs `ptbd` with `args` (whatever its exit status).
+pub fn ptbd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Runs `ptbd` with `args` and asserts it succeeded.
+pub fn ptbd_ok(args: &[&str]) -> Output {
+    let o = ptbd(args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// An empty scratch directory named after the test and the process.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ptbd-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A JSON file.
+pub fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Runs the parallel hybrid in process on `schedule_csv` (columns time_s, speed_kmh,
+/// gradient_percent) with the driver `driver` (`look-ahead` or `pid`), output in `out`;
+/// returns the recording.
+pub fn hybrid_run(out: &Path, schedule_csv: &str, driver: &str) -> PathBuf {
+    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+    std::fs::create_dir_all(out).unwrap();
+    let schedule = out.join("schedule.csv");
+    std::fs::write(&schedule, schedule_csv).unwrap();
+    let text = std::fs::read_to_string(format!("{configs}/daemon/lockstep.toml")).unwrap();
+    let mut config: toml::Table = text.parse().unwrap();
+    config["schedule"] = schedule.to_str().unwrap().into();
+    config["bed"]["sim_config"] = format!("{configs}/bed-sim/parallel-hybrid.toml").into();
+    // The driver's default settings.
+    config["driver"] = toml::toml! { kind = driver }.into();
+    let config_path = out.join("run.toml");
+    std::fs::write(&config_path, toml::to_string(&config).unwrap()).unwrap();
+    ptbd_ok(&[
+        "run",
+        "--config",
+        config_path.to_str().unwrap(),
+        "--bed",
+        "inproc",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    out.join("recording.mcap")
+}
