@@ -41,6 +41,7 @@ fn step(c: &mut Criterion) {
 
 /// Recorder throughput: 100 000 step records through the queue into a finished MCAP file.
 fn recorder(c: &mut Criterion) {
+    use ptbd::realtime::stats::TickTiming;
     use ptbd::record::{Event, Recorder, RunMeta, StepRow};
     let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
         .unwrap()
@@ -69,36 +70,76 @@ fn recorder(c: &mut Criterion) {
     let mut group = c.benchmark_group("recorder");
     group.sample_size(10);
     group.throughput(criterion::Throughput::Elements(rows.len() as u64));
-    group.bench_function("100k step records to MCAP", |b| {
-        b.iter(|| {
-            let meta = RunMeta {
-                schedule: "bench".into(),
-                rate_hz: 1000.0,
-                rated_power_kw: 200.0,
-                dt_s: 0.001,
-                tolerance: Tolerance::default(),
-                bed: "bench".into(),
-                mode: "bench".into(),
-                version: "bench".into(),
-                config: String::new(),
-            };
-            let recorder = Recorder::start(&path, meta, schedule.clone());
-            let sink = recorder.sink().unwrap();
-            for &row in &rows {
-                // As fast as the writer takes them (a real-time producer would drop instead).
-                while !sink.try_send(Event::Step(row)) {
-                    std::thread::yield_now();
+    // What a real-time run records per tick: its step and its timing, telemetry at 100 Hz.
+    let telemetry = |i: usize| ptb_protocol::PowertrainTelemetry {
+        header: ptb_protocol::Header::new(i as u64, 0),
+        bed_time_s: i as f64 * 0.001,
+        present: ptb_protocol::present::STORAGE
+            | ptb_protocol::present::ENGINE
+            | ptb_protocol::present::EMACHINE
+            | ptb_protocol::present::GEAR,
+        storage_soc: 0.5,
+        storage_voltage_v: 600.0,
+        storage_current_a: 10.0,
+        storage_energy_j: 5e7,
+        engine_speed_rad_s: 150.0,
+        engine_torque_nm: 500.0,
+        emachine_speed_rad_s: 150.0,
+        emachine_torque_nm: 100.0,
+        gear: 4,
+        shifting: false,
+    };
+    let send = |sink: &ptbd::record::RecordSink, event: Event| {
+        // As fast as the writer takes them (a real-time producer would drop instead).
+        while !sink.try_send(event.clone()) {
+            std::thread::yield_now();
+        }
+    };
+    group.bench_function(
+        "100k real-time ticks to MCAP (step + timing, telemetry at 100 Hz)",
+        |b| {
+            b.iter(|| {
+                let meta = RunMeta {
+                    schedule: "bench".into(),
+                    rate_hz: 1000.0,
+                    rated_power_kw: 200.0,
+                    dt_s: 0.001,
+                    tolerance: Tolerance::default(),
+                    bed: "bench".into(),
+                    mode: "bench".into(),
+                    version: "bench".into(),
+                    config: String::new(),
+                };
+                let recorder = Recorder::start(&path, meta, schedule.clone());
+                let sink = recorder.sink().unwrap();
+                for (i, &row) in rows.iter().enumerate() {
+                    send(&sink, Event::Step(row));
+                    send(
+                        &sink,
+                        Event::Timing(TickTiming {
+                            tick: i as u64,
+                            time_ns: i as u64 * 1_000_000,
+                            jitter_ns: 1_000 + (i as u64 * 7919) % 50_000,
+                            compute_ns: 20_000 + (i as u64 * 104_729) % 30_000,
+                            measurement_age_ns: 500_000,
+                            rtt_ns: 600_000,
+                            missed: 0,
+                        }),
+                    );
+                    if i % 10 == 0 {
+                        send(&sink, Event::Telemetry(telemetry(i)));
+                    }
                 }
-            }
-            drop(sink);
-            let (written, dropped) = recorder.finish().unwrap();
-            assert_eq!(written, 100_000, "dropped {dropped}");
-        })
-    });
+                drop(sink);
+                let (written, dropped) = recorder.finish().unwrap();
+                assert_eq!(written, 210_000, "dropped {dropped}");
+            })
+        },
+    );
     group.finish();
     if let Ok(m) = std::fs::metadata(&path) {
         eprintln!(
-            "100k records at 1 kHz (100 s of cycle): {} bytes, {:.0} bytes per second of cycle",
+            "100k real-time ticks at 1 kHz (100 s of cycle): {} bytes, {:.0} bytes per second of cycle",
             m.len(),
             m.len() as f64 / 100.0
         );
