@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use bed_sim::realtime::RealtimeOptions;
+use bed_sim::realtime::{Publish, RealtimeOptions};
 use clap::{Parser, ValueEnum};
 
 /// Set by SIGINT/SIGTERM: the serving loop stops and the process prints its statistics.
@@ -60,6 +60,11 @@ struct Args {
     /// Real time: pin the loop thread to this CPU.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Real time: publish measurements once per period (`clock`), or also at once in answer
+    /// to every new set-point (`setpoint`, as a dyno whose fieldbus cycle the automation
+    /// system triggers).
+    #[arg(long, default_value = "clock", value_parser = str::parse::<Publish>)]
+    publish: Publish,
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -68,10 +73,12 @@ fn run(args: &Args) -> Result<(), String> {
         rate_hz: args.rate_hz,
         rt_priority: args.rt_priority,
         cpu: args.cpu,
+        publish: args.publish,
         ..RealtimeOptions::default()
     };
     if args.clock == Clock::Realtime {
-        // Only `rate_hz`, `rt_priority` and `cpu` come from the command line.
+        // Only `rate_hz`, `rt_priority`, `cpu` and `publish` come from the command line, and
+        // `publish` is valid once parsed.
         options.validate().map_err(|e| {
             let flag = if e.starts_with("rt_priority") {
                 "--rt-priority"
@@ -103,16 +110,23 @@ fn run(args: &Args) -> Result<(), String> {
         }
         Clock::Realtime => {
             eprintln!(
-                "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh",
+                "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh \
+                 (--publish {})",
                 args.bed_id,
                 bed.rated_power_w() / 1e3,
-                options.rate_hz
+                options.rate_hz,
+                options.publish
             );
             let stats =
                 bed_sim::realtime::serve_realtime(&session, &args.bed_id, bed, &options, &STOP)?;
             eprintln!(
-                "bed-sim: {} steps, {} set-points received, {} messages rejected, {} safe stops",
-                stats.steps, stats.setpoints_received, stats.rejected, stats.safe_stops
+                "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
+                 rejected, {} safe stops",
+                stats.steps,
+                stats.measurements,
+                stats.setpoints_received,
+                stats.rejected,
+                stats.safe_stops
             );
         }
     }

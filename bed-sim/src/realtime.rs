@@ -5,7 +5,30 @@
 //! `header.sequence`) with its monotonic receive time in an [`AtomicCell`]; the loop thread
 //! never waits for the network. Each period (absolute deadlines, [`PeriodTimer`]) the loop
 //! reads the newest set-point and pedals (zero-order hold), steps the bed by exactly one
-//! period, and publishes a [`DynoMeasurement`] (and [`PowertrainTelemetry`] at its own rate).
+//! period, and publishes a [`DynoMeasurement`] as [`RealtimeOptions::publish`] says (and
+//! [`PowertrainTelemetry`] at its own rate).
+//!
+//! When measurements are published ([`Publish`]; the physics is the same in both modes):
+//! - `clock` (default): once per period, after the step, echoing the set-point applied in that
+//!   period. A new set-point waits for the bed's next tick: half a period on average.
+//! - `setpoint`: as a dyno controller whose fieldbus cycle the automation system triggers. The
+//!   set-point callback answers every newly accepted set-point at once with the newest
+//!   period's measurement, echoing that set-point; the loop still steps on its own clock and
+//!   publishes on it only in periods in which no measurement went out (before the first
+//!   set-point, after they stop), so a bed nobody triggers still reports at its rate, and
+//!   one that is triggered does not follow the answer with a second, later measurement of the
+//!   same set-point (the daemon samples the newest measurement it has). Measurements may come
+//!   faster than the bed's rate, and `setpoint_sequence` names the newest set-point received,
+//!   also one a safe stop ignores.
+//!
+//! Neither side waits for the other. After each step the loop writes the period's measured
+//! values into a [`seqlock`] (wait-free for the writer), and every measurement publishes them
+//! from there, so it always shows one period's state. The loop's publication and the answers
+//! go through a [`HandOff`]: a thread that finds the other one publishing leaves its job to it
+//! (at most one `put` later) instead of waiting, which also keeps `header.sequence`,
+//! `bed_time_s` and `setpoint_sequence` in publication order. The answer is put from Zenoh's
+//! callback itself, without a thread switch, as in a raw ping-pong: waking the loop thread to
+//! publish would add a wake-up and depend on that thread being scheduled at once.
 //!
 //! Safe reaction, on the bed's own authority:
 //! - before the first set-point the dyno holds 0 rad/s with the pedals released and the
@@ -20,6 +43,8 @@
 //! An `IDLE` set-point (dyno unpowered) cannot be simulated by the bed's speed-controlled dyno:
 //! the bed ramps to standstill as in a safe stop and holds there (not counted as a safe stop).
 
+use std::fmt;
+use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -33,13 +58,48 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::node::{telemetry_message, BedOutputs};
-use crate::rt::{monotonic_ns, setup_current_thread, PeriodTimer};
+use crate::rt::{
+    monotonic_ns, seqlock, setup_current_thread, HandOff, PeriodTimer, SeqReader, Turn,
+};
 use crate::{Bed, BedInput};
 
 /// Highest accepted loop rate, Hz (the bed's shortest intended step is 0.1 ms).
 const MAX_RATE_HZ: f64 = 10_000.0;
 /// Lowest accepted loop rate, Hz (the bed's longest intended step is 50 ms).
 const MIN_RATE_HZ: f64 = 20.0;
+
+/// When the real-time bed publishes its measurements (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Publish {
+    /// Once per period of the bed's clock.
+    #[default]
+    Clock,
+    /// At once in answer to every newly arrived set-point, and on the clock in periods without
+    /// one.
+    Setpoint,
+}
+
+impl FromStr for Publish {
+    type Err = String;
+
+    /// `clock` or `setpoint`; the error names the field, the value and the rule.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "clock" => Ok(Self::Clock),
+            "setpoint" => Ok(Self::Setpoint),
+            _ => Err(format!("publish = {s:?}: must be `clock` or `setpoint`")),
+        }
+    }
+}
+
+impl fmt::Display for Publish {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Clock => "clock",
+            Self::Setpoint => "setpoint",
+        })
+    }
+}
 
 /// Settings of the real-time loop.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +120,9 @@ pub struct RealtimeOptions {
     pub cpu: Option<usize>,
     /// Busy-wait before each deadline, µs.
     pub spin_us: u64,
+    /// When measurements are published. Every value of the enum is valid; text is checked
+    /// where it is parsed ([`Publish::from_str`]).
+    pub publish: Publish,
 }
 
 impl Default for RealtimeOptions {
@@ -72,6 +135,7 @@ impl Default for RealtimeOptions {
             rt_priority: 0,
             cpu: None,
             spin_us: 50,
+            publish: Publish::Clock,
         }
     }
 }
@@ -129,8 +193,11 @@ impl RealtimeOptions {
 /// What the real-time loop did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RealtimeStats {
-    /// Periods simulated (= measurements published, or attempted).
+    /// Periods simulated.
     pub steps: u64,
+    /// Measurements published (or attempted): one per period in `clock` mode; in `setpoint`
+    /// mode one per answer plus one per period without an answer.
+    pub measurements: u64,
     /// Messages dropped: not decodable, failing validation, or older than the newest one.
     pub rejected: u64,
     /// Safe stops entered.
@@ -151,13 +218,68 @@ const DAEMON_UNSEEN: u8 = 0;
 const DAEMON_ALIVE: u8 = 1;
 const DAEMON_LOST: u8 = 2;
 
-/// What the Zenoh callbacks hand to the loop.
+/// Words of a [`Snapshot`] in the seqlock.
+const SNAPSHOT_WORDS: usize = 5;
+
+/// The loop's newest period, as every measurement publishes it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Snapshot {
+    /// Periods simulated so far (0: nothing measured yet).
+    steps: u64,
+    bed_time_s: f64,
+    shaft_torque_nm: f64,
+    speed_rad_s: f64,
+    status: u32,
+}
+
+impl Snapshot {
+    fn to_words(self) -> [u64; SNAPSHOT_WORDS] {
+        [
+            self.steps,
+            self.bed_time_s.to_bits(),
+            self.shaft_torque_nm.to_bits(),
+            self.speed_rad_s.to_bits(),
+            u64::from(self.status),
+        ]
+    }
+
+    fn from_words(w: [u64; SNAPSHOT_WORDS]) -> Self {
+        Self {
+            steps: w[0],
+            bed_time_s: f64::from_bits(w[1]),
+            shaft_torque_nm: f64::from_bits(w[2]),
+            speed_rad_s: f64::from_bits(w[3]),
+            status: w[4] as u32,
+        }
+    }
+}
+
+/// What a measurement's `setpoint_sequence` names.
+#[derive(Debug, Clone, Copy)]
+enum Echo {
+    /// The set-point the loop applied in the period (`clock` mode).
+    Applied(u64),
+    /// The newest set-point received (`setpoint` mode).
+    Newest,
+}
+
+/// What the Zenoh callbacks and the loop share.
 struct Shared {
+    bed_id: String,
     setpoint: AtomicCell<Option<Stamped<DynoSetpoint>>>,
     pedals: AtomicCell<Option<Stamped<DriverPedals>>>,
     rejected: AtomicU64,
     setpoints_received: AtomicU64,
     daemon: AtomicU8,
+    /// The publishers and the bed's liveliness token.
+    outputs: BedOutputs,
+    /// The newest period, written by the loop.
+    snapshot: SeqReader<SNAPSHOT_WORDS>,
+    /// Lets one thread at a time publish measurements.
+    hand_off: HandOff,
+    /// Measurements published (or attempted) = the newest `header.sequence`.
+    measurements: AtomicU64,
+    publish_failed: AtomicBool,
 }
 
 impl Shared {
@@ -187,6 +309,62 @@ impl Shared {
         }
         cell.store(Some(Stamped { msg, received_ns }));
         true
+    }
+
+    /// Publishes the newest period echoing `echo` (nothing before the first period). Runs only
+    /// in the holder of `hand_off`, so measurements go out in the order of their sequences.
+    fn publish(&self, echo: Echo, buf: &mut Vec<u8>) {
+        let s = Snapshot::from_words(self.snapshot.read());
+        if s.steps == 0 {
+            return;
+        }
+        let setpoint_sequence = match echo {
+            Echo::Applied(sequence) => sequence,
+            Echo::Newest => self.setpoint.load().map_or(0, |sp| sp.msg.header.sequence),
+        };
+        let sequence = self.measurements.fetch_add(1, Ordering::Relaxed) + 1;
+        let m = DynoMeasurement {
+            header: Header::new(sequence, wall_time_ns()),
+            setpoint_sequence,
+            bed_time_s: s.bed_time_s,
+            shaft_torque_nm: s.shaft_torque_nm,
+            speed_rad_s: s.speed_rad_s,
+            status: s.status,
+        };
+        encode_into(&m, buf);
+        self.report(self.outputs.measurement.put(buf.as_slice()).wait());
+    }
+
+    /// The loop's measurement of a period, unless an answer is going out right now (then that
+    /// one is the period's); then the answers requested meanwhile.
+    fn publish_period(&self, echo: Echo, buf: &mut Vec<u8>) {
+        self.hand_off.try_run(|turn| {
+            let echo = match turn {
+                Turn::Own => echo,
+                Turn::Request => Echo::Newest,
+            };
+            self.publish(echo, buf);
+        });
+    }
+
+    /// Answers a newly accepted set-point: now, or through the thread publishing right now,
+    /// right after its own measurement (never waiting for it).
+    fn answer(&self) {
+        let mut buf = Vec::new();
+        self.hand_off
+            .request(|_| self.publish(Echo::Newest, &mut buf));
+    }
+
+    /// Logs the first failed publication; the dyno keeps control without the network.
+    fn report(&self, result: zenoh::Result<()>) {
+        if let Err(e) = result {
+            if !self.publish_failed.swap(true, Ordering::Relaxed) {
+                tracing::warn!(
+                    bed_id = self.bed_id,
+                    "publishing failed (further failures not logged): {e}"
+                );
+            }
+        }
     }
 }
 
@@ -255,20 +433,31 @@ pub fn serve_realtime(
     options.validate()?;
     let z = |e: zenoh::Error| e.to_string();
     let stale_ns = (options.setpoint_timeout_s * 1e9) as u64;
+    let (mut snapshot, snapshot_reader) = seqlock([0; SNAPSHOT_WORDS]);
     let shared = Arc::new(Shared {
+        bed_id: bed_id.to_owned(),
         setpoint: AtomicCell::new(None),
         pedals: AtomicCell::new(None),
         rejected: AtomicU64::new(0),
         setpoints_received: AtomicU64::new(0),
         daemon: AtomicU8::new(DAEMON_UNSEEN),
+        outputs: BedOutputs::declare(session, bed_id)?,
+        snapshot: snapshot_reader,
+        hand_off: HandOff::default(),
+        measurements: AtomicU64::new(0),
+        publish_failed: AtomicBool::new(false),
     });
 
     let sh = Arc::clone(&shared);
-    let _setpoints = session
+    let answer = options.publish == Publish::Setpoint;
+    let setpoints = session
         .declare_subscriber(keys::key::<DynoSetpoint>(bed_id))
         .callback(move |s| {
             if sh.offer(&sh.setpoint, &s.payload().to_bytes(), stale_ns) {
                 sh.setpoints_received.fetch_add(1, Ordering::Relaxed);
+                if answer {
+                    sh.answer();
+                }
             }
         })
         .wait()
@@ -300,9 +489,6 @@ pub fn serve_realtime(
         })
         .wait()
         .map_err(z)?;
-    let outputs = BedOutputs::declare(session, bed_id)?;
-    let (measurement, telemetry) = (&outputs.measurement, &outputs.telemetry);
-
     let rt = setup_current_thread(options.rt_priority, options.cpu);
     tracing::info!(bed_id, rate_hz = options.rate_hz, "real-time loop: {rt}");
 
@@ -325,7 +511,8 @@ pub fn serve_realtime(
     let mut applied_sequence = 0u64;
     let mut dyno_speed_rad_s = 0.0;
     let mut telemetry_sequence = 0u64;
-    let mut publish_failed = false;
+    // Measurements published when the previous period's own publication was done.
+    let mut published_before = 0u64;
     let mut max_jitter_ns = 0u64;
     let (mut measurement_buf, mut telemetry_buf) =
         (Vec::with_capacity(128), Vec::with_capacity(128));
@@ -434,17 +621,25 @@ pub fn serve_realtime(
         let out = bed.step(&input, dt_s);
         dyno_speed_rad_s = out.dyno_speed_rad_s;
         stats.steps += 1;
-        let publish_time_ns = wall_time_ns();
-        let m = DynoMeasurement {
-            header: Header::new(stats.steps, publish_time_ns),
-            setpoint_sequence: applied_sequence,
-            bed_time_s: bed.time_s(),
-            shaft_torque_nm: out.shaft_torque_nm,
-            speed_rad_s: out.dyno_speed_rad_s,
-            status: out.status,
+        snapshot.write(
+            Snapshot {
+                steps: stats.steps,
+                bed_time_s: bed.time_s(),
+                shaft_torque_nm: out.shaft_torque_nm,
+                speed_rad_s: out.dyno_speed_rad_s,
+                status: out.status,
+            }
+            .to_words(),
+        );
+        let echo = match options.publish {
+            Publish::Clock => Some(Echo::Applied(applied_sequence)),
+            Publish::Setpoint => (shared.measurements.load(Ordering::Relaxed) == published_before)
+                .then_some(Echo::Newest),
         };
-        encode_into(&m, &mut measurement_buf);
-        let mut result = measurement.put(measurement_buf.as_slice()).wait();
+        if let Some(echo) = echo {
+            shared.publish_period(echo, &mut measurement_buf);
+        }
+        published_before = shared.measurements.load(Ordering::Relaxed);
         if stats.steps % telemetry_every == 0 {
             telemetry_sequence += 1;
             encode_into(
@@ -452,27 +647,28 @@ pub fn serve_realtime(
                     &out.telemetry,
                     telemetry_sequence,
                     bed.time_s(),
-                    publish_time_ns,
+                    wall_time_ns(),
                 ),
                 &mut telemetry_buf,
             );
-            result = result.and(telemetry.put(telemetry_buf.as_slice()).wait());
-        }
-        if let Err(e) = result {
-            if !publish_failed {
-                publish_failed = true;
-                tracing::warn!(
-                    bed_id,
-                    "publishing failed (further failures not logged): {e}"
-                );
-            }
+            shared.report(
+                shared
+                    .outputs
+                    .telemetry
+                    .put(telemetry_buf.as_slice())
+                    .wait(),
+            );
         }
     }
+    // No more set-points, so no more answers: the counts are final.
+    drop(setpoints);
     stats.rejected = shared.rejected.load(Ordering::Relaxed);
     stats.setpoints_received = shared.setpoints_received.load(Ordering::Relaxed);
+    stats.measurements = shared.measurements.load(Ordering::Relaxed);
     tracing::info!(
         bed_id,
         steps = stats.steps,
+        measurements = stats.measurements,
         max_jitter_us = max_jitter_ns as f64 * 1e-3,
         "real-time loop stopped"
     );
@@ -523,6 +719,125 @@ mod tests {
         for (options, field) in bad.iter().zip(fields) {
             let e = options.validate().unwrap_err();
             assert!(e.starts_with(&format!("{field} = ")), "{e}");
+        }
+    }
+
+    #[test]
+    fn publish_parses_its_two_names_and_rejects_others_naming_the_field() {
+        for publish in [Publish::Clock, Publish::Setpoint] {
+            assert_eq!(publish.to_string().parse::<Publish>(), Ok(publish));
+            let options = RealtimeOptions {
+                publish,
+                ..Default::default()
+            };
+            assert_eq!(options.validate(), Ok(()));
+        }
+        for bad in ["", "Clock", "set-point", "both"] {
+            let e = bad.parse::<Publish>().unwrap_err();
+            assert!(e.starts_with("publish = "), "{e}");
+        }
+    }
+
+    /// In `setpoint` mode every set-point is answered with a measurement echoing it, and the
+    /// measurements stay in order although two threads publish them. Each set-point is sent
+    /// once the previous one was echoed, so no two of them are ever pending at once. The bed
+    /// runs at its slowest rate: on its clock alone the 200 echoes would take 10 s.
+    #[test]
+    fn in_setpoint_mode_every_setpoint_gets_a_measurement_echoing_it() {
+        use std::sync::mpsc;
+        use zenoh::qos::{CongestionControl, Priority};
+
+        const BED: &str = "rt_answer";
+        const SETPOINTS: u64 = 200;
+        let timeout = Duration::from_secs(10);
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .unwrap()
+            .port();
+        let endpoint = vec![format!("tcp/127.0.0.1:{port}")];
+        let bed_session = crate::net::open(&endpoint, &[]).unwrap();
+        let client = crate::net::open(&[], &endpoint).unwrap();
+        let (tx, rx) = mpsc::channel();
+        let _measurements = client
+            .declare_subscriber(keys::key::<DynoMeasurement>(BED))
+            .callback(move |s| {
+                let _ = tx.send(decode::<DynoMeasurement>(&s.payload().to_bytes()).unwrap());
+            })
+            .wait()
+            .unwrap();
+        let config = crate::BedConfig::from_toml_str(include_str!(
+            "../../configs/bed-sim/conventional.toml"
+        ))
+        .unwrap();
+        let bed = Bed::new(&config).unwrap();
+        let options = RealtimeOptions {
+            rate_hz: MIN_RATE_HZ,
+            telemetry_rate_hz: MIN_RATE_HZ,
+            publish: Publish::Setpoint,
+            ..Default::default()
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let node = {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || serve_realtime(&bed_session, BED, bed, &options, &stop))
+        };
+        let setpoints = client
+            .declare_publisher(keys::key::<DynoSetpoint>(BED))
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
+            .wait()
+            .unwrap();
+        // The bed is up and hears the set-points.
+        let mut received = vec![rx.recv_timeout(timeout).expect("the bed measures")];
+        while !setpoints.matching_status().wait().unwrap().matching() {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+
+        for sequence in 1..=SETPOINTS {
+            let sp = DynoSetpoint {
+                header: Header::new(sequence, 0),
+                test_time_s: sequence as f64 * 1e-3,
+                speed_rad_s: 0.0,
+                acceleration_rad_s2: 0.0,
+                hold_s: 1e-3,
+                mode: SetpointMode::Speed,
+            };
+            setpoints.put(ptb_protocol::encode(&sp)).wait().unwrap();
+            loop {
+                let m = rx.recv_timeout(timeout).expect("an answer");
+                received.push(m);
+                if m.setpoint_sequence == sequence {
+                    break;
+                }
+                assert!(
+                    m.setpoint_sequence < sequence,
+                    "{m:?} before {sequence} was sent"
+                );
+            }
+        }
+        stop.store(true, Ordering::Relaxed);
+        let stats = node.join().unwrap().unwrap();
+        received.extend(rx.try_iter());
+
+        let echoed: std::collections::BTreeSet<u64> =
+            received.iter().map(|m| m.setpoint_sequence).collect();
+        assert_eq!(echoed, (0..=SETPOINTS).collect(), "{stats:?}");
+        assert_eq!(stats.setpoints_received, SETPOINTS, "{stats:?}");
+        assert_eq!(stats.rejected, 0, "{stats:?}");
+        assert!(stats.measurements >= received.len() as u64, "{stats:?}");
+        // Answers: more measurements than periods (on the clock alone they are equal).
+        assert!(stats.measurements > stats.steps, "{stats:?}");
+        for pair in received.windows(2) {
+            assert!(
+                pair[1].header.sequence > pair[0].header.sequence,
+                "{pair:?}"
+            );
+            assert!(
+                pair[1].setpoint_sequence >= pair[0].setpoint_sequence,
+                "{pair:?}"
+            );
+            assert!(pair[1].bed_time_s >= pair[0].bed_time_s, "{pair:?}");
         }
     }
 

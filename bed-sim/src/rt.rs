@@ -6,7 +6,14 @@
 //! The timer sleeps with `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` until shortly before
 //! the deadline and spins the rest: deadlines are absolute (`start + k·period`), so a late step
 //! never shifts the ones after it, and there is no drift over any run length.
+//!
+//! Two lock-free hand-overs between a loop thread and the network's callbacks: a [`seqlock`]
+//! (the loop writes a few words without ever waiting; a reader gets all of them from one
+//! write) and a [`HandOff`] (jobs of two threads serialised without either waiting: a thread
+//! that finds the other one busy leaves its job to it).
 
+use std::sync::atomic::{fence, AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// Nanoseconds on the monotonic clock.
@@ -179,9 +186,177 @@ pub fn setup_current_thread(priority: i32, cpu: Option<usize>) -> RtSetup {
     }
 }
 
+/// The words of a [`seqlock`] and its stamp (odd while a write is in progress).
+struct SeqWords<const N: usize> {
+    stamp: AtomicU64,
+    words: [AtomicU64; N],
+}
+
+/// The writing end of a [`seqlock`]; there is exactly one, and it never waits.
+pub struct SeqWriter<const N: usize>(Arc<SeqWords<N>>);
+
+/// The reading end of a [`seqlock`].
+pub struct SeqReader<const N: usize>(Arc<SeqWords<N>>);
+
+/// A single-writer sequence lock holding `initial`: [`SeqWriter::write`] stores `N` words
+/// without ever waiting; [`SeqReader::read`] returns the `N` words of one write, retrying only
+/// while a write (`N` stores) is in progress. Every access is atomic, so a read that overlaps
+/// a write is retried, never a data race.
+pub fn seqlock<const N: usize>(initial: [u64; N]) -> (SeqWriter<N>, SeqReader<N>) {
+    let words = Arc::new(SeqWords {
+        stamp: AtomicU64::new(0),
+        words: initial.map(AtomicU64::new),
+    });
+    (SeqWriter(Arc::clone(&words)), SeqReader(words))
+}
+
+impl<const N: usize> SeqWriter<N> {
+    /// Replaces the words; wait-free.
+    pub fn write(&mut self, words: [u64; N]) {
+        let s = &self.0;
+        // The only writer: nobody else changes the stamp.
+        let stamp = s.stamp.load(Ordering::Relaxed);
+        s.stamp.store(stamp.wrapping_add(1), Ordering::Relaxed);
+        // A reader that sees any of the new words sees the odd stamp after its acquire fence.
+        fence(Ordering::Release);
+        for (cell, w) in s.words.iter().zip(words) {
+            cell.store(w, Ordering::Relaxed);
+        }
+        s.stamp.store(stamp.wrapping_add(2), Ordering::Release);
+    }
+}
+
+impl<const N: usize> SeqReader<N> {
+    /// The words of the newest completed write.
+    pub fn read(&self) -> [u64; N] {
+        let s = &self.0;
+        loop {
+            let before = s.stamp.load(Ordering::Acquire);
+            if before % 2 == 0 {
+                let words = std::array::from_fn(|i| s.words[i].load(Ordering::Relaxed));
+                fence(Ordering::Acquire);
+                if s.stamp.load(Ordering::Relaxed) == before {
+                    return words;
+                }
+            }
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Whose job [`HandOff`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Turn {
+    /// The calling thread's own job ([`HandOff::try_run`]).
+    Own,
+    /// A job another thread left with [`HandOff::request`].
+    Request,
+}
+
+/// Serialises the jobs of several threads without any of them waiting for another: the
+/// thread that holds the hand-off runs its own job and then every job requested meanwhile;
+/// a thread that finds it held leaves its request there and returns at once.
+///
+/// Requests coalesce: requests left while one is pending are served by one run of the job,
+/// after all of them were made (so a job that reads the newest state serves them all).
+#[derive(Debug, Default)]
+pub struct HandOff {
+    busy: AtomicBool,
+    requested: AtomicBool,
+}
+
+impl HandOff {
+    /// Runs `job(Turn::Own)` unless another thread holds the hand-off (then returns at once
+    /// without running it); the holder then runs `job(Turn::Request)` for the requests left
+    /// meanwhile (once per coalesced batch) before letting go.
+    pub fn try_run(&self, mut job: impl FnMut(Turn)) {
+        self.hold(true, &mut job);
+    }
+
+    /// Has `job(Turn::Request)` run after this call: by this thread now, or, when another
+    /// thread holds the hand-off, by that thread before it lets go (this one returns at once).
+    pub fn request(&self, mut job: impl FnMut(Turn)) {
+        self.requested.store(true, Ordering::SeqCst);
+        self.hold(false, &mut job);
+    }
+
+    /// Takes the hand-off (or returns), runs the own job if `own`, serves the requests, and
+    /// lets go.
+    fn hold(&self, own: bool, job: &mut impl FnMut(Turn)) {
+        if self.busy.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        if own {
+            job(Turn::Own);
+        }
+        loop {
+            while self.requested.swap(false, Ordering::SeqCst) {
+                job(Turn::Request);
+            }
+            self.busy.store(false, Ordering::SeqCst);
+            // A request left after the last swap but before letting go found the hand-off
+            // held: serve it, unless another thread has taken the hand-off (and so serves it).
+            if !self.requested.load(Ordering::SeqCst) || self.busy.swap(true, Ordering::SeqCst) {
+                return;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_seqlock_read_never_mixes_two_writes() {
+        let (mut writer, reader) = seqlock([0u64; 4]);
+        let done = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                for k in 1..=200_000u64 {
+                    writer.write([k, k, k, k]);
+                }
+                done.store(true, Ordering::SeqCst);
+            });
+            let mut last = 0;
+            while !done.load(Ordering::SeqCst) {
+                let w = reader.read();
+                assert!(w.iter().all(|&x| x == w[0]), "{w:?}");
+                assert!(w[0] >= last, "went back from {last} to {}", w[0]);
+                last = w[0];
+            }
+        });
+        assert_eq!(reader.read(), [200_000; 4]);
+    }
+
+    #[test]
+    fn a_hand_off_serves_the_newest_request_and_never_runs_two_jobs_at_once() {
+        let hand_off = HandOff::default();
+        let (running, newest, served) =
+            (AtomicBool::new(false), AtomicU64::new(0), AtomicU64::new(0));
+        let job = |_: Turn| {
+            assert!(!running.swap(true, Ordering::SeqCst), "two jobs at once");
+            served.fetch_max(newest.load(Ordering::SeqCst), Ordering::SeqCst);
+            running.store(false, Ordering::SeqCst);
+        };
+        std::thread::scope(|s| {
+            for t in 0..3u64 {
+                let (hand_off, newest) = (&hand_off, &newest);
+                s.spawn(move || {
+                    for k in 0..20_000u64 {
+                        if t == 0 {
+                            hand_off.try_run(job);
+                        } else {
+                            newest.fetch_max(k * 2 + t, Ordering::SeqCst);
+                            hand_off.request(job);
+                        }
+                    }
+                });
+            }
+        });
+        // Every request is served after it was made, so the newest value was seen.
+        assert_eq!(served.load(Ordering::SeqCst), newest.load(Ordering::SeqCst));
+    }
 
     #[test]
     fn deadlines_are_absolute_and_never_early() {

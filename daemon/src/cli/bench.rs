@@ -1,6 +1,10 @@
 //! `ptbd bench`: the real-time loop against bed-sim in real time on loopback, then a raw Zenoh
 //! ping-pong at the same rate with the set-point's payload size and QoS, in the same run on
 //! the same machine, so ptbd's overhead over the transport is a ratio.
+//!
+//! The loop runs once per bed publication policy (both by default, one after the other): with
+//! the bed publishing on its own clock a set-point waits for the bed's next tick, with the bed
+//! answering each set-point it does not, so the difference is the bed's sampling phase.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -8,12 +12,13 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
-use bed_sim::realtime::{serve_realtime, RealtimeOptions as BedOptions};
+use bed_sim::realtime::{serve_realtime, Publish, RealtimeOptions as BedOptions, RealtimeStats};
 use bed_sim::rt::{self, PeriodTimer};
 use ptbd::config::RunConfig;
 use ptbd::realtime::stats::{LatencyHistogram, Percentiles};
 use ptbd::realtime::RealtimeOptions;
 use ptbd::runner::RunInfo;
+use ptbd::summary::Summary;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -36,7 +41,11 @@ pub struct Args {
     /// Zenoh's I/O threads).
     #[arg(long, default_value_t = 0)]
     rt_priority: i32,
-    /// Output directory for summary.json of the loop phase.
+    /// How the bed publishes measurements: `clock` (each period) or `setpoint` (also in answer
+    /// to each set-point). Default: both, one after the other.
+    #[arg(long, value_parser = str::parse::<Publish>)]
+    bed_publish: Option<Publish>,
+    /// Output directory: summary.json of each loop phase in `<out>/<bed-publish>/`.
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
 }
@@ -118,15 +127,53 @@ fn ping_pong(
     Ok((h, n, received))
 }
 
-fn row(name: &str, p: Percentiles) {
+/// A round-trip row: percentiles, and their ratios to `raw` when given.
+fn row(name: &str, p: Percentiles, raw: Option<Percentiles>) {
+    let ratios = raw.map_or(String::new(), |r| {
+        format!(
+            "   x raw: p50 {:.2}, p99 {:.2}",
+            p.p50 / r.p50,
+            p.p99 / r.p99
+        )
+    });
     println!(
-        "  {name:<30} p50 {:>8.1}  p99 {:>8.1}  p99.9 {:>8.1}  max {:>9.1} µs",
+        "  {name:<32} p50 {:>7.1}  p99 {:>7.1}  p99.9 {:>7.1}  max {:>8.1} µs{ratios}",
         p.p50, p.p99, p.p999, p.max
     );
 }
 
-/// Runs the command.
-pub fn run(args: &Args) -> Result<()> {
+/// What the bench calls a loop phase of `publish`.
+fn label(publish: Publish) -> &'static str {
+    match publish {
+        Publish::Clock => "ptbd, bed on its clock",
+        Publish::Setpoint => "ptbd, bed answering set-points",
+    }
+}
+
+/// One loop phase: ptbd against the embedded bed publishing as `publish`.
+struct LoopPhase {
+    publish: Publish,
+    summary: Summary,
+    bed: RealtimeStats,
+    /// CPU time of the whole process per wall time, cores.
+    cpu_cores: f64,
+}
+
+/// The bed's options for a phase, checked.
+fn bed_options(args: &Args, publish: Publish) -> Result<BedOptions> {
+    let options = BedOptions {
+        rate_hz: args.bed_rate_hz.unwrap_or(args.rate_hz),
+        rt_priority: args.rt_priority,
+        publish,
+        ..BedOptions::default()
+    };
+    options.validate().map_err(|e| anyhow!("bed: {e}"))?;
+    Ok(options)
+}
+
+/// Runs the daemon's real-time loop for `args.duration_s` against an embedded real-time bed
+/// publishing as `publish`, on a loopback port of its own.
+fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
     let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
     let endpoint = format!("tcp/127.0.0.1:{}", super::demo::free_port()?);
     let text = format!("rated_power_kw = {rated_power_kw}\n[loop]\nrate_hz = {}\n[bed]\nid = \"bench\"\n[zenoh]\nlisten = [{endpoint:?}]\n", args.rate_hz);
@@ -138,21 +185,12 @@ pub fn run(args: &Args) -> Result<()> {
         rt_priority: args.rt_priority,
         ..RealtimeOptions::default()
     };
-    let bed_options = BedOptions {
-        rate_hz: args.bed_rate_hz.unwrap_or(args.rate_hz),
-        rt_priority: args.rt_priority,
-        ..BedOptions::default()
-    };
-    bed_options.validate().map_err(|e| anyhow!("bed: {e}"))?;
-    println!(
-        "ptbd bench: {} s at {} Hz (bed at {} Hz), SCHED_FIFO priority {} requested",
-        args.duration_s, args.rate_hz, bed_options.rate_hz, args.rt_priority
-    );
+    let bed_options = bed_options(args, publish)?;
 
     let daemon = bed_sim::net::open(&config.zenoh.listen, &[]).map_err(|e| anyhow!(e))?;
     let stop = Arc::new(AtomicBool::new(false));
     let bed_thread = {
-        let (stop, endpoint, bed_options) = (stop.clone(), endpoint.clone(), bed_options.clone());
+        let stop = stop.clone();
         std::thread::spawn(move || -> Result<_, String> {
             let session = bed_sim::net::open(&[], &[endpoint])?;
             let bed = bed_sim::Bed::new(&bed_config).map_err(|e| e.to_string())?;
@@ -162,7 +200,7 @@ pub fn run(args: &Args) -> Result<()> {
     let (cpu0, t0) = (cpu_time_s(), rt::monotonic_ns());
     let info = RunInfo {
         mode: "realtime".into(),
-        bed: "bench (bed-sim parallel hybrid, real time)".into(),
+        bed: format!("bench (bed-sim parallel hybrid, real time, publish = {publish})"),
         rate_hz: args.rate_hz,
     };
     let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, None);
@@ -173,7 +211,41 @@ pub fn run(args: &Args) -> Result<()> {
         .map_err(|_| anyhow!("bed thread panicked"))?
         .map_err(|e| anyhow!("bed: {e}"))?;
     let summary = result?;
-    drop(daemon);
+    super::session::write_summary(&summary, &args.out.join(publish.to_string()))?;
+    Ok(LoopPhase {
+        publish,
+        summary,
+        bed: bed_stats,
+        cpu_cores: loop_cpu,
+    })
+}
+
+/// Runs the command.
+pub fn run(args: &Args) -> Result<()> {
+    let policies = match args.bed_publish {
+        Some(publish) => vec![publish],
+        None => vec![Publish::Clock, Publish::Setpoint],
+    };
+    for &publish in &policies {
+        bed_options(args, publish)?;
+    }
+    println!(
+        "ptbd bench: {} s at {} Hz (bed at {} Hz, publishing on {}), SCHED_FIFO priority {} \
+         requested",
+        args.duration_s,
+        args.rate_hz,
+        args.bed_rate_hz.unwrap_or(args.rate_hz),
+        policies
+            .iter()
+            .map(Publish::to_string)
+            .collect::<Vec<_>>()
+            .join(", then "),
+        args.rt_priority
+    );
+    let phases = policies
+        .iter()
+        .map(|&publish| loop_phase(args, publish))
+        .collect::<Result<Vec<_>>>()?;
 
     let (cpu1, t1) = (cpu_time_s(), rt::monotonic_ns());
     let (raw, sent, received) = ping_pong(
@@ -184,24 +256,42 @@ pub fn run(args: &Args) -> Result<()> {
     )?;
     let raw_cpu = (cpu_time_s() - cpu1) / ((rt::monotonic_ns() - t1) as f64 / 1e9);
 
-    super::session::write_summary(&summary, &args.out)?;
-    let l = summary
-        .loop_stats
-        .ok_or_else(|| anyhow!("no loop statistics"))?;
     let raw_p = raw.percentiles_us();
-    println!("\nloop vs raw Zenoh, same machine, same run, {PAYLOAD_BYTES}-byte payloads, RealTime/express/Drop:");
-    row("ptbd set-point -> measurement", l.rtt_us);
-    row("raw Zenoh ping -> pong", raw_p);
-    println!(
-        "  ratio p50 {:.2}, p99 {:.2}",
-        l.rtt_us.p50 / raw_p.p50,
-        l.rtt_us.p99 / raw_p.p99
-    );
+    let rtt = |phase: &LoopPhase| {
+        phase
+            .summary
+            .loop_stats
+            .map(|l| l.rtt_us)
+            .ok_or_else(|| anyhow!("no loop statistics"))
+    };
+    println!("\nround trip (set-point -> measurement echoing it; ping -> pong), same machine, same run, {PAYLOAD_BYTES}-byte payloads, RealTime/express/Drop:");
+    for phase in &phases {
+        row(label(phase.publish), rtt(phase)?, Some(raw_p));
+    }
+    row("raw Zenoh ping -> pong", raw_p, None);
+    if let [clock, setpoint] = &phases[..] {
+        let (c, s) = (rtt(clock)?.p50, rtt(setpoint)?.p50);
+        println!(
+            "  bed sampling phase (p50 clock - setpoint): {:.1} µs, {:.0} % of the clock round trip",
+            c - s,
+            100.0 * (c - s) / c
+        );
+    }
     println!("  raw pings: {sent} sent, {received} answered");
+    for LoopPhase { publish, bed, .. } in &phases {
+        println!(
+            "  bed ({publish}): {} steps, {} measurements, {} set-points received, {} rejected, \
+             {} safe stops",
+            bed.steps, bed.measurements, bed.setpoints_received, bed.rejected, bed.safe_stops
+        );
+    }
+    let cpu: Vec<String> = phases
+        .iter()
+        .map(|p| format!("{} phase {:.2}", p.publish, p.cpu_cores))
+        .collect();
     println!(
-        "  bed: {} steps, {} set-points received, {} rejected, {} safe stops",
-        bed_stats.steps, bed_stats.setpoints_received, bed_stats.rejected, bed_stats.safe_stops
+        "  CPU (whole process, cores): {}, ping phase {raw_cpu:.2}",
+        cpu.join(", ")
     );
-    println!("  CPU (whole process, cores): loop phase {loop_cpu:.2}, ping phase {raw_cpu:.2}");
     Ok(())
 }
