@@ -59,13 +59,20 @@ fn cpu_time_s() -> f64 {
     tv(u.ru_utime) + tv(u.ru_stime)
 }
 
-/// Raw ping-pong at `rate_hz` for `duration_s`: round-trip histogram and ping losses.
-fn ping_pong(
-    endpoint: &str,
-    rate_hz: f64,
-    duration_s: f64,
-    rt_priority: i32,
-) -> Result<(LatencyHistogram, u64, u64)> {
+/// What the raw ping-pong measured.
+struct PingPong {
+    /// Ping to pong.
+    rtt: LatencyHistogram,
+    /// Period jitter of the ping loop (the same timer as the control loop, one put per tick).
+    jitter: LatencyHistogram,
+    /// Ticks of the ping loop whose put ended after the next deadline.
+    missed: u64,
+    /// Pings sent.
+    sent: u64,
+}
+
+/// Raw ping-pong at `rate_hz` for `duration_s`.
+fn ping_pong(endpoint: &str, rate_hz: f64, duration_s: f64, rt_priority: i32) -> Result<PingPong> {
     let e = |e: zenoh::Error| anyhow!("{e}");
     let a = bed_sim::net::open(&[endpoint.to_owned()], &[]).map_err(|e| anyhow!(e))?;
     let b = bed_sim::net::open(&[], &[endpoint.to_owned()]).map_err(|e| anyhow!(e))?;
@@ -112,22 +119,30 @@ fn ping_pong(
         Duration::from_secs_f64(1.0 / rate_hz),
         Duration::from_micros(50),
     );
+    let period_ns = (1e9 / rate_hz).round() as u64;
+    let (mut jitter, mut missed) = (LatencyHistogram::default(), 0);
     let mut payload = [0u8; PAYLOAD_BYTES];
     for _ in 0..n {
-        timer.wait();
+        let tick = timer.wait();
+        jitter.record_ns(tick.jitter_ns());
         payload[..8].copy_from_slice(&rt::monotonic_ns().to_le_bytes());
         let _ = ping.put(&payload[..]).wait();
+        missed += u64::from(rt::monotonic_ns() > tick.deadline_ns + period_ns);
     }
     std::thread::sleep(Duration::from_millis(200));
-    let h = hist
+    let rtt = hist
         .lock()
         .map_err(|_| anyhow!("histogram poisoned"))?
         .clone();
-    let received = h.len();
-    Ok((h, n, received))
+    Ok(PingPong {
+        rtt,
+        jitter,
+        missed,
+        sent: n,
+    })
 }
 
-/// A round-trip row: percentiles, and their ratios to `raw` when given.
+/// A row of percentiles, and their ratios to `raw` when given.
 fn row(name: &str, p: Percentiles, raw: Option<Percentiles>) {
     let ratios = raw.map_or(String::new(), |r| {
         format!(
@@ -248,7 +263,7 @@ pub fn run(args: &Args) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
 
     let (cpu1, t1) = (cpu_time_s(), rt::monotonic_ns());
-    let (raw, sent, received) = ping_pong(
+    let raw = ping_pong(
         &format!("tcp/127.0.0.1:{}", super::demo::free_port()?),
         args.rate_hz,
         args.duration_s,
@@ -256,7 +271,7 @@ pub fn run(args: &Args) -> Result<()> {
     )?;
     let raw_cpu = (cpu_time_s() - cpu1) / ((rt::monotonic_ns() - t1) as f64 / 1e9);
 
-    let raw_p = raw.percentiles_us();
+    let raw_p = raw.rtt.percentiles_us();
     let rtt = |phase: &LoopPhase| {
         phase
             .summary
@@ -277,7 +292,34 @@ pub fn run(args: &Args) -> Result<()> {
             100.0 * (c - s) / c
         );
     }
-    println!("  raw pings: {sent} sent, {received} answered");
+    println!("  raw pings: {} sent, {} answered", raw.sent, raw.rtt.len());
+    println!(
+        "\nperiod jitter (wake-up - deadline), same timer; the ping loop does one put per tick:"
+    );
+    let raw_jitter = raw.jitter.percentiles_us();
+    let share = |missed: u64, of: u64| 100.0 * missed as f64 / of.max(1) as f64;
+    for phase in &phases {
+        let l = phase
+            .summary
+            .loop_stats
+            .ok_or_else(|| anyhow!("no loop statistics"))?;
+        row(label(phase.publish), l.jitter_us, None);
+        println!(
+            "  {:<32} missed deadlines {} of {} ({:.3} %)",
+            "",
+            l.missed_deadlines,
+            l.steps,
+            share(l.missed_deadlines, l.steps)
+        );
+    }
+    row("raw Zenoh ping loop", raw_jitter, None);
+    println!(
+        "  {:<32} missed deadlines {} of {} ({:.3} %)",
+        "",
+        raw.missed,
+        raw.sent,
+        share(raw.missed, raw.sent)
+    );
     for LoopPhase { publish, bed, .. } in &phases {
         println!(
             "  bed ({publish}): {} steps, {} measurements, {} set-points received, {} rejected, \

@@ -392,6 +392,10 @@ fn control_loop(
     let mut stats = LoopStats::default();
     let mut sent = SentRing::new();
     let mut last_received_ns = 0;
+    // The newest set-point whose round trip is recorded: a later measurement echoing the same
+    // set-point again (a bed on its own clock re-echoes until the next one arrives) is not its
+    // round trip.
+    let mut last_echoed: Option<u64> = None;
     let mut issued: Option<Command> = None;
     let mut last_record: Option<StepRecord> = None;
     let mut safe_stop: Option<(SafeStopRamp, u64)> = None;
@@ -418,11 +422,12 @@ fn control_loop(
         };
         if let Some(r) = newest.filter(|r| r.received_ns != last_received_ns) {
             last_received_ns = r.received_ns;
-            if let Some(t) = sent
-                .sent_ns(r.measurement.setpoint_sequence)
-                .filter(|&t| t <= r.received_ns)
-            {
-                timing.rtt_ns = r.received_ns - t;
+            let echoed = r.measurement.setpoint_sequence;
+            if last_echoed.is_none_or(|e| echoed > e) {
+                if let Some(t) = sent.sent_ns(echoed).filter(|&t| t <= r.received_ns) {
+                    timing.rtt_ns = r.received_ns - t;
+                    last_echoed = Some(echoed);
+                }
             }
         }
         timing.measurement_age_ns = age_ns;

@@ -24,7 +24,8 @@ pub struct LoopSummary {
     pub compute_us: Percentiles,
     /// Age of the newest measurement when a step used it.
     pub measurement_age_us: Percentiles,
-    /// Set-point publication to the first measurement that echoes it.
+    /// Set-point publication to the first measurement that echoes it, among the measurements
+    /// the loop sees at its ticks (one overwritten before the next tick is not seen).
     pub rtt_us: Percentiles,
 }
 
