@@ -159,9 +159,9 @@ pub fn serve_lockstep(
         let (Some(sp), Some(p)) = (pending, pedals) else {
             continue;
         };
-        if p.header.sequence != sp.header.sequence {
+        if p.header.sequence_number != sp.header.sequence_number {
             // Wait for the pedals of this step; pedals of a later step mean the set-point is stale.
-            if p.header.sequence > sp.header.sequence {
+            if p.header.sequence_number > sp.header.sequence_number {
                 stats.rejected += 1;
                 pending = None;
             }
@@ -169,7 +169,7 @@ pub fn serve_lockstep(
         }
         pending = None;
         if let Some(seq) = last_seq {
-            if seq == sp.header.sequence {
+            if seq == sp.header.sequence_number {
                 telemetry.put(telemetry_buf.as_slice()).wait().map_err(z)?;
                 measurement
                     .put(measurement_buf.as_slice())
@@ -178,7 +178,7 @@ pub fn serve_lockstep(
                 stats.repeated += 1;
                 continue;
             }
-            if seq > sp.header.sequence {
+            if seq > sp.header.sequence_number {
                 stats.rejected += 1;
                 continue;
             }
@@ -191,7 +191,7 @@ pub fn serve_lockstep(
             drive: p.drive_mode == ptb_protocol::DriveMode::Drive,
         };
         let out = bed.step(&input, sp.hold_s);
-        let seq = sp.header.sequence;
+        let seq = sp.header.sequence_number;
         let now = wall_time_ns();
         encode_into(
             &telemetry_message(&out.telemetry, seq, bed.time_s(), now),

@@ -2,7 +2,7 @@
 //! following whatever set-points arrive.
 //!
 //! The Zenoh callbacks decode the set-points and pedals and keep only the newest of each (by
-//! `header.sequence`) with its monotonic receive time in an [`AtomicCell`]; the loop thread
+//! `header.sequence_number`) with its monotonic receive time in an [`AtomicCell`]; the loop thread
 //! never waits for the network. Each period (absolute deadlines, [`PeriodTimer`]) the loop
 //! reads the newest set-point and pedals (zero-order hold), steps the bed by exactly one
 //! period, and publishes a [`DynoMeasurement`] as [`RealtimeOptions::publish`] says (and
@@ -25,7 +25,7 @@
 //! values into a [`seqlock`] (wait-free for the writer), and every measurement publishes them
 //! from there, so it always shows one period's state. The loop's publication and the answers
 //! go through a [`HandOff`]: a thread that finds the other one publishing leaves its job to it
-//! (at most one `put` later) instead of waiting, which also keeps `header.sequence`,
+//! (at most one `put` later) instead of waiting, which also keeps `header.sequence_number`,
 //! `bed_time_s` and `setpoint_sequence` in publication order. The answer is put from Zenoh's
 //! callback itself, without a thread switch, as in a raw ping-pong: waking the loop thread to
 //! publish would add a wake-up and depend on that thread being scheduled at once.
@@ -277,7 +277,7 @@ struct Shared {
     snapshot: SeqReader<SNAPSHOT_WORDS>,
     /// Lets one thread at a time publish measurements.
     hand_off: HandOff,
-    /// Measurements published (or attempted) = the newest `header.sequence`.
+    /// Measurements published (or attempted) = the newest `header.sequence_number`.
     measurements: AtomicU64,
     publish_failed: AtomicBool,
 }
@@ -302,7 +302,7 @@ impl Shared {
         // One callback at a time per subscriber, and the loop only reads: load + store is safe.
         if let Some(old) = cell.load() {
             let fresh = received_ns.saturating_sub(old.received_ns) <= stale_ns;
-            if fresh && msg.header().sequence <= old.msg.header().sequence {
+            if fresh && msg.header().sequence_number <= old.msg.header().sequence_number {
                 self.rejected.fetch_add(1, Ordering::Relaxed);
                 return false;
             }
@@ -320,7 +320,10 @@ impl Shared {
         }
         let setpoint_sequence = match echo {
             Echo::Applied(sequence) => sequence,
-            Echo::Newest => self.setpoint.load().map_or(0, |sp| sp.msg.header.sequence),
+            Echo::Newest => self
+                .setpoint
+                .load()
+                .map_or(0, |sp| sp.msg.header.sequence_number),
         };
         let sequence = self.measurements.fetch_add(1, Ordering::Relaxed) + 1;
         let m = DynoMeasurement {
@@ -540,7 +543,11 @@ pub fn serve_realtime(
                     && sp.msg.mode == SetpointMode::Speed
                     && !daemon_lost;
                 if resume {
-                    tracing::info!(bed_id, sequence = sp.msg.header.sequence, "safe stop left");
+                    tracing::info!(
+                        bed_id,
+                        sequence = sp.msg.header.sequence_number,
+                        "safe stop left"
+                    );
                     Mode::Following
                 } else {
                     mode
@@ -564,7 +571,7 @@ pub fn serve_realtime(
                         tracing::warn!(
                             bed_id,
                             dyno_speed_rad_s,
-                            setpoint_sequence = sp.msg.header.sequence,
+                            setpoint_sequence = sp.msg.header.sequence_number,
                             "safe stop: {reason}; ramping the dyno to standstill at {decel} rad/s²"
                         );
                         Mode::SafeStop { since_ns: now_ns }
@@ -581,7 +588,7 @@ pub fn serve_realtime(
 
         let input = match (mode, setpoint) {
             (Mode::Following, Some(sp)) => {
-                applied_sequence = sp.msg.header.sequence;
+                applied_sequence = sp.msg.header.sequence_number;
                 let age_s = now_ns.saturating_sub(sp.received_ns) as f64 * 1e-9;
                 let (accelerator, brake, drive) = match pedals {
                     Some(p) if is_fresh(p.received_ns) => (
@@ -603,7 +610,7 @@ pub fn serve_realtime(
                 if let Some(sp) = setpoint {
                     // A SAFE_STOP or IDLE set-point is being obeyed.
                     if is_fresh(sp.received_ns) && sp.msg.mode != SetpointMode::Speed {
-                        applied_sequence = sp.msg.header.sequence;
+                        applied_sequence = sp.msg.header.sequence_number;
                     }
                 }
                 let (acceleration, next) = ramp_step(ramp_rad_s, decel, dt_s);
@@ -830,7 +837,7 @@ mod tests {
         assert!(stats.measurements > stats.steps, "{stats:?}");
         for pair in received.windows(2) {
             assert!(
-                pair[1].header.sequence > pair[0].header.sequence,
+                pair[1].header.sequence_number > pair[0].header.sequence_number,
                 "{pair:?}"
             );
             assert!(

@@ -186,14 +186,14 @@ fn without_setpoints_the_bed_holds_still_at_its_own_rate() {
     );
     assert!((500.0..=1500.0).contains(&rate_hz), "{rate_hz} Hz");
     for pair in window.windows(2) {
-        assert!(pair[1].header.sequence > pair[0].header.sequence);
+        assert!(pair[1].header.sequence_number > pair[0].header.sequence_number);
     }
     for m in &window {
         assert!(m.speed_rad_s.abs() < 0.05, "{m:?}");
         assert_eq!(m.setpoint_sequence, 0);
         assert_ne!(m.status & status::NOT_READY, 0, "{m:?}");
         // One period of bed time per step.
-        assert!((m.bed_time_s - m.header.sequence as f64 * 1e-3).abs() < 1e-6);
+        assert!((m.bed_time_s - m.header.sequence_number as f64 * 1e-3).abs() < 1e-6);
     }
     assert_eq!(stats.setpoints_received, 0);
     assert_eq!(stats.safe_stops, 0);

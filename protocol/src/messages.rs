@@ -17,8 +17,9 @@ pub struct Header {
     /// [`PROTOCOL_VERSION`] of the sender; a receiver rejects any other value.
     pub protocol_version: u16,
     /// Message counter of the publisher on this key, incremented by one per
-    /// message; a gap reveals lost messages.
-    pub sequence: u64,
+    /// message; a gap reveals lost messages. (Named `sequence_number`: `sequence` is a
+    /// reserved word of OMG IDL.)
+    pub sequence_number: u64,
     /// Wall-clock time of publication, in ns since the UNIX epoch (UTC);
     /// 0 in virtual-time runs.
     pub publish_time_ns: u64,
@@ -26,10 +27,10 @@ pub struct Header {
 
 impl Header {
     /// A header of the current [`PROTOCOL_VERSION`].
-    pub fn new(sequence: u64, publish_time_ns: u64) -> Self {
+    pub fn new(sequence_number: u64, publish_time_ns: u64) -> Self {
         Self {
             protocol_version: PROTOCOL_VERSION,
-            sequence,
+            sequence_number,
             publish_time_ns,
         }
     }
@@ -92,7 +93,7 @@ pub struct DynoSetpoint {
 pub struct DynoMeasurement {
     /// Common header.
     pub header: Header,
-    /// `header.sequence` of the latest set-point the bed had applied when
+    /// `header.sequence_number` of the latest set-point the bed had applied when
     /// measuring (in lock-step: the set-point this measurement answers).
     pub setpoint_sequence: u64,
     /// Bed time of the measurement in s since the start of the run.

@@ -63,7 +63,7 @@ fn idl_structs_match_rust_serialization() {
         rust["Header"],
         [
             ("uint16".to_owned(), "protocol_version".to_owned()),
-            ("uint64".to_owned(), "sequence".to_owned()),
+            ("uint64".to_owned(), "sequence_number".to_owned()),
             ("uint64".to_owned(), "publish_time_ns".to_owned()),
         ]
     );

@@ -225,7 +225,7 @@ const SETPOINT_GOLDEN: [u8; 61] = [
     0x00, 0x01, 0x00, 0x00,
     // body  0: header.protocol_version = 1 (uint16), then 6 padding bytes to align 8
     0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
-    // body  8: header.sequence = 0x0102030405060708 (uint64)
+    // body  8: header.sequence_number = 0x0102030405060708 (uint64)
     0x08, 0x07, 0x06, 0x05, 0x04, 0x03, 0x02, 0x01,
     // body 16: header.publish_time_ns = 0x1112131415161718 (uint64)
     0x18, 0x17, 0x16, 0x15, 0x14, 0x13, 0x12, 0x11,
@@ -246,7 +246,7 @@ const MEASUREMENT_GOLDEN: [u8; 64] = [
     0x00, 0x01, 0x00, 0x00,
     // body  0: header.protocol_version = 1, 6 padding bytes
     0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
-    // body  8: header.sequence = 5
+    // body  8: header.sequence_number = 5
     0x05, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
     // body 16: header.publish_time_ns = 1_700_000_000_000_000_000 = 0x17979cfe362a0000
     0x00, 0x00, 0x2a, 0x36, 0xfe, 0x9c, 0x97, 0x17,
@@ -268,7 +268,7 @@ const LOOP_STATISTICS_GOLDEN: [u8; 188] = [
     0x00, 0x01, 0x00, 0x00,
     // body   0: header.protocol_version = 1, 6 padding bytes
     0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
-    // body   8: header.sequence = 3600
+    // body   8: header.sequence_number = 3600
     0x10, 0x0e, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
     // body  16: header.publish_time_ns = 1_700_000_000_000_000_000
     0x00, 0x00, 0x2a, 0x36, 0xfe, 0x9c, 0x97, 0x17,
@@ -386,7 +386,7 @@ impl Cdr {
 
     fn header(&mut self, h: &Header) -> &mut Self {
         self.u16(h.protocol_version)
-            .u64(h.sequence)
+            .u64(h.sequence_number)
             .u64(h.publish_time_ns)
     }
 
@@ -1042,7 +1042,7 @@ fn header_new_fills_the_protocol_version() {
         h,
         Header {
             protocol_version: ptb_protocol::PROTOCOL_VERSION,
-            sequence: 7,
+            sequence_number: 7,
             publish_time_ns: 8
         }
     );

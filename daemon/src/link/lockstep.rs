@@ -160,7 +160,7 @@ impl ZenohLockstep {
             Ok(t)
                 if self
                     .latest_telemetry
-                    .is_none_or(|l| t.header.sequence > l.header.sequence) =>
+                    .is_none_or(|l| t.header.sequence_number > l.header.sequence_number) =>
             {
                 self.latest_telemetry = Some(t);
                 self.unread.push_back(t);
@@ -219,7 +219,7 @@ impl BedLink for ZenohLockstep {
         let deadline = Instant::now() + self.timeout;
         while self
             .latest_telemetry
-            .is_none_or(|t| t.header.sequence < self.last_step)
+            .is_none_or(|t| t.header.sequence_number < self.last_step)
         {
             match self.telemetry.recv_deadline(deadline) {
                 Ok(Some(sample)) => self.take_telemetry(&sample),
@@ -227,7 +227,7 @@ impl BedLink for ZenohLockstep {
             }
         }
         self.latest_telemetry
-            .filter(|t| t.header.sequence == self.last_step)
+            .filter(|t| t.header.sequence_number == self.last_step)
     }
 
     fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry)) {
