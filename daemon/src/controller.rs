@@ -10,7 +10,9 @@
 //! in process, and in real time against a dyno.
 
 use crate::chassis::{Chassis, ChassisInput, ChassisOutput, Drivetrain};
-use crate::driver::{Driver, DriverConfig, DriverInput, PedalActivity, Pedals, VehicleModel};
+use crate::driver::{
+    Driver, DriverConfig, DriverInput, DriverInternals, PedalActivity, Pedals, VehicleModel,
+};
 use crate::evaluation::{EnvelopeState, Evaluation, Tolerance};
 use crate::reference::REFERENCE_EFFICIENCY;
 use crate::schedule::{Schedule, Target};
@@ -32,6 +34,8 @@ pub struct Command {
     pub setpoint_speed_rad_s: f64,
     /// Its time derivative (for the dyno's feed-forward), rad/s².
     pub setpoint_acceleration_rad_s2: f64,
+    /// What the driver worked out on its way to the pedals (for the record).
+    pub driver: DriverInternals,
 }
 
 /// Everything one step produced.
@@ -160,6 +164,7 @@ impl Controller {
             pedals,
             setpoint_speed_rad_s: speed_mps * k,
             setpoint_acceleration_rad_s2: self.last_acceleration_mps2 * k,
+            driver: self.driver.internals(),
         };
         self.pending = Some(c);
         c

@@ -22,6 +22,20 @@ pub struct Pedals {
     pub brake: f64,
 }
 
+/// What the driver worked out on its way to the pedals; recorded with every step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DriverInternals {
+    /// Target minus actual speed, m/s.
+    pub speed_error_mps: f64,
+    /// Feed-forward acceleration from the schedule around now, m/s² (look-ahead only).
+    pub feed_forward_mps2: f64,
+    /// Integral of the speed error, m.
+    pub error_integral_m: f64,
+    /// Acceleration demanded, m/s².
+    pub demand_acceleration_mps2: f64,
+    /// Wheel force demanded, N.
+    pub demand_force_n: f64,
+}
 /// What a driver sees in one step.
 #[derive(Debug, Clone, Copy)]
 pub struct DriverInput<'a> {
@@ -177,6 +191,7 @@ pub struct LookAheadDriver {
     model: VehicleModel,
     integral_mps: f64,
     pedals: Pedals,
+    internals: DriverInternals,
 }
 
 impl LookAheadDriver {
@@ -187,6 +202,7 @@ impl LookAheadDriver {
             model,
             integral_mps: 0.0,
             pedals: Pedals::default(),
+            internals: DriverInternals::default(),
         }
     }
 
@@ -212,6 +228,13 @@ impl LookAheadDriver {
             feed_forward_mps2 + p.kp_per_s * error_mps + p.ki_per_s2 * self.integral_mps;
         let force_n = self.model.mass_kg * accel_mps2
             + self.model.vehicle.road_load_n(v, now.gradient_percent);
+        self.internals = DriverInternals {
+            speed_error_mps: error_mps,
+            feed_forward_mps2,
+            error_integral_m: self.integral_mps,
+            demand_acceleration_mps2: accel_mps2,
+            demand_force_n: force_n,
+        };
         let mut want = pedals_for_force(&self.model, force_n, v);
         if at_rest && ahead.speed_mps <= 0.0 {
             // Hold the vehicle at a standstill.
@@ -239,6 +262,7 @@ pub struct PidDriver {
     model: VehicleModel,
     integral_mps: f64,
     last_error_mps: Option<f64>,
+    internals: DriverInternals,
 }
 
 impl PidDriver {
@@ -249,6 +273,7 @@ impl PidDriver {
             model,
             integral_mps: 0.0,
             last_error_mps: None,
+            internals: DriverInternals::default(),
         }
     }
 
@@ -263,11 +288,15 @@ impl PidDriver {
         self.last_error_mps = Some(error_mps);
         let accel_mps2 =
             p.kp_per_s * error_mps + p.ki_per_s2 * self.integral_mps + p.kd * derivative;
-        pedals_for_force(
-            &self.model,
-            self.model.mass_kg * accel_mps2,
-            input.speed_mps,
-        )
+        let force_n = self.model.mass_kg * accel_mps2;
+        self.internals = DriverInternals {
+            speed_error_mps: error_mps,
+            feed_forward_mps2: 0.0,
+            error_integral_m: self.integral_mps,
+            demand_acceleration_mps2: accel_mps2,
+            demand_force_n: force_n,
+        };
+        pedals_for_force(&self.model, force_n, input.speed_mps)
     }
 }
 
@@ -276,6 +305,7 @@ impl PidDriver {
 pub struct ReplayDriver {
     time_s: Vec<f64>,
     pedals: Vec<Pedals>,
+    speed_error_mps: f64,
 }
 
 impl ReplayDriver {
@@ -306,7 +336,11 @@ impl ReplayDriver {
             .zip(&brake)
             .map(|(&accelerator, &brake)| Pedals { accelerator, brake })
             .collect();
-        Ok(Self { time_s, pedals })
+        Ok(Self {
+            time_s,
+            pedals,
+            speed_error_mps: 0.0,
+        })
     }
 
     /// The recorded pedals at `time_s` (the ends hold).
@@ -376,7 +410,22 @@ impl Driver {
         match self {
             Self::LookAhead(d) => d.step(input, dt_s),
             Self::Pid(d) => d.step(input, dt_s),
-            Self::Replay(d) => d.pedals_at(input.time_s),
+            Self::Replay(d) => {
+                d.speed_error_mps = input.schedule.target(input.time_s).speed_mps - input.speed_mps;
+                d.pedals_at(input.time_s)
+            }
+        }
+    }
+
+    /// What the last [`Driver::step`] worked out (a replay computes only the speed error).
+    pub fn internals(&self) -> DriverInternals {
+        match self {
+            Self::LookAhead(d) => d.internals,
+            Self::Pid(d) => d.internals,
+            Self::Replay(d) => DriverInternals {
+                speed_error_mps: d.speed_error_mps,
+                ..DriverInternals::default()
+            },
         }
     }
 }
@@ -451,6 +500,56 @@ mod tests {
         );
         let e = ReplayDriver::parse("time_s,accelerator,brake\n0,1.2,0\n", "r").unwrap_err();
         assert!(e.0.contains("accelerator = 1.2 is outside 0..1"), "{e}");
+    }
+
+    #[test]
+    fn internals_are_the_terms_of_the_pedal_demand() {
+        let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+        let model = VehicleModel {
+            vehicle,
+            mass_kg: 15_000.0,
+            max_wheel_power_w: 200e3,
+            corner_speed_mps: 5.0,
+            max_brake_force_n: 90e3,
+        };
+        // A ramp 0 -> 20 m/s over 0..20 s, then 20 m/s, 2 % uphill.
+        let schedule = Schedule::new(
+            "ramp",
+            vec![0.0, 20.0, 60.0],
+            vec![0.0, 20.0, 20.0],
+            vec![2.0, 2.0, 2.0],
+        )
+        .unwrap();
+        let params = LookAheadParams::default();
+        let mut d = Driver::LookAhead(LookAheadDriver::new(params, model));
+        let input = DriverInput {
+            time_s: 10.0,
+            speed_mps: 9.0,
+            schedule: &schedule,
+        };
+        d.step(&input, 0.01);
+        let i = d.internals();
+        assert!((i.speed_error_mps - 1.0).abs() < 1e-12, "{i:?}");
+        // The window lies inside the ramp: its mean slope is the ramp's 1 m/s².
+        assert!((i.feed_forward_mps2 - 1.0).abs() < 1e-12, "{i:?}");
+        assert!((i.error_integral_m - 0.01).abs() < 1e-12, "{i:?}");
+        let accel =
+            i.feed_forward_mps2 + params.kp_per_s * 1.0 + params.ki_per_s2 * i.error_integral_m;
+        assert!((i.demand_acceleration_mps2 - accel).abs() < 1e-12, "{i:?}");
+        let force = 15_000.0 * accel + vehicle.road_load_n(9.0, 2.0);
+        assert!((i.demand_force_n - force).abs() < 1e-9, "{i:?}");
+
+        let mut replay = Driver::Replay(
+            ReplayDriver::parse("time_s,accelerator,brake\n0,0.2,0\n", "r").unwrap(),
+        );
+        replay.step(&input, 0.01);
+        assert_eq!(
+            replay.internals(),
+            DriverInternals {
+                speed_error_mps: 1.0,
+                ..DriverInternals::default()
+            }
+        );
     }
 
     #[test]

@@ -33,6 +33,11 @@ const STEP_CHANNELS: &[(&str, &str)] = &[
     ("shaft_torque_nm", "Nm"),
     ("accelerator", "-"),
     ("brake", "-"),
+    ("speed_error_mps", "m/s"),
+    ("feed_forward_mps2", "m/s²"),
+    ("error_integral_m", "m"),
+    ("demand_acceleration_mps2", "m/s²"),
+    ("demand_force_n", "N"),
     ("envelope", "-"),
 ];
 

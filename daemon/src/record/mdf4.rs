@@ -158,6 +158,11 @@ const STEP: Topic<StepRow> = Topic {
         field!(shaft_torque_nm),
         field!(accelerator),
         field!(brake),
+        field!(speed_error_mps),
+        field!(feed_forward_mps2),
+        field!(error_integral_m),
+        field!(demand_acceleration_mps2),
+        field!(demand_force_n),
         field!(envelope),
     ],
 };

@@ -64,6 +64,11 @@ pub const STEP_IDL: &str = "module ptbd {
     double shaft_torque_nm;       // measured torque used
     double accelerator;
     double brake;
+    double speed_error_mps;       // driver: target minus actual speed
+    double feed_forward_mps2;     // driver: feed-forward from the schedule (look-ahead)
+    double error_integral_m;      // driver: integral of the speed error
+    double demand_acceleration_mps2; // driver: acceleration demanded
+    double demand_force_n;        // driver: wheel force demanded
     uint8 envelope;               // 0 inside, 1 excused (full accelerator), 2 outside
   };
 };
@@ -128,6 +133,16 @@ pub struct StepRow {
     pub accelerator: f64,
     /// Brake pedal, 0..1.
     pub brake: f64,
+    /// Driver: target minus actual speed, m/s.
+    pub speed_error_mps: f64,
+    /// Driver: feed-forward acceleration, m/s².
+    pub feed_forward_mps2: f64,
+    /// Driver: integral of the speed error, m.
+    pub error_integral_m: f64,
+    /// Driver: acceleration demanded, m/s².
+    pub demand_acceleration_mps2: f64,
+    /// Driver: wheel force demanded, N.
+    pub demand_force_n: f64,
     /// Envelope state: 0 inside, 1 excused, 2 outside.
     pub envelope: u8,
 }
@@ -155,6 +170,11 @@ impl StepRow {
             shaft_torque_nm: r.shaft_torque_nm,
             accelerator: r.command.pedals.accelerator,
             brake: r.command.pedals.brake,
+            speed_error_mps: r.command.driver.speed_error_mps,
+            feed_forward_mps2: r.command.driver.feed_forward_mps2,
+            error_integral_m: r.command.driver.error_integral_m,
+            demand_acceleration_mps2: r.command.driver.demand_acceleration_mps2,
+            demand_force_n: r.command.driver.demand_force_n,
             envelope: match r.envelope {
                 EnvelopeState::Inside => 0,
                 EnvelopeState::Excused => 1,
