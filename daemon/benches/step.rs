@@ -4,18 +4,19 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use ptbd::catalog::{self, Purpose};
 use ptbd::chassis::Drivetrain;
 use ptbd::controller::Controller;
-use ptbd::driver::DriverConfig;
+use ptbd::driver::{DriverConfig, VehicleModel};
 use ptbd::evaluation::Tolerance;
 use ptbd::ideal;
 use ptbd::vehicle::GenericVehicle;
 
-fn step(c: &mut Criterion) {
+/// A controller at 1 kHz on the C-WTVC at 200 kW, and the ideal powertrain's vehicle model.
+fn controller() -> (Controller, VehicleModel, Drivetrain) {
     let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
         .unwrap()
         .schedule;
     let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
     let drivetrain = Drivetrain::default();
-    let fresh = Controller::new(
+    let ctl = Controller::new(
         schedule,
         vehicle,
         drivetrain,
@@ -24,7 +25,12 @@ fn step(c: &mut Criterion) {
         0.001,
     )
     .unwrap();
-    let model = Controller::vehicle_model(&vehicle, fresh.chassis());
+    let model = Controller::vehicle_model(&vehicle, ctl.chassis());
+    (ctl, model, drivetrain)
+}
+
+fn step(c: &mut Criterion) {
+    let (fresh, model, drivetrain) = controller();
     let mut ctl = fresh.clone();
     c.bench_function("controller step (driver + chassis + evaluation)", |b| {
         b.iter(|| {
@@ -43,21 +49,8 @@ fn step(c: &mut Criterion) {
 fn recorder(c: &mut Criterion) {
     use ptbd::realtime::stats::TickTiming;
     use ptbd::record::{Event, Recorder, RunMeta, StepRow};
-    let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
-        .unwrap()
-        .schedule;
-    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
-    let drivetrain = Drivetrain::default();
-    let mut ctl = Controller::new(
-        schedule.clone(),
-        vehicle,
-        drivetrain,
-        &DriverConfig::default(),
-        Tolerance::default(),
-        0.001,
-    )
-    .unwrap();
-    let model = Controller::vehicle_model(&vehicle, ctl.chassis());
+    let (mut ctl, model, drivetrain) = controller();
+    let schedule = ctl.schedule().clone();
     let rows: Vec<StepRow> = (0..100_000)
         .map(|_| {
             let cmd = ctl.command();
