@@ -174,24 +174,18 @@ pub fn component_work(run: &[PowertrainTelemetry]) -> ComponentWork {
     w
 }
 
-/// The shifting periods of a run, widened by `margin_s` either side, as sorted intervals.
-fn shift_windows(run: &[PowertrainTelemetry], margin_s: f64) -> Vec<(f64, f64)> {
-    let mut windows: Vec<(f64, f64)> = Vec::new();
-    for t in run.iter().filter(|t| t.shifting) {
-        let (start, end) = (t.bed_time_s - margin_s, t.bed_time_s + margin_s);
-        match windows.last_mut() {
-            Some(last) if start <= last.1 => last.1 = last.1.max(end),
-            _ => windows.push((start, end)),
-        }
-    }
-    windows
-}
-
-fn merge(mut a: Vec<(f64, f64)>, b: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
-    a.extend(b);
-    a.sort_by(|x, y| x.0.total_cmp(&y.0));
-    let mut merged: Vec<(f64, f64)> = Vec::with_capacity(a.len());
-    for (start, end) in a {
+/// The shifting samples of both runs, each widened by `margin_s` either side, merged into
+/// sorted disjoint intervals.
+fn shift_windows(runs: [&[PowertrainTelemetry]; 2], margin_s: f64) -> Vec<(f64, f64)> {
+    let mut windows: Vec<(f64, f64)> = runs
+        .into_iter()
+        .flatten()
+        .filter(|t| t.shifting)
+        .map(|t| (t.bed_time_s - margin_s, t.bed_time_s + margin_s))
+        .collect();
+    windows.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut merged: Vec<(f64, f64)> = Vec::with_capacity(windows.len());
+    for (start, end) in windows {
         match merged.last_mut() {
             Some(last) if start <= last.1 => last.1 = last.1.max(end),
             _ => merged.push((start, end)),
@@ -200,14 +194,13 @@ fn merge(mut a: Vec<(f64, f64)>, b: Vec<(f64, f64)>) -> Vec<(f64, f64)> {
     merged
 }
 
-/// Linear interpolation of `signal` in `run` at `time_s` (`None` outside its span or where
-/// either neighbour lacks the signal).
-fn interpolate(
-    run: &[PowertrainTelemetry],
-    signal: Signal,
+/// The samples of `run` either side of `time_s` and the fraction of the way from the first
+/// to the second (`None` outside its span); `cursor` only moves forward, for times in order.
+fn neighbours<'a>(
+    run: &'a [PowertrainTelemetry],
     time_s: f64,
     cursor: &mut usize,
-) -> Option<f64> {
+) -> Option<(&'a PowertrainTelemetry, &'a PowertrainTelemetry, f64)> {
     while *cursor + 1 < run.len() && run[*cursor + 1].bed_time_s < time_s {
         *cursor += 1;
     }
@@ -216,13 +209,13 @@ fn interpolate(
     if time_s < a.bed_time_s || time_s > b.bed_time_s {
         return None;
     }
-    let (va, vb) = (signal.value(a)?, signal.value(b)?);
     let span = b.bed_time_s - a.bed_time_s;
-    Some(if span > 0.0 {
-        va + (vb - va) * (time_s - a.bed_time_s) / span
+    let f = if span > 0.0 {
+        (time_s - a.bed_time_s) / span
     } else {
-        va
-    })
+        0.0
+    };
+    Some((a, b, f))
 }
 
 /// Compares `actual` with `reference` (both in time order).
@@ -231,22 +224,13 @@ pub fn compare(
     reference: &[PowertrainTelemetry],
     shift_margin_s: f64,
 ) -> Comparison {
-    let excluded = merge(
-        shift_windows(actual, shift_margin_s),
-        shift_windows(reference, shift_margin_s),
-    );
+    let excluded = shift_windows([actual, reference], shift_margin_s);
     let mut fits = [Regression::default(); Signal::ALL.len()];
-    let mut cursors = [0usize; Signal::ALL.len()];
-    let (mut samples, mut excluded_samples, mut window) = (0u64, 0u64, 0usize);
-    let span = reference
-        .first()
-        .zip(reference.last())
-        .map(|(a, b)| (a.bed_time_s, b.bed_time_s));
+    let (mut samples, mut excluded_samples, mut window, mut cursor) = (0u64, 0u64, 0usize, 0);
     for t in actual {
-        let Some((start, end)) = span else { break };
-        if t.bed_time_s < start || t.bed_time_s > end {
+        let Some((a, b, f)) = neighbours(reference, t.bed_time_s, &mut cursor) else {
             continue;
-        }
+        };
         samples += 1;
         while window < excluded.len() && excluded[window].1 < t.bed_time_s {
             window += 1;
@@ -255,11 +239,14 @@ pub fn compare(
             excluded_samples += 1;
             continue;
         }
-        for (i, signal) in Signal::ALL.into_iter().enumerate() {
-            let y = signal.value(t);
-            let x = interpolate(reference, signal, t.bed_time_s, &mut cursors[i]);
-            if let (Some(x), Some(y)) = (x, y) {
-                fits[i].add(x, y);
+        for (fit, signal) in fits.iter_mut().zip(Signal::ALL) {
+            // The reference interpolated linearly to the actual sample's time.
+            let x = signal
+                .value(a)
+                .zip(signal.value(b))
+                .map(|(va, vb)| va + (vb - va) * f);
+            if let (Some(x), Some(y)) = (x, signal.value(t)) {
+                fit.add(x, y);
             }
         }
     }

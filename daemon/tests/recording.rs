@@ -8,24 +8,24 @@ use std::process::Command;
 
 use common::{json, ptbd, scratch as dir};
 
-fn config() -> String {
-    concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../configs/daemon/conventional.toml"
-    )
-    .to_owned()
-}
-
-fn run_inproc(out: &Path) {
-    let o = ptbd(&[
+/// `ptbd run` of the conventional configuration in process, written to `out`.
+fn run_args(out: &Path) -> [&str; 7] {
+    [
         "run",
         "--config",
-        &config(),
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../configs/daemon/conventional.toml"
+        ),
         "--bed",
         "inproc",
         "--out",
         out.to_str().unwrap(),
-    ]);
+    ]
+}
+
+fn run_inproc(out: &Path) {
+    let o = ptbd(&run_args(out));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
@@ -167,15 +167,7 @@ fn truncated_recording_is_recovered() {
 fn sigint_finalises_the_recording_and_marks_the_run_interrupted() {
     let out = dir("rec-sigint");
     let child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args([
-            "run",
-            "--config",
-            &config(),
-            "--bed",
-            "inproc",
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        .args(run_args(&out))
         .spawn()
         .unwrap();
     std::thread::sleep(std::time::Duration::from_millis(700));

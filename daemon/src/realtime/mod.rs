@@ -159,9 +159,18 @@ struct Outbox {
     state: Publisher<'static>,
     loop_stats: Publisher<'static>,
     buf: Vec<u8>,
+    /// The recording, if any: every state and statistics message published goes to it too.
+    record: Option<RecordSink>,
 }
 
 impl Outbox {
+    /// Hands `event` to the recording, if any (never waits).
+    fn record(&self, event: Event) {
+        if let Some(sink) = &self.record {
+            sink.send(event);
+        }
+    }
+
     fn publish_command(
         &mut self,
         step: u64,
@@ -195,14 +204,16 @@ impl Outbox {
         sent
     }
 
-    fn publish_state(&mut self, state: &DaemonState) {
-        encode_into(state, &mut self.buf);
+    fn publish_state(&mut self, state: DaemonState) {
+        encode_into(&state, &mut self.buf);
         let _ = self.state.put(self.buf.as_slice()).wait();
+        self.record(Event::State(state));
     }
 
-    fn publish_loop_stats(&mut self, stats: &LoopStatistics) {
-        encode_into(stats, &mut self.buf);
+    fn publish_loop_stats(&mut self, stats: LoopStatistics) {
+        encode_into(&stats, &mut self.buf);
         let _ = self.loop_stats.put(self.buf.as_slice()).wait();
+        self.record(Event::LoopStatistics(stats));
     }
 }
 
@@ -303,6 +314,7 @@ pub fn run(
             .wait()
             .map_err(transport)?,
         buf: Vec::with_capacity(256),
+        record: record.clone(),
     };
 
     // Start only once the bed is alive and measuring.
@@ -323,7 +335,7 @@ pub fn run(
         let options = options.clone();
         std::thread::Builder::new()
             .name("ptbd-rt".into())
-            .spawn(move || control_loop(controller, &inbox, &mut outbox, &options, record.as_ref()))
+            .spawn(move || control_loop(controller, &inbox, &mut outbox, &options))
             .map_err(transport)?
             .join()
             .map_err(|_| LinkError::Transport("the real-time loop panicked".into()))?
@@ -373,7 +385,6 @@ fn control_loop(
     inbox: &Inbox,
     outbox: &mut Outbox,
     options: &RealtimeOptions,
-    record: Option<&RecordSink>,
 ) -> LoopResult {
     let setup = rt::setup_current_thread(options.rt_priority, options.cpu).to_string();
     let dt_s = controller.dt_s();
@@ -442,9 +453,7 @@ fn control_loop(
                     step: controller.steps(),
                     reason,
                 };
-                if let Some(sink) = record {
-                    sink.send(Event::Watchdog(fired.clone()));
-                }
+                outbox.record(Event::Watchdog(fired.clone()));
                 event = Some(fired);
                 let from = issued.map_or(0.0, |c| c.setpoint_speed_rad_s);
                 safe_stop = Some((
@@ -460,9 +469,7 @@ fn control_loop(
             None => {
                 if issued.take().is_some() {
                     let step = controller.advance(torque_nm);
-                    if let Some(sink) = record {
-                        sink.send(Event::Step(StepRow::new(&step, dt_s)));
-                    }
+                    outbox.record(Event::Step(StepRow::new(&step, dt_s)));
                     last_record = Some(step);
                 }
                 if controller.steps() >= total_steps {
@@ -516,32 +523,23 @@ fn control_loop(
                 measurement_age_us: l.measurement_age_us,
                 rtt_us: l.rtt_us,
             };
-            outbox.publish_loop_stats(&message);
-            if let Some(sink) = record {
-                sink.send(Event::LoopStatistics(message));
-            }
+            outbox.publish_loop_stats(message);
         }
         if tick.index % state_every == 0 {
             let rejected = inbox.rejected.load(Ordering::Relaxed);
-            let message = state_message(
+            outbox.publish_state(state_message(
                 tick.index,
                 phase,
                 &controller,
                 last_record.as_ref(),
                 rejected,
-            );
-            outbox.publish_state(&message);
-            if let Some(sink) = record {
-                sink.send(Event::State(message));
-            }
+            ));
         }
         let done_ns = rt::monotonic_ns();
         timing.compute_ns = done_ns - tick.woke_ns;
         timing.missed = u8::from(done_ns > tick.deadline_ns + period_ns);
         stats.add(&timing);
-        if let Some(sink) = record {
-            sink.send(Event::Timing(timing));
-        }
+        outbox.record(Event::Timing(timing));
     }
     let phase = if event.is_some() {
         RunPhase::Failed
@@ -549,17 +547,13 @@ fn control_loop(
         RunPhase::Finished
     };
     let rejected = inbox.rejected.load(Ordering::Relaxed);
-    let last = state_message(
+    outbox.publish_state(state_message(
         stats.steps,
         phase,
         &controller,
         last_record.as_ref(),
         rejected,
-    );
-    outbox.publish_state(&last);
-    if let Some(sink) = record {
-        sink.send(Event::State(last));
-    }
+    ));
     LoopResult {
         controller,
         stats,
