@@ -4,11 +4,15 @@
 //! truck powertrain behind it.
 //!
 //! The library is a pure, deterministic, sans-I/O plant: no clock, threads,
-//! sockets or files. The caller reads the configuration text
+//! sockets or files (its `clippy.toml` rejects them, and it does not depend on Zenoh; the
+//! Zenoh servers and the `bed-sim` binary are the crate `bed-sim-node`). The caller reads the configuration text
 //! ([`BedConfig::from_toml_str`]), builds a [`Bed`] and calls
 //! [`Bed::step`] at its loop rate; the bed integrates internally at
 //! `physics_rate_hz` (10 kHz by default). The same inputs and seed give
 //! bit-identical outputs.
+//!
+//! [`realtime`] is the real-time bed's policy as a tick state machine ([`realtime::BedLoop`]):
+//! set-point timeout, daemon token loss, safe-stop ramp and resume, with time as an input.
 //!
 //! Units are SI and carried in the names (`torque_nm`, `speed_rad_s`,
 //! `time_s`); rpm appears only in configuration fields named `*_rpm`.
@@ -22,12 +26,9 @@ mod bed;
 pub mod config;
 mod dyno;
 mod load_cell;
-pub mod net;
-pub mod node;
 mod noise;
 pub mod powertrain;
 pub mod realtime;
-pub mod rt;
 mod shaft;
 mod telemetry;
 mod units;

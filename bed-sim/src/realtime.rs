@@ -1,81 +1,50 @@
-//! The bed on Zenoh in real time, as a real dynamometer runs: its own clock and loop rate,
-//! following whatever set-points arrive.
+//! The real-time bed's policy as a tick state machine (pure: time is an input): what a dyno
+//! controller does each period with the newest set-point and pedals it holds, and when it
+//! stops on its own authority. The Zenoh shell (`bed-sim-node`) reads its clock, hands the
+//! newest messages in, steps [`BedLoop::tick`] once per period and publishes what comes out;
+//! the test harness does the same on a mock clock.
 //!
-//! The Zenoh callbacks decode the set-points and pedals and keep only the newest of each (by
-//! `header.sequence_number`) with its monotonic receive time in an [`AtomicCell`]; the loop thread
-//! never waits for the network. Each period (absolute deadlines, [`PeriodTimer`]) the loop
-//! reads the newest set-point and pedals (zero-order hold), steps the bed by exactly one
-//! period, and publishes a [`DynoMeasurement`] as [`RealtimeOptions::publish`] says (and
-//! [`PowertrainTelemetry`] at its own rate).
-//!
-//! When measurements are published ([`Publish`]; the physics is the same in both modes):
-//! - `clock` (default): once per period, after the step, echoing the set-point applied in that
-//!   period. A new set-point waits for the bed's next tick: half a period on average.
-//! - `setpoint`: as a dyno controller whose fieldbus cycle the automation system triggers. The
-//!   set-point callback answers every newly accepted set-point at once with the newest
-//!   period's measurement, echoing that set-point; the loop still steps on its own clock and
-//!   publishes on it only in periods in which no measurement went out (before the first
-//!   set-point, after they stop), so a bed nobody triggers still reports at its rate, and
-//!   one that is triggered does not follow the answer with a second, later measurement of the
-//!   same set-point (the daemon samples the newest measurement it has). Measurements may come
-//!   faster than the bed's rate, and `setpoint_sequence` names the newest set-point received,
-//!   also one a safe stop ignores.
-//!
-//! Neither side waits for the other. After each step the loop writes the period's measured
-//! values into a [`seqlock`] (wait-free for the writer), and every measurement publishes them
-//! from there, so it always shows one period's state. The loop's publication and the answers
-//! go through a [`HandOff`]: a thread that finds the other one publishing leaves its job to it
-//! (at most one `put` later) instead of waiting, which also keeps `header.sequence_number`,
-//! `bed_time_s` and `setpoint_sequence` in publication order. The answer is put from Zenoh's
-//! callback itself, without a thread switch, as in a raw ping-pong: waking the loop thread to
-//! publish would add a wake-up and depend on that thread being scheduled at once.
-//!
-//! Safe reaction, on the bed's own authority:
+//! Per period (zero-order hold on the newest set-point and pedals):
 //! - before the first set-point the dyno holds 0 rad/s with the pedals released and the
-//!   powertrain in neutral;
+//!   powertrain in neutral ([`Mode::Waiting`]);
+//! - a fresh `SPEED` set-point is followed: its speed extrapolated by its acceleration over its
+//!   age, with the pedals if they are fresh (else released, neutral);
 //! - a set-point older than [`RealtimeOptions::setpoint_timeout_s`], a `SAFE_STOP` set-point,
-//!   or the loss of the daemon's liveliness token (once it has been seen alive) starts a safe
-//!   stop: pedals released, neutral, and the dyno's speed set-point ramps from the current dyno
-//!   speed to standstill at [`RealtimeOptions::safe_stop_decel_rad_s2`], then holds 0;
-//! - a fresh `SPEED` set-point received after the safe stop began, with the daemon alive,
-//!   resumes normal operation.
+//!   or the loss of the daemon's liveliness token (once seen alive) starts a safe stop: pedals
+//!   released, neutral, the speed set-point ramps from the current dyno speed to standstill at
+//!   [`RealtimeOptions::safe_stop_decel_rad_s2`] one period at a time (bed time, never
+//!   compressed: the bed steps its physics by exactly one period per tick), then holds 0;
+//! - resume policy: a fresh `SPEED` set-point received after the safe stop began, with the
+//!   daemon alive, resumes following;
+//! - an `IDLE` set-point (dyno unpowered) cannot be simulated by a speed-controlled dyno: the
+//!   bed ramps to standstill as in a safe stop and holds there (not counted as a safe stop).
 //!
-//! An `IDLE` set-point (dyno unpowered) cannot be simulated by the bed's speed-controlled dyno:
-//! the bed ramps to standstill as in a safe stop and holds there (not counted as a safe stop).
+//! [`accept`] is the filter the shell applies to every arriving message before it becomes the
+//! newest: a higher `header.sequence_number` than the one held, or the held one is stale (so a
+//! restarted publisher counting from 0 again is heard).
 
 use std::fmt;
 use std::str::FromStr;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use crossbeam_utils::atomic::AtomicCell;
-use ptb_protocol::{
-    decode, encode_into, keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
-    Message, SetpointMode,
-};
-use zenoh::sample::SampleKind;
-use zenoh::{Session, Wait};
+use ptb_protocol::{DriveMode, DriverPedals, DynoSetpoint, Message, SetpointMode, Stamped};
 
-use crate::node::{telemetry_message, BedOutputs};
-use crate::rt::{
-    monotonic_ns, seqlock, setup_current_thread, HandOff, PeriodTimer, SeqReader, Turn,
-};
-use crate::{Bed, BedInput};
+use crate::{Bed, BedInput, BedOutput};
 
 /// Highest accepted loop rate, Hz (the bed's shortest intended step is 0.1 ms).
-const MAX_RATE_HZ: f64 = 10_000.0;
+pub const MAX_RATE_HZ: f64 = 10_000.0;
 /// Lowest accepted loop rate, Hz (the bed's longest intended step is 50 ms).
-const MIN_RATE_HZ: f64 = 20.0;
+pub const MIN_RATE_HZ: f64 = 20.0;
 
-/// When the real-time bed publishes its measurements (see the module doc).
+/// When the real-time bed publishes its measurements.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Publish {
-    /// Once per period of the bed's clock.
+    /// Once per period of the bed's clock, echoing the set-point applied in that period. A new
+    /// set-point waits for the bed's next tick: half a period on average.
     #[default]
     Clock,
-    /// At once in answer to every newly arrived set-point, and on the clock in periods without
-    /// one.
+    /// As a dyno controller whose fieldbus cycle the automation system triggers: at once in
+    /// answer to every newly accepted set-point (echoing it, with the newest period's values),
+    /// and on the clock only in periods in which no answer went out.
     Setpoint,
 }
 
@@ -101,7 +70,7 @@ impl fmt::Display for Publish {
     }
 }
 
-/// Settings of the real-time loop.
+/// Settings of the real-time bed.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RealtimeOptions {
     /// Loop (and measurement) rate, Hz; the bed advances by exactly `1 / rate_hz` per period.
@@ -188,199 +157,52 @@ impl RealtimeOptions {
         }
         Ok(())
     }
+
+    /// The age at which a set-point or pedals are stale, ns.
+    pub fn stale_ns(&self) -> u64 {
+        (self.setpoint_timeout_s * 1e9) as u64
+    }
 }
 
-/// What the real-time loop did.
+/// Whether `candidate`, arriving at `now_ns`, replaces `held` as the newest message: its
+/// sequence is higher, or what is held is older than `stale_ns` (a restarted publisher).
+pub fn accept<M: Message>(
+    held: Option<&Stamped<M>>,
+    candidate: &M,
+    now_ns: u64,
+    stale_ns: u64,
+) -> bool {
+    held.is_none_or(|old| {
+        now_ns.saturating_sub(old.received_ns) > stale_ns
+            || candidate.header().sequence_number > old.msg.header().sequence_number
+    })
+}
+
+/// The daemon's liveliness token as the bed sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct RealtimeStats {
-    /// Periods simulated.
-    pub steps: u64,
-    /// Measurements published (or attempted): one per period in `clock` mode; in `setpoint`
-    /// mode one per answer plus one per period without an answer.
-    pub measurements: u64,
-    /// Messages dropped: not decodable, failing validation, or older than the newest one.
-    pub rejected: u64,
-    /// Safe stops entered.
-    pub safe_stops: u64,
-    /// Set-points accepted.
-    pub setpoints_received: u64,
-}
-
-/// A message with its monotonic receive time.
-#[derive(Debug, Clone, Copy)]
-struct Stamped<M> {
-    msg: M,
-    received_ns: u64,
-}
-
-/// Daemon liveliness as the loop sees it.
-const DAEMON_UNSEEN: u8 = 0;
-const DAEMON_ALIVE: u8 = 1;
-const DAEMON_LOST: u8 = 2;
-
-/// Words of a [`Snapshot`] in the seqlock.
-const SNAPSHOT_WORDS: usize = 5;
-
-/// The loop's newest period, as every measurement publishes it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Snapshot {
-    /// Periods simulated so far (0: nothing measured yet).
-    steps: u64,
-    bed_time_s: f64,
-    shaft_torque_nm: f64,
-    speed_rad_s: f64,
-    status: u32,
-}
-
-impl Snapshot {
-    fn to_words(self) -> [u64; SNAPSHOT_WORDS] {
-        [
-            self.steps,
-            self.bed_time_s.to_bits(),
-            self.shaft_torque_nm.to_bits(),
-            self.speed_rad_s.to_bits(),
-            u64::from(self.status),
-        ]
-    }
-
-    fn from_words(w: [u64; SNAPSHOT_WORDS]) -> Self {
-        Self {
-            steps: w[0],
-            bed_time_s: f64::from_bits(w[1]),
-            shaft_torque_nm: f64::from_bits(w[2]),
-            speed_rad_s: f64::from_bits(w[3]),
-            status: w[4] as u32,
-        }
-    }
-}
-
-/// What a measurement's `setpoint_sequence` names.
-#[derive(Debug, Clone, Copy)]
-enum Echo {
-    /// The set-point the loop applied in the period (`clock` mode).
-    Applied(u64),
-    /// The newest set-point received (`setpoint` mode).
-    Newest,
-}
-
-/// What the Zenoh callbacks and the loop share.
-struct Shared {
-    bed_id: String,
-    setpoint: AtomicCell<Option<Stamped<DynoSetpoint>>>,
-    pedals: AtomicCell<Option<Stamped<DriverPedals>>>,
-    rejected: AtomicU64,
-    setpoints_received: AtomicU64,
-    daemon: AtomicU8,
-    /// The publishers and the bed's liveliness token.
-    outputs: BedOutputs,
-    /// The newest period, written by the loop.
-    snapshot: SeqReader<SNAPSHOT_WORDS>,
-    /// Lets one thread at a time publish measurements.
-    hand_off: HandOff,
-    /// Measurements published (or attempted) = the newest `header.sequence_number`.
-    measurements: AtomicU64,
-    publish_failed: AtomicBool,
-}
-
-impl Shared {
-    /// Decodes `bytes` and keeps it in `cell` if it is newer than what the cell holds (or what
-    /// the cell holds is stale, so a restarted publisher counting from 0 again is heard).
-    fn offer<M: Message + Copy>(
-        &self,
-        cell: &AtomicCell<Option<Stamped<M>>>,
-        bytes: &[u8],
-        stale_ns: u64,
-    ) -> bool {
-        let msg = match decode::<M>(bytes) {
-            Ok(m) => m,
-            Err(_) => {
-                self.rejected.fetch_add(1, Ordering::Relaxed);
-                return false;
-            }
-        };
-        let received_ns = monotonic_ns();
-        // One callback at a time per subscriber, and the loop only reads: load + store is safe.
-        if let Some(old) = cell.load() {
-            let fresh = received_ns.saturating_sub(old.received_ns) <= stale_ns;
-            if fresh && msg.header().sequence_number <= old.msg.header().sequence_number {
-                self.rejected.fetch_add(1, Ordering::Relaxed);
-                return false;
-            }
-        }
-        cell.store(Some(Stamped { msg, received_ns }));
-        true
-    }
-
-    /// Publishes the newest period echoing `echo` (nothing before the first period). Runs only
-    /// in the holder of `hand_off`, so measurements go out in the order of their sequences.
-    fn publish(&self, echo: Echo, buf: &mut Vec<u8>) {
-        let s = Snapshot::from_words(self.snapshot.read());
-        if s.steps == 0 {
-            return;
-        }
-        let setpoint_sequence = match echo {
-            Echo::Applied(sequence) => sequence,
-            Echo::Newest => self
-                .setpoint
-                .load()
-                .map_or(0, |sp| sp.msg.header.sequence_number),
-        };
-        let sequence = self.measurements.fetch_add(1, Ordering::Relaxed) + 1;
-        let m = DynoMeasurement {
-            header: Header::new(sequence, wall_time_ns()),
-            setpoint_sequence,
-            bed_time_s: s.bed_time_s,
-            shaft_torque_nm: s.shaft_torque_nm,
-            speed_rad_s: s.speed_rad_s,
-            status: s.status,
-        };
-        encode_into(&m, buf);
-        self.report(self.outputs.measurement.put(buf.as_slice()).wait());
-    }
-
-    /// The loop's measurement of a period, unless an answer is going out right now (then that
-    /// one is the period's); then the answers requested meanwhile.
-    fn publish_period(&self, echo: Echo, buf: &mut Vec<u8>) {
-        self.hand_off.try_run(|turn| {
-            let echo = match turn {
-                Turn::Own => echo,
-                Turn::Request => Echo::Newest,
-            };
-            self.publish(echo, buf);
-        });
-    }
-
-    /// Answers a newly accepted set-point: now, or through the thread publishing right now,
-    /// right after its own measurement (never waiting for it).
-    fn answer(&self) {
-        let mut buf = Vec::new();
-        self.hand_off
-            .request(|_| self.publish(Echo::Newest, &mut buf));
-    }
-
-    /// Logs the first failed publication; the dyno keeps control without the network.
-    fn report(&self, result: zenoh::Result<()>) {
-        if let Err(e) = result {
-            if !self.publish_failed.swap(true, Ordering::Relaxed) {
-                tracing::warn!(
-                    bed_id = self.bed_id,
-                    "publishing failed (further failures not logged): {e}"
-                );
-            }
-        }
-    }
+pub enum DaemonToken {
+    /// Never seen.
+    #[default]
+    Unseen,
+    /// Alive.
+    Alive,
+    /// Seen alive, then gone.
+    Lost,
 }
 
 /// Why a safe stop began.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum StopReason {
+pub enum StopReason {
+    /// The newest set-point is older than the timeout.
     Timeout,
+    /// A `SAFE_STOP` set-point.
     Commanded,
+    /// The daemon's liveliness token disappeared.
     DaemonLost,
 }
 
-impl std::fmt::Display for StopReason {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+impl fmt::Display for StopReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             StopReason::Timeout => "no fresh set-point",
             StopReason::Commanded => "SAFE_STOP set-point",
@@ -389,23 +211,68 @@ impl std::fmt::Display for StopReason {
     }
 }
 
-/// The loop's operating state.
+/// The bed's operating state.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Mode {
+pub enum Mode {
     /// No set-point yet: hold 0 rad/s, pedals released, neutral.
     Waiting,
     /// Following the newest set-point.
     Following,
     /// IDLE set-point: ramp to standstill and hold.
     Idle,
-    /// Safe stop since the given monotonic time.
-    SafeStop { since_ns: u64 },
+    /// Safe stop since the given monotonic time, ns.
+    SafeStop {
+        /// When it began.
+        since_ns: u64,
+    },
 }
 
-fn wall_time_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
+/// What the bed holds at a tick.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BedTickInput {
+    /// The tick's time, monotonic ns.
+    pub now_ns: u64,
+    /// The newest accepted set-point.
+    pub setpoint: Option<Stamped<DynoSetpoint>>,
+    /// The newest accepted pedals.
+    pub pedals: Option<Stamped<DriverPedals>>,
+    /// The daemon's token.
+    pub daemon: DaemonToken,
+}
+
+/// What one period did.
+#[derive(Debug, Clone, Copy)]
+pub struct BedTick {
+    /// The input applied to the plant.
+    pub input: BedInput,
+    /// The plant's outputs at the end of the period.
+    pub output: BedOutput,
+    /// Periods simulated so far, this one included.
+    pub steps: u64,
+    /// Bed time at the end of the period, s.
+    pub bed_time_s: f64,
+    /// The set-point this period obeyed (0: none yet); a clock measurement echoes it.
+    pub applied_sequence: u64,
+    /// The mode after this period's transitions.
+    pub mode: Mode,
+    /// A safe stop began this period, and why.
+    pub stopped: Option<StopReason>,
+    /// A safe stop was left this period.
+    pub resumed: bool,
+    /// Telemetry is due this period.
+    pub telemetry_due: bool,
+}
+
+/// The real-time bed: a [`Bed`] and its policy, stepped once per period.
+pub struct BedLoop {
+    bed: Bed,
+    options: RealtimeOptions,
+    mode: Mode,
+    ramp_rad_s: f64,
+    applied_sequence: u64,
+    dyno_speed_rad_s: f64,
+    steps: u64,
+    safe_stops: u64,
 }
 
 /// Speed and acceleration for one step of the ramp from `speed_rad_s` to 0 at `decel`, and the
@@ -420,142 +287,73 @@ fn ramp_step(speed_rad_s: f64, decel: f64, dt_s: f64) -> (f64, f64) {
     }
 }
 
-/// Serves `bed` as bed `bed_id` on `session` in real time until `stop` is set; the loop runs
-/// on the calling thread (which it sets up with [`setup_current_thread`]).
-///
-/// # Errors
-/// Invalid options (naming the field) or a Zenoh declaration that fails. Failed publications
-/// are logged once and do not stop the loop: the dyno must keep control without the network.
-pub fn serve_realtime(
-    session: &Session,
-    bed_id: &str,
-    mut bed: Bed,
-    options: &RealtimeOptions,
-    stop: &AtomicBool,
-) -> Result<RealtimeStats, String> {
-    options.validate()?;
-    let z = |e: zenoh::Error| e.to_string();
-    let stale_ns = (options.setpoint_timeout_s * 1e9) as u64;
-    let (mut snapshot, snapshot_reader) = seqlock([0; SNAPSHOT_WORDS]);
-    let shared = Arc::new(Shared {
-        bed_id: bed_id.to_owned(),
-        setpoint: AtomicCell::new(None),
-        pedals: AtomicCell::new(None),
-        rejected: AtomicU64::new(0),
-        setpoints_received: AtomicU64::new(0),
-        daemon: AtomicU8::new(DAEMON_UNSEEN),
-        outputs: BedOutputs::declare(session, bed_id)?,
-        snapshot: snapshot_reader,
-        hand_off: HandOff::default(),
-        measurements: AtomicU64::new(0),
-        publish_failed: AtomicBool::new(false),
-    });
+const RELEASED: BedInput = BedInput {
+    setpoint_speed_rad_s: 0.0,
+    setpoint_acceleration_rad_s2: 0.0,
+    accelerator: 0.0,
+    brake: 0.0,
+    drive: false,
+};
 
-    let sh = Arc::clone(&shared);
-    let answer = options.publish == Publish::Setpoint;
-    let setpoints = session
-        .declare_subscriber(keys::key::<DynoSetpoint>(bed_id))
-        .callback(move |s| {
-            if sh.offer(&sh.setpoint, &s.payload().to_bytes(), stale_ns) {
-                sh.setpoints_received.fetch_add(1, Ordering::Relaxed);
-                if answer {
-                    sh.answer();
-                }
-            }
+impl BedLoop {
+    /// The bed at standstill, waiting for set-points.
+    pub fn new(bed: Bed, options: RealtimeOptions) -> Result<Self, String> {
+        options.validate()?;
+        Ok(Self {
+            bed,
+            options,
+            mode: Mode::Waiting,
+            ramp_rad_s: 0.0,
+            applied_sequence: 0,
+            dyno_speed_rad_s: 0.0,
+            steps: 0,
+            safe_stops: 0,
         })
-        .wait()
-        .map_err(z)?;
-    let sh = Arc::clone(&shared);
-    let _pedals = session
-        .declare_subscriber(keys::key::<DriverPedals>(bed_id))
-        .callback(move |s| {
-            sh.offer(&sh.pedals, &s.payload().to_bytes(), stale_ns);
-        })
-        .wait()
-        .map_err(z)?;
-    let sh = Arc::clone(&shared);
-    let _daemon = session
-        .liveliness()
-        .declare_subscriber(keys::daemon_liveliness(bed_id))
-        .history(true)
-        .callback(move |s| match s.kind() {
-            SampleKind::Put => sh.daemon.store(DAEMON_ALIVE, Ordering::Relaxed),
-            SampleKind::Delete => {
-                // Only a daemon seen alive can be lost.
-                let _ = sh.daemon.compare_exchange(
-                    DAEMON_ALIVE,
-                    DAEMON_LOST,
-                    Ordering::Relaxed,
-                    Ordering::Relaxed,
-                );
-            }
-        })
-        .wait()
-        .map_err(z)?;
-    let rt = setup_current_thread(options.rt_priority, options.cpu);
-    tracing::info!(bed_id, rate_hz = options.rate_hz, "real-time loop: {rt}");
+    }
 
-    let dt_s = 1.0 / options.rate_hz;
-    let telemetry_every = (options.rate_hz / options.telemetry_rate_hz)
-        .round()
-        .max(1.0) as u64;
-    let decel = options.safe_stop_decel_rad_s2;
-    let released = |drive: bool| BedInput {
-        setpoint_speed_rad_s: 0.0,
-        setpoint_acceleration_rad_s2: 0.0,
-        accelerator: 0.0,
-        brake: 0.0,
-        drive,
-    };
+    /// The settings.
+    pub fn options(&self) -> &RealtimeOptions {
+        &self.options
+    }
 
-    let mut stats = RealtimeStats::default();
-    let mut mode = Mode::Waiting;
-    let mut ramp_rad_s = 0.0;
-    let mut applied_sequence = 0u64;
-    let mut dyno_speed_rad_s = 0.0;
-    let mut telemetry_sequence = 0u64;
-    // Measurements published when the previous period's own publication was done.
-    let mut published_before = 0u64;
-    let mut max_jitter_ns = 0u64;
-    let (mut measurement_buf, mut telemetry_buf) =
-        (Vec::with_capacity(128), Vec::with_capacity(128));
+    /// The plant.
+    pub fn bed(&self) -> &Bed {
+        &self.bed
+    }
 
-    let mut timer = PeriodTimer::new(
-        Duration::from_secs_f64(dt_s),
-        Duration::from_micros(options.spin_us),
-    );
-    while !stop.load(Ordering::Relaxed) {
-        let tick = timer.wait();
-        max_jitter_ns = max_jitter_ns.max(tick.jitter_ns());
-        let now_ns = tick.woke_ns;
-        let setpoint = shared.setpoint.load();
-        let pedals = shared.pedals.load();
-        let daemon_lost = shared.daemon.load(Ordering::Relaxed) == DAEMON_LOST;
-        let is_fresh = |received_ns: u64| now_ns.saturating_sub(received_ns) <= stale_ns;
+    /// Periods simulated so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
 
-        // The state transitions of this period.
-        let previous = mode;
-        mode = match (mode, setpoint) {
-            (Mode::Waiting, None) => Mode::Waiting,
-            (Mode::SafeStop { since_ns }, Some(sp)) => {
+    /// Safe stops entered so far.
+    pub fn safe_stops(&self) -> u64 {
+        self.safe_stops
+    }
+
+    /// The period, s.
+    pub fn dt_s(&self) -> f64 {
+        1.0 / self.options.rate_hz
+    }
+
+    /// This period's transition of the mode; the reason when a safe stop begins.
+    fn transition(&self, input: &BedTickInput) -> (Mode, Option<StopReason>) {
+        let stale_ns = self.options.stale_ns();
+        let is_fresh = |received_ns: u64| input.now_ns.saturating_sub(received_ns) <= stale_ns;
+        let daemon_lost = input.daemon == DaemonToken::Lost;
+        let Some(sp) = input.setpoint else {
+            // Set-points are never cleared: without one the bed is still waiting.
+            return (self.mode, None);
+        };
+        match self.mode {
+            Mode::SafeStop { since_ns } => {
                 let resume = sp.received_ns > since_ns
                     && is_fresh(sp.received_ns)
                     && sp.msg.mode == SetpointMode::Speed
                     && !daemon_lost;
-                if resume {
-                    tracing::info!(
-                        bed_id,
-                        sequence = sp.msg.header.sequence_number,
-                        "safe stop left"
-                    );
-                    Mode::Following
-                } else {
-                    mode
-                }
+                (if resume { Mode::Following } else { self.mode }, None)
             }
-            (Mode::SafeStop { .. }, None) => mode,
-            (_, None) => Mode::Waiting, // unreachable: set-points are never cleared
-            (_, Some(sp)) => {
+            _ => {
                 let reason = if daemon_lost {
                     Some(StopReason::DaemonLost)
                 } else if !is_fresh(sp.received_ns) {
@@ -566,31 +364,38 @@ pub fn serve_realtime(
                     None
                 };
                 match (reason, sp.msg.mode) {
-                    (Some(reason), _) => {
-                        stats.safe_stops += 1;
-                        tracing::warn!(
-                            bed_id,
-                            dyno_speed_rad_s,
-                            setpoint_sequence = sp.msg.header.sequence_number,
-                            "safe stop: {reason}; ramping the dyno to standstill at {decel} rad/s²"
-                        );
-                        Mode::SafeStop { since_ns: now_ns }
-                    }
-                    (None, SetpointMode::Idle) => Mode::Idle,
-                    (None, _) => Mode::Following,
+                    (Some(reason), _) => (
+                        Mode::SafeStop {
+                            since_ns: input.now_ns,
+                        },
+                        Some(reason),
+                    ),
+                    (None, SetpointMode::Idle) => (Mode::Idle, None),
+                    (None, _) => (Mode::Following, None),
                 }
             }
-        };
+        }
+    }
+
+    /// One period: the mode's transition, the plant input, one period of physics.
+    pub fn tick(&mut self, input: &BedTickInput) -> BedTick {
+        let dt_s = self.dt_s();
+        let stale_ns = self.options.stale_ns();
+        let is_fresh = |received_ns: u64| input.now_ns.saturating_sub(received_ns) <= stale_ns;
+        let previous = self.mode;
+        let (mode, stopped) = self.transition(input);
+        self.mode = mode;
+        self.safe_stops += u64::from(stopped.is_some());
+        let resumed = matches!(previous, Mode::SafeStop { .. }) && mode == Mode::Following;
         let ramping = |m: Mode| matches!(m, Mode::Idle | Mode::SafeStop { .. });
         if ramping(mode) && !ramping(previous) {
-            ramp_rad_s = dyno_speed_rad_s;
+            self.ramp_rad_s = self.dyno_speed_rad_s;
         }
-
-        let input = match (mode, setpoint) {
+        let plant_input = match (mode, input.setpoint) {
             (Mode::Following, Some(sp)) => {
-                applied_sequence = sp.msg.header.sequence_number;
-                let age_s = now_ns.saturating_sub(sp.received_ns) as f64 * 1e-9;
-                let (accelerator, brake, drive) = match pedals {
+                self.applied_sequence = sp.msg.header.sequence_number;
+                let age_s = input.now_ns.saturating_sub(sp.received_ns) as f64 * 1e-9;
+                let (accelerator, brake, drive) = match input.pedals {
                     Some(p) if is_fresh(p.received_ns) => (
                         p.msg.accelerator,
                         p.msg.brake,
@@ -606,80 +411,43 @@ pub fn serve_realtime(
                     drive,
                 }
             }
-            (Mode::Idle | Mode::SafeStop { .. }, _) => {
-                if let Some(sp) = setpoint {
-                    // A SAFE_STOP or IDLE set-point is being obeyed.
-                    if is_fresh(sp.received_ns) && sp.msg.mode != SetpointMode::Speed {
-                        applied_sequence = sp.msg.header.sequence_number;
-                    }
+            (Mode::Idle | Mode::SafeStop { .. }, setpoint) => {
+                // A SAFE_STOP or IDLE set-point being obeyed is the one applied.
+                if let Some(sp) = setpoint
+                    .filter(|sp| is_fresh(sp.received_ns) && sp.msg.mode != SetpointMode::Speed)
+                {
+                    self.applied_sequence = sp.msg.header.sequence_number;
                 }
-                let (acceleration, next) = ramp_step(ramp_rad_s, decel, dt_s);
-                let input = BedInput {
-                    setpoint_speed_rad_s: ramp_rad_s,
+                let (acceleration, next) =
+                    ramp_step(self.ramp_rad_s, self.options.safe_stop_decel_rad_s2, dt_s);
+                let plant_input = BedInput {
+                    setpoint_speed_rad_s: self.ramp_rad_s,
                     setpoint_acceleration_rad_s2: acceleration,
-                    ..released(false)
+                    ..RELEASED
                 };
-                ramp_rad_s = next;
-                input
+                self.ramp_rad_s = next;
+                plant_input
             }
-            _ => released(false),
+            _ => RELEASED,
         };
-
-        let out = bed.step(&input, dt_s);
-        dyno_speed_rad_s = out.dyno_speed_rad_s;
-        stats.steps += 1;
-        snapshot.write(
-            Snapshot {
-                steps: stats.steps,
-                bed_time_s: bed.time_s(),
-                shaft_torque_nm: out.shaft_torque_nm,
-                speed_rad_s: out.dyno_speed_rad_s,
-                status: out.status,
-            }
-            .to_words(),
-        );
-        let echo = match options.publish {
-            Publish::Clock => Some(Echo::Applied(applied_sequence)),
-            Publish::Setpoint => (shared.measurements.load(Ordering::Relaxed) == published_before)
-                .then_some(Echo::Newest),
-        };
-        if let Some(echo) = echo {
-            shared.publish_period(echo, &mut measurement_buf);
-        }
-        published_before = shared.measurements.load(Ordering::Relaxed);
-        if stats.steps % telemetry_every == 0 {
-            telemetry_sequence += 1;
-            encode_into(
-                &telemetry_message(
-                    &out.telemetry,
-                    telemetry_sequence,
-                    bed.time_s(),
-                    wall_time_ns(),
-                ),
-                &mut telemetry_buf,
-            );
-            shared.report(
-                shared
-                    .outputs
-                    .telemetry
-                    .put(telemetry_buf.as_slice())
-                    .wait(),
-            );
+        let output = self.bed.step(&plant_input, dt_s);
+        self.dyno_speed_rad_s = output.dyno_speed_rad_s;
+        self.steps += 1;
+        let telemetry_every = (self.options.rate_hz / self.options.telemetry_rate_hz)
+            .round()
+            .max(1.0) as u64;
+        BedTick {
+            input: plant_input,
+            output,
+            steps: self.steps,
+            bed_time_s: self.bed.time_s(),
+            applied_sequence: self.applied_sequence,
+            mode,
+            stopped,
+            resumed,
+            telemetry_due: self.steps % telemetry_every == 0,
         }
     }
-    // No more set-points, so no more answers: the counts are final.
-    drop(setpoints);
-    stats.rejected = shared.rejected.load(Ordering::Relaxed);
-    stats.setpoints_received = shared.setpoints_received.load(Ordering::Relaxed);
-    stats.measurements = shared.measurements.load(Ordering::Relaxed);
-    tracing::info!(
-        bed_id,
-        steps = stats.steps,
-        measurements = stats.measurements,
-        max_jitter_us = max_jitter_ns as f64 * 1e-3,
-        "real-time loop stopped"
-    );
-    Ok(stats)
 }
 
 #[cfg(test)]
@@ -733,118 +501,10 @@ mod tests {
     fn publish_parses_its_two_names_and_rejects_others_naming_the_field() {
         for publish in [Publish::Clock, Publish::Setpoint] {
             assert_eq!(publish.to_string().parse::<Publish>(), Ok(publish));
-            let options = RealtimeOptions {
-                publish,
-                ..Default::default()
-            };
-            assert_eq!(options.validate(), Ok(()));
         }
         for bad in ["", "Clock", "set-point", "both"] {
             let e = bad.parse::<Publish>().unwrap_err();
             assert!(e.starts_with("publish = "), "{e}");
-        }
-    }
-
-    /// In `setpoint` mode every set-point is answered with a measurement echoing it, and the
-    /// measurements stay in order although two threads publish them. Each set-point is sent
-    /// once the previous one was echoed, so no two of them are ever pending at once. The bed
-    /// runs at its slowest rate: on its clock alone the 200 echoes would take 10 s.
-    #[test]
-    fn in_setpoint_mode_every_setpoint_gets_a_measurement_echoing_it() {
-        use std::sync::mpsc;
-        use zenoh::qos::{CongestionControl, Priority};
-
-        const BED: &str = "rt_answer";
-        const SETPOINTS: u64 = 200;
-        let timeout = Duration::from_secs(10);
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .unwrap()
-            .port();
-        let endpoint = vec![format!("tcp/127.0.0.1:{port}")];
-        let bed_session = crate::net::open(&endpoint, &[]).unwrap();
-        let client = crate::net::open(&[], &endpoint).unwrap();
-        let (tx, rx) = mpsc::channel();
-        let _measurements = client
-            .declare_subscriber(keys::key::<DynoMeasurement>(BED))
-            .callback(move |s| {
-                let _ = tx.send(decode::<DynoMeasurement>(&s.payload().to_bytes()).unwrap());
-            })
-            .wait()
-            .unwrap();
-        let config = crate::BedConfig::from_toml_str(include_str!(
-            "../../configs/bed-sim/conventional.toml"
-        ))
-        .unwrap();
-        let bed = Bed::new(&config).unwrap();
-        let options = RealtimeOptions {
-            rate_hz: MIN_RATE_HZ,
-            telemetry_rate_hz: MIN_RATE_HZ,
-            publish: Publish::Setpoint,
-            ..Default::default()
-        };
-        let stop = Arc::new(AtomicBool::new(false));
-        let node = {
-            let stop = Arc::clone(&stop);
-            std::thread::spawn(move || serve_realtime(&bed_session, BED, bed, &options, &stop))
-        };
-        let setpoints = client
-            .declare_publisher(keys::key::<DynoSetpoint>(BED))
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Drop)
-            .express(true)
-            .wait()
-            .unwrap();
-        // The bed is up and hears the set-points.
-        let mut received = vec![rx.recv_timeout(timeout).expect("the bed measures")];
-        while !setpoints.matching_status().wait().unwrap().matching() {
-            std::thread::sleep(Duration::from_millis(5));
-        }
-
-        for sequence in 1..=SETPOINTS {
-            let sp = DynoSetpoint {
-                header: Header::new(sequence, 0),
-                test_time_s: sequence as f64 * 1e-3,
-                speed_rad_s: 0.0,
-                acceleration_rad_s2: 0.0,
-                hold_s: 1e-3,
-                mode: SetpointMode::Speed,
-            };
-            setpoints.put(ptb_protocol::encode(&sp)).wait().unwrap();
-            loop {
-                let m = rx.recv_timeout(timeout).expect("an answer");
-                received.push(m);
-                if m.setpoint_sequence == sequence {
-                    break;
-                }
-                assert!(
-                    m.setpoint_sequence < sequence,
-                    "{m:?} before {sequence} was sent"
-                );
-            }
-        }
-        stop.store(true, Ordering::Relaxed);
-        let stats = node.join().unwrap().unwrap();
-        received.extend(rx.try_iter());
-
-        let echoed: std::collections::BTreeSet<u64> =
-            received.iter().map(|m| m.setpoint_sequence).collect();
-        assert_eq!(echoed, (0..=SETPOINTS).collect(), "{stats:?}");
-        assert_eq!(stats.setpoints_received, SETPOINTS, "{stats:?}");
-        assert_eq!(stats.rejected, 0, "{stats:?}");
-        assert!(stats.measurements >= received.len() as u64, "{stats:?}");
-        // Answers: more measurements than periods (on the clock alone they are equal).
-        assert!(stats.measurements > stats.steps, "{stats:?}");
-        for pair in received.windows(2) {
-            assert!(
-                pair[1].header.sequence_number > pair[0].header.sequence_number,
-                "{pair:?}"
-            );
-            assert!(
-                pair[1].setpoint_sequence >= pair[0].setpoint_sequence,
-                "{pair:?}"
-            );
-            assert!(pair[1].bed_time_s >= pair[0].bed_time_s, "{pair:?}");
         }
     }
 
@@ -860,5 +520,29 @@ mod tests {
         assert_eq!(a, 20.0);
         assert!((next + 0.98).abs() < 1e-12);
         assert_eq!(ramp_step(0.0, 20.0, 0.001), (0.0, 0.0));
+    }
+
+    #[test]
+    fn newer_or_after_a_stale_one_is_accepted() {
+        let sp = |seq: u64| DynoSetpoint {
+            header: ptb_protocol::Header::new(seq, 0),
+            test_time_s: 0.0,
+            speed_rad_s: 0.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
+            mode: SetpointMode::Speed,
+        };
+        let held = Stamped {
+            msg: sp(5),
+            received_ns: 1_000,
+        };
+        assert!(accept(None, &sp(0), 0, 100));
+        assert!(accept(Some(&held), &sp(6), 1_050, 100));
+        assert!(!accept(Some(&held), &sp(5), 1_050, 100), "duplicate");
+        assert!(!accept(Some(&held), &sp(4), 1_050, 100), "reordered");
+        assert!(
+            accept(Some(&held), &sp(1), 1_101, 100),
+            "a restart after a stale one"
+        );
     }
 }

@@ -41,3 +41,29 @@ impl Telemetry {
     /// `present` bit: the gear fields carry values.
     pub const GEAR: u32 = 8;
 }
+
+impl Telemetry {
+    /// The protocol's telemetry message for this telemetry.
+    pub fn message(
+        &self,
+        sequence: u64,
+        bed_time_s: f64,
+        publish_time_ns: u64,
+    ) -> ptb_protocol::PowertrainTelemetry {
+        ptb_protocol::PowertrainTelemetry {
+            header: ptb_protocol::Header::new(sequence, publish_time_ns),
+            bed_time_s,
+            present: self.present,
+            storage_soc: self.storage_soc,
+            storage_voltage_v: self.storage_voltage_v,
+            storage_current_a: self.storage_current_a,
+            storage_energy_j: self.storage_energy_j,
+            engine_speed_rad_s: self.engine_speed_rad_s,
+            engine_torque_nm: self.engine_torque_nm,
+            emachine_speed_rad_s: self.emachine_speed_rad_s,
+            emachine_torque_nm: self.emachine_torque_nm,
+            gear: self.gear,
+            shifting: self.shifting,
+        }
+    }
+}

@@ -2,12 +2,12 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use ptbd::catalog::{self, Purpose};
-use ptbd::chassis::Drivetrain;
-use ptbd::controller::Controller;
-use ptbd::driver::{DriverConfig, VehicleModel};
-use ptbd::evaluation::Tolerance;
-use ptbd::ideal;
-use ptbd::vehicle::GenericVehicle;
+use ptbd_core::chassis::Drivetrain;
+use ptbd_core::controller::Controller;
+use ptbd_core::driver::{DriverConfig, VehicleModel};
+use ptbd_core::evaluation::Tolerance;
+use ptbd_core::ideal;
+use ptbd_core::vehicle::GenericVehicle;
 
 /// A controller at 1 kHz on the C-WTVC at 200 kW, and the ideal powertrain's vehicle model.
 fn controller() -> (Controller, VehicleModel, Drivetrain) {
@@ -47,8 +47,8 @@ fn step(c: &mut Criterion) {
 
 /// Recorder throughput: 100 000 step records through the queue into a finished MCAP file.
 fn recorder(c: &mut Criterion) {
-    use ptbd::realtime::stats::TickTiming;
     use ptbd::record::{Event, Recorder, RunMeta, StepRow};
+    use ptbd_core::realtime::stats::TickTiming;
     let (mut ctl, model, drivetrain) = controller();
     let schedule = ctl.schedule().clone();
     let rows: Vec<StepRow> = (0..100_000)
@@ -102,6 +102,8 @@ fn recorder(c: &mut Criterion) {
                     mode: "bench".into(),
                     version: "bench".into(),
                     config: String::new(),
+                    drivetrain: None,
+                    driver: None,
                 };
                 let recorder = Recorder::start(&path, meta, schedule.clone());
                 let sink = recorder.sink().unwrap();

@@ -10,11 +10,11 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::reference::ReferenceWhtc;
-use crate::schedule::minicycle::{self, MinicycleOptions, SolvedWindow};
-use crate::schedule::official::OfficialTable;
-use crate::schedule::{trace, Schedule, ScheduleError};
-use crate::vehicle::GenericVehicle;
+use ptbd_core::reference::ReferenceWhtc;
+use ptbd_core::schedule::minicycle::{self, MinicycleOptions, SolvedWindow};
+use ptbd_core::schedule::official::OfficialTable;
+use ptbd_core::schedule::{trace, Schedule, ScheduleError};
+use ptbd_core::vehicle::GenericVehicle;
 
 /// The embedded C-WTVC speed trace.
 pub const CWTVC_CSV: &str = include_str!("../../configs/cycles/cwtvc.csv");
@@ -110,7 +110,7 @@ pub fn resolve(
                 ScheduleError::new(format!(
                     "the official WHVC table is not installed: put it at {WHVC_INSTALL_PATH} or name it with {WHVC_ENV} \
                      (columns time_s,speed_kmh,a0,a1,a2; published in {})",
-                    crate::schedule::official::OFFICIAL_SOURCE
+                    ptbd_core::schedule::official::OFFICIAL_SOURCE
                 ))
             })?;
             from_official(

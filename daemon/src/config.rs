@@ -3,16 +3,17 @@
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-use crate::chassis::Drivetrain;
-use crate::driver::DriverConfig;
-use crate::evaluation::Tolerance;
-use crate::realtime::RealtimeOptions;
-use crate::vehicle::GenericVehicle;
+use ptb_zenoh::ZenohConfig;
+use ptbd_core::chassis::Drivetrain;
+use ptbd_core::driver::DriverConfig;
+use ptbd_core::evaluation::Tolerance;
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::vehicle::GenericVehicle;
 
 /// A configured run.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// Rated power of the hybrid system, kW.
@@ -48,7 +49,7 @@ fn default_schedule() -> String {
 }
 
 /// Control loop settings.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LoopConfig {
     /// Control rate, Hz (100 to 10000).
@@ -62,7 +63,7 @@ impl Default for LoopConfig {
 }
 
 /// Which bed and how to reach it.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BedConfig {
     /// Bed id in the key expressions (`ptb/v1/<id>/...`).
@@ -83,22 +84,10 @@ impl Default for BedConfig {
     }
 }
 
-/// Zenoh endpoints of the daemon's session.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ZenohConfig {
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
-    pub listen: Vec<String>,
-    /// Endpoints to connect to.
-    pub connect: Vec<String>,
-}
-
-impl Default for ZenohConfig {
-    fn default() -> Self {
-        Self {
-            listen: vec!["tcp/127.0.0.1:7447".into()],
-            connect: vec![],
-        }
+impl BedConfig {
+    /// How long to wait for the bed's answer in lock-step.
+    pub fn timeout(&self) -> std::time::Duration {
+        std::time::Duration::from_millis(self.timeout_ms)
     }
 }
 
@@ -108,6 +97,27 @@ impl Default for ZenohConfig {
 pub struct ConfigError(pub String);
 
 impl RunConfig {
+    /// A configuration with every default and the given rated power (check it with
+    /// [`Self::validate`] after setting fields).
+    pub fn new(rated_power_kw: f64) -> Self {
+        Self {
+            rated_power_kw,
+            schedule: default_schedule(),
+            control_loop: LoopConfig::default(),
+            drivetrain: Drivetrain::default(),
+            driver: DriverConfig::default(),
+            tolerance: Tolerance::default(),
+            bed: BedConfig::default(),
+            zenoh: ZenohConfig::default(),
+            realtime: RealtimeOptions::default(),
+        }
+    }
+
+    /// The configuration as TOML (what a recording keeps of it).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# not representable as TOML: {e}\n"))
+    }
+
     /// Parses and checks TOML text; `source` names the file in messages.
     pub fn parse(text: &str, source: &str) -> Result<Self, ConfigError> {
         let config: Self =
@@ -159,10 +169,7 @@ impl RunConfig {
             ..self.realtime.clone()
         }
         .validate()?;
-        if self.zenoh.listen.is_empty() && self.zenoh.connect.is_empty() {
-            return Err("zenoh: give at least one endpoint in `listen` or `connect`".into());
-        }
-        Ok(())
+        self.zenoh.validate()
     }
 
     /// Loop step, s.

@@ -21,10 +21,12 @@ enum Command {
     /// A vehicle schedule at 1 Hz with its work against the reference WHTC.
     Cycle(cli::cycle::Args),
     /// The whole method on the embedded simulated bed over Zenoh (lock-step).
+    #[cfg(feature = "sim")]
     Demo(cli::demo::Args),
     /// A configured run against a bed (lock-step in process or over Zenoh, or real time).
     Run(cli::run::Args),
     /// The real-time loop against bed-sim on loopback beside a raw Zenoh ping-pong.
+    #[cfg(feature = "sim")]
     Bench(cli::bench::Args),
     /// Results recomputed from a recording alone (report.json).
     Report(cli::report::Args),
@@ -32,6 +34,8 @@ enum Command {
     Recover(cli::report::RecoverArgs),
     /// A recording as CSV files, one per topic.
     Export(cli::report::ExportArgs),
+    /// A recording re-simulated through the controller, every step compared bit for bit.
+    Replay(cli::replay::Args),
 }
 
 fn main() -> ExitCode {
@@ -42,18 +46,22 @@ fn main() -> ExitCode {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
+    let ok = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let result = match args.command {
-        Command::Vehicle(a) => cli::vehicle::run(&a),
-        Command::Cycle(a) => cli::cycle::run(&a),
-        Command::Demo(a) => cli::demo::run(&a),
-        Command::Run(a) => cli::run::run(&a),
-        Command::Bench(a) => cli::bench::run(&a),
-        Command::Report(a) => cli::report::run(&a),
-        Command::Recover(a) => cli::report::recover(&a),
-        Command::Export(a) => cli::report::export(&a),
+        Command::Vehicle(a) => ok(cli::vehicle::run(&a)),
+        Command::Cycle(a) => ok(cli::cycle::run(&a)),
+        #[cfg(feature = "sim")]
+        Command::Demo(a) => ok(cli::demo::run(&a)),
+        Command::Run(a) => ok(cli::run::run(&a)),
+        #[cfg(feature = "sim")]
+        Command::Bench(a) => ok(cli::bench::run(&a)),
+        Command::Report(a) => ok(cli::report::run(&a)),
+        Command::Recover(a) => ok(cli::report::recover(&a)),
+        Command::Export(a) => ok(cli::report::export(&a)),
+        Command::Replay(a) => cli::replay::run(&a),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::from(2)

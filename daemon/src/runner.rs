@@ -2,34 +2,35 @@
 //! up. The only clock read is the wall time for the summary.
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
-use crate::controller::{Controller, StepRecord};
 use crate::link::{BedLink, LinkError};
 use crate::record::{Event, RecordSink, StepRow};
-use crate::reference::ReferenceWhtc;
 use crate::summary::{Summary, MIN_SPEED_R2};
-use crate::units::{j_to_kwh, mps_to_kmh};
+use ptbd_core::controller::{Controller, StepRecord};
+use ptbd_core::reference::ReferenceWhtc;
+use ptbd_core::units::{j_to_kwh, mps_to_kmh};
 
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    INTERRUPTED.store(true, Ordering::Relaxed);
+/// The flag SIGINT and SIGTERM set.
+fn interrupt_flag() -> &'static Arc<AtomicBool> {
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+    FLAG.get_or_init(Arc::default)
 }
 
-/// Makes SIGINT and SIGTERM end a run early and cleanly (the recording is finalised, the
-/// summary says the run was interrupted) instead of killing the process.
-pub fn stop_on_signals() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+/// Makes SIGINT and SIGTERM end a run early and cleanly (the controlled stop in real time, the
+/// recording finalised, the summary saying the run was interrupted) instead of killing the
+/// process (signal-hook: the handler only sets a flag).
+pub fn stop_on_signals() -> std::io::Result<()> {
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(interrupt_flag()))?;
     }
+    Ok(())
 }
 
 /// Whether SIGINT or SIGTERM arrived since [`stop_on_signals`].
 pub fn interrupted() -> bool {
-    INTERRUPTED.load(Ordering::Relaxed)
+    interrupt_flag().load(Ordering::Relaxed)
 }
 
 /// Which bed transport ran, for the summary.
@@ -90,11 +91,7 @@ pub fn run(
         wall_time_s,
     );
     if !controller.finished() {
-        summary.valid = false;
-        summary.invalid_reasons.push(format!(
-            "interrupted by a signal at {:.2} s",
-            controller.time_s()
-        ));
+        summary.set_interrupted(controller.time_s());
     }
     Ok(summary)
 }
@@ -121,10 +118,10 @@ pub(crate) fn summarize(
 
 /// What a summary is computed from: the live controller, or a recording replayed.
 pub(crate) struct RunState<'a> {
-    pub schedule: &'a crate::schedule::Schedule,
+    pub schedule: &'a ptbd_core::schedule::Schedule,
     pub rated_power_kw: f64,
-    pub evaluation: &'a crate::evaluation::Evaluation,
-    pub pedal_activity: &'a crate::driver::PedalActivity,
+    pub evaluation: &'a ptbd_core::evaluation::Evaluation,
+    pub pedal_activity: &'a ptbd_core::driver::PedalActivity,
     pub steps: u64,
     pub dt_s: f64,
 }

@@ -4,10 +4,10 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::driver::PedalActivity;
-use crate::evaluation::Violation;
-use crate::realtime::stats::LoopSummary;
-use crate::realtime::watchdog::WatchdogEvent;
+use ptbd_core::driver::PedalActivity;
+use ptbd_core::evaluation::Violation;
+use ptbd_core::realtime::stats::LoopSummary;
+use ptbd_core::realtime::watchdog::WatchdogEvent;
 
 /// Smallest speed R² of a valid test (report Table 9.1).
 pub const MIN_SPEED_R2: f64 = 0.97;
@@ -106,6 +106,13 @@ impl Summary {
             ));
         }
         self.watchdog = event;
+    }
+
+    /// Marks the run stopped early by a signal at test time `time_s`: not valid.
+    pub fn set_interrupted(&mut self, time_s: f64) {
+        self.valid = false;
+        self.invalid_reasons
+            .push(format!("interrupted by a signal at {time_s:.2} s"));
     }
 }
 

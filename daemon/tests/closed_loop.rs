@@ -2,12 +2,12 @@
 //! driver quality, the tolerance envelope and the chassis energy balance.
 
 use ptbd::catalog::{self, Purpose};
-use ptbd::chassis::Drivetrain;
-use ptbd::controller::Controller;
-use ptbd::driver::{Driver, DriverConfig, PidParams, ReplayDriver};
-use ptbd::evaluation::Tolerance;
-use ptbd::ideal;
-use ptbd::vehicle::GenericVehicle;
+use ptbd_core::chassis::Drivetrain;
+use ptbd_core::controller::Controller;
+use ptbd_core::driver::{Driver, DriverConfig, PidParams, ReplayDriver};
+use ptbd_core::evaluation::Tolerance;
+use ptbd_core::ideal;
+use ptbd_core::vehicle::GenericVehicle;
 
 struct Run {
     controller: Controller,

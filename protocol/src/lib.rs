@@ -39,7 +39,7 @@ pub use error::DecodeError;
 pub use flags::{present, status};
 pub use messages::{
     DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message,
-    Percentiles, PowertrainTelemetry,
+    Percentiles, PowertrainTelemetry, Qos, QosPriority, Stamped,
 };
 
 /// Version of this protocol, carried in every [`Header`] and in the key

@@ -36,6 +36,51 @@ impl Header {
     }
 }
 
+/// Transport priority of a message class, highest first (Zenoh's `Priority` of the same
+/// name; the protocol names it so that every binding maps it the same way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QosPriority {
+    /// Control traffic: set-points, pedals, measurements.
+    RealTime,
+    /// Telemetry of the powertrain.
+    DataHigh,
+    /// Status for monitors.
+    Data,
+}
+
+/// How a message travels: its priority, whether it is sent at once without batching
+/// (`express`), and whether a congested link drops it instead of blocking the publisher.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Transport priority.
+    pub priority: QosPriority,
+    /// Sent at once, never batched with other messages.
+    pub express: bool,
+    /// A congested link drops the message rather than blocking the publisher.
+    pub drop_when_congested: bool,
+}
+
+impl Qos {
+    /// Set-points, pedals and measurements: a late control sample is worse than a lost one.
+    pub const CONTROL: Qos = Qos {
+        priority: QosPriority::RealTime,
+        express: true,
+        drop_when_congested: true,
+    };
+    /// Powertrain telemetry.
+    pub const TELEMETRY: Qos = Qos {
+        priority: QosPriority::DataHigh,
+        express: false,
+        drop_when_congested: true,
+    };
+    /// Daemon state and loop statistics for monitors.
+    pub const STATUS: Qos = Qos {
+        priority: QosPriority::Data,
+        express: false,
+        drop_when_congested: true,
+    };
+}
+
 /// A message of the protocol: its IDL type name, the key suffix it is
 /// published on, and its own range checks.
 ///
@@ -46,6 +91,8 @@ pub trait Message: Serialize + DeserializeOwned + Wire {
     const TYPE_NAME: &'static str;
     /// The key expression suffix after `ptb/v1/<bed>/`, e.g. `"dyno/setpoint"`.
     const KEY_SUFFIX: &'static str;
+    /// How the message travels (docs/protocol.md, section 2): the protocol's QoS table.
+    const QOS: Qos;
 
     /// The message's header.
     fn header(&self) -> &Header;
@@ -252,6 +299,7 @@ pub struct LoopStatistics {
 impl Message for DynoSetpoint {
     const TYPE_NAME: &'static str = "ptb::DynoSetpoint";
     const KEY_SUFFIX: &'static str = "dyno/setpoint";
+    const QOS: Qos = Qos::CONTROL;
 
     fn header(&self) -> &Header {
         &self.header
@@ -268,6 +316,7 @@ impl Message for DynoSetpoint {
 impl Message for DynoMeasurement {
     const TYPE_NAME: &'static str = "ptb::DynoMeasurement";
     const KEY_SUFFIX: &'static str = "dyno/measurement";
+    const QOS: Qos = Qos::CONTROL;
 
     fn header(&self) -> &Header {
         &self.header
@@ -284,6 +333,7 @@ impl Message for DynoMeasurement {
 impl Message for DriverPedals {
     const TYPE_NAME: &'static str = "ptb::DriverPedals";
     const KEY_SUFFIX: &'static str = "driver/pedals";
+    const QOS: Qos = Qos::CONTROL;
 
     fn header(&self) -> &Header {
         &self.header
@@ -299,6 +349,7 @@ impl Message for DriverPedals {
 impl Message for PowertrainTelemetry {
     const TYPE_NAME: &'static str = "ptb::PowertrainTelemetry";
     const KEY_SUFFIX: &'static str = "powertrain/telemetry";
+    const QOS: Qos = Qos::TELEMETRY;
 
     fn header(&self) -> &Header {
         &self.header
@@ -330,6 +381,7 @@ impl Message for PowertrainTelemetry {
 impl Message for DaemonState {
     const TYPE_NAME: &'static str = "ptb::DaemonState";
     const KEY_SUFFIX: &'static str = "daemon/state";
+    const QOS: Qos = Qos::STATUS;
 
     fn header(&self) -> &Header {
         &self.header
@@ -362,6 +414,7 @@ macro_rules! percentile_fields {
 impl Message for LoopStatistics {
     const TYPE_NAME: &'static str = "ptb::LoopStatistics";
     const KEY_SUFFIX: &'static str = "daemon/loop";
+    const QOS: Qos = Qos::STATUS;
 
     fn header(&self) -> &Header {
         &self.header
@@ -467,4 +520,14 @@ impl Group {
             Err(DecodeError::OutOfRange { field, value })
         }
     }
+}
+
+/// A received message and its monotonic receive time, as a receiver keeps the newest one
+/// (not a wire type).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stamped<M> {
+    /// The message.
+    pub msg: M,
+    /// When it arrived, monotonic ns.
+    pub received_ns: u64,
 }

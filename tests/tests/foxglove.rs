@@ -16,18 +16,18 @@ use ptb_protocol::{
     keys, DaemonState, Header, LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase,
 };
 use ptbd::catalog::{self, Purpose};
-use ptbd::chassis::Drivetrain;
-use ptbd::controller::{self, Controller};
-use ptbd::driver::DriverConfig;
-use ptbd::evaluation::Tolerance;
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, BedReply, LinkError};
-use ptbd::realtime::stats::TickTiming;
-use ptbd::realtime::watchdog::WatchdogEvent;
 use ptbd::record::{Event, RecordSink, Recorder, RunMeta, StepRow};
 use ptbd::runner::{self, RunInfo};
-use ptbd::schedule::Schedule;
-use ptbd::vehicle::GenericVehicle;
+use ptbd_core::chassis::Drivetrain;
+use ptbd_core::controller::{self, Controller};
+use ptbd_core::driver::DriverConfig;
+use ptbd_core::evaluation::Tolerance;
+use ptbd_core::realtime::stats::TickTiming;
+use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::schedule::Schedule;
+use ptbd_core::vehicle::GenericVehicle;
 use serde_json::Value;
 
 const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
@@ -123,6 +123,8 @@ fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
         mode: "inproc".into(),
         version: "test".into(),
         config: HYBRID.into(),
+        drivetrain: None,
+        driver: None,
     };
     let recorder = Recorder::start(path, meta, controller.schedule().clone());
     let info = RunInfo {

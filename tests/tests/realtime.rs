@@ -1,27 +1,22 @@
 //! The real-time loop against bed-sim in real time over Zenoh on 127.0.0.1: both on their own
 //! clocks, nothing waits for anybody. Only robust facts are asserted (every step executed,
-//! tolerance held, watchdog silent, no missed-deadline storm); timings are reported, not
-//! asserted.
+//! tolerance held, watchdog silent, no missed-deadline storm, the recording replays bit for
+//! bit); timings are reported, not asserted. The reactions themselves are checked exactly on
+//! the Pair harness (tests/pair.rs); this is the end-to-end proof over real sockets.
 
-use std::net::TcpListener;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::Ordering;
+use std::sync::Mutex;
 use std::time::Duration;
 
-use bed_sim::realtime::{serve_realtime, RealtimeOptions as BedOptions};
-use ptbd::catalog::{self, Purpose};
-use ptbd::chassis::Drivetrain;
-use ptbd::controller::Controller;
-use ptbd::driver::DriverConfig;
-use ptbd::evaluation::Tolerance;
-use ptbd::realtime::RealtimeOptions;
+use bed_sim::realtime::RealtimeOptions as BedOptions;
+use ptb_zenoh::ZenohConfig;
 use ptbd::record::report::{self, Recording};
-use ptbd::record::{Recorder, RunMeta};
+use ptbd::record::Recorder;
+use ptbd::replay::{replay, Verdict};
 use ptbd::runner::RunInfo;
 use ptbd::summary::Summary;
-use ptbd::vehicle::GenericVehicle;
-
-const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::{bed_config, controller, cwtvc, run_meta, HYBRID};
 
 /// One real-time test at a time: they measure the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -30,45 +25,23 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// if given. Returns the summary, the recording and the recording's report.
 fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, Summary) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let endpoint = format!(
-        "tcp/127.0.0.1:{}",
-        TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port()
-    );
-    let daemon = bed_sim::net::open(std::slice::from_ref(&endpoint), &[]).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let bed = {
-        let (stop, endpoint) = (stop.clone(), endpoint.clone());
-        std::thread::spawn(move || {
-            let session = bed_sim::net::open(&[], &[endpoint]).unwrap();
-            let bed =
-                bed_sim::Bed::new(&bed_sim::BedConfig::from_toml_str(HYBRID).unwrap()).unwrap();
-            serve_realtime(&session, "rt", bed, &BedOptions::default(), &stop).unwrap()
-        })
-    };
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_config(HYBRID),
+        &ZenohConfig::connecting(vec![endpoint]),
+        "rt",
+        &BedOptions::default(),
+    )
+    .unwrap();
     let killer = bed_lifetime.map(|t| {
-        let stop = stop.clone();
+        let stop = bed.stop_flag();
         std::thread::spawn(move || {
             std::thread::sleep(t);
             stop.store(true, Ordering::Relaxed);
         })
     });
-    let schedule = catalog::resolve("cwtvc", 200.0, Purpose::Drive)
-        .unwrap()
-        .schedule;
-    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
-    let controller = Controller::new(
-        schedule,
-        vehicle,
-        Drivetrain::default(),
-        &DriverConfig::default(),
-        Tolerance::default(),
-        0.001,
-    )
-    .unwrap();
+    let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
     let options = RealtimeOptions {
         rate_hz: 1000.0,
         duration_s: Some(duration_s),
@@ -81,17 +54,7 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
     };
     let path =
         std::env::temp_dir().join(format!("ptbd-rt-{}-{duration_s}.mcap", std::process::id()));
-    let meta = RunMeta {
-        schedule: controller.schedule().name().to_owned(),
-        rate_hz: 1000.0,
-        rated_power_kw: 200.0,
-        dt_s: 0.001,
-        tolerance: Tolerance::default(),
-        bed: "rt".into(),
-        mode: "realtime".into(),
-        version: "test".into(),
-        config: String::new(),
-    };
+    let meta = run_meta(&controller, "realtime", "rt");
     let recorder = Recorder::start(&path, meta, controller.schedule().clone());
     let summary =
         ptbd::realtime::run(controller, &daemon, "rt", &options, &info, recorder.sink()).unwrap();
@@ -101,8 +64,7 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
     let recording = report::read(&std::fs::read(&path).unwrap()).unwrap();
     let report = report::summarize(&recording);
     let _ = std::fs::remove_file(&path);
-    stop.store(true, Ordering::Relaxed);
-    bed.join().unwrap();
+    drop(bed);
     if let Some(k) = killer {
         k.join().unwrap();
     }
@@ -152,6 +114,8 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
         l.steps
     );
     assert!(l.rtt_us.p50 > 0.0 && l.measurement_age_us.p50 > 0.0);
+    // Re-simulated from the recording: every step record bit for bit.
+    assert_eq!(replay(&recording), Ok(Verdict::Identical { steps: 20_000 }));
 }
 
 #[test]

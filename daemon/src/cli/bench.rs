@@ -7,19 +7,19 @@
 //! answering each set-point it does not, so the difference is the bed's sampling phase.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
-use bed_sim::realtime::{serve_realtime, Publish, RealtimeOptions as BedOptions, RealtimeStats};
-use bed_sim::rt::{self, PeriodTimer};
-use ptbd::config::RunConfig;
-use ptbd::realtime::stats::{LatencyHistogram, Percentiles};
-use ptbd::realtime::RealtimeOptions;
+use bed_sim::realtime::{Publish, RealtimeOptions as BedOptions};
+use bed_sim_node::realtime::RealtimeStats;
+use ptb_protocol::Qos;
+use ptb_zenoh::ZenohConfig;
 use ptbd::runner::RunInfo;
 use ptbd::summary::Summary;
-use zenoh::qos::{CongestionControl, Priority};
+use ptbd_core::realtime::stats::{LatencyHistogram, Percentiles};
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_rt::{monotonic_ns, setup_current_thread, PeriodTimer};
 use zenoh::Wait;
 
 /// Set-point payload size on the wire, bytes.
@@ -60,30 +60,27 @@ fn cpu_time_s() -> f64 {
 }
 
 /// What the raw ping-pong measured.
-struct PingPong {
+pub struct PingPong {
     /// Ping to pong.
-    rtt: LatencyHistogram,
+    pub rtt: LatencyHistogram,
     /// Period jitter of the ping loop (the same timer as the control loop, one put per tick).
-    jitter: LatencyHistogram,
+    pub jitter: LatencyHistogram,
     /// Ticks of the ping loop whose put ended after the next deadline.
-    missed: u64,
+    pub missed: u64,
     /// Pings sent.
-    sent: u64,
+    pub sent: u64,
 }
 
-/// Raw ping-pong at `rate_hz` for `duration_s`.
-fn ping_pong(endpoint: &str, rate_hz: f64, duration_s: f64, rt_priority: i32) -> Result<PingPong> {
+/// The raw Zenoh ping-pong, the transport's own cost: two sessions on a loopback port of their
+/// own, pings of the set-point's size with the control QoS at `rate_hz` for `duration_s` on the
+/// control loop's timer, each echoed at once from the other session's callback.
+pub fn ping_pong(rate_hz: f64, duration_s: f64, rt_priority: i32) -> Result<PingPong> {
     let e = |e: zenoh::Error| anyhow!("{e}");
-    let a = bed_sim::net::open(&[endpoint.to_owned()], &[]).map_err(|e| anyhow!(e))?;
-    let b = bed_sim::net::open(&[], &[endpoint.to_owned()]).map_err(|e| anyhow!(e))?;
-    let qos_pub = |s: &zenoh::Session, key: &'static str| {
-        s.declare_publisher(key)
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Drop)
-            .express(true)
-            .wait()
-    };
-    let pong = qos_pub(&b, "ptb/bench/pong").map_err(e)?;
+    let endpoint = ptb_zenoh::loopback_endpoint()?;
+    let a =
+        ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).map_err(|e| anyhow!(e))?;
+    let b = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).map_err(|e| anyhow!(e))?;
+    let pong = ptb_zenoh::raw_publisher(&b, "ptb/bench/pong".into(), Qos::CONTROL).map_err(e)?;
     let _echo = b
         .declare_subscriber("ptb/bench/ping")
         .callback(move |s| {
@@ -96,7 +93,7 @@ fn ping_pong(endpoint: &str, rate_hz: f64, duration_s: f64, rt_priority: i32) ->
         let hist = hist.clone();
         a.declare_subscriber("ptb/bench/pong")
             .callback(move |s| {
-                let now = rt::monotonic_ns();
+                let now = monotonic_ns();
                 let bytes = s.payload().to_bytes();
                 if let Some(sent) = bytes
                     .get(..8)
@@ -111,9 +108,9 @@ fn ping_pong(endpoint: &str, rate_hz: f64, duration_s: f64, rt_priority: i32) ->
             .wait()
             .map_err(e)?
     };
-    let ping = qos_pub(&a, "ptb/bench/ping").map_err(e)?;
+    let ping = ptb_zenoh::raw_publisher(&a, "ptb/bench/ping".into(), Qos::CONTROL).map_err(e)?;
     std::thread::sleep(Duration::from_millis(500)); // let the sessions connect
-    let _ = rt::setup_current_thread(rt_priority, None);
+    let _ = setup_current_thread(rt_priority, None);
     let n = (duration_s * rate_hz).round() as u64;
     let mut timer = PeriodTimer::new(
         Duration::from_secs_f64(1.0 / rate_hz),
@@ -125,9 +122,9 @@ fn ping_pong(endpoint: &str, rate_hz: f64, duration_s: f64, rt_priority: i32) ->
     for _ in 0..n {
         let tick = timer.wait();
         jitter.record_ns(tick.jitter_ns());
-        payload[..8].copy_from_slice(&rt::monotonic_ns().to_le_bytes());
+        payload[..8].copy_from_slice(&monotonic_ns().to_le_bytes());
         let _ = ping.put(&payload[..]).wait();
-        missed += u64::from(rt::monotonic_ns() > tick.deadline_ns + period_ns);
+        missed += u64::from(monotonic_ns() > tick.deadline_ns + period_ns);
     }
     std::thread::sleep(Duration::from_millis(200));
     let rtt = hist
@@ -190,10 +187,14 @@ fn bed_options(args: &Args, publish: Publish) -> Result<BedOptions> {
 /// publishing as `publish`, on a loopback port of its own.
 fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
     let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
-    let endpoint = format!("tcp/127.0.0.1:{}", super::demo::free_port()?);
-    let text = format!("rated_power_kw = {rated_power_kw}\n[loop]\nrate_hz = {}\n[bed]\nid = \"bench\"\n[zenoh]\nlisten = [{endpoint:?}]\n", args.rate_hz);
-    let config = RunConfig::parse(&text, "bench")?;
-    let controller = super::run::controller_for(&config)?;
+    let endpoint = ptb_zenoh::loopback_endpoint()?;
+    let controller = super::run::controller_for(&super::demo::embedded_run_config(
+        rated_power_kw,
+        "default",
+        args.rate_hz,
+        "bench",
+        &endpoint,
+    )?)?;
     let options = RealtimeOptions {
         rate_hz: args.rate_hz,
         duration_s: Some(args.duration_s),
@@ -202,29 +203,24 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
     };
     let bed_options = bed_options(args, publish)?;
 
-    let daemon = bed_sim::net::open(&config.zenoh.listen, &[]).map_err(|e| anyhow!(e))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let bed_thread = {
-        let stop = stop.clone();
-        std::thread::spawn(move || -> Result<_, String> {
-            let session = bed_sim::net::open(&[], &[endpoint])?;
-            let bed = bed_sim::Bed::new(&bed_config).map_err(|e| e.to_string())?;
-            serve_realtime(&session, "bench", bed, &bed_options, &stop)
-        })
-    };
-    let (cpu0, t0) = (cpu_time_s(), rt::monotonic_ns());
+    let daemon =
+        ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).map_err(|e| anyhow!(e))?;
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_config,
+        &ZenohConfig::connecting(vec![endpoint]),
+        "bench",
+        &bed_options,
+    )
+    .map_err(|e| anyhow!("bed: {e}"))?;
+    let (cpu0, t0) = (cpu_time_s(), monotonic_ns());
     let info = RunInfo {
         mode: "realtime".into(),
         bed: format!("bench (bed-sim parallel hybrid, real time, publish = {publish})"),
         rate_hz: args.rate_hz,
     };
     let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, None);
-    let loop_cpu = (cpu_time_s() - cpu0) / ((rt::monotonic_ns() - t0) as f64 / 1e9);
-    stop.store(true, Ordering::Relaxed);
-    let bed_stats = bed_thread
-        .join()
-        .map_err(|_| anyhow!("bed thread panicked"))?
-        .map_err(|e| anyhow!("bed: {e}"))?;
+    let loop_cpu = (cpu_time_s() - cpu0) / ((monotonic_ns() - t0) as f64 / 1e9);
+    let bed_stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;
     let summary = result?;
     super::session::write_summary(&summary, &args.out.join(publish.to_string()))?;
     Ok(LoopPhase {
@@ -262,14 +258,9 @@ pub fn run(args: &Args) -> Result<()> {
         .map(|&publish| loop_phase(args, publish))
         .collect::<Result<Vec<_>>>()?;
 
-    let (cpu1, t1) = (cpu_time_s(), rt::monotonic_ns());
-    let raw = ping_pong(
-        &format!("tcp/127.0.0.1:{}", super::demo::free_port()?),
-        args.rate_hz,
-        args.duration_s,
-        args.rt_priority,
-    )?;
-    let raw_cpu = (cpu_time_s() - cpu1) / ((rt::monotonic_ns() - t1) as f64 / 1e9);
+    let (cpu1, t1) = (cpu_time_s(), monotonic_ns());
+    let raw = ping_pong(args.rate_hz, args.duration_s, args.rt_priority)?;
+    let raw_cpu = (cpu_time_s() - cpu1) / ((monotonic_ns() - t1) as f64 / 1e9);
 
     let raw_p = raw.rtt.percentiles_us();
     let rtt = |phase: &LoopPhase| {

@@ -4,10 +4,10 @@ use std::io::Write;
 
 use anyhow::Result;
 use ptbd::catalog::{self, Purpose};
-use ptbd::cycle_work;
-use ptbd::reference::ReferenceWhtc;
-use ptbd::schedule::MINICYCLE_BOUNDARIES_S;
-use ptbd::units::{j_to_kwh, mps_to_kmh};
+use ptbd_core::cycle_work;
+use ptbd_core::reference::ReferenceWhtc;
+use ptbd_core::schedule::MINICYCLE_BOUNDARIES_S;
+use ptbd_core::units::{j_to_kwh, mps_to_kmh};
 
 /// Arguments of `ptbd cycle`.
 #[derive(clap::Args)]

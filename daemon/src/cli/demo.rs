@@ -2,14 +2,11 @@
 //! hybrid) runs in this process on its own Zenoh session; the daemon drives it over Zenoh on
 //! 127.0.0.1 in lock-step through the embedded default schedule.
 
-use std::net::TcpListener;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::{anyhow, Result};
-use ptbd::config::RunConfig;
+use ptb_zenoh::ZenohConfig;
+use ptbd::config::{BedConfig, LoopConfig, RunConfig};
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::runner::RunInfo;
 
@@ -41,97 +38,51 @@ pub fn embedded_bed() -> Result<(bed_sim::BedConfig, f64)> {
     Ok((config, (rated_w / 100.0).round() / 10.0))
 }
 
-/// A free TCP port on 127.0.0.1.
-pub fn free_port() -> Result<u16> {
-    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
-}
-
-/// Raw Zenoh round trip between the daemon's session and an echo session on the same
-/// endpoint, with the set-point's payload size and QoS: the transport's own cost, for comparison
-/// with the lock-step rate. Returns (median, p99) in µs.
-fn raw_round_trip_us(
-    daemon: &zenoh::Session,
+/// The run configuration of a daemon beside the embedded bed `bed_id`, listening on
+/// `endpoint`; checked.
+pub fn embedded_run_config(
+    rated_power_kw: f64,
+    schedule: &str,
+    rate_hz: f64,
+    bed_id: &str,
     endpoint: &str,
-    payload_len: usize,
-) -> Result<(f64, f64)> {
-    use zenoh::qos::{CongestionControl, Priority};
-    use zenoh::Wait;
-    let echo = bed_sim::net::open(&[], &[endpoint.to_owned()]).map_err(|e| anyhow!(e))?;
-    let pong = echo
-        .declare_publisher("ptb/v1/demo/ping/pong")
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let _echo_sub = echo
-        .declare_subscriber("ptb/v1/demo/ping/ping")
-        .callback(move |s| {
-            let _ = pong.put(s.payload().clone()).wait();
-        })
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let ping = daemon
-        .declare_publisher("ptb/v1/demo/ping/ping")
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let replies = daemon
-        .declare_subscriber("ptb/v1/demo/ping/pong")
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let payload = vec![0u8; payload_len];
-    let mut samples_us = Vec::with_capacity(2000);
-    let give_up = std::time::Instant::now() + Duration::from_secs(10);
-    while samples_us.len() < 2000 && std::time::Instant::now() < give_up {
-        let t0 = std::time::Instant::now();
-        ping.put(payload.as_slice())
-            .wait()
-            .map_err(|e| anyhow!("{e}"))?;
-        if replies
-            .recv_timeout(Duration::from_millis(200))
-            .map_err(|e| anyhow!("{e}"))?
-            .is_some()
-        {
-            samples_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        }
-    }
-    samples_us.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        samples_us
-            .get(((samples_us.len() as f64 - 1.0) * q) as usize)
-            .copied()
-            .unwrap_or(f64::NAN)
+) -> Result<RunConfig> {
+    let config = RunConfig {
+        schedule: schedule.to_owned(),
+        control_loop: LoopConfig { rate_hz },
+        bed: BedConfig {
+            id: bed_id.to_owned(),
+            ..BedConfig::default()
+        },
+        zenoh: ZenohConfig::listening(vec![endpoint.to_owned()]),
+        ..RunConfig::new(rated_power_kw)
     };
-    Ok((at(0.5), at(0.99)))
+    config.validate().map_err(|e| anyhow!("{e}"))?;
+    Ok(config)
 }
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let (bed_config, rated_power_kw) = embedded_bed()?;
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
-    let text = format!(
-        "rated_power_kw = {rated_power_kw}\nschedule = {:?}\n[loop]\nrate_hz = {}\n[bed]\nid = \"demo\"\n[zenoh]\nlisten = [{endpoint:?}]\n",
-        args.schedule, args.rate_hz
-    );
-    let config = RunConfig::parse(&text, "demo")?;
+    let endpoint = ptb_zenoh::loopback_endpoint()?;
+    let config = embedded_run_config(
+        rated_power_kw,
+        &args.schedule,
+        args.rate_hz,
+        "demo",
+        &endpoint,
+    )?;
     let mut controller = super::run::controller_for(&config)?;
     println!("ptbd demo: {} on a simulated parallel hybrid ({rated_power_kw:.0} kW), lock-step over Zenoh at {endpoint}", controller.schedule().name());
 
-    let daemon = bed_sim::net::open(&config.zenoh.listen, &[]).map_err(|e| anyhow!(e))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let bed_thread = {
-        let stop = stop.clone();
-        let endpoint = endpoint.clone();
-        std::thread::spawn(move || -> Result<bed_sim::node::NodeStats, String> {
-            let session = bed_sim::net::open(&[], &[endpoint])?;
-            let bed = bed_sim::Bed::new(&bed_config).map_err(|e| e.to_string())?;
-            bed_sim::node::serve_lockstep(&session, "demo", bed, &stop)
-        })
-    };
-    let result = ZenohLockstep::connect(&daemon, "demo", Duration::from_secs(10))
+    let daemon = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+    let bed = bed_sim_node::spawn::lockstep(
+        &bed_config,
+        &ZenohConfig::connecting(vec![endpoint]),
+        "demo",
+    )
+    .map_err(|e| anyhow!("bed: {e}"))?;
+    let result = ZenohLockstep::connect(&daemon, "demo", config.bed.timeout())
         .map_err(anyhow::Error::from)
         .and_then(|mut link| {
             let info = RunInfo {
@@ -139,22 +90,20 @@ pub fn run(args: &Args) -> Result<()> {
                 bed: "demo".into(),
                 rate_hz: config.control_loop.rate_hz,
             };
-            let meta = super::session::run_meta(&controller, &info, config.tolerance, &text);
+            let meta = super::session::run_meta(&controller, &info, &config, false);
             super::session::execute(&mut controller, &mut link, &info, &args.out, meta)
         });
-    stop.store(true, Ordering::Relaxed);
-    let stats = bed_thread
-        .join()
-        .map_err(|_| anyhow!("bed thread panicked"))?
-        .map_err(|e| anyhow!("bed: {e}"));
     // A bed error explains a daemon timeout, so it is reported first.
-    let stats = stats?;
+    let stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;
     let summary = result?;
-    let (rtt_p50, rtt_p99) = raw_round_trip_us(&daemon, &endpoint, 61)?;
+    let raw = super::bench::ping_pong(1000.0, 2.0, 0)?
+        .rtt
+        .percentiles_us();
     let step_us = summary.wall_time_s / summary.steps as f64 * 1e6;
     println!(
         "lock-step: {step_us:.0} µs per step (two messages out, two back, plus the bed's physics); \
-         raw Zenoh round trip on the same sessions: p50 {rtt_p50:.0} µs, p99 {rtt_p99:.0} µs"
+         raw Zenoh round trip on this machine (1 kHz pings, 2 s): p50 {:.0} µs, p99 {:.0} µs",
+        raw.p50, raw.p99
     );
     println!(
         "bed-sim answered {} steps ({} repeats), rejected {} messages; daemon rejected {}",

@@ -1,15 +1,18 @@
 //! One module per subcommand.
 
+#[cfg(feature = "sim")]
 pub mod bench;
 pub mod cycle;
+#[cfg(feature = "sim")]
 pub mod demo;
+pub mod replay;
 pub mod report;
 pub mod run;
 pub mod session;
 pub mod vehicle;
 
 use anyhow::Result;
-use ptbd::vehicle::GenericVehicle;
+use ptbd_core::vehicle::GenericVehicle;
 
 /// The generic vehicle, with the CLI's wording for a bad rated power.
 pub fn vehicle_for(rated_power_kw: f64) -> Result<GenericVehicle> {

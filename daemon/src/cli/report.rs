@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long)]
     reference: Option<PathBuf>,
     /// Time excluded from those regressions before and after each gear shift, s.
-    #[arg(long, default_value_t = ptbd::comparison::DEFAULT_SHIFT_MARGIN_S)]
+    #[arg(long, default_value_t = ptbd_core::comparison::DEFAULT_SHIFT_MARGIN_S)]
     shift_margin_s: f64,
 }
 
@@ -68,7 +68,8 @@ pub fn export(args: &ExportArgs) -> Result<()> {
     Ok(())
 }
 
-fn read_recording(path: &std::path::Path) -> Result<report::Recording> {
+/// Reads and decodes a recording; the error names the file.
+pub fn read_recording(path: &std::path::Path) -> Result<report::Recording> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     report::read(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))
 }

@@ -1,22 +1,19 @@
 //! `ptbd run`: a configured run against a bed in process or over Zenoh in lock-step.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use super::session;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use clap::ValueEnum;
 use ptbd::catalog::{self, Purpose};
 use ptbd::config::RunConfig;
-use ptbd::controller::Controller;
-use ptbd::driver::{Driver, ReplayDriver};
-use ptbd::link::inproc::InProcess;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd::realtime::RealtimeOptions;
 use ptbd::record::Recorder;
-use ptbd::runner::RunInfo;
-use ptbd::summary::RecordingInfo;
-use ptbd::vehicle::GenericVehicle;
+use ptbd::runner::{self, RunInfo};
+use ptbd_core::controller::Controller;
+use ptbd_core::driver::{Driver, ReplayDriver};
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::vehicle::GenericVehicle;
 
 /// How the bed is reached.
 #[derive(Clone, Copy, ValueEnum)]
@@ -79,6 +76,7 @@ pub fn controller_for(config: &RunConfig) -> Result<Controller> {
 }
 
 /// Loads a bed-sim configuration file.
+#[cfg(feature = "sim")]
 pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow!("cannot read bed-sim config {}: {e}", path.display()))?;
@@ -111,35 +109,38 @@ pub fn run(args: &Args) -> Result<()> {
     if args.clock == Clock::Realtime {
         return run_realtime(&config, controller, args);
     }
-    let config_text = std::fs::read_to_string(&args.config).unwrap_or_default();
+    let replayed = args.replay_pedals.is_some();
     match args.bed {
-        BedMode::Inproc => {
-            let mut link = InProcess::new(load_bed(&config.bed.sim_config)?);
-            let meta =
-                session::run_meta(&controller, &info("inproc"), config.tolerance, &config_text);
-            session::execute(&mut controller, &mut link, &info("inproc"), &args.out, meta)?;
-        }
+        BedMode::Inproc => run_inproc(&config, &mut controller, &info("inproc"), args),
         BedMode::Lockstep => {
-            let session = bed_sim::net::open(&config.zenoh.listen, &config.zenoh.connect)
-                .map_err(|e| anyhow!(e))?;
-            let timeout = Duration::from_millis(config.bed.timeout_ms);
-            let mut link = ZenohLockstep::connect(&session, &config.bed.id, timeout)?;
-            let meta = session::run_meta(
-                &controller,
-                &info("lockstep"),
-                config.tolerance,
-                &config_text,
-            );
-            session::execute(
-                &mut controller,
-                &mut link,
-                &info("lockstep"),
-                &args.out,
-                meta,
-            )?;
+            let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+            let mut link = ZenohLockstep::connect(&session, &config.bed.id, config.bed.timeout())?;
+            let info = info("lockstep");
+            let meta = session::run_meta(&controller, &info, &config, replayed);
+            session::execute(&mut controller, &mut link, &info, &args.out, meta)?;
+            Ok(())
         }
     }
+}
+
+#[cfg(feature = "sim")]
+fn run_inproc(
+    config: &RunConfig,
+    controller: &mut Controller,
+    info: &RunInfo,
+    args: &Args,
+) -> Result<()> {
+    let mut link = ptbd::link::inproc::InProcess::new(load_bed(&config.bed.sim_config)?);
+    let meta = session::run_meta(controller, info, config, args.replay_pedals.is_some());
+    session::execute(controller, &mut link, info, &args.out, meta)?;
     Ok(())
+}
+
+#[cfg(not(feature = "sim"))]
+fn run_inproc(_: &RunConfig, _: &mut Controller, _: &RunInfo, _: &Args) -> Result<()> {
+    Err(anyhow!(
+        "--bed inproc: this ptbd was built without the simulator (cargo feature `sim`)"
+    ))
 }
 
 fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Result<()> {
@@ -152,8 +153,7 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
         ..config.realtime.clone()
     };
     options.validate().map_err(|e| anyhow!(e))?;
-    let session =
-        bed_sim::net::open(&config.zenoh.listen, &config.zenoh.connect).map_err(|e| anyhow!(e))?;
+    let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
     let info = RunInfo {
         mode: "realtime".into(),
         bed: config.bed.id.clone(),
@@ -166,9 +166,9 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
     std::fs::create_dir_all(&args.out)
         .map_err(|e| anyhow!("cannot create {}: {e}", args.out.display()))?;
     let recording = args.out.join("recording.mcap");
-    let config_text = std::fs::read_to_string(&args.config).unwrap_or_default();
-    let meta = session::run_meta(&controller, &info, config.tolerance, &config_text);
+    let meta = session::run_meta(&controller, &info, config, args.replay_pedals.is_some());
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
+    runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     let result = ptbd::realtime::run(
         controller,
         &session,
@@ -177,12 +177,6 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
         &info,
         recorder.sink(),
     );
-    let (records, dropped) = recorder.finish().map_err(|e| anyhow!("recording: {e}"))?;
-    let mut summary = result?;
-    summary.recording = Some(RecordingInfo {
-        path: recording.display().to_string(),
-        records,
-        dropped,
-    });
-    session::write_summary(&summary, &args.out)
+    session::finish(recorder, &recording, result.map_err(Into::into), &args.out)?;
+    Ok(())
 }

@@ -4,30 +4,33 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use ptbd::controller::Controller;
-use ptbd::evaluation::Tolerance;
+use ptbd::config::RunConfig;
 use ptbd::link::BedLink;
 use ptbd::record::{Recorder, RunMeta};
 use ptbd::runner::{self, RunInfo};
 use ptbd::summary::{RecordingInfo, Summary};
+use ptbd_core::controller::Controller;
 
-/// The recording's metadata for a run.
+/// The recording's metadata for a run of `config` (`replayed_pedals`: the driver was replaced
+/// by recorded pedals).
 pub fn run_meta(
     controller: &Controller,
     info: &RunInfo,
-    tolerance: Tolerance,
-    config: &str,
+    config: &RunConfig,
+    replayed_pedals: bool,
 ) -> RunMeta {
     RunMeta {
         schedule: controller.schedule().name().to_owned(),
         rate_hz: info.rate_hz,
         rated_power_kw: controller.vehicle().rated_power_kw,
         dt_s: controller.dt_s(),
-        tolerance,
+        tolerance: config.tolerance,
         bed: info.bed.clone(),
         mode: info.mode.clone(),
         version: env!("CARGO_PKG_VERSION").to_owned(),
-        config: config.to_owned(),
+        config: config.to_toml(),
+        drivetrain: Some(config.drivetrain),
+        driver: (!replayed_pedals).then(|| config.driver.clone()),
     }
 }
 
@@ -44,7 +47,7 @@ pub fn execute(
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let recording = out.join("recording.mcap");
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
-    runner::stop_on_signals();
+    runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     let total = controller.total_steps();
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -64,6 +67,16 @@ pub fn execute(
     });
     drop(sink);
     bar.finish_and_clear();
+    finish(recorder, &recording, result.map_err(Into::into), out)
+}
+
+/// Finalises the recording, adds it to the summary of `result`, writes and prints it.
+pub fn finish(
+    recorder: Recorder,
+    recording: &Path,
+    result: Result<Summary>,
+    out: &Path,
+) -> Result<Summary> {
     let (records, dropped) = recorder
         .finish()
         .map_err(|e| anyhow::anyhow!("recording: {e}"))?;

@@ -1,11 +1,10 @@
 //! The bed linked as a library: no network, no clock.
 
-use bed_sim::node::telemetry_message;
 use bed_sim::{Bed, BedInput};
 use ptb_protocol::PowertrainTelemetry;
 
 use super::{BedLink, BedReply, LinkError};
-use crate::controller::Command;
+use ptbd_core::controller::Command;
 
 /// bed-sim in the same process.
 pub struct InProcess {
@@ -39,12 +38,7 @@ pub fn bed_input(command: &Command) -> BedInput {
 impl BedLink for InProcess {
     fn exchange(&mut self, command: &Command, dt_s: f64) -> Result<BedReply, LinkError> {
         let out = self.bed.step(&bed_input(command), dt_s);
-        self.telemetry = Some(telemetry_message(
-            &out.telemetry,
-            command.step,
-            self.bed.time_s(),
-            0,
-        ));
+        self.telemetry = Some(out.telemetry.message(command.step, self.bed.time_s(), 0));
         self.unread = self.telemetry;
         Ok(BedReply {
             shaft_torque_nm: out.shaft_torque_nm,

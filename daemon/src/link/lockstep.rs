@@ -4,71 +4,30 @@
 //! they arrive.
 
 use std::collections::VecDeque;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use ptb_protocol::{
-    decode, encode_into, keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
-    Message, PowertrainTelemetry, SetpointMode,
+    keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry,
+    SetpointMode,
 };
+use ptb_zenoh::{decode_sample, header_time_ns, Publisher};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
-use zenoh::pubsub::{Publisher, Subscriber};
-use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::{Sample, SampleKind};
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use super::{BedLink, BedReply, LinkError};
-use crate::controller::Command;
-
-/// Wall-clock time for message headers, ns since the UNIX epoch (never used in results).
-pub fn wall_time_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
+use ptbd_core::controller::Command;
 
 fn transport(e: impl std::fmt::Display) -> LinkError {
     LinkError::Transport(e.to_string())
 }
 
-/// A publisher with the protocol's real-time QoS for control traffic.
-pub fn control_publisher<M: Message>(
-    session: &Session,
-    bed_id: &str,
-) -> Result<Publisher<'static>, LinkError> {
-    session
-        .declare_publisher(keys::key::<M>(bed_id))
-        .priority(Priority::RealTime)
-        .congestion_control(CongestionControl::Drop)
-        .express(true)
-        .wait()
-        .map_err(transport)
-}
-
-/// Waits until the liveliness token `key` is alive.
-pub fn wait_for_token(session: &Session, key: &str, timeout: Duration) -> Result<(), LinkError> {
-    let sub = session
-        .liveliness()
-        .declare_subscriber(key)
-        .history(true)
-        .wait()
-        .map_err(transport)?;
-    let deadline = Instant::now() + timeout;
-    while let Some(sample) = sub.recv_deadline(deadline).map_err(transport)? {
-        if sample.kind() == SampleKind::Put {
-            return Ok(());
-        }
-    }
-    Err(LinkError::Transport(format!(
-        "no liveliness token `{key}` within {} ms",
-        timeout.as_millis()
-    )))
-}
-
 /// The daemon's side of a lock-step run over Zenoh.
 pub struct ZenohLockstep {
     bed_id: String,
-    setpoint: Publisher<'static>,
-    pedals: Publisher<'static>,
+    setpoint: Publisher<DynoSetpoint>,
+    pedals: Publisher<DriverPedals>,
     measurements: Subscriber<FifoChannelHandler<Sample>>,
     /// A ring: a reader that falls behind loses the oldest telemetry, never stalls the
     /// session's reception of measurements as a full FIFO would.
@@ -78,7 +37,6 @@ pub struct ZenohLockstep {
     unread: VecDeque<PowertrainTelemetry>,
     last_step: u64,
     timeout: Duration,
-    buf: Vec<u8>,
     rejected: u64,
     resent: u64,
 }
@@ -104,24 +62,24 @@ impl ZenohLockstep {
             .map_err(transport)?;
         let link = Self {
             bed_id: bed_id.to_owned(),
-            setpoint: control_publisher::<DynoSetpoint>(session, bed_id)?,
-            pedals: control_publisher::<DriverPedals>(session, bed_id)?,
+            setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+            pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
             measurements,
             telemetry,
             latest_telemetry: None,
             unread: VecDeque::new(),
             last_step: 0,
             timeout,
-            buf: Vec::with_capacity(256),
             rejected: 0,
             resent: 0,
         };
-        wait_for_token(session, &keys::bed_liveliness(bed_id), timeout)?;
+        ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)
+            .map_err(LinkError::Transport)?;
         Ok(link)
     }
 
     fn publish(&mut self, command: &Command, dt_s: f64) -> Result<(), LinkError> {
-        let now_ns = wall_time_ns();
+        let now_ns = header_time_ns();
         let pedals = DriverPedals {
             header: Header::new(command.step, now_ns),
             test_time_s: command.time_s,
@@ -129,11 +87,7 @@ impl ZenohLockstep {
             brake: command.pedals.brake,
             drive_mode: DriveMode::Drive,
         };
-        encode_into(&pedals, &mut self.buf);
-        self.pedals
-            .put(self.buf.as_slice())
-            .wait()
-            .map_err(transport)?;
+        self.pedals.put(&pedals).map_err(transport)?;
         let setpoint = DynoSetpoint {
             header: Header::new(command.step, now_ns),
             test_time_s: command.time_s,
@@ -142,11 +96,7 @@ impl ZenohLockstep {
             hold_s: dt_s,
             mode: SetpointMode::Speed,
         };
-        encode_into(&setpoint, &mut self.buf);
-        self.setpoint
-            .put(self.buf.as_slice())
-            .wait()
-            .map_err(transport)
+        self.setpoint.put(&setpoint).map_err(transport)
     }
 
     /// How often a step had to be published again.
@@ -155,7 +105,7 @@ impl ZenohLockstep {
     }
 
     fn take_telemetry(&mut self, sample: &Sample) {
-        match decode::<PowertrainTelemetry>(&sample.payload().to_bytes()) {
+        match decode_sample::<PowertrainTelemetry>(sample) {
             // A repeated step's telemetry (after a resend) is the one already taken.
             Ok(t)
                 if self
@@ -185,7 +135,7 @@ impl BedLink for ZenohLockstep {
                 .recv_deadline(resend_at)
                 .map_err(transport)?
             {
-                match decode::<DynoMeasurement>(&sample.payload().to_bytes()) {
+                match decode_sample::<DynoMeasurement>(&sample) {
                     Ok(m) if m.setpoint_sequence == command.step => {
                         self.last_step = command.step;
                         return Ok(BedReply {

@@ -1,14 +1,16 @@
 //! Edge: how the control step reaches the bed. One trait, several transports:
-//! - [`inproc::InProcess`]: bed-sim linked as a library (no network; the fastest runs);
+//! - `inproc::InProcess` (feature `sim`): bed-sim linked as a library (no network; the
+//!   fastest runs);
 //! - [`lockstep::ZenohLockstep`]: any bed on Zenoh, in virtual time: publish pedals and
 //!   set-point for a step, wait for the measurement that echoes it.
 
+#[cfg(feature = "sim")]
 pub mod inproc;
 pub mod lockstep;
 
 use ptb_protocol::PowertrainTelemetry;
 
-use crate::controller::Command;
+use ptbd_core::controller::Command;
 
 /// The bed's answer to one step.
 #[derive(Debug, Clone, Copy, PartialEq)]

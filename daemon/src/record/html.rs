@@ -6,8 +6,8 @@ use std::fmt::Write;
 use plotters::prelude::*;
 
 use super::report::{Recording, Report};
-use crate::reference::ReferenceWhtc;
-use crate::units::{j_to_kwh, mps_to_kmh};
+use ptbd_core::reference::ReferenceWhtc;
+use ptbd_core::units::{j_to_kwh, mps_to_kmh};
 
 /// Points per plotted curve at most (the recording is thinned evenly for drawing only).
 const MAX_POINTS: usize = 4000;
@@ -378,8 +378,8 @@ fn component_tables(html: &mut String, report: &Report) {
                 html,
                 "<tr><td>positive engine work ratio</td><td colspan=\"3\">{ratio:.4}</td>\
                  <td>{}</td><td>{}</td></tr>",
-                crate::comparison::MIN_ENGINE_WORK_RATIO,
-                if ratio >= crate::comparison::MIN_ENGINE_WORK_RATIO {
+                ptbd_core::comparison::MIN_ENGINE_WORK_RATIO,
+                if ratio >= ptbd_core::comparison::MIN_ENGINE_WORK_RATIO {
                     "ok"
                 } else {
                     "FAIL"

@@ -22,7 +22,7 @@ use ptb_protocol::PowertrainTelemetry;
 
 use super::report::Recording;
 use super::StepRow;
-use crate::realtime::stats::TickTiming;
+use ptbd_core::realtime::stats::TickTiming;
 
 /// Name of the file [`export`] writes.
 const FILE_NAME: &str = "recording.mf4";
@@ -166,6 +166,12 @@ const STEP: Topic<StepRow> = Topic {
         field!(envelope),
     ],
 };
+
+/// Every field of a step record by name, as the MDF4 channels carry it (`f64`; the counts are
+/// exact below 2^53): what `ptbd replay` compares bit for bit.
+pub fn step_fields(row: &StepRow) -> impl Iterator<Item = (&'static str, f64)> + '_ {
+    STEP.channels.iter().map(move |c| (c.name, (c.value)(row)))
+}
 
 /// The `ptb::PowertrainTelemetry` topic (without its header), field by field.
 const TELEMETRY: Topic<PowertrainTelemetry> = Topic {

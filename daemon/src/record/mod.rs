@@ -35,11 +35,13 @@ use byteorder::LittleEndian;
 use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::{Deserialize, Serialize};
 
-use crate::controller::StepRecord;
-use crate::evaluation::{EnvelopeState, Tolerance};
-use crate::realtime::stats::TickTiming;
-use crate::realtime::watchdog::WatchdogEvent;
-use crate::schedule::Schedule;
+use ptbd_core::chassis::Drivetrain;
+use ptbd_core::controller::StepRecord;
+use ptbd_core::driver::DriverConfig;
+use ptbd_core::evaluation::{EnvelopeState, Tolerance};
+use ptbd_core::realtime::stats::TickTiming;
+use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::schedule::Schedule;
 
 /// OMG IDL of the step record (schema `ptbd::Step`).
 pub const STEP_IDL: &str = "module ptbd {
@@ -205,6 +207,12 @@ pub struct RunMeta {
     pub version: String,
     /// The run configuration (TOML), for the record.
     pub config: String,
+    /// Drivetrain of the chassis model (`ptbd replay` rebuilds the controller from it; absent in
+    /// recordings made before replay existed).
+    pub drivetrain: Option<Drivetrain>,
+    /// The closed-loop driver; absent when recorded pedals were replayed (`--replay-pedals`) or
+    /// in recordings made before replay existed.
+    pub driver: Option<DriverConfig>,
 }
 
 /// Something to record.

@@ -9,17 +9,17 @@ use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::Serialize;
 
 use super::{RunMeta, StepRow};
-use crate::comparison::{
+use crate::runner::{summarize_state, RunInfo, RunState};
+use crate::summary::Summary;
+use ptbd_core::comparison::{
     compare, component_work, Comparison, ComponentWork, MIN_ENGINE_WORK_RATIO,
 };
-use crate::driver::{PedalActivity, Pedals};
-use crate::evaluation::Evaluation;
-use crate::realtime::stats::{LoopStats, TickTiming};
-use crate::realtime::watchdog::WatchdogEvent;
-use crate::runner::{summarize_state, RunInfo, RunState};
-use crate::schedule::trace::Table;
-use crate::schedule::Schedule;
-use crate::summary::Summary;
+use ptbd_core::driver::{PedalActivity, Pedals};
+use ptbd_core::evaluation::Evaluation;
+use ptbd_core::realtime::stats::{LoopStats, TickTiming};
+use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::schedule::trace::Table;
+use ptbd_core::schedule::Schedule;
 
 /// Everything a recording holds, decoded.
 #[derive(Debug, Clone)]
@@ -63,6 +63,18 @@ fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
         mode: get("mode")?.clone(),
         version: get("version")?.clone(),
         config: get("config")?.clone(),
+        drivetrain: json_opt(map, "drivetrain")?,
+        driver: json_opt(map, "driver")?,
+    })
+}
+
+/// An optional metadata field holding JSON (`null` or missing: none).
+fn json_opt<T: serde::de::DeserializeOwned>(
+    map: &BTreeMap<String, String>,
+    key: &str,
+) -> Result<Option<T>, String> {
+    map.get(key).map_or(Ok(None), |text| {
+        serde_json::from_str(text).map_err(|e| format!("metadata `{key}`: {e}"))
     })
 }
 

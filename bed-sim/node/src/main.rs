@@ -1,0 +1,155 @@
+//! `bed-sim`: the simulated bed as its own process on Zenoh.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use bed_sim::realtime::{Publish, RealtimeOptions};
+use clap::{Parser, ValueEnum};
+use ptb_zenoh::ZenohConfig;
+
+/// A flag that SIGINT and SIGTERM set: the serving loop stops and the process prints its
+/// statistics.
+fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
+    }
+    Ok(stop)
+}
+
+/// How the bed keeps time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Clock {
+    /// Virtual time: advance by each set-point's `hold_s`, answer each set-point once.
+    Lockstep,
+    /// Real time: the bed's own loop at `--rate-hz`, following the newest set-point.
+    Realtime,
+}
+
+/// Simulated dynamometer with a simulated powertrain, answering a ptbd daemon over Zenoh.
+#[derive(Parser)]
+#[command(version, about)]
+struct Args {
+    /// bed-sim configuration (TOML, see configs/bed-sim/).
+    #[arg(long)]
+    config: PathBuf,
+    /// Bed id in the key expressions (`ptb/v1/<id>/...`).
+    #[arg(long, default_value = "bed1")]
+    bed_id: String,
+    /// Zenoh endpoints to connect to (the daemon listens on tcp/127.0.0.1:7447 by default).
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// Zenoh endpoints to listen on.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Lock-step (virtual time) or real time.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    clock: Clock,
+    /// Real time: loop and measurement rate, Hz.
+    #[arg(long, default_value_t = RealtimeOptions::default().rate_hz)]
+    rate_hz: f64,
+    /// Real time: SCHED_FIFO priority of the loop thread (1-99; 0 = normal scheduling).
+    #[arg(long, default_value_t = 0)]
+    rt_priority: i32,
+    /// Real time: pin the loop thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+    /// Real time: publish measurements once per period (`clock`), or also at once in answer
+    /// to every new set-point (`setpoint`, as a dyno whose fieldbus cycle the automation
+    /// system triggers).
+    #[arg(long, default_value = "clock", value_parser = str::parse::<Publish>)]
+    publish: Publish,
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(|e| format!("--bed-id: {e}"))?;
+    let options = RealtimeOptions {
+        rate_hz: args.rate_hz,
+        rt_priority: args.rt_priority,
+        cpu: args.cpu,
+        publish: args.publish,
+        ..RealtimeOptions::default()
+    };
+    if args.clock == Clock::Realtime {
+        // Only `rate_hz`, `rt_priority`, `cpu` and `publish` come from the command line, and
+        // `publish` is valid once parsed.
+        options.validate().map_err(|e| {
+            let flag = if e.starts_with("rt_priority") {
+                "--rt-priority"
+            } else {
+                "--rate-hz"
+            };
+            format!("{flag}: {e}")
+        })?;
+    }
+    let text = std::fs::read_to_string(&args.config)
+        .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
+    let config = bed_sim::BedConfig::from_toml_str(&text)
+        .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    let bed = bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
+    let session = ptb_zenoh::open(&ZenohConfig {
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+    })?;
+    let stop = stop_on_signals()?;
+    match args.clock {
+        Clock::Lockstep => {
+            eprintln!(
+                "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh",
+                args.bed_id,
+                bed.rated_power_w() / 1e3
+            );
+            let stats = bed_sim_node::lockstep::serve_lockstep(&session, &args.bed_id, bed, &stop)?;
+            eprintln!(
+                "bed-sim: {} steps, {} messages rejected",
+                stats.steps, stats.rejected
+            );
+        }
+        Clock::Realtime => {
+            eprintln!(
+                "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh \
+                 (--publish {})",
+                args.bed_id,
+                bed.rated_power_w() / 1e3,
+                options.rate_hz,
+                options.publish
+            );
+            let stats = bed_sim_node::realtime::serve_realtime(
+                &session,
+                &args.bed_id,
+                bed,
+                &options,
+                &stop,
+            )?;
+            eprintln!(
+                "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
+                 rejected, {} safe stops",
+                stats.steps,
+                stats.measurements,
+                stats.setpoints_received,
+                stats.rejected,
+                stats.safe_stops
+            );
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    match run(&Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,99 @@
+//! The embedded bed: a bed-sim server on its own thread and its own Zenoh session, as `ptbd
+//! demo`, `ptbd bench` and the integration tests run one beside the daemon.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+use bed_sim::realtime::RealtimeOptions;
+use bed_sim::{Bed, BedConfig};
+use ptb_zenoh::ZenohConfig;
+
+use crate::lockstep::{serve_lockstep, NodeStats};
+use crate::realtime::{serve_realtime, RealtimeStats};
+
+/// A bed-sim server running on a thread of its own; it stops when [`EmbeddedBed::finish`] is
+/// called or the value is dropped.
+pub struct EmbeddedBed<S> {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<S, String>>>,
+}
+
+impl<S: Send + 'static> EmbeddedBed<S> {
+    fn spawn(
+        config: &BedConfig,
+        zenoh: &ZenohConfig,
+        bed_id: &str,
+        serve: impl FnOnce(&zenoh::Session, &str, Bed, &AtomicBool) -> Result<S, String>
+            + Send
+            + 'static,
+    ) -> Result<Self, String> {
+        let bed = Bed::new(config).map_err(|e| e.to_string())?;
+        let session = ptb_zenoh::open(zenoh)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (stop, bed_id) = (Arc::clone(&stop), bed_id.to_owned());
+            std::thread::Builder::new()
+                .name(format!("bed-sim {bed_id}"))
+                .spawn(move || serve(&session, &bed_id, bed, &stop))
+                .map_err(|e| format!("cannot start the bed thread: {e}"))?
+        };
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// The flag that stops the server (a test sets it to take the bed away mid-run).
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.stop)
+    }
+
+    /// Stops the server and returns what it did.
+    pub fn finish(mut self) -> Result<S, String> {
+        self.join()
+            .unwrap_or_else(|| Err("the bed was already stopped".into()))
+    }
+
+    fn join(&mut self) -> Option<Result<S, String>> {
+        self.stop.store(true, Ordering::Relaxed);
+        let thread = self.thread.take()?;
+        Some(
+            thread
+                .join()
+                .unwrap_or_else(|_| Err("the bed thread panicked".into())),
+        )
+    }
+}
+
+impl<S> Drop for EmbeddedBed<S> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// A lock-step bed `bed_id` on a session of `zenoh`.
+pub fn lockstep(
+    config: &BedConfig,
+    zenoh: &ZenohConfig,
+    bed_id: &str,
+) -> Result<EmbeddedBed<NodeStats>, String> {
+    EmbeddedBed::spawn(config, zenoh, bed_id, serve_lockstep)
+}
+
+/// A real-time bed `bed_id` on a session of `zenoh`.
+pub fn realtime(
+    config: &BedConfig,
+    zenoh: &ZenohConfig,
+    bed_id: &str,
+    options: &RealtimeOptions,
+) -> Result<EmbeddedBed<RealtimeStats>, String> {
+    options.validate()?;
+    let options = options.clone();
+    EmbeddedBed::spawn(config, zenoh, bed_id, move |session, bed_id, bed, stop| {
+        serve_realtime(session, bed_id, bed, &options, stop)
+    })
+}

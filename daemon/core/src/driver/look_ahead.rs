@@ -1,0 +1,126 @@
+//! The look-ahead driver (spec section 5), the default: feed-forward from the road-load model
+//! towards the target a look-ahead time ahead (so it anticipates instead of reacting), an
+//! integral term for what the model does not know, anti-windup, and pedal rate limits.
+
+use serde::{Deserialize, Serialize};
+
+use super::{check_non_negative, check_positive, pedals_for_force, rate_limit};
+use super::{DriverInput, DriverInternals, Pedals, VehicleModel};
+
+/// Parameters of the look-ahead driver.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LookAheadParams {
+    /// Width of the feed-forward window, s: the feed-forward acceleration is the target's mean
+    /// acceleration over [t − w/2, t + w/2], so the driver starts to act on a change w/2 before
+    /// it comes and smooths the 1 Hz kinks of the schedule without lagging behind it.
+    pub look_ahead_s: f64,
+    /// Proportional gain on the speed error, 1/s.
+    pub kp_per_s: f64,
+    /// Integral gain on the speed error, 1/s².
+    pub ki_per_s2: f64,
+    /// Largest integral correction as an acceleration, m/s².
+    pub integral_limit_mps2: f64,
+    /// Largest accelerator pedal speed, 1/s.
+    pub accelerator_rate_per_s: f64,
+    /// Largest brake pedal speed, 1/s.
+    pub brake_rate_per_s: f64,
+}
+
+impl Default for LookAheadParams {
+    /// Tuned on the C-WTVC with the ideal powertrain: against the default PID, 0.74x the
+    /// pedal travel, fewer reversals and 0.38x the largest speed deviation.
+    fn default() -> Self {
+        Self {
+            look_ahead_s: 3.0,
+            kp_per_s: 0.6,
+            ki_per_s2: 0.2,
+            integral_limit_mps2: 0.5,
+            accelerator_rate_per_s: 2.5,
+            brake_rate_per_s: 3.0,
+        }
+    }
+}
+
+impl LookAheadParams {
+    /// Checks every parameter; the error names the field and the rule.
+    pub fn validate(&self) -> Result<(), String> {
+        check_positive("driver.look_ahead_s", self.look_ahead_s)?;
+        check_non_negative("driver.kp_per_s", self.kp_per_s)?;
+        check_non_negative("driver.ki_per_s2", self.ki_per_s2)?;
+        check_non_negative("driver.integral_limit_mps2", self.integral_limit_mps2)?;
+        check_positive("driver.accelerator_rate_per_s", self.accelerator_rate_per_s)?;
+        check_positive("driver.brake_rate_per_s", self.brake_rate_per_s)
+    }
+}
+
+/// The default driver: look-ahead feed-forward plus integral action.
+#[derive(Debug, Clone)]
+pub struct LookAheadDriver {
+    params: LookAheadParams,
+    model: VehicleModel,
+    integral_mps: f64,
+    pedals: Pedals,
+    pub(super) internals: DriverInternals,
+}
+
+impl LookAheadDriver {
+    /// A driver with its parameters and vehicle model.
+    pub fn new(params: LookAheadParams, model: VehicleModel) -> Self {
+        Self {
+            params,
+            model,
+            integral_mps: 0.0,
+            pedals: Pedals::default(),
+            internals: DriverInternals::default(),
+        }
+    }
+
+    /// One step: the pedals for the coming `dt_s`.
+    pub fn step(&mut self, input: &DriverInput<'_>, dt_s: f64) -> Pedals {
+        let p = &self.params;
+        let v = input.speed_mps;
+        let now = input.schedule.target(input.time_s);
+        let ahead = input.schedule.target(input.time_s + 0.5 * p.look_ahead_s);
+        let behind = input.schedule.target(input.time_s - 0.5 * p.look_ahead_s);
+        let error_mps = now.speed_mps - v;
+        // Anti-windup: integrate only while the pedal that would act on the error is free.
+        let saturated = (error_mps > 0.0 && self.pedals.accelerator >= 1.0)
+            || (error_mps < 0.0 && self.pedals.brake >= 1.0);
+        // Standing still with a standing target there is nothing to learn.
+        let at_rest = now.speed_mps <= 0.0 && v <= 0.0;
+        if !saturated && !at_rest {
+            let limit = p.integral_limit_mps2 / p.ki_per_s2.max(f64::MIN_POSITIVE);
+            self.integral_mps = (self.integral_mps + error_mps * dt_s).clamp(-limit, limit);
+        }
+        let feed_forward_mps2 = (ahead.speed_mps - behind.speed_mps) / p.look_ahead_s;
+        let accel_mps2 =
+            feed_forward_mps2 + p.kp_per_s * error_mps + p.ki_per_s2 * self.integral_mps;
+        let force_n = self.model.mass_kg * accel_mps2
+            + self.model.vehicle.road_load_n(v, now.gradient_percent);
+        self.internals = DriverInternals {
+            speed_error_mps: error_mps,
+            feed_forward_mps2,
+            error_integral_m: self.integral_mps,
+            demand_acceleration_mps2: accel_mps2,
+            demand_force_n: force_n,
+        };
+        let mut want = pedals_for_force(&self.model, force_n, v);
+        if at_rest && ahead.speed_mps <= 0.0 {
+            // Hold the vehicle at a standstill.
+            want = Pedals {
+                accelerator: 0.0,
+                brake: want.brake.max(0.3),
+            };
+        }
+        self.pedals = Pedals {
+            accelerator: rate_limit(
+                self.pedals.accelerator,
+                want.accelerator,
+                p.accelerator_rate_per_s * dt_s,
+            ),
+            brake: rate_limit(self.pedals.brake, want.brake, p.brake_rate_per_s * dt_s),
+        };
+        self.pedals
+    }
+}

@@ -1,0 +1,36 @@
+//! ptbd-core: the pure core of the gtr No. 4 Annex 10 powertrain-method test-bed controller.
+//!
+//! Everything here is deterministic: inputs and time as data in, outputs out. The crate opens
+//! no file, socket or thread, reads no clock and no environment; its `clippy.toml` makes any
+//! such call a CI failure, and its dependencies (see `cargo tree -p ptbd-core`) are pure too.
+//! The same code runs lock-step in virtual time, in process, in real time against a dyno, in
+//! the test harness on a mock clock, and in `ptbd replay`.
+//!
+//! - [`vehicle`]: the generic vehicle from the rated power (eq. 1-6), road load (eq. 7).
+//! - [`schedule`]: target speed and gradient; the official table (eq. 9), plain traces, the
+//!   Minicycle method (report ch. 5.2).
+//! - [`reference`]: the reference WHTC power; [`cycle_work`]: work of a schedule (eq. 7-8).
+//! - [`chassis`]: final drive, brake blending, the energy-exact integrator, the set-point.
+//! - [`driver`]: look-ahead, PID and replay drivers; pedal activity.
+//! - [`evaluation`]: wheel-hub work, system work (eq. 10), tolerance envelope, regression.
+//! - [`comparison`]: component work and regressions against a reference run (Table 9.1).
+//! - [`controller`]: one control step; [`ideal`]: an ideal powertrain for tests.
+//! - [`realtime`]: the real-time loop's policies as a tick state machine (deadline
+//!   bookkeeping, zero-order hold, fresh-data filter, watchdog, safe-stop ramp, round-trip
+//!   matching, loop statistics), driven by a thin shell in `ptbd`.
+//! - [`units`]: km/h and rpm conversions for the edges.
+
+#![warn(missing_docs)]
+
+pub mod chassis;
+pub mod comparison;
+pub mod controller;
+pub mod cycle_work;
+pub mod driver;
+pub mod evaluation;
+pub mod ideal;
+pub mod realtime;
+pub mod reference;
+pub mod schedule;
+pub mod units;
+pub mod vehicle;

@@ -1,0 +1,575 @@
+//! The real-time loop's policies as a tick state machine: [`LoopCore::tick`] takes the tick's
+//! times and the newest measurement the shell holds, and returns what to publish. No clock, no
+//! socket, no thread: the shell in `ptbd` (Zenoh, `ptbd_rt::PeriodTimer`) and the test harness
+//! (a simulated link on a mock clock) drive the same code.
+//!
+//! Per tick `k` (period `dt`, absolute deadline `start + k·dt`):
+//! 1. **Fresh data only.** The newest measurement the shell holds is used if it is new (not the
+//!    one seen at the last tick), its `header.sequence_number` is higher than the one held and
+//!    its `bed_time_s` did not go back; a duplicate or a reordered one is refused and counted
+//!    ([`Refused`]), and the loop keeps the one it held (zero-order hold, with its age).
+//! 2. **Round trip**: a new measurement that echoes a set-point for the first time gives the
+//!    set-point's round trip (a bed on its own clock re-echoes; those do not count).
+//! 3. **Watchdog** ([`watchdog::Watchdog`]): the held measurement older than the limit, or the
+//!    bed's token gone → safe stop, test invalid. A requested stop (signal, operator) → the
+//!    same controlled stop, the run incomplete.
+//! 4. **Running**: the held torque completes step `k − 1` in the controller, then the command
+//!    for step `k` goes out. **Safe stop**: pedals zero, set-point `SAFE_STOP` on the ramp
+//!    ([`watchdog::SafeStopRamp`]) from the last commanded speed, then zero held for
+//!    [`LoopPolicy::stop_hold_s`], then the loop ends.
+//! 5. Loop statistics every second, the daemon state at its rate.
+//!
+//! **Catch-up policy** (a late tick, e.g. after a VM pause): deadlines stay absolute, so the
+//! ticks whose deadlines passed run at once, back to back. While running, each is one control
+//! step with the held measurement (test time stays `k·dt`, so the run has exactly duration ×
+//! rate steps and the schedule is not stretched). The safe-stop ramp is computed from the
+//! monotonic time since the stop began, never from the tick count: ticks that catch up after
+//! a stall all command the ramp's value at their wake-up, so a stall neither compresses the
+//! ramp into a burst nor delays its end.
+
+pub mod stats;
+pub mod watchdog;
+
+use ptb_protocol::{
+    DaemonState, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics,
+    RunPhase, SetpointMode, Stamped,
+};
+use serde::{Deserialize, Serialize};
+
+use self::stats::{LoopStats, TickTiming};
+use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
+use crate::controller::{Command, Controller, StepRecord};
+
+/// Settings of a real-time run (`[realtime]` in the run configuration; rate and duration come
+/// from `[loop]` and the command line).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeOptions {
+    /// Control rate, Hz.
+    #[serde(skip)]
+    pub rate_hz: f64,
+    /// Stop after this much test time, s (default: the whole schedule).
+    #[serde(skip)]
+    pub duration_s: Option<f64>,
+    /// SCHED_FIFO priority of the loop thread (0: normal scheduling).
+    pub rt_priority: i32,
+    /// CPU to pin the loop thread to.
+    pub cpu: Option<usize>,
+    /// Busy-wait before each deadline, µs.
+    pub spin_us: u64,
+    /// Watchdog: oldest measurement accepted, ms.
+    pub max_measurement_age_ms: f64,
+    /// Safe stop: vehicle deceleration of the set-point ramp, m/s².
+    pub safe_stop_decel_mps2: f64,
+    /// How often the daemon state is published for monitors, Hz.
+    pub state_rate_hz: f64,
+    /// How long to wait for the bed before the run, s.
+    pub startup_timeout_s: f64,
+}
+
+impl Default for RealtimeOptions {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            duration_s: None,
+            rt_priority: 0,
+            cpu: None,
+            spin_us: 50,
+            max_measurement_age_ms: 50.0,
+            safe_stop_decel_mps2: 2.0,
+            state_rate_hz: 20.0,
+            startup_timeout_s: 10.0,
+        }
+    }
+}
+
+impl RealtimeOptions {
+    /// Checks every setting; the error names it and the rule.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(100.0..=10_000.0).contains(&self.rate_hz) {
+            return Err(format!(
+                "loop rate {} Hz must be in 100-10000",
+                self.rate_hz
+            ));
+        }
+        if self.duration_s.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+            return Err("duration_s must be > 0".into());
+        }
+        if !(0..=99).contains(&self.rt_priority) {
+            return Err(format!(
+                "realtime.rt_priority = {} must be in 0-99",
+                self.rt_priority
+            ));
+        }
+        let positive = [
+            ("max_measurement_age_ms", self.max_measurement_age_ms),
+            ("safe_stop_decel_mps2", self.safe_stop_decel_mps2),
+            ("state_rate_hz", self.state_rate_hz),
+            ("startup_timeout_s", self.startup_timeout_s),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("realtime.{name} = {v} must be > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The loop's settings in the units it counts in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopPolicy {
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Period, ns.
+    pub period_ns: u64,
+    /// Control steps to run (the schedule, or the configured duration).
+    pub total_steps: u64,
+    /// When the loop stops on its own.
+    pub watchdog: Watchdog,
+    /// Deceleration of the safe-stop ramp at the dyno connection, rad/s².
+    pub decel_rad_s2: f64,
+    /// How long the set-point stays at zero after the ramp before the loop ends, s.
+    pub stop_hold_s: f64,
+    /// The daemon state goes out every this many ticks.
+    pub state_every: u64,
+    /// Loop statistics go out every this many ticks (once a second).
+    pub stats_every: u64,
+}
+
+impl LoopPolicy {
+    /// The policy of `options` for `controller`'s schedule and step.
+    pub fn new(options: &RealtimeOptions, controller: &Controller) -> Result<Self, String> {
+        options.validate()?;
+        let dt_s = controller.dt_s();
+        Ok(Self {
+            rate_hz: options.rate_hz,
+            period_ns: (dt_s * 1e9).round() as u64,
+            total_steps: options.duration_s.map_or(controller.total_steps(), |d| {
+                ((d / dt_s).round() as u64).min(controller.total_steps())
+            }),
+            watchdog: Watchdog {
+                max_measurement_age_ns: (options.max_measurement_age_ms * 1e6) as u64,
+            },
+            decel_rad_s2: options.safe_stop_decel_mps2
+                * controller.chassis().drivetrain().shaft_per_vehicle(),
+            stop_hold_s: 0.5,
+            state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
+            stats_every: (options.rate_hz.round() as u64).max(1),
+        })
+    }
+}
+
+/// What the shell holds at a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickInput {
+    /// Tick number from 0.
+    pub index: u64,
+    /// The tick's absolute deadline, monotonic ns.
+    pub deadline_ns: u64,
+    /// When the tick began (at or after the deadline), monotonic ns.
+    pub woke_ns: u64,
+    /// Wall-clock time for the headers of what goes out, ns since the UNIX epoch.
+    pub wall_time_ns: u64,
+    /// The newest measurement received, with its receive time (monotonic ns).
+    pub newest: Option<Stamped<DynoMeasurement>>,
+    /// Whether the bed's liveliness token is alive.
+    pub bed_alive: bool,
+    /// Messages the shell could not decode so far.
+    pub shell_rejected: u64,
+    /// The operator or a signal asks the loop to stop: the controlled stop begins (once).
+    pub stop_requested: bool,
+}
+
+/// What the shell sends for a tick, in this order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TickOutput {
+    /// Pedals and set-point of this tick; the shell reports the set-point's publication with
+    /// [`LoopCore::sent`].
+    pub command: Option<(DriverPedals, DynoSetpoint)>,
+    /// The control step completed at this tick, for the recording (also at the last tick,
+    /// the one that is `done`).
+    pub step: Option<StepRecord>,
+    /// The watchdog fired at this tick.
+    pub watchdog: Option<WatchdogEvent>,
+    /// Loop statistics for monitors.
+    pub loop_statistics: Option<LoopStatistics>,
+    /// The daemon's state for monitors.
+    pub state: Option<DaemonState>,
+    /// The run is over: no command went out; call [`LoopCore::finish`].
+    pub done: bool,
+}
+
+/// Measurements the loop refused, by reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Refused {
+    /// The same `header.sequence_number` as the one held.
+    pub duplicate: u64,
+    /// A lower `header.sequence_number`, or a `bed_time_s` earlier than the one held.
+    pub reordered: u64,
+}
+
+impl Refused {
+    /// All refused measurements.
+    pub fn total(&self) -> u64 {
+        self.duplicate + self.reordered
+    }
+}
+
+/// Publication times of recent set-points by sequence, for the round trip.
+#[derive(Debug, Clone)]
+struct SentRing {
+    slots: Vec<(u64, u64)>,
+}
+
+impl SentRing {
+    const SIZE: usize = 16384;
+
+    fn new() -> Self {
+        Self {
+            slots: vec![(u64::MAX, 0); Self::SIZE],
+        }
+    }
+
+    fn record(&mut self, sequence: u64, ns: u64) {
+        self.slots[sequence as usize % Self::SIZE] = (sequence, ns);
+    }
+
+    fn sent_ns(&self, sequence: u64) -> Option<u64> {
+        let (s, ns) = self.slots[sequence as usize % Self::SIZE];
+        (s == sequence).then_some(ns)
+    }
+}
+
+/// A safe stop in progress.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SafeStop {
+    ramp: SafeStopRamp,
+    /// When it began, monotonic ns.
+    since_ns: u64,
+    /// The tick it began at.
+    from_tick: u64,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct LoopEnd {
+    /// The controller as the run left it.
+    pub controller: Controller,
+    /// Every tick's timing, summed up.
+    pub stats: LoopStats,
+    /// Why the watchdog stopped the run, if it did.
+    pub watchdog: Option<WatchdogEvent>,
+    /// Measurements refused.
+    pub refused: Refused,
+    /// Test time at which a requested stop began, s, if one was requested.
+    pub interrupted_at_s: Option<f64>,
+    /// The last daemon state (phase `FINISHED` or `FAILED`).
+    pub state: DaemonState,
+}
+
+/// The real-time loop without its clock and sockets.
+#[derive(Debug, Clone)]
+pub struct LoopCore {
+    controller: Controller,
+    policy: LoopPolicy,
+    stats: LoopStats,
+    sent: SentRing,
+    /// The measurement in use, with its receive time.
+    held: Option<Stamped<DynoMeasurement>>,
+    /// Receive time of the measurement seen at the last tick (used or refused).
+    seen_ns: Option<u64>,
+    refused: Refused,
+    shell_rejected: u64,
+    /// The newest set-point whose round trip is recorded.
+    last_echoed: Option<u64>,
+    issued: Option<Command>,
+    last_record: Option<StepRecord>,
+    safe_stop: Option<SafeStop>,
+    event: Option<WatchdogEvent>,
+    interrupted_at_s: Option<f64>,
+    timing: TickTiming,
+    deadline_ns: u64,
+}
+
+impl LoopCore {
+    /// A loop that will run `controller` under `policy`.
+    pub fn new(controller: Controller, policy: LoopPolicy) -> Self {
+        Self {
+            controller,
+            policy,
+            stats: LoopStats::default(),
+            sent: SentRing::new(),
+            held: None,
+            seen_ns: None,
+            refused: Refused::default(),
+            shell_rejected: 0,
+            last_echoed: None,
+            issued: None,
+            last_record: None,
+            safe_stop: None,
+            event: None,
+            interrupted_at_s: None,
+            timing: TickTiming::default(),
+            deadline_ns: 0,
+        }
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> &LoopPolicy {
+        &self.policy
+    }
+
+    /// The measurement in use (zero-order hold), with its receive time.
+    pub fn held(&self) -> Option<Stamped<DynoMeasurement>> {
+        self.held
+    }
+
+    /// Measurements refused so far.
+    pub fn refused(&self) -> Refused {
+        self.refused
+    }
+
+    /// The run's phase now.
+    pub fn phase(&self) -> RunPhase {
+        if self.safe_stop.is_some() {
+            RunPhase::SafeStop
+        } else {
+            RunPhase::Running
+        }
+    }
+
+    /// Takes the newest measurement if it is new and fresh (step 1 of the module doc); returns
+    /// it when it was taken.
+    fn take(
+        &mut self,
+        newest: Option<Stamped<DynoMeasurement>>,
+    ) -> Option<Stamped<DynoMeasurement>> {
+        let candidate = newest.filter(|c| self.seen_ns != Some(c.received_ns))?;
+        self.seen_ns = Some(candidate.received_ns);
+        if let Some(held) = self.held {
+            let (seq, held_seq) = (
+                candidate.msg.header.sequence_number,
+                held.msg.header.sequence_number,
+            );
+            if seq == held_seq {
+                self.refused.duplicate += 1;
+                return None;
+            }
+            if seq < held_seq || candidate.msg.bed_time_s < held.msg.bed_time_s {
+                self.refused.reordered += 1;
+                return None;
+            }
+        }
+        self.held = Some(candidate);
+        Some(candidate)
+    }
+
+    fn rejected(&self) -> u64 {
+        self.shell_rejected + self.refused.total()
+    }
+
+    /// The daemon state for monitors.
+    fn state(&self, sequence: u64, phase: RunPhase, wall_time_ns: u64) -> DaemonState {
+        let last = self.last_record.as_ref();
+        let c = &self.controller;
+        DaemonState {
+            header: Header::new(sequence, wall_time_ns),
+            phase,
+            test_time_s: c.time_s(),
+            target_speed_mps: last.map_or(0.0, |r| r.target.speed_mps),
+            vehicle_speed_mps: c.chassis().speed_mps(),
+            gradient_percent: last.map_or(0.0, |r| r.target.gradient_percent),
+            wheel_force_n: last.map_or(0.0, |r| r.chassis.wheel_force_n),
+            wheel_power_w: last.map_or(0.0, |r| r.chassis.wheel_power_w),
+            system_work_j: c.evaluation().system_work_j(),
+            steps: c.steps(),
+            rejected_messages: self.rejected(),
+        }
+    }
+
+    fn command(
+        &self,
+        sequence: u64,
+        time_s: f64,
+        setpoint: (f64, f64, SetpointMode),
+        pedals: (f64, f64),
+        wall_time_ns: u64,
+    ) -> (DriverPedals, DynoSetpoint) {
+        let header = Header::new(sequence, wall_time_ns);
+        (
+            DriverPedals {
+                header,
+                test_time_s: time_s,
+                accelerator: pedals.0,
+                brake: pedals.1,
+                drive_mode: DriveMode::Drive,
+            },
+            DynoSetpoint {
+                header,
+                test_time_s: time_s,
+                speed_rad_s: setpoint.0,
+                acceleration_rad_s2: setpoint.1,
+                hold_s: self.controller.dt_s(),
+                mode: setpoint.2,
+            },
+        )
+    }
+
+    /// One tick (see the module doc). After publishing the command the shell calls
+    /// [`Self::sent`], after all the tick's work [`Self::end_tick`] — unless `done`.
+    pub fn tick(&mut self, input: &TickInput) -> TickOutput {
+        self.shell_rejected = input.shell_rejected;
+        self.deadline_ns = input.deadline_ns;
+        self.timing = TickTiming {
+            tick: input.index,
+            time_ns: (self.controller.time_s() * 1e9).round() as u64,
+            jitter_ns: input.woke_ns.saturating_sub(input.deadline_ns),
+            ..TickTiming::default()
+        };
+        if let Some(m) = self.take(input.newest) {
+            let echoed = m.msg.setpoint_sequence;
+            if self.last_echoed.is_none_or(|e| echoed > e) {
+                if let Some(t) = self.sent.sent_ns(echoed).filter(|&t| t <= m.received_ns) {
+                    self.timing.rtt_ns = m.received_ns - t;
+                    self.last_echoed = Some(echoed);
+                }
+            }
+        }
+        let (torque_nm, age_ns) = self.held.map_or((0.0, u64::MAX), |h| {
+            (
+                h.msg.shaft_torque_nm,
+                input.woke_ns.saturating_sub(h.received_ns),
+            )
+        });
+        self.timing.measurement_age_ns = age_ns;
+        let mut out = TickOutput::default();
+        if self.safe_stop.is_none() {
+            let fault = self.policy.watchdog.check(age_ns, input.bed_alive);
+            if let Some(reason) = fault {
+                let fired = WatchdogEvent {
+                    time_s: self.controller.time_s(),
+                    step: self.controller.steps(),
+                    reason,
+                };
+                out.watchdog = Some(fired.clone());
+                self.event = Some(fired);
+            } else if input.stop_requested {
+                self.interrupted_at_s = Some(self.controller.time_s());
+            }
+            if self.event.is_some() || self.interrupted_at_s.is_some() {
+                self.safe_stop = Some(SafeStop {
+                    ramp: SafeStopRamp {
+                        start_speed_rad_s: self.issued.map_or(0.0, |c| c.setpoint_speed_rad_s),
+                        decel_rad_s2: self.policy.decel_rad_s2,
+                    },
+                    since_ns: input.woke_ns,
+                    from_tick: input.index,
+                });
+            }
+        }
+        match self.safe_stop {
+            None => {
+                if self.issued.take().is_some() {
+                    out.step = Some(self.controller.advance(torque_nm));
+                    self.last_record = out.step;
+                }
+                if self.controller.steps() >= self.policy.total_steps {
+                    out.done = true;
+                    return out;
+                }
+                let c = self.controller.command();
+                out.command = Some(self.command(
+                    c.step,
+                    c.time_s,
+                    (
+                        c.setpoint_speed_rad_s,
+                        c.setpoint_acceleration_rad_s2,
+                        SetpointMode::Speed,
+                    ),
+                    (c.pedals.accelerator, c.pedals.brake),
+                    input.wall_time_ns,
+                ));
+                self.issued = Some(c);
+            }
+            Some(stop) => {
+                // From time, not from ticks: see the catch-up policy.
+                let elapsed_s = input.woke_ns.saturating_sub(stop.since_ns) as f64 * 1e-9;
+                let speed = stop.ramp.speed_rad_s(elapsed_s);
+                let ramp_s = stop.ramp.start_speed_rad_s / stop.ramp.decel_rad_s2;
+                if speed <= 0.0 && elapsed_s > ramp_s + self.policy.stop_hold_s {
+                    out.done = true;
+                    return out;
+                }
+                let sequence = self.controller.steps() + (input.index - stop.from_tick);
+                out.command = Some(self.command(
+                    sequence,
+                    self.controller.time_s(),
+                    (
+                        speed,
+                        stop.ramp.acceleration_rad_s2(elapsed_s),
+                        SetpointMode::SafeStop,
+                    ),
+                    (0.0, 0.0),
+                    input.wall_time_ns,
+                ));
+            }
+        }
+        if input.index % self.policy.stats_every == 0 && input.index > 0 {
+            let l = self.stats.summary(self.policy.rate_hz);
+            out.loop_statistics = Some(LoopStatistics {
+                header: Header::new(input.index, input.wall_time_ns),
+                test_time_s: self.controller.time_s(),
+                rate_hz: l.rate_hz,
+                steps: l.steps,
+                missed_deadlines: l.missed_deadlines,
+                jitter_us: l.jitter_us,
+                compute_us: l.compute_us,
+                measurement_age_us: l.measurement_age_us,
+                rtt_us: l.rtt_us,
+            });
+        }
+        if input.index % self.policy.state_every == 0 {
+            out.state = Some(self.state(input.index, self.phase(), input.wall_time_ns));
+        }
+        out
+    }
+
+    /// The shell published the set-point `sequence` at `sent_ns` (monotonic).
+    pub fn sent(&mut self, sequence: u64, sent_ns: u64) {
+        self.sent.record(sequence, sent_ns);
+    }
+
+    /// The tick's work ended at `done_ns` (monotonic): its timing, added to the statistics.
+    pub fn end_tick(&mut self, done_ns: u64) -> TickTiming {
+        let woke_ns = self.deadline_ns + self.timing.jitter_ns;
+        self.timing.compute_ns = done_ns.saturating_sub(woke_ns);
+        self.timing.missed = u8::from(done_ns > self.deadline_ns + self.policy.period_ns);
+        self.stats.add(&self.timing);
+        self.timing
+    }
+
+    /// The end of the run: the controller, the statistics and the last state.
+    pub fn finish(self, wall_time_ns: u64) -> LoopEnd {
+        // FINISHED only for a schedule driven to its end.
+        let phase = if self.event.is_some() || self.interrupted_at_s.is_some() {
+            RunPhase::Failed
+        } else {
+            RunPhase::Finished
+        };
+        let state = self.state(self.stats.steps, phase, wall_time_ns);
+        LoopEnd {
+            state,
+            refused: self.refused,
+            interrupted_at_s: self.interrupted_at_s,
+            watchdog: self.event,
+            stats: self.stats,
+            controller: self.controller,
+        }
+    }
+}

@@ -1,0 +1,30 @@
+//! ptbd-rt: what a real-time loop thread needs around a pure tick state machine, shared by the
+//! ptbd daemon and the bed simulator.
+//!
+//! - [`clock`]: the [`Clock`] trait; [`MonotonicClock`] (`CLOCK_MONOTONIC`) for the shells and
+//!   [`MockClock`], whose [`MockHandle`] alone moves time, for tests and replay.
+//! - [`timer`]: [`PeriodTimer`], absolute deadlines (`start + k·period`) with
+//!   `clock_nanosleep(TIMER_ABSTIME)` and a short spin, so a late tick never shifts the next.
+//! - [`thread`]: best-effort real-time setup of the calling thread (SCHED_FIFO, pinning,
+//!   locked memory, minimal timer slack), reporting what the OS refused.
+//! - [`seqlock`]: the newest value of a message from network callbacks to the loop thread,
+//!   lock-free for both: writers never wait for the reader, the reader never waits at all.
+//! - [`hand_off`]: jobs of several threads serialised without any of them waiting.
+//!
+//! The protocol's control messages (measurement, set-point, pedals) with their receive time
+//! implement [`Words`], so a [`Newest`] carries them.
+
+#![warn(missing_docs)]
+
+pub mod clock;
+pub mod hand_off;
+pub mod seqlock;
+pub mod thread;
+pub mod timer;
+mod words;
+
+pub use clock::{monotonic_ns, Clock, MockClock, MockHandle, MonotonicClock};
+pub use hand_off::{HandOff, Turn};
+pub use seqlock::{Newest, Read, Words};
+pub use thread::{setup_current_thread, RtSetup};
+pub use timer::{PeriodTimer, Tick};

@@ -1,0 +1,247 @@
+//! Edge: the real-time loop as ptbd runs it in a lab — a thin shell around the pure tick state
+//! machine [`ptbd_core::realtime::LoopCore`], which holds every policy (zero-order hold,
+//! fresh-data filter, watchdog, safe-stop ramp, round-trip matching, statistics). The shell
+//! owns the thread, the clock and the sockets:
+//!
+//! - a thread of its own with absolute deadlines ([`PeriodTimer`]);
+//! - Zenoh callbacks store the newest measurement in a lock-free [`Newest`] (a seqlock the loop
+//!   reads without ever waiting), telemetry for the recording and the summary, and the bed's
+//!   token;
+//! - per tick: read the newest measurement, [`LoopCore::tick`], publish what it returns with
+//!   the protocol's QoS (control traffic: RealTime, express, dropped under congestion, so a
+//!   congested link drops a set-point instead of blocking the loop), hand the records to the
+//!   recording (never waiting), [`LoopCore::end_tick`].
+//!
+//! **Invariant:** the loop thread never waits on the network or on the recording, and
+//! allocates nothing of its own per tick (Zenoh's `put` copies the payload into its buffer).
+//! SIGINT/SIGTERM ([`crate::runner::stop_on_signals`]) begin the controlled stop; the run then
+//! ends with its recording finalised and a summary that says it was interrupted.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use ptb_protocol::{
+    keys, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics,
+    PowertrainTelemetry, Stamped,
+};
+use ptb_zenoh::{header_time_ns, Publisher};
+use ptbd_core::controller::Controller;
+use ptbd_core::realtime::{LoopCore, LoopEnd, LoopPolicy, RealtimeOptions, TickInput};
+use ptbd_rt::{monotonic_ns, setup_current_thread, Newest, PeriodTimer, Read};
+use zenoh::Session;
+
+use crate::link::LinkError;
+use crate::record::{Event, RecordSink, StepRow};
+use crate::runner::{interrupted, summarize, RunInfo};
+use crate::summary::Summary;
+
+/// Shared between the Zenoh callbacks and the loop thread; never locked by the loop.
+#[derive(Default)]
+struct Inbox {
+    measurement: Newest<Stamped<DynoMeasurement>, 9>,
+    /// First and newest telemetry, for the summary (read by the main thread only).
+    telemetry: Mutex<(Option<PowertrainTelemetry>, Option<PowertrainTelemetry>)>,
+    bed_alive: AtomicBool,
+    rejected: AtomicU64,
+}
+
+/// The loop's publishers and the recording.
+struct Outbox {
+    setpoint: Publisher<DynoSetpoint>,
+    pedals: Publisher<DriverPedals>,
+    state: Publisher<DaemonState>,
+    loop_stats: Publisher<LoopStatistics>,
+    record: Option<RecordSink>,
+}
+
+impl Outbox {
+    /// Hands `event` to the recording, if any (never waits).
+    fn record(&self, event: Event) {
+        if let Some(sink) = &self.record {
+            sink.send(event);
+        }
+    }
+
+    // Each put drops under congestion: a failed put is a lost message, never a blocked loop.
+    fn publish_state(&mut self, state: DaemonState) {
+        let _ = self.state.put(&state);
+        self.record(Event::State(state));
+    }
+
+    fn publish_loop_stats(&mut self, stats: LoopStatistics) {
+        let _ = self.loop_stats.put(&stats);
+        self.record(Event::LoopStatistics(stats));
+    }
+}
+
+fn transport(e: impl std::fmt::Display) -> LinkError {
+    LinkError::Transport(e.to_string())
+}
+
+/// Runs `controller` in real time against whatever bed answers on `bed_id`.
+pub fn run(
+    controller: Controller,
+    session: &Session,
+    bed_id: &str,
+    options: &RealtimeOptions,
+    info: &RunInfo,
+    record: Option<RecordSink>,
+) -> Result<Summary, LinkError> {
+    let policy = LoopPolicy::new(options, &controller).map_err(LinkError::Transport)?;
+    let inbox = Arc::new(Inbox::default());
+    let _measurements = {
+        let inbox = inbox.clone();
+        ptb_zenoh::subscribe::<DynoMeasurement>(session, bed_id, move |m| match m {
+            Ok(msg) => inbox.measurement.store(Stamped {
+                msg,
+                received_ns: monotonic_ns(),
+            }),
+            Err(_) => {
+                inbox.rejected.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .map_err(transport)?
+    };
+    let _telemetry = {
+        let inbox = inbox.clone();
+        let record = record.clone();
+        ptb_zenoh::subscribe::<PowertrainTelemetry>(session, bed_id, move |m| match m {
+            Ok(t) => {
+                if let Ok(mut held) = inbox.telemetry.lock() {
+                    held.0.get_or_insert(t);
+                    held.1 = Some(t);
+                }
+                if let Some(sink) = &record {
+                    sink.send(Event::Telemetry(t));
+                }
+            }
+            Err(_) => {
+                inbox.rejected.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .map_err(transport)?
+    };
+    let _bed_token = {
+        let inbox = inbox.clone();
+        ptb_zenoh::liveliness::watch(session, &keys::bed_liveliness(bed_id), move |alive| {
+            inbox.bed_alive.store(alive, Ordering::Relaxed)
+        })
+        .map_err(transport)?
+    };
+    let _daemon_token = ptb_zenoh::liveliness::declare(session, &keys::daemon_liveliness(bed_id))
+        .map_err(transport)?;
+    let mut outbox = Outbox {
+        setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        state: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        loop_stats: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        record: record.clone(),
+    };
+
+    // Start only once the bed is alive and measuring.
+    let deadline = monotonic_ns() + (options.startup_timeout_s * 1e9) as u64;
+    while !(inbox.bed_alive.load(Ordering::Relaxed) && inbox.measurement.load() != Read::Empty) {
+        if monotonic_ns() > deadline {
+            return Err(LinkError::Transport(format!(
+                "bed `{bed_id}` is not alive and measuring after {} s (is it running in real time on the configured endpoints?)",
+                options.startup_timeout_s
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let started_ns = monotonic_ns();
+    let (end, setup) = {
+        let inbox = inbox.clone();
+        let options = options.clone();
+        std::thread::Builder::new()
+            .name("ptbd-rt".into())
+            .spawn(move || {
+                let setup = setup_current_thread(options.rt_priority, options.cpu).to_string();
+                let core = LoopCore::new(controller, policy);
+                (control_loop(core, &inbox, &mut outbox, &options), setup)
+            })
+            .map_err(transport)?
+            .join()
+            .map_err(|_| LinkError::Transport("the real-time loop panicked".into()))?
+    };
+    let wall_time_s = (monotonic_ns() - started_ns) as f64 / 1e9;
+    tracing::info!("real-time loop: {setup}");
+    let (first_telemetry, last_telemetry) = inbox.telemetry.lock().map_or((None, None), |t| *t);
+    let mut summary = summarize(
+        &end.controller,
+        info,
+        first_telemetry,
+        last_telemetry,
+        inbox.rejected.load(Ordering::Relaxed) + end.refused.total(),
+        wall_time_s,
+    );
+    summary.loop_stats = Some(end.stats.summary(options.rate_hz));
+    summary.set_watchdog(end.watchdog);
+    if let Some(time_s) = end.interrupted_at_s {
+        summary.set_interrupted(time_s);
+    }
+    Ok(summary)
+}
+
+/// The loop thread: ticks until the core says the run is over.
+fn control_loop(
+    mut core: LoopCore,
+    inbox: &Inbox,
+    outbox: &mut Outbox,
+    options: &RealtimeOptions,
+) -> LoopEnd {
+    let mut timer = PeriodTimer::new(
+        Duration::from_nanos(core.policy().period_ns),
+        Duration::from_micros(options.spin_us),
+    );
+    let mut newest = None;
+    loop {
+        let tick = timer.wait();
+        // A busy read (the callback mid-store) keeps what the last tick read.
+        if let Read::Value(m) = inbox.measurement.load() {
+            newest = Some(m);
+        }
+        let out = core.tick(&TickInput {
+            index: tick.index,
+            deadline_ns: tick.deadline_ns,
+            woke_ns: tick.woke_ns,
+            wall_time_ns: header_time_ns(),
+            newest,
+            bed_alive: inbox.bed_alive.load(Ordering::Relaxed),
+            shell_rejected: inbox.rejected.load(Ordering::Relaxed),
+            stop_requested: interrupted(),
+        });
+        if let Some(fired) = &out.watchdog {
+            tracing::warn!(
+                "watchdog at {:.3} s: {}; safe stop",
+                fired.time_s,
+                fired.reason
+            );
+            outbox.record(Event::Watchdog(fired.clone()));
+        }
+        if let Some(step) = &out.step {
+            outbox.record(Event::Step(StepRow::new(step, core.controller().dt_s())));
+        }
+        if out.done {
+            break;
+        }
+        if let Some((pedals, setpoint)) = &out.command {
+            let _ = outbox.pedals.put(pedals);
+            let sent_ns = monotonic_ns();
+            let _ = outbox.setpoint.put(setpoint);
+            core.sent(setpoint.header.sequence_number, sent_ns);
+        }
+        if let Some(stats) = out.loop_statistics {
+            outbox.publish_loop_stats(stats);
+        }
+        if let Some(state) = out.state {
+            outbox.publish_state(state);
+        }
+        let timing = core.end_tick(monotonic_ns());
+        outbox.record(Event::Timing(timing));
+    }
+    let end = core.finish(header_time_ns());
+    outbox.publish_state(end.state);
+    end
+}

@@ -1,0 +1,102 @@
+//! A real `ptbd run --clock realtime` process against a real-time bed on Zenoh, stopped by a
+//! real SIGTERM: the controlled stop (SAFE_STOP set-points down the ramp, which the bed obeys),
+//! the recording finalised, the summary written and saying the run was interrupted, exit 0;
+//! and the recording replays bit for bit.
+
+mod common;
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use bed_sim::realtime::RealtimeOptions as BedOptions;
+use common::{json, ptbd, scratch};
+use ptb_protocol::RunPhase;
+use ptb_zenoh::ZenohConfig;
+use ptbd::record::report;
+
+const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
+
+#[test]
+fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
+    let out = scratch("rt-sigterm");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
+        &ZenohConfig::listening(vec![endpoint.clone()]),
+        "sig",
+        &BedOptions::default(),
+    )
+    .unwrap();
+    let config = out.join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = \"sig\"\n\
+             [zenoh]\nlisten = []\nconnect = [{endpoint:?}]\n"
+        ),
+    )
+    .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--clock",
+            "realtime",
+        ])
+        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    // Into the cycle: the C-WTVC moves from 10 s on.
+    std::thread::sleep(Duration::from_secs(15));
+    // SAFETY: signalling our own child process.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "ptbd did not end after SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let bed = bed.finish().unwrap();
+    assert!(status.success(), "{status:?}");
+
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    let reasons = summary["invalid_reasons"].to_string();
+    assert!(reasons.contains("interrupted by a signal"), "{reasons}");
+    assert!(
+        summary["watchdog"].is_null(),
+        "a stop, not a fault: {summary}"
+    );
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!((5_000..120_000).contains(&steps), "{steps} steps");
+    assert_eq!(summary["recording"]["dropped"], 0);
+    // The bed obeyed the daemon's SAFE_STOP set-points: one safe stop, commanded.
+    assert_eq!(bed.safe_stops, 1, "{bed:?}");
+
+    // The recording is finalised: readable as it is, with the stop in its states.
+    let recording = out.join("recording.mcap");
+    let rec = report::read(&std::fs::read(&recording).unwrap()).unwrap();
+    assert_eq!(rec.steps.len() as u64, steps);
+    assert!(rec.states.iter().any(|s| s.phase == RunPhase::SafeStop));
+    assert_eq!(rec.states.last().unwrap().phase, RunPhase::Failed);
+    let o = ptbd(&[
+        "report",
+        recording.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(json(&out.join("report.json"))["steps"], steps);
+    // Re-simulated from the recording: identical, bit for bit.
+    let o = ptbd(&["replay", recording.to_str().unwrap()]);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("identical"));
+}

@@ -1,0 +1,25 @@
+//! ptb-zenoh: the Zenoh edge of the ptbd protocol, shared by the daemon, bed-sim and tools.
+//!
+//! Every process opens its session through [`open`] with a [`ZenohConfig`] (the `[zenoh]`
+//! section of its TOML), declares publishers with [`publisher`] (the protocol's QoS for the
+//! message type, [`ptb_protocol::Message::QOS`], so no caller spells a priority), subscribes
+//! with [`subscribe`] (the payload's length is checked before it is copied, then decoded and
+//! validated), and declares or watches liveliness tokens with [`liveliness`]. Message headers
+//! carry [`header_time_ns`].
+
+#![warn(missing_docs)]
+
+mod config;
+pub mod liveliness;
+mod typed;
+
+pub use config::{loopback_endpoint, open, session_config, ZenohConfig};
+pub use typed::{decode_sample, publisher, raw_publisher, subscribe, Publisher};
+
+/// Wall-clock time for message headers, ns since the UNIX epoch (0 before 1970); never used
+/// in any result.
+pub fn header_time_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}

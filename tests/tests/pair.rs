@@ -1,0 +1,367 @@
+//! The real-time policies of both sides on the Pair harness: the daemon's and the bed's tick
+//! state machines over a simulated link on a mock clock, so every reaction is checked in
+//! virtual milliseconds, exactly, and value by value — what the wall-clock tests over real
+//! Zenoh (tests/realtime.rs, bed-sim-node's tests/realtime.rs) cannot show.
+//!
+//! The standard pair: daemon and bed at 1 kHz, the bed's ticks 250 µs after the daemon's clock
+//! origin, 200 µs each way, the daemon's loop starting 100 µs after the first measurement. The
+//! first measurement (bed tick at 0.25 ms) arrives at 0.45 ms, so the daemon ticks at
+//! 0.55 + k ms; its set-point of tick k arrives at 0.75 + k ms, the bed applies it at its tick
+//! at 1.25 + k ms, and the echo arrives at 1.45 + k ms, seen at tick k + 1: a round trip of
+//! 0.9 ms and a measurement age of 0.1 ms at every tick.
+
+use bed_sim::realtime::{Mode, RealtimeOptions as BedOptions, StopReason};
+use ptb_protocol::{DynoSetpoint, RunPhase, SetpointMode};
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::pair::Pair;
+use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, HYBRID};
+
+const MS: u64 = 1_000_000;
+const S: u64 = 1_000_000_000;
+/// Where the standard pair's daemon ticks lie: 0.55 ms + k ms.
+const TICK0_NS: u64 = 550_000;
+
+/// The standard pair on the first `until_s` of the C-WTVC.
+fn pair(until_s: f64) -> Pair {
+    let bed = bed_config(HYBRID);
+    let rated = rated_power_kw(&bed);
+    let controller = controller(cwtvc(rated, Some(until_s)), rated, 0.001);
+    Pair::new(
+        controller,
+        &RealtimeOptions::default(),
+        &bed,
+        &BedOptions::default(),
+        250_000,
+        200_000,
+    )
+}
+
+/// The deceleration of the daemon's safe-stop ramp at the shaft, rad/s².
+fn ramp_decel(p: &Pair) -> f64 {
+    let c = p.daemon().expect("running").controller();
+    RealtimeOptions::default().safe_stop_decel_mps2 * c.chassis().drivetrain().shaft_per_vehicle()
+}
+
+/// The daemon's set-points of a mode, with their send times.
+fn sent(p: &Pair, mode: SetpointMode) -> Vec<(u64, DynoSetpoint)> {
+    p.sent
+        .iter()
+        .filter(|(_, s)| s.mode == mode)
+        .copied()
+        .collect()
+}
+
+/// Checks every safe-stop set-point against the ramp from `v0` that began at `t0_ns`:
+/// `max(0, v0 − decel·(t − t0))`, computed from time.
+fn assert_on_the_ramp(p: &Pair, t0_ns: u64, v0: f64, decel: f64) {
+    for (t, sp) in sent(p, SetpointMode::SafeStop) {
+        let elapsed_s = (t - t0_ns) as f64 * 1e-9;
+        let want = (v0 - decel * elapsed_s).max(0.0);
+        assert!(
+            (sp.speed_rad_s - want).abs() < 1e-9,
+            "set-point {} at {t} ns: {} rad/s, ramp {want}",
+            sp.header.sequence_number,
+            sp.speed_rad_s
+        );
+        let accel = if want > 0.0 { -decel } else { 0.0 };
+        assert_eq!(sp.acceleration_rad_s2, accel, "{sp:?}");
+    }
+}
+
+#[test]
+fn a_clean_link_gives_the_exact_round_trip_and_a_valid_run() {
+    let mut p = pair(30.0);
+    let end = p.run_to_end(40 * S).clone();
+    assert_eq!(end.stats.steps, 30_000, "one tick per step");
+    assert_eq!(end.controller.steps(), 30_000);
+    assert_eq!(
+        p.steps.len(),
+        30_000,
+        "every step handed over for the recording, the last too"
+    );
+    assert!(end.watchdog.is_none());
+    assert_eq!(end.refused.total(), 0);
+    assert_eq!(end.state.phase, RunPhase::Finished);
+    assert!(end.controller.evaluation().violations().is_empty());
+    let s = end.stats.summary(1000.0);
+    // Three significant digits of the histogram: within 0.1 %.
+    for (what, p50, p99, want_us) in [
+        ("round trip", s.rtt_us.p50, s.rtt_us.p99, 900.0),
+        (
+            "measurement age",
+            s.measurement_age_us.p50,
+            s.measurement_age_us.p99,
+            100.0,
+        ),
+    ] {
+        assert!((p50 - want_us).abs() <= 1e-3 * want_us, "{what} p50 {p50}");
+        assert!((p99 - want_us).abs() <= 1e-3 * want_us, "{what} p99 {p99}");
+    }
+    assert_eq!(s.missed_deadlines, 0);
+    // Every tick lies on its deadline: 0.55 ms + k ms.
+    for (k, tick) in p.ticks.iter().enumerate() {
+        assert_eq!(tick.woke_ns, TICK0_NS + k as u64 * MS);
+    }
+    // The bed followed: its safe stop never began.
+    assert_eq!(p.bed().safe_stops(), 0);
+}
+
+#[test]
+fn a_killed_bed_stops_the_run_when_its_token_goes() {
+    let mut p = pair(90.0);
+    p.bed_killed_at_ns = Some(70 * S);
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the watchdog fired");
+    // The token is gone 1 ms after the kill, at 70.001 s; the next tick is 70.00155 s, tick
+    // 70001, before whose step 70 000 steps are complete.
+    assert!(w.reason.contains("liveliness"), "{}", w.reason);
+    assert_eq!(w.step, 70_000);
+    assert_eq!(w.time_s, 70.0);
+    assert_eq!(end.state.phase, RunPhase::Failed);
+    assert_eq!(end.controller.steps(), 70_000, "no step after the fault");
+}
+
+#[test]
+fn a_hung_bed_fires_the_watchdog_on_the_age_and_the_ramp_follows_time_sample_by_sample() {
+    let mut p = pair(90.0);
+    p.bed_hung_at_ns = Some(70 * S);
+    p.run_until(70 * S);
+    let decel = ramp_decel(&p);
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.as_ref().expect("the watchdog fired");
+    // The last measurement (bed tick 69.99925 s) arrived at 69.99945 s: older than 50 ms
+    // first at the tick at 70.04955 s, tick 70 049.
+    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    assert_eq!(w.step, 70_048);
+    let t0 = TICK0_NS + 70_049 * MS;
+    let running = sent(&p, SetpointMode::Speed);
+    let (_, last) = running.last().expect("set-points before the fault");
+    let v0 = last.speed_rad_s;
+    assert!(v0 > 10.0, "moving at the fault: {v0} rad/s");
+    assert_on_the_ramp(&p, t0, v0, decel);
+    // One set-point per tick from the fault until the ramp plus 0.5 s at zero are over.
+    let stop = sent(&p, SetpointMode::SafeStop);
+    let ramp_s = v0 / decel;
+    let ticks = ((ramp_s + 0.5) * 1000.0).floor() as usize + 1;
+    assert!(
+        stop.len().abs_diff(ticks) <= 1,
+        "{} safe-stop set-points, {ticks} expected",
+        stop.len()
+    );
+    assert_eq!(stop.first().expect("a ramp").0, t0);
+    // Sequence numbers go on from the last step's.
+    assert_eq!(stop[0].1.header.sequence_number, 70_048);
+    assert!(stop
+        .windows(2)
+        .all(|w| w[1].1.header.sequence_number == w[0].1.header.sequence_number + 1));
+}
+
+#[test]
+fn a_stall_during_the_ramp_neither_compresses_nor_delays_it() {
+    let stopped = |stall: bool| {
+        let mut p = pair(90.0);
+        p.bed_hung_at_ns = Some(70 * S);
+        let t0 = TICK0_NS + 70_049 * MS;
+        if stall {
+            // A 200 ms VM pause of the loop thread, 300 ms into the ramp.
+            p.stalls.push((t0 + 300 * MS, t0 + 500 * MS));
+        }
+        p.run_until(70 * S);
+        let decel = ramp_decel(&p);
+        let end = p.run_to_end(100 * S).clone();
+        (p, end, t0, decel)
+    };
+    let (plain, plain_end, t0, decel) = stopped(false);
+    let (stalled, stalled_end, _, _) = stopped(true);
+    let v0 = sent(&plain, SetpointMode::Speed)
+        .last()
+        .unwrap()
+        .1
+        .speed_rad_s;
+    assert_on_the_ramp(&stalled, t0, v0, decel);
+    // The ticks whose deadlines fell into the stall ran back to back at its end, and all of
+    // them commanded the ramp's value at that time: no burst down the ramp.
+    let resume = t0 + 500 * MS;
+    let burst: Vec<f64> = sent(&stalled, SetpointMode::SafeStop)
+        .iter()
+        .filter(|(t, _)| *t == resume)
+        .map(|(_, s)| s.speed_rad_s)
+        .collect();
+    assert!(
+        burst.len() >= 200,
+        "{} set-points at the stall's end",
+        burst.len()
+    );
+    assert!(burst.iter().all(|&v| v == burst[0]), "{burst:?}");
+    assert!((burst[0] - (v0 - decel * 0.5).max(0.0)).abs() < 1e-9);
+    // The ramp reaches zero and the run ends at the same time with and without the stall.
+    let zero_at = |p: &Pair| {
+        sent(p, SetpointMode::SafeStop)
+            .iter()
+            .find(|(_, s)| s.speed_rad_s == 0.0)
+            .map(|(t, _)| *t)
+            .unwrap()
+    };
+    assert_eq!(zero_at(&stalled), zero_at(&plain));
+    let last_at = |p: &Pair| p.sent.last().unwrap().0;
+    assert_eq!(last_at(&stalled), last_at(&plain));
+    assert_eq!(
+        stalled_end.stats.steps, plain_end.stats.steps,
+        "same ticks, late or not"
+    );
+}
+
+#[test]
+fn a_stall_while_running_catches_up_and_the_bed_stops_and_resumes_on_its_own() {
+    let mut p = pair(75.0);
+    // 200 ms without set-points: longer than the bed's 100 ms set-point timeout.
+    let (from, to) = (TICK0_NS + 70_000 * MS - 1, TICK0_NS + 70_200 * MS - 1);
+    p.stalls.push((from, to));
+    let end = p.run_to_end(80 * S).clone();
+    // Catch-up: the 200 ticks due during the stall ran at its end, back to back; test time
+    // stays k·dt, so the run has every step.
+    let burst = p.ticks.iter().filter(|t| t.woke_ns == to).count();
+    assert_eq!(burst, 200);
+    assert_eq!(end.controller.steps(), 75_000);
+    assert!(
+        end.watchdog.is_none(),
+        "measurements kept coming: {:?}",
+        end.watchdog
+    );
+    // The bed timed out 100 ms after the last set-point it had, ramped, and followed again
+    // when set-points came back (its resume policy).
+    let stops: Vec<_> = p
+        .bed_ticks
+        .iter()
+        .filter(|(_, t)| t.stopped.is_some())
+        .collect();
+    assert_eq!(stops.len(), 1);
+    assert_eq!(stops[0].1.stopped, Some(StopReason::Timeout));
+    // The last set-point before the stall (tick 69 999 at 70.00055 s − 1 ms) arrived at
+    // 69.99975 s; stale (> 100 ms) first at the bed tick at 70.10025 s.
+    assert_eq!(stops[0].0, 70_100 * MS + 250_000);
+    let resumed: Vec<_> = p.bed_ticks.iter().filter(|(_, t)| t.resumed).collect();
+    assert_eq!(resumed.len(), 1);
+    assert!(resumed[0].0 > to);
+    assert_eq!(p.bed_ticks.last().unwrap().1.mode, Mode::Following);
+}
+
+#[test]
+fn duplicated_and_reordered_measurements_are_refused_and_never_go_back() {
+    let mut p = pair(30.0);
+    p.seed(7);
+    // Copies that arrive just after the next measurement (so the next tick sees the copy),
+    // and measurements held back past two later ones (so a tick sees an older one).
+    p.to_daemon.duplicate = 0.3;
+    p.to_daemon.duplicate_delay_ns = 1_050_000;
+    p.to_daemon.reorder = 0.1;
+    p.to_daemon.reorder_delay_ns = 2_050_000;
+    let end = p.run_to_end(40 * S).clone();
+    assert!(end.refused.duplicate > 1000, "{:?}", end.refused);
+    assert!(end.refused.reordered > 1000, "{:?}", end.refused);
+    // The measurement in use never goes back to an older one.
+    let held: Vec<u64> = p.ticks.iter().filter_map(|t| t.held_sequence).collect();
+    assert!(
+        held.windows(2).all(|w| w[1] >= w[0]),
+        "the held sequence went back"
+    );
+    // Every refused measurement is counted in the state monitors see.
+    assert_eq!(end.state.rejected_messages, end.refused.total());
+    assert_eq!(end.controller.steps(), 30_000);
+    assert!(end.watchdog.is_none());
+    assert!(end.controller.evaluation().violations().is_empty());
+}
+
+#[test]
+fn a_frozen_measurement_stream_is_refused_until_the_watchdog_fires() {
+    let mut p = pair(90.0);
+    // From 70 s the bed repeats its last measurement, sequence number and all.
+    p.bed_frozen_at_ns = Some(70 * S);
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the watchdog fired");
+    // Fresh until the bed tick at 69.99925 s, arrived 69.99945 s: as for a hung bed.
+    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    assert_eq!(w.step, 70_048);
+    // One copy per millisecond was refused as a duplicate until then (and after).
+    assert!(end.refused.duplicate >= 49, "{:?}", end.refused);
+}
+
+#[test]
+fn a_requested_stop_ramps_down_and_ends_the_run_incomplete() {
+    let mut p = pair(90.0);
+    p.stop_at_ns = Some(70 * S);
+    p.run_until(70 * S);
+    let decel = ramp_decel(&p);
+    let end = p.run_to_end(100 * S).clone();
+    assert!(end.watchdog.is_none());
+    // The first tick at or after 70 s is tick 69 999 (70.00055 s − 1 ms = 69.99955 s is
+    // before): tick 70 000 at 70.00055 s, after 69 999 steps.
+    let t0 = TICK0_NS + 70_000 * MS;
+    assert_eq!(end.interrupted_at_s, Some(69.999));
+    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    assert_on_the_ramp(&p, t0, v0, decel);
+    assert_eq!(
+        end.state.phase,
+        RunPhase::Failed,
+        "not FINISHED: the schedule was not driven to its end"
+    );
+}
+
+/// The bed's side: its safe-stop ramp input, tick by tick, after `from`.
+fn assert_bed_ramp(p: &Pair, from: usize, decel: f64) {
+    let ticks = &p.bed_ticks[from..];
+    let v0 = ticks[0].1.input.setpoint_speed_rad_s;
+    assert!(v0 > 5.0, "moving when it stopped: {v0}");
+    let dt = 0.001;
+    for (k, (_, t)) in ticks.iter().enumerate() {
+        let want = (v0 - decel * dt * k as f64).max(0.0);
+        let i = t.input;
+        assert!(
+            (i.setpoint_speed_rad_s - want).abs() < 1e-9,
+            "tick {k}: {i:?}, ramp {want}"
+        );
+        assert_eq!(
+            (i.accelerator, i.brake, i.drive),
+            (0.0, 0.0, false),
+            "released, neutral"
+        );
+    }
+}
+
+#[test]
+fn a_hung_daemon_makes_the_bed_ramp_down_after_its_timeout() {
+    let mut p = pair(90.0);
+    p.daemon_hung_at_ns = Some(70 * S);
+    p.run_until(72 * S);
+    let (i, (t, tick)) = p
+        .bed_ticks
+        .iter()
+        .enumerate()
+        .find(|(_, (_, t))| t.stopped.is_some())
+        .map(|(i, x)| (i, *x))
+        .expect("the bed stopped");
+    assert_eq!(tick.stopped, Some(StopReason::Timeout));
+    // The last set-point (tick at 69.99955 s) arrived at 69.99975 s; stale first at the bed
+    // tick at 70.10025 s.
+    assert_eq!(t, 70_100 * MS + 250_000);
+    assert_bed_ramp(&p, i, BedOptions::default().safe_stop_decel_rad_s2);
+    assert_eq!(p.bed().safe_stops(), 1);
+}
+
+#[test]
+fn a_killed_daemon_makes_the_bed_ramp_down_when_its_token_goes() {
+    let mut p = pair(90.0);
+    p.daemon_killed_at_ns = Some(70 * S);
+    p.run_until(72 * S);
+    let (i, (t, tick)) = p
+        .bed_ticks
+        .iter()
+        .enumerate()
+        .find(|(_, (_, t))| t.stopped.is_some())
+        .map(|(i, x)| (i, *x))
+        .expect("the bed stopped");
+    assert_eq!(tick.stopped, Some(StopReason::DaemonLost));
+    // Token gone at 70.001 s: the next bed tick, 70.00125 s.
+    assert_eq!(t, 70_001 * MS + 250_000);
+    assert_bed_ramp(&p, i, BedOptions::default().safe_stop_decel_rad_s2);
+}
