@@ -19,7 +19,7 @@ use std::collections::BinaryHeap;
 use bed_sim::realtime::{accept, BedLoop, BedTick, BedTickInput, DaemonToken, RealtimeOptions};
 use bed_sim::{Bed, BedConfig};
 use ptb_protocol::{
-    decode, encode, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Stamped,
+    decode, encode, DaemonState, DynoMeasurement, DynoSetpoint, Header, Message, Stamped,
 };
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::realtime::watchdog::WatchdogEvent;
@@ -126,6 +126,26 @@ pub struct DaemonTick {
     pub deadline_ns: u64,
     /// `header.sequence_number` of the measurement held after the tick.
     pub held_sequence: Option<u64>,
+}
+
+/// What the bed's shell does with an arriving message: decode it, keep it in `held` if
+/// [`accept`] says it is newer; `false` when it was rejected.
+fn offer<M: Message>(
+    held: &mut Option<Stamped<M>>,
+    bytes: &[u8],
+    now_ns: u64,
+    stale_ns: u64,
+) -> bool {
+    match decode::<M>(bytes) {
+        Ok(msg) if accept(held.as_ref(), &msg, now_ns, stale_ns) => {
+            *held = Some(Stamped {
+                msg,
+                received_ns: now_ns,
+            });
+            true
+        }
+        _ => false,
+    }
 }
 
 /// The daemon core and the bed core over a simulated link, on a mock clock.
@@ -414,24 +434,14 @@ impl Pair {
                 }
                 Err(_) => self.daemon_rejected += 1,
             },
-            Some(Wire::Setpoint(bytes)) => match decode::<DynoSetpoint>(&bytes) {
-                Ok(msg) if accept(self.bed_input.setpoint.as_ref(), &msg, now, stale_ns) => {
-                    self.bed_input.setpoint = Some(Stamped {
-                        msg,
-                        received_ns: now,
-                    })
-                }
-                _ => self.bed_rejected += 1,
-            },
-            Some(Wire::Pedals(bytes)) => match decode::<DriverPedals>(&bytes) {
-                Ok(msg) if accept(self.bed_input.pedals.as_ref(), &msg, now, stale_ns) => {
-                    self.bed_input.pedals = Some(Stamped {
-                        msg,
-                        received_ns: now,
-                    })
-                }
-                _ => self.bed_rejected += 1,
-            },
+            Some(Wire::Setpoint(bytes)) => {
+                let held = &mut self.bed_input.setpoint;
+                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns));
+            }
+            Some(Wire::Pedals(bytes)) => {
+                let held = &mut self.bed_input.pedals;
+                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns));
+            }
             None => {}
         }
     }

@@ -15,22 +15,16 @@ use std::process::Command;
 use ptb_protocol::{
     keys, DaemonState, Header, LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase,
 };
-use ptbd::catalog::{self, Purpose};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, BedReply, LinkError};
-use ptbd::record::{Event, RecordSink, Recorder, RunMeta, StepRow};
+use ptbd::record::{Event, RecordSink, Recorder, StepRow};
 use ptbd::runner::{self, RunInfo};
-use ptbd_core::chassis::Drivetrain;
-use ptbd_core::controller::{self, Controller};
-use ptbd_core::driver::DriverConfig;
-use ptbd_core::evaluation::Tolerance;
+use ptbd_core::controller;
 use ptbd_core::realtime::stats::TickTiming;
 use ptbd_core::realtime::watchdog::WatchdogEvent;
-use ptbd_core::schedule::Schedule;
-use ptbd_core::vehicle::GenericVehicle;
+use ptbd_integration::{bed_config, controller as cwtvc_controller, cwtvc, run_meta, HYBRID};
 use serde_json::Value;
 
-const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 const BED: &str = "fox";
 const DURATION_S: f64 = 20.0;
 const DT_S: f64 = 0.01;
@@ -85,47 +79,17 @@ macro_rules! json_all {
     };
 }
 
-/// The first [`DURATION_S`] of the C-WTVC.
-fn short_cwtvc(rated_power_kw: f64) -> Schedule {
-    let full = catalog::resolve("cwtvc", rated_power_kw, Purpose::Drive)
-        .unwrap()
-        .schedule;
-    let (mut t, mut v, mut g) = (vec![], vec![], vec![]);
-    for (time_s, speed_mps, gradient_percent) in full.points().filter(|p| p.0 <= DURATION_S) {
-        t.push(time_s);
-        v.push(speed_mps);
-        g.push(gradient_percent);
-    }
-    Schedule::new(full.name(), t, v, g).unwrap()
-}
-
 /// Runs the schedule in process into a recording at `path`; returns the steps and the
 /// telemetry written, and the recorder, still open.
 fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
-    let bed = bed_sim::Bed::new(&bed_sim::BedConfig::from_toml_str(HYBRID).unwrap()).unwrap();
+    let bed = bed_sim::Bed::new(&bed_config(HYBRID)).unwrap();
     let rated_power_kw = bed.rated_power_w() / 1e3;
-    let mut controller = Controller::new(
-        short_cwtvc(rated_power_kw),
-        GenericVehicle::from_rated_power_kw(rated_power_kw).unwrap(),
-        Drivetrain::default(),
-        &DriverConfig::default(),
-        Tolerance::default(),
-        DT_S,
-    )
-    .unwrap();
-    let meta = RunMeta {
-        schedule: controller.schedule().name().to_owned(),
-        rate_hz: 1.0 / DT_S,
+    let mut controller = cwtvc_controller(
+        cwtvc(rated_power_kw, Some(DURATION_S)),
         rated_power_kw,
-        dt_s: DT_S,
-        tolerance: Tolerance::default(),
-        bed: BED.into(),
-        mode: "inproc".into(),
-        version: "test".into(),
-        config: HYBRID.into(),
-        drivetrain: None,
-        driver: None,
-    };
+        DT_S,
+    );
+    let meta = run_meta(&controller, "inproc", BED);
     let recorder = Recorder::start(path, meta, controller.schedule().clone());
     let info = RunInfo {
         mode: "inproc".into(),

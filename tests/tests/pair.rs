@@ -307,6 +307,16 @@ fn a_requested_stop_ramps_down_and_ends_the_run_incomplete() {
     );
 }
 
+/// The bed tick at which the bed's safe stop began: its index, time and what it did.
+fn bed_stop(p: &Pair) -> (usize, u64, bed_sim::realtime::BedTick) {
+    p.bed_ticks
+        .iter()
+        .enumerate()
+        .find(|(_, (_, t))| t.stopped.is_some())
+        .map(|(i, &(t, tick))| (i, t, tick))
+        .expect("the bed stopped")
+}
+
 /// The bed's side: its safe-stop ramp input, tick by tick, after `from`.
 fn assert_bed_ramp(p: &Pair, from: usize, decel: f64) {
     let ticks = &p.bed_ticks[from..];
@@ -333,13 +343,7 @@ fn a_hung_daemon_makes_the_bed_ramp_down_after_its_timeout() {
     let mut p = pair(90.0);
     p.daemon_hung_at_ns = Some(70 * S);
     p.run_until(72 * S);
-    let (i, (t, tick)) = p
-        .bed_ticks
-        .iter()
-        .enumerate()
-        .find(|(_, (_, t))| t.stopped.is_some())
-        .map(|(i, x)| (i, *x))
-        .expect("the bed stopped");
+    let (i, t, tick) = bed_stop(&p);
     assert_eq!(tick.stopped, Some(StopReason::Timeout));
     // The last set-point (tick at 69.99955 s) arrived at 69.99975 s; stale first at the bed
     // tick at 70.10025 s.
@@ -353,13 +357,7 @@ fn a_killed_daemon_makes_the_bed_ramp_down_when_its_token_goes() {
     let mut p = pair(90.0);
     p.daemon_killed_at_ns = Some(70 * S);
     p.run_until(72 * S);
-    let (i, (t, tick)) = p
-        .bed_ticks
-        .iter()
-        .enumerate()
-        .find(|(_, (_, t))| t.stopped.is_some())
-        .map(|(i, x)| (i, *x))
-        .expect("the bed stopped");
+    let (i, t, tick) = bed_stop(&p);
     assert_eq!(tick.stopped, Some(StopReason::DaemonLost));
     // Token gone at 70.001 s: the next bed tick, 70.00125 s.
     assert_eq!(t, 70_001 * MS + 250_000);
