@@ -69,8 +69,10 @@ impl BedOutput {
     pub const TORQUE_OVERRANGE: u32 = 2;
     /// The dyno speed exceeded `dyno.max_speed_rpm` during the step.
     pub const SPEED_OVERRANGE: u32 = 4;
-    /// The powertrain is not in drive (drive off, or the first gear is still
-    /// being engaged).
+    /// The bed is not ready to follow set-points (set with [`Bed::set_not_ready`]: a
+    /// dyno not enabled, a bed still being prepared); a daemon refuses to arm on it. A
+    /// powertrain still engaging its first gear is not the bed's readiness: see
+    /// `Telemetry::gear`.
     pub const NOT_READY: u32 = 8;
 }
 
@@ -89,6 +91,7 @@ pub struct Bed {
     setpoint_rad_s: f64,
     time_s: f64,
     fault_time_s: f64,
+    not_ready: bool,
     output: BedOutput,
 }
 
@@ -131,12 +134,10 @@ impl Bed {
             setpoint_rad_s: 0.0,
             time_s: 0.0,
             fault_time_s: 0.0,
+            not_ready: false,
             output: BedOutput::default(),
         };
         bed.output.telemetry = bed.powertrain.telemetry();
-        if !bed.powertrain.ready() {
-            bed.output.status = BedOutput::NOT_READY;
-        }
         Ok(bed)
     }
 
@@ -206,7 +207,7 @@ impl Bed {
         if self.fault_time_s > self.fault_delay_s {
             status |= BedOutput::DYNO_FAULT;
         }
-        if !self.powertrain.ready() {
+        if self.not_ready {
             status |= BedOutput::NOT_READY;
         }
         self.time_s += dt_s;
@@ -223,6 +224,22 @@ impl Bed {
     /// Simulated time in s: the sum of the `dt_s` of all steps.
     pub fn time_s(&self) -> f64 {
         self.time_s
+    }
+
+    /// Makes the bed report [`BedOutput::NOT_READY`] (from its next step on) or stop reporting
+    /// it.
+    pub fn set_not_ready(&mut self, not_ready: bool) {
+        self.not_ready = not_ready;
+        if not_ready {
+            self.output.status |= BedOutput::NOT_READY;
+        } else {
+            self.output.status &= !BedOutput::NOT_READY;
+        }
+    }
+
+    /// The outputs of the last step (before the first: the initial state).
+    pub fn output(&self) -> &BedOutput {
+        &self.output
     }
 
     /// Rated power in W of the powertrain (the engine's maximum power, or

@@ -176,8 +176,9 @@ fn drive_off_is_neutral_and_not_ready() {
     for _ in 0..100 {
         output = bed.step(&input, LOOP_DT_S);
     }
-    assert_ne!(output.status & BedOutput::NOT_READY, 0);
+    // Out of drive the powertrain engages no gear; the bed itself is ready all along.
     assert_eq!(output.telemetry.gear, 0);
+    assert_eq!(output.status & BedOutput::NOT_READY, 0);
     assert!(output.shaft_torque_true_nm.abs() < 1e-3);
     let output = hold(&mut bed, 100.0, 0.0, 0.0, 2.0);
     assert_eq!(output.status & BedOutput::NOT_READY, 0);

@@ -104,6 +104,7 @@ fn recorder(c: &mut Criterion) {
                     config: String::new(),
                     drivetrain: None,
                     driver: None,
+                    run_id: 0,
                 };
                 let recorder = Recorder::start(&path, meta, schedule.clone());
                 let sink = recorder.sink().unwrap();

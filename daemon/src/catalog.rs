@@ -43,6 +43,8 @@ pub struct Resolved {
     pub minicycle: Option<Vec<SolvedWindow>>,
     /// Whether the schedule covers only part of a cycle.
     pub partial: bool,
+    /// Whether it is the complete official WHVC (a certification schedule).
+    pub official: bool,
 }
 
 fn installed_whvc() -> Option<PathBuf> {
@@ -68,6 +70,7 @@ fn from_official(
         schedule,
         minicycle: None,
         partial: !table.is_complete(),
+        official: table.is_complete(),
     })
 }
 
@@ -84,6 +87,7 @@ fn with_minicycle(trace: &Schedule, rated_power_kw: f64) -> Result<Resolved, Sch
         schedule: solved.schedule,
         minicycle: Some(solved.windows),
         partial: false,
+        official: false,
     })
 }
 
@@ -149,6 +153,7 @@ pub fn resolve(
                         schedule: trace,
                         minicycle: None,
                         partial: false,
+                        official: false,
                     })
                 } else {
                     with_minicycle(&trace, rated_power_kw)

@@ -6,6 +6,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use ptb_zenoh::ZenohConfig;
+use ptbd_core::controller::Controller;
+
+use crate::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::Tolerance;
@@ -42,10 +45,26 @@ pub struct RunConfig {
     /// Real-time loop settings (`ptbd run --clock realtime`).
     #[serde(default)]
     pub realtime: RealtimeOptions,
+    /// A certification test (default): `ptbd serve` arms it only on the official WHVC. With
+    /// `false` any schedule may be driven, and every result says "not for certification".
+    #[serde(default = "certification_default")]
+    pub certification: bool,
 }
 
 fn default_schedule() -> String {
     "default".into()
+}
+
+fn certification_default() -> bool {
+    true
+}
+
+/// A configuration made ready to run: its controller and what its schedule is.
+pub struct Built {
+    /// The controller at the start of the schedule.
+    pub controller: Controller,
+    /// Whether the schedule is the complete official WHVC.
+    pub official: bool,
 }
 
 /// Control loop settings.
@@ -110,7 +129,28 @@ impl RunConfig {
             bed: BedConfig::default(),
             zenoh: ZenohConfig::default(),
             realtime: RealtimeOptions::default(),
+            certification: true,
         }
+    }
+
+    /// Resolves the schedule and builds the controller (schedule files are read here).
+    pub fn build(&self) -> Result<Built, String> {
+        let resolved = catalog::resolve(&self.schedule, self.rated_power_kw, Purpose::Drive)
+            .map_err(|e| format!("schedule: {e}"))?;
+        let vehicle = GenericVehicle::from_rated_power_kw(self.rated_power_kw)
+            .map_err(|e| format!("rated_power_kw: {e}"))?;
+        let controller = Controller::new(
+            resolved.schedule,
+            vehicle,
+            self.drivetrain,
+            &self.driver,
+            self.tolerance,
+            self.dt_s(),
+        )?;
+        Ok(Built {
+            controller,
+            official: resolved.official,
+        })
     }
 
     /// The configuration as TOML (what a recording keeps of it).
@@ -145,31 +185,50 @@ impl RunConfig {
 
     /// Checks every field against its rule.
     pub fn validate(&self) -> Result<(), String> {
-        GenericVehicle::from_rated_power_kw(self.rated_power_kw)
-            .map_err(|e| format!("rated_power_kw: {e}"))?;
+        self.errors().into_iter().next().map_or(Ok(()), Err)
+    }
+
+    /// Every rule the configuration breaks (the first of each section), in file order.
+    pub fn errors(&self) -> Vec<String> {
         let r = self.control_loop.rate_hz;
-        if !(100.0..=10_000.0).contains(&r) {
-            return Err(format!("loop.rate_hz = {r} must be in 100-10000 Hz (the recorded wheel-hub power needs >= 100 Hz, report ch. 7.1)"));
-        }
-        self.drivetrain.validate()?;
-        self.tolerance.validate()?;
-        match &self.driver {
-            DriverConfig::LookAhead(p) => p.validate()?,
-            DriverConfig::Pid(p) => p.validate()?,
-        }
-        ptb_protocol::keys::validate_bed_id(&self.bed.id).map_err(|e| format!("bed.id: {e}"))?;
-        if self.bed.timeout_ms == 0 || self.bed.timeout_ms > 60_000 {
-            return Err(format!(
+        let rate = if (100.0..=10_000.0).contains(&r) {
+            Ok(())
+        } else {
+            Err(format!("loop.rate_hz = {r} must be in 100-10000 Hz (the recorded wheel-hub power needs >= 100 Hz, report ch. 7.1)"))
+        };
+        let driver = match &self.driver {
+            DriverConfig::LookAhead(p) => p.validate(),
+            DriverConfig::Pid(p) => p.validate(),
+        };
+        let timeout = if (1..=60_000).contains(&self.bed.timeout_ms) {
+            Ok(())
+        } else {
+            Err(format!(
                 "bed.timeout_ms = {} must be in 1-60000",
                 self.bed.timeout_ms
-            ));
-        }
-        RealtimeOptions {
-            rate_hz: self.control_loop.rate_hz,
+            ))
+        };
+        let realtime = RealtimeOptions {
+            rate_hz: if rate.is_ok() { r } else { 1000.0 },
             ..self.realtime.clone()
         }
-        .validate()?;
-        self.zenoh.validate()
+        .validate();
+        [
+            GenericVehicle::from_rated_power_kw(self.rated_power_kw)
+                .map(|_| ())
+                .map_err(|e| format!("rated_power_kw: {e}")),
+            rate,
+            self.drivetrain.validate(),
+            self.tolerance.validate(),
+            driver,
+            ptb_protocol::keys::validate_bed_id(&self.bed.id).map_err(|e| format!("bed.id: {e}")),
+            timeout,
+            realtime,
+            self.zenoh.validate(),
+        ]
+        .into_iter()
+        .filter_map(Result::err)
+        .collect()
     }
 
     /// Loop step, s.
@@ -230,6 +289,22 @@ mod tests {
         for (text, want) in cases {
             let e = RunConfig::parse(text, "t.toml").unwrap_err();
             assert!(e.0.contains(want), "{text:?}: got `{e}`");
+        }
+    }
+
+    #[test]
+    fn every_section_reports_its_error_at_once() {
+        let text = "rated_power_kw = 5\n[loop]\nrate_hz = 50\n[bed]\nid = \"a b\"\n[tolerance]\nspeed_kmh = 0\n";
+        let c: RunConfig = toml::from_str(text).unwrap();
+        let e = c.errors();
+        assert_eq!(e.len(), 4, "{e:?}");
+        for (got, want) in e.iter().zip([
+            "rated_power_kw",
+            "loop.rate_hz",
+            "tolerance.speed_kmh",
+            "bed.id",
+        ]) {
+            assert!(got.contains(want), "{got} should name {want}");
         }
     }
 

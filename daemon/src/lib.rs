@@ -7,7 +7,8 @@
 //! with feature `sim`, or over Zenoh in lock-step), [`runner`] drives a lock-step run to its
 //! end, [`realtime`] runs the loop on its own thread against a live bed, [`record`] writes and
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
-//! the core, [`summary`] is a run's result.
+//! the core, [`serve`] is the daemon as a lab service (`ptbd serve`), [`summary`] is a run's
+//! result.
 
 pub mod catalog;
 pub mod config;
@@ -16,4 +17,5 @@ pub mod realtime;
 pub mod record;
 pub mod replay;
 pub mod runner;
+pub mod serve;
 pub mod summary;

@@ -10,8 +10,20 @@ mod cli;
 #[derive(Parser)]
 #[command(version, about)]
 struct Args {
+    /// Log lines as text for a person, or as JSON for log shippers.
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: LogFormat,
     #[command(subcommand)]
     command: Command,
+}
+
+/// How log lines are written (to stderr).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    /// One readable line per event.
+    Text,
+    /// One JSON object per line.
+    Json,
 }
 
 #[derive(Subcommand)]
@@ -36,16 +48,25 @@ enum Command {
     Export(cli::report::ExportArgs),
     /// A recording re-simulated through the controller, every step compared bit for bit.
     Replay(cli::replay::Args),
+    /// The daemon as a lab service: run state machine, control and status API over Zenoh.
+    Serve(cli::serve::Args),
+    /// The client of `ptbd serve`: status, load, arm, start, stop, abort, reset, wait.
+    Ctl(cli::ctl::Args),
+    /// Every error of a service or test configuration at once (exit 0 or 2).
+    CheckConfig(cli::check_config::Args),
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| "info,zenoh=warn".into());
-    tracing_subscriber::fmt()
+    let logs = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
+        .with_writer(std::io::stderr);
+    match args.log_format {
+        LogFormat::Text => logs.init(),
+        LogFormat::Json => logs.json().init(),
+    }
     let ok = |r: anyhow::Result<()>| r.map(|()| ExitCode::SUCCESS);
     let result = match args.command {
         Command::Vehicle(a) => ok(cli::vehicle::run(&a)),
@@ -59,6 +80,9 @@ fn main() -> ExitCode {
         Command::Recover(a) => ok(cli::report::recover(&a)),
         Command::Export(a) => ok(cli::report::export(&a)),
         Command::Replay(a) => cli::replay::run(&a),
+        Command::Serve(a) => ok(cli::serve::run(&a)),
+        Command::Ctl(a) => cli::ctl::run(&a),
+        Command::CheckConfig(a) => cli::check_config::run(&a),
     };
     match result {
         Ok(code) => code,

@@ -14,8 +14,9 @@
 //!
 //! **Invariant:** the loop thread never waits on the network or on the recording, and
 //! allocates nothing of its own per tick (Zenoh's `put` copies the payload into its buffer).
-//! SIGINT/SIGTERM ([`crate::runner::stop_on_signals`]) begin the controlled stop; the run then
-//! ends with its recording finalised and a summary that says it was interrupted.
+//! The `stop` flag (SIGINT/SIGTERM through [`crate::runner::stop_on_signals`], or the service's
+//! stop) begins the controlled stop; the run then ends with its recording finalised and a
+//! summary that says it was interrupted.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -33,7 +34,7 @@ use zenoh::Session;
 
 use crate::link::LinkError;
 use crate::record::{Event, RecordSink, StepRow};
-use crate::runner::{interrupted, summarize, RunInfo};
+use crate::runner::{summarize, RunInfo};
 use crate::summary::Summary;
 
 /// Shared between the Zenoh callbacks and the loop thread; never locked by the loop.
@@ -79,16 +80,21 @@ fn transport(e: impl std::fmt::Display) -> LinkError {
     LinkError::Transport(e.to_string())
 }
 
-/// Runs `controller` in real time against whatever bed answers on `bed_id`.
+/// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop` set →
+/// the controlled stop, the run incomplete.
 pub fn run(
     controller: Controller,
     session: &Session,
     bed_id: &str,
     options: &RealtimeOptions,
     info: &RunInfo,
+    stop: Arc<AtomicBool>,
     record: Option<RecordSink>,
 ) -> Result<Summary, LinkError> {
-    let policy = LoopPolicy::new(options, &controller).map_err(LinkError::Transport)?;
+    let policy = LoopPolicy {
+        run_id: info.run_id,
+        ..LoopPolicy::new(options, &controller).map_err(LinkError::Transport)?
+    };
     let inbox = Arc::new(Inbox::default());
     let _measurements = {
         let inbox = inbox.clone();
@@ -159,7 +165,10 @@ pub fn run(
             .spawn(move || {
                 let setup = setup_current_thread(options.rt_priority, options.cpu).to_string();
                 let core = LoopCore::new(controller, policy);
-                (control_loop(core, &inbox, &mut outbox, &options), setup)
+                (
+                    control_loop(core, &inbox, &mut outbox, &options, &stop),
+                    setup,
+                )
             })
             .map_err(transport)?
             .join()
@@ -190,6 +199,7 @@ fn control_loop(
     inbox: &Inbox,
     outbox: &mut Outbox,
     options: &RealtimeOptions,
+    stop: &AtomicBool,
 ) -> LoopEnd {
     let mut timer = PeriodTimer::new(
         Duration::from_nanos(core.policy().period_ns),
@@ -210,7 +220,7 @@ fn control_loop(
             newest,
             bed_alive: inbox.bed_alive.load(Ordering::Relaxed),
             shell_rejected: inbox.rejected.load(Ordering::Relaxed),
-            stop_requested: interrupted(),
+            stop_requested: stop.load(Ordering::Relaxed),
         });
         if let Some(fired) = &out.watchdog {
             tracing::warn!(

@@ -1,5 +1,5 @@
-//! Edge: drives a [`Controller`] against a [`BedLink`] to the end of the schedule and sums it
-//! up. The only clock read is the wall time for the summary.
+//! Edge: drives a [`Controller`] against a [`BedLink`] to the end of the schedule in virtual
+//! time and sums it up. The only clock read is the wall time for the summary.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -8,7 +8,10 @@ use std::time::Instant;
 use crate::link::{BedLink, LinkError};
 use crate::record::{Event, RecordSink, StepRow};
 use crate::summary::{Summary, MIN_SPEED_R2};
-use ptbd_core::controller::{Controller, StepRecord};
+use ptb_protocol::Stamped;
+use ptb_zenoh::header_time_ns;
+use ptbd_core::controller::Controller;
+use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
 use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::units::{j_to_kwh, mps_to_kmh};
 
@@ -18,19 +21,14 @@ fn interrupt_flag() -> &'static Arc<AtomicBool> {
     FLAG.get_or_init(Arc::default)
 }
 
-/// Makes SIGINT and SIGTERM end a run early and cleanly (the controlled stop in real time, the
-/// recording finalised, the summary saying the run was interrupted) instead of killing the
-/// process (signal-hook: the handler only sets a flag).
-pub fn stop_on_signals() -> std::io::Result<()> {
+/// A flag that SIGINT and SIGTERM set (signal-hook: the handler only sets it), so that a run
+/// given it as its stop ends early and cleanly — the controlled stop, the recording finalised,
+/// the summary saying the run was interrupted — instead of the process being killed.
+pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(interrupt_flag()))?;
     }
-    Ok(())
-}
-
-/// Whether SIGINT or SIGTERM arrived since [`stop_on_signals`].
-pub fn interrupted() -> bool {
-    interrupt_flag().load(Ordering::Relaxed)
+    Ok(Arc::clone(interrupt_flag()))
 }
 
 /// Which bed transport ran, for the summary.
@@ -42,41 +40,81 @@ pub struct RunInfo {
     pub bed: String,
     /// Control rate, Hz.
     pub rate_hz: f64,
+    /// The run's id ([`new_run_id`]; 0: none).
+    pub run_id: u64,
 }
 
-/// Runs the controller to the end of its schedule; `observe` sees every step.
+/// A new run id: the wall-clock time in ms since the UNIX epoch (unique per bed, increasing).
+pub fn new_run_id() -> u64 {
+    header_time_ns() / 1_000_000
+}
+
+/// Runs the controller to the end of its schedule in virtual time (lock-step or in process):
+/// the same tick state machine as in real time ([`LoopCore`]), one tick per step at
+/// `k·dt`, each set-point answered by the bed before the next tick. `stop` set → the
+/// controlled stop (in virtual time), the run incomplete. `observe` sees every tick's output.
 pub fn run(
     controller: &mut Controller,
     link: &mut dyn BedLink,
     info: &RunInfo,
+    options: &RealtimeOptions,
+    stop: &AtomicBool,
     record: Option<&RecordSink>,
-    mut observe: impl FnMut(&StepRecord),
+    mut observe: impl FnMut(&TickOutput),
 ) -> Result<Summary, LinkError> {
     let started = Instant::now();
-    let dt_s = controller.dt_s();
-    let mut first_telemetry = None;
-    while !controller.finished() {
-        let command = controller.command();
-        let reply = link.exchange(&command, dt_s)?;
-        if reply.status & ptb_protocol::status::DYNO_FAULT != 0 {
-            return Err(LinkError::Fault {
-                step: command.step,
-                status: reply.status,
-            });
-        }
-        let step = controller.advance(reply.shaft_torque_nm);
-        if command.step == 0 {
-            first_telemetry = link.telemetry();
-        }
-        if let Some(sink) = record {
-            sink.send(Event::Step(StepRow::new(&step, dt_s)));
+    let options = RealtimeOptions {
+        rate_hz: 1.0 / controller.dt_s(),
+        duration_s: None,
+        ..options.clone()
+    };
+    let policy = LoopPolicy {
+        run_id: info.run_id,
+        ..LoopPolicy::new(&options, controller).map_err(LinkError::Transport)?
+    };
+    let period_ns = policy.period_ns;
+    let mut core = LoopCore::new(controller.clone(), policy);
+    let (mut first_telemetry, mut newest) = (None, None);
+    for index in 0.. {
+        let now_ns = index * period_ns;
+        let out = core.tick(&TickInput {
+            index,
+            deadline_ns: now_ns,
+            woke_ns: now_ns,
+            wall_time_ns: header_time_ns(),
+            newest,
+            bed_alive: true,
+            shell_rejected: link.rejected_messages(),
+            stop_requested: stop.load(Ordering::Relaxed),
+        });
+        if let (Some(sink), Some(step)) = (record, &out.step) {
+            sink.send(Event::Step(StepRow::new(step, controller.dt_s())));
             link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
         }
-        observe(&step);
-        if interrupted() {
+        if out.step.as_ref().is_some_and(|s| s.command.step == 0) {
+            first_telemetry = link.telemetry();
+        }
+        observe(&out);
+        if out.done {
             break;
         }
+        if let Some((pedals, setpoint)) = &out.command {
+            let m = link.exchange(pedals, setpoint)?;
+            if m.status & ptb_protocol::status::DYNO_FAULT != 0 {
+                return Err(LinkError::Fault {
+                    step: setpoint.header.sequence_number,
+                    status: m.status,
+                });
+            }
+            newest = Some(Stamped {
+                msg: m,
+                received_ns: now_ns,
+            });
+        }
+        core.end_tick(now_ns);
     }
+    let end = core.finish(header_time_ns());
+    *controller = end.controller;
     let last_telemetry = link.telemetry();
     if let Some(sink) = record {
         link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
@@ -87,11 +125,11 @@ pub fn run(
         info,
         first_telemetry,
         last_telemetry,
-        link.rejected_messages(),
+        link.rejected_messages() + end.refused.total(),
         wall_time_s,
     );
-    if !controller.finished() {
-        summary.set_interrupted(controller.time_s());
+    if let Some(time_s) = end.interrupted_at_s {
+        summary.set_interrupted(time_s);
     }
     Ok(summary)
 }
@@ -187,12 +225,15 @@ pub(crate) fn summarize_state(
             .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
         pedal_activity: *c.pedal_activity,
         rejected_messages,
+        completed: duration_s >= s.duration_s() - 1e-9,
         valid: invalid_reasons.is_empty(),
         invalid_reasons,
         wall_time_s,
         real_time_factor: duration_s / wall_time_s.max(1e-9),
         loop_stats: None,
         watchdog: None,
+        run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
+        certification: true,
         recording: None,
     }
 }

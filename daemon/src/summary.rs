@@ -65,6 +65,9 @@ pub struct Summary {
     pub pedal_activity: PedalActivity,
     /// Messages received and rejected.
     pub rejected_messages: u64,
+    /// Whether the schedule was driven to its end.
+    #[serde(default)]
+    pub completed: bool,
     /// Whether the test is valid.
     pub valid: bool,
     /// Why not, if not.
@@ -79,9 +82,19 @@ pub struct Summary {
     /// Why the watchdog stopped the run, if it did.
     #[serde(default)]
     pub watchdog: Option<WatchdogEvent>,
+    /// The run's id (`ptbd serve`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run_id: Option<String>,
+    /// A certification test; `false`: "not for certification" (`certification = false`).
+    #[serde(default = "yes")]
+    pub certification: bool,
     /// The run's recording, when one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<RecordingInfo>,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Where a run was recorded and how completely.
@@ -192,6 +205,15 @@ impl fmt::Display for Summary {
                 f,
                 "recording           {} ({} records, {} dropped)",
                 r.path, r.records, r.dropped
+            )?;
+        }
+        if let Some(id) = &self.run_id {
+            writeln!(f, "run                 {id}")?;
+        }
+        if !self.certification {
+            writeln!(
+                f,
+                "certification       not for certification (certification = false)"
             )?;
         }
         if self.valid {

@@ -32,7 +32,9 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
         &config,
         format!(
             "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = \"sig\"\n\
-             [zenoh]\nlisten = []\nconnect = [{endpoint:?}]\n"
+             [zenoh]\nlisten = []\nconnect = [{endpoint:?}]\n\
+             # A stall of this VM must not fire the watchdog: the signal's path is tested here.\n\
+             [realtime]\nmax_measurement_age_ms = 1000\n"
         ),
     )
     .unwrap();
@@ -80,8 +82,8 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     let recording = out.join("recording.mcap");
     let rec = report::read(&std::fs::read(&recording).unwrap()).unwrap();
     assert_eq!(rec.steps.len() as u64, steps);
-    assert!(rec.states.iter().any(|s| s.phase == RunPhase::SafeStop));
-    assert_eq!(rec.states.last().unwrap().phase, RunPhase::Failed);
+    assert!(rec.states.iter().any(|s| s.phase == RunPhase::Stopping));
+    assert_eq!(rec.states.last().unwrap().phase, RunPhase::Stopped);
     let o = ptbd(&[
         "report",
         recording.to_str().unwrap(),

@@ -72,19 +72,24 @@ wire_enum! {
 }
 
 wire_enum! {
-    /// The daemon's run phase (`DaemonState.phase`).
+    /// The daemon's run phase (`DaemonState.phase`): the state of `ptbd serve`'s run state
+    /// machine, also of a single `ptbd run`.
     pub enum RunPhase in field "phase" {
-        /// No test loaded or running.
+        /// No test loaded.
         Idle = 0,
-        /// Test loaded; waiting for the bed and preparing (pre-conditioning).
-        Preparing = 1,
+        /// A test is loaded and validated.
+        Loaded = 1,
         /// The test cycle is running.
         Running = 2,
-        /// A safe stop is in progress (fault, operator abort or lost peer).
-        SafeStop = 3,
-        /// The cycle completed normally.
+        /// The controlled stop is in progress (stop, abort, signal, or a fault).
+        Stopping = 3,
+        /// The schedule was driven to its end.
         Finished = 4,
-        /// The run ended because of an error.
-        Failed = 5,
+        /// The run ended by a fault (watchdog, lost bed, a limit); the test is invalid.
+        Faulted = 5,
+        /// The pre-checks passed; the test starts on command.
+        Armed = 6,
+        /// The run was stopped before its end (stop, abort, signal); the result is incomplete.
+        Stopped = 7,
     }
 }

@@ -33,6 +33,17 @@ pub fn daemon_liveliness(bed_id: &str) -> String {
     format!("{PREFIX}/{bed_id}/alive/daemon")
 }
 
+/// The daemon's control queryable (`ptbd serve`): `ptb/v1/<bed_id>/daemon/control`; JSON
+/// queries and replies (docs/protocol.md, section 8).
+pub fn daemon_control(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/daemon/control")
+}
+
+/// The daemon's status queryable (`ptbd serve`): `ptb/v1/<bed_id>/daemon/status`.
+pub fn daemon_status(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/daemon/status")
+}
+
 /// Checks a bed id: non-empty, at most 64 characters, only ASCII letters,
 /// digits, `_` and `-`. The error says what is wrong and where.
 pub fn validate_bed_id(bed_id: &str) -> Result<(), String> {
@@ -83,6 +94,8 @@ mod tests {
         assert_eq!(key::<LoopStatistics>("bed1"), "ptb/v1/bed1/daemon/loop");
         assert_eq!(bed_liveliness("bed1"), "ptb/v1/bed1/alive/bed");
         assert_eq!(daemon_liveliness("bed1"), "ptb/v1/bed1/alive/daemon");
+        assert_eq!(daemon_control("bed1"), "ptb/v1/bed1/daemon/control");
+        assert_eq!(daemon_status("bed1"), "ptb/v1/bed1/daemon/status");
     }
 
     #[test]

@@ -241,6 +241,9 @@ pub struct DaemonState {
     pub steps: u64,
     /// Received messages rejected by decoding or validation since start.
     pub rejected_messages: u64,
+    /// The run this state belongs to (`ptbd serve` assigns one at `load`, `ptbd run` at its
+    /// start; 0: no run yet).
+    pub run_id: u64,
 }
 
 /// Four order statistics of one loop quantity, in µs.

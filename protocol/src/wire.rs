@@ -114,6 +114,7 @@ pub struct DaemonStateWire {
     system_work_j: f64,
     steps: u64,
     rejected_messages: u64,
+    run_id: u64,
 }
 
 impl TryFrom<DaemonStateWire> for DaemonState {
@@ -131,6 +132,7 @@ impl TryFrom<DaemonStateWire> for DaemonState {
             system_work_j: raw.system_work_j,
             steps: raw.steps,
             rejected_messages: raw.rejected_messages,
+            run_id: raw.run_id,
         })
     }
 }

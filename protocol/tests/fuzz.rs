@@ -120,13 +120,19 @@ fn telemetry() -> impl Strategy<Value = PowertrainTelemetry> {
 fn state() -> impl Strategy<Value = DaemonState> {
     (
         header(),
-        0u8..6,
+        0u8..8,
         (time_s(), time_s(), finite(), finite()),
         (finite(), finite(), finite()),
-        (any::<u64>(), any::<u64>()),
+        (any::<u64>(), any::<u64>(), any::<u64>()),
     )
         .prop_map(
-            |(header, phase, (t, target, speed, gradient), (force, power, work), (steps, rej))| {
+            |(
+                header,
+                phase,
+                (t, target, speed, gradient),
+                (force, power, work),
+                (steps, rej, run_id),
+            )| {
                 DaemonState {
                     header,
                     phase: RunPhase::try_from(phase).expect("valid phase"),
@@ -139,6 +145,7 @@ fn state() -> impl Strategy<Value = DaemonState> {
                     system_work_j: work,
                     steps,
                     rejected_messages: rej,
+                    run_id,
                 }
             },
         )
@@ -280,7 +287,7 @@ proptest! {
 
     #[test]
     fn valid_states_round_trip(msg in state()) {
-        round_trips(msg, 108)?;
+        round_trips(msg, 116)?;
     }
 
     #[test]

@@ -124,11 +124,13 @@ fn idl_constants_match_rust() {
     );
     let phases = [
         ("IDLE", RunPhase::Idle),
-        ("PREPARING", RunPhase::Preparing),
+        ("LOADED", RunPhase::Loaded),
         ("RUNNING", RunPhase::Running),
-        ("SAFE_STOP", RunPhase::SafeStop),
+        ("STOPPING", RunPhase::Stopping),
         ("FINISHED", RunPhase::Finished),
-        ("FAILED", RunPhase::Failed),
+        ("FAULTED", RunPhase::Faulted),
+        ("ARMED", RunPhase::Armed),
+        ("STOPPED", RunPhase::Stopped),
     ];
     expect(
         "RunPhase",
@@ -138,7 +140,7 @@ fn idl_constants_match_rust() {
     // Every value past the named ones is rejected, so the lists are complete.
     assert!(SetpointMode::try_from(3).is_err());
     assert!(DriveMode::try_from(3).is_err());
-    assert!(RunPhase::try_from(6).is_err());
+    assert!(RunPhase::try_from(8).is_err());
 
     let flags = |named: &[(&'static str, u32)]| -> Vec<(&'static str, u64)> {
         named.iter().map(|(n, v)| (*n, u64::from(*v))).collect()
@@ -188,7 +190,7 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 11 + 4 + 9);
+    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 12 + 4 + 9);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
@@ -201,7 +203,7 @@ fn idl_offset_comments_are_right() {
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [57, 60, 49, 106, 104, 184]);
+    assert_eq!(sizes, [57, 60, 49, 106, 112, 184]);
     assert_eq!(body_len_comment(IDL, "Percentiles"), None, "not a message");
 }
 
@@ -632,6 +634,7 @@ mod samples {
             system_work_j: 0.0,
             steps: 0,
             rejected_messages: 0,
+            run_id: 0,
         }
     }
 

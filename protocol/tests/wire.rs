@@ -71,6 +71,7 @@ fn state() -> DaemonState {
         system_work_j: 4.2e7,
         steps: 600_000,
         rejected_messages: 2,
+        run_id: 1_765_787_000_123,
     }
 }
 
@@ -134,7 +135,7 @@ fn every_message_round_trips_with_its_fixed_size() {
     round_trip(&measurement(), 64);
     round_trip(&pedals(), 53);
     round_trip(&telemetry(), 110);
-    round_trip(&state(), 108);
+    round_trip(&state(), 116);
     round_trip(&loop_statistics(), 188);
     for mode in [
         SetpointMode::Speed,
@@ -163,13 +164,15 @@ fn every_message_round_trips_with_its_fixed_size() {
     }
     for phase in [
         RunPhase::Idle,
-        RunPhase::Preparing,
+        RunPhase::Loaded,
         RunPhase::Running,
-        RunPhase::SafeStop,
+        RunPhase::Stopping,
         RunPhase::Finished,
-        RunPhase::Failed,
+        RunPhase::Faulted,
+        RunPhase::Armed,
+        RunPhase::Stopped,
     ] {
-        round_trip(&DaemonState { phase, ..state() }, 108);
+        round_trip(&DaemonState { phase, ..state() }, 116);
     }
     let no_groups = PowertrainTelemetry {
         present: 0,
@@ -465,6 +468,7 @@ fn hand_state(m: &DaemonState, big_endian: bool) -> Vec<u8> {
         .f64(m.system_work_j)
         .u64(m.steps)
         .u64(m.rejected_messages)
+        .u64(m.run_id)
         .payload()
 }
 
@@ -865,12 +869,12 @@ fn unknown_enum_values_are_rejected() {
         })
     );
     let mut bytes = encode(&state());
-    bytes[4 + 24] = 6;
+    bytes[4 + 24] = 8;
     assert_eq!(
         decode::<DaemonState>(&bytes),
         Err(DecodeError::InvalidEnum {
             field: "phase",
-            value: 6
+            value: 8
         })
     );
 }
@@ -1000,13 +1004,13 @@ fn decoding_as_the_wrong_type_fails_cleanly() {
     );
     assert_eq!(
         decode::<LoopStatistics>(&encode(&state())),
-        Err(DecodeError::Truncated { len: 108 })
+        Err(DecodeError::Truncated { len: 116 })
     );
     // Loop statistics are too long for any other message.
     let stats = encode(&loop_statistics());
     assert_eq!(
         decode::<DaemonState>(&stats),
-        Err(DecodeError::TrailingBytes { extra: 80 })
+        Err(DecodeError::TrailingBytes { extra: 72 })
     );
 }
 

@@ -13,13 +13,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use ptb_protocol::{
-    keys, DaemonState, Header, LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase,
+    keys, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics,
+    Message, Percentiles, PowertrainTelemetry, RunPhase,
 };
 use ptbd::link::inproc::InProcess;
-use ptbd::link::{BedLink, BedReply, LinkError};
+use ptbd::link::{BedLink, LinkError};
 use ptbd::record::{Event, RecordSink, Recorder, StepRow};
 use ptbd::runner::{self, RunInfo};
-use ptbd_core::controller;
 use ptbd_core::realtime::stats::TickTiming;
 use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_integration::{bed_config, controller as cwtvc_controller, cwtvc, run_meta, HYBRID};
@@ -46,10 +46,10 @@ struct Tap {
 impl BedLink for Tap {
     fn exchange(
         &mut self,
-        command: &controller::Command,
-        dt_s: f64,
-    ) -> Result<BedReply, LinkError> {
-        self.bed.exchange(command, dt_s)
+        pedals: &DriverPedals,
+        setpoint: &DynoSetpoint,
+    ) -> Result<DynoMeasurement, LinkError> {
+        self.bed.exchange(pedals, setpoint)
     }
 
     fn telemetry(&mut self) -> Option<PowertrainTelemetry> {
@@ -95,6 +95,7 @@ fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
         mode: "inproc".into(),
         bed: BED.into(),
         rate_hz: 1.0 / DT_S,
+        run_id: 0,
     };
     let mut link = Tap {
         bed: InProcess::new(bed),
@@ -102,9 +103,19 @@ fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
     };
     let mut steps = vec![];
     let sink = recorder.sink().unwrap();
-    runner::run(&mut controller, &mut link, &info, Some(&sink), |s| {
-        steps.push(StepRow::new(s, DT_S));
-    })
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let options = ptbd_core::realtime::RealtimeOptions::default();
+    runner::run(
+        &mut controller,
+        &mut link,
+        &info,
+        &options,
+        &stop,
+        Some(&sink),
+        |t| {
+            steps.extend(t.step.map(|s| StepRow::new(&s, DT_S)));
+        },
+    )
     .unwrap();
     (steps, link.telemetry, recorder)
 }
@@ -145,6 +156,7 @@ fn state(sequence: u64, phase: RunPhase, steps: u64) -> DaemonState {
         system_work_j: 98_765.432_1,
         steps,
         rejected_messages: 2,
+        run_id: 7,
     }
 }
 
@@ -166,7 +178,7 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
     });
     let states = [
         state(0, RunPhase::Running, 1),
-        state(1, RunPhase::SafeStop, 3),
+        state(1, RunPhase::Stopping, 3),
     ];
     let loops = [loop_statistics(0, 1), loop_statistics(1, 3)];
     let watchdog = WatchdogEvent {

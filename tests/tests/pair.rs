@@ -117,7 +117,7 @@ fn a_killed_bed_stops_the_run_when_its_token_goes() {
     assert!(w.reason.contains("liveliness"), "{}", w.reason);
     assert_eq!(w.step, 70_000);
     assert_eq!(w.time_s, 70.0);
-    assert_eq!(end.state.phase, RunPhase::Failed);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
     assert_eq!(end.controller.steps(), 70_000, "no step after the fault");
 }
 
@@ -302,7 +302,7 @@ fn a_requested_stop_ramps_down_and_ends_the_run_incomplete() {
     assert_on_the_ramp(&p, t0, v0, decel);
     assert_eq!(
         end.state.phase,
-        RunPhase::Failed,
+        RunPhase::Stopped,
         "not FINISHED: the schedule was not driven to its end"
     );
 }

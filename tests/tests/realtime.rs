@@ -51,13 +51,23 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
         mode: "realtime".into(),
         bed: "rt".into(),
         rate_hz: 1000.0,
+        run_id: 0,
     };
     let path =
         std::env::temp_dir().join(format!("ptbd-rt-{}-{duration_s}.mcap", std::process::id()));
     let meta = run_meta(&controller, "realtime", "rt");
     let recorder = Recorder::start(&path, meta, controller.schedule().clone());
-    let summary =
-        ptbd::realtime::run(controller, &daemon, "rt", &options, &info, recorder.sink()).unwrap();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let summary = ptbd::realtime::run(
+        controller,
+        &daemon,
+        "rt",
+        &options,
+        &info,
+        stop,
+        recorder.sink(),
+    )
+    .unwrap();
     let (records, dropped) = recorder.finish().unwrap();
     assert_eq!(dropped, 0, "the recorder keeps up at 1 kHz");
     assert!(records >= summary.steps);
@@ -129,7 +139,7 @@ fn lost_bed_stops_safely_and_invalidates_the_test() {
     assert!(recording
         .states
         .iter()
-        .any(|m| m.phase == ptb_protocol::RunPhase::SafeStop));
+        .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
     assert!(
         w.reason.contains("liveliness") || w.reason.contains("old"),
         "{}",

@@ -3,12 +3,15 @@
 //! 1800 s cycle per powertrain (the conventional and the parallel-hybrid bed); determinism
 //! over Zenoh on the first 300 s, run twice; the hybrid's full cycle recorded and replayed.
 
+use std::sync::atomic::AtomicBool;
+
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::record::{report, Recorder};
 use ptbd::replay::{replay, Verdict};
 use ptbd::runner::{self, RunInfo};
 use ptbd::summary::Summary;
+use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{
     bed_config, controller, cwtvc, rated_power_kw, run_meta, CONVENTIONAL, HYBRID,
 };
@@ -33,6 +36,7 @@ fn run_over_zenoh(
         mode: "lockstep".into(),
         bed: "it".into(),
         rate_hz: 100.0,
+        run_id: 0,
     };
     let recorder = record.map(|path| {
         Recorder::start(
@@ -42,7 +46,18 @@ fn run_over_zenoh(
         )
     });
     let sink = recorder.as_ref().and_then(Recorder::sink);
-    let summary = runner::run(&mut controller, &mut link, &info, sink.as_ref(), |_| {}).unwrap();
+    let stop = AtomicBool::new(false);
+    let options = RealtimeOptions::default();
+    let summary = runner::run(
+        &mut controller,
+        &mut link,
+        &info,
+        &options,
+        &stop,
+        sink.as_ref(),
+        |_| {},
+    )
+    .unwrap();
     drop(sink);
     if let Some(recorder) = recorder {
         assert_eq!(recorder.finish().unwrap().1, 0, "nothing dropped");

@@ -2,6 +2,11 @@
 //! simulation by the set-point's `hold_s` with the pedals of the same step, then publishes the
 //! telemetry and the measurement that echoes the set-point's sequence.
 //!
+//! - A run starts at step 0: a set-point of sequence 0 after later ones begins a new run, on a
+//!   plant in its configured initial state (one bed serves successive runs).
+//! - A probe — `hold_s` = 0 and mode `IDLE` — is answered at once with the bed's present
+//!   state, without advancing its time (a daemon's pre-check before it arms).
+//!
 //! Messages that do not decode, fail validation or belong to no step are dropped and counted
 //! (never printed one by one: a flood of bad messages must not flood the log).
 
@@ -9,8 +14,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use bed_sim::{Bed, BedInput};
-use ptb_protocol::{DecodeError, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header};
+use bed_sim::{Bed, BedConfig, BedInput};
+use ptb_protocol::{
+    DecodeError, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, SetpointMode,
+};
 use zenoh::Session;
 
 use crate::outputs::BedOutputs;
@@ -24,6 +31,28 @@ pub struct NodeStats {
     pub rejected: u64,
     /// Repeated steps answered from the cache.
     pub repeated: u64,
+    /// Probes answered.
+    pub probes: u64,
+    /// Runs begun (step 0 seen).
+    pub runs: u64,
+}
+
+/// Whether a set-point is a probe: answered with the present state, time standing still.
+fn is_probe(sp: &DynoSetpoint) -> bool {
+    sp.hold_s == 0.0 && sp.mode == SetpointMode::Idle
+}
+
+/// The measurement of the bed's present state, echoing `sequence`.
+fn measurement(bed: &Bed, sequence: u64, now_ns: u64) -> DynoMeasurement {
+    let out = bed.output();
+    DynoMeasurement {
+        header: Header::new(sequence, now_ns),
+        setpoint_sequence: sequence,
+        bed_time_s: bed.time_s(),
+        shaft_torque_nm: out.shaft_torque_nm,
+        speed_rad_s: out.dyno_speed_rad_s,
+        status: out.status,
+    }
 }
 
 enum Incoming {
@@ -31,13 +60,21 @@ enum Incoming {
     Pedals(Result<DriverPedals, DecodeError>),
 }
 
-/// Serves `bed` as bed `bed_id` on `session` until `stop` is set.
+/// Serves the bed of `config` as bed `bed_id` on `session` until `stop` is set; `not_ready`:
+/// it reports NOT_READY (a bed a daemon must refuse to arm on).
 pub fn serve_lockstep(
     session: &Session,
     bed_id: &str,
-    mut bed: Bed,
+    config: &BedConfig,
+    not_ready: bool,
     stop: &AtomicBool,
 ) -> Result<NodeStats, String> {
+    let fresh = || -> Result<Bed, String> {
+        let mut bed = Bed::new(config).map_err(|e| e.to_string())?;
+        bed.set_not_ready(not_ready);
+        Ok(bed)
+    };
+    let mut bed = fresh()?;
     let z = |e: zenoh::Error| e.to_string();
     let (tx, rx) = mpsc::channel();
     let tx2 = tx.clone();
@@ -64,6 +101,12 @@ pub fn serve_lockstep(
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         };
         match msg {
+            Incoming::Setpoint(Ok(sp)) if is_probe(&sp) => {
+                let m = measurement(&bed, sp.header.sequence_number, ptb_zenoh::header_time_ns());
+                outputs.measurement(&m, &mut buf);
+                stats.probes += 1;
+                continue;
+            }
             Incoming::Setpoint(Ok(sp)) if sp.hold_s > 0.0 => pending = Some(sp),
             Incoming::Pedals(Ok(p)) => pedals = Some(p),
             Incoming::Setpoint(_) | Incoming::Pedals(Err(_)) => stats.rejected += 1,
@@ -81,6 +124,14 @@ pub fn serve_lockstep(
             continue;
         }
         pending = None;
+        if seq == 0 && last.is_some_and(|(last_seq, ..)| last_seq > 0) {
+            // A new run: the plant as configured, its time from 0.
+            bed = fresh()?;
+            last = None;
+        }
+        if seq == 0 && last.is_none() {
+            stats.runs += 1;
+        }
         match last {
             Some((last_seq, telemetry, measurement)) if last_seq == seq => {
                 outputs.telemetry(&telemetry, &mut buf);
@@ -104,18 +155,11 @@ pub fn serve_lockstep(
         let out = bed.step(&input, sp.hold_s);
         let now = ptb_zenoh::header_time_ns();
         let telemetry = out.telemetry.message(seq, bed.time_s(), now);
-        let measurement = DynoMeasurement {
-            header: Header::new(seq, now),
-            setpoint_sequence: seq,
-            bed_time_s: bed.time_s(),
-            shaft_torque_nm: out.shaft_torque_nm,
-            speed_rad_s: out.dyno_speed_rad_s,
-            status: out.status,
-        };
+        let m = measurement(&bed, seq, now);
         // Telemetry first: the daemon waits for the measurement.
         outputs.telemetry(&telemetry, &mut buf);
-        outputs.measurement(&measurement, &mut buf);
-        last = Some((seq, telemetry, measurement));
+        outputs.measurement(&m, &mut buf);
+        last = Some((seq, telemetry, m));
         stats.steps += 1;
     }
     Ok(stats)

@@ -62,6 +62,9 @@ struct Args {
     /// system triggers).
     #[arg(long, default_value = "clock", value_parser = str::parse::<Publish>)]
     publish: Publish,
+    /// Report NOT_READY in every measurement (a bed a daemon must refuse to arm on).
+    #[arg(long)]
+    not_ready: bool,
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -89,7 +92,9 @@ fn run(args: &Args) -> Result<(), String> {
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
     let config = bed_sim::BedConfig::from_toml_str(&text)
         .map_err(|e| format!("{}: {e}", args.config.display()))?;
-    let bed = bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
+    let mut bed =
+        bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
+    bed.set_not_ready(args.not_ready);
     let session = ptb_zenoh::open(&ZenohConfig {
         listen: args.listen.clone(),
         connect: args.connect.clone(),
@@ -102,10 +107,16 @@ fn run(args: &Args) -> Result<(), String> {
                 args.bed_id,
                 bed.rated_power_w() / 1e3
             );
-            let stats = bed_sim_node::lockstep::serve_lockstep(&session, &args.bed_id, bed, &stop)?;
+            let stats = bed_sim_node::lockstep::serve_lockstep(
+                &session,
+                &args.bed_id,
+                &config,
+                args.not_ready,
+                &stop,
+            )?;
             eprintln!(
-                "bed-sim: {} steps, {} messages rejected",
-                stats.steps, stats.rejected
+                "bed-sim: {} runs, {} steps, {} probes, {} messages rejected",
+                stats.runs, stats.steps, stats.probes, stats.rejected
             );
         }
         Clock::Realtime => {

@@ -24,18 +24,18 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         config: &BedConfig,
         zenoh: &ZenohConfig,
         bed_id: &str,
-        serve: impl FnOnce(&zenoh::Session, &str, Bed, &AtomicBool) -> Result<S, String>
+        serve: impl FnOnce(&zenoh::Session, &str, &BedConfig, &AtomicBool) -> Result<S, String>
             + Send
             + 'static,
     ) -> Result<Self, String> {
-        let bed = Bed::new(config).map_err(|e| e.to_string())?;
-        let session = ptb_zenoh::open(zenoh)?;
+        Bed::new(config).map_err(|e| e.to_string())?;
+        let (config, session) = (config.clone(), ptb_zenoh::open(zenoh)?);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (stop, bed_id) = (Arc::clone(&stop), bed_id.to_owned());
             std::thread::Builder::new()
                 .name(format!("bed-sim {bed_id}"))
-                .spawn(move || serve(&session, &bed_id, bed, &stop))
+                .spawn(move || serve(&session, &bed_id, &config, &stop))
                 .map_err(|e| format!("cannot start the bed thread: {e}"))?
         };
         Ok(Self {
@@ -81,7 +81,9 @@ pub fn lockstep(
     zenoh: &ZenohConfig,
     bed_id: &str,
 ) -> Result<EmbeddedBed<NodeStats>, String> {
-    EmbeddedBed::spawn(config, zenoh, bed_id, serve_lockstep)
+    EmbeddedBed::spawn(config, zenoh, bed_id, |session, bed_id, config, stop| {
+        serve_lockstep(session, bed_id, config, false, stop)
+    })
 }
 
 /// A real-time bed `bed_id` on a session of `zenoh`.
@@ -93,7 +95,13 @@ pub fn realtime(
 ) -> Result<EmbeddedBed<RealtimeStats>, String> {
     options.validate()?;
     let options = options.clone();
-    EmbeddedBed::spawn(config, zenoh, bed_id, move |session, bed_id, bed, stop| {
-        serve_realtime(session, bed_id, bed, &options, stop)
-    })
+    EmbeddedBed::spawn(
+        config,
+        zenoh,
+        bed_id,
+        move |session, bed_id, config, stop| {
+            let bed = Bed::new(config).map_err(|e| e.to_string())?;
+            serve_realtime(session, bed_id, bed, &options, stop)
+        },
+    )
 }

@@ -173,7 +173,7 @@ fn without_setpoints_the_bed_holds_still_at_its_own_rate() {
     for m in &window {
         assert!(m.speed_rad_s.abs() < 0.05, "{m:?}");
         assert_eq!(m.setpoint_sequence, 0);
-        assert_ne!(m.status & status::NOT_READY, 0, "{m:?}");
+        assert_eq!(m.status & status::NOT_READY, 0, "ready, waiting: {m:?}");
         // One period of bed time per step.
         assert!((m.bed_time_s - m.header.sequence_number as f64 * 1e-3).abs() < 1e-6);
     }

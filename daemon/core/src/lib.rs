@@ -18,6 +18,8 @@
 //! - [`realtime`]: the real-time loop's policies as a tick state machine (deadline
 //!   bookkeeping, zero-order hold, fresh-data filter, watchdog, safe-stop ramp, round-trip
 //!   matching, loop statistics), driven by a thin shell in `ptbd`.
+//! - [`service`]: the run state machine of `ptbd serve` (IDLE … FAULTED), every command
+//!   allowed or refused with its rule.
 //! - [`units`]: km/h and rpm conversions for the edges.
 
 #![warn(missing_docs)]
@@ -32,5 +34,6 @@ pub mod ideal;
 pub mod realtime;
 pub mod reference;
 pub mod schedule;
+pub mod service;
 pub mod units;
 pub mod vehicle;

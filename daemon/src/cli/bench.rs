@@ -217,8 +217,10 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
         mode: "realtime".into(),
         bed: format!("bench (bed-sim parallel hybrid, real time, publish = {publish})"),
         rate_hz: args.rate_hz,
+        run_id: ptbd::runner::new_run_id(),
     };
-    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, None);
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, None);
     let loop_cpu = (cpu_time_s() - cpu0) / ((monotonic_ns() - t0) as f64 / 1e9);
     let bed_stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;
     let summary = result?;

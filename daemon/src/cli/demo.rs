@@ -8,6 +8,7 @@ use anyhow::{anyhow, Result};
 use ptb_zenoh::ZenohConfig;
 use ptbd::config::{BedConfig, LoopConfig, RunConfig};
 use ptbd::link::lockstep::ZenohLockstep;
+use ptbd::record::RunMeta;
 use ptbd::runner::RunInfo;
 
 /// The embedded simulated bed.
@@ -89,9 +90,17 @@ pub fn run(args: &Args) -> Result<()> {
                 mode: "lockstep".into(),
                 bed: "demo".into(),
                 rate_hz: config.control_loop.rate_hz,
+                run_id: ptbd::runner::new_run_id(),
             };
-            let meta = super::session::run_meta(&controller, &info, &config, false);
-            super::session::execute(&mut controller, &mut link, &info, &args.out, meta)
+            let meta = RunMeta::new(&controller, &info, &config, false);
+            super::session::execute(
+                &mut controller,
+                &mut link,
+                &info,
+                &config.realtime,
+                &args.out,
+                meta,
+            )
         });
     // A bed error explains a daemon timeout, so it is reported first.
     let stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;

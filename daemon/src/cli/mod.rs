@@ -2,12 +2,15 @@
 
 #[cfg(feature = "sim")]
 pub mod bench;
+pub mod check_config;
+pub mod ctl;
 pub mod cycle;
 #[cfg(feature = "sim")]
 pub mod demo;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod serve;
 pub mod session;
 pub mod vehicle;
 

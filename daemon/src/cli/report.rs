@@ -85,20 +85,13 @@ pub fn run(args: &Args) -> Result<()> {
     let recording = read_recording(&args.recording)?;
     let reference = args.reference.as_deref().map(read_recording).transpose()?;
     let name = args.reference.as_ref().map(|p| p.display().to_string());
-    let report = report::report(
+    let (report, path) = report::write(
         &recording,
         name.as_deref().zip(reference.as_ref()),
         args.shift_margin_s,
-    );
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let path = args.out.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    let html =
-        record::html::report_html(&recording, &report).map_err(|e| anyhow!("report.html: {e}"))?;
-    std::fs::write(args.out.join("report.html"), html)
-        .with_context(|| format!("cannot write report.html in {}", args.out.display()))?;
+        &args.out,
+    )
+    .map_err(|e| anyhow!(e))?;
     println!("{}", report.summary);
     if let Some(c) = &report.comparison {
         println!("{c}");

@@ -5,15 +5,13 @@ use std::path::PathBuf;
 use super::session;
 use anyhow::{anyhow, Context, Result};
 use clap::ValueEnum;
-use ptbd::catalog::{self, Purpose};
 use ptbd::config::RunConfig;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd::record::Recorder;
+use ptbd::record::{Recorder, RunMeta};
 use ptbd::runner::{self, RunInfo};
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, ReplayDriver};
 use ptbd_core::realtime::RealtimeOptions;
-use ptbd_core::vehicle::GenericVehicle;
 
 /// How the bed is reached.
 #[derive(Clone, Copy, ValueEnum)]
@@ -61,18 +59,7 @@ pub struct Args {
 
 /// A controller for a configuration.
 pub fn controller_for(config: &RunConfig) -> Result<Controller> {
-    let schedule =
-        catalog::resolve(&config.schedule, config.rated_power_kw, Purpose::Drive)?.schedule;
-    let vehicle = GenericVehicle::from_rated_power_kw(config.rated_power_kw)?;
-    Controller::new(
-        schedule,
-        vehicle,
-        config.drivetrain,
-        &config.driver,
-        config.tolerance,
-        config.dt_s(),
-    )
-    .map_err(|e| anyhow!(e))
+    Ok(config.build().map_err(|e| anyhow!(e))?.controller)
 }
 
 /// Loads a bed-sim configuration file.
@@ -101,13 +88,15 @@ pub fn run(args: &Args) -> Result<()> {
             &path.display().to_string(),
         )?));
     }
+    let run_id = runner::new_run_id();
     let info = |mode: &str| RunInfo {
         mode: mode.into(),
         bed: config.bed.id.clone(),
         rate_hz: config.control_loop.rate_hz,
+        run_id,
     };
     if args.clock == Clock::Realtime {
-        return run_realtime(&config, controller, args);
+        return run_realtime(&config, controller, &info("realtime"), args);
     }
     let replayed = args.replay_pedals.is_some();
     match args.bed {
@@ -116,8 +105,15 @@ pub fn run(args: &Args) -> Result<()> {
             let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
             let mut link = ZenohLockstep::connect(&session, &config.bed.id, config.bed.timeout())?;
             let info = info("lockstep");
-            let meta = session::run_meta(&controller, &info, &config, replayed);
-            session::execute(&mut controller, &mut link, &info, &args.out, meta)?;
+            let meta = RunMeta::new(&controller, &info, &config, replayed);
+            session::execute(
+                &mut controller,
+                &mut link,
+                &info,
+                &config.realtime,
+                &args.out,
+                meta,
+            )?;
             Ok(())
         }
     }
@@ -131,8 +127,15 @@ fn run_inproc(
     args: &Args,
 ) -> Result<()> {
     let mut link = ptbd::link::inproc::InProcess::new(load_bed(&config.bed.sim_config)?);
-    let meta = session::run_meta(controller, info, config, args.replay_pedals.is_some());
-    session::execute(controller, &mut link, info, &args.out, meta)?;
+    let meta = RunMeta::new(controller, info, config, args.replay_pedals.is_some());
+    session::execute(
+        controller,
+        &mut link,
+        info,
+        &config.realtime,
+        &args.out,
+        meta,
+    )?;
     Ok(())
 }
 
@@ -143,7 +146,12 @@ fn run_inproc(_: &RunConfig, _: &mut Controller, _: &RunInfo, _: &Args) -> Resul
     ))
 }
 
-fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Result<()> {
+fn run_realtime(
+    config: &RunConfig,
+    controller: Controller,
+    info: &RunInfo,
+    args: &Args,
+) -> Result<()> {
     if matches!(args.bed, BedMode::Inproc) {
         return Err(anyhow!("--clock realtime needs a live bed on Zenoh (e.g. `bed-sim --clock realtime`), not --bed inproc"));
     }
@@ -154,11 +162,6 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
     };
     options.validate().map_err(|e| anyhow!(e))?;
     let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
-    let info = RunInfo {
-        mode: "realtime".into(),
-        bed: config.bed.id.clone(),
-        rate_hz: options.rate_hz,
-    };
     eprintln!(
         "real-time run at {} Hz; waiting for bed `{}`",
         options.rate_hz, config.bed.id
@@ -166,15 +169,16 @@ fn run_realtime(config: &RunConfig, controller: Controller, args: &Args) -> Resu
     std::fs::create_dir_all(&args.out)
         .map_err(|e| anyhow!("cannot create {}: {e}", args.out.display()))?;
     let recording = args.out.join("recording.mcap");
-    let meta = session::run_meta(&controller, &info, config, args.replay_pedals.is_some());
+    let meta = RunMeta::new(&controller, info, config, args.replay_pedals.is_some());
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
-    runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
+    let stop = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     let result = ptbd::realtime::run(
         controller,
         &session,
         &config.bed.id,
         &options,
-        &info,
+        info,
+        stop,
         recorder.sink(),
     );
     session::finish(recorder, &recording, result.map_err(Into::into), &args.out)?;

@@ -4,35 +4,12 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use ptbd::config::RunConfig;
 use ptbd::link::BedLink;
 use ptbd::record::{Recorder, RunMeta};
 use ptbd::runner::{self, RunInfo};
 use ptbd::summary::{RecordingInfo, Summary};
 use ptbd_core::controller::Controller;
-
-/// The recording's metadata for a run of `config` (`replayed_pedals`: the driver was replaced
-/// by recorded pedals).
-pub fn run_meta(
-    controller: &Controller,
-    info: &RunInfo,
-    config: &RunConfig,
-    replayed_pedals: bool,
-) -> RunMeta {
-    RunMeta {
-        schedule: controller.schedule().name().to_owned(),
-        rate_hz: info.rate_hz,
-        rated_power_kw: controller.vehicle().rated_power_kw,
-        dt_s: controller.dt_s(),
-        tolerance: config.tolerance,
-        bed: info.bed.clone(),
-        mode: info.mode.clone(),
-        version: env!("CARGO_PKG_VERSION").to_owned(),
-        config: config.to_toml(),
-        drivetrain: Some(config.drivetrain),
-        driver: (!replayed_pedals).then(|| config.driver.clone()),
-    }
-}
+use ptbd_core::realtime::RealtimeOptions;
 
 /// Runs to the end with a progress bar on stderr, records the run to `out/recording.mcap`,
 /// writes `out/summary.json`, prints the summary.
@@ -40,6 +17,7 @@ pub fn execute(
     controller: &mut Controller,
     link: &mut dyn BedLink,
     info: &RunInfo,
+    options: &RealtimeOptions,
     out: &Path,
     meta: RunMeta,
 ) -> Result<Summary> {
@@ -47,7 +25,7 @@ pub fn execute(
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let recording = out.join("recording.mcap");
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
-    runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
+    let stop = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     let total = controller.total_steps();
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -59,8 +37,8 @@ pub fn execute(
     );
     let every = (total / 200).max(1);
     let sink = recorder.sink();
-    let result = runner::run(controller, link, info, sink.as_ref(), |r| {
-        if r.command.step % every == 0 {
+    let result = runner::run(controller, link, info, options, &stop, sink.as_ref(), |t| {
+        if let Some(r) = t.step.filter(|r| r.command.step % every == 0) {
             bar.set_position(r.command.step);
             bar.set_message(format!("t={:.0} s", r.time_s));
         }

@@ -1,10 +1,9 @@
 //! The bed linked as a library: no network, no clock.
 
 use bed_sim::{Bed, BedInput};
-use ptb_protocol::PowertrainTelemetry;
+use ptb_protocol::{DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
 
-use super::{BedLink, BedReply, LinkError};
-use ptbd_core::controller::Command;
+use super::{BedLink, LinkError};
 
 /// bed-sim in the same process.
 pub struct InProcess {
@@ -24,27 +23,34 @@ impl InProcess {
     }
 }
 
-/// The bed's input for a command.
-pub fn bed_input(command: &Command) -> BedInput {
+/// The bed's input for the pedals and set-point of a step.
+pub fn bed_input(pedals: &DriverPedals, setpoint: &DynoSetpoint) -> BedInput {
     BedInput {
-        setpoint_speed_rad_s: command.setpoint_speed_rad_s,
-        setpoint_acceleration_rad_s2: command.setpoint_acceleration_rad_s2,
-        accelerator: command.pedals.accelerator,
-        brake: command.pedals.brake,
-        drive: true,
+        setpoint_speed_rad_s: setpoint.speed_rad_s,
+        setpoint_acceleration_rad_s2: setpoint.acceleration_rad_s2,
+        accelerator: pedals.accelerator,
+        brake: pedals.brake,
+        drive: pedals.drive_mode == DriveMode::Drive,
     }
 }
 
 impl BedLink for InProcess {
-    fn exchange(&mut self, command: &Command, dt_s: f64) -> Result<BedReply, LinkError> {
-        let out = self.bed.step(&bed_input(command), dt_s);
-        self.telemetry = Some(out.telemetry.message(command.step, self.bed.time_s(), 0));
+    fn exchange(
+        &mut self,
+        pedals: &DriverPedals,
+        setpoint: &DynoSetpoint,
+    ) -> Result<DynoMeasurement, LinkError> {
+        let out = self.bed.step(&bed_input(pedals, setpoint), setpoint.hold_s);
+        let sequence = setpoint.header.sequence_number;
+        self.telemetry = Some(out.telemetry.message(sequence, self.bed.time_s(), 0));
         self.unread = self.telemetry;
-        Ok(BedReply {
+        Ok(DynoMeasurement {
+            header: ptb_protocol::Header::new(sequence, 0),
+            setpoint_sequence: sequence,
+            bed_time_s: self.bed.time_s(),
             shaft_torque_nm: out.shaft_torque_nm,
             speed_rad_s: out.dyno_speed_rad_s,
             status: out.status,
-            bed_time_s: self.bed.time_s(),
         })
     }
 

@@ -6,18 +6,14 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use ptb_protocol::{
-    keys, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry,
-    SetpointMode,
-};
-use ptb_zenoh::{decode_sample, header_time_ns, Publisher};
+use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+use ptb_zenoh::{decode_sample, Publisher};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use super::{BedLink, BedReply, LinkError};
-use ptbd_core::controller::Command;
+use super::{BedLink, LinkError};
 
 fn transport(e: impl std::fmt::Display) -> LinkError {
     LinkError::Transport(e.to_string())
@@ -78,27 +74,6 @@ impl ZenohLockstep {
         Ok(link)
     }
 
-    fn publish(&mut self, command: &Command, dt_s: f64) -> Result<(), LinkError> {
-        let now_ns = header_time_ns();
-        let pedals = DriverPedals {
-            header: Header::new(command.step, now_ns),
-            test_time_s: command.time_s,
-            accelerator: command.pedals.accelerator,
-            brake: command.pedals.brake,
-            drive_mode: DriveMode::Drive,
-        };
-        self.pedals.put(&pedals).map_err(transport)?;
-        let setpoint = DynoSetpoint {
-            header: Header::new(command.step, now_ns),
-            test_time_s: command.time_s,
-            speed_rad_s: command.setpoint_speed_rad_s,
-            acceleration_rad_s2: command.setpoint_acceleration_rad_s2,
-            hold_s: dt_s,
-            mode: SetpointMode::Speed,
-        };
-        self.setpoint.put(&setpoint).map_err(transport)
-    }
-
     /// How often a step had to be published again.
     pub fn resent(&self) -> u64 {
         self.resent
@@ -122,10 +97,16 @@ impl ZenohLockstep {
 }
 
 impl BedLink for ZenohLockstep {
-    fn exchange(&mut self, command: &Command, dt_s: f64) -> Result<BedReply, LinkError> {
+    fn exchange(
+        &mut self,
+        pedals: &DriverPedals,
+        setpoint: &DynoSetpoint,
+    ) -> Result<DynoMeasurement, LinkError> {
+        let step = setpoint.header.sequence_number;
         let deadline = Instant::now() + self.timeout;
         loop {
-            self.publish(command, dt_s)?;
+            self.pedals.put(pedals).map_err(transport)?;
+            self.setpoint.put(setpoint).map_err(transport)?;
             // Control traffic may be dropped under congestion (CongestionControl::Drop): after a
             // quiet interval the same step is published again; the bed answers a repeated step
             // from its cache without simulating it twice.
@@ -136,17 +117,12 @@ impl BedLink for ZenohLockstep {
                 .map_err(transport)?
             {
                 match decode_sample::<DynoMeasurement>(&sample) {
-                    Ok(m) if m.setpoint_sequence == command.step => {
-                        self.last_step = command.step;
-                        return Ok(BedReply {
-                            shaft_torque_nm: m.shaft_torque_nm,
-                            speed_rad_s: m.speed_rad_s,
-                            status: m.status,
-                            bed_time_s: m.bed_time_s,
-                        });
+                    Ok(m) if m.setpoint_sequence == step => {
+                        self.last_step = step;
+                        return Ok(m);
                     }
                     // A repeated answer to an earlier step (after a resend): ignore.
-                    Ok(m) if m.setpoint_sequence < command.step => {}
+                    Ok(m) if m.setpoint_sequence < step => {}
                     // An answer to no step sent yet, or garbage: count, never use.
                     _ => self.rejected += 1,
                 }
@@ -154,7 +130,7 @@ impl BedLink for ZenohLockstep {
             if Instant::now() >= deadline {
                 return Err(LinkError::Timeout {
                     bed: self.bed_id.clone(),
-                    step: command.step,
+                    step,
                     timeout_ms: self.timeout.as_millis() as u64,
                 });
             }

@@ -3,27 +3,15 @@
 //!   fastest runs);
 //! - [`lockstep::ZenohLockstep`]: any bed on Zenoh, in virtual time: publish pedals and
 //!   set-point for a step, wait for the measurement that echoes it.
+//!
+//! The link carries the protocol's messages as the loop's core made them, so a lock-step run
+//! and a real-time run send the same bytes.
 
 #[cfg(feature = "sim")]
 pub mod inproc;
 pub mod lockstep;
 
-use ptb_protocol::PowertrainTelemetry;
-
-use ptbd_core::controller::Command;
-
-/// The bed's answer to one step.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BedReply {
-    /// Load-cell torque at the end of the step, N·m.
-    pub shaft_torque_nm: f64,
-    /// Dyno speed at the end of the step, rad/s.
-    pub speed_rad_s: f64,
-    /// Status flags (`ptb_protocol::status`).
-    pub status: u32,
-    /// Bed time at the end of the step, s.
-    pub bed_time_s: f64,
-}
+use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
 
 /// Why a step could not be completed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -53,8 +41,13 @@ pub enum LinkError {
 
 /// A bed the controller can drive step by step.
 pub trait BedLink {
-    /// Hands the bed the command for a step of `dt_s` and returns its answer at the step's end.
-    fn exchange(&mut self, command: &Command, dt_s: f64) -> Result<BedReply, LinkError>;
+    /// Hands the bed the pedals and the set-point of a step (which lasts `setpoint.hold_s`) and
+    /// returns the measurement that echoes the set-point, at the step's end.
+    fn exchange(
+        &mut self,
+        pedals: &DriverPedals,
+        setpoint: &DynoSetpoint,
+    ) -> Result<DynoMeasurement, LinkError>;
     /// Powertrain telemetry of the last completed step, if the bed has any (a lock-step link
     /// waits for it, so call it at the steps that need it, not every step).
     fn telemetry(&mut self) -> Option<PowertrainTelemetry>;

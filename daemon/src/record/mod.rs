@@ -35,8 +35,10 @@ use byteorder::LittleEndian;
 use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::{Deserialize, Serialize};
 
+use crate::config::RunConfig;
+use crate::runner::RunInfo;
 use ptbd_core::chassis::Drivetrain;
-use ptbd_core::controller::StepRecord;
+use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::{EnvelopeState, Tolerance};
 use ptbd_core::realtime::stats::TickTiming;
@@ -213,6 +215,34 @@ pub struct RunMeta {
     /// The closed-loop driver; absent when recorded pedals were replayed (`--replay-pedals`) or
     /// in recordings made before replay existed.
     pub driver: Option<DriverConfig>,
+    /// The run's id (0 in recordings made before runs had one).
+    pub run_id: u64,
+}
+
+impl RunMeta {
+    /// The metadata of the run `info` of `config` (`replayed_pedals`: the driver was replaced by
+    /// recorded pedals).
+    pub fn new(
+        controller: &Controller,
+        info: &RunInfo,
+        config: &RunConfig,
+        replayed_pedals: bool,
+    ) -> Self {
+        Self {
+            schedule: controller.schedule().name().to_owned(),
+            rate_hz: info.rate_hz,
+            rated_power_kw: controller.vehicle().rated_power_kw,
+            dt_s: controller.dt_s(),
+            tolerance: config.tolerance,
+            bed: info.bed.clone(),
+            mode: info.mode.clone(),
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            config: config.to_toml(),
+            drivetrain: Some(config.drivetrain),
+            driver: (!replayed_pedals).then(|| config.driver.clone()),
+            run_id: info.run_id,
+        }
+    }
 }
 
 /// Something to record.

@@ -3,6 +3,7 @@
 //! own summary.
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use byteorder::LittleEndian;
 use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
@@ -65,6 +66,7 @@ fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
         config: get("config")?.clone(),
         drivetrain: json_opt(map, "drivetrain")?,
         driver: json_opt(map, "driver")?,
+        run_id: json_opt(map, "run_id")?.unwrap_or(0),
     })
 }
 
@@ -183,6 +185,7 @@ pub fn summarize(rec: &Recording) -> Summary {
         mode: rec.meta.mode.clone(),
         bed: rec.meta.bed.clone(),
         rate_hz: rec.meta.rate_hz,
+        run_id: rec.meta.run_id,
     };
     let mut s = summarize_state(
         &state,
@@ -281,6 +284,27 @@ impl std::fmt::Display for ReferenceComparison {
             if c.pass { "PASSES" } else { "FAILS" }
         )
     }
+}
+
+/// Writes `report.json` and the self-contained `report.html` of `recording` into `out` (see
+/// [`report`]); returns the report and the path of `report.json`.
+pub fn write(
+    recording: &Recording,
+    reference: Option<(&str, &Recording)>,
+    shift_margin_s: f64,
+    out: &Path,
+) -> Result<(Report, PathBuf), String> {
+    let report = report(recording, reference, shift_margin_s);
+    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    let path = out.join("report.json");
+    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())? + "\n";
+    std::fs::write(&path, json).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let html =
+        super::html::report_html(recording, &report).map_err(|e| format!("report.html: {e}"))?;
+    let html_path = out.join("report.html");
+    std::fs::write(&html_path, html)
+        .map_err(|e| format!("cannot write {}: {e}", html_path.display()))?;
+    Ok((report, path))
 }
 
 /// Writes one CSV per topic into `dir`: `step.csv` (every field of `ptbd::Step`, units in the

@@ -4,13 +4,14 @@
 //! section of its TOML), declares publishers with [`publisher`] (the protocol's QoS for the
 //! message type, [`ptb_protocol::Message::QOS`], so no caller spells a priority), subscribes
 //! with [`subscribe`] (the payload's length is checked before it is copied, then decoded and
-//! validated), and declares or watches liveliness tokens with [`liveliness`]. Message headers
-//! carry [`header_time_ns`].
+//! validated), declares or watches liveliness tokens with [`liveliness`], and asks or answers
+//! the JSON API of `ptbd serve` with [`query`]. Message headers carry [`header_time_ns`].
 
 #![warn(missing_docs)]
 
 mod config;
 pub mod liveliness;
+pub mod query;
 mod typed;
 
 pub use config::{loopback_endpoint, open, session_config, ZenohConfig};

@@ -10,8 +10,9 @@
 //!    ([`Refused`]), and the loop keeps the one it held (zero-order hold, with its age).
 //! 2. **Round trip**: a new measurement that echoes a set-point for the first time gives the
 //!    set-point's round trip (a bed on its own clock re-echoes; those do not count).
-//! 3. **Watchdog** ([`watchdog::Watchdog`]): the held measurement older than the limit, or the
-//!    bed's token gone → safe stop, test invalid. A requested stop (signal, operator) → the
+//! 3. **Watchdog** ([`watchdog::Watchdog`]): the held measurement older than the limit (before
+//!    the first one: the time since the first tick), or the bed's token gone → safe stop,
+//!    test invalid. A requested stop (signal, operator) → the
 //!    same controlled stop, the run incomplete.
 //! 4. **Running**: the held torque completes step `k − 1` in the controller, then the command
 //!    for step `k` goes out. **Safe stop**: pedals zero, set-point `SAFE_STOP` on the ramp
@@ -135,6 +136,8 @@ pub struct LoopPolicy {
     pub state_every: u64,
     /// Loop statistics go out every this many ticks (once a second).
     pub stats_every: u64,
+    /// The run's id, in every daemon state (0: none).
+    pub run_id: u64,
 }
 
 impl LoopPolicy {
@@ -156,6 +159,7 @@ impl LoopPolicy {
             stop_hold_s: 0.5,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
             stats_every: (options.rate_hz.round() as u64).max(1),
+            run_id: 0,
         })
     }
 }
@@ -264,7 +268,7 @@ pub struct LoopEnd {
     pub refused: Refused,
     /// Test time at which a requested stop began, s, if one was requested.
     pub interrupted_at_s: Option<f64>,
-    /// The last daemon state (phase `FINISHED` or `FAILED`).
+    /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
     pub state: DaemonState,
 }
 
@@ -290,6 +294,8 @@ pub struct LoopCore {
     interrupted_at_s: Option<f64>,
     timing: TickTiming,
     deadline_ns: u64,
+    /// When the first tick began.
+    started_ns: Option<u64>,
 }
 
 impl LoopCore {
@@ -312,6 +318,7 @@ impl LoopCore {
             interrupted_at_s: None,
             timing: TickTiming::default(),
             deadline_ns: 0,
+            started_ns: None,
         }
     }
 
@@ -338,7 +345,7 @@ impl LoopCore {
     /// The run's phase now.
     pub fn phase(&self) -> RunPhase {
         if self.safe_stop.is_some() {
-            RunPhase::SafeStop
+            RunPhase::Stopping
         } else {
             RunPhase::Running
         }
@@ -390,6 +397,7 @@ impl LoopCore {
             system_work_j: c.evaluation().system_work_j(),
             steps: c.steps(),
             rejected_messages: self.rejected(),
+            run_id: self.policy.run_id,
         }
     }
 
@@ -441,12 +449,12 @@ impl LoopCore {
                 }
             }
         }
-        let (torque_nm, age_ns) = self.held.map_or((0.0, u64::MAX), |h| {
-            (
-                h.msg.shaft_torque_nm,
-                input.woke_ns.saturating_sub(h.received_ns),
-            )
+        // Before the first measurement the age counts from the first tick.
+        let started_ns = *self.started_ns.get_or_insert(input.woke_ns);
+        let (torque_nm, since_ns) = self.held.map_or((0.0, started_ns), |h| {
+            (h.msg.shaft_torque_nm, h.received_ns)
         });
+        let age_ns = input.woke_ns.saturating_sub(since_ns);
         self.timing.measurement_age_ns = age_ns;
         let mut out = TickOutput::default();
         if self.safe_stop.is_none() {
@@ -557,10 +565,10 @@ impl LoopCore {
     /// The end of the run: the controller, the statistics and the last state.
     pub fn finish(self, wall_time_ns: u64) -> LoopEnd {
         // FINISHED only for a schedule driven to its end.
-        let phase = if self.event.is_some() || self.interrupted_at_s.is_some() {
-            RunPhase::Failed
-        } else {
-            RunPhase::Finished
+        let phase = match (&self.event, self.interrupted_at_s) {
+            (Some(_), _) => RunPhase::Faulted,
+            (None, Some(_)) => RunPhase::Stopped,
+            (None, None) => RunPhase::Finished,
         };
         let state = self.state(self.stats.steps, phase, wall_time_ns);
         LoopEnd {

@@ -82,7 +82,8 @@ pub struct TickTiming {
     pub jitter_ns: u64,
     /// Wake-up to the end of the tick's work (read, step, publish), ns.
     pub compute_ns: u64,
-    /// Age of the newest measurement at wake-up, ns (`u64::MAX` before the first one).
+    /// Age of the newest measurement at wake-up, ns (before the first one: since the first
+    /// tick).
     pub measurement_age_ns: u64,
     /// Set-point publication to this tick's new measurement that echoes it, ns; 0 when no
     /// new echoing measurement arrived for this tick.

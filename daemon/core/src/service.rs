@@ -1,0 +1,642 @@
+//! The run state machine of `ptbd serve` (pure): which command is allowed in which state, and
+//! where the end of a run leaves the service. Every path of the service goes through it, and
+//! every refusal names the rule.
+//!
+//! ```text
+//!  IDLE ─load─► LOADED ─arm─► ARMED ─start─► RUNNING ─end of schedule─► FINISHED
+//!    ▲            ▲ load                        │ stop / abort / fault        │
+//!    │            │                             ▼                             │
+//!    │            │                         STOPPING ─ramp done─► STOPPED     │
+//!    │            │                             │ (after a fault)              │
+//!    │            └──── load ◄── FINISHED, STOPPED         ▼                  │
+//!    └────────────── reset ◄── FINISHED, STOPPED, FAULTED ◄┘◄─────────────────┘
+//! ```
+//!
+//! A bed that comes back after a fault is never resumed: `reset`, then `load` and `arm` again.
+
+use ptb_protocol::RunPhase;
+
+/// The service's state (also `DaemonState.phase` on the wire).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RunState {
+    /// No test loaded.
+    Idle,
+    /// A test is loaded and validated.
+    Loaded,
+    /// The pre-checks passed; `start` begins the test.
+    Armed,
+    /// The test is running.
+    Running,
+    /// The controlled stop is in progress.
+    Stopping,
+    /// The schedule was driven to its end.
+    Finished,
+    /// Stopped by `stop` or `abort` (or a signal): the result is incomplete.
+    Stopped,
+    /// Ended by a fault: the test is invalid.
+    Faulted,
+}
+
+impl RunState {
+    /// Every state, for tables.
+    pub const ALL: [RunState; 8] = [
+        RunState::Idle,
+        RunState::Loaded,
+        RunState::Armed,
+        RunState::Running,
+        RunState::Stopping,
+        RunState::Finished,
+        RunState::Stopped,
+        RunState::Faulted,
+    ];
+
+    /// The phase on the wire.
+    pub fn phase(self) -> RunPhase {
+        match self {
+            RunState::Idle => RunPhase::Idle,
+            RunState::Loaded => RunPhase::Loaded,
+            RunState::Armed => RunPhase::Armed,
+            RunState::Running => RunPhase::Running,
+            RunState::Stopping => RunPhase::Stopping,
+            RunState::Finished => RunPhase::Finished,
+            RunState::Stopped => RunPhase::Stopped,
+            RunState::Faulted => RunPhase::Faulted,
+        }
+    }
+
+    /// The state's name in the control API (`"ARMED"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            RunState::Idle => "IDLE",
+            RunState::Loaded => "LOADED",
+            RunState::Armed => "ARMED",
+            RunState::Running => "RUNNING",
+            RunState::Stopping => "STOPPING",
+            RunState::Finished => "FINISHED",
+            RunState::Stopped => "STOPPED",
+            RunState::Faulted => "FAULTED",
+        }
+    }
+
+    /// Whether the dyno may be moving under ptbd's command.
+    pub fn in_motion(self) -> bool {
+        matches!(self, RunState::Running | RunState::Stopping)
+    }
+}
+
+/// A command of the control API.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Command {
+    /// Load a test configuration (validated by the caller before).
+    Load,
+    /// Arm the loaded test (the pre-checks are evaluated by the caller, see
+    /// [`RunMachine::arm`]).
+    Arm,
+    /// Start the armed test.
+    Start,
+    /// The controlled stop of a running test.
+    Stop,
+    /// The controlled stop at once with the fastest ramp.
+    Abort,
+    /// Back to IDLE after a run.
+    Reset,
+}
+
+impl Command {
+    /// Every command, for tables.
+    pub const ALL: [Command; 6] = [
+        Command::Load,
+        Command::Arm,
+        Command::Start,
+        Command::Stop,
+        Command::Abort,
+        Command::Reset,
+    ];
+
+    /// The command's name in the control API.
+    pub fn name(self) -> &'static str {
+        match self {
+            Command::Load => "load",
+            Command::Arm => "arm",
+            Command::Start => "start",
+            Command::Stop => "stop",
+            Command::Abort => "abort",
+            Command::Reset => "reset",
+        }
+    }
+
+    /// The command of a name.
+    pub fn parse(name: &str) -> Option<Command> {
+        Command::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// How a run's loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunEnd {
+    /// The schedule was driven to its end.
+    Completed,
+    /// A requested stop completed (stop, abort, signal).
+    Stopped,
+    /// A fault stopped it (watchdog, lost bed, a limit, an error).
+    Faulted,
+}
+
+/// Why a stop is in progress.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopCause {
+    /// `stop`.
+    Stop,
+    /// `abort`: the fastest ramp.
+    Abort,
+    /// A fault.
+    Fault,
+}
+
+/// The state machine.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunMachine {
+    state: RunState,
+    stopping: Option<StopCause>,
+}
+
+impl Default for RunMachine {
+    fn default() -> Self {
+        Self {
+            state: RunState::Idle,
+            stopping: None,
+        }
+    }
+}
+
+impl RunMachine {
+    /// The state now.
+    pub fn state(&self) -> RunState {
+        self.state
+    }
+
+    /// Why the stop in progress began, while STOPPING.
+    pub fn stopping(&self) -> Option<StopCause> {
+        self.stopping
+    }
+
+    /// Whether `command` is allowed now; the error is the rule that refuses it.
+    pub fn check(&self, command: Command) -> Result<RunState, String> {
+        use RunState::*;
+        let s = self.state;
+        let next = match (command, s) {
+            (Command::Load, Idle | Loaded | Finished | Stopped) => Loaded,
+            (Command::Load, Faulted) => {
+                return Err("load after a fault needs `reset` first".into());
+            }
+            (Command::Load, _) => {
+                return Err(format!(
+                    "load is allowed in IDLE, LOADED, FINISHED or STOPPED, not {}",
+                    s.name()
+                ))
+            }
+            (Command::Arm, Loaded) => Armed,
+            (Command::Arm, Armed) => return Err("already ARMED".into()),
+            (Command::Arm, _) => {
+                return Err(format!(
+                    "arm needs a LOADED test; the state is {}",
+                    s.name()
+                ))
+            }
+            (Command::Start, Armed) => Running,
+            (Command::Start, Faulted) => {
+                return Err("start after a fault needs `reset`, `load` and `arm` first".into())
+            }
+            (Command::Start, _) => {
+                return Err(format!(
+                    "start needs an ARMED test; the state is {}",
+                    s.name()
+                ))
+            }
+            (Command::Stop, Running) => Stopping,
+            (Command::Stop, Stopping) => return Err("a stop is already in progress".into()),
+            (Command::Stop, _) => {
+                return Err(format!(
+                    "stop needs a RUNNING test; the state is {}",
+                    s.name()
+                ))
+            }
+            (Command::Abort, Running | Stopping) => Stopping,
+            (Command::Abort, _) => {
+                return Err(format!(
+                    "abort needs a test in motion (RUNNING or STOPPING); the state is {}",
+                    s.name()
+                ))
+            }
+            (Command::Reset, Finished | Stopped | Faulted) => Idle,
+            (Command::Reset, _) => {
+                return Err(format!(
+                    "reset is allowed in FINISHED, STOPPED or FAULTED, not {}",
+                    s.name()
+                ))
+            }
+        };
+        Ok(next)
+    }
+
+    /// Applies `command` (anything but [`Command::Arm`], which goes through [`Self::arm`]).
+    pub fn apply(&mut self, command: Command) -> Result<RunState, String> {
+        if command == Command::Arm {
+            return self.arm(&[]);
+        }
+        let next = self.check(command)?;
+        self.stopping = match command {
+            Command::Stop => Some(StopCause::Stop),
+            // An abort never softens a stop that a fault began.
+            Command::Abort if self.stopping != Some(StopCause::Fault) => Some(StopCause::Abort),
+            Command::Abort => self.stopping,
+            _ => None,
+        };
+        self.state = next;
+        Ok(next)
+    }
+
+    /// Arms the loaded test if every pre-check passed; `failed` names each one that did not
+    /// (the refusal lists them all).
+    pub fn arm(&mut self, failed: &[String]) -> Result<RunState, String> {
+        let next = self.check(Command::Arm)?;
+        if !failed.is_empty() {
+            return Err(format!("pre-checks failed: {}", failed.join("; ")));
+        }
+        self.state = next;
+        Ok(next)
+    }
+
+    /// A fault: a running test begins its controlled stop (and ends FAULTED); an armed test
+    /// faults at once. Elsewhere nothing moves and the state stays.
+    pub fn fault(&mut self) -> RunState {
+        match self.state {
+            RunState::Running | RunState::Stopping => {
+                self.state = RunState::Stopping;
+                self.stopping = Some(StopCause::Fault);
+            }
+            RunState::Armed => self.state = RunState::Faulted,
+            _ => {}
+        }
+        self.state
+    }
+
+    /// The run's loop ended as `end`: FINISHED, STOPPED or FAULTED (a fault during a stop
+    /// wins over how the loop saw its end).
+    pub fn run_ended(&mut self, end: RunEnd) -> RunState {
+        if self.state.in_motion() {
+            self.state = match (self.stopping, end) {
+                (Some(StopCause::Fault), _) | (_, RunEnd::Faulted) => RunState::Faulted,
+                (Some(_), _) | (None, RunEnd::Stopped) => RunState::Stopped,
+                (None, RunEnd::Completed) => RunState::Finished,
+            };
+            self.stopping = None;
+        }
+        self.state
+    }
+}
+
+/// What the service knows when `arm` is asked (gathered by the shell: the bed's token and
+/// newest measurement, the recording directory, the loaded test).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmFacts {
+    /// The bed's liveliness token is alive.
+    pub bed_alive: bool,
+    /// The newest measurement: its status flags, shaft speed (rad/s) and age (s); `None` if
+    /// none arrived (in lock-step: no answer to the probe).
+    pub measurement: Option<(u32, f64, f64)>,
+    /// Whether the recording directory is writable (or why not).
+    pub directory: Result<(), String>,
+    /// Free space there, bytes.
+    pub free_bytes: u64,
+    /// What the run's recording is expected to take, bytes.
+    pub needed_bytes: u64,
+    /// The loaded schedule is the complete official WHVC.
+    pub official_schedule: bool,
+    /// The loaded test is a certification test.
+    pub certification: bool,
+}
+
+/// Newest measurement accepted for arming, s.
+pub const ARM_MEASUREMENT_AGE_S: f64 = 1.0;
+/// Largest shaft speed at which a test may be armed, rad/s.
+pub const ARM_MAX_SPEED_RAD_S: f64 = 1.0;
+
+/// The pre-checks of `arm` that fail, each named with what was found (empty: arm).
+pub fn failed_arm_checks(f: &ArmFacts) -> Vec<String> {
+    use ptb_protocol::status::{DYNO_FAULT, NOT_READY, SPEED_OVERRANGE, TORQUE_OVERRANGE};
+    let mut failed = Vec::new();
+    if !f.bed_alive {
+        failed.push("bed token: the bed's liveliness token is not alive".to_owned());
+    }
+    match f.measurement {
+        None => failed.push("measurement: none from the bed".to_owned()),
+        Some((_, _, age_s)) if age_s > ARM_MEASUREMENT_AGE_S => failed.push(format!(
+            "measurement: the newest is {age_s:.1} s old (at most {ARM_MEASUREMENT_AGE_S} s)"
+        )),
+        Some((status, speed_rad_s, _)) => {
+            for (flag, name) in [
+                (DYNO_FAULT, "DYNO_FAULT"),
+                (TORQUE_OVERRANGE, "TORQUE_OVERRANGE"),
+                (SPEED_OVERRANGE, "SPEED_OVERRANGE"),
+                (NOT_READY, "NOT_READY"),
+            ] {
+                if status & flag != 0 {
+                    failed.push(format!("bed status: {name}"));
+                }
+            }
+            if speed_rad_s.abs() > ARM_MAX_SPEED_RAD_S {
+                failed.push(format!(
+                    "shaft speed: {speed_rad_s:.2} rad/s (at most {ARM_MAX_SPEED_RAD_S} rad/s at rest)"
+                ));
+            }
+        }
+    }
+    if let Err(e) = &f.directory {
+        failed.push(format!("recording directory: {e}"));
+    } else if f.free_bytes < f.needed_bytes {
+        failed.push(format!(
+            "recording directory: {} MB free, the run needs {} MB",
+            f.free_bytes / 1_000_000,
+            f.needed_bytes / 1_000_000
+        ));
+    }
+    if f.certification && !f.official_schedule {
+        failed.push(
+            "schedule: a certification test drives the official WHVC (or say `certification = false`)"
+                .to_owned(),
+        );
+    }
+    failed
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use Command::*;
+    use RunState::*;
+
+    fn machine(state: RunState) -> RunMachine {
+        RunMachine {
+            state,
+            stopping: (state == Stopping).then_some(StopCause::Stop),
+        }
+    }
+
+    /// Every state × every command: the next state, or the words the refusal must contain.
+    #[test]
+    fn every_state_and_command() {
+        let table: [(RunState, [Result<RunState, &str>; 6]); 8] = [
+            (
+                Idle,
+                [
+                    Ok(Loaded),
+                    Err("needs a LOADED"),
+                    Err("needs an ARMED"),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Err("reset is allowed in"),
+                ],
+            ),
+            (
+                Loaded,
+                [
+                    Ok(Loaded),
+                    Ok(Armed),
+                    Err("needs an ARMED"),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Err("reset is allowed in"),
+                ],
+            ),
+            (
+                Armed,
+                [
+                    Err("load is allowed in"),
+                    Err("already ARMED"),
+                    Ok(Running),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Err("reset is allowed in"),
+                ],
+            ),
+            (
+                Running,
+                [
+                    Err("load is allowed in"),
+                    Err("needs a LOADED"),
+                    Err("needs an ARMED"),
+                    Ok(Stopping),
+                    Ok(Stopping),
+                    Err("reset is allowed in"),
+                ],
+            ),
+            (
+                Stopping,
+                [
+                    Err("load is allowed in"),
+                    Err("needs a LOADED"),
+                    Err("needs an ARMED"),
+                    Err("already in progress"),
+                    Ok(Stopping),
+                    Err("reset is allowed in"),
+                ],
+            ),
+            (
+                Finished,
+                [
+                    Ok(Loaded),
+                    Err("needs a LOADED"),
+                    Err("needs an ARMED"),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Ok(Idle),
+                ],
+            ),
+            (
+                Stopped,
+                [
+                    Ok(Loaded),
+                    Err("needs a LOADED"),
+                    Err("needs an ARMED"),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Ok(Idle),
+                ],
+            ),
+            (
+                Faulted,
+                [
+                    Err("reset` first"),
+                    Err("needs a LOADED"),
+                    Err("`reset`, `load` and `arm`"),
+                    Err("needs a RUNNING"),
+                    Err("in motion"),
+                    Ok(Idle),
+                ],
+            ),
+        ];
+        for (state, row) in table {
+            for (command, want) in Command::ALL.into_iter().zip(row) {
+                let mut m = machine(state);
+                let got = m.apply(command);
+                match (want, &got) {
+                    (Ok(next), Ok(n)) => {
+                        assert_eq!(*n, next, "{} in {}", command.name(), state.name());
+                        assert_eq!(m.state(), next);
+                    }
+                    (Err(words), Err(rule)) => {
+                        assert!(
+                            rule.contains(words),
+                            "{} in {}: `{rule}`",
+                            command.name(),
+                            state.name()
+                        );
+                        assert_eq!(m.state(), state, "a refusal changes nothing");
+                    }
+                    _ => panic!(
+                        "{} in {}: got {got:?}, want {want:?}",
+                        command.name(),
+                        state.name()
+                    ),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn arm_lists_every_failed_check() {
+        let mut m = machine(Loaded);
+        let failed = [
+            "bed token: not alive".to_owned(),
+            "shaft speed: 3.2 rad/s".to_owned(),
+        ];
+        let e = m.arm(&failed).unwrap_err();
+        assert!(
+            e.contains("bed token: not alive; shaft speed: 3.2 rad/s"),
+            "{e}"
+        );
+        assert_eq!(m.state(), Loaded);
+        assert_eq!(m.arm(&[]), Ok(Armed));
+    }
+
+    #[test]
+    fn how_a_run_ends_decides_the_state() {
+        let run = || {
+            let mut m = RunMachine::default();
+            m.apply(Load).unwrap();
+            m.arm(&[]).unwrap();
+            m.apply(Start).unwrap();
+            m
+        };
+        let mut m = run();
+        assert_eq!(m.run_ended(RunEnd::Completed), Finished);
+        let mut m = run();
+        assert_eq!(m.run_ended(RunEnd::Faulted), Faulted);
+        let mut m = run();
+        assert_eq!(m.run_ended(RunEnd::Stopped), Stopped, "a signal");
+        let mut m = run();
+        m.apply(Stop).unwrap();
+        assert_eq!(m.stopping(), Some(StopCause::Stop));
+        m.apply(Abort).unwrap();
+        assert_eq!(m.stopping(), Some(StopCause::Abort), "abort hurries a stop");
+        assert_eq!(
+            m.run_ended(RunEnd::Completed),
+            Stopped,
+            "stopped before the end"
+        );
+        let mut m = run();
+        assert_eq!(m.fault(), Stopping);
+        m.apply(Abort).unwrap();
+        assert_eq!(
+            m.stopping(),
+            Some(StopCause::Fault),
+            "an abort keeps the fault"
+        );
+        assert_eq!(m.run_ended(RunEnd::Stopped), Faulted);
+        // A fault of an armed test: nothing moves, FAULTED at once; then start is refused.
+        let mut m = RunMachine::default();
+        m.apply(Load).unwrap();
+        m.arm(&[]).unwrap();
+        assert_eq!(m.fault(), Faulted);
+        assert!(m.apply(Start).unwrap_err().contains("reset"));
+        // Outside a run a fault changes nothing.
+        let mut m = RunMachine::default();
+        assert_eq!(m.fault(), Idle);
+    }
+
+    #[test]
+    fn command_names_round_trip() {
+        for c in Command::ALL {
+            assert_eq!(Command::parse(c.name()), Some(c));
+        }
+        assert_eq!(Command::parse("START"), None);
+        for s in RunState::ALL {
+            assert_eq!(s.phase() as u8 as usize, phase_index(s));
+        }
+    }
+
+    #[test]
+    fn arm_checks_name_what_they_found() {
+        let good = ArmFacts {
+            bed_alive: true,
+            measurement: Some((0, 0.0, 0.01)),
+            directory: Ok(()),
+            free_bytes: 10_000_000_000,
+            needed_bytes: 100_000_000,
+            official_schedule: true,
+            certification: true,
+        };
+        assert!(failed_arm_checks(&good).is_empty());
+        let not_for_certification = ArmFacts {
+            official_schedule: false,
+            certification: false,
+            ..good.clone()
+        };
+        assert!(failed_arm_checks(&not_for_certification).is_empty());
+        let bad = ArmFacts {
+            bed_alive: false,
+            measurement: Some((ptb_protocol::status::NOT_READY, 3.5, 0.2)),
+            directory: Ok(()),
+            free_bytes: 50_000_000,
+            official_schedule: false,
+            ..good.clone()
+        };
+        let failed = failed_arm_checks(&bad);
+        assert_eq!(failed.len(), 5, "{failed:?}");
+        for words in [
+            "token",
+            "NOT_READY",
+            "3.50 rad/s",
+            "50 MB free, the run needs 100 MB",
+            "official WHVC",
+        ] {
+            assert!(
+                failed.iter().any(|f| f.contains(words)),
+                "{words}: {failed:?}"
+            );
+        }
+        let stale = ArmFacts {
+            measurement: Some((0, 0.0, 2.5)),
+            directory: Err("permission denied".into()),
+            ..good.clone()
+        };
+        let failed = failed_arm_checks(&stale);
+        assert_eq!(
+            failed,
+            [
+                "measurement: the newest is 2.5 s old (at most 1 s)",
+                "recording directory: permission denied"
+            ]
+        );
+        let none = ArmFacts {
+            measurement: None,
+            ..good
+        };
+        assert_eq!(failed_arm_checks(&none), ["measurement: none from the bed"]);
+    }
+
+    fn phase_index(s: RunState) -> usize {
+        [0, 1, 6, 2, 3, 4, 7, 5][RunState::ALL.iter().position(|x| *x == s).unwrap()]
+    }
+}

@@ -1,0 +1,767 @@
+//! Edge: `ptbd serve`, the daemon as a lab service for one bed. It runs until its stop flag
+//! is set (SIGINT/SIGTERM), declares `ptb/v1/<bed>/alive/daemon` for its whole life, answers
+//! the control and status queryables (JSON, [`api`]), publishes `daemon/state` at its rate in
+//! every state, and runs one test at a time on a thread of its own — real time
+//! ([`crate::realtime`]) or lock-step ([`crate::runner`]) — each in its own directory
+//! `<data_dir>/<UTC time>-<bed>-<run id>/` (summary.json, recording.mcap, report.json,
+//! report.html, on every way out of the run).
+//!
+//! Every command goes through the pure run state machine
+//! ([`ptbd_core::service::RunMachine`]); the arm pre-checks are
+//! [`ptbd_core::service::failed_arm_checks`] of what this shell observed. Queries are
+//! answered on the service's thread, never on a control loop's; during a run the loop itself
+//! publishes the state at its rate.
+
+pub mod api;
+pub mod config;
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header, SetpointMode};
+use ptb_zenoh::{header_time_ns, Publisher};
+use ptbd_core::service::{failed_arm_checks, ArmFacts, Command, RunEnd, RunMachine, RunState};
+use zenoh::query::Query;
+use zenoh::Session;
+
+use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
+use self::config::{ServeClock, ServeConfig};
+use crate::config::{Built, RunConfig};
+use crate::link::lockstep::ZenohLockstep;
+use crate::record::{report, Recorder, RunMeta};
+use crate::runner::{self, new_run_id, RunInfo};
+use crate::summary::{RecordingInfo, Summary};
+
+/// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
+/// 1 kHz tick with telemetry at 100 Hz; twice that, for margin).
+const RECORDING_BYTES_PER_STEP: u64 = 400;
+/// Alarms kept for the status reply.
+const MAX_ALARMS: usize = 32;
+
+/// A query handed from Zenoh's callback to the service thread.
+enum Request {
+    Control(Query),
+    Status(Query),
+}
+
+/// The bed as the service watches it between runs.
+#[derive(Default)]
+struct BedWatch {
+    alive: AtomicBool,
+    newest: Mutex<Option<(DynoMeasurement, Instant)>>,
+}
+
+/// The loaded test.
+struct LoadedTest {
+    config: RunConfig,
+    built: Built,
+    run_id: u64,
+    ignored: Vec<String>,
+}
+
+/// What a run's thread hands back.
+struct RunOutcome {
+    end: RunEnd,
+    result: LastResult,
+}
+
+/// The run in progress.
+struct ActiveRun {
+    stop: Arc<AtomicBool>,
+    thread: JoinHandle<RunOutcome>,
+}
+
+/// Which fields of a loaded test file the service replaces with its own.
+const IGNORED: [(&str, Option<&str>); 5] = [
+    ("bed", Some("id")),
+    ("bed", Some("sim_config")),
+    ("bed", Some("timeout_ms")),
+    ("zenoh", None),
+    ("realtime", None),
+];
+
+/// The fields of `text` (TOML) that the service ignores, as `section.field`.
+fn ignored_fields(text: &str) -> Vec<String> {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Vec::new();
+    };
+    IGNORED
+        .iter()
+        .filter(|(section, field)| match (table.get(*section), field) {
+            (Some(toml::Value::Table(t)), Some(f)) => t.contains_key(*f),
+            (Some(_), None) => true,
+            _ => false,
+        })
+        .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
+        .collect()
+}
+
+/// Free space of the file system holding `dir`, bytes.
+fn free_bytes(dir: &Path) -> Result<u64, String> {
+    use std::os::unix::ffi::OsStrExt;
+    let path = std::ffi::CString::new(dir.as_os_str().as_bytes()).map_err(|e| e.to_string())?;
+    // SAFETY: a valid NUL-terminated path and a zeroed statvfs for the call to fill.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(path.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error().to_string());
+    }
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+/// Whether `dir` exists or can be made, and a file can be written in it.
+fn writable(dir: &Path) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let probe = dir.join(format!(".ptbd-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"ptbd")
+        .map_err(|e| format!("cannot write in {}: {e}", dir.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
+/// `20261215T082100Z`: UTC time for directory names.
+fn utc_stamp() -> String {
+    humantime::format_rfc3339_seconds(std::time::SystemTime::now())
+        .to_string()
+        .replace(['-', ':'], "")
+}
+
+/// The service.
+struct Service {
+    config: ServeConfig,
+    session: Session,
+    started: Instant,
+    machine: RunMachine,
+    loaded: Option<LoadedTest>,
+    /// The current or last run's id.
+    run_id: u64,
+    active: Option<ActiveRun>,
+    last_result: Option<LastResult>,
+    alarms: Vec<String>,
+    bed: Arc<BedWatch>,
+    state: Publisher<DaemonState>,
+    state_sequence: u64,
+    /// The last state a run published (its numbers stay in the idle states after it).
+    run_state: Arc<Mutex<Option<DaemonState>>>,
+    probe: Publisher<DynoSetpoint>,
+    probe_sequence: u64,
+}
+
+/// Runs the service until `stop` is set (then: a running test's controlled stop, its
+/// recording finalised, its summary written).
+pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
+    let e = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+    let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow::anyhow!(e))?;
+    let bed_id = config.bed.id.clone();
+    let _token =
+        ptb_zenoh::liveliness::declare(&session, &keys::daemon_liveliness(&bed_id)).map_err(e)?;
+    let bed = Arc::new(BedWatch::default());
+    let _bed_token = {
+        let bed = bed.clone();
+        ptb_zenoh::liveliness::watch(&session, &keys::bed_liveliness(&bed_id), move |alive| {
+            bed.alive.store(alive, Ordering::Relaxed)
+        })
+        .map_err(e)?
+    };
+    let _measurements = {
+        let bed = bed.clone();
+        ptb_zenoh::subscribe::<DynoMeasurement>(&session, &bed_id, move |m| {
+            if let (Ok(m), Ok(mut newest)) = (m, bed.newest.lock()) {
+                *newest = Some((m, Instant::now()));
+            }
+        })
+        .map_err(e)?
+    };
+    let run_state = Arc::new(Mutex::new(None));
+    let _states = {
+        let run_state = run_state.clone();
+        ptb_zenoh::subscribe::<DaemonState>(&session, &bed_id, move |s| {
+            if let (Ok(s), Ok(mut held)) = (s, run_state.lock()) {
+                *held = Some(s);
+            }
+        })
+        .map_err(e)?
+    };
+    let (tx, rx) = mpsc::channel();
+    let _control = {
+        let tx = tx.clone();
+        ptb_zenoh::query::queryable(&session, &keys::daemon_control(&bed_id), move |q| {
+            let _ = tx.send(Request::Control(q));
+        })
+        .map_err(e)?
+    };
+    let _status = ptb_zenoh::query::queryable(&session, &keys::daemon_status(&bed_id), move |q| {
+        let _ = tx.send(Request::Status(q));
+    })
+    .map_err(e)?;
+    let mut service = Service {
+        state: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
+        probe: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
+        config,
+        session,
+        started: Instant::now(),
+        machine: RunMachine::default(),
+        loaded: None,
+        run_id: 0,
+        active: None,
+        last_result: None,
+        alarms: Vec::new(),
+        bed,
+        state_sequence: 0,
+        run_state,
+        probe_sequence: 0,
+    };
+    tracing::info!(
+        bed = bed_id,
+        clock = ?service.config.run.clock,
+        "serving on {:?}",
+        service.config.zenoh.listen
+    );
+    service.run(&rx, stop);
+    tracing::info!(bed = bed_id, "service stopped");
+    Ok(())
+}
+
+impl Service {
+    fn run(&mut self, rx: &Receiver<Request>, stop: &AtomicBool) {
+        let period = Duration::from_secs_f64(1.0 / self.config.run.state_rate_hz);
+        let mut next_state = Instant::now();
+        let mut stopping = false;
+        loop {
+            match rx.recv_timeout(next_state.saturating_duration_since(Instant::now())) {
+                Ok(Request::Control(q)) => {
+                    let reply = self.control(&ptb_zenoh::query::payload_text(&q));
+                    self.answer(&q, &reply);
+                }
+                Ok(Request::Status(q)) => {
+                    let reply = self.status();
+                    self.answer(&q, &reply);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            self.poll_run();
+            self.watch_armed();
+            if stop.load(Ordering::Relaxed) && !stopping {
+                stopping = true;
+                if self.machine.state() == RunState::Running {
+                    tracing::warn!("signal: the controlled stop of the running test");
+                    self.command(Command::Stop).ok();
+                }
+            }
+            if stopping && self.active.is_none() {
+                self.publish_state();
+                break;
+            }
+            if Instant::now() >= next_state {
+                if self.active.is_none() {
+                    self.publish_state();
+                }
+                next_state += period;
+                if next_state < Instant::now() {
+                    next_state = Instant::now() + period;
+                }
+            }
+        }
+    }
+
+    fn answer<T: serde::Serialize>(&self, query: &Query, reply: &T) {
+        let text = serde_json::to_string(reply).unwrap_or_else(|e| {
+            format!(
+                r#"{{"ok":false,"state":"{}","error":"{e}"}}"#,
+                self.machine.state().name()
+            )
+        });
+        if let Err(e) = ptb_zenoh::query::reply(query, &text) {
+            tracing::warn!("cannot reply to a query: {e}");
+        }
+    }
+
+    fn alarm(&mut self, text: String) {
+        tracing::warn!("{text}");
+        self.alarms.push(text);
+        if self.alarms.len() > MAX_ALARMS {
+            self.alarms.remove(0);
+        }
+    }
+
+    fn run_id_text(&self) -> Option<String> {
+        (self.run_id != 0).then(|| self.run_id.to_string())
+    }
+
+    fn transition(&mut self, from: RunState, why: &str) {
+        let to = self.machine.state();
+        if to != from {
+            tracing::info!(
+                run_id = self.run_id,
+                "{} -> {} ({why})",
+                from.name(),
+                to.name()
+            );
+        }
+    }
+
+    fn reply(&self, result: Result<Vec<String>, String>) -> ControlReply {
+        let (ok, error, ignored) = match result {
+            Ok(ignored) => (true, None, ignored),
+            Err(e) => (false, Some(e), Vec::new()),
+        };
+        ControlReply {
+            ok,
+            state: self.machine.state().name().to_owned(),
+            run_id: self.run_id_text(),
+            error,
+            ignored,
+        }
+    }
+
+    /// A control query: never a panic, never silence.
+    fn control(&mut self, text: &str) -> ControlReply {
+        let request: ControlRequest = match serde_json::from_str(text) {
+            Ok(r) => r,
+            Err(e) => return self.reply(Err(format!("malformed control request: {e}"))),
+        };
+        let Some(command) = Command::parse(&request.command) else {
+            return self.reply(Err(format!(
+                "unknown command `{}`: one of load, arm, start, stop, abort, reset",
+                request.command
+            )));
+        };
+        let result = match command {
+            Command::Load => self.load(&request),
+            _ => self.command(command).map(|()| Vec::new()),
+        };
+        if let Err(e) = &result {
+            tracing::info!("{} refused: {e}", command.name());
+        }
+        self.reply(result)
+    }
+
+    fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
+        self.machine.check(Command::Load)?;
+        let (text, source) = match (&request.config, &request.config_toml) {
+            (Some(path), None) => (
+                std::fs::read_to_string(path)
+                    .map_err(|e| format!("cannot read {}: {e}", path.display()))?,
+                path.display().to_string(),
+            ),
+            (None, Some(text)) => (
+                text.clone(),
+                request
+                    .source
+                    .clone()
+                    .unwrap_or_else(|| "config_toml".into()),
+            ),
+            _ => {
+                return Err("load takes exactly one of `config` (a path) and `config_toml`".into())
+            }
+        };
+        let config = RunConfig::parse(&text, &source).map_err(|e| e.0)?;
+        let built = config.build().map_err(|e| format!("{source}: {e}"))?;
+        let ignored = ignored_fields(&text);
+        let from = self.machine.state();
+        self.machine.apply(Command::Load)?;
+        self.run_id = new_run_id();
+        self.loaded = Some(LoadedTest {
+            config,
+            built,
+            run_id: self.run_id,
+            ignored: ignored.clone(),
+        });
+        self.transition(from, "load");
+        Ok(ignored)
+    }
+
+    fn command(&mut self, command: Command) -> Result<(), String> {
+        let from = self.machine.state();
+        match command {
+            Command::Load => unreachable!("load is handled with its request"),
+            Command::Arm => {
+                self.machine.check(Command::Arm)?;
+                let failed = failed_arm_checks(&self.arm_facts());
+                self.machine.arm(&failed)?;
+            }
+            Command::Start => {
+                self.machine.check(Command::Start)?;
+                self.active = Some(self.start_run()?);
+                self.machine.apply(Command::Start)?;
+            }
+            Command::Stop | Command::Abort => {
+                self.machine.apply(command)?;
+                if let Some(active) = &self.active {
+                    active.stop.store(true, Ordering::Relaxed);
+                }
+            }
+            Command::Reset => {
+                self.machine.apply(Command::Reset)?;
+                self.loaded = None;
+            }
+        }
+        self.transition(from, command.name());
+        Ok(())
+    }
+
+    /// What `arm` checks: in lock-step a probe set-point the bed answers without advancing its
+    /// time (a bed there answers set-points only), in real time the newest measurement.
+    fn arm_facts(&mut self) -> ArmFacts {
+        if self.config.run.clock == ServeClock::Lockstep {
+            self.probe_bed();
+        }
+        let measurement =
+            self.bed.newest.lock().ok().and_then(|m| {
+                m.map(|(m, at)| (m.status, m.speed_rad_s, at.elapsed().as_secs_f64()))
+            });
+        let loaded = self.loaded.as_ref();
+        let steps = loaded.map_or(0, |l| l.built.controller.total_steps());
+        let dir = &self.config.run.data_dir;
+        let directory = writable(dir);
+        ArmFacts {
+            bed_alive: self.bed.alive.load(Ordering::Relaxed),
+            measurement,
+            free_bytes: directory
+                .as_ref()
+                .ok()
+                .and_then(|()| free_bytes(dir).ok())
+                .unwrap_or(0),
+            directory,
+            needed_bytes: steps * RECORDING_BYTES_PER_STEP,
+            official_schedule: loaded.is_some_and(|l| l.built.official),
+            certification: loaded.is_none_or(|l| l.config.certification),
+        }
+    }
+
+    /// Sends a probe (hold 0 s, IDLE) and waits up to 0.5 s for its answer.
+    fn probe_bed(&mut self) {
+        self.probe_sequence += 1;
+        let sent = Instant::now();
+        let probe = DynoSetpoint {
+            header: Header::new(self.probe_sequence, header_time_ns()),
+            test_time_s: 0.0,
+            speed_rad_s: 0.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
+            mode: SetpointMode::Idle,
+        };
+        if self.probe.put(&probe).is_err() {
+            return;
+        }
+        let answered = || {
+            self.bed
+                .newest
+                .lock()
+                .is_ok_and(|m| m.is_some_and(|(_, at)| at >= sent))
+        };
+        while !answered() && sent.elapsed() < Duration::from_millis(500) {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// A fault of an armed test: the bed went away.
+    fn watch_armed(&mut self) {
+        if self.machine.state() == RunState::Armed && !self.bed.alive.load(Ordering::Relaxed) {
+            self.machine.fault();
+            self.alarm(format!(
+                "run {}: the bed's token disappeared while ARMED",
+                self.run_id
+            ));
+            self.transition(RunState::Armed, "fault");
+        }
+    }
+
+    fn start_run(&mut self) -> Result<ActiveRun, String> {
+        let loaded = self.loaded.as_ref().ok_or("nothing loaded")?;
+        let run_id = loaded.run_id;
+        let dir = self.config.run.data_dir.join(format!(
+            "{}-{}-{run_id}",
+            utc_stamp(),
+            self.config.bed.id
+        ));
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let job = RunJob {
+            config: loaded.config.clone(),
+            controller: loaded.built.controller.clone(),
+            run_id,
+            dir,
+            clock: self.config.run.clock,
+            serve: self.config.clone(),
+            session: self.session.clone(),
+            stop: stop.clone(),
+        };
+        *self.run_state.lock().map_err(|_| "state lock poisoned")? = None;
+        let thread = std::thread::Builder::new()
+            .name(format!("run {run_id}"))
+            .spawn(move || job.run())
+            .map_err(|e| format!("cannot start the run: {e}"))?;
+        Ok(ActiveRun { stop, thread })
+    }
+
+    /// Collects a run that ended.
+    fn poll_run(&mut self) {
+        if !self.active.as_ref().is_some_and(|a| a.thread.is_finished()) {
+            return;
+        }
+        let Some(active) = self.active.take() else {
+            return;
+        };
+        let from = self.machine.state();
+        let outcome = active.thread.join().unwrap_or_else(|_| RunOutcome {
+            end: RunEnd::Faulted,
+            result: LastResult {
+                run_id: self.run_id.to_string(),
+                state: "FAULTED".into(),
+                valid: false,
+                completed: false,
+                directory: String::new(),
+                system_work_kwh: None,
+                work_ratio: None,
+                invalid_reasons: vec!["the run's thread panicked".into()],
+                certification: false,
+            },
+        });
+        let state = self.machine.run_ended(outcome.end);
+        if state == RunState::Faulted {
+            let why = outcome.result.invalid_reasons.join("; ");
+            self.alarm(format!("run {} FAULTED: {why}", self.run_id));
+        }
+        self.last_result = Some(LastResult {
+            state: state.name().to_owned(),
+            ..outcome.result
+        });
+        self.transition(from, "end of the run");
+    }
+
+    fn publish_state(&mut self) {
+        self.state_sequence += 1;
+        let last = self.run_state.lock().ok().and_then(|s| *s);
+        let state = DaemonState {
+            header: Header::new(self.state_sequence, header_time_ns()),
+            phase: self.machine.state().phase(),
+            run_id: self.run_id,
+            ..last.unwrap_or(DaemonState {
+                header: Header::new(0, 0),
+                phase: self.machine.state().phase(),
+                test_time_s: 0.0,
+                target_speed_mps: 0.0,
+                vehicle_speed_mps: 0.0,
+                gradient_percent: 0.0,
+                wheel_force_n: 0.0,
+                wheel_power_w: 0.0,
+                system_work_j: 0.0,
+                steps: 0,
+                rejected_messages: 0,
+                run_id: 0,
+            })
+        };
+        let _ = self.state.put(&state);
+    }
+
+    fn status(&self) -> StatusReply {
+        let test_time_s = self
+            .run_state
+            .lock()
+            .ok()
+            .and_then(|s| s.map(|s| s.test_time_s))
+            .unwrap_or(0.0);
+        StatusReply {
+            state: self.machine.state().name().to_owned(),
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            bed: self.config.bed.id.clone(),
+            clock: match self.config.run.clock {
+                ServeClock::Realtime => "realtime",
+                ServeClock::Lockstep => "lockstep",
+            }
+            .to_owned(),
+            run_id: self.run_id_text(),
+            loaded: self.loaded.as_ref().map(|l| {
+                let c = &l.built.controller;
+                Loaded {
+                    schedule: c.schedule().name().to_owned(),
+                    rated_power_kw: l.config.rated_power_kw,
+                    rate_hz: l.config.control_loop.rate_hz,
+                    duration_s: c.schedule().duration_s(),
+                    certification: l.config.certification,
+                    official_schedule: l.built.official,
+                    ignored: l.ignored.clone(),
+                }
+            }),
+            test_time_s,
+            last_result: self.last_result.clone(),
+            alarms: self.alarms.clone(),
+        }
+    }
+}
+
+/// One run, on its thread: the loop, the recording, the summary and the report.
+struct RunJob {
+    config: RunConfig,
+    controller: ptbd_core::controller::Controller,
+    run_id: u64,
+    dir: PathBuf,
+    clock: ServeClock,
+    serve: ServeConfig,
+    session: Session,
+    stop: Arc<AtomicBool>,
+}
+
+impl RunJob {
+    fn run(self) -> RunOutcome {
+        let bed = self.serve.bed.id.clone();
+        let info = RunInfo {
+            mode: match self.clock {
+                ServeClock::Realtime => "realtime",
+                ServeClock::Lockstep => "lockstep",
+            }
+            .into(),
+            bed: bed.clone(),
+            rate_hz: self.config.control_loop.rate_hz,
+            run_id: self.run_id,
+        };
+        let path = self.dir.join("recording.mcap");
+        let meta = RunMeta::new(&self.controller, &info, &self.config, false);
+        let recorder = Recorder::start(&path, meta, self.controller.schedule().clone());
+        let options = ptbd_core::realtime::RealtimeOptions {
+            rate_hz: self.config.control_loop.rate_hz,
+            ..self.serve.realtime.clone()
+        };
+        let result = match self.clock {
+            ServeClock::Realtime => crate::realtime::run(
+                self.controller,
+                &self.session,
+                &bed,
+                &options,
+                &info,
+                self.stop.clone(),
+                recorder.sink(),
+            ),
+            ServeClock::Lockstep => self.lockstep(&info, &options, recorder.sink()),
+        };
+        let finished = recorder.finish();
+        let mut invalid_reasons = Vec::new();
+        let summary = match (result, finished) {
+            (Ok(mut summary), Ok((records, dropped))) => {
+                summary.recording = Some(RecordingInfo {
+                    path: path.display().to_string(),
+                    records,
+                    dropped,
+                });
+                if dropped > 0 {
+                    summary.valid = false;
+                    summary
+                        .invalid_reasons
+                        .push(format!("{dropped} records dropped by the recording"));
+                }
+                Some(summary)
+            }
+            (Ok(summary), Err(e)) => {
+                invalid_reasons.push(format!("recording: {e}"));
+                Some(summary)
+            }
+            (Err(e), finished) => {
+                invalid_reasons.push(e.to_string());
+                if let Err(e) = finished {
+                    invalid_reasons.push(format!("recording: {e}"));
+                }
+                None
+            }
+        };
+        let summary = summary.map(|mut s| {
+            s.certification = self.config.certification;
+            s.valid &= invalid_reasons.is_empty();
+            s.invalid_reasons.extend(invalid_reasons.iter().cloned());
+            s
+        });
+        if let Some(s) = &summary {
+            if let Err(e) = write_json(&self.dir.join("summary.json"), s) {
+                invalid_reasons.push(e);
+            }
+        }
+        if let Err(e) = write_report(&path, &self.dir) {
+            invalid_reasons.push(format!("report: {e}"));
+        }
+        let end = match &summary {
+            None => RunEnd::Faulted,
+            Some(s) if s.watchdog.is_some() => RunEnd::Faulted,
+            Some(s) if !s.completed => RunEnd::Stopped,
+            Some(_) => RunEnd::Completed,
+        };
+        let mut reasons = summary
+            .as_ref()
+            .map_or(Vec::new(), |s| s.invalid_reasons.clone());
+        for r in invalid_reasons {
+            if !reasons.contains(&r) {
+                reasons.push(r);
+            }
+        }
+        RunOutcome {
+            end,
+            result: LastResult {
+                run_id: self.run_id.to_string(),
+                state: String::new(),
+                valid: summary.as_ref().is_some_and(|s| s.valid && s.completed),
+                completed: summary.as_ref().is_some_and(|s| s.completed),
+                directory: self.dir.display().to_string(),
+                system_work_kwh: summary.as_ref().map(|s| s.system_work_kwh),
+                work_ratio: summary.as_ref().map(|s| s.work_ratio),
+                invalid_reasons: reasons,
+                certification: self.config.certification,
+            },
+        }
+    }
+
+    /// A lock-step run; the loop's states go out at the service's rate (in wall time).
+    fn lockstep(
+        &self,
+        info: &RunInfo,
+        options: &ptbd_core::realtime::RealtimeOptions,
+        sink: Option<crate::record::RecordSink>,
+    ) -> Result<Summary, crate::link::LinkError> {
+        let bed = &self.serve.bed;
+        let timeout = Duration::from_millis(bed.timeout_ms);
+        let mut link = ZenohLockstep::connect(&self.session, &bed.id, timeout)?;
+        let mut states: Publisher<DaemonState> = ptb_zenoh::publisher(&self.session, &bed.id)
+            .map_err(|e| crate::link::LinkError::Transport(e.to_string()))?;
+        let every = Duration::from_secs_f64(1.0 / self.serve.run.state_rate_hz);
+        let mut next = Instant::now();
+        let mut controller = self.controller.clone();
+        runner::run(
+            &mut controller,
+            &mut link,
+            info,
+            options,
+            &self.stop,
+            sink.as_ref(),
+            |t| {
+                if let Some(state) = &t.state {
+                    if Instant::now() >= next {
+                        let _ = states.put(state);
+                        next = Instant::now() + every;
+                    }
+                }
+            },
+        )
+    }
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
+    std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+fn write_report(recording: &Path, dir: &Path) -> Result<(), String> {
+    let bytes = std::fs::read(recording)
+        .map_err(|e| format!("cannot read {}: {e}", recording.display()))?;
+    let rec = report::read(&bytes)?;
+    report::write(
+        &rec,
+        None,
+        ptbd_core::comparison::DEFAULT_SHIFT_MARGIN_S,
+        dir,
+    )
+    .map(|_| ())
+}

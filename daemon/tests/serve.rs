@@ -1,0 +1,573 @@
+//! `ptbd serve` as a real process, commanded with `ptbd ctl` (real processes) and raw queries,
+//! against `bed-sim` as a real process, over Zenoh on loopback: two lock-step runs in one
+//! service, identical to `ptbd run`; the refusals; SIGTERM during a run; a killed bed in real
+//! time. Every JSON reply is validated against the schemas in docs/schemas/.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{json, ptbd, scratch};
+use ptb_zenoh::ZenohConfig;
+use serde_json::Value;
+
+const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+
+/// 80 s: launch, accelerate through the gears to 60 km/h uphill, cruise, brake to a stop.
+const SCHEDULE: &str =
+    "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    fn signal(&self, signal: libc::c_int) {
+        // SAFETY: signalling our own child process.
+        unsafe { libc::kill(self.0.id() as libc::pid_t, signal) };
+    }
+
+    /// Waits for the process to exit (at most `timeout`).
+    fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                return status;
+            }
+            assert!(Instant::now() < deadline, "the process did not exit");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// The `bed-sim` binary, built beside `ptbd` by `cargo test --workspace`.
+fn bed_sim_binary() -> PathBuf {
+    let path = Path::new(env!("CARGO_BIN_EXE_ptbd")).with_file_name("bed-sim");
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace` (or `cargo build -p bed-sim-node`)",
+        path.display()
+    );
+    path
+}
+
+/// A service for bed `bed` on `endpoint` with `clock`, its data in `dir/data`.
+fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
+             data_dir = \"data\"\nstate_rate_hz = 20\n"
+        ),
+    )
+    .unwrap();
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// A bed-sim process for `bed`, connecting to `endpoint`.
+fn bed_sim(bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
+    Proc(
+        Command::new(bed_sim_binary())
+            .args([
+                "--config",
+                &format!("{CONFIGS}/bed-sim/parallel-hybrid.toml"),
+            ])
+            .args(["--bed-id", bed, "--connect", endpoint])
+            .args(extra)
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+/// `ptbd ctl` for `bed` at `endpoint`.
+fn ctl(bed: &str, endpoint: &str, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["ctl", "--connect", endpoint, "--bed", bed])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// The JSON a `ctl` command printed, checked against `schema` (a file in docs/schemas/).
+fn reply(o: &Output, schema: &str) -> Value {
+    let v: Value = serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stdout)));
+    valid(&v, schema);
+    v
+}
+
+/// Asserts `value` satisfies `docs/schemas/<schema>`.
+fn valid(value: &Value, schema: &str) {
+    let path = format!("{}/../docs/schemas/{schema}", env!("CARGO_MANIFEST_DIR"));
+    let schema: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let validator = jsonschema::validator_for(&schema).unwrap();
+    let errors: Vec<String> = validator
+        .iter_errors(value)
+        .map(|e| e.to_string())
+        .collect();
+    assert!(errors.is_empty(), "{value} against {path}: {errors:?}");
+}
+
+/// Polls `ctl status` until `state` (at most `timeout`); returns the status.
+fn wait_for(bed: &str, endpoint: &str, state: &str, timeout: Duration) -> Value {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let o = ctl(bed, endpoint, &["status"]);
+        if o.status.success() {
+            let s = reply(&o, "status-reply.schema.json");
+            if s["state"] == state {
+                return s;
+            }
+        }
+        assert!(Instant::now() < deadline, "not {state} within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// A test configuration of `schedule` (a CSV written beside it), not for certification.
+fn test_config(dir: &Path, name: &str, schedule: &str, rate_hz: f64) -> PathBuf {
+    let csv = dir.join(format!("{name}.csv"));
+    std::fs::write(&csv, schedule).unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n[loop]\nrate_hz = {rate_hz}\n\
+             [bed]\nid = \"ignored\"\nsim_config = \"{CONFIGS}/bed-sim/parallel-hybrid.toml\"\n",
+            csv.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn ok(o: &Output) -> Value {
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v = reply(o, "control-reply.schema.json");
+    assert_eq!(v["ok"], true, "{v}");
+    v
+}
+
+fn refused(o: &Output, words: &str) -> Value {
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let v = reply(o, "control-reply.schema.json");
+    assert_eq!(v["ok"], false);
+    let error = v["error"].as_str().unwrap();
+    assert!(error.contains(words), "`{error}` should contain `{words}`");
+    v
+}
+
+/// The numbers of a summary that a run determines (not the machine's).
+fn numbers(summary: &Value) -> Vec<(String, Value)> {
+    [
+        "steps",
+        "duration_s",
+        "system_work_kwh",
+        "wheel_hub_positive_work_kwh",
+        "wheel_hub_negative_work_kwh",
+        "work_ratio",
+        "speed_r2",
+        "max_speed_deviation_kmh",
+        "tolerance_violations",
+        "storage_soc_end",
+        "storage_energy_change_kwh",
+        "pedal_activity",
+    ]
+    .iter()
+    .map(|k| (k.to_string(), summary[*k].clone()))
+    .collect()
+}
+
+#[test]
+fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
+    let dir = scratch("serve-lockstep");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv1";
+    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let status = wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    assert_eq!(status["clock"], "lockstep");
+    assert!(status["loaded"].is_null() && status["last_result"].is_null());
+
+    // Refusals before anything is loaded, and of bad input.
+    refused(
+        &ctl(bed, &endpoint, &["start"]),
+        "start needs an ARMED test; the state is IDLE",
+    );
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "rated_power_kw = 200\n[loop]\nrate_hz = 50\n").unwrap();
+    refused(
+        &ctl(bed, &endpoint, &["load", bad.to_str().unwrap()]),
+        "bad.toml: loop.rate_hz = 50 must be in 100-10000 Hz",
+    );
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let control = ptb_protocol::keys::daemon_control(bed);
+    for (payload, words) in [
+        ("{not json", "malformed control request"),
+        (r#"{"command": "fly"}"#, "unknown command `fly`"),
+        (r#"{"command": "load"}"#, "exactly one of `config`"),
+    ] {
+        let text = ptb_zenoh::query::ask(&session, &control, payload, Duration::from_secs(5))
+            .unwrap()
+            .expect("an answer");
+        let v: Value = serde_json::from_str(&text).unwrap();
+        valid(&v, "control-reply.schema.json");
+        assert_eq!(v["ok"], false);
+        assert!(v["error"].as_str().unwrap().contains(words), "{v}");
+    }
+
+    // Without a bed `arm` is refused, naming the checks.
+    let test = test_config(&dir, "short", SCHEDULE, 100.0);
+    let loaded = ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    assert_eq!(loaded["state"], "LOADED");
+    assert_eq!(
+        loaded["ignored"],
+        serde_json::json!(["bed.id", "bed.sim_config"])
+    );
+    let no_bed = refused(&ctl(bed, &endpoint, &["arm"]), "bed token");
+    assert!(
+        no_bed["error"]
+            .as_str()
+            .unwrap()
+            .contains("measurement: none"),
+        "{no_bed}"
+    );
+
+    // A bed that is not ready: refused on NOT_READY.
+    let not_ready = bed_sim(bed, &endpoint, &["--not-ready"]);
+    std::thread::sleep(Duration::from_secs(2));
+    refused(&ctl(bed, &endpoint, &["arm"]), "bed status: NOT_READY");
+    drop(not_ready);
+    std::thread::sleep(Duration::from_secs(1));
+
+    let _bed = bed_sim(bed, &endpoint, &[]);
+    std::thread::sleep(Duration::from_secs(2));
+    let mut results = Vec::new();
+    for run in 0..2 {
+        if run > 0 {
+            ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+        }
+        ok(&ctl(bed, &endpoint, &["arm"]));
+        refused(&ctl(bed, &endpoint, &["arm"]), "already ARMED");
+        let started = ok(&ctl(bed, &endpoint, &["start"]));
+        assert_eq!(started["state"], "RUNNING");
+        let o = ctl(bed, &endpoint, &["wait", "--timeout-s", "120"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let result: Value = serde_json::from_slice(&o.stdout).unwrap();
+        let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(5));
+        assert_eq!(status["last_result"], result);
+        assert_eq!(result["state"], "FINISHED");
+        assert_eq!(result["valid"], true, "{result}");
+        assert_eq!(result["certification"], false);
+        let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+        let name = run_dir.file_name().unwrap().to_str().unwrap().to_owned();
+        assert!(
+            name.ends_with(&format!("-{bed}-{}", result["run_id"].as_str().unwrap())),
+            "{name}"
+        );
+        for file in [
+            "summary.json",
+            "recording.mcap",
+            "report.json",
+            "report.html",
+        ] {
+            assert!(
+                run_dir.join(file).is_file(),
+                "{file} in {}",
+                run_dir.display()
+            );
+        }
+        let summary = json(&run_dir.join("summary.json"));
+        assert_eq!(summary["run_id"], result["run_id"]);
+        assert_eq!(summary["completed"], true);
+        assert_eq!(summary["certification"], false);
+        assert_eq!(json(&run_dir.join("report.json"))["steps"], 8000);
+        results.push(summary);
+    }
+    // Each run starts the bed from its configured state: the second is the first again.
+    assert_eq!(numbers(&results[0]), numbers(&results[1]));
+    assert_ne!(results[0]["run_id"], results[1]["run_id"]);
+
+    // `ptbd run` of the same file (in process) gives the same numbers.
+    let out = dir.join("run");
+    let o = ptbd(&[
+        "run",
+        "--config",
+        test.to_str().unwrap(),
+        "--bed",
+        "inproc",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        numbers(&json(&out.join("summary.json"))),
+        numbers(&results[0])
+    );
+
+    ok(&ctl(bed, &endpoint, &["reset"]));
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+#[test]
+fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
+    let dir = scratch("serve-sigterm");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv2";
+    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &[]);
+    std::thread::sleep(Duration::from_secs(2));
+    // The whole C-WTVC: far longer than the test waits.
+    let test = dir.join("cwtvc.toml");
+    std::fs::write(
+        &test,
+        "rated_power_kw = 200\nschedule = \"cwtvc\"\ncertification = false\n",
+    )
+    .unwrap();
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    ok(&ctl(bed, &endpoint, &["arm"]));
+    ok(&ctl(bed, &endpoint, &["start"]));
+    std::thread::sleep(Duration::from_secs(3));
+    let running = wait_for(bed, &endpoint, "RUNNING", Duration::from_secs(5));
+    let run_id = running["run_id"].as_str().unwrap().to_owned();
+    service.signal(libc::SIGTERM);
+    assert!(
+        service.wait(Duration::from_secs(60)).success(),
+        "exit 0 after the controlled stop"
+    );
+    let data = dir.join("data");
+    let run_dir = std::fs::read_dir(&data)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_str().unwrap().ends_with(&run_id))
+        .expect("the run's directory");
+    let summary = json(&run_dir.join("summary.json"));
+    assert_eq!(summary["completed"], false);
+    assert_eq!(summary["valid"], false);
+    assert!(
+        summary["invalid_reasons"]
+            .to_string()
+            .contains("interrupted"),
+        "{summary}"
+    );
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 180_000, "{steps}");
+    // The recording was finalised: readable, and the report agrees.
+    assert_eq!(json(&run_dir.join("report.json"))["steps"], steps);
+}
+
+#[test]
+fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
+    let dir = scratch("serve-killed");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv3";
+    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let rt = ["--clock", "realtime"];
+    let mut bed_process = bed_sim(bed, &endpoint, &rt);
+    std::thread::sleep(Duration::from_secs(2));
+    let test = test_config(&dir, "rt", SCHEDULE, 1000.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    ok(&ctl(bed, &endpoint, &["arm"]));
+    ok(&ctl(bed, &endpoint, &["start"]));
+    std::thread::sleep(Duration::from_secs(4));
+    bed_process.signal(libc::SIGKILL);
+    let killed = Instant::now();
+    bed_process.wait(Duration::from_secs(5));
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(10));
+    println!(
+        "FAULTED seen {:?} after the kill (status polled every 100 ms)",
+        killed.elapsed()
+    );
+    let result = &status["last_result"];
+    assert_eq!(result["valid"], false);
+    assert!(
+        result["invalid_reasons"].to_string().contains("watchdog"),
+        "{result}"
+    );
+    assert!(!status["alarms"].as_array().unwrap().is_empty());
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    let summary = json(&run_dir.join("summary.json"));
+    assert!(summary["watchdog"].is_object(), "{summary}");
+    assert!(
+        json(&run_dir.join("report.json"))["steps"]
+            .as_u64()
+            .unwrap()
+            > 1000
+    );
+    // A bed that comes back is not resumed.
+    let _again = bed_sim(bed, &endpoint, &rt);
+    std::thread::sleep(Duration::from_secs(2));
+    refused(
+        &ctl(bed, &endpoint, &["start"]),
+        "`reset`, `load` and `arm`",
+    );
+    refused(
+        &ctl(bed, &endpoint, &["load", test.to_str().unwrap()]),
+        "reset` first",
+    );
+    ok(&ctl(bed, &endpoint, &["reset"]));
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    assert_eq!(ok(&ctl(bed, &endpoint, &["arm"]))["state"], "ARMED");
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+#[test]
+fn no_daemon_exits_3_and_bad_arguments_exit_2() {
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let o = ctl("nobody", &endpoint, &["--reply-timeout-s", "0.5", "status"]);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = ctl("a/b", &endpoint, &["status"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--bed"));
+}
+
+#[test]
+fn check_config_lists_every_error_at_once() {
+    let dir = scratch("check-config");
+    for shipped in [
+        "serve.toml",
+        "serve-lockstep.toml",
+        "lockstep.toml",
+        "conventional.toml",
+        "realtime.toml",
+    ] {
+        let o = ptbd(&["check-config", &format!("{CONFIGS}/daemon/{shipped}")]);
+        assert!(
+            o.status.success(),
+            "{shipped}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let serve = dir.join("serve.toml");
+    std::fs::write(
+        &serve,
+        "[bed]\nid = \"a b\"\ntimeout_ms = 0\n[run]\ndata_dir = \"d\"\nstate_rate_hz = 500\n",
+    )
+    .unwrap();
+    let o = ptbd(&["check-config", serve.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    for words in [
+        "bed.id",
+        "bed.timeout_ms = 0",
+        "run.state_rate_hz = 500",
+        "3 error(s) in this service configuration",
+    ] {
+        assert!(err.contains(words), "{words}: {err}");
+    }
+    let test = dir.join("test.toml");
+    std::fs::write(
+        &test,
+        "rated_power_kw = 5\n[loop]\nrate_hz = 50\n[bed]\nid = \"x/y\"\n",
+    )
+    .unwrap();
+    let o = ptbd(&["check-config", test.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    for words in [
+        "rated_power_kw",
+        "loop.rate_hz = 50",
+        "bed.id",
+        "3 error(s) in this test configuration",
+    ] {
+        assert!(err.contains(words), "{words}: {err}");
+    }
+}
+
+/// A measurement, not a check (run with `--ignored --nocapture`): status-reply latency at
+/// 50 Hz during a real-time run, and the loop's jitter with and without that poller, same
+/// service, same bed, one after the other.
+#[test]
+#[ignore]
+fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
+    let dir = scratch("serve-latency");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv4";
+    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    std::thread::sleep(Duration::from_secs(2));
+    let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n5,0,0\n20,50,0\n35,0,0\n";
+    let test = test_config(&dir, "jitter", schedule, 1000.0);
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let status_key = ptb_protocol::keys::daemon_status(bed);
+    for poll in [false, true] {
+        if poll {
+            ok(&ctl(bed, &endpoint, &["reset"]));
+        }
+        ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+        ok(&ctl(bed, &endpoint, &["arm"]));
+        ok(&ctl(bed, &endpoint, &["start"]));
+        let mut latencies_us = Vec::new();
+        let started = Instant::now();
+        while started.elapsed() < Duration::from_secs(34) {
+            if poll {
+                let t = Instant::now();
+                ptb_zenoh::query::ask(&session, &status_key, "{}", Duration::from_secs(1))
+                    .unwrap()
+                    .expect("a status reply");
+                latencies_us.push(t.elapsed().as_secs_f64() * 1e6);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(30));
+        let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
+        let l = json(&run_dir.join("summary.json"))["loop"].clone();
+        latencies_us.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            latencies_us
+                .get(((latencies_us.len() as f64 - 1.0) * q) as usize)
+                .copied()
+                .unwrap_or(f64::NAN)
+        };
+        println!(
+            "poller {}: {} status replies p50 {:.0} µs p99 {:.0} µs max {:.0} µs; loop jitter p50 {} p99 {} p99.9 {} µs, {} missed of {}",
+            if poll { "50 Hz" } else { "off" },
+            latencies_us.len(),
+            at(0.5),
+            at(0.99),
+            latencies_us.last().copied().unwrap_or(f64::NAN),
+            l["jitter_us"]["p50"],
+            l["jitter_us"]["p99"],
+            l["jitter_us"]["p999"],
+            l["missed_deadlines"],
+            l["steps"]
+        );
+    }
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
