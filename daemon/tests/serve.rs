@@ -10,7 +10,9 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{json, ptbd, scratch};
+use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
+use ptbd::record::report;
 use serde_json::Value;
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
@@ -157,6 +159,19 @@ fn test_config(dir: &Path, name: &str, schedule: &str, rate_hz: f64) -> PathBuf 
     path
 }
 
+/// The service's transitions recorded in a run's recording, as `(from, to, cause)`.
+fn transitions(run_dir: &Path) -> Vec<(String, String, String)> {
+    let rec = report::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
+    rec.transitions
+        .into_iter()
+        .map(|t| (t.from, t.to, t.cause))
+        .collect()
+}
+
+fn owned(t: [&str; 3]) -> (String, String, String) {
+    (t[0].to_owned(), t[1].to_owned(), t[2].to_owned())
+}
+
 fn ok(o: &Output) -> Value {
     assert_eq!(
         o.status.code(),
@@ -213,6 +228,27 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
     let status = wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     assert_eq!(status["clock"], "lockstep");
     assert!(status["loaded"].is_null() && status["last_result"].is_null());
+    // A monitor sees the state at 20 Hz, idle included.
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let states = std::sync::Arc::new(std::sync::Mutex::new(Vec::<(Instant, DaemonState)>::new()));
+    let _monitor = {
+        let states = states.clone();
+        ptb_zenoh::subscribe::<DaemonState>(&session, bed, move |s| {
+            states.lock().unwrap().push((Instant::now(), s.unwrap()));
+        })
+        .unwrap()
+    };
+    std::thread::sleep(Duration::from_secs(2));
+    let idle = states
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(_, s)| s.phase == RunPhase::Idle)
+        .count();
+    assert!(
+        (20..=60).contains(&idle),
+        "{idle} IDLE states in 2 s at 20 Hz"
+    );
 
     // Refusals before anything is loaded, and of bad input.
     refused(
@@ -225,7 +261,6 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
         &ctl(bed, &endpoint, &["load", bad.to_str().unwrap()]),
         "bad.toml: loop.rate_hz = 50 must be in 100-10000 Hz",
     );
-    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
     let control = ptb_protocol::keys::daemon_control(bed);
     for (payload, words) in [
         ("{not json", "malformed control request"),
@@ -307,6 +342,20 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
         assert_eq!(summary["completed"], true);
         assert_eq!(summary["certification"], false);
         assert_eq!(json(&run_dir.join("report.json"))["steps"], 8000);
+        assert_eq!(
+            transitions(&run_dir),
+            [
+                owned(["ARMED", "RUNNING", "start"]),
+                owned(["RUNNING", "FINISHED", "end of the schedule"])
+            ]
+        );
+        // The monitor saw the run's states with its id.
+        let id: u64 = result["run_id"].as_str().unwrap().parse().unwrap();
+        assert!(states
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(_, s)| s.phase == RunPhase::Running && s.run_id == id));
         results.push(summary);
     }
     // Each run starts the bed from its configured state: the second is the first again.
@@ -381,6 +430,14 @@ fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
     assert!(steps > 0 && steps < 180_000, "{steps}");
     // The recording was finalised: readable, and the report agrees.
     assert_eq!(json(&run_dir.join("report.json"))["steps"], steps);
+    assert_eq!(
+        transitions(&run_dir),
+        [
+            owned(["ARMED", "RUNNING", "start"]),
+            owned(["RUNNING", "STOPPING", "signal"]),
+            owned(["STOPPING", "STOPPED", "the controlled stop is done"])
+        ]
+    );
 }
 
 #[test]
@@ -438,6 +495,51 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     assert_eq!(ok(&ctl(bed, &endpoint, &["arm"]))["state"], "ARMED");
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+#[test]
+fn json_logs_are_one_object_per_line() {
+    let dir = scratch("serve-json-log");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = \"js\"\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\ndata_dir = \"data\"\n"
+        ),
+    )
+    .unwrap();
+    let mut service = Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args([
+                "--log-format",
+                "json",
+                "serve",
+                "--config",
+                config.to_str().unwrap(),
+            ])
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    wait_for("js", &endpoint, "IDLE", Duration::from_secs(20));
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+    let mut text = String::new();
+    std::io::Read::read_to_string(service.0.stderr.as_mut().unwrap(), &mut text).unwrap();
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert!(
+        lines.iter().any(|l| l["fields"]["message"]
+            .as_str()
+            .is_some_and(|m| m.starts_with("serving on"))),
+        "{text}"
+    );
+    assert!(lines
+        .iter()
+        .all(|l| l["level"].is_string() && l["timestamp"].is_string()));
 }
 
 #[test]

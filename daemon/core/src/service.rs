@@ -281,18 +281,24 @@ impl RunMachine {
         self.state
     }
 
-    /// The run's loop ended as `end`: FINISHED, STOPPED or FAULTED (a fault during a stop
-    /// wins over how the loop saw its end).
+    /// The run's loop ended as `end`: FINISHED, STOPPED or FAULTED (see [`end_state`]).
     pub fn run_ended(&mut self, end: RunEnd) -> RunState {
         if self.state.in_motion() {
-            self.state = match (self.stopping, end) {
-                (Some(StopCause::Fault), _) | (_, RunEnd::Faulted) => RunState::Faulted,
-                (Some(_), _) | (None, RunEnd::Stopped) => RunState::Stopped,
-                (None, RunEnd::Completed) => RunState::Finished,
-            };
+            self.state = end_state(self.stopping, end);
             self.stopping = None;
         }
         self.state
+    }
+}
+
+/// Where a run ends, given why a stop was in progress (if one was) and how its loop saw the
+/// end: a fault wins, then a requested stop (a run stopped just as its schedule ended is still
+/// STOPPED), then the schedule's end.
+pub fn end_state(stopping: Option<StopCause>, end: RunEnd) -> RunState {
+    match (stopping, end) {
+        (Some(StopCause::Fault), _) | (_, RunEnd::Faulted) => RunState::Faulted,
+        (Some(_), _) | (None, RunEnd::Stopped) => RunState::Stopped,
+        (None, RunEnd::Completed) => RunState::Finished,
     }
 }
 

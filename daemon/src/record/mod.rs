@@ -16,7 +16,10 @@
 //!   time, measurement age and round trip of every tick;
 //! - `ptb/v1/<bed>/daemon/state` and `ptb/v1/<bed>/daemon/loop` (`ptb::DaemonState`,
 //!   `ptb::LoopStatistics`): every message published on those keys;
-//! - `ptb/v1/<bed>/daemon/event` (JSON, schema in [`EVENT_SCHEMA`]): the watchdog's safe stop.
+//! - `ptb/v1/<bed>/daemon/event` (JSON, schema in [`EVENT_SCHEMA`]): the watchdog's safe stop;
+//!
+//! and, in runs of `ptbd serve`, `ptb/v1/<bed>/daemon/transition` (JSON, schema in
+//! [`TRANSITION_SCHEMA`]): every transition of its run state machine during the run.
 
 pub mod html;
 pub mod mdf4;
@@ -95,6 +98,24 @@ pub const TIMING_IDL: &str = "module ptbd {
 
 /// JSON Schema of the event topic (a [`WatchdogEvent`]).
 pub const EVENT_SCHEMA: &str = r#"{"title":"ptbd.WatchdogEvent","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
+
+/// JSON Schema of the transition topic (a [`Transition`]).
+pub const TRANSITION_SCHEMA: &str = r#"{"title":"ptbd.Transition","type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"cause":{"type":"string"},"test_time_s":{"type":"number","description":"test time, s"},"run_id":{"type":"integer"}},"required":["from","to","cause","test_time_s","run_id"]}"#;
+
+/// A transition of the service's run state machine during a run (`ptbd serve`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    /// The state before (`ARMED`, …).
+    pub from: String,
+    /// The state after.
+    pub to: String,
+    /// What caused it (`start`, `stop`, `signal`, `end of the schedule`, a fault's reason).
+    pub cause: String,
+    /// Test time, s.
+    pub test_time_s: f64,
+    /// The run.
+    pub run_id: u64,
+}
 
 /// One step as recorded (field order = [`STEP_IDL`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -260,6 +281,8 @@ pub enum Event {
     LoopStatistics(LoopStatistics),
     /// The watchdog fired.
     Watchdog(WatchdogEvent),
+    /// The service's state machine moved.
+    Transition(Transition),
 }
 
 /// A cheap handle for the producer side; never blocks.
@@ -403,6 +426,13 @@ fn write_all(
         &daemon_topic("event"),
         "json",
     )?;
+    let transition_channel = channel(
+        "ptbd.Transition",
+        "jsonschema",
+        TRANSITION_SCHEMA,
+        &daemon_topic("transition"),
+        "json",
+    )?;
     let mut count = 0u64;
     for event in rx {
         let (channel_id, time_s, data) = match event {
@@ -415,6 +445,11 @@ fn write_all(
                 event_channel,
                 e.time_s,
                 serde_json::to_vec(&e).map_err(|e| e.to_string())?,
+            ),
+            Event::Transition(t) => (
+                transition_channel,
+                t.test_time_s,
+                serde_json::to_vec(&t).map_err(|e| e.to_string())?,
             ),
         };
         let log_time = (time_s.max(0.0) * 1e9) as u64;

@@ -41,6 +41,8 @@ pub struct Recording {
     pub loop_statistics: Vec<LoopStatistics>,
     /// The watchdog's safe stop, if it fired.
     pub watchdog: Option<WatchdogEvent>,
+    /// The service's state transitions during the run (`ptbd serve`).
+    pub transitions: Vec<super::Transition>,
 }
 
 fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
@@ -121,6 +123,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         states: Vec::new(),
         loop_statistics: Vec::new(),
         watchdog: None,
+        transitions: Vec::new(),
     };
     for message in mcap::MessageStream::new(bytes).map_err(e)? {
         let message = message.map_err(e)?;
@@ -131,6 +134,9 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
             Some("ptbd.WatchdogEvent") => {
                 rec.watchdog = Some(serde_json::from_slice(data).map_err(|e| e.to_string())?)
             }
+            Some("ptbd.Transition") => rec
+                .transitions
+                .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),
             Some(PowertrainTelemetry::TYPE_NAME) => rec.telemetry.push(protocol(data)?),
             Some(DaemonState::TYPE_NAME) => rec.states.push(protocol(data)?),
             Some(LoopStatistics::TYPE_NAME) => rec.loop_statistics.push(protocol(data)?),

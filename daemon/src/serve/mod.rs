@@ -24,7 +24,9 @@ use std::time::{Duration, Instant};
 
 use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header, SetpointMode};
 use ptb_zenoh::{header_time_ns, Publisher};
-use ptbd_core::service::{failed_arm_checks, ArmFacts, Command, RunEnd, RunMachine, RunState};
+use ptbd_core::service::{
+    end_state, failed_arm_checks, ArmFacts, Command, RunEnd, RunMachine, RunState, StopCause,
+};
 use zenoh::query::Query;
 use zenoh::Session;
 
@@ -32,7 +34,7 @@ use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
 use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, RunConfig};
 use crate::link::lockstep::ZenohLockstep;
-use crate::record::{report, Recorder, RunMeta};
+use crate::record::{report, Event, RecordSink, Recorder, RunMeta, Transition};
 use crate::runner::{self, new_run_id, RunInfo};
 use crate::summary::{RecordingInfo, Summary};
 
@@ -69,9 +71,27 @@ struct RunOutcome {
     result: LastResult,
 }
 
+/// What the service and a run's thread share.
+#[derive(Default)]
+struct RunShared {
+    /// The run's recording, until its thread closes it (the service records its transitions).
+    recording: Mutex<Option<RecordSink>>,
+    /// Why a stop is in progress, if one is.
+    stopping: Mutex<Option<StopCause>>,
+}
+
+impl RunShared {
+    fn record(&self, t: Transition) {
+        if let Some(sink) = self.recording.lock().ok().as_ref().and_then(|s| s.as_ref()) {
+            sink.send(Event::Transition(t));
+        }
+    }
+}
+
 /// The run in progress.
 struct ActiveRun {
     stop: Arc<AtomicBool>,
+    shared: Arc<RunShared>,
     thread: JoinHandle<RunOutcome>,
 }
 
@@ -249,7 +269,7 @@ impl Service {
                 stopping = true;
                 if self.machine.state() == RunState::Running {
                     tracing::warn!("signal: the controlled stop of the running test");
-                    self.command(Command::Stop).ok();
+                    self.command(Command::Stop, "signal").ok();
                 }
             }
             if stopping && self.active.is_none() {
@@ -292,16 +312,39 @@ impl Service {
         (self.run_id != 0).then(|| self.run_id.to_string())
     }
 
+    /// Logs a transition, and records it in the run's recording while there is one.
     fn transition(&mut self, from: RunState, why: &str) {
         let to = self.machine.state();
-        if to != from {
-            tracing::info!(
-                run_id = self.run_id,
-                "{} -> {} ({why})",
-                from.name(),
-                to.name()
-            );
+        if to == from {
+            return;
         }
+        tracing::info!(
+            run_id = self.run_id,
+            "{} -> {} ({why})",
+            from.name(),
+            to.name()
+        );
+        if let Some(active) = &self.active {
+            if let Ok(mut stopping) = active.shared.stopping.lock() {
+                *stopping = self.machine.stopping();
+            }
+            active.shared.record(Transition {
+                from: from.name().to_owned(),
+                to: to.name().to_owned(),
+                cause: why.to_owned(),
+                test_time_s: self.test_time_s(),
+                run_id: self.run_id,
+            });
+        }
+    }
+
+    /// Test time of the run in progress (or the last one), s.
+    fn test_time_s(&self) -> f64 {
+        self.run_state
+            .lock()
+            .ok()
+            .and_then(|s| s.map(|s| s.test_time_s))
+            .unwrap_or(0.0)
     }
 
     fn reply(&self, result: Result<Vec<String>, String>) -> ControlReply {
@@ -332,7 +375,7 @@ impl Service {
         };
         let result = match command {
             Command::Load => self.load(&request),
-            _ => self.command(command).map(|()| Vec::new()),
+            _ => self.command(command, command.name()).map(|()| Vec::new()),
         };
         if let Err(e) = &result {
             tracing::info!("{} refused: {e}", command.name());
@@ -375,7 +418,8 @@ impl Service {
         Ok(ignored)
     }
 
-    fn command(&mut self, command: Command) -> Result<(), String> {
+    /// Carries out `command` (`why`: what asked for it, for the log and the recording).
+    fn command(&mut self, command: Command, why: &str) -> Result<(), String> {
         let from = self.machine.state();
         match command {
             Command::Load => unreachable!("load is handled with its request"),
@@ -400,7 +444,7 @@ impl Service {
                 self.loaded = None;
             }
         }
-        self.transition(from, command.name());
+        self.transition(from, why);
         Ok(())
     }
 
@@ -481,23 +525,50 @@ impl Service {
         ));
         std::fs::create_dir_all(&dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let info = RunInfo {
+            mode: match self.config.run.clock {
+                ServeClock::Realtime => "realtime",
+                ServeClock::Lockstep => "lockstep",
+            }
+            .into(),
+            bed: self.config.bed.id.clone(),
+            rate_hz: loaded.config.control_loop.rate_hz,
+            run_id,
+        };
+        let controller = loaded.built.controller.clone();
+        let meta = RunMeta::new(&controller, &info, &loaded.config, false);
+        let recorder = Recorder::start(
+            &dir.join("recording.mcap"),
+            meta,
+            controller.schedule().clone(),
+        );
+        let shared = Arc::new(RunShared {
+            recording: Mutex::new(recorder.sink()),
+            stopping: Mutex::new(None),
+        });
         let stop = Arc::new(AtomicBool::new(false));
         let job = RunJob {
             config: loaded.config.clone(),
-            controller: loaded.built.controller.clone(),
-            run_id,
+            controller,
+            info,
             dir,
+            recorder,
             clock: self.config.run.clock,
             serve: self.config.clone(),
             session: self.session.clone(),
             stop: stop.clone(),
+            shared: shared.clone(),
         };
         *self.run_state.lock().map_err(|_| "state lock poisoned")? = None;
         let thread = std::thread::Builder::new()
             .name(format!("run {run_id}"))
             .spawn(move || job.run())
             .map_err(|e| format!("cannot start the run: {e}"))?;
-        Ok(ActiveRun { stop, thread })
+        Ok(ActiveRun {
+            stop,
+            shared,
+            thread,
+        })
     }
 
     /// Collects a run that ended.
@@ -524,6 +595,7 @@ impl Service {
             },
         });
         let state = self.machine.run_ended(outcome.end);
+        // The run's thread recorded this last transition before it closed the recording.
         if state == RunState::Faulted {
             let why = outcome.result.invalid_reasons.join("; ");
             self.alarm(format!("run {} FAULTED: {why}", self.run_id));
@@ -532,7 +604,12 @@ impl Service {
             state: state.name().to_owned(),
             ..outcome.result
         });
-        self.transition(from, "end of the run");
+        tracing::info!(
+            run_id = self.run_id,
+            "{} -> {} (end of the run)",
+            from.name(),
+            state.name()
+        );
     }
 
     fn publish_state(&mut self) {
@@ -561,12 +638,7 @@ impl Service {
     }
 
     fn status(&self) -> StatusReply {
-        let test_time_s = self
-            .run_state
-            .lock()
-            .ok()
-            .and_then(|s| s.map(|s| s.test_time_s))
-            .unwrap_or(0.0);
+        let test_time_s = self.test_time_s();
         StatusReply {
             state: self.machine.state().name().to_owned(),
             version: env!("CARGO_PKG_VERSION").to_owned(),
@@ -601,47 +673,77 @@ impl Service {
 struct RunJob {
     config: RunConfig,
     controller: ptbd_core::controller::Controller,
-    run_id: u64,
+    info: RunInfo,
     dir: PathBuf,
+    recorder: Recorder,
     clock: ServeClock,
     serve: ServeConfig,
     session: Session,
     stop: Arc<AtomicBool>,
+    shared: Arc<RunShared>,
 }
 
 impl RunJob {
     fn run(self) -> RunOutcome {
         let bed = self.serve.bed.id.clone();
-        let info = RunInfo {
-            mode: match self.clock {
-                ServeClock::Realtime => "realtime",
-                ServeClock::Lockstep => "lockstep",
-            }
-            .into(),
-            bed: bed.clone(),
-            rate_hz: self.config.control_loop.rate_hz,
-            run_id: self.run_id,
-        };
+        let info = self.info.clone();
+        let run_id = info.run_id;
         let path = self.dir.join("recording.mcap");
-        let meta = RunMeta::new(&self.controller, &info, &self.config, false);
-        let recorder = Recorder::start(&path, meta, self.controller.schedule().clone());
         let options = ptbd_core::realtime::RealtimeOptions {
             rate_hz: self.config.control_loop.rate_hz,
             ..self.serve.realtime.clone()
         };
+        let sink = self.recorder.sink();
         let result = match self.clock {
             ServeClock::Realtime => crate::realtime::run(
-                self.controller,
+                self.controller.clone(),
                 &self.session,
                 &bed,
                 &options,
                 &info,
                 self.stop.clone(),
-                recorder.sink(),
+                sink,
             ),
-            ServeClock::Lockstep => self.lockstep(&info, &options, recorder.sink()),
+            ServeClock::Lockstep => self.lockstep(&info, &options, sink),
         };
-        let finished = recorder.finish();
+        // The last transition, as the service's state machine will make it.
+        let end = match &result {
+            Err(_) => RunEnd::Faulted,
+            Ok(s) if s.watchdog.is_some() => RunEnd::Faulted,
+            Ok(s) if !s.completed => RunEnd::Stopped,
+            Ok(_) => RunEnd::Completed,
+        };
+        let stopping = self.shared.stopping.lock().ok().and_then(|s| *s);
+        let last = end_state(stopping, end);
+        let cause = match &result {
+            Err(e) => e.to_string(),
+            Ok(s) => s.watchdog.as_ref().map_or_else(
+                || {
+                    if end == RunEnd::Completed {
+                        "end of the schedule".into()
+                    } else {
+                        "the controlled stop is done".into()
+                    }
+                },
+                |w| format!("watchdog: {}", w.reason),
+            ),
+        };
+        self.shared.record(Transition {
+            from: if stopping.is_some() {
+                "STOPPING"
+            } else {
+                "RUNNING"
+            }
+            .to_owned(),
+            to: last.name().to_owned(),
+            cause,
+            test_time_s: result.as_ref().map_or(0.0, |s| s.duration_s),
+            run_id,
+        });
+        if let Ok(mut recording) = self.shared.recording.lock() {
+            *recording = None;
+        }
+        let finished = self.recorder.finish();
         let mut invalid_reasons = Vec::new();
         let summary = match (result, finished) {
             (Ok(mut summary), Ok((records, dropped))) => {
@@ -684,12 +786,6 @@ impl RunJob {
         if let Err(e) = write_report(&path, &self.dir) {
             invalid_reasons.push(format!("report: {e}"));
         }
-        let end = match &summary {
-            None => RunEnd::Faulted,
-            Some(s) if s.watchdog.is_some() => RunEnd::Faulted,
-            Some(s) if !s.completed => RunEnd::Stopped,
-            Some(_) => RunEnd::Completed,
-        };
         let mut reasons = summary
             .as_ref()
             .map_or(Vec::new(), |s| s.invalid_reasons.clone());
@@ -701,8 +797,8 @@ impl RunJob {
         RunOutcome {
             end,
             result: LastResult {
-                run_id: self.run_id.to_string(),
-                state: String::new(),
+                run_id: run_id.to_string(),
+                state: last.name().to_owned(),
                 valid: summary.as_ref().is_some_and(|s| s.valid && s.completed),
                 completed: summary.as_ref().is_some_and(|s| s.completed),
                 directory: self.dir.display().to_string(),
