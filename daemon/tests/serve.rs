@@ -458,9 +458,12 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     bed_process.signal(libc::SIGKILL);
     let killed = Instant::now();
     bed_process.wait(Duration::from_secs(5));
+    wait_for(bed, &endpoint, "STOPPING", Duration::from_secs(5));
+    let stopping = killed.elapsed();
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(10));
     println!(
-        "FAULTED seen {:?} after the kill (status polled every 100 ms)",
+        "after the kill: STOPPING (the fault seen) {stopping:?}, FAULTED (the ramp done) {:?} \
+         (status polled every 100 ms)",
         killed.elapsed()
     );
     let result = &status["last_result"];
@@ -479,6 +482,14 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
             .unwrap()
             > 1000
     );
+    let t = transitions(&run_dir);
+    assert_eq!(t.len(), 3, "{t:?}");
+    assert_eq!(
+        t[1],
+        owned(["RUNNING", "STOPPING", "fault: the loop's watchdog"])
+    );
+    assert_eq!((t[2].0.as_str(), t[2].1.as_str()), ("STOPPING", "FAULTED"));
+    assert!(t[2].2.starts_with("watchdog: "), "{t:?}");
     // A bed that comes back is not resumed.
     let _again = bed_sim(bed, &endpoint, &rt);
     std::thread::sleep(Duration::from_secs(2));

@@ -265,6 +265,7 @@ impl Service {
             }
             self.poll_run();
             self.watch_armed();
+            self.watch_running();
             if stop.load(Ordering::Relaxed) && !stopping {
                 stopping = true;
                 if self.machine.state() == RunState::Running {
@@ -512,6 +513,23 @@ impl Service {
                 self.run_id
             ));
             self.transition(RunState::Armed, "fault");
+        }
+    }
+
+    /// A fault of a running test: its loop began the controlled stop on its own (watchdog).
+    fn watch_running(&mut self) {
+        if self.machine.state() != RunState::Running {
+            return;
+        }
+        let phase = self.run_state.lock().ok().and_then(|s| s.map(|s| s.phase));
+        if phase == Some(ptb_protocol::RunPhase::Stopping) {
+            self.machine.fault();
+            let t = self.test_time_s();
+            self.alarm(format!(
+                "run {}: the loop began its controlled stop at {t:.3} s on its own (watchdog)",
+                self.run_id
+            ));
+            self.transition(RunState::Running, "fault: the loop's watchdog");
         }
     }
 
