@@ -585,40 +585,36 @@ fn check_config_lists_every_error_at_once() {
             String::from_utf8_lossy(&o.stderr)
         );
     }
-    let serve = dir.join("serve.toml");
-    std::fs::write(
-        &serve,
+    let fails = |name: &str, text: &str, words: &[&str]| {
+        let file = dir.join(name);
+        std::fs::write(&file, text).unwrap();
+        let o = ptbd(&["check-config", file.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        for w in words {
+            assert!(err.contains(w), "{w}: {err}");
+        }
+    };
+    fails(
+        "serve.toml",
         "[bed]\nid = \"a b\"\ntimeout_ms = 0\n[run]\ndata_dir = \"d\"\nstate_rate_hz = 500\n",
-    )
-    .unwrap();
-    let o = ptbd(&["check-config", serve.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    for words in [
-        "bed.id",
-        "bed.timeout_ms = 0",
-        "run.state_rate_hz = 500",
-        "3 error(s) in this service configuration",
-    ] {
-        assert!(err.contains(words), "{words}: {err}");
-    }
-    let test = dir.join("test.toml");
-    std::fs::write(
-        &test,
+        &[
+            "bed.id",
+            "bed.timeout_ms = 0",
+            "run.state_rate_hz = 500",
+            "3 error(s) in this service configuration",
+        ],
+    );
+    fails(
+        "test.toml",
         "rated_power_kw = 5\n[loop]\nrate_hz = 50\n[bed]\nid = \"x/y\"\n",
-    )
-    .unwrap();
-    let o = ptbd(&["check-config", test.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    for words in [
-        "rated_power_kw",
-        "loop.rate_hz = 50",
-        "bed.id",
-        "3 error(s) in this test configuration",
-    ] {
-        assert!(err.contains(words), "{words}: {err}");
-    }
+        &[
+            "rated_power_kw",
+            "loop.rate_hz = 50",
+            "bed.id",
+            "3 error(s) in this test configuration",
+        ],
+    );
 }
 
 /// A measurement, not a check (run with `--ignored --nocapture`): status-reply latency at

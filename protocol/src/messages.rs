@@ -381,6 +381,26 @@ impl Message for PowertrainTelemetry {
     }
 }
 
+impl DaemonState {
+    /// The state of a daemon in `phase` with no run data yet (every quantity 0).
+    pub fn empty(header: Header, phase: RunPhase, run_id: u64) -> Self {
+        Self {
+            header,
+            phase,
+            test_time_s: 0.0,
+            target_speed_mps: 0.0,
+            vehicle_speed_mps: 0.0,
+            gradient_percent: 0.0,
+            wheel_force_n: 0.0,
+            wheel_power_w: 0.0,
+            system_work_j: 0.0,
+            steps: 0,
+            rejected_messages: 0,
+            run_id,
+        }
+    }
+}
+
 impl Message for DaemonState {
     const TYPE_NAME: &'static str = "ptb::DaemonState";
     const KEY_SUFFIX: &'static str = "daemon/state";

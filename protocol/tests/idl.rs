@@ -622,20 +622,7 @@ mod samples {
     }
 
     pub fn state() -> DaemonState {
-        DaemonState {
-            header: Header::new(1, 2),
-            phase: RunPhase::Running,
-            test_time_s: 0.0,
-            target_speed_mps: 0.0,
-            vehicle_speed_mps: 0.0,
-            gradient_percent: 0.0,
-            wheel_force_n: 0.0,
-            wheel_power_w: 0.0,
-            system_work_j: 0.0,
-            steps: 0,
-            rejected_messages: 0,
-            run_id: 0,
-        }
+        DaemonState::empty(Header::new(1, 2), RunPhase::Running, 0)
     }
 
     pub fn loop_statistics() -> LoopStatistics {

@@ -184,11 +184,16 @@ impl RunMachine {
     pub fn check(&self, command: Command) -> Result<RunState, String> {
         use RunState::*;
         let s = self.state;
+        let needs = |what: &str| {
+            Err(format!(
+                "{} needs {what}; the state is {}",
+                command.name(),
+                s.name()
+            ))
+        };
         let next = match (command, s) {
             (Command::Load, Idle | Loaded | Finished | Stopped) => Loaded,
-            (Command::Load, Faulted) => {
-                return Err("load after a fault needs `reset` first".into());
-            }
+            (Command::Load, Faulted) => return Err("load after a fault needs `reset` first".into()),
             (Command::Load, _) => {
                 return Err(format!(
                     "load is allowed in IDLE, LOADED, FINISHED or STOPPED, not {}",
@@ -197,37 +202,17 @@ impl RunMachine {
             }
             (Command::Arm, Loaded) => Armed,
             (Command::Arm, Armed) => return Err("already ARMED".into()),
-            (Command::Arm, _) => {
-                return Err(format!(
-                    "arm needs a LOADED test; the state is {}",
-                    s.name()
-                ))
-            }
+            (Command::Arm, _) => return needs("a LOADED test"),
             (Command::Start, Armed) => Running,
             (Command::Start, Faulted) => {
                 return Err("start after a fault needs `reset`, `load` and `arm` first".into())
             }
-            (Command::Start, _) => {
-                return Err(format!(
-                    "start needs an ARMED test; the state is {}",
-                    s.name()
-                ))
-            }
+            (Command::Start, _) => return needs("an ARMED test"),
             (Command::Stop, Running) => Stopping,
             (Command::Stop, Stopping) => return Err("a stop is already in progress".into()),
-            (Command::Stop, _) => {
-                return Err(format!(
-                    "stop needs a RUNNING test; the state is {}",
-                    s.name()
-                ))
-            }
+            (Command::Stop, _) => return needs("a RUNNING test"),
             (Command::Abort, Running | Stopping) => Stopping,
-            (Command::Abort, _) => {
-                return Err(format!(
-                    "abort needs a test in motion (RUNNING or STOPPING); the state is {}",
-                    s.name()
-                ))
-            }
+            (Command::Abort, _) => return needs("a test in motion (RUNNING or STOPPING)"),
             (Command::Reset, Finished | Stopped | Faulted) => Idle,
             (Command::Reset, _) => {
                 return Err(format!(

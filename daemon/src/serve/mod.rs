@@ -633,24 +633,13 @@ impl Service {
     fn publish_state(&mut self) {
         self.state_sequence += 1;
         let last = self.run_state.lock().ok().and_then(|s| *s);
+        let header = Header::new(self.state_sequence, header_time_ns());
+        let phase = self.machine.state().phase();
         let state = DaemonState {
-            header: Header::new(self.state_sequence, header_time_ns()),
-            phase: self.machine.state().phase(),
+            header,
+            phase,
             run_id: self.run_id,
-            ..last.unwrap_or(DaemonState {
-                header: Header::new(0, 0),
-                phase: self.machine.state().phase(),
-                test_time_s: 0.0,
-                target_speed_mps: 0.0,
-                vehicle_speed_mps: 0.0,
-                gradient_percent: 0.0,
-                wheel_force_n: 0.0,
-                wheel_power_w: 0.0,
-                system_work_j: 0.0,
-                steps: 0,
-                rejected_messages: 0,
-                run_id: 0,
-            })
+            ..last.unwrap_or(DaemonState::empty(header, phase, self.run_id))
         };
         let _ = self.state.put(&state);
     }
