@@ -68,7 +68,9 @@ fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
-             data_dir = \"data\"\nstate_rate_hz = 20\n"
+             data_dir = \"data\"\nstate_rate_hz = 20\n\
+             # A stall of this VM (60-90 ms seen) must not fault a run; a killed bed must.\n\
+             [realtime]\nmax_measurement_age_ms = 500\n"
         ),
     )
     .unwrap();

@@ -18,7 +18,7 @@ use ptb_protocol::{
 };
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
-use ptbd::record::{Event, RecordSink, Recorder, StepRow};
+use ptbd::record::{Event, RecordSink, Recorder, StepRow, Transition};
 use ptbd::runner::{self, RunInfo};
 use ptbd_core::realtime::stats::TickTiming;
 use ptbd_core::realtime::watchdog::WatchdogEvent;
@@ -192,6 +192,14 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         .iter()
         .for_each(|&m| sink.send(Event::LoopStatistics(m)));
     sink.send(Event::Watchdog(watchdog.clone()));
+    let transition = Transition {
+        from: "RUNNING".into(),
+        to: "STOPPING".into(),
+        cause: "fault: the loop's watchdog".into(),
+        test_time_s: 0.002,
+        run_id: 7,
+    };
+    sink.send(Event::Transition(transition.clone()));
     let daemon = |name: &str| format!("{}/{BED}/daemon/{name}", keys::PREFIX);
     let cdr = ("omgidl", "cdr");
     vec![
@@ -225,6 +233,14 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
                 schema: "ptbd.WatchdogEvent",
                 encodings: ("jsonschema", "json"),
                 messages: json_all!([&watchdog]),
+            },
+        ),
+        (
+            daemon("transition"),
+            Topic {
+                schema: "ptbd.Transition",
+                encodings: ("jsonschema", "json"),
+                messages: json_all!([&transition]),
             },
         ),
     ]

@@ -42,9 +42,12 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
         })
     });
     let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
+    // The watchdog's own reactions are checked exactly on the Pair harness; here a stall of
+    // this VM (60-90 ms seen) must not end the run, and a lost bed must.
     let options = RealtimeOptions {
         rate_hz: 1000.0,
         duration_s: Some(duration_s),
+        max_measurement_age_ms: 500.0,
         ..RealtimeOptions::default()
     };
     let info = RunInfo {
