@@ -61,7 +61,7 @@ pub fn run(
     stop: &AtomicBool,
     record: Option<&RecordSink>,
     mut observe: impl FnMut(&TickOutput),
-) -> Result<Summary, LinkError> {
+) -> Result<Summary, RunError> {
     let started = Instant::now();
     let options = RealtimeOptions {
         rate_hz: 1.0 / controller.dt_s(),
@@ -70,11 +70,12 @@ pub fn run(
     };
     let policy = LoopPolicy {
         run_id: info.run_id,
-        ..LoopPolicy::new(&options, controller).map_err(LinkError::Transport)?
+        ..LoopPolicy::new(&options, controller)
+            .map_err(|e| RunError::from(LinkError::Transport(e)))?
     };
     let period_ns = policy.period_ns;
     let mut core = LoopCore::new(controller.clone(), policy);
-    let (mut first_telemetry, mut newest) = (None, None);
+    let (mut first_telemetry, mut newest, mut failed) = (None, None, None);
     for index in 0.. {
         let now_ns = index * period_ns;
         let out = core.tick(&TickInput {
@@ -99,13 +100,23 @@ pub fn run(
             break;
         }
         if let Some((pedals, setpoint)) = &out.command {
-            let m = link.exchange(pedals, setpoint)?;
-            if m.status & ptb_protocol::status::DYNO_FAULT != 0 {
-                return Err(LinkError::Fault {
-                    step: setpoint.header.sequence_number,
-                    status: m.status,
-                });
-            }
+            let step = setpoint.header.sequence_number;
+            let m = match link.exchange(pedals, setpoint) {
+                Ok(m) if m.status & ptb_protocol::status::DYNO_FAULT != 0 => {
+                    Err(LinkError::Fault {
+                        step,
+                        status: m.status,
+                    })
+                }
+                other => other,
+            };
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => {
+                    failed = Some(e);
+                    break;
+                }
+            };
             newest = Some(Stamped {
                 msg: m,
                 received_ns: now_ns,
@@ -131,7 +142,39 @@ pub fn run(
     if let Some(time_s) = end.interrupted_at_s {
         summary.set_interrupted(time_s);
     }
-    Ok(summary)
+    match failed {
+        None => Ok(summary),
+        Some(error) => {
+            summary.valid = false;
+            summary
+                .invalid_reasons
+                .push(format!("the run failed: {error}"));
+            Err(RunError {
+                error,
+                summary: Some(Box::new(summary)),
+            })
+        }
+    }
+}
+
+/// Why a run failed, and its summary up to then when it had begun (so it is written on this
+/// path too).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{error}")]
+pub struct RunError {
+    /// What went wrong.
+    pub error: LinkError,
+    /// The run so far: never valid.
+    pub summary: Option<Box<Summary>>,
+}
+
+impl From<LinkError> for RunError {
+    fn from(error: LinkError) -> Self {
+        Self {
+            error,
+            summary: None,
+        }
+    }
 }
 
 /// The summary of a finished (or stopped) run.
@@ -198,6 +241,14 @@ pub(crate) fn summarize_state(
         invalid_reasons.push(format!("speed R² {speed_r2:.4} below {MIN_SPEED_R2}"));
     }
     let duration_s = c.steps as f64 * c.dt_s;
+    // A run that did not drive its schedule to the end is never valid.
+    let completed = duration_s >= s.duration_s() - 1e-9;
+    if !completed {
+        invalid_reasons.push(format!(
+            "incomplete: {duration_s:.2} s of the schedule's {:.2} s driven",
+            s.duration_s()
+        ));
+    }
     Summary {
         schedule: s.name().to_owned(),
         rated_power_kw: c.rated_power_kw,
@@ -225,7 +276,7 @@ pub(crate) fn summarize_state(
             .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
         pedal_activity: *c.pedal_activity,
         rejected_messages,
-        completed: duration_s >= s.duration_s() - 1e-9,
+        completed,
         valid: invalid_reasons.is_empty(),
         invalid_reasons,
         wall_time_s,

@@ -137,11 +137,16 @@ impl fmt::Display for Summary {
             "bed                 {} ({}, {} Hz, {} steps)",
             self.bed, self.mode, self.rate_hz, self.steps
         )?;
-        writeln!(
-            f,
-            "duration            {:.1} s in {:.2} s wall time ({:.0}x real time)",
-            self.duration_s, self.wall_time_s, self.real_time_factor
-        )?;
+        if self.wall_time_s > 0.0 {
+            writeln!(
+                f,
+                "duration            {:.1} s in {:.2} s wall time ({:.0}x real time)",
+                self.duration_s, self.wall_time_s, self.real_time_factor
+            )?;
+        } else {
+            // Recomputed from a recording: no wall time of its own.
+            writeln!(f, "duration            {:.1} s", self.duration_s)?;
+        }
         writeln!(
             f,
             "system work         {:.3} kWh (eq. 10)",

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{json, ptbd, scratch};
+use common::{bed_sim_binary, json, ptbd, scratch};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
 use ptbd::record::report;
@@ -48,17 +48,6 @@ impl Proc {
             std::thread::sleep(Duration::from_millis(20));
         }
     }
-}
-
-/// The `bed-sim` binary, built beside `ptbd` by `cargo test --workspace`.
-fn bed_sim_binary() -> PathBuf {
-    let path = Path::new(env!("CARGO_BIN_EXE_ptbd")).with_file_name("bed-sim");
-    assert!(
-        path.exists(),
-        "{} is missing: run the tests with `cargo test --workspace` (or `cargo build -p bed-sim-node`)",
-        path.display()
-    );
-    path
 }
 
 /// A service for bed `bed` on `endpoint` with `clock`, its data in `dir/data`.

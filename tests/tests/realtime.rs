@@ -117,7 +117,12 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     assert_eq!(l.steps, 20_000);
     assert!(s.watchdog.is_none(), "{:?}", s.watchdog);
     assert_eq!(s.tolerance_violations, 0, "{:?}", s.violations);
-    assert!(s.valid, "{:?}", s.invalid_reasons);
+    // Valid but for being 20 s of the 1800 s schedule: an incomplete run is never valid.
+    assert_eq!(
+        s.invalid_reasons,
+        ["incomplete: 20.00 s of the schedule's 1800.00 s driven"]
+    );
+    assert!(!s.valid && !s.completed);
     // No storm: a busy machine misses deadlines (12 % seen here with two builds running beside
     // the test and 18 % VM steal); a loop that cannot keep up at all misses most of them.
     assert!(

@@ -45,7 +45,16 @@ pub fn execute(
     });
     drop(sink);
     bar.finish_and_clear();
-    finish(recorder, &recording, result.map_err(Into::into), out)
+    match result {
+        Ok(summary) => finish(recorder, &recording, Ok(summary), out),
+        // A run that failed after it began still gets its (invalid) summary.
+        Err(e) => {
+            if let Some(summary) = e.summary {
+                finish(recorder, &recording, Ok(*summary), out)?;
+            }
+            Err(e.error.into())
+        }
+    }
 }
 
 /// Finalises the recording, adds it to the summary of `result`, writes and prints it.
@@ -64,6 +73,12 @@ pub fn finish(
         records,
         dropped,
     });
+    if dropped > 0 {
+        summary.valid = false;
+        summary
+            .invalid_reasons
+            .push(format!("{dropped} records dropped by the recording"));
+    }
     write_summary(&summary, out)?;
     Ok(summary)
 }

@@ -701,7 +701,7 @@ impl RunJob {
             ..self.serve.realtime.clone()
         };
         let sink = self.recorder.sink();
-        let result = match self.clock {
+        let outcome = match self.clock {
             ServeClock::Realtime => crate::realtime::run(
                 self.controller.clone(),
                 &self.session,
@@ -710,11 +710,16 @@ impl RunJob {
                 &info,
                 self.stop.clone(),
                 sink,
-            ),
+            )
+            .map_err(runner::RunError::from),
             ServeClock::Lockstep => self.lockstep(&info, &options, sink),
         };
+        // A run that failed after it began has its (invalid) summary; it ends FAULTED.
+        let failed = outcome.is_err();
+        let result = outcome.or_else(|e| e.summary.map(|s| *s).ok_or(e.error));
         // The last transition, as the service's state machine will make it.
         let end = match &result {
+            _ if failed => RunEnd::Faulted,
             Err(_) => RunEnd::Faulted,
             Ok(s) if s.watchdog.is_some() => RunEnd::Faulted,
             Ok(s) if !s.completed => RunEnd::Stopped,
@@ -724,6 +729,7 @@ impl RunJob {
         let last = end_state(stopping, end);
         let cause = match &result {
             Err(e) => e.to_string(),
+            Ok(s) if failed => s.invalid_reasons.last().cloned().unwrap_or_default(),
             Ok(s) => s.watchdog.as_ref().map_or_else(
                 || {
                     if end == RunEnd::Completed {
@@ -823,7 +829,7 @@ impl RunJob {
         info: &RunInfo,
         options: &ptbd_core::realtime::RealtimeOptions,
         sink: Option<crate::record::RecordSink>,
-    ) -> Result<Summary, crate::link::LinkError> {
+    ) -> Result<Summary, runner::RunError> {
         let bed = &self.serve.bed;
         let timeout = Duration::from_millis(bed.timeout_ms);
         let mut link = ZenohLockstep::connect(&self.session, &bed.id, timeout)?;

@@ -15,6 +15,17 @@ pub fn ptbd(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// The `bed-sim` binary, built beside `ptbd` by `cargo test --workspace`.
+pub fn bed_sim_binary() -> PathBuf {
+    let path = Path::new(env!("CARGO_BIN_EXE_ptbd")).with_file_name("bed-sim");
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace` (or `cargo build -p bed-sim-node`)",
+        path.display()
+    );
+    path
+}
+
 /// Runs `ptbd` with `args` and asserts it succeeded.
 pub fn ptbd_ok(args: &[&str]) -> Output {
     let o = ptbd(args);

@@ -1,0 +1,88 @@
+//! A lock-step run whose bed process is killed part-way: `ptbd run` exits 2 naming the bed and
+//! the step, and still writes its summary — INVALID, incomplete, with the reason — and the
+//! finalised recording's report agrees that the run is INVALID.
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{bed_sim_binary, json, ptbd, scratch};
+
+#[test]
+fn a_killed_lockstep_bed_leaves_an_invalid_summary_and_exit_2() {
+    let dir = scratch("lost-bed");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let config = dir.join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[bed]\nid = \"lost\"\ntimeout_ms = 1000\n\
+             [zenoh]\nlisten = [{endpoint:?}]\n"
+        ),
+    )
+    .unwrap();
+    let mut bed = Command::new(bed_sim_binary())
+        .args([
+            "--config",
+            concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../configs/bed-sim/parallel-hybrid.toml"
+            ),
+        ])
+        .args(["--bed-id", "lost", "--connect", &endpoint])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let killer = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(4));
+        bed.kill().unwrap();
+        bed.wait().unwrap();
+    });
+    let out = dir.join("out");
+    let o = ptbd(&[
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    killer.join().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("bed `lost` did not answer step"),
+        "{stderr}"
+    );
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    assert_eq!(summary["completed"], false);
+    let reasons = summary["invalid_reasons"].to_string();
+    assert!(
+        reasons.contains("incomplete")
+            && reasons.contains("the run failed: bed `lost` did not answer step"),
+        "{reasons}"
+    );
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!((1..180_000).contains(&steps), "{steps}");
+    // The recording holds what was driven, and its report says INVALID too.
+    let o = ptbd(&[
+        "report",
+        out.join("recording.mcap").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("INVALID") && text.contains("incomplete"),
+        "{text}"
+    );
+    assert!(
+        !text.contains("x real time"),
+        "no wall time of its own: {text}"
+    );
+    let report = json(&out.join("report.json"));
+    assert_eq!(report["valid"], false);
+    assert_eq!(report["steps"], steps);
+}
