@@ -136,9 +136,12 @@ impl RealtimeOptions {
                 self.setpoint_timeout_s
             ));
         }
-        if !(self.safe_stop_decel_rad_s2.is_finite() && self.safe_stop_decel_rad_s2 > 0.0) {
+        if !(self.safe_stop_decel_rad_s2.is_finite()
+            && self.safe_stop_decel_rad_s2 > 0.0
+            && self.safe_stop_decel_rad_s2 <= 1000.0)
+        {
             return Err(format!(
-                "safe_stop_decel_rad_s2 = {}: must be a positive finite number",
+                "safe_stop_decel_rad_s2 = {}: must be > 0 and at most 1000 rad/s²",
                 self.safe_stop_decel_rad_s2
             ));
         }

@@ -185,6 +185,23 @@ fn too_low_physics_rate_is_refused_for_stability() {
 }
 
 #[test]
+fn a_huge_physics_rate_is_refused_instead_of_hanging_the_bed() {
+    for rate in ["1e12", "inf", "0"] {
+        let text = edited(
+            CONVENTIONAL,
+            "physics_rate_hz = 10000",
+            &format!("physics_rate_hz = {rate}"),
+        );
+        let error = error(&text);
+        assert_eq!(error.field(), "physics_rate_hz", "{rate}");
+        assert!(
+            error.rule().starts_with("must be within [1, 100000]"),
+            "{error}"
+        );
+    }
+}
+
+#[test]
 fn load_cell_cutoff_must_be_below_nyquist() {
     let text = edited(CONVENTIONAL, "cutoff_hz = 200.0", "cutoff_hz = 6000.0");
     assert_eq!(error(&text).field(), "load_cell.cutoff_hz");

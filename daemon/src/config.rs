@@ -285,6 +285,23 @@ mod tests {
                 "realtime.rt_priority",
             ),
             ("schedule = \"cwtvc\"\n", "missing field `rated_power_kw`"),
+            // Bounds found by reading the code: no huge value hangs, overflows or disables.
+            (
+                "rated_power_kw = 200\n[drivetrain]\ntyre_radius_m = 1e9\n",
+                "drivetrain.tyre_radius_m = 1000000000 must be in 0.1-2 m",
+            ),
+            (
+                "rated_power_kw = 200\n[realtime]\nstartup_timeout_s = 1e30\n",
+                "realtime.startup_timeout_s = 1000000000000000000000000000000 must be > 0 and at most 3600 s",
+            ),
+            (
+                "rated_power_kw = 200\n[realtime]\nmax_measurement_age_ms = 1e9\n",
+                "at most 1000 ms",
+            ),
+            (
+                "rated_power_kw = 200\n[realtime]\nsafe_stop_decel_mps2 = 100\n",
+                "realtime.safe_stop_decel_mps2 = 100 must be > 0 and at most 10 m/s²",
+            ),
         ];
         for (text, want) in cases {
             let e = RunConfig::parse(text, "t.toml").unwrap_err();

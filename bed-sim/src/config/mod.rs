@@ -33,7 +33,10 @@ pub use powertrain::{
     PowertrainConfig, StrategyConfig,
 };
 
-use rules::{join, non_negative, positive, require};
+use rules::{join, non_negative, positive, require, within};
+
+/// Highest accepted `physics_rate_hz`, Hz.
+pub const MAX_PHYSICS_RATE_HZ: f64 = 100_000.0;
 
 /// Largest `ω·dt` accepted for the stiffest shaft mode.
 const MAX_SHAFT_OMEGA_DT: f64 = 0.2;
@@ -147,7 +150,13 @@ impl BedConfig {
 
     /// Checks the sections of the bed itself (all but `powertrain`).
     pub(crate) fn validate_bed(&self) -> Result<(), ConfigError> {
-        positive("physics_rate_hz", self.physics_rate_hz)?;
+        // Above 100 kHz a step of the loop would take millions of sub-steps (a hang, not a bed).
+        within(
+            "physics_rate_hz",
+            self.physics_rate_hz,
+            1.0,
+            MAX_PHYSICS_RATE_HZ,
+        )?;
         self.dyno.validate("dyno")?;
         self.shaft.validate("shaft")?;
         self.load_cell.validate("load_cell", self.physics_rate_hz)

@@ -94,7 +94,19 @@ impl Drivetrain {
             }
         };
         positive(self.final_drive_ratio, "final_drive_ratio")?;
-        positive(self.tyre_radius_m, "tyre_radius_m")?;
+        // A heavy-duty tyre: 0.3-0.7 m; the bounds leave room for any wheel a lab meets.
+        if !(0.1..=2.0).contains(&self.tyre_radius_m) {
+            return Err(format!(
+                "drivetrain.tyre_radius_m = {} must be in 0.1-2 m",
+                self.tyre_radius_m
+            ));
+        }
+        if !(0.5..=50.0).contains(&self.final_drive_ratio) {
+            return Err(format!(
+                "drivetrain.final_drive_ratio = {} must be in 0.5-50",
+                self.final_drive_ratio
+            ));
+        }
         positive(
             self.max_brake_deceleration_mps2,
             "max_brake_deceleration_mps2",

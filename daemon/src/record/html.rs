@@ -182,10 +182,14 @@ pub fn report_html(rec: &Recording, report: &Report) -> Result<String, String> {
     }
     let reference = ReferenceWhtc::embedded();
     let start = rec.schedule.start_time_s().ceil() as usize;
+    // The reference covers the WHTC's seconds and the schedule its own: a recording's last
+    // time (whatever it says) never makes the curve longer than both.
     let end = rec
         .steps
         .last()
-        .map_or(start, |r| r.time_s.floor() as usize);
+        .map_or(start, |r| r.time_s.floor() as usize)
+        .min(rec.schedule.end_time_s().ceil() as usize)
+        .min(reference.end_s());
     let reference_curve: Vec<_> = (start..=end)
         .map(|t| {
             (
@@ -296,7 +300,7 @@ pub fn report_html(rec: &Recording, report: &Report) -> Result<String, String> {
          td{{border:1px solid #ccc;padding:2px 8px}}</style></head><body>\
          <h1>ptbd test report</h1><p>Recomputed from the recording alone (gtr No. 4 Annex 10, \
          powertrain method). ptbd {}</p><pre>{}</pre><h2>Plots</h2>",
-        rec.meta.version,
+        escape(&rec.meta.version),
         escape(&summary.to_string())
     );
     for p in plots {
@@ -394,4 +398,57 @@ fn escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
+        .replace('"', "&quot;")
+        .replace('\'', "&#39;")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::{RunMeta, StepRow};
+    use ptbd_core::evaluation::Tolerance;
+    use ptbd_core::schedule::Schedule;
+
+    /// A crafted recording: markup in its version, an absurd last time.
+    fn crafted() -> Recording {
+        Recording {
+            meta: RunMeta {
+                schedule: "s".into(),
+                rate_hz: 100.0,
+                rated_power_kw: 200.0,
+                dt_s: 0.01,
+                tolerance: Tolerance::default(),
+                bed: "b".into(),
+                mode: "inproc".into(),
+                version: "<script>alert('x')</script>".into(),
+                config: String::new(),
+                drivetrain: None,
+                driver: None,
+                run_id: 0,
+            },
+            schedule: Schedule::new("s", vec![0.0, 10.0], vec![0.0, 0.0], vec![0.0, 0.0]).unwrap(),
+            steps: vec![StepRow {
+                step: 0,
+                time_s: 1e18,
+                dt_s: 0.01,
+                ..StepRow::default()
+            }],
+            telemetry: vec![],
+            timing: vec![],
+            states: vec![],
+            loop_statistics: vec![],
+            watchdog: None,
+            transitions: vec![],
+        }
+    }
+
+    #[test]
+    fn a_crafted_recording_injects_no_markup_and_bounds_the_plots() {
+        let rec = crafted();
+        let report = super::super::report::report(&rec, None, 1.0);
+        // With the range unbounded this would build 10^18 points.
+        let html = report_html(&rec, &report).unwrap();
+        assert!(!html.contains("<script>"), "the version is escaped");
+        assert!(html.contains("&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt;"));
+    }
 }

@@ -118,7 +118,7 @@ pub struct Transition {
 }
 
 /// One step as recorded (field order = [`STEP_IDL`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepRow {
     /// Step number.
     pub step: u64,

@@ -102,15 +102,29 @@ impl RealtimeOptions {
                 self.rt_priority
             ));
         }
-        let positive = [
-            ("max_measurement_age_ms", self.max_measurement_age_ms),
-            ("safe_stop_decel_mps2", self.safe_stop_decel_mps2),
-            ("state_rate_hz", self.state_rate_hz),
-            ("startup_timeout_s", self.startup_timeout_s),
+        // Upper bounds: the watchdog cannot be switched off by a huge age, a start-up wait
+        // cannot overflow the clock, a ramp stays a ramp.
+        let bounded = [
+            (
+                "max_measurement_age_ms",
+                self.max_measurement_age_ms,
+                1000.0,
+                "ms",
+            ),
+            (
+                "safe_stop_decel_mps2",
+                self.safe_stop_decel_mps2,
+                10.0,
+                "m/s²",
+            ),
+            ("state_rate_hz", self.state_rate_hz, 1000.0, "Hz"),
+            ("startup_timeout_s", self.startup_timeout_s, 3600.0, "s"),
         ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("realtime.{name} = {v} must be > 0"));
+        for (name, v, max, unit) in bounded {
+            if !(v.is_finite() && v > 0.0 && v <= max) {
+                return Err(format!(
+                    "realtime.{name} = {v} must be > 0 and at most {max} {unit}"
+                ));
             }
         }
         Ok(())

@@ -41,6 +41,9 @@ pub struct OfficialTable {
     source: String,
 }
 
+/// Latest second an official table may cover (a day).
+const MAX_TABLE_S: f64 = 86_400.0;
+
 impl OfficialTable {
     /// Parses the table. Seconds must be whole and consecutive; the first row must carry
     /// coefficients (blank cells hold the previous row's value).
@@ -53,7 +56,18 @@ impl OfficialTable {
             table.column("a1", true)?,
             table.column("a2", true)?,
         ];
-        let first = time_s[0];
+        let Some(&first) = time_s.first() else {
+            return Err(ScheduleError::new(format!("{source}: no data rows")));
+        };
+        // A WHVC lasts 1800 s; a day bounds any table so that no second count overflows.
+        let last = first + (time_s.len() - 1) as f64;
+        if last > MAX_TABLE_S {
+            return Err(ScheduleError::new(format!(
+                "{source} line {}: time_s = {first} with {} rows ends after {MAX_TABLE_S} s",
+                table.line(0),
+                time_s.len()
+            )));
+        }
         if first < 0.0 || first.fract() != 0.0 {
             return Err(ScheduleError::new(format!(
                 "{source} line {}: time_s = {first} must be a whole second >= 0",
@@ -216,6 +230,28 @@ mod tests {
         let s = t.complete_schedule(100.0).unwrap();
         assert_eq!(s.duration_s(), 1800.0);
         assert!((s.target(900.0).gradient_percent - 0.6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn huge_or_empty_tables_are_refused_without_overflow() {
+        for (text, words) in [
+            (
+                "time_s,speed_kmh,a0,a1,a2\n1e19,0,0,0,0\n",
+                "ends after 86400 s",
+            ),
+            (
+                "time_s,speed_kmh,a0,a1,a2\n4294967296,0,0,0,0\n",
+                "ends after 86400 s",
+            ),
+            (
+                "time_s,speed_kmh,a0,a1,a2\n86400,0,0,0,0\n86401,0,,,\n",
+                "ends after 86400 s",
+            ),
+            ("time_s,speed_kmh,a0,a1,a2\n", "no data rows"),
+        ] {
+            let e = OfficialTable::parse(text, "t.csv").unwrap_err();
+            assert!(e.0.contains(words), "{text:?}: {e}");
+        }
     }
 
     #[test]
