@@ -12,6 +12,7 @@ use crate::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::Tolerance;
+use ptbd_core::realtime::limits::Limits;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_core::vehicle::GenericVehicle;
 
@@ -45,6 +46,9 @@ pub struct RunConfig {
     /// Real-time loop settings (`ptbd run --clock realtime`).
     #[serde(default)]
     pub realtime: RealtimeOptions,
+    /// Limits on what ptbd commands and accepts.
+    #[serde(default)]
+    pub limits: Limits,
     /// A certification test (default): `ptbd serve` arms it only on the official WHVC. With
     /// `false` any schedule may be driven, and every result says "not for certification".
     #[serde(default = "certification_default")]
@@ -129,7 +133,17 @@ impl RunConfig {
             bed: BedConfig::default(),
             zenoh: ZenohConfig::default(),
             realtime: RealtimeOptions::default(),
+            limits: Limits::default(),
             certification: true,
+        }
+    }
+
+    /// The loop's options: `[realtime]` at the `[loop]` rate with the `[limits]`.
+    pub fn loop_options(&self) -> RealtimeOptions {
+        RealtimeOptions {
+            rate_hz: self.control_loop.rate_hz,
+            limits: self.limits,
+            ..self.realtime.clone()
         }
     }
 
@@ -210,7 +224,7 @@ impl RunConfig {
         };
         let realtime = RealtimeOptions {
             rate_hz: if rate.is_ok() { r } else { 1000.0 },
-            ..self.realtime.clone()
+            ..self.loop_options()
         }
         .validate();
         [

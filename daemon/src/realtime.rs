@@ -45,6 +45,8 @@ struct Inbox {
     telemetry: Mutex<(Option<PowertrainTelemetry>, Option<PowertrainTelemetry>)>,
     bed_alive: AtomicBool,
     rejected: AtomicU64,
+    /// Any sample on the bed's E-stop key.
+    estop: AtomicBool,
 }
 
 /// The loop's publishers and the recording.
@@ -187,6 +189,8 @@ pub fn run(
     );
     summary.loop_stats = Some(end.stats.summary(options.rate_hz));
     summary.set_watchdog(end.watchdog);
+    summary.clamped_setpoints = end.clamped_setpoints;
+    summary.limit_warnings = end.limit_warnings;
     if let Some(time_s) = end.interrupted_at_s {
         summary.set_interrupted(time_s);
     }
@@ -221,6 +225,7 @@ fn control_loop(
             bed_alive: inbox.bed_alive.load(Ordering::Relaxed),
             shell_rejected: inbox.rejected.load(Ordering::Relaxed),
             stop_requested: stop.load(Ordering::Relaxed),
+            estop: inbox.estop.load(Ordering::Relaxed),
         });
         if let Some(fired) = &out.watchdog {
             tracing::warn!(

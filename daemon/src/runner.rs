@@ -87,7 +87,12 @@ pub fn run(
             bed_alive: true,
             shell_rejected: link.rejected_messages(),
             stop_requested: stop.load(Ordering::Relaxed),
+            // Virtual time: a stop is the stop flag's; the E-stop key is the real-time loop's.
+            estop: false,
         });
+        if let (Some(sink), Some(fired)) = (record, &out.watchdog) {
+            sink.send(Event::Watchdog(fired.clone()));
+        }
         if let (Some(sink), Some(step)) = (record, &out.step) {
             sink.send(Event::Step(StepRow::new(step, controller.dt_s())));
             link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
@@ -142,6 +147,9 @@ pub fn run(
     if let Some(time_s) = end.interrupted_at_s {
         summary.set_interrupted(time_s);
     }
+    summary.clamped_setpoints = end.clamped_setpoints;
+    summary.limit_warnings = end.limit_warnings;
+    summary.set_watchdog(end.watchdog);
     match failed {
         None => Ok(summary),
         Some(error) => {
@@ -276,6 +284,8 @@ pub(crate) fn summarize_state(
             .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
         pedal_activity: *c.pedal_activity,
         rejected_messages,
+        clamped_setpoints: 0,
+        limit_warnings: 0,
         completed,
         valid: invalid_reasons.is_empty(),
         invalid_reasons,

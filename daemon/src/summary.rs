@@ -65,6 +65,12 @@ pub struct Summary {
     pub pedal_activity: PedalActivity,
     /// Messages received and rejected.
     pub rejected_messages: u64,
+    /// Set-points clamped to the limits before they were sent.
+    #[serde(default)]
+    pub clamped_setpoints: u64,
+    /// Limit warnings raised.
+    #[serde(default)]
+    pub limit_warnings: u64,
     /// Whether the schedule was driven to its end.
     #[serde(default)]
     pub completed: bool,

@@ -44,6 +44,13 @@ pub fn daemon_status(bed_id: &str) -> String {
     format!("{PREFIX}/{bed_id}/daemon/status")
 }
 
+/// The software E-stop of a bed, `ptb/v1/<bed_id>/safety/estop`, published by the lab's safety
+/// gateway: any sample, whatever its payload, means stop at once (the hard-wired E-stop chain
+/// of the cell stays the primary protection).
+pub fn safety_estop(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/safety/estop")
+}
+
 /// Checks a bed id: non-empty, at most 64 characters, only ASCII letters,
 /// digits, `_` and `-`. The error says what is wrong and where.
 pub fn validate_bed_id(bed_id: &str) -> Result<(), String> {
@@ -96,6 +103,7 @@ mod tests {
         assert_eq!(daemon_liveliness("bed1"), "ptb/v1/bed1/alive/daemon");
         assert_eq!(daemon_control("bed1"), "ptb/v1/bed1/daemon/control");
         assert_eq!(daemon_status("bed1"), "ptb/v1/bed1/daemon/status");
+        assert_eq!(safety_estop("bed1"), "ptb/v1/bed1/safety/estop");
     }
 
     #[test]

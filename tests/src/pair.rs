@@ -11,7 +11,8 @@
 //! test instead of hanging it. Scripted incidents: the bed or the daemon killed (its token
 //! goes too) or hung (its token stays), a stall of the daemon's loop thread (a VM pause: the
 //! ticks whose deadlines pass during it run back to back when it ends), a frozen bed that
-//! repeats its last measurement, a requested stop.
+//! repeats its last measurement, a bed whose measurements are tampered with, a requested
+//! stop, an E-stop.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -117,6 +118,9 @@ struct InFlight {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 struct WireKey(usize);
 
+/// What a faulty bed does to each measurement.
+pub type Tamper = fn(&mut DynoMeasurement);
+
 /// A daemon tick as it happened.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DaemonTick {
@@ -196,6 +200,10 @@ pub struct Pair {
     pub stalls: Vec<(u64, u64)>,
     /// A stop is requested (signal, operator) from this time on.
     pub stop_at_ns: Option<u64>,
+    /// The E-stop key has a sample from this time on.
+    pub estop_at_ns: Option<u64>,
+    /// From this time on the bed's measurements are changed by this (a faulty bed).
+    pub bed_tamper: Option<(u64, Tamper)>,
     /// Every set-point the daemon sent, with the time it went out.
     pub sent: Vec<(u64, DynoSetpoint)>,
     /// Every daemon tick.
@@ -261,6 +269,8 @@ impl Pair {
             bed_frozen_at_ns: None,
             stalls: Vec::new(),
             stop_at_ns: None,
+            estop_at_ns: None,
+            bed_tamper: None,
             sent: Vec::new(),
             ticks: Vec::new(),
             steps: Vec::new(),
@@ -461,14 +471,18 @@ impl Pair {
             (Some(last), true) => last.clone(),
             _ => {
                 self.measurement_sequence += 1;
-                encode(&DynoMeasurement {
+                let mut m = DynoMeasurement {
                     header: Header::new(self.measurement_sequence, now),
                     setpoint_sequence: t.applied_sequence,
                     bed_time_s: t.bed_time_s,
                     shaft_torque_nm: t.output.shaft_torque_nm,
                     speed_rad_s: t.output.dyno_speed_rad_s,
                     status: t.output.status,
-                })
+                };
+                if let Some((_, tamper)) = self.bed_tamper.filter(|(from, _)| now >= *from) {
+                    tamper(&mut m);
+                }
+                encode(&m)
             }
         };
         self.last_measurement = Some(bytes.clone());
@@ -488,6 +502,7 @@ impl Pair {
             bed_alive: self.bed_token_alive(woke_ns),
             shell_rejected: self.daemon_rejected,
             stop_requested: self.stop_at_ns.is_some_and(|t| woke_ns >= t),
+            estop: self.estop_at_ns.is_some_and(|t| woke_ns >= t),
         };
         self.daemon_tick += 1;
         let out = core.tick(&input);

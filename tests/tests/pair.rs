@@ -363,3 +363,78 @@ fn a_killed_daemon_makes_the_bed_ramp_down_when_its_token_goes() {
     assert_eq!(t, 70_001 * MS + 250_000);
     assert_bed_ramp(&p, i, BedOptions::default().safe_stop_decel_rad_s2);
 }
+
+/// Every set-point the daemon sent: within ±300 rad/s and at most 300 rad/s² from the one
+/// before (the default limits), however the model ran away.
+fn assert_within_the_limits(p: &Pair) {
+    let mut last: Option<f64> = None;
+    for (t, sp) in &p.sent {
+        assert!(sp.speed_rad_s.abs() <= 300.0, "{t}: {sp:?}");
+        assert!(sp.acceleration_rad_s2.abs() <= 300.0 + 1e-9, "{t}: {sp:?}");
+        if let Some(v) = last {
+            assert!(
+                (sp.speed_rad_s - v).abs() <= 0.3 + 1e-9,
+                "{t}: {v} -> {sp:?}"
+            );
+        }
+        last = Some(sp.speed_rad_s);
+    }
+}
+
+#[test]
+fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays_in_its_limits() {
+    let mut p = pair(90.0);
+    // From 60 s the load cell reports 1e300 N·m.
+    p.bed_tamper = Some((60 * S, |m| m.shaft_torque_nm = 1e300));
+    p.run_until(60 * S);
+    let decel = ramp_decel(&p);
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the torque alarm");
+    // First held at the tick at 60.00055 s; 20 ms later, the tick at 60.02055 s (tick 60 020,
+    // after 60 019 steps).
+    assert_eq!(
+        w.reason,
+        "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms"
+    );
+    assert_eq!(w.step, 60_019);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
+    // The model ran away for 20 ms; what went out did not.
+    assert_within_the_limits(&p);
+    assert!(
+        end.clamped_setpoints >= 19,
+        "{} clamped",
+        end.clamped_setpoints
+    );
+    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    assert_on_the_ramp(&p, TICK0_NS + 60_020 * MS, v0, decel);
+}
+
+#[test]
+fn a_dyno_fault_flag_stops_at_once() {
+    let mut p = pair(90.0);
+    p.bed_tamper = Some((60 * S, |m| m.status |= ptb_protocol::status::DYNO_FAULT));
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the status alarm");
+    assert_eq!(w.reason, "the bed reports DYNO_FAULT");
+    // Held first at the tick at 60.00055 s: tick 60 000, after 59 999 steps.
+    assert_eq!(w.step, 59_999);
+    assert_eq!(end.clamped_setpoints, 0, "a clean run clamps nothing");
+}
+
+#[test]
+fn an_estop_ramps_down_with_the_fastest_deceleration() {
+    let mut p = pair(90.0);
+    p.estop_at_ns = Some(70 * S);
+    p.run_until(70 * S);
+    let c = p.daemon().unwrap().controller();
+    let estop_decel = ptbd_core::realtime::limits::Limits::default().estop_decel_mps2
+        * c.chassis().drivetrain().shaft_per_vehicle();
+    assert!(estop_decel > ramp_decel(&p));
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the E-stop");
+    assert_eq!(w.reason, "E-stop from the safety gateway");
+    let t0 = TICK0_NS + 70_000 * MS;
+    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    assert_on_the_ramp(&p, t0, v0, estop_decel);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
+}

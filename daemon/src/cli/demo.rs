@@ -97,7 +97,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &mut controller,
                 &mut link,
                 &info,
-                &config.realtime,
+                &config.loop_options(),
                 &args.out,
                 meta,
             )

@@ -110,7 +110,7 @@ pub fn run(args: &Args) -> Result<()> {
                 &mut controller,
                 &mut link,
                 &info,
-                &config.realtime,
+                &config.loop_options(),
                 &args.out,
                 meta,
             )?;
@@ -132,7 +132,7 @@ fn run_inproc(
         controller,
         &mut link,
         info,
-        &config.realtime,
+        &config.loop_options(),
         &args.out,
         meta,
     )?;
@@ -156,9 +156,8 @@ fn run_realtime(
         return Err(anyhow!("--clock realtime needs a live bed on Zenoh (e.g. `bed-sim --clock realtime`), not --bed inproc"));
     }
     let options = RealtimeOptions {
-        rate_hz: config.control_loop.rate_hz,
         duration_s: args.duration_s,
-        ..config.realtime.clone()
+        ..config.loop_options()
     };
     options.validate().map_err(|e| anyhow!(e))?;
     let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use ptb_zenoh::ZenohConfig;
+use ptbd_core::realtime::limits::Limits;
 use ptbd_core::realtime::RealtimeOptions;
 use serde::{Deserialize, Serialize};
 
@@ -70,6 +71,9 @@ pub struct ServeConfig {
     /// The real-time loop (rate and duration come from each test).
     #[serde(default)]
     pub realtime: RealtimeOptions,
+    /// The bed's limits; a test's own never loosen them (each run takes the stricter).
+    #[serde(default)]
+    pub limits: Limits,
 }
 
 impl ServeConfig {
@@ -132,6 +136,7 @@ impl ServeConfig {
         // The loop's own settings, at the rate of any valid test.
         if let Err(e) = (RealtimeOptions {
             rate_hz: 1000.0,
+            limits: self.limits,
             ..self.realtime.clone()
         })
         .validate()

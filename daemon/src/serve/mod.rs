@@ -696,8 +696,10 @@ impl RunJob {
         let info = self.info.clone();
         let run_id = info.run_id;
         let path = self.dir.join("recording.mcap");
+        // The service's loop settings; of the two sets of limits, the stricter.
         let options = ptbd_core::realtime::RealtimeOptions {
             rate_hz: self.config.control_loop.rate_hz,
+            limits: self.serve.limits.stricter(&self.config.limits),
             ..self.serve.realtime.clone()
         };
         let sink = self.recorder.sink();

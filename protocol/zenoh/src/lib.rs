@@ -15,7 +15,7 @@ pub mod query;
 mod typed;
 
 pub use config::{loopback_endpoint, open, session_config, ZenohConfig};
-pub use typed::{decode_sample, publisher, raw_publisher, subscribe, Publisher};
+pub use typed::{decode_sample, publisher, raw_publisher, subscribe, subscribe_any, Publisher};
 
 /// Wall-clock time for message headers, ns since the UNIX epoch (0 before 1970); never used
 /// in any result.

@@ -100,3 +100,16 @@ pub fn subscribe<M: Message>(
         .callback(move |s| on(decode_sample::<M>(&s)))
         .wait()
 }
+
+/// Subscribes to `key` where only the arrival matters (an E-stop): `on` runs for every sample,
+/// whatever its payload.
+pub fn subscribe_any(
+    session: &Session,
+    key: &str,
+    on: impl Fn() + Send + Sync + 'static,
+) -> zenoh::Result<Subscriber<()>> {
+    session
+        .declare_subscriber(key.to_owned())
+        .callback(move |_| on())
+        .wait()
+}

@@ -28,6 +28,7 @@
 //! a stall all command the ramp's value at their wake-up, so a stall neither compresses the
 //! ramp into a burst nor delays its end.
 
+pub mod limits;
 pub mod stats;
 pub mod watchdog;
 
@@ -37,6 +38,7 @@ use ptb_protocol::{
 };
 use serde::{Deserialize, Serialize};
 
+use self::limits::{LimitState, Limits, Measured};
 use self::stats::{LoopStats, TickTiming};
 use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
@@ -66,6 +68,9 @@ pub struct RealtimeOptions {
     pub state_rate_hz: f64,
     /// How long to wait for the bed before the run, s.
     pub startup_timeout_s: f64,
+    /// The limits (`[limits]` of the configuration, set where the options are built).
+    #[serde(skip)]
+    pub limits: Limits,
 }
 
 impl Default for RealtimeOptions {
@@ -80,6 +85,7 @@ impl Default for RealtimeOptions {
             safe_stop_decel_mps2: 2.0,
             state_rate_hz: 20.0,
             startup_timeout_s: 10.0,
+            limits: Limits::default(),
         }
     }
 }
@@ -127,7 +133,7 @@ impl RealtimeOptions {
                 ));
             }
         }
-        Ok(())
+        self.limits.validate()
     }
 }
 
@@ -144,6 +150,10 @@ pub struct LoopPolicy {
     pub watchdog: Watchdog,
     /// Deceleration of the safe-stop ramp at the dyno connection, rad/s².
     pub decel_rad_s2: f64,
+    /// Deceleration of the E-stop ramp at the dyno connection, rad/s² (the fastest).
+    pub estop_decel_rad_s2: f64,
+    /// What ptbd commands and accepts.
+    pub limits: Limits,
     /// How long the set-point stays at zero after the ramp before the loop ends, s.
     pub stop_hold_s: f64,
     /// The daemon state goes out every this many ticks.
@@ -170,6 +180,12 @@ impl LoopPolicy {
             },
             decel_rad_s2: options.safe_stop_decel_mps2
                 * controller.chassis().drivetrain().shaft_per_vehicle(),
+            estop_decel_rad_s2: options
+                .limits
+                .estop_decel_mps2
+                .max(options.safe_stop_decel_mps2)
+                * controller.chassis().drivetrain().shaft_per_vehicle(),
+            limits: options.limits,
             stop_hold_s: 0.5,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
             stats_every: (options.rate_hz.round() as u64).max(1),
@@ -197,6 +213,8 @@ pub struct TickInput {
     pub shell_rejected: u64,
     /// The operator or a signal asks the loop to stop: the controlled stop begins (once).
     pub stop_requested: bool,
+    /// The lab's safety gateway sent an E-stop: the stop at once with the fastest ramp.
+    pub estop: bool,
 }
 
 /// What the shell sends for a tick, in this order.
@@ -282,6 +300,10 @@ pub struct LoopEnd {
     pub refused: Refused,
     /// Test time at which a requested stop began, s, if one was requested.
     pub interrupted_at_s: Option<f64>,
+    /// Set-points clamped to the limits.
+    pub clamped_setpoints: u64,
+    /// Limit warnings raised.
+    pub limit_warnings: u64,
     /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
     pub state: DaemonState,
 }
@@ -310,6 +332,7 @@ pub struct LoopCore {
     deadline_ns: u64,
     /// When the first tick began.
     started_ns: Option<u64>,
+    limit_state: LimitState,
 }
 
 impl LoopCore {
@@ -333,6 +356,7 @@ impl LoopCore {
             timing: TickTiming::default(),
             deadline_ns: 0,
             started_ns: None,
+            limit_state: LimitState::default(),
         }
     }
 
@@ -472,8 +496,30 @@ impl LoopCore {
         self.timing.measurement_age_ns = age_ns;
         let mut out = TickOutput::default();
         if self.safe_stop.is_none() {
-            let fault = self.policy.watchdog.check(age_ns, input.bed_alive);
+            let limits = &self.policy.limits;
+            let fault = self
+                .policy
+                .watchdog
+                .check(age_ns, input.bed_alive)
+                .or_else(|| {
+                    let m = self.held?.msg;
+                    let measured = Measured {
+                        speed_rad_s: m.speed_rad_s,
+                        torque_nm: m.shaft_torque_nm,
+                        status: m.status,
+                    };
+                    self.limit_state.check(limits, &measured, input.woke_ns)
+                })
+                .or_else(|| {
+                    input
+                        .estop
+                        .then(|| "E-stop from the safety gateway".to_owned())
+                });
+            let mut decel = self.policy.decel_rad_s2;
             if let Some(reason) = fault {
+                if input.estop {
+                    decel = self.policy.estop_decel_rad_s2;
+                }
                 let fired = WatchdogEvent {
                     time_s: self.controller.time_s(),
                     step: self.controller.steps(),
@@ -487,8 +533,9 @@ impl LoopCore {
             if self.event.is_some() || self.interrupted_at_s.is_some() {
                 self.safe_stop = Some(SafeStop {
                     ramp: SafeStopRamp {
-                        start_speed_rad_s: self.issued.map_or(0.0, |c| c.setpoint_speed_rad_s),
-                        decel_rad_s2: self.policy.decel_rad_s2,
+                        // From the set-point last sent (within the limits).
+                        start_speed_rad_s: self.limit_state.last_setpoint_rad_s().unwrap_or(0.0),
+                        decel_rad_s2: decel,
                     },
                     since_ns: input.woke_ns,
                     from_tick: input.index,
@@ -506,14 +553,17 @@ impl LoopCore {
                     return out;
                 }
                 let c = self.controller.command();
+                // Never outside the limits, whatever the model computed.
+                let (speed, accel) = self.limit_state.clamp(
+                    &self.policy.limits,
+                    c.setpoint_speed_rad_s,
+                    c.setpoint_acceleration_rad_s2,
+                    self.controller.dt_s(),
+                );
                 out.command = Some(self.command(
                     c.step,
                     c.time_s,
-                    (
-                        c.setpoint_speed_rad_s,
-                        c.setpoint_acceleration_rad_s2,
-                        SetpointMode::Speed,
-                    ),
+                    (speed, accel, SetpointMode::Speed),
                     (c.pedals.accelerator, c.pedals.brake),
                     input.wall_time_ns,
                 ));
@@ -589,6 +639,8 @@ impl LoopCore {
             state,
             refused: self.refused,
             interrupted_at_s: self.interrupted_at_s,
+            clamped_setpoints: self.limit_state.clamped,
+            limit_warnings: self.limit_state.warnings,
             watchdog: self.event,
             stats: self.stats,
             controller: self.controller,

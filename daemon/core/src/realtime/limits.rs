@@ -1,0 +1,517 @@
+//! Limits on what ptbd commands and accepts (`[limits]` of a test or service configuration),
+//! checked at every tick on both clocks (pure).
+//!
+//! - The set-point is clamped before it is sent: to ±`setpoint_speed_max_rad_s`, and its change
+//!   per tick to `setpoint_acceleration_max_rad_s2`·dt (its acceleration field too), whatever
+//!   the model computes. Each clamped set-point is counted ([`LimitState::clamped`]).
+//! - Measured values against a warning and an alarm level, each held for `persistence_ms`
+//!   before it counts (as a test bed's alarm table: high warning, high shutdown): the shaft
+//!   speed (over-speed), the shaft torque (its magnitude: 1e300 N·m is an alarm, not a
+//!   set-point running away), and the tracking error |measured − set-point speed|. A warning
+//!   is counted; an alarm is a fault: the controlled stop, the test invalid.
+//! - The bed's own status flags DYNO_FAULT, TORQUE_OVERRANGE and SPEED_OVERRANGE are alarms at
+//!   once.
+
+use ptb_protocol::status::{DYNO_FAULT, SPEED_OVERRANGE, TORQUE_OVERRANGE};
+use serde::{Deserialize, Serialize};
+
+/// A high limit: a warning level, an alarm (shutdown) level, and how long a value must stay
+/// above a level before it counts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Level {
+    /// Warning level (in the quantity's unit).
+    pub warning: f64,
+    /// Alarm level: the controlled stop (at least the warning level).
+    pub alarm: f64,
+    /// How long the value must stay above a level, ms (0-10000).
+    #[serde(default)]
+    pub persistence_ms: f64,
+}
+
+impl Level {
+    fn validate(&self, name: &str, max: f64, unit: &str) -> Result<(), String> {
+        let Level {
+            warning,
+            alarm,
+            persistence_ms,
+        } = *self;
+        if !(warning.is_finite() && warning > 0.0 && alarm.is_finite() && alarm <= max) {
+            return Err(format!(
+                "limits.{name}: warning = {warning} and alarm = {alarm} must be > 0 and at most {max} {unit}"
+            ));
+        }
+        if warning > alarm {
+            return Err(format!(
+                "limits.{name}: warning = {warning} must not exceed alarm = {alarm} {unit}"
+            ));
+        }
+        if !(0.0..=10_000.0).contains(&persistence_ms) {
+            return Err(format!(
+                "limits.{name}.persistence_ms = {persistence_ms} must be in 0-10000 ms"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The `[limits]` section.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Limits {
+    /// Largest set-point speed sent, rad/s (0-1000); the set-point is clamped to it.
+    pub setpoint_speed_max_rad_s: f64,
+    /// Largest set-point acceleration sent, rad/s² (0-10000); its change per tick is clamped
+    /// to it.
+    pub setpoint_acceleration_max_rad_s2: f64,
+    /// Measured shaft speed |ω|, rad/s (over-speed).
+    pub measured_speed_rad_s: Level,
+    /// Measured shaft torque |T|, N·m.
+    pub measured_torque_nm: Level,
+    /// Tracking error |measured − set-point speed|, rad/s.
+    pub tracking_error_rad_s: Level,
+    /// Deceleration of the E-stop ramp, m/s² (the fastest: at least the safe stop's).
+    pub estop_decel_mps2: f64,
+}
+
+impl Default for Limits {
+    /// For the shipped beds: a dyno of 3000 rpm (314 rad/s), a load cell of 30 kN·m.
+    fn default() -> Self {
+        Self {
+            setpoint_speed_max_rad_s: 300.0,
+            setpoint_acceleration_max_rad_s2: 300.0,
+            measured_speed_rad_s: Level {
+                warning: 300.0,
+                alarm: 320.0,
+                persistence_ms: 0.0,
+            },
+            measured_torque_nm: Level {
+                warning: 25_000.0,
+                alarm: 30_000.0,
+                persistence_ms: 20.0,
+            },
+            tracking_error_rad_s: Level {
+                warning: 10.0,
+                alarm: 30.0,
+                persistence_ms: 500.0,
+            },
+            estop_decel_mps2: 5.0,
+        }
+    }
+}
+
+impl Level {
+    fn stricter(&self, other: &Level) -> Level {
+        Level {
+            warning: self.warning.min(other.warning),
+            alarm: self.alarm.min(other.alarm),
+            persistence_ms: self.persistence_ms.min(other.persistence_ms),
+        }
+    }
+}
+
+impl Limits {
+    /// The stricter of two sets, limit by limit (a limit never overrides a stricter one):
+    /// the lower levels and maxima, the shorter persistence, the faster E-stop.
+    pub fn stricter(&self, other: &Limits) -> Limits {
+        Limits {
+            setpoint_speed_max_rad_s: self
+                .setpoint_speed_max_rad_s
+                .min(other.setpoint_speed_max_rad_s),
+            setpoint_acceleration_max_rad_s2: self
+                .setpoint_acceleration_max_rad_s2
+                .min(other.setpoint_acceleration_max_rad_s2),
+            measured_speed_rad_s: self
+                .measured_speed_rad_s
+                .stricter(&other.measured_speed_rad_s),
+            measured_torque_nm: self.measured_torque_nm.stricter(&other.measured_torque_nm),
+            tracking_error_rad_s: self
+                .tracking_error_rad_s
+                .stricter(&other.tracking_error_rad_s),
+            estop_decel_mps2: self.estop_decel_mps2.max(other.estop_decel_mps2),
+        }
+    }
+
+    /// Checks every limit; the error names it, its unit and its range.
+    pub fn validate(&self) -> Result<(), String> {
+        let within = |name: &str, v: f64, max: f64, unit: &str| {
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(())
+            } else {
+                Err(format!(
+                    "limits.{name} = {v} must be > 0 and at most {max} {unit}"
+                ))
+            }
+        };
+        within(
+            "setpoint_speed_max_rad_s",
+            self.setpoint_speed_max_rad_s,
+            1000.0,
+            "rad/s",
+        )?;
+        within(
+            "setpoint_acceleration_max_rad_s2",
+            self.setpoint_acceleration_max_rad_s2,
+            10_000.0,
+            "rad/s²",
+        )?;
+        within("estop_decel_mps2", self.estop_decel_mps2, 20.0, "m/s²")?;
+        self.measured_speed_rad_s
+            .validate("measured_speed_rad_s", 1000.0, "rad/s")?;
+        self.measured_torque_nm
+            .validate("measured_torque_nm", 1e6, "N·m")?;
+        self.tracking_error_rad_s
+            .validate("tracking_error_rad_s", 1000.0, "rad/s")
+    }
+}
+
+/// How long one quantity has been above its levels.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Watch {
+    above_warning_since_ns: Option<u64>,
+    above_alarm_since_ns: Option<u64>,
+    warned: bool,
+}
+
+impl Watch {
+    /// Updates with `value` at `now_ns`: `(a new warning, an alarm)`.
+    fn update(&mut self, level: &Level, value: f64, now_ns: u64) -> (bool, bool) {
+        let persistence_ns = (level.persistence_ms * 1e6) as u64;
+        let held = |since: &mut Option<u64>, above: bool| {
+            if !above {
+                *since = None;
+                return false;
+            }
+            let t0 = *since.get_or_insert(now_ns);
+            now_ns - t0 >= persistence_ns
+        };
+        // NaN is above every level.
+        let above = |threshold: f64| value.is_nan() || value > threshold;
+        let alarm = held(&mut self.above_alarm_since_ns, above(level.alarm));
+        let warning = held(&mut self.above_warning_since_ns, above(level.warning));
+        let new_warning = warning && !self.warned;
+        self.warned = warning;
+        (new_warning, alarm)
+    }
+}
+
+/// What the limits keep between ticks.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LimitState {
+    speed: Watch,
+    torque: Watch,
+    tracking: Watch,
+    last_setpoint_rad_s: Option<f64>,
+    /// Set-points clamped so far.
+    pub clamped: u64,
+    /// Warnings raised so far (each a value crossing a warning level for its persistence).
+    pub warnings: u64,
+}
+
+/// A measurement as the limits see it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    /// Shaft speed, rad/s.
+    pub speed_rad_s: f64,
+    /// Shaft torque, N·m.
+    pub torque_nm: f64,
+    /// The bed's status flags.
+    pub status: u32,
+}
+
+impl LimitState {
+    /// The set-point speed last sent, rad/s.
+    pub fn last_setpoint_rad_s(&self) -> Option<f64> {
+        self.last_setpoint_rad_s
+    }
+
+    /// The set-point `(speed, acceleration)` as it may be sent after `dt_s`.
+    pub fn clamp(
+        &mut self,
+        limits: &Limits,
+        speed_rad_s: f64,
+        accel_rad_s2: f64,
+        dt_s: f64,
+    ) -> (f64, f64) {
+        let v_max = limits.setpoint_speed_max_rad_s;
+        let a_max = limits.setpoint_acceleration_max_rad_s2;
+        let mut speed = if speed_rad_s.is_nan() {
+            0.0
+        } else {
+            speed_rad_s
+        };
+        if let Some(last) = self.last_setpoint_rad_s {
+            speed = speed.clamp(last - a_max * dt_s, last + a_max * dt_s);
+        }
+        speed = speed.clamp(-v_max, v_max);
+        let accel = if accel_rad_s2.is_nan() {
+            0.0
+        } else {
+            accel_rad_s2.clamp(-a_max, a_max)
+        };
+        if speed != speed_rad_s || accel != accel_rad_s2 {
+            self.clamped += 1;
+        }
+        self.last_setpoint_rad_s = Some(speed);
+        (speed, accel)
+    }
+
+    /// Checks the held measurement against the limits and the set-point last sent; the reason
+    /// of an alarm, if one is raised.
+    pub fn check(&mut self, limits: &Limits, m: &Measured, now_ns: u64) -> Option<String> {
+        for (flag, name) in [
+            (DYNO_FAULT, "DYNO_FAULT"),
+            (TORQUE_OVERRANGE, "TORQUE_OVERRANGE"),
+            (SPEED_OVERRANGE, "SPEED_OVERRANGE"),
+        ] {
+            if m.status & flag != 0 {
+                return Some(format!("the bed reports {name}"));
+            }
+        }
+        let tracking = self
+            .last_setpoint_rad_s
+            .map_or(0.0, |sp| (m.speed_rad_s - sp).abs());
+        let checks = [
+            (
+                "measured_speed_rad_s",
+                &limits.measured_speed_rad_s,
+                &mut self.speed,
+                m.speed_rad_s.abs(),
+                "rad/s",
+            ),
+            (
+                "measured_torque_nm",
+                &limits.measured_torque_nm,
+                &mut self.torque,
+                m.torque_nm.abs(),
+                "N·m",
+            ),
+            (
+                "tracking_error_rad_s",
+                &limits.tracking_error_rad_s,
+                &mut self.tracking,
+                tracking,
+                "rad/s",
+            ),
+        ];
+        let mut alarm = None;
+        let mut warnings = 0;
+        for (name, level, watch, value, unit) in checks {
+            let (warning, raised) = watch.update(level, value, now_ns);
+            warnings += u64::from(warning);
+            if raised && alarm.is_none() {
+                alarm = Some(format!(
+                    "limit {name}: {} {unit} above the alarm level {} {unit} for {} ms",
+                    readable(value),
+                    level.alarm,
+                    level.persistence_ms
+                ));
+            }
+        }
+        self.warnings += warnings;
+        alarm
+    }
+}
+
+/// A value for a message: plain, or with an exponent when huge.
+fn readable(value: f64) -> String {
+    if value.abs() < 1e9 {
+        format!("{value}")
+    } else {
+        format!("{value:e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn quiet(speed_rad_s: f64, torque_nm: f64) -> Measured {
+        Measured {
+            speed_rad_s,
+            torque_nm,
+            status: 0,
+        }
+    }
+
+    #[test]
+    fn the_setpoint_never_leaves_its_limits() {
+        let limits = Limits::default();
+        let mut s = LimitState::default();
+        // A jump and a runaway: the change per tick and the value are bounded.
+        assert_eq!(s.clamp(&limits, 10.0, 0.0, 0.001), (10.0, 0.0));
+        assert_eq!(s.clamp(&limits, 1e300, 1e300, 0.001), (10.3, 300.0));
+        assert_eq!(s.clamp(&limits, f64::NAN, f64::NAN, 0.001), (10.0, 0.0));
+        let mut v = 10.0;
+        for _ in 0..2000 {
+            v = s.clamp(&limits, 1e9, 0.0, 0.001).0;
+        }
+        assert_eq!(v, 300.0);
+        assert_eq!(s.clamped, 2002);
+        // At most 300 rad/s² down from 300 rad/s in 1 s: 0; the acceleration field clamped.
+        assert_eq!(s.clamp(&limits, -1e9, -1e9, 1.0), (0.0, -300.0));
+    }
+
+    #[test]
+    fn an_alarm_needs_its_persistence_and_a_warning_counts_once() {
+        let limits = Limits::default();
+        let mut s = LimitState::default();
+        // Torque: warning 25 kN·m, alarm 30 kN·m held 20 ms.
+        assert_eq!(s.check(&limits, &quiet(0.0, 26_000.0), 0), None);
+        assert_eq!(s.warnings, 0, "held 0 of 20 ms");
+        assert_eq!(s.check(&limits, &quiet(0.0, 31_000.0), 19 * MS), None);
+        assert_eq!(s.warnings, 0);
+        // Below the alarm for a tick: its persistence starts again.
+        assert_eq!(s.check(&limits, &quiet(0.0, 29_000.0), 20 * MS), None);
+        assert_eq!(s.warnings, 1, "above the warning level for 20 ms");
+        assert_eq!(s.check(&limits, &quiet(0.0, 1e300), 21 * MS), None);
+        assert_eq!(s.check(&limits, &quiet(0.0, 1e300), 40 * MS), None);
+        let alarm = s.check(&limits, &quiet(0.0, -1e300), 41 * MS).unwrap();
+        assert!(
+            alarm.starts_with("limit measured_torque_nm: 1e300 N·m above the alarm level 30000"),
+            "{alarm}"
+        );
+        assert_eq!(s.warnings, 1, "one warning for one episode");
+        // NaN counts as above every level; over-speed has no persistence.
+        let mut s = LimitState::default();
+        let alarm = s.check(&limits, &quiet(321.0, 0.0), 0).unwrap();
+        assert!(
+            alarm.starts_with("limit measured_speed_rad_s: 321 rad/s"),
+            "{alarm}"
+        );
+        let mut s = LimitState::default();
+        assert!(s.check(&limits, &quiet(f64::NAN, 0.0), 0).is_some());
+    }
+
+    #[test]
+    fn the_bed_status_flags_are_alarms_at_once() {
+        let limits = Limits::default();
+        for (flag, name) in [
+            (DYNO_FAULT, "DYNO_FAULT"),
+            (TORQUE_OVERRANGE, "TORQUE_OVERRANGE"),
+            (SPEED_OVERRANGE, "SPEED_OVERRANGE"),
+        ] {
+            let mut s = LimitState::default();
+            let m = Measured {
+                status: flag,
+                ..quiet(0.0, 0.0)
+            };
+            assert_eq!(
+                s.check(&limits, &m, 0),
+                Some(format!("the bed reports {name}"))
+            );
+        }
+        let mut s = LimitState::default();
+        let ready = Measured {
+            status: ptb_protocol::status::NOT_READY,
+            ..quiet(0.0, 0.0)
+        };
+        assert_eq!(
+            s.check(&limits, &ready, 0),
+            None,
+            "NOT_READY matters before arming"
+        );
+    }
+
+    #[test]
+    fn tracking_error_is_measured_against_the_setpoint_sent() {
+        let limits = Limits::default();
+        let mut s = LimitState::default();
+        s.clamp(&limits, 100.0, 0.0, 0.001);
+        assert_eq!(
+            s.check(&limits, &quiet(60.0, 0.0), 0),
+            None,
+            "40 rad/s off, 0 of 500 ms"
+        );
+        let alarm = s.check(&limits, &quiet(60.0, 0.0), 500 * MS).unwrap();
+        assert!(
+            alarm.starts_with("limit tracking_error_rad_s: 40 rad/s"),
+            "{alarm}"
+        );
+    }
+
+    #[test]
+    fn a_limit_never_overrides_a_stricter_one() {
+        let bed = Limits {
+            setpoint_speed_max_rad_s: 200.0,
+            measured_torque_nm: Level {
+                warning: 20_000.0,
+                alarm: 40_000.0,
+                persistence_ms: 50.0,
+            },
+            ..Limits::default()
+        };
+        let test = Limits {
+            estop_decel_mps2: 8.0,
+            ..Limits::default()
+        };
+        let both = bed.stricter(&test);
+        assert_eq!(both, test.stricter(&bed), "symmetric");
+        assert_eq!(both.setpoint_speed_max_rad_s, 200.0);
+        assert_eq!(
+            both.measured_torque_nm,
+            Level {
+                warning: 20_000.0,
+                alarm: 30_000.0,
+                persistence_ms: 20.0
+            }
+        );
+        assert_eq!(both.estop_decel_mps2, 8.0, "the faster E-stop");
+    }
+
+    #[test]
+    fn bad_limits_name_the_field_unit_and_range() {
+        let cases = [
+            (
+                Limits {
+                    setpoint_speed_max_rad_s: 0.0,
+                    ..Limits::default()
+                },
+                "limits.setpoint_speed_max_rad_s = 0 must be > 0 and at most 1000 rad/s",
+            ),
+            (
+                Limits {
+                    setpoint_acceleration_max_rad_s2: f64::INFINITY,
+                    ..Limits::default()
+                },
+                "limits.setpoint_acceleration_max_rad_s2",
+            ),
+            (
+                Limits {
+                    estop_decel_mps2: 50.0,
+                    ..Limits::default()
+                },
+                "limits.estop_decel_mps2 = 50 must be > 0 and at most 20 m/s²",
+            ),
+            (
+                Limits {
+                    measured_torque_nm: Level {
+                        warning: 40_000.0,
+                        alarm: 30_000.0,
+                        persistence_ms: 0.0,
+                    },
+                    ..Limits::default()
+                },
+                "limits.measured_torque_nm: warning = 40000 must not exceed alarm = 30000 N·m",
+            ),
+            (
+                Limits {
+                    tracking_error_rad_s: Level {
+                        warning: 1.0,
+                        alarm: 2.0,
+                        persistence_ms: -1.0,
+                    },
+                    ..Limits::default()
+                },
+                "limits.tracking_error_rad_s.persistence_ms = -1 must be in 0-10000 ms",
+            ),
+        ];
+        assert_eq!(Limits::default().validate(), Ok(()));
+        for (limits, words) in cases {
+            let e = limits.validate().unwrap_err();
+            assert!(e.starts_with(words), "{e}");
+        }
+    }
+}
