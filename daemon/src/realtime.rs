@@ -226,6 +226,7 @@ fn control_loop(
             shell_rejected: inbox.rejected.load(Ordering::Relaxed),
             stop_requested: stop.load(Ordering::Relaxed),
             estop: inbox.estop.load(Ordering::Relaxed),
+            recording_failed: outbox.record.as_ref().is_some_and(RecordSink::failed),
         });
         if let Some(fired) = &out.watchdog {
             tracing::warn!(

@@ -89,6 +89,7 @@ pub fn run(
             stop_requested: stop.load(Ordering::Relaxed),
             // Virtual time: a stop is the stop flag's; the E-stop key is the real-time loop's.
             estop: false,
+            recording_failed: record.is_some_and(RecordSink::failed),
         });
         if let (Some(sink), Some(fired)) = (record, &out.watchdog) {
             sink.send(Event::Watchdog(fired.clone()));

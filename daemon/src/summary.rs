@@ -114,6 +114,18 @@ pub struct RecordingInfo {
     pub dropped: u64,
 }
 
+/// Writes `text` to `path` atomically: a temporary file beside it, then a rename, so a
+/// crash or a full disk leaves the old file or the new one, never half of one.
+pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!("cannot write {}: {e}", path.display())
+        })
+}
+
 impl Summary {
     /// Records why the watchdog stopped the run, if it did: such a test is invalid.
     pub fn set_watchdog(&mut self, event: Option<WatchdogEvent>) {

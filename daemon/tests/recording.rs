@@ -312,3 +312,34 @@ fn report_regresses_components_against_a_reference_run_without_the_shifts() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// The MCAP writer meets the full disk when it writes its buffered data (here at the end of
+/// the run); the run is then INVALID and its summary, written atomically, says why. (A writer
+/// that fails during a run stops it at once: `TickInput::recording_failed`.)
+#[test]
+fn a_failing_recording_invalidates_the_run_and_the_summary_says_so() {
+    let out = dir("rec-full-disk");
+    // The recording goes to a device whose every write fails: a full disk.
+    std::os::unix::fs::symlink("/dev/full", out.join("recording.mcap")).unwrap();
+    let o = ptbd(&run_args(&out));
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("recording"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    let reasons = summary["invalid_reasons"].as_array().unwrap();
+    assert_eq!(reasons.len(), 1, "{reasons:?}");
+    assert!(
+        reasons[0].as_str().unwrap().starts_with("recording: "),
+        "{reasons:?}"
+    );
+    assert!(!out.join("summary.json.tmp").exists());
+}

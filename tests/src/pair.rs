@@ -202,6 +202,8 @@ pub struct Pair {
     pub stop_at_ns: Option<u64>,
     /// The E-stop key has a sample from this time on.
     pub estop_at_ns: Option<u64>,
+    /// The run's recording fails (a full disk) at this time.
+    pub recording_fails_at_ns: Option<u64>,
     /// From this time on the bed's measurements are changed by this (a faulty bed).
     pub bed_tamper: Option<(u64, Tamper)>,
     /// Every set-point the daemon sent, with the time it went out.
@@ -270,6 +272,7 @@ impl Pair {
             stalls: Vec::new(),
             stop_at_ns: None,
             estop_at_ns: None,
+            recording_fails_at_ns: None,
             bed_tamper: None,
             sent: Vec::new(),
             ticks: Vec::new(),
@@ -503,6 +506,7 @@ impl Pair {
             shell_rejected: self.daemon_rejected,
             stop_requested: self.stop_at_ns.is_some_and(|t| woke_ns >= t),
             estop: self.estop_at_ns.is_some_and(|t| woke_ns >= t),
+            recording_failed: self.recording_fails_at_ns.is_some_and(|t| woke_ns >= t),
         };
         self.daemon_tick += 1;
         let out = core.tick(&input);

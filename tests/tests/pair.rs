@@ -438,3 +438,18 @@ fn an_estop_ramps_down_with_the_fastest_deceleration() {
     assert_on_the_ramp(&p, t0, v0, estop_decel);
     assert_eq!(end.state.phase, RunPhase::Faulted);
 }
+
+#[test]
+fn a_failing_recording_is_a_fault_at_once() {
+    let mut p = pair(90.0);
+    p.recording_fails_at_ns = Some(70 * S);
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the recording's fault");
+    assert_eq!(
+        w.reason,
+        "the recording failed (nothing more reaches its file)"
+    );
+    // The first tick at or after 70 s: tick 70 000 at 70.00055 s, after 69 999 steps.
+    assert_eq!(w.step, 69_999);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
+}

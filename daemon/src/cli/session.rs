@@ -64,22 +64,30 @@ pub fn finish(
     result: Result<Summary>,
     out: &Path,
 ) -> Result<Summary> {
-    let (records, dropped) = recorder
-        .finish()
-        .map_err(|e| anyhow::anyhow!("recording: {e}"))?;
+    let finished = recorder.finish();
     let mut summary = result?;
-    summary.recording = Some(RecordingInfo {
-        path: recording.display().to_string(),
-        records,
-        dropped,
-    });
-    if dropped > 0 {
-        summary.valid = false;
-        summary
-            .invalid_reasons
-            .push(format!("{dropped} records dropped by the recording"));
+    match &finished {
+        Ok((records, dropped)) => {
+            summary.recording = Some(RecordingInfo {
+                path: recording.display().to_string(),
+                records: *records,
+                dropped: *dropped,
+            });
+            if *dropped > 0 {
+                summary.valid = false;
+                summary
+                    .invalid_reasons
+                    .push(format!("{dropped} records dropped by the recording"));
+            }
+        }
+        // The summary is written when the recording failed too: it says so.
+        Err(e) => {
+            summary.valid = false;
+            summary.invalid_reasons.push(format!("recording: {e}"));
+        }
     }
     write_summary(&summary, out)?;
+    finished.map_err(|e| anyhow::anyhow!("recording: {e}"))?;
     Ok(summary)
 }
 
@@ -88,8 +96,8 @@ pub fn write_summary(summary: &Summary, out: &Path) -> Result<()> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let path = out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(summary)? + "\n")
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    ptbd::summary::write_atomic(&path, &(serde_json::to_string_pretty(summary)? + "\n"))
+        .map_err(anyhow::Error::msg)?;
     println!("{summary}");
     println!("summary written to {}", path.display());
     Ok(())

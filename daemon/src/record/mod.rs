@@ -29,7 +29,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -290,6 +290,7 @@ pub enum Event {
 pub struct RecordSink {
     tx: SyncSender<Event>,
     dropped: Arc<AtomicU64>,
+    failed: Arc<AtomicBool>,
 }
 
 impl RecordSink {
@@ -298,6 +299,11 @@ impl RecordSink {
         if !self.try_send(event) {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Whether the writer failed (a full disk, an I/O error): nothing more reaches the file.
+    pub fn failed(&self) -> bool {
+        self.failed.load(Ordering::Relaxed)
     }
 
     /// Queues an event if there is room; `false` (nothing counted) when the queue is full.
@@ -471,15 +477,25 @@ impl Recorder {
     pub fn start(path: &Path, meta: RunMeta, schedule: Schedule) -> Self {
         let (tx, rx) = sync_channel(QUEUE_LEN);
         let dropped = Arc::new(AtomicU64::new(0));
+        let failed = Arc::new(AtomicBool::new(false));
         let owned = path.to_path_buf();
-        let thread = std::thread::Builder::new()
-            .name("ptbd-recorder".into())
-            .spawn(move || write_all(&owned, &meta, &schedule, rx))
-            .ok();
+        let thread = {
+            let failed = failed.clone();
+            std::thread::Builder::new()
+                .name("ptbd-recorder".into())
+                .spawn(move || {
+                    let result = write_all(&owned, &meta, &schedule, rx);
+                    failed.store(result.is_err(), Ordering::Relaxed);
+                    result
+                })
+                .ok()
+        };
+        failed.store(thread.is_none(), Ordering::Relaxed);
         Self {
             sink: Some(RecordSink {
                 tx,
                 dropped: dropped.clone(),
+                failed,
             }),
             thread,
             dropped,

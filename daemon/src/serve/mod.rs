@@ -861,7 +861,7 @@ impl RunJob {
 
 fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))
+    crate::summary::write_atomic(path, &text)
 }
 
 fn write_report(recording: &Path, dir: &Path) -> Result<(), String> {

@@ -215,6 +215,8 @@ pub struct TickInput {
     pub stop_requested: bool,
     /// The lab's safety gateway sent an E-stop: the stop at once with the fastest ramp.
     pub estop: bool,
+    /// The run's recording failed (a full disk, an I/O error): a fault, the test invalid.
+    pub recording_failed: bool,
 }
 
 /// What the shell sends for a tick, in this order.
@@ -514,6 +516,11 @@ impl LoopCore {
                     input
                         .estop
                         .then(|| "E-stop from the safety gateway".to_owned())
+                })
+                .or_else(|| {
+                    input
+                        .recording_failed
+                        .then(|| "the recording failed (nothing more reaches its file)".to_owned())
                 });
             let mut decel = self.policy.decel_rad_s2;
             if let Some(reason) = fault {
