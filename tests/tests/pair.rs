@@ -134,10 +134,17 @@ fn a_hung_bed_fires_the_watchdog_on_the_age_and_the_ramp_follows_time_sample_by_
     assert!(w.reason.contains("ms old"), "{}", w.reason);
     assert_eq!(w.step, 70_048);
     let t0 = TICK0_NS + 70_049 * MS;
-    let running = sent(&p, SetpointMode::Speed);
-    let (_, last) = running.last().expect("set-points before the fault");
-    let v0 = last.speed_rad_s;
+    // The ramp begins at the shaft speed last measured, within a few rad/s of the set-point.
+    let v0 = end.stop_from_rad_s.unwrap();
+    let (_, last) = *sent(&p, SetpointMode::Speed)
+        .last()
+        .expect("set-points before the fault");
     assert!(v0 > 10.0, "moving at the fault: {v0} rad/s");
+    assert!(
+        (v0 - last.speed_rad_s).abs() < 3.0,
+        "{v0} vs {}",
+        last.speed_rad_s
+    );
     assert_on_the_ramp(&p, t0, v0, decel);
     // One set-point per tick from the fault until the ramp plus 0.5 s at zero are over.
     let stop = sent(&p, SetpointMode::SafeStop);
@@ -173,11 +180,8 @@ fn a_stall_during_the_ramp_neither_compresses_nor_delays_it() {
     };
     let (plain, plain_end, t0, decel) = stopped(false);
     let (stalled, stalled_end, _, _) = stopped(true);
-    let v0 = sent(&plain, SetpointMode::Speed)
-        .last()
-        .unwrap()
-        .1
-        .speed_rad_s;
+    let v0 = plain_end.stop_from_rad_s.unwrap();
+    assert_eq!(stalled_end.stop_from_rad_s, Some(v0));
     assert_on_the_ramp(&stalled, t0, v0, decel);
     // The ticks whose deadlines fell into the stall ran back to back at its end, and all of
     // them commanded the ramp's value at that time: no burst down the ramp.
@@ -298,7 +302,7 @@ fn a_requested_stop_ramps_down_and_ends_the_run_incomplete() {
     // before): tick 70 000 at 70.00055 s, after 69 999 steps.
     let t0 = TICK0_NS + 70_000 * MS;
     assert_eq!(end.interrupted_at_s, Some(69.999));
-    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    let v0 = end.stop_from_rad_s.unwrap();
     assert_on_the_ramp(&p, t0, v0, decel);
     assert_eq!(
         end.state.phase,
@@ -405,7 +409,7 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
         "{} clamped",
         end.clamped_setpoints
     );
-    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    let v0 = end.stop_from_rad_s.unwrap();
     assert_on_the_ramp(&p, TICK0_NS + 60_020 * MS, v0, decel);
 }
 
@@ -434,7 +438,7 @@ fn an_estop_ramps_down_with_the_fastest_deceleration() {
     let w = end.watchdog.expect("the E-stop");
     assert_eq!(w.reason, "E-stop from the safety gateway");
     let t0 = TICK0_NS + 70_000 * MS;
-    let v0 = sent(&p, SetpointMode::Speed).last().unwrap().1.speed_rad_s;
+    let v0 = end.stop_from_rad_s.unwrap();
     assert_on_the_ramp(&p, t0, v0, estop_decel);
     assert_eq!(end.state.phase, RunPhase::Faulted);
 }

@@ -202,6 +202,8 @@ pub struct LimitState {
     torque: Watch,
     tracking: Watch,
     last_setpoint_rad_s: Option<f64>,
+    /// When the last set-point was made, monotonic ns.
+    last_setpoint_ns: u64,
     /// Set-points clamped so far.
     pub clamped: u64,
     /// Warnings raised so far (each a value crossing a warning level for its persistence).
@@ -225,13 +227,16 @@ impl LimitState {
         self.last_setpoint_rad_s
     }
 
-    /// The set-point `(speed, acceleration)` as it may be sent after `dt_s`.
+    /// The set-point `(speed, acceleration)` as it may be sent at `now_ns` (monotonic): within
+    /// ±`setpoint_speed_max_rad_s`, and within `setpoint_acceleration_max_rad_s2` times the
+    /// time since the last one — in time, not per tick, so ticks that catch up after a stall
+    /// (all at one instant) cannot sweep the set-point.
     pub fn clamp(
         &mut self,
         limits: &Limits,
         speed_rad_s: f64,
         accel_rad_s2: f64,
-        dt_s: f64,
+        now_ns: u64,
     ) -> (f64, f64) {
         let v_max = limits.setpoint_speed_max_rad_s;
         let a_max = limits.setpoint_acceleration_max_rad_s2;
@@ -241,7 +246,8 @@ impl LimitState {
             speed_rad_s
         };
         if let Some(last) = self.last_setpoint_rad_s {
-            speed = speed.clamp(last - a_max * dt_s, last + a_max * dt_s);
+            let reach = a_max * now_ns.saturating_sub(self.last_setpoint_ns) as f64 * 1e-9;
+            speed = speed.clamp(last - reach, last + reach);
         }
         speed = speed.clamp(-v_max, v_max);
         let accel = if accel_rad_s2.is_nan() {
@@ -253,6 +259,7 @@ impl LimitState {
             self.clamped += 1;
         }
         self.last_setpoint_rad_s = Some(speed);
+        self.last_setpoint_ns = now_ns;
         (speed, accel)
     }
 
@@ -341,17 +348,24 @@ mod tests {
         let limits = Limits::default();
         let mut s = LimitState::default();
         // A jump and a runaway: the change per tick and the value are bounded.
-        assert_eq!(s.clamp(&limits, 10.0, 0.0, 0.001), (10.0, 0.0));
-        assert_eq!(s.clamp(&limits, 1e300, 1e300, 0.001), (10.3, 300.0));
-        assert_eq!(s.clamp(&limits, f64::NAN, f64::NAN, 0.001), (10.0, 0.0));
+        let mut now = 0;
+        let mut at = |dt_ms: u64| {
+            now += dt_ms * MS;
+            now
+        };
+        assert_eq!(s.clamp(&limits, 10.0, 0.0, at(0)), (10.0, 0.0));
+        assert_eq!(s.clamp(&limits, 1e300, 1e300, at(1)), (10.3, 300.0));
+        assert_eq!(s.clamp(&limits, f64::NAN, f64::NAN, at(1)), (10.0, 0.0));
+        // Ticks at one instant (catching up after a stall) cannot move it at all.
+        assert_eq!(s.clamp(&limits, 50.0, 0.0, at(0)), (10.0, 0.0));
         let mut v = 10.0;
         for _ in 0..2000 {
-            v = s.clamp(&limits, 1e9, 0.0, 0.001).0;
+            v = s.clamp(&limits, 1e9, 0.0, at(1)).0;
         }
         assert_eq!(v, 300.0);
-        assert_eq!(s.clamped, 2002);
+        assert_eq!(s.clamped, 2003);
         // At most 300 rad/s² down from 300 rad/s in 1 s: 0; the acceleration field clamped.
-        assert_eq!(s.clamp(&limits, -1e9, -1e9, 1.0), (0.0, -300.0));
+        assert_eq!(s.clamp(&limits, -1e9, -1e9, at(1000)), (0.0, -300.0));
     }
 
     #[test]
@@ -419,7 +433,7 @@ mod tests {
     fn tracking_error_is_measured_against_the_setpoint_sent() {
         let limits = Limits::default();
         let mut s = LimitState::default();
-        s.clamp(&limits, 100.0, 0.0, 0.001);
+        s.clamp(&limits, 100.0, 0.0, 0);
         assert_eq!(
             s.check(&limits, &quiet(60.0, 0.0), 0),
             None,

@@ -15,9 +15,10 @@
 //!    test invalid. A requested stop (signal, operator) → the
 //!    same controlled stop, the run incomplete.
 //! 4. **Running**: the held torque completes step `k − 1` in the controller, then the command
-//!    for step `k` goes out. **Safe stop**: pedals zero, set-point `SAFE_STOP` on the ramp
-//!    ([`watchdog::SafeStopRamp`]) from the last commanded speed, then zero held for
-//!    [`LoopPolicy::stop_hold_s`], then the loop ends.
+//!    for step `k` goes out. **Controlled stop** (stop category 2, power kept on): pedals zero
+//!    with drive mode READY, set-point `SAFE_STOP` on the ramp ([`watchdog::SafeStopRamp`])
+//!    from the measured shaft speed (the set-point last sent if that is implausible), then
+//!    zero held for [`LoopPolicy::stop_hold_s`], then the loop ends.
 //! 5. Loop statistics every second, the daemon state at its rate.
 //!
 //! **Catch-up policy** (a late tick, e.g. after a VM pause): deadlines stay absolute, so the
@@ -304,6 +305,8 @@ pub struct LoopEnd {
     pub interrupted_at_s: Option<f64>,
     /// Set-points clamped to the limits.
     pub clamped_setpoints: u64,
+    /// Where the ramp of the controlled stop began, rad/s, if there was one.
+    pub stop_from_rad_s: Option<f64>,
     /// Limit warnings raised.
     pub limit_warnings: u64,
     /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
@@ -421,6 +424,20 @@ impl LoopCore {
         self.shell_rejected + self.refused.total()
     }
 
+    /// Where the ramp of a stop begins: the measured shaft speed (when it is a plausible one:
+    /// finite, within the set-point limit), else the set-point last sent.
+    /// Within one step's change of the set-point last sent, so that the first set-point of the
+    /// stop keeps the acceleration limit too.
+    fn stop_from_rad_s(&self) -> f64 {
+        let sent = self.limit_state.last_setpoint_rad_s().unwrap_or(0.0);
+        let limits = &self.policy.limits;
+        let reach = limits.setpoint_acceleration_max_rad_s2 * self.policy.period_ns as f64 * 1e-9;
+        self.held
+            .map(|h| h.msg.speed_rad_s)
+            .filter(|v| v.is_finite() && v.abs() <= limits.setpoint_speed_max_rad_s)
+            .map_or(sent, |v| v.clamp(sent - reach, sent + reach))
+    }
+
     /// The daemon state for monitors.
     fn state(&self, sequence: u64, phase: RunPhase, wall_time_ns: u64) -> DaemonState {
         let last = self.last_record.as_ref();
@@ -456,7 +473,12 @@ impl LoopCore {
                 test_time_s: time_s,
                 accelerator: pedals.0,
                 brake: pedals.1,
-                drive_mode: DriveMode::Drive,
+                // Power kept on, no traction during a stop (stop category 2).
+                drive_mode: if setpoint.2 == SetpointMode::Speed {
+                    DriveMode::Drive
+                } else {
+                    DriveMode::Ready
+                },
             },
             DynoSetpoint {
                 header,
@@ -540,8 +562,7 @@ impl LoopCore {
             if self.event.is_some() || self.interrupted_at_s.is_some() {
                 self.safe_stop = Some(SafeStop {
                     ramp: SafeStopRamp {
-                        // From the set-point last sent (within the limits).
-                        start_speed_rad_s: self.limit_state.last_setpoint_rad_s().unwrap_or(0.0),
+                        start_speed_rad_s: self.stop_from_rad_s(),
                         decel_rad_s2: decel,
                     },
                     since_ns: input.woke_ns,
@@ -565,7 +586,7 @@ impl LoopCore {
                     &self.policy.limits,
                     c.setpoint_speed_rad_s,
                     c.setpoint_acceleration_rad_s2,
-                    self.controller.dt_s(),
+                    input.woke_ns,
                 );
                 out.command = Some(self.command(
                     c.step,
@@ -586,14 +607,17 @@ impl LoopCore {
                     return out;
                 }
                 let sequence = self.controller.steps() + (input.index - stop.from_tick);
+                // The ramp keeps the limits by construction; the clamp makes it certain.
+                let (speed, accel) = self.limit_state.clamp(
+                    &self.policy.limits,
+                    speed,
+                    stop.ramp.acceleration_rad_s2(elapsed_s),
+                    input.woke_ns,
+                );
                 out.command = Some(self.command(
                     sequence,
                     self.controller.time_s(),
-                    (
-                        speed,
-                        stop.ramp.acceleration_rad_s2(elapsed_s),
-                        SetpointMode::SafeStop,
-                    ),
+                    (speed, accel, SetpointMode::SafeStop),
                     (0.0, 0.0),
                     input.wall_time_ns,
                 ));
@@ -647,6 +671,7 @@ impl LoopCore {
             refused: self.refused,
             interrupted_at_s: self.interrupted_at_s,
             clamped_setpoints: self.limit_state.clamped,
+            stop_from_rad_s: self.safe_stop.map(|s| s.ramp.start_speed_rad_s),
             limit_warnings: self.limit_state.warnings,
             watchdog: self.event,
             stats: self.stats,
