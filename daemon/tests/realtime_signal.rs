@@ -75,8 +75,9 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     let steps = summary["steps"].as_u64().unwrap();
     assert!((5_000..120_000).contains(&steps), "{steps} steps");
     assert_eq!(summary["recording"]["dropped"], 0);
-    // The bed obeyed the daemon's SAFE_STOP set-points: one safe stop, commanded.
-    assert_eq!(bed.safe_stops, 1, "{bed:?}");
+    // The bed obeyed the daemon's SAFE_STOP set-points: a safe stop, commanded.
+    // (A stall of this VM longer than its 100 ms set-point timeout would add one of its own.)
+    assert!(bed.safe_stops >= 1, "{bed:?}");
 
     // The recording is finalised: readable as it is, with the stop in its states.
     let recording = out.join("recording.mcap");

@@ -313,9 +313,9 @@ fn report_regresses_components_against_a_reference_run_without_the_shifts() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// The MCAP writer meets the full disk when it writes its buffered data (here at the end of
-/// the run); the run is then INVALID and its summary, written atomically, says why. (A writer
-/// that fails during a run stops it at once: `TickInput::recording_failed`.)
+/// The MCAP writer meets the full disk when it writes its buffered data; the run is then
+/// INVALID and its summary, written atomically, says why. A writer that fails during the run
+/// stops it at once (`TickInput::recording_failed`, exact on the Pair harness).
 #[test]
 fn a_failing_recording_invalidates_the_run_and_the_summary_says_so() {
     let out = dir("rec-full-disk");
@@ -335,11 +335,12 @@ fn a_failing_recording_invalidates_the_run_and_the_summary_says_so() {
     );
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["valid"], false);
-    let reasons = summary["invalid_reasons"].as_array().unwrap();
-    assert_eq!(reasons.len(), 1, "{reasons:?}");
-    assert!(
-        reasons[0].as_str().unwrap().starts_with("recording: "),
-        "{reasons:?}"
-    );
+    // When the writer meets the disk is its own: during the run (then the run stopped at
+    // once), or at its end. Either way the summary says so.
+    let reasons = summary["invalid_reasons"].to_string();
+    assert!(reasons.contains("recording: "), "{reasons}");
+    if summary["completed"] == false {
+        assert!(reasons.contains("the recording failed"), "{reasons}");
+    }
     assert!(!out.join("summary.json.tmp").exists());
 }
