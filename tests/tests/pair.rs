@@ -457,3 +457,23 @@ fn a_failing_recording_is_a_fault_at_once() {
     assert_eq!(w.step, 69_999);
     assert_eq!(end.state.phase, RunPhase::Faulted);
 }
+
+#[test]
+fn a_bed_whose_time_stands_still_under_new_measurements_is_frozen() {
+    let mut p = pair(90.0);
+    // From 60 s new measurements keep arriving (new sequence numbers), their bed time stuck.
+    p.bed_tamper = Some((60 * S, |m| m.bed_time_s = 60.0));
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the frozen bed");
+    // Bed time 60 s first held at the tick at 60.00055 s; 200 ms later: tick 60 200.
+    assert_eq!(
+        w.reason,
+        "the bed is frozen: new measurements keep bed time 60 s for 200 ms"
+    );
+    assert_eq!(w.step, 60_199);
+    assert_eq!(
+        end.refused.total(),
+        0,
+        "nothing went back: not a reordering"
+    );
+}

@@ -70,6 +70,13 @@ pub struct Limits {
     pub measured_torque_nm: Level,
     /// Tracking error |measured − set-point speed|, rad/s.
     pub tracking_error_rad_s: Level,
+    /// Set-points sent since the last one the bed echoed.
+    pub echo_lag_setpoints: Level,
+    /// Messages rejected per second (malformed, duplicated, reordered), over one-second windows.
+    pub rejections_per_s: Level,
+    /// New measurements whose bed time stays the same this long are a frozen bed, ms
+    /// (10-10000).
+    pub frozen_bed_ms: f64,
     /// Deceleration of the E-stop ramp, m/s² (the fastest: at least the safe stop's).
     pub estop_decel_mps2: f64,
 }
@@ -95,6 +102,17 @@ impl Default for Limits {
                 alarm: 30.0,
                 persistence_ms: 500.0,
             },
+            echo_lag_setpoints: Level {
+                warning: 20.0,
+                alarm: 200.0,
+                persistence_ms: 0.0,
+            },
+            rejections_per_s: Level {
+                warning: 10.0,
+                alarm: 500.0,
+                persistence_ms: 0.0,
+            },
+            frozen_bed_ms: 200.0,
             estop_decel_mps2: 5.0,
         }
     }
@@ -128,6 +146,9 @@ impl Limits {
             tracking_error_rad_s: self
                 .tracking_error_rad_s
                 .stricter(&other.tracking_error_rad_s),
+            echo_lag_setpoints: self.echo_lag_setpoints.stricter(&other.echo_lag_setpoints),
+            rejections_per_s: self.rejections_per_s.stricter(&other.rejections_per_s),
+            frozen_bed_ms: self.frozen_bed_ms.min(other.frozen_bed_ms),
             estop_decel_mps2: self.estop_decel_mps2.max(other.estop_decel_mps2),
         }
     }
@@ -156,6 +177,16 @@ impl Limits {
             "rad/s²",
         )?;
         within("estop_decel_mps2", self.estop_decel_mps2, 20.0, "m/s²")?;
+        if !(10.0..=10_000.0).contains(&self.frozen_bed_ms) {
+            return Err(format!(
+                "limits.frozen_bed_ms = {} must be in 10-10000 ms",
+                self.frozen_bed_ms
+            ));
+        }
+        self.echo_lag_setpoints
+            .validate("echo_lag_setpoints", 100_000.0, "set-points")?;
+        self.rejections_per_s
+            .validate("rejections_per_s", 1e6, "/s")?;
         self.measured_speed_rad_s
             .validate("measured_speed_rad_s", 1000.0, "rad/s")?;
         self.measured_torque_nm
@@ -201,6 +232,10 @@ pub struct LimitState {
     speed: Watch,
     torque: Watch,
     tracking: Watch,
+    echo: Watch,
+    rejections: Watch,
+    /// The bed time last seen and since when it has not changed, ns.
+    bed_time: Option<(f64, u64)>,
     last_setpoint_rad_s: Option<f64>,
     /// When the last set-point was made, monotonic ns.
     last_setpoint_ns: u64,
@@ -219,6 +254,12 @@ pub struct Measured {
     pub torque_nm: f64,
     /// The bed's status flags.
     pub status: u32,
+    /// Bed time of the measurement, s, when it is new this tick (`None`: the one held).
+    pub new_bed_time_s: Option<f64>,
+    /// Set-points sent since the last one the bed echoed.
+    pub echo_lag: f64,
+    /// Messages rejected per second, over the last full second.
+    pub rejections_per_s: f64,
 }
 
 impl LimitState {
@@ -275,6 +316,19 @@ impl LimitState {
                 return Some(format!("the bed reports {name}"));
             }
         }
+        if let Some(t) = m.new_bed_time_s {
+            match self.bed_time {
+                Some((last, since)) if last == t => {
+                    let frozen_ms = now_ns.saturating_sub(since) as f64 * 1e-6;
+                    if frozen_ms >= limits.frozen_bed_ms {
+                        return Some(format!(
+                            "the bed is frozen: new measurements keep bed time {t} s for {frozen_ms:.0} ms"
+                        ));
+                    }
+                }
+                _ => self.bed_time = Some((t, now_ns)),
+            }
+        }
         let tracking = self
             .last_setpoint_rad_s
             .map_or(0.0, |sp| (m.speed_rad_s - sp).abs());
@@ -299,6 +353,20 @@ impl LimitState {
                 &mut self.tracking,
                 tracking,
                 "rad/s",
+            ),
+            (
+                "echo_lag_setpoints",
+                &limits.echo_lag_setpoints,
+                &mut self.echo,
+                m.echo_lag,
+                "set-points",
+            ),
+            (
+                "rejections_per_s",
+                &limits.rejections_per_s,
+                &mut self.rejections,
+                m.rejections_per_s,
+                "/s",
             ),
         ];
         let mut alarm = None;
@@ -340,7 +408,53 @@ mod tests {
             speed_rad_s,
             torque_nm,
             status: 0,
+            new_bed_time_s: None,
+            echo_lag: 0.0,
+            rejections_per_s: 0.0,
         }
+    }
+
+    #[test]
+    fn a_bed_whose_time_stands_still_is_frozen_and_echo_lag_and_rejections_have_levels() {
+        let limits = Limits::default();
+        let mut s = LimitState::default();
+        let at = |t: f64| Measured {
+            new_bed_time_s: Some(t),
+            ..quiet(0.0, 0.0)
+        };
+        assert_eq!(s.check(&limits, &at(1.0), 0), None);
+        assert_eq!(s.check(&limits, &at(1.0), 199 * MS), None);
+        // The held measurement (no new one) is the watchdog's business, not this.
+        assert_eq!(s.check(&limits, &quiet(0.0, 0.0), 500 * MS), None);
+        let e = s.check(&limits, &at(1.0), 200 * MS).unwrap();
+        assert_eq!(
+            e,
+            "the bed is frozen: new measurements keep bed time 1 s for 200 ms"
+        );
+        let mut s = LimitState::default();
+        let lag = Measured {
+            echo_lag: 201.0,
+            ..quiet(0.0, 0.0)
+        };
+        assert!(s
+            .check(&limits, &lag, 0)
+            .unwrap()
+            .starts_with("limit echo_lag_setpoints: 201 set-points"));
+        let mut s = LimitState::default();
+        let noisy = Measured {
+            rejections_per_s: 50.0,
+            ..quiet(0.0, 0.0)
+        };
+        assert_eq!(s.check(&limits, &noisy, 0), None);
+        assert_eq!(s.warnings, 1, "50/s is a warning");
+        let flood = Measured {
+            rejections_per_s: 600.0,
+            ..quiet(0.0, 0.0)
+        };
+        assert!(s
+            .check(&limits, &flood, 0)
+            .unwrap()
+            .starts_with("limit rejections_per_s: 600 /s"));
     }
 
     #[test]

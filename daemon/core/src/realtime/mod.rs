@@ -338,6 +338,29 @@ pub struct LoopCore {
     /// When the first tick began.
     started_ns: Option<u64>,
     limit_state: LimitState,
+    last_sent_sequence: Option<u64>,
+    rejections: RejectionRate,
+}
+
+/// Rejected messages per second, measured over one-second windows.
+#[derive(Debug, Clone, Copy, Default)]
+struct RejectionRate {
+    window_start_ns: Option<u64>,
+    count_at_start: u64,
+    rate_per_s: f64,
+}
+
+impl RejectionRate {
+    fn update(&mut self, count: u64, now_ns: u64) {
+        let start = *self.window_start_ns.get_or_insert(now_ns);
+        let elapsed_ns = now_ns.saturating_sub(start);
+        if elapsed_ns >= 1_000_000_000 {
+            self.rate_per_s =
+                count.saturating_sub(self.count_at_start) as f64 * 1e9 / elapsed_ns as f64;
+            self.window_start_ns = Some(now_ns);
+            self.count_at_start = count;
+        }
+    }
 }
 
 impl LoopCore {
@@ -362,6 +385,8 @@ impl LoopCore {
             deadline_ns: 0,
             started_ns: None,
             limit_state: LimitState::default(),
+            last_sent_sequence: None,
+            rejections: RejectionRate::default(),
         }
     }
 
@@ -495,6 +520,7 @@ impl LoopCore {
     /// [`Self::sent`], after all the tick's work [`Self::end_tick`] — unless `done`.
     pub fn tick(&mut self, input: &TickInput) -> TickOutput {
         self.shell_rejected = input.shell_rejected;
+        self.rejections.update(self.rejected(), input.woke_ns);
         self.deadline_ns = input.deadline_ns;
         self.timing = TickTiming {
             tick: input.index,
@@ -502,7 +528,8 @@ impl LoopCore {
             jitter_ns: input.woke_ns.saturating_sub(input.deadline_ns),
             ..TickTiming::default()
         };
-        if let Some(m) = self.take(input.newest) {
+        let new = self.take(input.newest);
+        if let Some(m) = new {
             let echoed = m.msg.setpoint_sequence;
             if self.last_echoed.is_none_or(|e| echoed > e) {
                 if let Some(t) = self.sent.sent_ns(echoed).filter(|&t| t <= m.received_ns) {
@@ -531,6 +558,11 @@ impl LoopCore {
                         speed_rad_s: m.speed_rad_s,
                         torque_nm: m.shaft_torque_nm,
                         status: m.status,
+                        new_bed_time_s: new.map(|n| n.msg.bed_time_s),
+                        echo_lag: self
+                            .last_sent_sequence
+                            .map_or(0.0, |s| s.saturating_sub(m.setpoint_sequence) as f64),
+                        rejections_per_s: self.rejections.rate_per_s,
                     };
                     self.limit_state.check(limits, &measured, input.woke_ns)
                 })
@@ -646,6 +678,7 @@ impl LoopCore {
     /// The shell published the set-point `sequence` at `sent_ns` (monotonic).
     pub fn sent(&mut self, sequence: u64, sent_ns: u64) {
         self.sent.record(sequence, sent_ns);
+        self.last_sent_sequence = Some(sequence);
     }
 
     /// The tick's work ended at `done_ns` (monotonic): its timing, added to the statistics.
