@@ -56,6 +56,8 @@ struct Outbox {
     state: Publisher<DaemonState>,
     loop_stats: Publisher<LoopStatistics>,
     record: Option<RecordSink>,
+    /// The set-point last published (where an emergency ramp begins).
+    last_setpoint: Option<DynoSetpoint>,
 }
 
 impl Outbox {
@@ -145,6 +147,7 @@ pub fn run(
         state: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         loop_stats: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         record: record.clone(),
+        last_setpoint: None,
     };
 
     // Start only once the bed is alive and measuring.
@@ -159,22 +162,35 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(5));
     }
     let started_ns = monotonic_ns();
+    let (decel_rad_s2, period_ns) = (policy.decel_rad_s2, policy.period_ns);
     let (end, setup) = {
         let inbox = inbox.clone();
         let options = options.clone();
+        let panic_at = test_panic_step();
         std::thread::Builder::new()
             .name("ptbd-rt".into())
             .spawn(move || {
                 let setup = setup_current_thread(options.rt_priority, options.cpu).to_string();
                 let core = LoopCore::new(controller, policy);
-                (
-                    control_loop(core, &inbox, &mut outbox, &options, &stop),
-                    setup,
-                )
+                // A panic of the loop is caught at the thread's boundary: the controlled stop
+                // still goes out, from the set-point last published.
+                let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    control_loop(core, &inbox, &mut outbox, &options, &stop, panic_at)
+                }));
+                match run {
+                    Ok(end) => Ok((end, setup)),
+                    Err(_) => {
+                        let last = outbox.last_setpoint;
+                        emergency_stop(&mut outbox, last, decel_rad_s2, period_ns);
+                        Err(LinkError::Transport(
+                            "the real-time loop panicked; the controlled stop was sent from the last set-point".into(),
+                        ))
+                    }
+                }
             })
             .map_err(transport)?
             .join()
-            .map_err(|_| LinkError::Transport("the real-time loop panicked".into()))?
+            .map_err(|_| LinkError::Transport("the real-time loop's thread failed".into()))??
     };
     let wall_time_s = (monotonic_ns() - started_ns) as f64 / 1e9;
     tracing::info!("real-time loop: {setup}");
@@ -197,6 +213,62 @@ pub fn run(
     Ok(summary)
 }
 
+/// The test-only hook `PTBD_TEST_PANIC_AT_STEP=N`: the loop panics at step N (to test the
+/// path out of a panic with a real process).
+fn test_panic_step() -> Option<u64> {
+    std::env::var("PTBD_TEST_PANIC_AT_STEP").ok()?.parse().ok()
+}
+
+/// The controlled stop without the core (after its panic): `SAFE_STOP` set-points from
+/// `last` down to zero at `decel_rad_s2` on the loop's period, computed from time, pedals
+/// released, then zero held for half a second.
+fn emergency_stop(
+    outbox: &mut Outbox,
+    last: Option<DynoSetpoint>,
+    decel_rad_s2: f64,
+    period_ns: u64,
+) {
+    use ptbd_core::realtime::watchdog::SafeStopRamp;
+    let Some(last) = last else {
+        return;
+    };
+    tracing::error!(
+        "the real-time loop panicked: the controlled stop from {:.2} rad/s",
+        last.speed_rad_s
+    );
+    let ramp = SafeStopRamp {
+        start_speed_rad_s: last.speed_rad_s,
+        decel_rad_s2,
+    };
+    let end_s = last.speed_rad_s.abs() / decel_rad_s2 + 0.5;
+    let mut timer = PeriodTimer::new(Duration::from_nanos(period_ns), Duration::from_micros(50));
+    let t0 = monotonic_ns();
+    let mut sequence = last.header.sequence_number;
+    loop {
+        let tick = timer.wait();
+        let elapsed_s = (tick.woke_ns - t0) as f64 * 1e-9;
+        if elapsed_s > end_s {
+            break;
+        }
+        sequence += 1;
+        let header = ptb_protocol::Header::new(sequence, header_time_ns());
+        let _ = outbox.pedals.put(&DriverPedals {
+            header,
+            test_time_s: last.test_time_s,
+            accelerator: 0.0,
+            brake: 0.0,
+            drive_mode: ptb_protocol::DriveMode::Ready,
+        });
+        let _ = outbox.setpoint.put(&DynoSetpoint {
+            header,
+            speed_rad_s: ramp.speed_rad_s(elapsed_s),
+            acceleration_rad_s2: ramp.acceleration_rad_s2(elapsed_s),
+            mode: ptb_protocol::SetpointMode::SafeStop,
+            ..last
+        });
+    }
+}
+
 /// The loop thread: ticks until the core says the run is over.
 fn control_loop(
     mut core: LoopCore,
@@ -204,6 +276,7 @@ fn control_loop(
     outbox: &mut Outbox,
     options: &RealtimeOptions,
     stop: &AtomicBool,
+    panic_at: Option<u64>,
 ) -> LoopEnd {
     let mut timer = PeriodTimer::new(
         Duration::from_nanos(core.policy().period_ns),
@@ -212,6 +285,10 @@ fn control_loop(
     let mut newest = None;
     loop {
         let tick = timer.wait();
+        assert!(
+            panic_at != Some(core.controller().steps()),
+            "PTBD_TEST_PANIC_AT_STEP: the loop panics, as asked"
+        );
         // A busy read (the callback mid-store) keeps what the last tick read.
         if let Read::Value(m) = inbox.measurement.load() {
             newest = Some(m);
@@ -246,6 +323,7 @@ fn control_loop(
             let _ = outbox.pedals.put(pedals);
             let sent_ns = monotonic_ns();
             let _ = outbox.setpoint.put(setpoint);
+            outbox.last_setpoint = Some(*setpoint);
             core.sent(setpoint.header.sequence_number, sent_ns);
         }
         if let Some(stats) = out.loop_statistics {

@@ -16,28 +16,109 @@ use ptbd::record::report;
 
 const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 
-#[test]
-fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
-    let out = scratch("rt-sigterm");
+/// One real-time process at a time: they measure the machine.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A real-time bed `bed` listening on a loopback endpoint, and a run configuration for it
+/// that connects to the bed and to `watcher` if given (peers do not route for others).
+fn bed_and_config(
+    out: &std::path::Path,
+    bed: &str,
+    watcher: Option<&str>,
+) -> (
+    bed_sim_node::spawn::EmbeddedBed<bed_sim_node::realtime::RealtimeStats>,
+    std::path::PathBuf,
+) {
     let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let bed = bed_sim_node::spawn::realtime(
+    let embedded = bed_sim_node::spawn::realtime(
         &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
         &ZenohConfig::listening(vec![endpoint.clone()]),
-        "sig",
+        bed,
         &BedOptions::default(),
     )
     .unwrap();
+    let connect: Vec<String> = std::iter::once(endpoint)
+        .chain(watcher.map(str::to_owned))
+        .collect();
     let config = out.join("run.toml");
     std::fs::write(
         &config,
         format!(
-            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = \"sig\"\n\
-             [zenoh]\nlisten = []\nconnect = [{endpoint:?}]\n\
-             # A stall of this VM must not fire the watchdog: the signal's path is tested here.\n\
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = {bed:?}\n\
+             [zenoh]\nlisten = []\nconnect = {connect:?}\n\
+             # A stall of this VM must not fire the watchdog: the path out is tested here.\n\
              [realtime]\nmax_measurement_age_ms = 1000\n"
         ),
     )
     .unwrap();
+    (embedded, config)
+}
+
+#[test]
+fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-panic");
+    // Watch what the daemon sends.
+    let watcher = ptb_zenoh::loopback_endpoint().unwrap();
+    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![watcher.clone()])).unwrap();
+    let (bed, config) = bed_and_config(&out, "pan", Some(&watcher));
+    let setpoints = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let _watch = {
+        let setpoints = setpoints.clone();
+        ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(&session, "pan", move |s| {
+            setpoints.lock().unwrap().push(s.unwrap());
+        })
+        .unwrap()
+    };
+    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--clock",
+            "realtime",
+        ])
+        .args(["--duration-s", "60", "--out", out.to_str().unwrap()])
+        .env("PTBD_TEST_PANIC_AT_STEP", "12000")
+        .output()
+        .unwrap();
+    let bed = bed.finish().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("the real-time loop panicked; the controlled stop was sent"),
+        "{stderr}"
+    );
+    // The ramp went out after the panic: SAFE_STOP set-points, falling, down to 0.
+    let sent = setpoints.lock().unwrap().clone();
+    let stop: Vec<_> = sent
+        .iter()
+        .filter(|s| s.mode == ptb_protocol::SetpointMode::SafeStop)
+        .collect();
+    assert!(stop.len() > 400, "{} SAFE_STOP set-points", stop.len());
+    let first = sent
+        .iter()
+        .position(|s| s.mode == ptb_protocol::SetpointMode::SafeStop)
+        .unwrap();
+    assert_eq!(
+        sent[first].header.sequence_number,
+        sent[first - 1].header.sequence_number + 1
+    );
+    assert!(stop
+        .windows(2)
+        .all(|w| w[1].speed_rad_s <= w[0].speed_rad_s));
+    assert_eq!(stop.last().unwrap().speed_rad_s, 0.0);
+    assert!(bed.safe_stops >= 1, "the bed obeyed them: {bed:?}");
+    // The recording was finalised and holds the steps before the panic.
+    let rec = report::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();
+    assert_eq!(rec.steps.len(), 12_000);
+}
+
+#[test]
+fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-sigterm");
+    let (bed, config) = bed_and_config(&out, "sig", None);
     let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
         .args([
             "run",
