@@ -72,7 +72,8 @@ fn assert_on_the_ramp(p: &Pair, t0_ns: u64, v0: f64, decel: f64) {
 fn a_clean_link_gives_the_exact_round_trip_and_a_valid_run() {
     let mut p = pair(30.0);
     let end = p.run_to_end(40 * S).clone();
-    assert_eq!(end.stats.steps, 30_000, "one tick per step");
+    // One tick per step, then the ramp from the 19.24 km/h at which these 30 s end.
+    assert!(end.stats.steps > 30_000);
     assert_eq!(end.controller.steps(), 30_000);
     assert_eq!(
         p.steps.len(),
@@ -102,8 +103,9 @@ fn a_clean_link_gives_the_exact_round_trip_and_a_valid_run() {
     for (k, tick) in p.ticks.iter().enumerate() {
         assert_eq!(tick.woke_ns, TICK0_NS + k as u64 * MS);
     }
-    // The bed followed: its safe stop never began.
-    assert_eq!(p.bed().safe_stops(), 0);
+    // The bed followed; its one safe stop is the daemon's ramp at the end, obeyed.
+    let stops: Vec<_> = p.bed_ticks.iter().filter_map(|(_, t)| t.stopped).collect();
+    assert_eq!(stops, [StopReason::Commanded]);
 }
 
 #[test]
@@ -221,7 +223,7 @@ fn a_stall_while_running_catches_up_and_the_bed_stops_and_resumes_on_its_own() {
     // 200 ms without set-points: longer than the bed's 100 ms set-point timeout.
     let (from, to) = (TICK0_NS + 70_000 * MS - 1, TICK0_NS + 70_200 * MS - 1);
     p.stalls.push((from, to));
-    let end = p.run_to_end(80 * S).clone();
+    let end = p.run_to_end(90 * S).clone();
     // Catch-up: the 200 ticks due during the stall ran at its end, back to back; test time
     // stays k·dt, so the run has every step.
     let burst = p.ticks.iter().filter(|t| t.woke_ns == to).count();
@@ -239,15 +241,19 @@ fn a_stall_while_running_catches_up_and_the_bed_stops_and_resumes_on_its_own() {
         .iter()
         .filter(|(_, t)| t.stopped.is_some())
         .collect();
-    assert_eq!(stops.len(), 1);
+    // The timeout, and the daemon's ramp at the end (75 s end at 42.6 km/h).
+    assert_eq!(stops.len(), 2);
     assert_eq!(stops[0].1.stopped, Some(StopReason::Timeout));
+    assert_eq!(stops[1].1.stopped, Some(StopReason::Commanded));
     // The last set-point before the stall (tick 69 999 at 70.00055 s − 1 ms) arrived at
     // 69.99975 s; stale (> 100 ms) first at the bed tick at 70.10025 s.
     assert_eq!(stops[0].0, 70_100 * MS + 250_000);
     let resumed: Vec<_> = p.bed_ticks.iter().filter(|(_, t)| t.resumed).collect();
     assert_eq!(resumed.len(), 1);
     assert!(resumed[0].0 > to);
-    assert_eq!(p.bed_ticks.last().unwrap().1.mode, Mode::Following);
+    // Following until the daemon's ramp at the end, which it obeys.
+    let before_end = p.bed_ticks.iter().rfind(|(t, _)| *t < 75 * S).unwrap();
+    assert_eq!(before_end.1.mode, Mode::Following);
 }
 
 #[test]
@@ -476,4 +482,45 @@ fn a_bed_whose_time_stands_still_under_new_measurements_is_frozen() {
         0,
         "nothing went back: not a reordering"
     );
+}
+
+#[test]
+fn a_run_that_ends_at_speed_ramps_down_first() {
+    // The first 70 s of the C-WTVC end at 35.6 km/h.
+    let mut p = pair(70.0);
+    p.run_until(69 * S);
+    let decel = ramp_decel(&p);
+    let end = p.run_to_end(80 * S).clone();
+    assert!(end.watchdog.is_none());
+    assert_eq!(end.controller.steps(), 70_000);
+    assert_eq!(
+        end.state.phase,
+        RunPhase::Finished,
+        "the schedule was driven to its end"
+    );
+    let v0 = end.stop_from_rad_s.unwrap();
+    assert!(v0 > 10.0, "{v0}");
+    // The stop began at the tick that completed the last step: tick 70 000.
+    assert_on_the_ramp(&p, TICK0_NS + 70_000 * MS, v0, decel);
+    assert_eq!(p.sent.last().unwrap().1.speed_rad_s, 0.0);
+
+    // Limited by a duration: the same ramp, and STOPPED.
+    let bed = bed_config(HYBRID);
+    let rated = rated_power_kw(&bed);
+    let options = RealtimeOptions {
+        duration_s: Some(70.0),
+        ..RealtimeOptions::default()
+    };
+    let mut q = Pair::new(
+        controller(cwtvc(rated, Some(90.0)), rated, 0.001),
+        &options,
+        &bed,
+        &BedOptions::default(),
+        250_000,
+        200_000,
+    );
+    let end = q.run_to_end(90 * S).clone();
+    assert_eq!(end.controller.steps(), 70_000);
+    assert_eq!(end.state.phase, RunPhase::Stopped);
+    assert_eq!(q.sent.last().unwrap().1.speed_rad_s, 0.0);
 }

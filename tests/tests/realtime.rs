@@ -92,9 +92,24 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     // The loop's timing is recorded tick by tick: the report rebuilds the same histograms.
     assert_eq!(report.loop_stats, s.loop_stats);
     assert_eq!(recording.timing.len() as u64, s.loop_stats.unwrap().steps);
+    // 20 000 steps, then the ramp from the 18.4 km/h at which these 20 s end.
+    let ticks = s.loop_stats.unwrap().steps;
+    assert!(ticks > 20_000, "{ticks} ticks");
     // State at 20 Hz and statistics at 1 Hz, every message the monitors got.
-    assert_eq!(recording.states.len(), 401, "400 in the loop, 1 at the end");
-    assert_eq!(recording.loop_statistics.len(), 19);
+    assert_eq!(
+        recording.states.len() as u64,
+        ticks.div_ceil(50) + 1,
+        "and 1 at the end"
+    );
+    assert_eq!(recording.loop_statistics.len() as u64, (ticks - 1) / 1000);
+    assert_eq!(
+        recording.states.last().unwrap().phase,
+        ptb_protocol::RunPhase::Stopped
+    );
+    assert!(recording
+        .states
+        .iter()
+        .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
     assert!(recording.watchdog.is_none());
     let html = ptbd::record::html::report_html(&recording, &report::report(&recording, None, 1.0))
         .unwrap();
@@ -114,7 +129,6 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     assert_eq!(report.tolerance_violations, s.tolerance_violations);
     let l = s.loop_stats.unwrap();
     assert_eq!(s.steps, 20_000, "every step executed: duration x rate");
-    assert_eq!(l.steps, 20_000);
     assert!(s.watchdog.is_none(), "{:?}", s.watchdog);
     assert_eq!(s.tolerance_violations, 0, "{:?}", s.violations);
     // Valid but for being 20 s of the 1800 s schedule: an incomplete run is never valid.

@@ -21,6 +21,9 @@
 //!    zero held for [`LoopPolicy::stop_hold_s`], then the loop ends.
 //! 5. Loop statistics every second, the daemon state at its rate.
 //!
+//! The end of the run (of the schedule, or of a configured duration) is the end at rest, or,
+//! with the set-point still above 0.1 rad/s, the controlled stop first.
+//!
 //! **Catch-up policy** (a late tick, e.g. after a VM pause): deadlines stay absolute, so the
 //! ticks whose deadlines passed run at once, back to back. While running, each is one control
 //! step with the held measurement (test time stays `k·dt`, so the run has exactly duration ×
@@ -43,6 +46,9 @@ use self::limits::{LimitState, Limits, Measured};
 use self::stats::{LoopStats, TickTiming};
 use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
+
+/// Below this set-point speed a run that ends is at rest (no ramp needed), rad/s.
+const END_AT_REST_RAD_S: f64 = 0.1;
 
 /// Settings of a real-time run (`[realtime]` in the run configuration; rate and duration come
 /// from `[loop]` and the command line).
@@ -602,16 +608,34 @@ impl LoopCore {
                 });
             }
         }
-        match self.safe_stop {
-            None => {
-                if self.issued.take().is_some() {
-                    out.step = Some(self.controller.advance(torque_nm));
-                    self.last_record = out.step;
-                }
-                if self.controller.steps() >= self.policy.total_steps {
+        if self.safe_stop.is_none() {
+            if self.issued.take().is_some() {
+                out.step = Some(self.controller.advance(torque_nm));
+                self.last_record = out.step;
+            }
+            if self.controller.steps() >= self.policy.total_steps {
+                // The end of the run: at rest it is over; moving (a schedule or a duration that
+                // ends at speed), the controlled stop first.
+                let moving = self
+                    .limit_state
+                    .last_setpoint_rad_s()
+                    .is_some_and(|v| v.abs() > END_AT_REST_RAD_S);
+                if !moving {
                     out.done = true;
                     return out;
                 }
+                self.safe_stop = Some(SafeStop {
+                    ramp: SafeStopRamp {
+                        start_speed_rad_s: self.stop_from_rad_s(),
+                        decel_rad_s2: self.policy.decel_rad_s2,
+                    },
+                    since_ns: input.woke_ns,
+                    from_tick: input.index,
+                });
+            }
+        }
+        match self.safe_stop {
+            None => {
                 let c = self.controller.command();
                 // Never outside the limits, whatever the model computed.
                 let (speed, accel) = self.limit_state.clamp(
@@ -696,7 +720,9 @@ impl LoopCore {
         let phase = match (&self.event, self.interrupted_at_s) {
             (Some(_), _) => RunPhase::Faulted,
             (None, Some(_)) => RunPhase::Stopped,
-            (None, None) => RunPhase::Finished,
+            (None, None) if self.controller.finished() => RunPhase::Finished,
+            // A run limited by its duration: stopped before the schedule's end.
+            (None, None) => RunPhase::Stopped,
         };
         let state = self.state(self.stats.steps, phase, wall_time_ns);
         LoopEnd {
