@@ -139,6 +139,13 @@ pub fn run(
         })
         .map_err(transport)?
     };
+    let _estop = {
+        let inbox = inbox.clone();
+        ptb_zenoh::subscribe_any(session, &keys::safety_estop(bed_id), move || {
+            inbox.estop.store(true, Ordering::Relaxed)
+        })
+        .map_err(transport)?
+    };
     let _daemon_token = ptb_zenoh::liveliness::declare(session, &keys::daemon_liveliness(bed_id))
         .map_err(transport)?;
     let mut outbox = Outbox {
@@ -162,7 +169,7 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(5));
     }
     let started_ns = monotonic_ns();
-    let (decel_rad_s2, period_ns) = (policy.decel_rad_s2, policy.period_ns);
+    let (decel_rad_s2, period_ns, limits) = (policy.decel_rad_s2, policy.period_ns, policy.limits);
     let (end, setup) = {
         let inbox = inbox.clone();
         let options = options.clone();
@@ -181,7 +188,7 @@ pub fn run(
                     Ok(end) => Ok((end, setup)),
                     Err(_) => {
                         let last = outbox.last_setpoint;
-                        emergency_stop(&mut outbox, last, decel_rad_s2, period_ns);
+                        emergency_stop(&mut outbox, last, &limits, decel_rad_s2, period_ns);
                         Err(LinkError::Transport(
                             "the real-time loop panicked; the controlled stop was sent from the last set-point".into(),
                         ))
@@ -225,6 +232,7 @@ fn test_panic_step() -> Option<u64> {
 fn emergency_stop(
     outbox: &mut Outbox,
     last: Option<DynoSetpoint>,
+    limits: &ptbd_core::realtime::limits::Limits,
     decel_rad_s2: f64,
     period_ns: u64,
 ) {
@@ -241,6 +249,8 @@ fn emergency_stop(
         decel_rad_s2,
     };
     let end_s = last.speed_rad_s.abs() / decel_rad_s2 + 0.5;
+    let mut limit_state = ptbd_core::realtime::limits::LimitState::default();
+    limit_state.clamp(limits, last.speed_rad_s, 0.0, monotonic_ns());
     let mut timer = PeriodTimer::new(Duration::from_nanos(period_ns), Duration::from_micros(50));
     let t0 = monotonic_ns();
     let mut sequence = last.header.sequence_number;
@@ -259,10 +269,17 @@ fn emergency_stop(
             brake: 0.0,
             drive_mode: ptb_protocol::DriveMode::Ready,
         });
+        // Within the limits, as every set-point.
+        let (speed, accel) = limit_state.clamp(
+            limits,
+            ramp.speed_rad_s(elapsed_s),
+            ramp.acceleration_rad_s2(elapsed_s),
+            tick.woke_ns,
+        );
         let _ = outbox.setpoint.put(&DynoSetpoint {
             header,
-            speed_rad_s: ramp.speed_rad_s(elapsed_s),
-            acceleration_rad_s2: ramp.acceleration_rad_s2(elapsed_s),
+            speed_rad_s: speed,
+            acceleration_rad_s2: accel,
             mode: ptb_protocol::SetpointMode::SafeStop,
             ..last
         });

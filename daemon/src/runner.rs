@@ -106,16 +106,8 @@ pub fn run(
             break;
         }
         if let Some((pedals, setpoint)) = &out.command {
-            let step = setpoint.header.sequence_number;
-            let m = match link.exchange(pedals, setpoint) {
-                Ok(m) if m.status & ptb_protocol::status::DYNO_FAULT != 0 => {
-                    Err(LinkError::Fault {
-                        step,
-                        status: m.status,
-                    })
-                }
-                other => other,
-            };
+            // A DYNO_FAULT is the core's alarm: it ramps the bed down, the run ends FAULTED.
+            let m = link.exchange(pedals, setpoint);
             let m = match m {
                 Ok(m) => m,
                 Err(e) => {

@@ -184,3 +184,51 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     );
     assert!(String::from_utf8_lossy(&o.stdout).starts_with("identical"));
 }
+
+#[test]
+fn an_estop_sample_stops_a_realtime_process_at_once() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-estop");
+    // The lab's safety gateway: a session the daemon connects to.
+    let gateway = ptb_zenoh::loopback_endpoint().unwrap();
+    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![gateway.clone()])).unwrap();
+    let (bed, config) = bed_and_config(&out, "est", Some(&gateway));
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--clock",
+            "realtime",
+        ])
+        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(12));
+    use zenoh::Wait;
+    session
+        .put(ptb_protocol::keys::safety_estop("est"), "stop")
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "ptbd did not end after the E-stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    bed.finish().unwrap();
+    assert!(status.success(), "{status:?}");
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    assert_eq!(
+        summary["watchdog"]["reason"], "E-stop from the safety gateway",
+        "{summary}"
+    );
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!((5_000..120_000).contains(&steps), "{steps}");
+}

@@ -159,7 +159,10 @@ fn a_hung_bed_fires_the_watchdog_on_the_age_and_the_ramp_follows_time_sample_by_
     );
     assert_eq!(stop.first().expect("a ramp").0, t0);
     // Sequence numbers go on from the last step's.
-    assert_eq!(stop[0].1.header.sequence_number, 70_048);
+    assert_eq!(
+        stop[0].1.header.sequence_number, 70_049,
+        "after the last SPEED set-point, 70 048"
+    );
     assert!(stop
         .windows(2)
         .all(|w| w[1].1.header.sequence_number == w[0].1.header.sequence_number + 1));

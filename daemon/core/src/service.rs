@@ -96,7 +96,8 @@ pub enum Command {
     Start,
     /// The controlled stop of a running test.
     Stop,
-    /// The controlled stop at once with the fastest ramp.
+    /// The controlled stop at once, also during a stop in progress (the same ramp as `stop`;
+    /// the fastest ramp is the E-stop's).
     Abort,
     /// Back to IDLE after a run.
     Reset,
@@ -147,7 +148,7 @@ pub enum RunEnd {
 pub enum StopCause {
     /// `stop`.
     Stop,
-    /// `abort`: the fastest ramp.
+    /// `abort`.
     Abort,
     /// A fault.
     Fault,
@@ -530,7 +531,11 @@ mod tests {
         m.apply(Stop).unwrap();
         assert_eq!(m.stopping(), Some(StopCause::Stop));
         m.apply(Abort).unwrap();
-        assert_eq!(m.stopping(), Some(StopCause::Abort), "abort hurries a stop");
+        assert_eq!(
+            m.stopping(),
+            Some(StopCause::Abort),
+            "abort is recorded as the cause"
+        );
         assert_eq!(
             m.run_ended(RunEnd::Completed),
             Stopped,

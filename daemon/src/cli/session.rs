@@ -24,6 +24,8 @@ pub fn execute(
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let recording = out.join("recording.mcap");
+    // An old summary never stands beside a new recording.
+    let _ = std::fs::remove_file(out.join("summary.json"));
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
     let stop = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     let total = controller.total_steps();

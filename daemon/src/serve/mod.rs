@@ -168,6 +168,8 @@ struct Service {
     run_state: Arc<Mutex<Option<DaemonState>>>,
     probe: Publisher<DynoSetpoint>,
     probe_sequence: u64,
+    /// SIGINT/SIGTERM arrived: no new run.
+    shutting_down: bool,
 }
 
 /// Runs the service until `stop` is set (then: a running test's controlled stop, its
@@ -233,6 +235,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         state_sequence: 0,
         run_state,
         probe_sequence: 0,
+        shutting_down: false,
     };
     tracing::info!(
         bed = bed_id,
@@ -268,6 +271,7 @@ impl Service {
             self.watch_running();
             if stop.load(Ordering::Relaxed) && !stopping {
                 stopping = true;
+                self.shutting_down = true;
                 if self.machine.state() == RunState::Running {
                     tracing::warn!("signal: the controlled stop of the running test");
                     self.command(Command::Stop, "signal").ok();
@@ -431,6 +435,9 @@ impl Service {
             }
             Command::Start => {
                 self.machine.check(Command::Start)?;
+                if self.shutting_down {
+                    return Err("the service is shutting down (SIGINT/SIGTERM): no new run".into());
+                }
                 self.active = Some(self.start_run()?);
                 self.machine.apply(Command::Start)?;
             }
@@ -521,13 +528,19 @@ impl Service {
         if self.machine.state() != RunState::Running {
             return;
         }
-        let phase = self.run_state.lock().ok().and_then(|s| s.map(|s| s.phase));
-        if phase == Some(ptb_protocol::RunPhase::Stopping) {
+        let Some(state) = self.run_state.lock().ok().and_then(|s| *s) else {
+            return;
+        };
+        // A stop the service did not ask for, before the end of the schedule (where a run that
+        // ends at speed ramps down as it should).
+        let end_s = self.loaded.as_ref().map_or(f64::INFINITY, |l| {
+            l.built.controller.schedule().end_time_s()
+        });
+        if state.phase == ptb_protocol::RunPhase::Stopping && state.test_time_s < end_s - 1e-6 {
             self.machine.fault();
-            let t = self.test_time_s();
             self.alarm(format!(
-                "run {}: the loop began its controlled stop at {t:.3} s on its own (watchdog)",
-                self.run_id
+                "run {}: the loop began its controlled stop at {:.3} s on its own (watchdog)",
+                self.run_id, state.test_time_s
             ));
             self.transition(RunState::Running, "fault: the loop's watchdog");
         }

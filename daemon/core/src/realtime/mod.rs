@@ -176,6 +176,23 @@ impl LoopPolicy {
     pub fn new(options: &RealtimeOptions, controller: &Controller) -> Result<Self, String> {
         options.validate()?;
         let dt_s = controller.dt_s();
+        let per_vehicle = controller.chassis().drivetrain().shaft_per_vehicle();
+        let a_max = options.limits.setpoint_acceleration_max_rad_s2;
+        for (name, decel_mps2) in [
+            (
+                "realtime.safe_stop_decel_mps2",
+                options.safe_stop_decel_mps2,
+            ),
+            ("limits.estop_decel_mps2", options.limits.estop_decel_mps2),
+        ] {
+            if decel_mps2 * per_vehicle > a_max {
+                return Err(format!(
+                    "{name} = {decel_mps2} m/s² is {} rad/s² at the dyno, above \
+                     limits.setpoint_acceleration_max_rad_s2 = {a_max}: the ramp could not keep it",
+                    decel_mps2 * per_vehicle
+                ));
+            }
+        }
         Ok(Self {
             rate_hz: options.rate_hz,
             period_ns: (dt_s * 1e9).round() as u64,
@@ -658,11 +675,13 @@ impl LoopCore {
                 let elapsed_s = input.woke_ns.saturating_sub(stop.since_ns) as f64 * 1e-9;
                 let speed = stop.ramp.speed_rad_s(elapsed_s);
                 let ramp_s = stop.ramp.start_speed_rad_s / stop.ramp.decel_rad_s2;
-                if speed <= 0.0 && elapsed_s > ramp_s + self.policy.stop_hold_s {
+                let sent_zero = self.limit_state.last_setpoint_rad_s() == Some(0.0);
+                if speed <= 0.0 && sent_zero && elapsed_s > ramp_s + self.policy.stop_hold_s {
                     out.done = true;
                     return out;
                 }
-                let sequence = self.controller.steps() + (input.index - stop.from_tick);
+                // Strictly after the set-point last sent: a bed takes only newer ones.
+                let sequence = self.last_sent_sequence.map_or(0, |s| s + 1);
                 // The ramp keeps the limits by construction; the clamp makes it certain.
                 let (speed, accel) = self.limit_state.clamp(
                     &self.policy.limits,
