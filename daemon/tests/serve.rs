@@ -671,3 +671,38 @@ fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }
+
+#[test]
+fn a_schedule_ending_at_speed_ramps_down_and_finishes() {
+    let dir = scratch("serve-at-speed");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv5";
+    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &[]);
+    std::thread::sleep(Duration::from_secs(2));
+    // 40 s that end at 50 km/h.
+    let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,50,0\n40,50,0\n";
+    let test = test_config(&dir, "at-speed", schedule, 100.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    ok(&ctl(bed, &endpoint, &["arm"]));
+    ok(&ctl(bed, &endpoint, &["start"]));
+    let o = ctl(bed, &endpoint, &["wait", "--timeout-s", "120"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let result: Value = serde_json::from_slice(&o.stdout).unwrap();
+    // The ramp at the end is the end of the run, not a fault.
+    assert_eq!(result["state"], "FINISHED", "{result}");
+    assert_eq!(result["valid"], true, "{result}");
+    let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(5));
+    assert!(status["alarms"].as_array().unwrap().is_empty(), "{status}");
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    assert_eq!(
+        transitions(&run_dir),
+        [
+            owned(["ARMED", "RUNNING", "start"]),
+            owned(["RUNNING", "FINISHED", "end of the schedule"])
+        ]
+    );
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
