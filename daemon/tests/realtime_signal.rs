@@ -54,6 +54,36 @@ fn bed_and_config(
     (embedded, config)
 }
 
+/// `ptbd run --clock realtime` of `config` for up to 120 s, into `out`.
+fn run_realtime(config: &std::path::Path, out: &std::path::Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args([
+            "run",
+            "--config",
+            config.to_str().unwrap(),
+            "--clock",
+            "realtime",
+        ])
+        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for `child` to exit after it was told to stop (at most 30 s).
+fn exit_status(child: &mut std::process::Child) -> std::process::ExitStatus {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return status;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "ptbd did not end when told to stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 #[test]
 fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -119,29 +149,12 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-sigterm");
     let (bed, config) = bed_and_config(&out, "sig", None);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--clock",
-            "realtime",
-        ])
-        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
-        .spawn()
-        .unwrap();
+    let mut child = run_realtime(&config, &out);
     // Into the cycle: the C-WTVC moves from 10 s on.
     std::thread::sleep(Duration::from_secs(15));
     // SAFETY: signalling our own child process.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(Instant::now() < deadline, "ptbd did not end after SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = exit_status(&mut child);
     let bed = bed.finish().unwrap();
     assert!(status.success(), "{status:?}");
 
@@ -193,34 +206,14 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
     let gateway = ptb_zenoh::loopback_endpoint().unwrap();
     let session = ptb_zenoh::open(&ZenohConfig::listening(vec![gateway.clone()])).unwrap();
     let (bed, config) = bed_and_config(&out, "est", Some(&gateway));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--clock",
-            "realtime",
-        ])
-        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
-        .spawn()
-        .unwrap();
+    let mut child = run_realtime(&config, &out);
     std::thread::sleep(Duration::from_secs(12));
     use zenoh::Wait;
     session
         .put(ptb_protocol::keys::safety_estop("est"), "stop")
         .wait()
         .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "ptbd did not end after the E-stop"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let status = exit_status(&mut child);
     bed.finish().unwrap();
     assert!(status.success(), "{status:?}");
     let summary = json(&out.join("summary.json"));
