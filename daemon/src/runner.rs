@@ -107,6 +107,7 @@ pub fn run(
         }
         if let Some((pedals, setpoint)) = &out.command {
             // A DYNO_FAULT is the core's alarm: it ramps the bed down, the run ends FAULTED.
+            core.sent(setpoint.header.sequence_number, now_ns);
             let m = link.exchange(pedals, setpoint);
             let m = match m {
                 Ok(m) => m,

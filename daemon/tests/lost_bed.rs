@@ -66,13 +66,7 @@ fn a_killed_lockstep_bed_leaves_an_invalid_summary_and_exit_2() {
     let steps = summary["steps"].as_u64().unwrap();
     assert!((1..180_000).contains(&steps), "{steps}");
     // The recording holds what was driven, and its report says INVALID too.
-    let o = ptbd(&[
-        "report",
-        out.join("recording.mcap").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = common::report(&out);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
         text.contains("INVALID") && text.contains("incomplete"),

@@ -54,19 +54,14 @@ fn bed_and_config(
     (embedded, config)
 }
 
-/// `ptbd run --clock realtime` of `config` for up to 120 s, into `out`.
-fn run_realtime(config: &std::path::Path, out: &std::path::Path) -> std::process::Child {
-    Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--clock",
-            "realtime",
-        ])
-        .args(["--duration-s", "120", "--out", out.to_str().unwrap()])
-        .spawn()
-        .unwrap()
+/// `ptbd run --clock realtime` of `config` for up to `duration_s`, into `out`.
+fn run_realtime(config: &std::path::Path, out: &std::path::Path, duration_s: &str) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_ptbd"));
+    command
+        .args(["run", "--config", config.to_str().unwrap()])
+        .args(["--clock", "realtime", "--duration-s", duration_s])
+        .args(["--out", out.to_str().unwrap()]);
+    command
 }
 
 /// Waits for `child` to exit after it was told to stop (at most 30 s).
@@ -100,15 +95,7 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
         })
         .unwrap()
     };
-    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args([
-            "run",
-            "--config",
-            config.to_str().unwrap(),
-            "--clock",
-            "realtime",
-        ])
-        .args(["--duration-s", "60", "--out", out.to_str().unwrap()])
+    let o = run_realtime(&config, &out, "60")
         .env("PTBD_TEST_PANIC_AT_STEP", "12000")
         .output()
         .unwrap();
@@ -134,9 +121,23 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
         sent[first].header.sequence_number,
         sent[first - 1].header.sequence_number + 1
     );
-    assert!(stop
-        .windows(2)
-        .all(|w| w[1].speed_rad_s <= w[0].speed_rad_s));
+    // From the last set-point, within one step of it, and never faster than the safe stop's
+    // 2 m/s² (14 rad/s² at the shaft): the ramp, not a jump.
+    let v0 = sent[first - 1].speed_rad_s;
+    assert!(v0 > 5.0, "moving at the panic: {v0}");
+    assert!(
+        (0.0..=0.3).contains(&(v0 - stop[0].speed_rad_s)),
+        "{v0} -> {:?}",
+        stop[0]
+    );
+    for w in stop.windows(2) {
+        let dt_s = (w[1].header.publish_time_ns - w[0].header.publish_time_ns) as f64 * 1e-9;
+        let dv = w[0].speed_rad_s - w[1].speed_rad_s;
+        assert!(
+            dv >= 0.0 && dv <= 14.0 * dt_s + 0.02,
+            "{dv} rad/s in {dt_s} s: {w:?}"
+        );
+    }
     assert_eq!(stop.last().unwrap().speed_rad_s, 0.0);
     assert!(bed.safe_stops >= 1, "the bed obeyed them: {bed:?}");
     // The recording was finalised and holds the steps before the panic.
@@ -149,7 +150,7 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-sigterm");
     let (bed, config) = bed_and_config(&out, "sig", None);
-    let mut child = run_realtime(&config, &out);
+    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
     // Into the cycle: the C-WTVC moves from 10 s on.
     std::thread::sleep(Duration::from_secs(15));
     // SAFETY: signalling our own child process.
@@ -206,7 +207,7 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
     let gateway = ptb_zenoh::loopback_endpoint().unwrap();
     let session = ptb_zenoh::open(&ZenohConfig::listening(vec![gateway.clone()])).unwrap();
     let (bed, config) = bed_and_config(&out, "est", Some(&gateway));
-    let mut child = run_realtime(&config, &out);
+    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
     std::thread::sleep(Duration::from_secs(12));
     use zenoh::Wait;
     session

@@ -35,13 +35,7 @@ fn report_from_the_recording_agrees_with_the_summary() {
     run_inproc(&out);
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["recording"]["dropped"], 0);
-    let o = ptbd(&[
-        "report",
-        out.join("recording.mcap").to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::report(&out);
     let report = json(&out.join("report.json"));
     let skip = [
         "wall_time_s",

@@ -64,11 +64,6 @@ impl MockHandle {
     pub fn set_ns(&self, ns: u64) {
         self.0.fetch_max(ns, Ordering::SeqCst);
     }
-
-    /// Where the clock stands, ns.
-    pub fn now_ns(&self) -> u64 {
-        self.0.load(Ordering::SeqCst)
-    }
 }
 
 #[cfg(test)]

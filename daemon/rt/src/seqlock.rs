@@ -124,11 +124,6 @@ impl<T: Words<N>, const N: usize> Newest<T, N> {
         }
         Read::Busy
     }
-
-    /// How many values were stored so far (a reader can tell a new value from the same one).
-    pub fn stores(&self) -> u64 {
-        self.stamp.load(Ordering::Acquire) / 2
-    }
 }
 
 #[cfg(test)]
@@ -172,7 +167,7 @@ mod tests {
             }
         });
         assert!(values > 0, "the reader got values ({busy} busy reads)");
-        assert_eq!(cell.stores(), 200_000);
+        assert_eq!(cell.stamp.load(Ordering::SeqCst), 400_000, "200 000 stores");
         let last = cell.load().value().unwrap()[0];
         assert!(last == 200_000 || last == 200_001, "{last}");
     }

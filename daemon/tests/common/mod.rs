@@ -33,6 +33,17 @@ pub fn ptbd_ok(args: &[&str]) -> Output {
     o
 }
 
+/// `ptbd report` of `dir/recording.mcap` into `dir`, asserted to succeed.
+pub fn report(dir: &Path) -> Output {
+    let recording = dir.join("recording.mcap");
+    ptbd_ok(&[
+        "report",
+        recording.to_str().unwrap(),
+        "--out",
+        dir.to_str().unwrap(),
+    ])
+}
+
 /// An empty scratch directory named after the test and the process.
 pub fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("ptbd-{name}-{}", std::process::id()));

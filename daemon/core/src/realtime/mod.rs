@@ -757,3 +757,58 @@ impl LoopCore {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::chassis::Drivetrain;
+    use crate::driver::DriverConfig;
+    use crate::evaluation::Tolerance;
+    use crate::schedule::Schedule;
+    use crate::vehicle::GenericVehicle;
+
+    fn controller() -> Controller {
+        let schedule = Schedule::new("s", vec![0.0, 10.0], vec![0.0, 5.0], vec![0.0, 0.0]).unwrap();
+        let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+        let d = DriverConfig::default();
+        Controller::new(
+            schedule,
+            vehicle,
+            Drivetrain::default(),
+            &d,
+            Tolerance::default(),
+            0.001,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_ramp_steeper_than_the_acceleration_limit_is_refused() {
+        let c = controller();
+        assert!(LoopPolicy::new(&RealtimeOptions::default(), &c).is_ok());
+        // 2 m/s² is 14 rad/s² at the shaft (3.5 / 0.5 m): a 10 rad/s² limit cannot keep it.
+        let tight = |limits: Limits| RealtimeOptions {
+            limits,
+            ..RealtimeOptions::default()
+        };
+        let e = LoopPolicy::new(
+            &tight(Limits {
+                setpoint_acceleration_max_rad_s2: 10.0,
+                ..Limits::default()
+            }),
+            &c,
+        )
+        .unwrap_err();
+        assert!(e.starts_with("realtime.safe_stop_decel_mps2 = 2 m/s² is 14 rad/s² at the dyno, above limits.setpoint_acceleration_max_rad_s2 = 10"), "{e}");
+        // The E-stop's 5 m/s² (35 rad/s²) against a 20 rad/s² limit.
+        let e = LoopPolicy::new(
+            &tight(Limits {
+                setpoint_acceleration_max_rad_s2: 20.0,
+                ..Limits::default()
+            }),
+            &c,
+        )
+        .unwrap_err();
+        assert!(e.starts_with("limits.estop_decel_mps2 = 5 m/s²"), "{e}");
+    }
+}
