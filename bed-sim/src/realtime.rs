@@ -14,14 +14,20 @@
 //!   released, neutral, the speed set-point ramps from the current dyno speed to standstill at
 //!   [`RealtimeOptions::safe_stop_decel_rad_s2`] one period at a time (bed time, never
 //!   compressed: the bed steps its physics by exactly one period per tick), then holds 0;
-//! - resume policy: a fresh `SPEED` set-point received after the safe stop began, with the
-//!   daemon alive, resumes following;
+//! - run binding ([`Binding`]): the bed follows one daemon run at a time. The first set-point
+//!   of a run (a `run_id` other than 0) binds the bed to it; set-points and pedals of another
+//!   run are refused while it is bound. A safe stop of the bed's own (timeout, daemon lost)
+//!   ends the run: it is never resumed; only a new run (another run id, with the daemon's
+//!   token present, so after a lost token a fresh one) moves the dyno again. A commanded stop
+//!   (`SAFE_STOP`) keeps the run bound while the daemon ramps down, and is not left either;
+//!   set-points of run 0 (a daemon's probe between runs) only ever ask for `IDLE`;
 //! - an `IDLE` set-point (dyno unpowered) cannot be simulated by a speed-controlled dyno: the
 //!   bed ramps to standstill as in a safe stop and holds there (not counted as a safe stop).
 //!
 //! [`accept`] is the filter the shell applies to every arriving message before it becomes the
-//! newest: a higher `header.sequence_number` than the one held, or the held one is stale (so a
-//! restarted publisher counting from 0 again is heard).
+//! newest: of the bound run (or, when none is bound, of any run but the one that ended), and a
+//! higher `header.sequence_number` than the one held, or another run than the held one's, or
+//! the held one is stale (so a restarted publisher counting from 0 again is heard).
 
 use std::fmt;
 use std::str::FromStr;
@@ -167,18 +173,95 @@ impl RealtimeOptions {
     }
 }
 
-/// Whether `candidate`, arriving at `now_ns`, replaces `held` as the newest message: its
-/// sequence is higher, or what is held is older than `stale_ns` (a restarted publisher).
-pub fn accept<M: Message>(
+/// A message that belongs to a daemon run.
+pub trait OfRun: Message {
+    /// The run's id (0: none).
+    fn run_id(&self) -> u64;
+}
+
+impl OfRun for DynoSetpoint {
+    fn run_id(&self) -> u64 {
+        self.run_id
+    }
+}
+
+impl OfRun for DriverPedals {
+    fn run_id(&self) -> u64 {
+        self.run_id
+    }
+}
+
+/// Which daemon run the bed follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Binding {
+    /// No run: the next set-point of a new run binds the bed.
+    Open {
+        /// The run the bed ended on its own (0: none); it never binds again.
+        ended: u64,
+    },
+    /// Following this run's set-points only.
+    Bound {
+        /// The run's id.
+        run: u64,
+    },
+}
+
+impl Default for Binding {
+    fn default() -> Self {
+        Self::Open { ended: 0 }
+    }
+}
+
+impl Binding {
+    /// The bound run, 0 when none (what the bed's measurements carry).
+    pub fn run(&self) -> u64 {
+        match *self {
+            Self::Bound { run } => run,
+            Self::Open { .. } => 0,
+        }
+    }
+}
+
+/// What [`accept`] says of an arriving message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// The newest message now.
+    Accepted,
+    /// Not newer than the one held (a duplicate or reordered).
+    Older,
+    /// Of another run than the bound one.
+    ForeignRun,
+    /// Of the run the bed ended on its own.
+    EndedRun,
+}
+
+/// Whether `candidate`, arriving at `now_ns`, replaces `held` as the newest message under
+/// `binding`: it is of the bound run (or of any run but the ended one when none is bound),
+/// and its sequence is higher, or it is of another run than the held one (a new run counts
+/// from 0), or what is held is older than `stale_ns` (a restarted publisher).
+pub fn accept<M: OfRun>(
     held: Option<&Stamped<M>>,
     candidate: &M,
     now_ns: u64,
     stale_ns: u64,
-) -> bool {
-    held.is_none_or(|old| {
+    binding: Binding,
+) -> Admission {
+    let run = candidate.run_id();
+    match binding {
+        Binding::Bound { run: bound } if run != bound => return Admission::ForeignRun,
+        Binding::Open { ended } if ended != 0 && run == ended => return Admission::EndedRun,
+        _ => {}
+    }
+    let newer = held.is_none_or(|old| {
         now_ns.saturating_sub(old.received_ns) > stale_ns
+            || old.msg.run_id() != run
             || candidate.header().sequence_number > old.msg.header().sequence_number
-    })
+    });
+    if newer {
+        Admission::Accepted
+    } else {
+        Admission::Older
+    }
 }
 
 /// The daemon's liveliness token as the bed sees it.
@@ -260,8 +343,10 @@ pub struct BedTick {
     pub mode: Mode,
     /// A safe stop began this period, and why.
     pub stopped: Option<StopReason>,
-    /// A safe stop was left this period.
-    pub resumed: bool,
+    /// The run bound this period.
+    pub bound: Option<u64>,
+    /// The bed ended this run on its own this period (it is never resumed).
+    pub ended: Option<u64>,
     /// Telemetry is due this period.
     pub telemetry_due: bool,
 }
@@ -276,6 +361,7 @@ pub struct BedLoop {
     dyno_speed_rad_s: f64,
     steps: u64,
     safe_stops: u64,
+    binding: Binding,
 }
 
 /// Speed and acceleration for one step of the ramp from `speed_rad_s` to 0 at `decel`, and the
@@ -311,7 +397,13 @@ impl BedLoop {
             dyno_speed_rad_s: 0.0,
             steps: 0,
             safe_stops: 0,
+            binding: Binding::default(),
         })
+    }
+
+    /// The run the bed follows.
+    pub fn binding(&self) -> Binding {
+        self.binding
     }
 
     /// The settings.
@@ -339,8 +431,24 @@ impl BedLoop {
         1.0 / self.options.rate_hz
     }
 
+    /// This period's binding (a new run binds an open bed, see the module doc); the run bound.
+    fn bind(&mut self, input: &BedTickInput) -> Option<u64> {
+        let sp = input.setpoint?;
+        let run = sp.msg.run_id;
+        let fresh = input.now_ns.saturating_sub(sp.received_ns) <= self.options.stale_ns();
+        match self.binding {
+            Binding::Open { ended }
+                if run != 0 && run != ended && fresh && input.daemon != DaemonToken::Lost =>
+            {
+                self.binding = Binding::Bound { run };
+                Some(run)
+            }
+            _ => None,
+        }
+    }
+
     /// This period's transition of the mode; the reason when a safe stop begins.
-    fn transition(&self, input: &BedTickInput) -> (Mode, Option<StopReason>) {
+    fn transition(&self, input: &BedTickInput, bound_now: bool) -> (Mode, Option<StopReason>) {
         let stale_ns = self.options.stale_ns();
         let is_fresh = |received_ns: u64| input.now_ns.saturating_sub(received_ns) <= stale_ns;
         let daemon_lost = input.daemon == DaemonToken::Lost;
@@ -348,35 +456,37 @@ impl BedLoop {
             // Set-points are never cleared: without one the bed is still waiting.
             return (self.mode, None);
         };
-        match self.mode {
-            Mode::SafeStop { since_ns } => {
-                let resume = sp.received_ns > since_ns
-                    && is_fresh(sp.received_ns)
-                    && sp.msg.mode == SetpointMode::Speed
-                    && !daemon_lost;
-                (if resume { Mode::Following } else { self.mode }, None)
-            }
-            _ => {
-                let reason = if daemon_lost {
-                    Some(StopReason::DaemonLost)
-                } else if !is_fresh(sp.received_ns) {
-                    Some(StopReason::Timeout)
-                } else if sp.msg.mode == SetpointMode::SafeStop {
-                    Some(StopReason::Commanded)
-                } else {
-                    None
-                };
-                match (reason, sp.msg.mode) {
-                    (Some(reason), _) => (
-                        Mode::SafeStop {
-                            since_ns: input.now_ns,
-                        },
-                        Some(reason),
-                    ),
-                    (None, SetpointMode::Idle) => (Mode::Idle, None),
-                    (None, _) => (Mode::Following, None),
-                }
-            }
+        let bound = self.binding.run();
+        if matches!(self.mode, Mode::SafeStop { .. }) && !bound_now {
+            // A stop is never left by its run: only a new run moves the dyno again.
+            return (self.mode, None);
+        }
+        if bound == 0 {
+            // No run: only a probe's IDLE is obeyed.
+            let idle = sp.msg.mode == SetpointMode::Idle && is_fresh(sp.received_ns);
+            return (if idle { Mode::Idle } else { self.mode }, None);
+        }
+        // A set-point of another run (in the slot for a moment, when the bed was bound) is no
+        // fresh set-point of the bound run.
+        let own_fresh = sp.msg.run_id == bound && is_fresh(sp.received_ns);
+        let reason = if daemon_lost {
+            Some(StopReason::DaemonLost)
+        } else if !own_fresh {
+            Some(StopReason::Timeout)
+        } else if sp.msg.mode == SetpointMode::SafeStop {
+            Some(StopReason::Commanded)
+        } else {
+            None
+        };
+        match (reason, sp.msg.mode) {
+            (Some(reason), _) => (
+                Mode::SafeStop {
+                    since_ns: input.now_ns,
+                },
+                Some(reason),
+            ),
+            (None, SetpointMode::Idle) => (Mode::Idle, None),
+            (None, _) => (Mode::Following, None),
         }
     }
 
@@ -386,10 +496,26 @@ impl BedLoop {
         let stale_ns = self.options.stale_ns();
         let is_fresh = |received_ns: u64| input.now_ns.saturating_sub(received_ns) <= stale_ns;
         let previous = self.mode;
-        let (mode, stopped) = self.transition(input);
+        let bound = self.bind(input);
+        let (mode, stopped) = self.transition(input, bound.is_some());
         self.mode = mode;
         self.safe_stops += u64::from(stopped.is_some());
-        let resumed = matches!(previous, Mode::SafeStop { .. }) && mode == Mode::Following;
+        // A stop of the bed's own ends the run; so does a timeout or a lost daemon during a
+        // commanded stop.
+        let bound_run = self.binding.run();
+        let own_stop = matches!(mode, Mode::SafeStop { .. })
+            && (input.daemon == DaemonToken::Lost
+                || input.setpoint.is_none_or(|sp| {
+                    sp.msg.run_id != bound_run
+                        || input.now_ns.saturating_sub(sp.received_ns) > stale_ns
+                }));
+        let ended = match self.binding {
+            Binding::Bound { run } if own_stop => {
+                self.binding = Binding::Open { ended: run };
+                Some(run)
+            }
+            _ => None,
+        };
         let ramping = |m: Mode| matches!(m, Mode::Idle | Mode::SafeStop { .. });
         if ramping(mode) && !ramping(previous) {
             self.ramp_rad_s = self.dyno_speed_rad_s;
@@ -399,7 +525,8 @@ impl BedLoop {
                 self.applied_sequence = sp.msg.header.sequence_number;
                 let age_s = input.now_ns.saturating_sub(sp.received_ns) as f64 * 1e-9;
                 let (accelerator, brake, drive) = match input.pedals {
-                    Some(p) if is_fresh(p.received_ns) => (
+                    // Fresh pedals of the run followed; any others are released.
+                    Some(p) if is_fresh(p.received_ns) && p.msg.run_id == sp.msg.run_id => (
                         p.msg.accelerator,
                         p.msg.brake,
                         p.msg.drive_mode == DriveMode::Drive,
@@ -447,7 +574,8 @@ impl BedLoop {
             applied_sequence: self.applied_sequence,
             mode,
             stopped,
-            resumed,
+            bound,
+            ended,
             telemetry_due: self.steps % telemetry_every == 0,
         }
     }
@@ -526,26 +654,43 @@ mod tests {
     }
 
     #[test]
-    fn newer_or_after_a_stale_one_is_accepted() {
-        let sp = |seq: u64| DynoSetpoint {
+    fn newer_or_after_a_stale_one_or_of_a_new_run_is_accepted() {
+        let sp = |seq: u64, run_id: u64| DynoSetpoint {
             header: ptb_protocol::Header::new(seq, 0),
             test_time_s: 0.0,
             speed_rad_s: 0.0,
             acceleration_rad_s2: 0.0,
             hold_s: 0.0,
             mode: SetpointMode::Speed,
+            run_id,
         };
         let held = Stamped {
-            msg: sp(5),
+            msg: sp(5, 7),
             received_ns: 1_000,
         };
-        assert!(accept(None, &sp(0), 0, 100));
-        assert!(accept(Some(&held), &sp(6), 1_050, 100));
-        assert!(!accept(Some(&held), &sp(5), 1_050, 100), "duplicate");
-        assert!(!accept(Some(&held), &sp(4), 1_050, 100), "reordered");
-        assert!(
-            accept(Some(&held), &sp(1), 1_101, 100),
-            "a restart after a stale one"
+        let bound = Binding::Bound { run: 7 };
+        let open = Binding::default();
+        use Admission::*;
+        assert_eq!(accept(None, &sp(0, 7), 0, 100, open), Accepted);
+        assert_eq!(accept(Some(&held), &sp(6, 7), 1_050, 100, bound), Accepted);
+        assert_eq!(accept(Some(&held), &sp(5, 7), 1_050, 100, bound), Older);
+        assert_eq!(accept(Some(&held), &sp(4, 7), 1_050, 100, bound), Older);
+        // A restart after a stale one.
+        assert_eq!(accept(Some(&held), &sp(1, 7), 1_101, 100, bound), Accepted);
+        // Another run while bound, fresh or not, whatever its sequence.
+        assert_eq!(
+            accept(Some(&held), &sp(9, 8), 1_050, 100, bound),
+            ForeignRun
         );
+        assert_eq!(
+            accept(Some(&held), &sp(9, 8), 9_000, 100, bound),
+            ForeignRun
+        );
+        assert_eq!(accept(None, &sp(0, 0), 0, 100, bound), ForeignRun);
+        // Open: a new run counts from 0 again; the ended run is refused.
+        assert_eq!(accept(Some(&held), &sp(0, 8), 1_050, 100, open), Accepted);
+        let ended = Binding::Open { ended: 7 };
+        assert_eq!(accept(Some(&held), &sp(6, 7), 1_050, 100, ended), EndedRun);
+        assert_eq!(accept(Some(&held), &sp(0, 8), 1_050, 100, ended), Accepted);
     }
 }

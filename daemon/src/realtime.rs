@@ -28,6 +28,7 @@ use ptb_protocol::{
 };
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::controller::Controller;
+use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopEnd, LoopPolicy, RealtimeOptions, TickInput};
 use ptbd_rt::{monotonic_ns, setup_current_thread, Newest, PeriodTimer, Read};
 use zenoh::Session;
@@ -37,10 +38,44 @@ use crate::record::{Event, RecordSink, StepRow};
 use crate::runner::{summarize, RunInfo};
 use crate::summary::Summary;
 
+/// The storage of the newest telemetry for the loop's limits, lock-free: each value on its
+/// own, so a tick may pair values of two consecutive samples (10 ms apart), harmless for limits
+/// with persistence.
+#[derive(Default)]
+struct StorageCell {
+    present: AtomicBool,
+    soc: AtomicU64,
+    voltage_v: AtomicU64,
+    current_a: AtomicU64,
+}
+
+impl StorageCell {
+    fn put(&self, t: &PowertrainTelemetry) {
+        if let Some(s) = Storage::of(t) {
+            self.soc.store(s.soc.to_bits(), Ordering::Relaxed);
+            self.voltage_v
+                .store(s.voltage_v.to_bits(), Ordering::Relaxed);
+            self.current_a
+                .store(s.current_a.to_bits(), Ordering::Relaxed);
+            self.present.store(true, Ordering::Release);
+        }
+    }
+
+    fn get(&self) -> Option<Storage> {
+        self.present.load(Ordering::Acquire).then(|| Storage {
+            soc: f64::from_bits(self.soc.load(Ordering::Relaxed)),
+            voltage_v: f64::from_bits(self.voltage_v.load(Ordering::Relaxed)),
+            current_a: f64::from_bits(self.current_a.load(Ordering::Relaxed)),
+        })
+    }
+}
+
 /// Shared between the Zenoh callbacks and the loop thread; never locked by the loop.
 #[derive(Default)]
 struct Inbox {
-    measurement: Newest<Stamped<DynoMeasurement>, 9>,
+    /// The newest telemetry's storage, for the limits.
+    storage: StorageCell,
+    measurement: Newest<Stamped<DynoMeasurement>, 10>,
     /// First and newest telemetry, for the summary (read by the main thread only).
     telemetry: Mutex<(Option<PowertrainTelemetry>, Option<PowertrainTelemetry>)>,
     bed_alive: AtomicBool,
@@ -85,7 +120,8 @@ fn transport(e: impl std::fmt::Display) -> LinkError {
 }
 
 /// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop` set →
-/// the controlled stop, the run incomplete.
+/// the controlled stop, the run incomplete. The caller holds the daemon's claim on the bed
+/// ([`crate::link::claim_bed`]) for the run.
 pub fn run(
     controller: Controller,
     session: &Session,
@@ -118,6 +154,7 @@ pub fn run(
         let record = record.clone();
         ptb_zenoh::subscribe::<PowertrainTelemetry>(session, bed_id, move |m| match m {
             Ok(t) => {
+                inbox.storage.put(&t);
                 if let Ok(mut held) = inbox.telemetry.lock() {
                     held.0.get_or_insert(t);
                     held.1 = Some(t);
@@ -146,8 +183,6 @@ pub fn run(
         })
         .map_err(transport)?
     };
-    let _daemon_token = ptb_zenoh::liveliness::declare(session, &keys::daemon_liveliness(bed_id))
-        .map_err(transport)?;
     let mut outbox = Outbox {
         setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
@@ -157,14 +192,30 @@ pub fn run(
         last_setpoint: None,
     };
 
-    // Start only once the bed is alive and measuring.
+    // Start only once the bed is alive, measuring and free: bound to no run, or to this one
+    // (a bed following another daemon's run is refused).
     let deadline = monotonic_ns() + (options.startup_timeout_s * 1e9) as u64;
-    while !(inbox.bed_alive.load(Ordering::Relaxed) && inbox.measurement.load() != Read::Empty) {
+    let bound_elsewhere = |m: Read<Stamped<DynoMeasurement>>| {
+        m.value()
+            .map(|m| m.msg.run_id)
+            .filter(|&r| r != 0 && r != info.run_id)
+    };
+    while !(inbox.bed_alive.load(Ordering::Relaxed)
+        && inbox.measurement.load() != Read::Empty
+        && bound_elsewhere(inbox.measurement.load()).is_none())
+    {
         if monotonic_ns() > deadline {
-            return Err(LinkError::Transport(format!(
-                "bed `{bed_id}` is not alive and measuring after {} s (is it running in real time on the configured endpoints?)",
-                options.startup_timeout_s
-            )));
+            return Err(LinkError::Transport(
+                match bound_elsewhere(inbox.measurement.load()) {
+                    Some(other) => format!(
+                        "bed `{bed_id}` follows run {other} of another daemon: refused (one daemon per bed)"
+                    ),
+                    None => format!(
+                        "bed `{bed_id}` is not alive and measuring after {} s (is it running in real time on the configured endpoints?)",
+                        options.startup_timeout_s
+                    ),
+                },
+            ));
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -268,6 +319,7 @@ fn emergency_stop(
             accelerator: 0.0,
             brake: 0.0,
             drive_mode: ptb_protocol::DriveMode::Ready,
+            run_id: last.run_id,
         });
         // Within the limits, as every set-point.
         let (speed, accel) = limit_state.clamp(
@@ -321,6 +373,7 @@ fn control_loop(
             stop_requested: stop.load(Ordering::Relaxed),
             estop: inbox.estop.load(Ordering::Relaxed),
             recording_failed: outbox.record.as_ref().is_some_and(RecordSink::failed),
+            storage: inbox.storage.get(),
         });
         if let Some(fired) = &out.watchdog {
             tracing::warn!(

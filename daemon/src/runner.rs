@@ -11,6 +11,7 @@ use crate::summary::{Summary, MIN_SPEED_R2};
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
 use ptbd_core::controller::Controller;
+use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
 use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::units::{j_to_kwh, mps_to_kmh};
@@ -90,6 +91,7 @@ pub fn run(
             // Virtual time: a stop is the stop flag's; the E-stop key is the real-time loop's.
             estop: false,
             recording_failed: record.is_some_and(RecordSink::failed),
+            storage: link.telemetry().as_ref().and_then(Storage::of),
         });
         if let (Some(sink), Some(fired)) = (record, &out.watchdog) {
             sink.send(Event::Watchdog(fired.clone()));

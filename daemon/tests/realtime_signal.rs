@@ -226,3 +226,104 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
     let steps = summary["steps"].as_u64().unwrap();
     assert!((5_000..120_000).contains(&steps), "{steps}");
 }
+
+/// SIGKILL of the daemon mid-run: the bed ramps the dyno down on its own when the daemon's
+/// token goes, ends the run, and neither the killed run's stray set-points nor a new run
+/// without a daemon's token move it again.
+#[test]
+fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-kill-daemon");
+    let bed_endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
+        &ZenohConfig::listening(vec![bed_endpoint.clone()]),
+        "kill",
+        &BedOptions::default(),
+    )
+    .unwrap();
+    // The watcher talks to the bed directly: its measurements, and stray set-points.
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![bed_endpoint.clone()])).unwrap();
+    type Seen = std::sync::Arc<std::sync::Mutex<Vec<(Instant, ptb_protocol::DynoMeasurement)>>>;
+    let seen: Seen = Default::default();
+    let _watch = {
+        let seen = seen.clone();
+        ptb_zenoh::subscribe::<ptb_protocol::DynoMeasurement>(&session, "kill", move |m| {
+            seen.lock().unwrap().push((Instant::now(), m.unwrap()));
+        })
+        .unwrap()
+    };
+    let latest = || seen.lock().unwrap().last().map(|(_, m)| *m);
+    let config = out.join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = \"kill\"\n\
+             [zenoh]\nlisten = []\nconnect = [{bed_endpoint:?}]\n[realtime]\nmax_measurement_age_ms = 1000\n"
+        ),
+    )
+    .unwrap();
+    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
+    // Kill it once the bed follows its run at speed.
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let run_id = loop {
+        if let Some(m) = latest().filter(|m| m.run_id != 0 && m.speed_rad_s > 5.0) {
+            break m.run_id;
+        }
+        assert!(Instant::now() < deadline, "no run at speed: {:?}", latest());
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let killed = Instant::now();
+    // The bed's own stop: at 20 rad/s² from at most 30 rad/s, still within 3 s; the run ended.
+    std::thread::sleep(Duration::from_secs(3));
+    let after = latest().unwrap();
+    assert_eq!(after.run_id, 0, "the run ended: {after:?}");
+    assert!(after.speed_rad_s.abs() < 0.5, "{after:?}");
+    let at_kill: Vec<_> = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, _)| *t >= killed)
+        .map(|(_, m)| m.speed_rad_s)
+        .collect();
+    assert!(at_kill[0] > 3.0, "moving when killed: {}", at_kill[0]);
+    // Stray set-points: the killed run's (late ones), then a new run's without a daemon's token.
+    let mut stray = ptb_zenoh::publisher::<ptb_protocol::DynoSetpoint>(&session, "kill").unwrap();
+    let strays = Instant::now();
+    for (k, run) in (0..1000u64).map(|k| (k, if k < 500 { run_id } else { run_id + 1 })) {
+        stray
+            .put(&ptb_protocol::DynoSetpoint {
+                header: ptb_protocol::Header::new(1_000_000 + k, 0),
+                test_time_s: 60.0,
+                speed_rad_s: 20.0,
+                acceleration_rad_s2: 0.0,
+                hold_s: 1e-3,
+                mode: ptb_protocol::SetpointMode::Speed,
+                run_id: run,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let during: Vec<_> = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(t, _)| *t >= strays)
+        .map(|(_, m)| *m)
+        .collect();
+    let stats = bed.finish().unwrap();
+    assert!(during.len() > 500, "{} measurements", during.len());
+    assert!(
+        during
+            .iter()
+            .all(|m| m.run_id == 0 && m.speed_rad_s.abs() < 0.5),
+        "the dyno moved: {:?}",
+        during.iter().map(|m| m.speed_rad_s).fold(0.0, f64::max)
+    );
+    // The killed run's set-points were refused as the ended run's; one safe stop (the bed's).
+    assert!(stats.other_run >= 450, "{stats:?}");
+    assert_eq!(stats.safe_stops, 1, "{stats:?}");
+}

@@ -26,8 +26,8 @@ const ENCAPSULATION_LEN: usize = 4;
 /// serialized payloads are 4-byte aligned); such padding is tolerated.
 const BODY_PADDING_ALIGNMENT: usize = 4;
 /// Initial capacity of [`encode`]'s buffer; every message fits (the largest,
-/// `LoopStatistics`, is 188 bytes).
-const ENCODE_CAPACITY: usize = 192;
+/// `LoopStatistics`, is 196 bytes).
+const ENCODE_CAPACITY: usize = 196;
 
 /// Encodes `msg` as a CDR_LE payload in a new buffer.
 ///

@@ -16,9 +16,10 @@
 //!     acceleration_rad_s2: 0.5,
 //!     hold_s: 0.001,
 //!     mode: SetpointMode::Speed,
+//!     run_id: 1,
 //! };
 //! let bytes = encode(&setpoint);
-//! assert_eq!(bytes.len(), 61);
+//! assert_eq!(bytes.len(), 76);
 //! assert_eq!(decode::<DynoSetpoint>(&bytes), Ok(setpoint));
 //! assert_eq!(keys::key::<DynoSetpoint>("bed1"), "ptb/v1/bed1/dyno/setpoint");
 //! ```

@@ -130,6 +130,9 @@ pub struct DynoSetpoint {
     pub hold_s: f64,
     /// What the dyno is asked to do.
     pub mode: SetpointMode,
+    /// The daemon run this set-point belongs to (0: none, e.g. a probe between runs). A bed
+    /// binds to one run and refuses set-points of another.
+    pub run_id: u64,
 }
 
 /// Dynamometer measurement, published by the bed in answer to set-points.
@@ -151,6 +154,9 @@ pub struct DynoMeasurement {
     pub speed_rad_s: f64,
     /// Bit flags of [`status`](crate::status); [`status::OK`] is 0.
     pub status: u32,
+    /// The daemon run the bed is bound to (the `run_id` of the set-points it follows; 0:
+    /// none). A daemon refuses measurements of another run.
+    pub run_id: u64,
 }
 
 /// Driver commands (pedals and drive selector), published by the daemon
@@ -171,6 +177,8 @@ pub struct DriverPedals {
     pub brake: f64,
     /// Drive selector.
     pub drive_mode: DriveMode,
+    /// The daemon run these commands belong to (0: none).
+    pub run_id: u64,
 }
 
 /// Powertrain signals measured at the bed, published by the bed.
@@ -297,6 +305,8 @@ pub struct LoopStatistics {
     /// Round-trip time from a set-point's publication to the first
     /// measurement that echoes it (`setpoint_sequence`), µs.
     pub rtt_us: Percentiles,
+    /// The run these statistics belong to.
+    pub run_id: u64,
 }
 
 impl Message for DynoSetpoint {

@@ -61,6 +61,7 @@ pub struct DynoSetpointWire {
     acceleration_rad_s2: f64,
     hold_s: f64,
     mode: u8,
+    run_id: u64,
 }
 
 impl TryFrom<DynoSetpointWire> for DynoSetpoint {
@@ -73,6 +74,7 @@ impl TryFrom<DynoSetpointWire> for DynoSetpoint {
             acceleration_rad_s2: raw.acceleration_rad_s2,
             hold_s: raw.hold_s,
             mode: raw.mode.try_into()?,
+            run_id: raw.run_id,
         })
     }
 }
@@ -85,6 +87,7 @@ pub struct DriverPedalsWire {
     accelerator: f64,
     brake: f64,
     drive_mode: u8,
+    run_id: u64,
 }
 
 impl TryFrom<DriverPedalsWire> for DriverPedals {
@@ -96,6 +99,7 @@ impl TryFrom<DriverPedalsWire> for DriverPedals {
             accelerator: raw.accelerator,
             brake: raw.brake,
             drive_mode: raw.drive_mode.try_into()?,
+            run_id: raw.run_id,
         })
     }
 }

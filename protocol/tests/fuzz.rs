@@ -42,16 +42,26 @@ fn hold_s() -> impl Strategy<Value = f64> {
 }
 
 fn setpoint() -> impl Strategy<Value = DynoSetpoint> {
-    (header(), time_s(), finite(), finite(), hold_s(), 0u8..3).prop_map(
-        |(header, t, speed, accel, hold_s, mode)| DynoSetpoint {
-            header,
-            test_time_s: t,
-            speed_rad_s: speed,
-            acceleration_rad_s2: accel,
-            hold_s,
-            mode: SetpointMode::try_from(mode).expect("valid mode"),
-        },
+    (
+        header(),
+        time_s(),
+        finite(),
+        finite(),
+        hold_s(),
+        0u8..3,
+        any::<u64>(),
     )
+        .prop_map(
+            |(header, t, speed, accel, hold_s, mode, run_id)| DynoSetpoint {
+                header,
+                test_time_s: t,
+                speed_rad_s: speed,
+                acceleration_rad_s2: accel,
+                hold_s,
+                mode: SetpointMode::try_from(mode).expect("valid mode"),
+                run_id,
+            },
+        )
 }
 
 fn measurement() -> impl Strategy<Value = DynoMeasurement> {
@@ -62,29 +72,40 @@ fn measurement() -> impl Strategy<Value = DynoMeasurement> {
         finite(),
         finite(),
         0u32..16,
+        any::<u64>(),
     )
         .prop_map(
-            |(header, setpoint_sequence, t, torque, speed, status)| DynoMeasurement {
+            |(header, setpoint_sequence, t, torque, speed, status, run_id)| DynoMeasurement {
                 header,
                 setpoint_sequence,
                 bed_time_s: t,
                 shaft_torque_nm: torque,
                 speed_rad_s: speed,
                 status,
+                run_id,
             },
         )
 }
 
 fn pedals() -> impl Strategy<Value = DriverPedals> {
-    (header(), time_s(), fraction(), fraction(), 0u8..3).prop_map(
-        |(header, t, accelerator, brake, mode)| DriverPedals {
-            header,
-            test_time_s: t,
-            accelerator,
-            brake,
-            drive_mode: DriveMode::try_from(mode).expect("valid drive mode"),
-        },
+    (
+        header(),
+        time_s(),
+        fraction(),
+        fraction(),
+        0u8..3,
+        any::<u64>(),
     )
+        .prop_map(
+            |(header, t, accelerator, brake, mode, run_id)| DriverPedals {
+                header,
+                test_time_s: t,
+                accelerator,
+                brake,
+                drive_mode: DriveMode::try_from(mode).expect("valid drive mode"),
+                run_id,
+            },
+        )
 }
 
 fn telemetry() -> impl Strategy<Value = PowertrainTelemetry> {
@@ -192,18 +213,22 @@ fn loop_statistics() -> impl Strategy<Value = LoopStatistics> {
         rate_hz(),
         (any::<u64>(), any::<u64>()),
         [percentiles(), percentiles(), percentiles(), percentiles()],
+        any::<u64>(),
     )
         .prop_map(
-            |(header, t, rate_hz, (steps, missed), [jitter, compute, age, rtt])| LoopStatistics {
-                header,
-                test_time_s: t,
-                rate_hz,
-                steps,
-                missed_deadlines: missed,
-                jitter_us: jitter,
-                compute_us: compute,
-                measurement_age_us: age,
-                rtt_us: rtt,
+            |(header, t, rate_hz, (steps, missed), [jitter, compute, age, rtt], run_id)| {
+                LoopStatistics {
+                    header,
+                    test_time_s: t,
+                    rate_hz,
+                    steps,
+                    missed_deadlines: missed,
+                    jitter_us: jitter,
+                    compute_us: compute,
+                    measurement_age_us: age,
+                    rtt_us: rtt,
+                    run_id,
+                }
             },
         )
 }
@@ -253,7 +278,7 @@ fn round_trips<M: Message + PartialEq + Debug>(msg: M, len: usize) -> Result<(),
 proptest! {
     #[test]
     fn valid_setpoints_round_trip(msg in setpoint()) {
-        round_trips(msg, 61)?;
+        round_trips(msg, 76)?;
     }
 
     #[test]
@@ -272,12 +297,12 @@ proptest! {
     fn valid_measurements_round_trip(msg in measurement()) {
         prop_assert_eq!(msg.status & !(status::DYNO_FAULT | status::TORQUE_OVERRANGE
             | status::SPEED_OVERRANGE | status::NOT_READY), 0);
-        round_trips(msg, 64)?;
+        round_trips(msg, 76)?;
     }
 
     #[test]
     fn valid_pedals_round_trip(msg in pedals()) {
-        round_trips(msg, 53)?;
+        round_trips(msg, 68)?;
     }
 
     #[test]
@@ -292,7 +317,7 @@ proptest! {
 
     #[test]
     fn valid_loop_statistics_round_trip(msg in loop_statistics()) {
-        round_trips(msg, 188)?;
+        round_trips(msg, 196)?;
     }
 
     /// Swapping two different percentiles of one field breaks the order, and
@@ -363,7 +388,7 @@ proptest! {
             ..msg
         };
         let bytes = encode(&msg);
-        prop_assert_eq!(bytes.len(), 188);
+        prop_assert_eq!(bytes.len(), 196);
         match msg.validate() {
             Ok(()) => prop_assert_eq!(decode::<LoopStatistics>(&bytes), Ok(msg)),
             Err(err) => prop_assert_eq!(decode::<LoopStatistics>(&bytes), Err(err)),

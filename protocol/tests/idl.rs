@@ -88,6 +88,7 @@ fn idl_structs_match_rust_serialization() {
             percentiles("compute_us"),
             percentiles("measurement_age_us"),
             percentiles("rtt_us"),
+            member("uint64", "run_id"),
         ]
     );
 }
@@ -190,7 +191,7 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 6 + 6 + 5 + 13 + 12 + 4 + 9);
+    assert_eq!(checked, 3 + 7 + 7 + 6 + 13 + 12 + 4 + 10);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
@@ -203,7 +204,7 @@ fn idl_offset_comments_are_right() {
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [57, 60, 49, 106, 112, 184]);
+    assert_eq!(sizes, [72, 72, 64, 106, 112, 192]);
     assert_eq!(body_len_comment(IDL, "Percentiles"), None, "not a message");
 }
 
@@ -220,7 +221,7 @@ fn percentiles_start_eight_aligned() {
             starts.push((name.as_str(), start));
         }
     }
-    assert_eq!(offset, 184);
+    assert_eq!(offset, 192);
     assert_eq!(
         starts,
         [
@@ -579,6 +580,7 @@ mod samples {
             acceleration_rad_s2: 0.0,
             hold_s: 0.0,
             mode: SetpointMode::Speed,
+            run_id: 0,
         }
     }
 
@@ -590,6 +592,7 @@ mod samples {
             shaft_torque_nm: 0.0,
             speed_rad_s: 0.0,
             status: status::OK,
+            run_id: 0,
         }
     }
 
@@ -600,6 +603,7 @@ mod samples {
             accelerator: 0.0,
             brake: 0.0,
             drive_mode: DriveMode::Drive,
+            run_id: 0,
         }
     }
 
@@ -636,6 +640,7 @@ mod samples {
             compute_us: Percentiles::default(),
             measurement_age_us: Percentiles::default(),
             rtt_us: Percentiles::default(),
+            run_id: 0,
         }
     }
 }

@@ -16,6 +16,7 @@ fn setpoint() -> DynoSetpoint {
         acceleration_rad_s2: -2.0,
         hold_s: 0.001,
         mode: SetpointMode::SafeStop,
+        run_id: 0x2122_2324_2526_2728,
     }
 }
 
@@ -27,6 +28,7 @@ fn measurement() -> DynoMeasurement {
         shaft_torque_nm: 250.0,
         speed_rad_s: 100.0,
         status: status::TORQUE_OVERRANGE | status::NOT_READY,
+        run_id: 1_765_787_000_123,
     }
 }
 
@@ -37,6 +39,7 @@ fn pedals() -> DriverPedals {
         accelerator: 0.3,
         brake: 0.0,
         drive_mode: DriveMode::Drive,
+        run_id: 1_765_787_000_123,
     }
 }
 
@@ -106,6 +109,7 @@ fn loop_statistics() -> LoopStatistics {
             p999: 600.0,
             max: 1200.0,
         },
+        run_id: 1_765_787_000_123,
     }
 }
 
@@ -131,18 +135,18 @@ fn round_trip<M: Message + PartialEq + Debug>(msg: &M, encoded_len: usize) {
 
 #[test]
 fn every_message_round_trips_with_its_fixed_size() {
-    round_trip(&setpoint(), 61);
-    round_trip(&measurement(), 64);
-    round_trip(&pedals(), 53);
+    round_trip(&setpoint(), 76);
+    round_trip(&measurement(), 76);
+    round_trip(&pedals(), 68);
     round_trip(&telemetry(), 110);
     round_trip(&state(), 116);
-    round_trip(&loop_statistics(), 188);
+    round_trip(&loop_statistics(), 196);
     for mode in [
         SetpointMode::Speed,
         SetpointMode::SafeStop,
         SetpointMode::Idle,
     ] {
-        round_trip(&DynoSetpoint { mode, ..setpoint() }, 61);
+        round_trip(&DynoSetpoint { mode, ..setpoint() }, 76);
     }
     for hold_s in [0.0, 1e-4, 0.02, 1.0] {
         round_trip(
@@ -150,7 +154,7 @@ fn every_message_round_trips_with_its_fixed_size() {
                 hold_s,
                 ..setpoint()
             },
-            61,
+            76,
         );
     }
     for drive_mode in [DriveMode::Off, DriveMode::Ready, DriveMode::Drive] {
@@ -159,7 +163,7 @@ fn every_message_round_trips_with_its_fixed_size() {
                 drive_mode,
                 ..pedals()
             },
-            53,
+            68,
         );
     }
     for phase in [
@@ -200,8 +204,9 @@ fn every_message_round_trips_with_its_fixed_size() {
         compute_us: Percentiles::default(),
         measurement_age_us: Percentiles::default(),
         rtt_us: Percentiles::default(),
+        run_id: 0,
     };
-    round_trip(&empty, 188);
+    round_trip(&empty, 196);
     let flat = Percentiles {
         p50: 7.0,
         p99: 7.0,
@@ -217,13 +222,13 @@ fn every_message_round_trips_with_its_fixed_size() {
                 missed_deadlines: u64::MAX,
                 ..loop_statistics()
             },
-            188,
+            196,
         );
     }
 }
 
 #[rustfmt::skip]
-const SETPOINT_GOLDEN: [u8; 61] = [
+const SETPOINT_GOLDEN: [u8; 76] = [
     // encapsulation: CDR_LE, options 0
     0x00, 0x01, 0x00, 0x00,
     // body  0: header.protocol_version = 1 (uint16), then 6 padding bytes to align 8
@@ -240,12 +245,14 @@ const SETPOINT_GOLDEN: [u8; 61] = [
     0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xc0,
     // body 48: hold_s = 0.001 = 0x3f50624dd2f1a9fc (double)
     0xfc, 0xa9, 0xf1, 0xd2, 0x4d, 0x62, 0x50, 0x3f,
-    // body 56: mode = SAFE_STOP (uint8); end of message, no trailing padding
-    0x01,
+    // body 56: mode = SAFE_STOP (uint8), then 7 padding bytes to align 8
+    0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body 64: run_id = 0x2122232425262728 (uint64); end of message
+    0x28, 0x27, 0x26, 0x25, 0x24, 0x23, 0x22, 0x21,
 ];
 
 #[rustfmt::skip]
-const MEASUREMENT_GOLDEN: [u8; 64] = [
+const MEASUREMENT_GOLDEN: [u8; 76] = [
     0x00, 0x01, 0x00, 0x00,
     // body  0: header.protocol_version = 1, 6 padding bytes
     0x01, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
@@ -261,12 +268,14 @@ const MEASUREMENT_GOLDEN: [u8; 64] = [
     0x00, 0x00, 0x00, 0x00, 0x00, 0x40, 0x6f, 0x40,
     // body 48: speed_rad_s = 100.0
     0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x59, 0x40,
-    // body 56: status = TORQUE_OVERRANGE | NOT_READY = 10 (uint32)
-    0x0a, 0x00, 0x00, 0x00,
+    // body 56: status = TORQUE_OVERRANGE | NOT_READY = 10 (uint32), then 4 padding bytes
+    0x0a, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00,
+    // body 64: run_id = 1_765_787_000_123 = 0x19b211b5d3b (uint64)
+    0x3b, 0x5d, 0x1b, 0x21, 0x9b, 0x01, 0x00, 0x00,
 ];
 
 #[rustfmt::skip]
-const LOOP_STATISTICS_GOLDEN: [u8; 188] = [
+const LOOP_STATISTICS_GOLDEN: [u8; 196] = [
     // encapsulation: CDR_LE, options 0
     0x00, 0x01, 0x00, 0x00,
     // body   0: header.protocol_version = 1, 6 padding bytes
@@ -315,6 +324,8 @@ const LOOP_STATISTICS_GOLDEN: [u8; 188] = [
     0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0x82, 0x40,
     // body 176: rtt_us.max = 1200.0
     0x00, 0x00, 0x00, 0x00, 0x00, 0xc0, 0x92, 0x40,
+    // body 184: run_id = 1_765_787_000_123 = 0x19b211b5d3b
+    0x3b, 0x5d, 0x1b, 0x21, 0x9b, 0x01, 0x00, 0x00,
 ];
 
 #[test]
@@ -413,6 +424,7 @@ fn hand_setpoint(m: &DynoSetpoint, big_endian: bool) -> Vec<u8> {
         .f64(m.acceleration_rad_s2)
         .f64(m.hold_s)
         .u8(m.mode.into())
+        .u64(m.run_id)
         .payload()
 }
 
@@ -424,6 +436,7 @@ fn hand_measurement(m: &DynoMeasurement, big_endian: bool) -> Vec<u8> {
         .f64(m.shaft_torque_nm)
         .f64(m.speed_rad_s)
         .u32(m.status)
+        .u64(m.run_id)
         .payload()
 }
 
@@ -434,6 +447,7 @@ fn hand_pedals(m: &DriverPedals, big_endian: bool) -> Vec<u8> {
         .f64(m.accelerator)
         .f64(m.brake)
         .u8(m.drive_mode.into())
+        .u64(m.run_id)
         .payload()
 }
 
@@ -483,6 +497,7 @@ fn hand_loop_statistics(m: &LoopStatistics, big_endian: bool) -> Vec<u8> {
         .percentiles(&m.compute_us)
         .percentiles(&m.measurement_age_us)
         .percentiles(&m.rtt_us)
+        .u64(m.run_id)
         .payload()
 }
 
@@ -930,41 +945,42 @@ fn oversized_payloads_are_rejected_unparsed() {
     assert_eq!(
         decode::<DynoMeasurement>(&largest),
         Err(DecodeError::TrailingBytes {
-            extra: MAX_PAYLOAD_BYTES - 64
+            extra: MAX_PAYLOAD_BYTES - 76
         })
     );
 }
 
 #[test]
 fn trailing_bytes_beyond_padding_are_rejected() {
-    // A 57-byte body may be padded to 60, no further.
-    let mut bytes = encode(&setpoint());
-    for extra in 1..=3 {
+    // A 106-byte body may be padded to 108, no further.
+    let mut bytes = encode(&telemetry());
+    for extra in 1..=2 {
         bytes.push(0);
-        assert_eq!(decode::<DynoSetpoint>(&bytes), Ok(setpoint()), "{extra}");
+        assert_eq!(
+            decode::<PowertrainTelemetry>(&bytes),
+            Ok(telemetry()),
+            "{extra}"
+        );
     }
     bytes.push(0);
     assert_eq!(
-        decode::<DynoSetpoint>(&bytes),
-        Err(DecodeError::TrailingBytes { extra: 4 })
+        decode::<PowertrainTelemetry>(&bytes),
+        Err(DecodeError::TrailingBytes { extra: 3 })
     );
-    // A 60-byte body is already aligned: nothing may follow.
+    // A body of a multiple of 4 bytes (every other message) is already aligned: nothing may
+    // follow.
+    let mut bytes = encode(&setpoint());
+    bytes.push(0);
+    assert_eq!(
+        decode::<DynoSetpoint>(&bytes),
+        Err(DecodeError::TrailingBytes { extra: 1 })
+    );
     let mut bytes = encode(&measurement());
     bytes.push(0);
     assert_eq!(
         decode::<DynoMeasurement>(&bytes),
         Err(DecodeError::TrailingBytes { extra: 1 })
     );
-    // A 106-byte body may be padded by 2.
-    let mut bytes = encode(&telemetry());
-    bytes.extend_from_slice(&[0, 0]);
-    assert_eq!(decode::<PowertrainTelemetry>(&bytes), Ok(telemetry()));
-    bytes.push(0);
-    assert_eq!(
-        decode::<PowertrainTelemetry>(&bytes),
-        Err(DecodeError::TrailingBytes { extra: 3 })
-    );
-    // So is a 184-byte body.
     let mut bytes = encode(&loop_statistics());
     bytes.push(0);
     assert_eq!(
@@ -991,16 +1007,16 @@ fn unknown_encapsulations_are_rejected() {
 
 #[test]
 fn decoding_as_the_wrong_type_fails_cleanly() {
-    // A set-point (61 bytes) is too short for telemetry and too short for
-    // a measurement: whatever the error, it is one.
+    // A set-point (76 bytes) is too short for telemetry. (It is as long as a
+    // measurement: CDR carries no type, the key tells which message it is.)
     let setpoint = encode(&setpoint());
     assert_eq!(
         decode::<PowertrainTelemetry>(&setpoint),
-        Err(DecodeError::Truncated { len: 61 })
+        Err(DecodeError::Truncated { len: 76 })
     );
     assert_eq!(
-        decode::<DynoMeasurement>(&setpoint),
-        Err(DecodeError::Truncated { len: 61 })
+        decode::<DaemonState>(&setpoint),
+        Err(DecodeError::Truncated { len: 76 })
     );
     assert_eq!(
         decode::<LoopStatistics>(&encode(&state())),
@@ -1010,7 +1026,7 @@ fn decoding_as_the_wrong_type_fails_cleanly() {
     let stats = encode(&loop_statistics());
     assert_eq!(
         decode::<DaemonState>(&stats),
-        Err(DecodeError::TrailingBytes { extra: 72 })
+        Err(DecodeError::TrailingBytes { extra: 80 })
     );
 }
 
@@ -1087,7 +1103,7 @@ fn serde_deserialize_of_the_types_matches_decode() {
     let (msg, consumed) =
         cdr_encoding::from_bytes::<DynoSetpoint, byteorder::LittleEndian>(&bytes[4..])
             .expect("plain serde decode");
-    assert_eq!((msg, consumed), (setpoint(), 57));
+    assert_eq!((msg, consumed), (setpoint(), 72));
     let mut bad = bytes;
     bad[4 + 56] = 9;
     let err = cdr_encoding::from_bytes::<DynoSetpoint, byteorder::LittleEndian>(&bad[4..])

@@ -77,6 +77,6 @@ pub fn run_meta(controller: &Controller, mode: &str, bed: &str) -> RunMeta {
         config: String::new(),
         drivetrain: Some(Drivetrain::default()),
         driver: Some(DriverConfig::default()),
-        run_id: 0,
+        run_id: ptbd::runner::new_run_id(),
     }
 }

@@ -17,17 +17,20 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use bed_sim::realtime::{accept, BedLoop, BedTick, BedTickInput, DaemonToken, RealtimeOptions};
-use bed_sim::{Bed, BedConfig};
-use ptb_protocol::{
-    decode, encode, DaemonState, DynoMeasurement, DynoSetpoint, Header, Message, Stamped,
+use bed_sim::realtime::{
+    accept, Admission, BedLoop, BedTick, BedTickInput, Binding, DaemonToken, OfRun, RealtimeOptions,
 };
+use bed_sim::{Bed, BedConfig};
+use ptb_protocol::{decode, encode, DaemonState, DynoMeasurement, DynoSetpoint, Header, Stamped};
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::realtime::{
     LoopCore, LoopEnd, LoopPolicy, RealtimeOptions as LoopOptions, TickInput,
 };
 use ptbd_rt::{Clock, MockClock, MockHandle};
+
+/// The daemon's run id in every Pair.
+pub const RUN_ID: u64 = 1_765_000_000_001;
 
 /// Most events a bounded drive handles before it calls the run a livelock.
 const MAX_EVENTS: u64 = 50_000_000;
@@ -133,15 +136,18 @@ pub struct DaemonTick {
 }
 
 /// What the bed's shell does with an arriving message: decode it, keep it in `held` if
-/// [`accept`] says it is newer; `false` when it was rejected.
-fn offer<M: Message>(
+/// [`accept`] says it is newer and of a run the bed takes; `false` when it was rejected.
+fn offer<M: OfRun>(
     held: &mut Option<Stamped<M>>,
     bytes: &[u8],
     now_ns: u64,
     stale_ns: u64,
+    binding: Binding,
 ) -> bool {
     match decode::<M>(bytes) {
-        Ok(msg) if accept(held.as_ref(), &msg, now_ns, stale_ns) => {
+        Ok(msg)
+            if accept(held.as_ref(), &msg, now_ns, stale_ns, binding) == Admission::Accepted =>
+        {
             *held = Some(Stamped {
                 msg,
                 received_ns: now_ns,
@@ -232,7 +238,8 @@ impl Pair {
         bed_phase_ns: u64,
         latency_ns: u64,
     ) -> Self {
-        let policy = LoopPolicy::new(options, &controller).expect("valid loop options");
+        let mut policy = LoopPolicy::new(options, &controller).expect("valid loop options");
+        policy.run_id = RUN_ID;
         let bed = BedLoop::new(Bed::new(bed).expect("valid bed"), bed_options.clone())
             .expect("valid bed options");
         let (clock, handle) = MockClock::new(0);
@@ -448,12 +455,12 @@ impl Pair {
                 Err(_) => self.daemon_rejected += 1,
             },
             Some(Wire::Setpoint(bytes)) => {
-                let held = &mut self.bed_input.setpoint;
-                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns));
+                let (held, binding) = (&mut self.bed_input.setpoint, self.bed.binding());
+                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns, binding));
             }
             Some(Wire::Pedals(bytes)) => {
-                let held = &mut self.bed_input.pedals;
-                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns));
+                let (held, binding) = (&mut self.bed_input.pedals, self.bed.binding());
+                self.bed_rejected += u64::from(!offer(held, &bytes, now, stale_ns, binding));
             }
             None => {}
         }
@@ -481,6 +488,7 @@ impl Pair {
                     shaft_torque_nm: t.output.shaft_torque_nm,
                     speed_rad_s: t.output.dyno_speed_rad_s,
                     status: t.output.status,
+                    run_id: self.bed.binding().run(),
                 };
                 if let Some((_, tamper)) = self.bed_tamper.filter(|(from, _)| now >= *from) {
                     tamper(&mut m);
@@ -507,6 +515,8 @@ impl Pair {
             stop_requested: self.stop_at_ns.is_some_and(|t| woke_ns >= t),
             estop: self.estop_at_ns.is_some_and(|t| woke_ns >= t),
             recording_failed: self.recording_fails_at_ns.is_some_and(|t| woke_ns >= t),
+            // The harness carries no telemetry (the storage limits are tested in lock-step).
+            storage: None,
         };
         self.daemon_tick += 1;
         let out = core.tick(&input);

@@ -95,7 +95,7 @@ fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
         mode: "inproc".into(),
         bed: BED.into(),
         rate_hz: 1.0 / DT_S,
-        run_id: 0,
+        run_id: ptbd::runner::new_run_id(),
     };
     let mut link = Tap {
         bed: InProcess::new(bed),
@@ -140,6 +140,7 @@ fn loop_statistics(sequence: u64, steps: u64) -> LoopStatistics {
         compute_us: percentiles(41.7),
         measurement_age_us: percentiles(512.0 / 3.0),
         rtt_us: percentiles(388.5),
+        run_id: 7,
     }
 }
 

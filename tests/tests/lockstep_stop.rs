@@ -65,7 +65,7 @@ fn a_dyno_fault_in_lockstep_ramps_down_value_by_value() {
         mode: "inproc".into(),
         bed: "f".into(),
         rate_hz: 100.0,
-        run_id: 0,
+        run_id: ptbd::runner::new_run_id(),
     };
     let stop = AtomicBool::new(false);
     let summary = runner::run(

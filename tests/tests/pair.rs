@@ -13,7 +13,7 @@
 use bed_sim::realtime::{Mode, RealtimeOptions as BedOptions, StopReason};
 use ptb_protocol::{DynoSetpoint, RunPhase, SetpointMode};
 use ptbd_core::realtime::RealtimeOptions;
-use ptbd_integration::pair::Pair;
+use ptbd_integration::pair::{Pair, RUN_ID};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, HYBRID};
 
 const MS: u64 = 1_000_000;
@@ -221,42 +221,37 @@ fn a_stall_during_the_ramp_neither_compresses_nor_delays_it() {
 }
 
 #[test]
-fn a_stall_while_running_catches_up_and_the_bed_stops_and_resumes_on_its_own() {
+fn a_stall_while_running_ends_the_run_on_the_bed_which_never_resumes_it() {
     let mut p = pair(75.0);
     // 200 ms without set-points: longer than the bed's 100 ms set-point timeout.
     let (from, to) = (TICK0_NS + 70_000 * MS - 1, TICK0_NS + 70_200 * MS - 1);
     p.stalls.push((from, to));
     let end = p.run_to_end(90 * S).clone();
-    // Catch-up: the 200 ticks due during the stall ran at its end, back to back; test time
-    // stays k·dt, so the run has every step.
-    let burst = p.ticks.iter().filter(|t| t.woke_ns == to).count();
-    assert_eq!(burst, 200);
-    assert_eq!(end.controller.steps(), 75_000);
-    assert!(
-        end.watchdog.is_none(),
-        "measurements kept coming: {:?}",
-        end.watchdog
-    );
-    // The bed timed out 100 ms after the last set-point it had, ramped, and followed again
-    // when set-points came back (its resume policy).
+    // The bed timed out 100 ms after the last set-point it had and ended the run: the last
+    // set-point before the stall (tick 69 999 at 70.00055 s − 1 ms) arrived at 69.99975 s;
+    // stale (> 100 ms) first at the bed tick at 70.10025 s.
     let stops: Vec<_> = p
         .bed_ticks
         .iter()
         .filter(|(_, t)| t.stopped.is_some())
         .collect();
-    // The timeout, and the daemon's ramp at the end (75 s end at 42.6 km/h).
-    assert_eq!(stops.len(), 2);
+    assert_eq!(stops.len(), 1);
     assert_eq!(stops[0].1.stopped, Some(StopReason::Timeout));
-    assert_eq!(stops[1].1.stopped, Some(StopReason::Commanded));
-    // The last set-point before the stall (tick 69 999 at 70.00055 s − 1 ms) arrived at
-    // 69.99975 s; stale (> 100 ms) first at the bed tick at 70.10025 s.
     assert_eq!(stops[0].0, 70_100 * MS + 250_000);
-    let resumed: Vec<_> = p.bed_ticks.iter().filter(|(_, t)| t.resumed).collect();
-    assert_eq!(resumed.len(), 1);
-    assert!(resumed[0].0 > to);
-    // Following until the daemon's ramp at the end, which it obeys.
-    let before_end = p.bed_ticks.iter().rfind(|(t, _)| *t < 75 * S).unwrap();
-    assert_eq!(before_end.1.mode, Mode::Following);
+    assert_eq!(stops[0].1.ended, Some(RUN_ID));
+    // It never follows again: the set-points that come after the stall are the ended run's.
+    assert!(p
+        .bed_ticks
+        .iter()
+        .filter(|(t, _)| *t > stops[0].0)
+        .all(|(_, t)| matches!(t.mode, Mode::SafeStop { .. })));
+    assert!(p.bed_rejected > 0);
+    // The daemon's first tick after the stall (tick 70 000, after 69 999 steps) sees the bed's
+    // measurement of no run: a fault at once.
+    let w = end.watchdog.expect("the daemon stopped");
+    assert!(w.reason.contains("the bed left run"), "{}", w.reason);
+    assert_eq!(w.step, 69_999);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
 }
 
 #[test]
@@ -526,4 +521,36 @@ fn a_run_that_ends_at_speed_ramps_down_first() {
     assert_eq!(end.controller.steps(), 70_000);
     assert_eq!(end.state.phase, RunPhase::Stopped);
     assert_eq!(q.sent.last().unwrap().1.speed_rad_s, 0.0);
+}
+
+#[test]
+fn a_bed_that_leaves_the_run_is_a_fault_at_once() {
+    let mut p = pair(90.0);
+    // From 60 s the bed's measurements say it follows no run (it ended ours on its own).
+    p.bed_tamper = Some((60 * S, |m| m.run_id = 0));
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.expect("the bed left the run");
+    assert_eq!(
+        w.reason,
+        format!("the bed left run {RUN_ID} (its measurements say run 0): it stopped on its own")
+    );
+    // As for the status flag: the first one seen at the tick at 60.00055 s, after 59 999 steps.
+    assert_eq!(w.step, 59_999);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
+    // Refused, not counted as bad data.
+    assert_eq!(end.refused.foreign_run, 0);
+}
+
+#[test]
+fn measurements_of_a_bed_bound_to_another_run_are_refused_until_the_watchdog_fires() {
+    let mut p = pair(30.0);
+    // The bed answers for another daemon's run from the start: nothing of it is used.
+    p.bed_tamper = Some((0, |m| m.run_id = RUN_ID + 1));
+    let end = p.run_to_end(40 * S).clone();
+    let w = end.watchdog.expect("the watchdog fired");
+    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    // Before a first measurement the age counts from the first tick: 50 ms, 51 ticks.
+    assert_eq!(w.step, 50);
+    assert!(end.refused.foreign_run >= 50, "{:?}", end.refused);
+    assert_eq!(end.state.rejected_messages, end.refused.total());
 }

@@ -54,13 +54,14 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
         mode: "realtime".into(),
         bed: "rt".into(),
         rate_hz: 1000.0,
-        run_id: 0,
+        run_id: ptbd::runner::new_run_id(),
     };
     let path =
         std::env::temp_dir().join(format!("ptbd-rt-{}-{duration_s}.mcap", std::process::id()));
     let meta = run_meta(&controller, "realtime", "rt");
     let recorder = Recorder::start(&path, meta, controller.schedule().clone());
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _claim = ptbd::link::claim_bed(&daemon, "rt").unwrap();
     let summary = ptbd::realtime::run(
         controller,
         &daemon,

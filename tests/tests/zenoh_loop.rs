@@ -36,7 +36,7 @@ fn run_over_zenoh(
         mode: "lockstep".into(),
         bed: "it".into(),
         rate_hz: 100.0,
-        run_id: 0,
+        run_id: ptbd::runner::new_run_id(),
     };
     let recorder = record.map(|path| {
         Recorder::start(
@@ -121,6 +121,8 @@ fn a_run_over_zenoh_is_bit_identical_when_repeated() {
     let strip = |s: &Summary| Summary {
         wall_time_s: 0.0,
         real_time_factor: 0.0,
+        // Each run has its own id.
+        run_id: None,
         ..s.clone()
     };
     assert_eq!(strip(&a), strip(&b));

@@ -2,8 +2,11 @@
 //! simulation by the set-point's `hold_s` with the pedals of the same step, then publishes the
 //! telemetry and the measurement that echoes the set-point's sequence.
 //!
-//! - A run starts at step 0: a set-point of sequence 0 after later ones begins a new run, on a
-//!   plant in its configured initial state (one bed serves successive runs).
+//! - A run starts at step 0: a set-point of sequence 0 after later ones, or of another run id,
+//!   begins a new run, on a plant in its configured initial state (one bed serves successive
+//!   runs). While a run is going on (a step of it answered within [`RUN_QUIET`]), set-points
+//!   and pedals of another run are refused and counted: a second daemon cannot take the bed
+//!   over in the middle of a run. Every measurement carries the run's id.
 //! - A probe — `hold_s` = 0 and mode `IDLE` — is answered at once with the bed's present
 //!   state, without advancing its time (a daemon's pre-check before it arms).
 //!
@@ -12,7 +15,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use bed_sim::{Bed, BedConfig, BedInput};
 use ptb_protocol::{
@@ -35,15 +38,20 @@ pub struct NodeStats {
     pub probes: u64,
     /// Runs begun (step 0 seen).
     pub runs: u64,
+    /// Set-points and pedals of another run refused during a run.
+    pub other_run: u64,
 }
+
+/// A run with no step for this long is over: another run may begin.
+pub const RUN_QUIET: Duration = Duration::from_millis(200);
 
 /// Whether a set-point is a probe: answered with the present state, time standing still.
 fn is_probe(sp: &DynoSetpoint) -> bool {
     sp.hold_s == 0.0 && sp.mode == SetpointMode::Idle
 }
 
-/// The measurement of the bed's present state, echoing `sequence`.
-fn measurement(bed: &Bed, sequence: u64, now_ns: u64) -> DynoMeasurement {
+/// The measurement of the bed's present state in run `run_id`, echoing `sequence`.
+fn measurement(bed: &Bed, sequence: u64, run_id: u64, now_ns: u64) -> DynoMeasurement {
     let out = bed.output();
     DynoMeasurement {
         header: Header::new(sequence, now_ns),
@@ -52,6 +60,7 @@ fn measurement(bed: &Bed, sequence: u64, now_ns: u64) -> DynoMeasurement {
         shaft_torque_nm: out.shaft_torque_nm,
         speed_rad_s: out.dyno_speed_rad_s,
         status: out.status,
+        run_id,
     }
 }
 
@@ -94,6 +103,8 @@ pub fn serve_lockstep(
     let mut pending: Option<DynoSetpoint> = None;
     // The last answer, kept to repeat it when the daemon publishes the same step again.
     let mut last: Option<(u64, ptb_protocol::PowertrainTelemetry, DynoMeasurement)> = None;
+    // The run being served and when its last step was answered.
+    let mut run: Option<(u64, Instant)> = None;
     while !stop.load(Ordering::Relaxed) {
         let msg = match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(m) => m,
@@ -102,36 +113,67 @@ pub fn serve_lockstep(
         };
         match msg {
             Incoming::Setpoint(Ok(sp)) if is_probe(&sp) => {
-                let m = measurement(&bed, sp.header.sequence_number, ptb_zenoh::header_time_ns());
+                let run_id = run.map_or(0, |(id, _)| id);
+                let m = measurement(
+                    &bed,
+                    sp.header.sequence_number,
+                    run_id,
+                    ptb_zenoh::header_time_ns(),
+                );
                 outputs.measurement(&m, &mut buf);
                 stats.probes += 1;
                 continue;
             }
-            Incoming::Setpoint(Ok(sp)) if sp.hold_s > 0.0 => pending = Some(sp),
-            Incoming::Pedals(Ok(p)) => pedals = Some(p),
+            Incoming::Setpoint(Ok(sp)) if sp.hold_s > 0.0 => {
+                if other_run(run, sp.run_id) {
+                    stats.other_run += 1;
+                    continue;
+                }
+                pending = Some(sp);
+            }
+            Incoming::Pedals(Ok(p)) => {
+                if other_run(run, p.run_id) {
+                    stats.other_run += 1;
+                    continue;
+                }
+                pedals = Some(p);
+            }
             Incoming::Setpoint(_) | Incoming::Pedals(Err(_)) => stats.rejected += 1,
         }
         let (Some(sp), Some(p)) = (pending, pedals) else {
             continue;
         };
         let seq = sp.header.sequence_number;
-        if p.header.sequence_number != seq {
+        if p.header.sequence_number != seq || p.run_id != sp.run_id {
             // Wait for the pedals of this step; pedals of a later step mean the set-point is stale.
-            if p.header.sequence_number > seq {
+            if p.run_id == sp.run_id && p.header.sequence_number > seq {
                 stats.rejected += 1;
                 pending = None;
             }
             continue;
         }
         pending = None;
-        if seq == 0 && last.is_some_and(|(last_seq, ..)| last_seq > 0) {
+        let new_id = run.is_some_and(|(id, _)| id != sp.run_id);
+        if seq == 0 && (new_id || last.is_some_and(|(last_seq, ..)| last_seq > 0)) {
             // A new run: the plant as configured, its time from 0.
             bed = fresh()?;
             last = None;
         }
         if seq == 0 && last.is_none() {
             stats.runs += 1;
+            if let Some((ended, _)) = run.filter(|(id, _)| *id != sp.run_id) {
+                tracing::info!(
+                    run_id = sp.run_id,
+                    "run {} begins (run {ended} over)",
+                    sp.run_id
+                );
+            }
+        } else if new_id {
+            // Another run's step that is no step 0: nothing to continue.
+            stats.other_run += 1;
+            continue;
         }
+        run = Some((sp.run_id, Instant::now()));
         match last {
             Some((last_seq, telemetry, measurement)) if last_seq == seq => {
                 outputs.telemetry(&telemetry, &mut buf);
@@ -155,7 +197,7 @@ pub fn serve_lockstep(
         let out = bed.step(&input, sp.hold_s);
         let now = ptb_zenoh::header_time_ns();
         let telemetry = out.telemetry.message(seq, bed.time_s(), now);
-        let m = measurement(&bed, seq, now);
+        let m = measurement(&bed, seq, sp.run_id, now);
         // Telemetry first: the daemon waits for the measurement.
         outputs.telemetry(&telemetry, &mut buf);
         outputs.measurement(&m, &mut buf);
@@ -163,4 +205,9 @@ pub fn serve_lockstep(
         stats.steps += 1;
     }
     Ok(stats)
+}
+
+/// Whether a message of run `run_id` is another run's while `run` is going on.
+fn other_run(run: Option<(u64, Instant)>, run_id: u64) -> bool {
+    run.is_some_and(|(id, last)| id != run_id && last.elapsed() < RUN_QUIET)
 }

@@ -1,7 +1,7 @@
 //! The bed on Zenoh in real time, as a real dynamometer runs: its own clock and loop rate,
 //! following whatever set-points arrive. A thin shell around the pure tick state machine
 //! [`bed_sim::realtime::BedLoop`], which holds the policy (timeout, token loss, safe stop,
-//! resume); this module only moves messages and reads the clock.
+//! run binding); this module only moves messages and reads the clock.
 //!
 //! The Zenoh callbacks decode the set-points and pedals, keep the newest of each
 //! ([`bed_sim::realtime::accept`]) with its monotonic receive time in a lock-free
@@ -24,9 +24,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use bed_sim::realtime::{accept, BedLoop, BedTickInput, DaemonToken, Publish, RealtimeOptions};
+use bed_sim::realtime::{
+    accept, Admission, BedLoop, BedTickInput, Binding, DaemonToken, OfRun, Publish, RealtimeOptions,
+};
 use bed_sim::Bed;
-use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Message, Stamped};
+use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Stamped};
 use ptbd_rt::{
     monotonic_ns, setup_current_thread, HandOff, Newest, PeriodTimer, Read, Turn, Words,
 };
@@ -42,8 +44,12 @@ pub struct RealtimeStats {
     /// Measurements published (or attempted): one per period in `clock` mode; in `setpoint`
     /// mode one per answer plus one per period without an answer.
     pub measurements: u64,
-    /// Messages dropped: not decodable, failing validation, or older than the newest one.
+    /// Messages dropped: not decodable, failing validation, older than the newest one, or of
+    /// another run.
     pub rejected: u64,
+    /// Set-points and pedals refused as another run's than the bound one (a second daemon),
+    /// or of the run the bed ended.
+    pub other_run: u64,
     /// Safe stops entered.
     pub safe_stops: u64,
     /// Set-points accepted.
@@ -59,26 +65,30 @@ struct Snapshot {
     shaft_torque_nm: f64,
     speed_rad_s: f64,
     status: u32,
+    /// The bound run (0: none).
+    run_id: u64,
 }
 
-impl Words<5> for Snapshot {
-    fn to_words(&self) -> [u64; 5] {
+impl Words<6> for Snapshot {
+    fn to_words(&self) -> [u64; 6] {
         [
             self.steps,
             self.bed_time_s.to_bits(),
             self.shaft_torque_nm.to_bits(),
             self.speed_rad_s.to_bits(),
             u64::from(self.status),
+            self.run_id,
         ]
     }
 
-    fn from_words(w: [u64; 5]) -> Self {
+    fn from_words(w: [u64; 6]) -> Self {
         Self {
             steps: w[0],
             bed_time_s: f64::from_bits(w[1]),
             shaft_torque_nm: f64::from_bits(w[2]),
             speed_rad_s: f64::from_bits(w[3]),
             status: w[4] as u32,
+            run_id: w[5],
         }
     }
 }
@@ -98,14 +108,18 @@ const DAEMON_LOST: u8 = 2;
 
 /// What the Zenoh callbacks and the loop share.
 struct Shared {
-    setpoint: Newest<Stamped<DynoSetpoint>, 9>,
-    pedals: Newest<Stamped<DriverPedals>, 8>,
+    setpoint: Newest<Stamped<DynoSetpoint>, 10>,
+    pedals: Newest<Stamped<DriverPedals>, 9>,
     rejected: AtomicU64,
+    other_run: AtomicU64,
+    /// The loop's binding after its last period: the bound run (0: none) and the ended one.
+    bound_run: AtomicU64,
+    ended_run: AtomicU64,
     setpoints_received: AtomicU64,
     daemon: AtomicU8,
     outputs: BedOutputs,
     /// The newest period, written by the loop.
-    snapshot: Newest<Snapshot, 5>,
+    snapshot: Newest<Snapshot, 6>,
     /// Lets one thread at a time publish measurements.
     hand_off: HandOff,
     /// Measurements published (or attempted) = the newest `header.sequence_number`.
@@ -113,8 +127,9 @@ struct Shared {
 }
 
 impl Shared {
-    /// Keeps `msg` in `cell` if [`accept`] says it is newer than what the cell holds.
-    fn offer<M: Message + Copy, const N: usize>(
+    /// Keeps `msg` in `cell` if [`accept`] says it is newer than what the cell holds and of a
+    /// run the bed takes.
+    fn offer<M: OfRun + Copy, const N: usize>(
         &self,
         cell: &Newest<Stamped<M>, N>,
         msg: Result<M, ptb_protocol::DecodeError>,
@@ -133,9 +148,26 @@ impl Shared {
             Read::Value(v) => Some(v),
             Read::Empty | Read::Busy => None,
         };
-        if !accept(held.as_ref(), &msg, received_ns, stale_ns) {
-            self.rejected.fetch_add(1, Ordering::Relaxed);
-            return false;
+        match accept(held.as_ref(), &msg, received_ns, stale_ns, self.binding()) {
+            Admission::Accepted => {}
+            Admission::Older => {
+                self.rejected.fetch_add(1, Ordering::Relaxed);
+                return false;
+            }
+            Admission::ForeignRun | Admission::EndedRun => {
+                self.rejected.fetch_add(1, Ordering::Relaxed);
+                if self.other_run.fetch_add(1, Ordering::Relaxed) == 0 {
+                    tracing::warn!(
+                        run_id = msg.run_id(),
+                        bound_run = self.bound_run.load(Ordering::Relaxed),
+                        ended_run = self.ended_run.load(Ordering::Relaxed),
+                        "refusing {} of a run the bed does not follow (a second daemon, or \
+                         the run it stopped); counted from now on",
+                        M::TYPE_NAME
+                    );
+                }
+                return false;
+            }
         }
         cell.store(Stamped { msg, received_ns });
         true
@@ -163,6 +195,7 @@ impl Shared {
             shaft_torque_nm: s.shaft_torque_nm,
             speed_rad_s: s.speed_rad_s,
             status: s.status,
+            run_id: s.run_id,
         };
         self.outputs.measurement(&m, buf);
     }
@@ -185,6 +218,16 @@ impl Shared {
         let mut buf = Vec::new();
         self.hand_off
             .request(|_| self.publish(Echo::Newest, &mut buf));
+    }
+
+    /// The loop's binding as of its last period.
+    fn binding(&self) -> Binding {
+        match self.bound_run.load(Ordering::Relaxed) {
+            0 => Binding::Open {
+                ended: self.ended_run.load(Ordering::Relaxed),
+            },
+            run => Binding::Bound { run },
+        }
     }
 
     fn daemon(&self) -> DaemonToken {
@@ -216,6 +259,9 @@ pub fn serve_realtime(
         setpoint: Newest::default(),
         pedals: Newest::default(),
         rejected: AtomicU64::new(0),
+        other_run: AtomicU64::new(0),
+        bound_run: AtomicU64::new(0),
+        ended_run: AtomicU64::new(0),
         setpoints_received: AtomicU64::new(0),
         daemon: AtomicU8::new(DAEMON_UNSEEN),
         outputs: BedOutputs::declare(session, bed_id)?,
@@ -291,15 +337,29 @@ pub fn serve_realtime(
                 options.safe_stop_decel_rad_s2
             );
         }
-        if t.resumed {
-            tracing::info!(bed_id, sequence = t.applied_sequence, "safe stop left");
+        if let Some(run_id) = t.bound {
+            tracing::info!(bed_id, run_id, "following run {run_id}");
         }
+        if let Some(run_id) = t.ended {
+            tracing::warn!(
+                bed_id,
+                run_id,
+                "run {run_id} ended by the bed's own safe stop: it is not resumed (a new run \
+                 is needed)"
+            );
+        }
+        let binding = core.binding();
+        if let Binding::Open { ended } = binding {
+            shared.ended_run.store(ended, Ordering::Relaxed);
+        }
+        shared.bound_run.store(binding.run(), Ordering::Relaxed);
         shared.snapshot.store(Snapshot {
             steps: t.steps,
             bed_time_s: t.bed_time_s,
             shaft_torque_nm: t.output.shaft_torque_nm,
             speed_rad_s: t.output.dyno_speed_rad_s,
             status: t.output.status,
+            run_id: binding.run(),
         });
         let echo = match options.publish {
             Publish::Clock => Some(Echo::Applied(t.applied_sequence)),
@@ -326,6 +386,7 @@ pub fn serve_realtime(
         steps: core.steps(),
         measurements: shared.measurements.load(Ordering::Relaxed),
         rejected: shared.rejected.load(Ordering::Relaxed),
+        other_run: shared.other_run.load(Ordering::Relaxed),
         safe_stops: core.safe_stops(),
         setpoints_received: shared.setpoints_received.load(Ordering::Relaxed),
     };

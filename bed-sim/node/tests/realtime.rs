@@ -113,10 +113,15 @@ fn profile(target: f64, ramp_s: f64, t: f64) -> (f64, f64) {
     }
 }
 
-/// Publishes set-points of [`profile`] at 1 kHz for `duration_s`, sequences from `first_seq`;
-/// `during` runs after each publication with the sequence. Returns the next sequence.
+/// The run id of the test's set-points.
+const RUN: u64 = 1_765_000_000_042;
+
+/// Publishes set-points of [`profile`] of run `run_id` at 1 kHz for `duration_s`, sequences
+/// from `first_seq`; `during` runs after each publication with the sequence. Returns the next
+/// sequence.
 fn publish(
     publisher: &mut Publisher<DynoSetpoint>,
+    run_id: u64,
     first_seq: u64,
     duration_s: f64,
     (target, ramp_s): (f64, f64),
@@ -138,6 +143,7 @@ fn publish(
             acceleration_rad_s2,
             hold_s: 1e-3,
             mode: SetpointMode::Speed,
+            run_id,
         };
         sp.validate().unwrap();
         publisher.put(&sp).unwrap();
@@ -190,7 +196,7 @@ fn the_dyno_follows_a_setpoint_ramp() {
     let mut publisher = rig.setpoint_publisher();
     let t0 = Instant::now();
     let mut steady_since = None;
-    let next = publish(&mut publisher, 1, 1.0, (target, ramp_s), |seq| {
+    let next = publish(&mut publisher, RUN, 1, 1.0, (target, ramp_s), |seq| {
         if seq == 800 {
             steady_since = Some(Instant::now());
         }
@@ -235,6 +241,83 @@ fn the_dyno_follows_a_setpoint_ramp() {
     assert!(stats.setpoints_received >= last_seq / 2, "{stats:?}");
     assert_eq!(stats.safe_stops, 0);
     assert_eq!(stats.rejected, 0);
+    // Bound to the run from its first set-point on.
+    assert!(steady.iter().all(|m| m.run_id == RUN));
+}
+
+/// A second daemon that starts publishing during a run (another run id, 40 rad/s more) is
+/// refused: the dyno keeps following the bound run, and every refusal is counted.
+#[test]
+fn setpoints_of_another_run_are_refused_while_the_bed_is_bound() {
+    let (target, ramp_s) = (30.0, 0.3);
+    let rig = Rig::start("rt_foreign", RealtimeOptions::default());
+    let mut publisher = rig.setpoint_publisher();
+    let mut second = rig.setpoint_publisher();
+    let mut steady_since = None;
+    let mut foreign_sent = 0u64;
+    publish(&mut publisher, RUN, 1, 1.0, (target, ramp_s), |seq| {
+        if seq > 100 {
+            let sp = DynoSetpoint {
+                header: Header::new(seq + 5, 0),
+                test_time_s: seq as f64 * 1e-3,
+                speed_rad_s: target + 40.0,
+                acceleration_rad_s2: 0.0,
+                hold_s: 1e-3,
+                mode: SetpointMode::Speed,
+                run_id: RUN + 1,
+            };
+            second.put(&sp).unwrap();
+            foreign_sent += 1;
+        }
+        if seq == 800 {
+            steady_since = Some(Instant::now());
+        }
+    });
+    let steady = rig.since(steady_since.unwrap());
+    let stats = rig.finish();
+    let mean = steady.iter().map(|m| m.speed_rad_s).sum::<f64>() / steady.len() as f64;
+    println!("steady mean {mean:.3} rad/s, {foreign_sent} foreign sent; {stats:?}");
+    assert!((mean - target).abs() < 1.0, "steady mean {mean}");
+    assert!(steady.iter().all(|m| m.run_id == RUN));
+    // Every foreign set-point that arrived was refused (Zenoh may drop a few under load).
+    assert!(stats.other_run <= foreign_sent, "{stats:?}");
+    assert!(stats.other_run >= foreign_sent * 9 / 10, "{stats:?}");
+    assert_eq!(stats.rejected, stats.other_run, "{stats:?}");
+}
+
+/// After a safe stop of its own (no set-point for its 100 ms timeout) the bed ends the run: the
+/// same run's set-points, when they come back, are refused and the dyno goes on ramping down;
+/// only a new run moves it again.
+#[test]
+fn after_its_own_safe_stop_the_bed_does_not_resume_the_run_but_takes_a_new_one() {
+    let rig = Rig::start("rt_no_resume", RealtimeOptions::default());
+    let mut publisher = rig.setpoint_publisher();
+    let first = publish(&mut publisher, RUN, 1, 0.5, (20.0, 0.2), |_| {});
+    thread::sleep(Duration::from_millis(300));
+    let back = Instant::now();
+    let next = publish(&mut publisher, RUN, first, 0.5, (20.0, 0.0), |_| {});
+    let again = rig.since(back);
+    let new_run = Instant::now();
+    publish(&mut publisher, RUN + 1, 1, 0.6, (20.0, 0.2), |_| {});
+    let new = rig.since(new_run);
+    let stats = rig.finish();
+    println!("{stats:?}");
+    assert_eq!(stats.safe_stops, 1, "{stats:?}");
+    // While the ended run's set-points came back: no run, none applied, still ramping down.
+    assert!(again.iter().all(|m| m.run_id == 0), "not bound");
+    assert!(again.iter().all(|m| m.setpoint_sequence < first));
+    let (v0, v1) = (again[0].speed_rad_s, again.last().unwrap().speed_rad_s);
+    assert!(v1 < v0 - 5.0 && v0 < 20.0, "{v0} -> {v1} rad/s");
+    assert!(
+        stats.other_run >= (next - first) * 9 / 10,
+        "{} refused of {}",
+        stats.other_run,
+        next - first
+    );
+    // A new run is bound and followed.
+    let tail = &new[new.len() - 100..];
+    assert!(tail.iter().all(|m| m.run_id == RUN + 1));
+    assert!(tail.iter().all(|m| (m.speed_rad_s - 20.0).abs() < 3.0));
 }
 
 /// In `setpoint` mode every set-point is answered with a measurement echoing it, and the
@@ -264,6 +347,7 @@ fn in_setpoint_mode_every_setpoint_gets_a_measurement_echoing_it() {
             acceleration_rad_s2: 0.0,
             hold_s: 1e-3,
             mode: SetpointMode::Speed,
+            run_id: RUN,
         };
         publisher.put(&sp).unwrap();
         while rig.latest().setpoint_sequence < sequence {

@@ -22,8 +22,8 @@ fn header(w: &[u64]) -> Header {
     }
 }
 
-impl Words<9> for Stamped<DynoMeasurement> {
-    fn to_words(&self) -> [u64; 9] {
+impl Words<10> for Stamped<DynoMeasurement> {
+    fn to_words(&self) -> [u64; 10] {
         let [v, s, t] = header_words(&self.msg.header);
         let m = &self.msg;
         [
@@ -35,11 +35,12 @@ impl Words<9> for Stamped<DynoMeasurement> {
             m.shaft_torque_nm.to_bits(),
             m.speed_rad_s.to_bits(),
             u64::from(m.status),
+            m.run_id,
             self.received_ns,
         ]
     }
 
-    fn from_words(w: [u64; 9]) -> Self {
+    fn from_words(w: [u64; 10]) -> Self {
         Stamped {
             msg: DynoMeasurement {
                 header: header(&w),
@@ -48,14 +49,15 @@ impl Words<9> for Stamped<DynoMeasurement> {
                 shaft_torque_nm: f64::from_bits(w[5]),
                 speed_rad_s: f64::from_bits(w[6]),
                 status: w[7] as u32,
+                run_id: w[8],
             },
-            received_ns: w[8],
+            received_ns: w[9],
         }
     }
 }
 
-impl Words<9> for Stamped<DynoSetpoint> {
-    fn to_words(&self) -> [u64; 9] {
+impl Words<10> for Stamped<DynoSetpoint> {
+    fn to_words(&self) -> [u64; 10] {
         let [v, s, t] = header_words(&self.msg.header);
         let m = &self.msg;
         [
@@ -67,11 +69,12 @@ impl Words<9> for Stamped<DynoSetpoint> {
             m.acceleration_rad_s2.to_bits(),
             m.hold_s.to_bits(),
             u64::from(u8::from(m.mode)),
+            m.run_id,
             self.received_ns,
         ]
     }
 
-    fn from_words(w: [u64; 9]) -> Self {
+    fn from_words(w: [u64; 10]) -> Self {
         Stamped {
             msg: DynoSetpoint {
                 header: header(&w),
@@ -81,14 +84,15 @@ impl Words<9> for Stamped<DynoSetpoint> {
                 hold_s: f64::from_bits(w[6]),
                 // Written by `to_words` from a valid mode; a safe stop if it ever were not.
                 mode: SetpointMode::try_from(w[7] as u8).unwrap_or(SetpointMode::SafeStop),
+                run_id: w[8],
             },
-            received_ns: w[8],
+            received_ns: w[9],
         }
     }
 }
 
-impl Words<8> for Stamped<DriverPedals> {
-    fn to_words(&self) -> [u64; 8] {
+impl Words<9> for Stamped<DriverPedals> {
+    fn to_words(&self) -> [u64; 9] {
         let [v, s, t] = header_words(&self.msg.header);
         let m = &self.msg;
         [
@@ -99,11 +103,12 @@ impl Words<8> for Stamped<DriverPedals> {
             m.accelerator.to_bits(),
             m.brake.to_bits(),
             u64::from(u8::from(m.drive_mode)),
+            m.run_id,
             self.received_ns,
         ]
     }
 
-    fn from_words(w: [u64; 8]) -> Self {
+    fn from_words(w: [u64; 9]) -> Self {
         Stamped {
             msg: DriverPedals {
                 header: header(&w),
@@ -112,8 +117,9 @@ impl Words<8> for Stamped<DriverPedals> {
                 brake: f64::from_bits(w[5]),
                 // Written by `to_words` from a valid mode; released if it ever were not.
                 drive_mode: DriveMode::try_from(w[6] as u8).unwrap_or(DriveMode::Off),
+                run_id: w[7],
             },
-            received_ns: w[7],
+            received_ns: w[8],
         }
     }
 }
@@ -133,6 +139,7 @@ mod tests {
                 shaft_torque_nm: -812.5,
                 speed_rad_s: 33.3,
                 status: 9,
+                run_id: 5,
             },
             received_ns: 77,
         };
@@ -145,6 +152,7 @@ mod tests {
                 acceleration_rad_s2: 0.25,
                 hold_s: 0.001,
                 mode: SetpointMode::Idle,
+                run_id: 6,
             },
             received_ns: 78,
         };
@@ -156,6 +164,7 @@ mod tests {
                 accelerator: 0.75,
                 brake: 0.0,
                 drive_mode: DriveMode::Drive,
+                run_id: 7,
             },
             received_ns: 79,
         };

@@ -220,6 +220,7 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
         run_id: ptbd::runner::new_run_id(),
     };
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let _claim = ptbd::link::claim_bed(&daemon, "bench")?;
     let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, None);
     let loop_cpu = (cpu_time_s() - cpu0) / ((monotonic_ns() - t0) as f64 / 1e9);
     let bed_stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;

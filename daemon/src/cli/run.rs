@@ -103,6 +103,7 @@ pub fn run(args: &Args) -> Result<()> {
         BedMode::Inproc => run_inproc(&config, &mut controller, &info("inproc"), args),
         BedMode::Lockstep => {
             let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+            let _claim = ptbd::link::claim_bed(&session, &config.bed.id)?;
             let mut link = ZenohLockstep::connect(&session, &config.bed.id, config.bed.timeout())?;
             let info = info("lockstep");
             let meta = RunMeta::new(&controller, &info, &config, replayed);
@@ -161,6 +162,7 @@ fn run_realtime(
     };
     options.validate().map_err(|e| anyhow!(e))?;
     let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+    let _claim = ptbd::link::claim_bed(&session, &config.bed.id)?;
     eprintln!(
         "real-time run at {} Hz; waiting for bed `{}`",
         options.rate_hz, config.bed.id

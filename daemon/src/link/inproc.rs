@@ -51,6 +51,7 @@ impl BedLink for InProcess {
             shaft_torque_nm: out.shaft_torque_nm,
             speed_rad_s: out.dyno_speed_rad_s,
             status: out.status,
+            run_id: setpoint.run_id,
         })
     }
 

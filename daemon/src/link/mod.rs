@@ -11,7 +11,17 @@
 pub mod inproc;
 pub mod lockstep;
 
-use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::Session;
+
+/// The daemon's claim on bed `bed_id`: its liveliness token, held for as long as the daemon
+/// drives the bed (the bed stops on its own when it goes). One daemon per bed: refused when
+/// another daemon's token is alive.
+pub fn claim_bed(session: &Session, bed_id: &str) -> Result<LivelinessToken, LinkError> {
+    ptb_zenoh::liveliness::declare_sole(session, &keys::daemon_liveliness(bed_id))
+        .map_err(|e| LinkError::Transport(format!("bed `{bed_id}`: {e} (a second daemon?)")))
+}
 
 /// Why a step could not be completed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

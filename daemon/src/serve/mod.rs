@@ -178,8 +178,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let e = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
     let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow::anyhow!(e))?;
     let bed_id = config.bed.id.clone();
-    let _token =
-        ptb_zenoh::liveliness::declare(&session, &keys::daemon_liveliness(&bed_id)).map_err(e)?;
+    let _token = crate::link::claim_bed(&session, &bed_id)?;
     let bed = Arc::new(BedWatch::default());
     let _bed_token = {
         let bed = bed.clone();
@@ -496,6 +495,8 @@ impl Service {
             acceleration_rad_s2: 0.0,
             hold_s: 0.0,
             mode: SetpointMode::Idle,
+            // Between runs: a probe belongs to none.
+            run_id: 0,
         };
         if self.probe.put(&probe).is_err() {
             return;

@@ -28,6 +28,27 @@ pub fn watch(
         .wait()
 }
 
+/// Whether a token `key` is alive, or appears within `window` (declarations of a peer just
+/// connected to take a moment to arrive).
+pub fn is_alive(session: &Session, key: &str, window: Duration) -> Result<bool, String> {
+    match wait_for(session, key, window) {
+        Ok(()) => Ok(true),
+        Err(e) if e.starts_with("no liveliness token") => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
+/// Declares the token `key` unless one is alive already (a second process in the same role,
+/// say a second daemon on one bed): then the error names the token.
+pub fn declare_sole(session: &Session, key: &str) -> Result<LivelinessToken, String> {
+    if is_alive(session, key, Duration::from_millis(500))? {
+        return Err(format!(
+            "the liveliness token `{key}` is alive already: another process holds this role"
+        ));
+    }
+    declare(session, key).map_err(|e| e.to_string())
+}
+
 /// Waits until the token `key` is alive; the error says which token and how long.
 pub fn wait_for(session: &Session, key: &str, timeout: Duration) -> Result<(), String> {
     let sub = session

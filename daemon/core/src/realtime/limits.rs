@@ -11,6 +11,9 @@
 //!   is counted; an alarm is a fault: the controlled stop, the test invalid.
 //! - The bed's own status flags DYNO_FAULT, TORQUE_OVERRANGE and SPEED_OVERRANGE are alarms at
 //!   once.
+//! - From the bed's telemetry (when it reports its storage): the storage's SOC and terminal
+//!   voltage against a band (low alarm, low warning, high warning, high alarm) and its current
+//!   |I| against a level, each with its persistence.
 
 use ptb_protocol::status::{DYNO_FAULT, SPEED_OVERRANGE, TORQUE_OVERRANGE};
 use serde::{Deserialize, Serialize};
@@ -55,6 +58,85 @@ impl Level {
     }
 }
 
+/// A band: low and high warning and alarm levels (as a test bed's alarm table: low shutdown,
+/// low warning, high warning, high shutdown), and how long a value must stay beyond a level
+/// before it counts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Band {
+    /// Low alarm level: the controlled stop below it.
+    pub low_alarm: f64,
+    /// Low warning level.
+    pub low_warning: f64,
+    /// High warning level.
+    pub high_warning: f64,
+    /// High alarm level: the controlled stop above it.
+    pub high_alarm: f64,
+    /// How long the value must stay beyond a level, ms (0-10000).
+    #[serde(default)]
+    pub persistence_ms: f64,
+}
+
+impl Band {
+    fn validate(&self, name: &str, (min, max): (f64, f64), unit: &str) -> Result<(), String> {
+        let levels = [
+            self.low_alarm,
+            self.low_warning,
+            self.high_warning,
+            self.high_alarm,
+        ];
+        if !levels
+            .iter()
+            .all(|v| v.is_finite() && (min..=max).contains(v))
+        {
+            return Err(format!(
+                "limits.{name}: every level must be in {min}-{max} {unit}"
+            ));
+        }
+        if !levels.windows(2).all(|w| w[0] <= w[1]) {
+            return Err(format!(
+                "limits.{name}: levels must be ordered low_alarm <= low_warning <= high_warning \
+                 <= high_alarm ({unit})"
+            ));
+        }
+        if !(0.0..=10_000.0).contains(&self.persistence_ms) {
+            return Err(format!(
+                "limits.{name}.persistence_ms = {} must be in 0-10000 ms",
+                self.persistence_ms
+            ));
+        }
+        Ok(())
+    }
+
+    /// The high side as a [`Level`].
+    fn high(&self) -> Level {
+        Level {
+            warning: self.high_warning,
+            alarm: self.high_alarm,
+            persistence_ms: self.persistence_ms,
+        }
+    }
+
+    /// The low side as a [`Level`] on the negated value.
+    fn low(&self) -> Level {
+        Level {
+            warning: -self.low_warning,
+            alarm: -self.low_alarm,
+            persistence_ms: self.persistence_ms,
+        }
+    }
+
+    fn stricter(&self, other: &Band) -> Band {
+        Band {
+            low_alarm: self.low_alarm.max(other.low_alarm),
+            low_warning: self.low_warning.max(other.low_warning),
+            high_warning: self.high_warning.min(other.high_warning),
+            high_alarm: self.high_alarm.min(other.high_alarm),
+            persistence_ms: self.persistence_ms.min(other.persistence_ms),
+        }
+    }
+}
+
 /// The `[limits]` section.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -79,6 +161,12 @@ pub struct Limits {
     pub frozen_bed_ms: f64,
     /// Deceleration of the E-stop ramp, m/s² (the fastest: at least the safe stop's).
     pub estop_decel_mps2: f64,
+    /// The storage's state of charge (telemetry), fraction 0-1.
+    pub storage_soc: Band,
+    /// The storage's terminal voltage (telemetry), V (0-2000).
+    pub storage_voltage_v: Band,
+    /// The storage's current |I| (telemetry), A (up to 10000).
+    pub storage_current_a: Level,
 }
 
 impl Default for Limits {
@@ -114,6 +202,27 @@ impl Default for Limits {
             },
             frozen_bed_ms: 200.0,
             estop_decel_mps2: 5.0,
+            // Outside any usable window (bed-sim's hybrid uses 0.15-0.85).
+            storage_soc: Band {
+                low_alarm: 0.02,
+                low_warning: 0.05,
+                high_warning: 0.95,
+                high_alarm: 0.98,
+                persistence_ms: 1000.0,
+            },
+            // A high-voltage system of up to 1000 V nominal.
+            storage_voltage_v: Band {
+                low_alarm: 0.0,
+                low_warning: 0.0,
+                high_warning: 1100.0,
+                high_alarm: 1200.0,
+                persistence_ms: 100.0,
+            },
+            storage_current_a: Level {
+                warning: 1000.0,
+                alarm: 1500.0,
+                persistence_ms: 100.0,
+            },
         }
     }
 }
@@ -150,6 +259,9 @@ impl Limits {
             rejections_per_s: self.rejections_per_s.stricter(&other.rejections_per_s),
             frozen_bed_ms: self.frozen_bed_ms.min(other.frozen_bed_ms),
             estop_decel_mps2: self.estop_decel_mps2.max(other.estop_decel_mps2),
+            storage_soc: self.storage_soc.stricter(&other.storage_soc),
+            storage_voltage_v: self.storage_voltage_v.stricter(&other.storage_voltage_v),
+            storage_current_a: self.storage_current_a.stricter(&other.storage_current_a),
         }
     }
 
@@ -192,7 +304,13 @@ impl Limits {
         self.measured_torque_nm
             .validate("measured_torque_nm", 1e6, "N·m")?;
         self.tracking_error_rad_s
-            .validate("tracking_error_rad_s", 1000.0, "rad/s")
+            .validate("tracking_error_rad_s", 1000.0, "rad/s")?;
+        self.storage_soc
+            .validate("storage_soc", (0.0, 1.0), "(fraction)")?;
+        self.storage_voltage_v
+            .validate("storage_voltage_v", (0.0, 2000.0), "V")?;
+        self.storage_current_a
+            .validate("storage_current_a", 10_000.0, "A")
     }
 }
 
@@ -234,6 +352,11 @@ pub struct LimitState {
     tracking: Watch,
     echo: Watch,
     rejections: Watch,
+    soc_low: Watch,
+    soc_high: Watch,
+    voltage_low: Watch,
+    voltage_high: Watch,
+    current: Watch,
     /// The bed time last seen and since when it has not changed, ns.
     bed_time: Option<(f64, u64)>,
     last_setpoint_rad_s: Option<f64>,
@@ -260,6 +383,30 @@ pub struct Measured {
     pub echo_lag: f64,
     /// Messages rejected per second, over the last full second.
     pub rejections_per_s: f64,
+    /// The storage as the bed's newest telemetry reports it, if it does.
+    pub storage: Option<Storage>,
+}
+
+/// The energy storage's state from telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Storage {
+    /// State of charge, fraction.
+    pub soc: f64,
+    /// Terminal voltage, V.
+    pub voltage_v: f64,
+    /// Current, A (positive discharging).
+    pub current_a: f64,
+}
+
+impl Storage {
+    /// The storage of `telemetry`, if it reports one.
+    pub fn of(telemetry: &ptb_protocol::PowertrainTelemetry) -> Option<Self> {
+        (telemetry.present & ptb_protocol::present::STORAGE != 0).then_some(Self {
+            soc: telemetry.storage_soc,
+            voltage_v: telemetry.storage_voltage_v,
+            current_a: telemetry.storage_current_a,
+        })
+    }
 }
 
 impl LimitState {
@@ -383,6 +530,69 @@ impl LimitState {
                 ));
             }
         }
+        if let Some(st) = m.storage {
+            // Each side of a band on its own watch; the low side on the negated value.
+            let (soc, voltage) = (&limits.storage_soc, &limits.storage_voltage_v);
+            let sides = [
+                (
+                    "storage_soc",
+                    true,
+                    soc.low(),
+                    &mut self.soc_low,
+                    st.soc,
+                    "",
+                ),
+                (
+                    "storage_soc",
+                    false,
+                    soc.high(),
+                    &mut self.soc_high,
+                    st.soc,
+                    "",
+                ),
+                (
+                    "storage_voltage_v",
+                    true,
+                    voltage.low(),
+                    &mut self.voltage_low,
+                    st.voltage_v,
+                    " V",
+                ),
+                (
+                    "storage_voltage_v",
+                    false,
+                    voltage.high(),
+                    &mut self.voltage_high,
+                    st.voltage_v,
+                    " V",
+                ),
+                (
+                    "storage_current_a",
+                    false,
+                    limits.storage_current_a,
+                    &mut self.current,
+                    st.current_a.abs(),
+                    " A",
+                ),
+            ];
+            for (name, low, level, watch, value, unit) in sides {
+                let watched = if low { -value } else { value };
+                let (warning, raised) = watch.update(&level, watched, now_ns);
+                warnings += u64::from(warning);
+                if raised && alarm.is_none() {
+                    let (sense, at) = if low {
+                        ("below", -level.alarm)
+                    } else {
+                        ("above", level.alarm)
+                    };
+                    alarm = Some(format!(
+                        "limit {name}: {}{unit} {sense} the alarm level {at}{unit} for {} ms",
+                        readable(value),
+                        level.persistence_ms
+                    ));
+                }
+            }
+        }
         self.warnings += warnings;
         alarm
     }
@@ -411,7 +621,87 @@ mod tests {
             new_bed_time_s: None,
             echo_lag: 0.0,
             rejections_per_s: 0.0,
+            storage: None,
         }
+    }
+
+    #[test]
+    fn storage_soc_voltage_and_current_have_bands_with_persistence() {
+        let limits = Limits::default();
+        let with = |soc: f64, voltage_v: f64, current_a: f64| Measured {
+            storage: Some(Storage {
+                soc,
+                voltage_v,
+                current_a,
+            }),
+            ..quiet(10.0, 100.0)
+        };
+        // SOC below the low warning (0.05): a warning after 1000 ms, once.
+        let mut s = LimitState::default();
+        assert_eq!(s.check(&limits, &with(0.04, 650.0, 10.0), 0), None);
+        assert_eq!(s.warnings, 0);
+        assert_eq!(s.check(&limits, &with(0.04, 650.0, 10.0), 1000 * MS), None);
+        assert_eq!(s.warnings, 1);
+        // Below the low alarm (0.02) for 1000 ms: the alarm, as a low one.
+        assert_eq!(s.check(&limits, &with(0.015, 650.0, 10.0), 1001 * MS), None);
+        assert_eq!(
+            s.check(&limits, &with(0.015, 650.0, 10.0), 2001 * MS)
+                .as_deref(),
+            Some("limit storage_soc: 0.015 below the alarm level 0.02 for 1000 ms")
+        );
+        // Above the high alarm: 0.99 > 0.98.
+        let mut s = LimitState::default();
+        assert_eq!(s.check(&limits, &with(0.99, 650.0, 10.0), 0), None);
+        assert_eq!(
+            s.check(&limits, &with(0.99, 650.0, 10.0), 1000 * MS)
+                .as_deref(),
+            Some("limit storage_soc: 0.99 above the alarm level 0.98 for 1000 ms")
+        );
+        // A value back inside the band resets the persistence.
+        let mut s = LimitState::default();
+        assert_eq!(s.check(&limits, &with(0.5, 1300.0, 10.0), 0), None);
+        assert_eq!(s.check(&limits, &with(0.5, 650.0, 10.0), 50 * MS), None);
+        assert_eq!(s.check(&limits, &with(0.5, 1300.0, 10.0), 100 * MS), None);
+        assert_eq!(
+            s.check(&limits, &with(0.5, 1300.0, 10.0), 200 * MS)
+                .as_deref(),
+            Some("limit storage_voltage_v: 1300 V above the alarm level 1200 V for 100 ms")
+        );
+        // The current's magnitude: charging at 2000 A.
+        let mut s = LimitState::default();
+        assert_eq!(s.check(&limits, &with(0.5, 650.0, -2000.0), 0), None);
+        assert_eq!(
+            s.check(&limits, &with(0.5, 650.0, -2000.0), 100 * MS)
+                .as_deref(),
+            Some("limit storage_current_a: 2000 A above the alarm level 1500 A for 100 ms")
+        );
+        // No telemetry of a storage: nothing checked.
+        let mut s = LimitState::default();
+        assert_eq!(s.check(&limits, &quiet(10.0, 100.0), 0), None);
+        assert_eq!(s.check(&limits, &quiet(10.0, 100.0), 10_000 * MS), None);
+    }
+
+    #[test]
+    fn a_band_is_validated_and_the_stricter_band_is_the_narrower() {
+        let mut limits = Limits::default();
+        limits.storage_soc.low_warning = 0.01;
+        assert!(limits
+            .validate()
+            .unwrap_err()
+            .starts_with("limits.storage_soc: levels must be ordered"));
+        let mut limits = Limits::default();
+        limits.storage_voltage_v.high_alarm = 5000.0;
+        assert_eq!(
+            limits.validate().unwrap_err(),
+            "limits.storage_voltage_v: every level must be in 0-2000 V"
+        );
+        let mut narrow = Limits::default();
+        narrow.storage_soc.low_alarm = 0.04;
+        narrow.storage_soc.high_alarm = 0.97;
+        let wide = Limits::default();
+        let s = wide.stricter(&narrow).storage_soc;
+        assert_eq!((s.low_alarm, s.high_alarm), (0.04, 0.97));
+        assert_eq!(narrow.stricter(&wide), wide.stricter(&narrow));
     }
 
     #[test]

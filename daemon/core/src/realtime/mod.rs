@@ -8,6 +8,9 @@
 //!    one seen at the last tick), its `header.sequence_number` is higher than the one held and
 //!    its `bed_time_s` did not go back; a duplicate or a reordered one is refused and counted
 //!    ([`Refused`]), and the loop keeps the one it held (zero-order hold, with its age).
+//!    A measurement of another daemon's run (its `run_id` neither this run's nor 0) is
+//!    refused too; once the bed has echoed this run's id, a measurement of any other run
+//!    (0: the bed ended the run on its own) is a fault.
 //! 2. **Round trip**: a new measurement that echoes a set-point for the first time gives the
 //!    set-point's round trip (a bed on its own clock re-echoes; those do not count).
 //! 3. **Watchdog** ([`watchdog::Watchdog`]): the held measurement older than the limit (before
@@ -42,7 +45,7 @@ use ptb_protocol::{
 };
 use serde::{Deserialize, Serialize};
 
-use self::limits::{LimitState, Limits, Measured};
+use self::limits::{LimitState, Limits, Measured, Storage};
 use self::stats::{LoopStats, TickTiming};
 use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
@@ -167,7 +170,7 @@ pub struct LoopPolicy {
     pub state_every: u64,
     /// Loop statistics go out every this many ticks (once a second).
     pub stats_every: u64,
-    /// The run's id, in every daemon state (0: none).
+    /// The run's id, in every message the loop sends (0: none, no run checks).
     pub run_id: u64,
 }
 
@@ -241,6 +244,8 @@ pub struct TickInput {
     pub estop: bool,
     /// The run's recording failed (a full disk, an I/O error): a fault, the test invalid.
     pub recording_failed: bool,
+    /// The storage as the bed's newest telemetry reports it (`None`: no storage reported).
+    pub storage: Option<Storage>,
 }
 
 /// What the shell sends for a tick, in this order.
@@ -269,12 +274,16 @@ pub struct Refused {
     pub duplicate: u64,
     /// A lower `header.sequence_number`, or a `bed_time_s` earlier than the one held.
     pub reordered: u64,
+    /// A measurement of a bed bound to another daemon's run (its `run_id` neither this run's
+    /// nor 0).
+    #[serde(default)]
+    pub foreign_run: u64,
 }
 
 impl Refused {
     /// All refused measurements.
     pub fn total(&self) -> u64 {
-        self.duplicate + self.reordered
+        self.duplicate + self.reordered + self.foreign_run
     }
 }
 
@@ -363,6 +372,10 @@ pub struct LoopCore {
     limit_state: LimitState,
     last_sent_sequence: Option<u64>,
     rejections: RejectionRate,
+    /// The bed has echoed this run's id: it is bound to the run.
+    bound: bool,
+    /// The run id of a measurement after the bed had been bound (it left the run).
+    left_run: Option<u64>,
 }
 
 /// Rejected messages per second, measured over one-second windows.
@@ -410,6 +423,8 @@ impl LoopCore {
             limit_state: LimitState::default(),
             last_sent_sequence: None,
             rejections: RejectionRate::default(),
+            bound: false,
+            left_run: None,
         }
     }
 
@@ -450,6 +465,19 @@ impl LoopCore {
     ) -> Option<Stamped<DynoMeasurement>> {
         let candidate = newest.filter(|c| self.seen_ns != Some(c.received_ns))?;
         self.seen_ns = Some(candidate.received_ns);
+        let (own, theirs) = (self.policy.run_id, candidate.msg.run_id);
+        if own != 0 && theirs != own {
+            if self.bound {
+                // Bound once, the bed answers for another run (0: it ended ours on its own).
+                self.left_run.get_or_insert(theirs);
+            } else if theirs != 0 {
+                self.refused.foreign_run += 1;
+            }
+            if self.bound || theirs != 0 {
+                return None;
+            }
+        }
+        self.bound |= own != 0 && theirs == own;
         if let Some(held) = self.held {
             let (seq, held_seq) = (
                 candidate.msg.header.sequence_number,
@@ -527,6 +555,7 @@ impl LoopCore {
                 } else {
                     DriveMode::Ready
                 },
+                run_id: self.policy.run_id,
             },
             DynoSetpoint {
                 header,
@@ -535,6 +564,7 @@ impl LoopCore {
                 acceleration_rad_s2: setpoint.1,
                 hold_s: self.controller.dt_s(),
                 mode: setpoint.2,
+                run_id: self.policy.run_id,
             },
         )
     }
@@ -571,10 +601,17 @@ impl LoopCore {
         let mut out = TickOutput::default();
         if self.safe_stop.is_none() {
             let limits = &self.policy.limits;
+            // The bed's own word first: it ended the run (its measurements then look stale).
             let fault = self
-                .policy
-                .watchdog
-                .check(age_ns, input.bed_alive)
+                .left_run
+                .map(|theirs| {
+                    format!(
+                        "the bed left run {} (its measurements say run {theirs}): it stopped \
+                         on its own",
+                        self.policy.run_id
+                    )
+                })
+                .or_else(|| self.policy.watchdog.check(age_ns, input.bed_alive))
                 .or_else(|| {
                     let m = self.held?.msg;
                     let measured = Measured {
@@ -586,6 +623,7 @@ impl LoopCore {
                             .last_sent_sequence
                             .map_or(0.0, |s| s.saturating_sub(m.setpoint_sequence) as f64),
                         rejections_per_s: self.rejections.rate_per_s,
+                        storage: input.storage,
                     };
                     self.limit_state.check(limits, &measured, input.woke_ns)
                 })
@@ -710,6 +748,7 @@ impl LoopCore {
                 compute_us: l.compute_us,
                 measurement_age_us: l.measurement_age_us,
                 rtt_us: l.rtt_us,
+                run_id: self.policy.run_id,
             });
         }
         if input.index % self.policy.state_every == 0 {

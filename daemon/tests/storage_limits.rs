@@ -1,0 +1,70 @@
+//! The storage limits from telemetry (SOC, voltage, current) in a lock-step run of the
+//! parallel hybrid, in process: the alarm stops the run, and the values in the summary show
+//! why. (Each band's levels and persistence are exact in `ptbd_core::realtime::limits`.)
+
+mod common;
+
+use common::{json, ptbd, scratch};
+
+#[test]
+fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
+    let out = scratch("soc-limit");
+    let configs = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+    let text = std::fs::read_to_string(format!("{configs}/daemon/lockstep.toml")).unwrap();
+    let mut config: toml::Table = text.parse().unwrap();
+    config["bed"]["sim_config"] = format!("{configs}/bed-sim/parallel-hybrid.toml").into();
+    // The hybrid starts at SOC 0.5 and drives off electrically: the SOC falls through 0.4985.
+    config.insert(
+        "limits".into(),
+        toml::toml! {
+            [storage_soc]
+            low_alarm = 0.4985
+            low_warning = 0.499
+            high_warning = 0.9
+            high_alarm = 0.95
+            persistence_ms = 200.0
+        }
+        .into(),
+    );
+    let path = out.join("run.toml");
+    std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
+    let o = ptbd(&[
+        "run",
+        "--config",
+        path.to_str().unwrap(),
+        "--bed",
+        "inproc",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let summary = json(&out.join("summary.json"));
+    let reason = summary["watchdog"]["reason"].as_str().unwrap_or_default();
+    assert_eq!(
+        reason.split(": ").next(),
+        Some("limit storage_soc"),
+        "{summary:#}\n{stderr}"
+    );
+    assert!(
+        reason.ends_with("below the alarm level 0.4985 for 200 ms"),
+        "{reason}"
+    );
+    // The SOC named is below the level, and so is the run's last one.
+    let named: f64 = reason["limit storage_soc: ".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(named < 0.4985, "{reason}");
+    assert!(
+        summary["storage_soc_end"].as_f64().unwrap() < 0.4985,
+        "{summary:#}"
+    );
+    // A warning first, then the alarm; the run is incomplete and invalid.
+    assert!(summary["limit_warnings"].as_u64().unwrap() >= 1);
+    assert_eq!(summary["completed"], false);
+    assert_eq!(summary["valid"], false);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("INVALID"), "{stdout}");
+}

@@ -1,0 +1,97 @@
+//! One daemon per bed, over real Zenoh sessions on 127.0.0.1: a second daemon is refused while
+//! the first one's token is alive, and a daemon does not start on a bed that follows another
+//! daemon's run.
+
+use std::time::Duration;
+
+use bed_sim::realtime::RealtimeOptions as BedOptions;
+use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
+use ptb_zenoh::ZenohConfig;
+use ptbd::link::{claim_bed, LinkError};
+use ptbd::runner::RunInfo;
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::{bed_config, controller, cwtvc, HYBRID};
+
+#[test]
+fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let first = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let second = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).unwrap();
+    let token = claim_bed(&first, "dup").unwrap();
+    let Err(LinkError::Transport(e)) = claim_bed(&second, "dup") else {
+        panic!("the second claim was not refused");
+    };
+    assert!(
+        e.contains("`ptb/v1/dup/alive/daemon` is alive already"),
+        "{e}"
+    );
+    // Another bed is free, and so is this one once the first daemon is gone.
+    let _other = claim_bed(&second, "other").unwrap();
+    drop(token);
+    std::thread::sleep(Duration::from_millis(300));
+    let _claimed = claim_bed(&second, "dup").unwrap();
+}
+
+#[test]
+fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_config(HYBRID),
+        &ZenohConfig::connecting(vec![endpoint]),
+        "taken",
+        &BedOptions::default(),
+    )
+    .unwrap();
+    // Another daemon's run (its set-points at 1 kHz from a thread) holds the bed.
+    let other_run = 1_765_000_000_777;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let publisher = {
+        let (stop, session) = (stop.clone(), daemon.clone());
+        std::thread::spawn(move || {
+            let mut setpoints = ptb_zenoh::publisher::<DynoSetpoint>(&session, "taken").unwrap();
+            let mut sequence = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                sequence += 1;
+                let sp = DynoSetpoint {
+                    header: Header::new(sequence, 0),
+                    test_time_s: sequence as f64 * 1e-3,
+                    speed_rad_s: 0.0,
+                    acceleration_rad_s2: 0.0,
+                    hold_s: 1e-3,
+                    mode: SetpointMode::Speed,
+                    run_id: other_run,
+                };
+                setpoints.put(&sp).unwrap();
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        })
+    };
+    let options = RealtimeOptions {
+        rate_hz: 1000.0,
+        duration_s: Some(1.0),
+        startup_timeout_s: 2.0,
+        ..RealtimeOptions::default()
+    };
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "taken".into(),
+        rate_hz: 1000.0,
+        run_id: other_run + 1,
+    };
+    let controller = controller(cwtvc(200.0, Some(10.0)), 200.0, 0.001);
+    let stop_run = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let result = ptbd::realtime::run(controller, &daemon, "taken", &options, &info, stop_run, None);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.join().unwrap();
+    let stats = bed.finish().unwrap();
+    let Err(LinkError::Transport(e)) = result else {
+        panic!("the run started on a taken bed");
+    };
+    assert_eq!(
+        e,
+        format!("bed `taken` follows run {other_run} of another daemon: refused (one daemon per bed)")
+    );
+    // Not one of its set-points reached the dyno.
+    assert_eq!(stats.other_run, 0, "{stats:?}");
+}
