@@ -458,8 +458,12 @@ impl BedLoop {
         };
         let bound = self.binding.run();
         if matches!(self.mode, Mode::SafeStop { .. }) && !bound_now {
-            // A stop is never left by its run: only a new run moves the dyno again.
-            return (self.mode, None);
+            // A stop is never left by its run: only a new run moves the dyno again. Its run may
+            // switch the dyno off at standstill (stop category 1).
+            let off = sp.msg.mode == SetpointMode::Idle
+                && sp.msg.run_id == bound
+                && is_fresh(sp.received_ns);
+            return (if off { Mode::Idle } else { self.mode }, None);
         }
         if bound == 0 {
             // No run: only a probe's IDLE is obeyed.

@@ -34,7 +34,12 @@ fn bed_and_config(
         &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
         &ZenohConfig::listening(vec![endpoint.clone()]),
         bed,
-        &BedOptions::default(),
+        &BedOptions {
+            // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
+            // timeout is tested exactly on the Pair harness.
+            setpoint_timeout_s: 0.5,
+            ..BedOptions::default()
+        },
     )
     .unwrap();
     let connect: Vec<String> = std::iter::once(endpoint)
@@ -143,6 +148,13 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     // The recording was finalised and holds the steps before the panic.
     let rec = report::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();
     assert_eq!(rec.steps.len(), 12_000);
+    // The summary is written from the recording: the 12 s driven, invalid, and why.
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    assert_eq!(summary["completed"], false);
+    assert_eq!(summary["duration_s"], 12.0, "{summary:#}");
+    let reasons = summary["invalid_reasons"].to_string();
+    assert!(reasons.contains("the real-time loop panicked"), "{reasons}");
 }
 
 #[test]
@@ -239,7 +251,12 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
         &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
         &ZenohConfig::listening(vec![bed_endpoint.clone()]),
         "kill",
-        &BedOptions::default(),
+        &BedOptions {
+            // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
+            // timeout is tested exactly on the Pair harness.
+            setpoint_timeout_s: 0.5,
+            ..BedOptions::default()
+        },
     )
     .unwrap();
     // The watcher talks to the bed directly: its measurements, and stray set-points.

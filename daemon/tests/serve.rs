@@ -438,7 +438,7 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     let bed = "sv3";
     let mut service = serve(&dir, bed, &endpoint, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
-    let rt = ["--clock", "realtime"];
+    let rt = ["--clock", "realtime", "--setpoint-timeout-s", "0.5"];
     let mut bed_process = bed_sim(bed, &endpoint, &rt);
     std::thread::sleep(Duration::from_secs(2));
     let test = test_config(&dir, "rt", SCHEDULE, 1000.0);
@@ -619,7 +619,11 @@ fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
     let bed = "sv4";
     let mut service = serve(&dir, bed, &endpoint, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
-    let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    let _bed = bed_sim(
+        bed,
+        &endpoint,
+        &["--clock", "realtime", "--setpoint-timeout-s", "0.5"],
+    );
     std::thread::sleep(Duration::from_secs(2));
     let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n5,0,0\n20,50,0\n35,0,0\n";
     let test = test_config(&dir, "jitter", schedule, 1000.0);

@@ -21,7 +21,9 @@ use bed_sim::realtime::{
     accept, Admission, BedLoop, BedTick, BedTickInput, Binding, DaemonToken, OfRun, RealtimeOptions,
 };
 use bed_sim::{Bed, BedConfig};
-use ptb_protocol::{decode, encode, DaemonState, DynoMeasurement, DynoSetpoint, Header, Stamped};
+use ptb_protocol::{
+    decode, encode, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Stamped,
+};
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::realtime::{
@@ -214,6 +216,8 @@ pub struct Pair {
     pub bed_tamper: Option<(u64, Tamper)>,
     /// Every set-point the daemon sent, with the time it went out.
     pub sent: Vec<(u64, DynoSetpoint)>,
+    /// Every pedals command the daemon sent, with its send time.
+    pub pedals_sent: Vec<(u64, DriverPedals)>,
     /// Every daemon tick.
     pub ticks: Vec<DaemonTick>,
     /// Every completed control step.
@@ -282,6 +286,7 @@ impl Pair {
             recording_fails_at_ns: None,
             bed_tamper: None,
             sent: Vec::new(),
+            pedals_sent: Vec::new(),
             ticks: Vec::new(),
             steps: Vec::new(),
             watchdog: None,
@@ -533,6 +538,7 @@ impl Pair {
             core.sent(setpoint.header.sequence_number, woke_ns);
             self.send(self.to_bed, Wire::Setpoint(encode(&setpoint)));
             self.sent.push((woke_ns, setpoint));
+            self.pedals_sent.push((woke_ns, pedals));
         }
         self.states.extend(out.state);
         core.end_tick(woke_ns + self.daemon_compute_ns);

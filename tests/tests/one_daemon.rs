@@ -81,7 +81,9 @@ fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
     };
     let controller = controller(cwtvc(200.0, Some(10.0)), 200.0, 0.001);
     let stop_run = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let result = ptbd::realtime::run(controller, &daemon, "taken", &options, &info, stop_run, None);
+    let result = ptbd::realtime::run(
+        controller, &daemon, "taken", &options, &info, stop_run, None,
+    );
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     publisher.join().unwrap();
     let stats = bed.finish().unwrap();
@@ -90,8 +92,85 @@ fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
     };
     assert_eq!(
         e,
-        format!("bed `taken` follows run {other_run} of another daemon: refused (one daemon per bed)")
+        format!(
+            "bed `taken` follows run {other_run} of another daemon: refused (one daemon per bed)"
+        )
     );
     // Not one of its set-points reached the dyno.
     assert_eq!(stats.other_run, 0, "{stats:?}");
+}
+
+#[test]
+fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
+    use ptb_protocol::{DriveMode, DriverPedals};
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let bed = bed_sim_node::spawn::lockstep(
+        &bed_config(HYBRID),
+        &ZenohConfig::connecting(vec![endpoint]),
+        "busy",
+    )
+    .unwrap();
+    // Another daemon's lock-step run, one step every 2 ms from a thread.
+    let other_run = 1_765_000_000_555;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let other = {
+        let (stop, session) = (stop.clone(), daemon.clone());
+        std::thread::spawn(move || {
+            ptb_zenoh::liveliness::wait_for(
+                &session,
+                &ptb_protocol::keys::bed_liveliness("busy"),
+                Duration::from_secs(10),
+            )
+            .unwrap();
+            let mut setpoints = ptb_zenoh::publisher::<DynoSetpoint>(&session, "busy").unwrap();
+            let mut pedals = ptb_zenoh::publisher::<DriverPedals>(&session, "busy").unwrap();
+            let mut step = 0;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let header = Header::new(step, 0);
+                let p = DriverPedals {
+                    header,
+                    test_time_s: step as f64 * 0.01,
+                    accelerator: 0.0,
+                    brake: 0.0,
+                    drive_mode: DriveMode::Ready,
+                    run_id: other_run,
+                };
+                pedals.put(&p).unwrap();
+                let sp = DynoSetpoint {
+                    header,
+                    test_time_s: step as f64 * 0.01,
+                    speed_rad_s: 0.0,
+                    acceleration_rad_s2: 0.0,
+                    hold_s: 0.01,
+                    mode: SetpointMode::Speed,
+                    run_id: other_run,
+                };
+                setpoints.put(&sp).unwrap();
+                step += 1;
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let refused =
+        ptbd::link::lockstep::ZenohLockstep::connect(&daemon, "busy", Duration::from_secs(5));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    other.join().unwrap();
+    let Err(LinkError::Transport(e)) = refused else {
+        panic!("the lock-step link connected to a bed in another run");
+    };
+    assert_eq!(
+        e,
+        format!(
+            "bed `busy` follows run {other_run} of another daemon: refused (one daemon per bed)"
+        )
+    );
+    // Once that run is over (no step for 200 ms), the bed is free.
+    std::thread::sleep(Duration::from_millis(300));
+    ptbd::link::lockstep::ZenohLockstep::connect(&daemon, "busy", Duration::from_secs(5))
+        .expect("a free bed");
+    let stats = bed.finish().unwrap();
+    assert!(stats.steps > 50, "the other run went on: {stats:?}");
+    assert_eq!(stats.probes, 2, "{stats:?}");
 }

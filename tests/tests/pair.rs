@@ -11,9 +11,11 @@
 //! 0.9 ms and a measurement age of 0.1 ms at every tick.
 
 use bed_sim::realtime::{Mode, RealtimeOptions as BedOptions, StopReason};
-use ptb_protocol::{DynoSetpoint, RunPhase, SetpointMode};
+use ptb_protocol::{DriveMode, DynoSetpoint, RunPhase, SetpointMode};
+use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::realtime::LoopEnd;
 use ptbd_core::realtime::RealtimeOptions;
-use ptbd_integration::pair::{Pair, RUN_ID};
+use ptbd_integration::pair::{Pair, Tamper, RUN_ID};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, HYBRID};
 
 const MS: u64 = 1_000_000;
@@ -34,6 +36,16 @@ fn pair(until_s: f64) -> Pair {
         250_000,
         200_000,
     )
+}
+
+/// The standard pair on 90 s whose bed's measurements `tamper` changes from 60 s on: how the
+/// run ended, and the fault that ended it.
+fn tampered_from_60_s(tamper: Tamper) -> (LoopEnd, WatchdogEvent) {
+    let mut p = pair(90.0);
+    p.bed_tamper = Some((60 * S, tamper));
+    let end = p.run_to_end(100 * S).clone();
+    let w = end.watchdog.clone().expect("a fault");
+    (end, w)
 }
 
 /// The deceleration of the daemon's safe-stop ramp at the shaft, rad/s².
@@ -419,10 +431,7 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
 
 #[test]
 fn a_dyno_fault_flag_stops_at_once() {
-    let mut p = pair(90.0);
-    p.bed_tamper = Some((60 * S, |m| m.status |= ptb_protocol::status::DYNO_FAULT));
-    let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the status alarm");
+    let (end, w) = tampered_from_60_s(|m| m.status |= ptb_protocol::status::DYNO_FAULT);
     assert_eq!(w.reason, "the bed reports DYNO_FAULT");
     // Held first at the tick at 60.00055 s: tick 60 000, after 59 999 steps.
     assert_eq!(w.step, 59_999);
@@ -464,11 +473,8 @@ fn a_failing_recording_is_a_fault_at_once() {
 
 #[test]
 fn a_bed_whose_time_stands_still_under_new_measurements_is_frozen() {
-    let mut p = pair(90.0);
     // From 60 s new measurements keep arriving (new sequence numbers), their bed time stuck.
-    p.bed_tamper = Some((60 * S, |m| m.bed_time_s = 60.0));
-    let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the frozen bed");
+    let (end, w) = tampered_from_60_s(|m| m.bed_time_s = 60.0);
     // Bed time 60 s first held at the tick at 60.00055 s; 200 ms later: tick 60 200.
     assert_eq!(
         w.reason,
@@ -525,11 +531,8 @@ fn a_run_that_ends_at_speed_ramps_down_first() {
 
 #[test]
 fn a_bed_that_leaves_the_run_is_a_fault_at_once() {
-    let mut p = pair(90.0);
     // From 60 s the bed's measurements say it follows no run (it ended ours on its own).
-    p.bed_tamper = Some((60 * S, |m| m.run_id = 0));
-    let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the bed left the run");
+    let (end, w) = tampered_from_60_s(|m| m.run_id = 0);
     assert_eq!(
         w.reason,
         format!("the bed left run {RUN_ID} (its measurements say run 0): it stopped on its own")
@@ -553,4 +556,45 @@ fn measurements_of_a_bed_bound_to_another_run_are_refused_until_the_watchdog_fir
     assert_eq!(w.step, 50);
     assert!(end.refused.foreign_run >= 50, "{:?}", end.refused);
     assert_eq!(end.state.rejected_messages, end.refused.total());
+}
+
+#[test]
+fn stop_category_1_powers_off_after_the_configured_hold() {
+    let bed = bed_config(HYBRID);
+    let rated = rated_power_kw(&bed);
+    let options = RealtimeOptions {
+        stop_hold_s: 2.0,
+        stop_category: 1,
+        ..RealtimeOptions::default()
+    };
+    let mut p = Pair::new(
+        controller(cwtvc(rated, Some(90.0)), rated, 0.001),
+        &options,
+        &bed,
+        &BedOptions::default(),
+        250_000,
+        200_000,
+    );
+    p.stop_at_ns = Some(70 * S);
+    let end = p.run_to_end(100 * S).clone();
+    assert_eq!(end.state.phase, RunPhase::Stopped);
+    // The ramp to zero, zero held for 2 s, then exactly one IDLE set-point with drive mode OFF.
+    let (last_at, last) = *p.sent.last().unwrap();
+    assert_eq!(last.mode, SetpointMode::Idle);
+    assert_eq!(last.speed_rad_s, 0.0);
+    let (_, pedals) = *p.pedals_sent.last().unwrap();
+    assert_eq!(pedals.drive_mode, DriveMode::Off);
+    assert_eq!((pedals.accelerator, pedals.brake), (0.0, 0.0));
+    let idle = p.sent.iter().filter(|(_, s)| s.mode == SetpointMode::Idle);
+    assert_eq!(idle.count(), 1);
+    let first_zero = sent(&p, SetpointMode::SafeStop)
+        .iter()
+        .find(|(_, s)| s.speed_rad_s == 0.0)
+        .map(|(t, _)| *t)
+        .unwrap();
+    let held_s = (last_at - first_zero) as f64 * 1e-9;
+    assert!((2.0..2.002).contains(&held_s), "zero held {held_s} s");
+    // The bed obeys: unpowered at standstill.
+    let (_, after) = p.bed_ticks.last().unwrap();
+    assert_eq!(after.mode, Mode::Idle);
 }

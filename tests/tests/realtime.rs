@@ -31,7 +31,12 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
         &bed_config(HYBRID),
         &ZenohConfig::connecting(vec![endpoint]),
         "rt",
-        &BedOptions::default(),
+        &BedOptions {
+            // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
+            // timeout is tested exactly on the Pair harness.
+            setpoint_timeout_s: 0.5,
+            ..BedOptions::default()
+        },
     )
     .unwrap();
     let killer = bed_lifetime.map(|t| {

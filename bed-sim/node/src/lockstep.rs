@@ -113,7 +113,10 @@ pub fn serve_lockstep(
         };
         match msg {
             Incoming::Setpoint(Ok(sp)) if is_probe(&sp) => {
-                let run_id = run.map_or(0, |(id, _)| id);
+                // The run going on, if one is (0: the bed is free).
+                let run_id = run
+                    .filter(|(_, last)| last.elapsed() < RUN_QUIET)
+                    .map_or(0, |(id, _)| id);
                 let m = measurement(
                     &bed,
                     sp.header.sequence_number,

@@ -65,6 +65,13 @@ struct Args {
     /// Report NOT_READY in every measurement (a bed a daemon must refuse to arm on).
     #[arg(long)]
     not_ready: bool,
+    /// Real time: a set-point older than this starts the bed's own safe stop (which ends the
+    /// run), s.
+    #[arg(long, default_value_t = RealtimeOptions::default().setpoint_timeout_s)]
+    setpoint_timeout_s: f64,
+    /// Real time: deceleration of the bed's own safe-stop ramp, rad/s².
+    #[arg(long, default_value_t = RealtimeOptions::default().safe_stop_decel_rad_s2)]
+    safe_stop_decel_rad_s2: f64,
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -74,18 +81,16 @@ fn run(args: &Args) -> Result<(), String> {
         rt_priority: args.rt_priority,
         cpu: args.cpu,
         publish: args.publish,
+        setpoint_timeout_s: args.setpoint_timeout_s,
+        safe_stop_decel_rad_s2: args.safe_stop_decel_rad_s2,
         ..RealtimeOptions::default()
     };
     if args.clock == Clock::Realtime {
-        // Only `rate_hz`, `rt_priority`, `cpu` and `publish` come from the command line, and
-        // `publish` is valid once parsed.
+        // The error names the field; the flag is its name with dashes (`publish` is valid once
+        // parsed).
         options.validate().map_err(|e| {
-            let flag = if e.starts_with("rt_priority") {
-                "--rt-priority"
-            } else {
-                "--rate-hz"
-            };
-            format!("{flag}: {e}")
+            let field = e.split(" = ").next().unwrap_or_default();
+            format!("--{}: {e}", field.replace('_', "-"))
         })?;
     }
     let text = std::fs::read_to_string(&args.config)

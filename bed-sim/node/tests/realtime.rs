@@ -113,6 +113,15 @@ fn profile(target: f64, ramp_s: f64, t: f64) -> (f64, f64) {
     }
 }
 
+/// Options whose set-point timeout a stall of this VM (60-170 ms seen) does not reach, where
+/// the timeout is not what a test checks.
+fn stall_tolerant() -> RealtimeOptions {
+    RealtimeOptions {
+        setpoint_timeout_s: 0.5,
+        ..RealtimeOptions::default()
+    }
+}
+
 /// The run id of the test's set-points.
 const RUN: u64 = 1_765_000_000_042;
 
@@ -192,7 +201,7 @@ fn without_setpoints_the_bed_holds_still_at_its_own_rate() {
 #[test]
 fn the_dyno_follows_a_setpoint_ramp() {
     let (target, ramp_s) = (40.0, 0.4);
-    let rig = Rig::start("rt_follow", RealtimeOptions::default());
+    let rig = Rig::start("rt_follow", stall_tolerant());
     let mut publisher = rig.setpoint_publisher();
     let t0 = Instant::now();
     let mut steady_since = None;
@@ -250,7 +259,7 @@ fn the_dyno_follows_a_setpoint_ramp() {
 #[test]
 fn setpoints_of_another_run_are_refused_while_the_bed_is_bound() {
     let (target, ramp_s) = (30.0, 0.3);
-    let rig = Rig::start("rt_foreign", RealtimeOptions::default());
+    let rig = Rig::start("rt_foreign", stall_tolerant());
     let mut publisher = rig.setpoint_publisher();
     let mut second = rig.setpoint_publisher();
     let mut steady_since = None;

@@ -155,7 +155,9 @@ mod tests {
                 }
                 done.store(true, Ordering::SeqCst);
             });
-            while !done.load(Ordering::SeqCst) {
+            // Until the writers are done, and at least one value was read (on a loaded
+            // machine the writers may finish before this thread runs).
+            while !done.load(Ordering::SeqCst) || values == 0 {
                 match cell.load() {
                     Read::Value(w) => {
                         assert!(w.iter().all(|&x| x == w[0]), "{w:?}");
@@ -166,7 +168,7 @@ mod tests {
                 }
             }
         });
-        assert!(values > 0, "the reader got values ({busy} busy reads)");
+        println!("{values} values read, {busy} busy reads");
         assert_eq!(cell.stamp.load(Ordering::SeqCst), 400_000, "200 000 stores");
         let last = cell.load().value().unwrap()[0];
         assert!(last == 200_000 || last == 200_001, "{last}");

@@ -23,7 +23,7 @@ use ptbd_rt::{monotonic_ns, setup_current_thread, PeriodTimer};
 use zenoh::Wait;
 
 /// Set-point payload size on the wire, bytes.
-const PAYLOAD_BYTES: usize = 61;
+const PAYLOAD_BYTES: usize = 76;
 
 /// Arguments of `ptbd bench`.
 #[derive(clap::Args)]
@@ -48,6 +48,18 @@ pub struct Args {
     /// Output directory: summary.json of each loop phase in `<out>/<bed-publish>/`.
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
+    /// Soak instead: one recorded loop phase of this much test time (e.g. 1800, the whole
+    /// cycle), reporting the memory at start and end, missed deadlines, rejections and the
+    /// recording's size (`<out>/soak/`).
+    #[arg(long)]
+    soak_s: Option<f64>,
+}
+
+/// Resident memory of this process, kB (`VmRSS` of /proc/self/status).
+fn rss_kb() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// CPU time of this process (user + system), s.
@@ -183,25 +195,49 @@ fn bed_options(args: &Args, publish: Publish) -> Result<BedOptions> {
     Ok(options)
 }
 
-/// Runs the daemon's real-time loop for `args.duration_s` against an embedded real-time bed
-/// publishing as `publish`, on a loopback port of its own.
-fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
+/// How long a soak tolerates a stall of the machine (a shared VM pauses 60-170 ms): the
+/// daemon's measurement age and the bed's set-point timeout, s. A soak measures the long run
+/// (memory, recording, counts), not the watchdog, which the Pair harness checks exactly.
+const SOAK_STALL_TOLERANCE_S: f64 = 1.0;
+
+/// Runs the daemon's real-time loop for `duration_s` against an embedded real-time bed
+/// publishing as `publish`, on a loopback port of its own; a soak is recorded to `record` and
+/// tolerates stalls of [`SOAK_STALL_TOLERANCE_S`].
+fn loop_phase(
+    args: &Args,
+    publish: Publish,
+    duration_s: f64,
+    record: Option<&std::path::Path>,
+) -> Result<LoopPhase> {
     let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
     let endpoint = ptb_zenoh::loopback_endpoint()?;
-    let controller = super::run::controller_for(&super::demo::embedded_run_config(
+    let config = super::demo::embedded_run_config(
         rated_power_kw,
         "default",
         args.rate_hz,
         "bench",
         &endpoint,
-    )?)?;
+    )?;
+    let controller = super::run::controller_for(&config)?;
     let options = RealtimeOptions {
         rate_hz: args.rate_hz,
-        duration_s: Some(args.duration_s),
+        duration_s: Some(duration_s),
         rt_priority: args.rt_priority,
+        max_measurement_age_ms: if record.is_some() {
+            SOAK_STALL_TOLERANCE_S * 1e3
+        } else {
+            RealtimeOptions::default().max_measurement_age_ms
+        },
         ..RealtimeOptions::default()
     };
-    let bed_options = bed_options(args, publish)?;
+    let bed_options = BedOptions {
+        setpoint_timeout_s: if record.is_some() {
+            SOAK_STALL_TOLERANCE_S
+        } else {
+            BedOptions::default().setpoint_timeout_s
+        },
+        ..bed_options(args, publish)?
+    };
 
     let daemon =
         ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).map_err(|e| anyhow!(e))?;
@@ -221,10 +257,23 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
     };
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let _claim = ptbd::link::claim_bed(&daemon, "bench")?;
-    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, None);
+    let recorder = record.map(|path| {
+        let meta = ptbd::record::RunMeta::new(&controller, &info, &config, false);
+        ptbd::record::Recorder::start(path, meta, controller.schedule().clone())
+    });
+    let sink = recorder.as_ref().and_then(ptbd::record::Recorder::sink);
+    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, sink);
     let loop_cpu = (cpu_time_s() - cpu0) / ((monotonic_ns() - t0) as f64 / 1e9);
     let bed_stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;
-    let summary = result?;
+    let mut summary = result?;
+    if let Some(recorder) = recorder {
+        let (records, dropped) = recorder.finish().map_err(|e| anyhow!(e))?;
+        summary.recording = Some(ptbd::summary::RecordingInfo {
+            path: record.map_or(String::new(), |p| p.display().to_string()),
+            records,
+            dropped,
+        });
+    }
     super::session::write_summary(&summary, &args.out.join(publish.to_string()))?;
     Ok(LoopPhase {
         publish,
@@ -234,8 +283,63 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
     })
 }
 
+/// The soak: one recorded phase of `soak_s` with the bed on its clock.
+fn soak(args: &Args, soak_s: f64) -> Result<()> {
+    let dir = args.out.join("soak");
+    std::fs::create_dir_all(&dir).map_err(|e| anyhow!("cannot create {}: {e}", dir.display()))?;
+    let recording = dir.join("recording.mcap");
+    println!(
+        "ptbd bench --soak-s {soak_s}: {} Hz, recorded to {}; stalls of up to {} s tolerated",
+        args.rate_hz,
+        recording.display(),
+        SOAK_STALL_TOLERANCE_S
+    );
+    let rss_start = rss_kb();
+    let phase = loop_phase(args, Publish::Clock, soak_s, Some(&recording))?;
+    let rss_end = rss_kb();
+    let l = phase
+        .summary
+        .loop_stats
+        .ok_or_else(|| anyhow!("no loop statistics"))?;
+    let size = std::fs::metadata(&recording).map(|m| m.len()).unwrap_or(0);
+    let kb = |v: Option<u64>| v.map_or("?".into(), |v| format!("{v} kB"));
+    println!(
+        "  memory (VmRSS): {} at the start, {} at the end",
+        kb(rss_start),
+        kb(rss_end)
+    );
+    println!(
+        "  steps {}, missed deadlines {} ({:.4} %), rejected messages {}, watchdog {}",
+        l.steps,
+        l.missed_deadlines,
+        100.0 * l.missed_deadlines as f64 / l.steps.max(1) as f64,
+        phase.summary.rejected_messages,
+        phase
+            .summary
+            .watchdog
+            .as_ref()
+            .map_or("silent".into(), |w| w.reason.clone())
+    );
+    row("jitter", l.jitter_us, None);
+    row("round trip", l.rtt_us, None);
+    let r = phase.summary.recording.as_ref();
+    println!(
+        "  recording: {:.1} MB, {} records, {} dropped; bed: {} safe stops, {} rejected",
+        size as f64 / 1e6,
+        r.map_or(0, |r| r.records),
+        r.map_or(0, |r| r.dropped),
+        phase.bed.safe_stops,
+        phase.bed.rejected
+    );
+    super::session::write_summary(&phase.summary, &dir)?;
+    Ok(())
+}
+
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
+    if let Some(soak_s) = args.soak_s {
+        return soak(args, soak_s);
+    }
     let policies = match args.bed_publish {
         Some(publish) => vec![publish],
         None => vec![Publish::Clock, Publish::Setpoint],
@@ -258,7 +362,7 @@ pub fn run(args: &Args) -> Result<()> {
     );
     let phases = policies
         .iter()
-        .map(|&publish| loop_phase(args, publish))
+        .map(|&publish| loop_phase(args, publish, args.duration_s, None))
         .collect::<Result<Vec<_>>>()?;
 
     let (cpu1, t1) = (cpu_time_s(), monotonic_ns());
@@ -330,4 +434,23 @@ pub fn run(args: &Args) -> Result<()> {
         cpu.join(", ")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
+
+    #[test]
+    fn the_ping_payload_is_a_setpoint_long() {
+        let sp = DynoSetpoint {
+            header: Header::new(1, 1),
+            test_time_s: 0.0,
+            speed_rad_s: 0.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.001,
+            mode: SetpointMode::Speed,
+            run_id: 1,
+        };
+        assert_eq!(ptb_protocol::encode(&sp).len(), super::PAYLOAD_BYTES);
+    }
 }

@@ -170,7 +170,7 @@ fn run_realtime(
     std::fs::create_dir_all(&args.out)
         .map_err(|e| anyhow!("cannot create {}: {e}", args.out.display()))?;
     let recording = args.out.join("recording.mcap");
-    // An old summary never stands beside a new recording (a panic of the loop writes none).
+    // An old summary never stands beside a new recording.
     let _ = std::fs::remove_file(args.out.join("summary.json"));
     let meta = RunMeta::new(&controller, info, config, args.replay_pedals.is_some());
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());

@@ -67,7 +67,23 @@ pub fn finish(
     out: &Path,
 ) -> Result<Summary> {
     let finished = recorder.finish();
-    let mut summary = result?;
+    let mut summary = match result {
+        Ok(summary) => summary,
+        Err(e) => {
+            // A run that failed after it began (a panic of the loop, a lost session): its
+            // summary from what the recording holds, invalid with the reason.
+            let recorded = std::fs::read(recording)
+                .map_err(|e| e.to_string())
+                .and_then(|bytes| ptbd::record::report::read(&bytes));
+            if let (Ok(_), Ok(rec)) = (&finished, recorded) {
+                let mut summary = ptbd::record::report::summarize(&rec);
+                summary.valid = false;
+                summary.invalid_reasons.push(format!("{e:#}"));
+                write_summary(&summary, out)?;
+            }
+            return Err(e);
+        }
+    };
     match &finished {
         Ok((records, dropped)) => {
             summary.recording = Some(RecordingInfo {

@@ -6,7 +6,9 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+use ptb_protocol::{
+    keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry, SetpointMode,
+};
 use ptb_zenoh::{decode_sample, Publisher};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
@@ -41,11 +43,19 @@ pub struct ZenohLockstep {
 /// and the runner drains them every step).
 const TELEMETRY_RING: usize = 64;
 
+/// The sequence of the probe before a run: above every step's, so that its answer is never
+/// taken for a step's.
+const PROBE_SEQUENCE: u64 = u64::MAX;
+
+/// How long the probe before a run waits for its answer.
+const PROBE_WAIT: Duration = Duration::from_secs(1);
+
 /// Quiet time after which a lock-step command is published again.
 const RESEND_AFTER: Duration = Duration::from_millis(100);
 
 impl ZenohLockstep {
-    /// Declares publishers and subscribers for `bed_id` and waits for the bed's liveliness token.
+    /// Declares publishers and subscribers for `bed_id`, waits for the bed's liveliness token,
+    /// and refuses a bed in the middle of another daemon's run.
     pub fn connect(session: &Session, bed_id: &str, timeout: Duration) -> Result<Self, LinkError> {
         let measurements = session
             .declare_subscriber(keys::key::<DynoMeasurement>(bed_id))
@@ -56,7 +66,7 @@ impl ZenohLockstep {
             .with(RingChannel::new(TELEMETRY_RING))
             .wait()
             .map_err(transport)?;
-        let link = Self {
+        let mut link = Self {
             bed_id: bed_id.to_owned(),
             setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
             pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
@@ -71,7 +81,42 @@ impl ZenohLockstep {
         };
         ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)
             .map_err(LinkError::Transport)?;
+        link.refuse_a_taken_bed()?;
         Ok(link)
+    }
+
+    /// A probe (hold 0 s, `IDLE`, run 0) before the run: a bed whose answer names a run is in
+    /// the middle of another daemon's run, and is refused. A bed that does not answer within
+    /// [`PROBE_WAIT`] is taken as free (its first step will tell).
+    fn refuse_a_taken_bed(&mut self) -> Result<(), LinkError> {
+        let probe = DynoSetpoint {
+            header: Header::new(PROBE_SEQUENCE, 0),
+            test_time_s: 0.0,
+            speed_rad_s: 0.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
+            mode: SetpointMode::Idle,
+            run_id: 0,
+        };
+        self.setpoint.put(&probe).map_err(transport)?;
+        let deadline = Instant::now() + PROBE_WAIT;
+        while let Some(sample) = self
+            .measurements
+            .recv_deadline(deadline)
+            .map_err(transport)?
+        {
+            match decode_sample::<DynoMeasurement>(&sample) {
+                Ok(m) if m.setpoint_sequence == PROBE_SEQUENCE && m.run_id != 0 => {
+                    return Err(LinkError::Transport(format!(
+                        "bed `{}` follows run {} of another daemon: refused (one daemon per bed)",
+                        self.bed_id, m.run_id
+                    )));
+                }
+                Ok(m) if m.setpoint_sequence == PROBE_SEQUENCE => return Ok(()),
+                _ => {}
+            }
+        }
+        Ok(())
     }
 
     /// How often a step had to be published again.

@@ -21,7 +21,9 @@
 //!    for step `k` goes out. **Controlled stop** (stop category 2, power kept on): pedals zero
 //!    with drive mode READY, set-point `SAFE_STOP` on the ramp ([`watchdog::SafeStopRamp`])
 //!    from the measured shaft speed (the set-point last sent if that is implausible), then
-//!    zero held for [`LoopPolicy::stop_hold_s`], then the loop ends.
+//!    zero held for [`LoopPolicy::stop_hold_s`], then (stop category 1,
+//!    [`LoopPolicy::power_off_after_stop`]) one `IDLE` set-point with drive mode OFF, then the
+//!    loop ends.
 //! 5. Loop statistics every second, the daemon state at its rate.
 //!
 //! The end of the run (of the schedule, or of a configured duration) is the end at rest, or,
@@ -78,6 +80,11 @@ pub struct RealtimeOptions {
     pub state_rate_hz: f64,
     /// How long to wait for the bed before the run, s.
     pub startup_timeout_s: f64,
+    /// How long the set-point stays at zero after a stop's ramp, s (0.1-60).
+    pub stop_hold_s: f64,
+    /// The stop category after the hold (IEC 60204-1): 2 keeps power on (drive mode READY,
+    /// the dyno holding 0), 1 removes it (one `IDLE` set-point, drive mode OFF).
+    pub stop_category: u8,
     /// The limits (`[limits]` of the configuration, set where the options are built).
     #[serde(skip)]
     pub limits: Limits,
@@ -95,6 +102,8 @@ impl Default for RealtimeOptions {
             safe_stop_decel_mps2: 2.0,
             state_rate_hz: 20.0,
             startup_timeout_s: 10.0,
+            stop_hold_s: 0.5,
+            stop_category: 2,
             limits: Limits::default(),
         }
     }
@@ -135,6 +144,7 @@ impl RealtimeOptions {
             ),
             ("state_rate_hz", self.state_rate_hz, 1000.0, "Hz"),
             ("startup_timeout_s", self.startup_timeout_s, 3600.0, "s"),
+            ("stop_hold_s", self.stop_hold_s, 60.0, "s"),
         ];
         for (name, v, max, unit) in bounded {
             if !(v.is_finite() && v > 0.0 && v <= max) {
@@ -142,6 +152,18 @@ impl RealtimeOptions {
                     "realtime.{name} = {v} must be > 0 and at most {max} {unit}"
                 ));
             }
+        }
+        if self.stop_hold_s < 0.1 {
+            return Err(format!(
+                "realtime.stop_hold_s = {} must be at least 0.1 s",
+                self.stop_hold_s
+            ));
+        }
+        if !matches!(self.stop_category, 1 | 2) {
+            return Err(format!(
+                "realtime.stop_category = {} must be 1 (power off after the stop) or 2 (power kept on)",
+                self.stop_category
+            ));
         }
         self.limits.validate()
     }
@@ -166,6 +188,8 @@ pub struct LoopPolicy {
     pub limits: Limits,
     /// How long the set-point stays at zero after the ramp before the loop ends, s.
     pub stop_hold_s: f64,
+    /// Stop category 1: after the hold, one `IDLE` set-point with drive mode OFF (power off).
+    pub power_off_after_stop: bool,
     /// The daemon state goes out every this many ticks.
     pub state_every: u64,
     /// Loop statistics go out every this many ticks (once a second).
@@ -213,7 +237,8 @@ impl LoopPolicy {
                 .max(options.safe_stop_decel_mps2)
                 * controller.chassis().drivetrain().shaft_per_vehicle(),
             limits: options.limits,
-            stop_hold_s: 0.5,
+            stop_hold_s: options.stop_hold_s,
+            power_off_after_stop: options.stop_category == 1,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
             stats_every: (options.rate_hz.round() as u64).max(1),
             run_id: 0,
@@ -376,6 +401,8 @@ pub struct LoopCore {
     bound: bool,
     /// The run id of a measurement after the bed had been bound (it left the run).
     left_run: Option<u64>,
+    /// Stop category 1: the power-off command went out.
+    powered_off: bool,
 }
 
 /// Rejected messages per second, measured over one-second windows.
@@ -425,6 +452,7 @@ impl LoopCore {
             rejections: RejectionRate::default(),
             bound: false,
             left_run: None,
+            powered_off: false,
         }
     }
 
@@ -715,6 +743,21 @@ impl LoopCore {
                 let ramp_s = stop.ramp.start_speed_rad_s / stop.ramp.decel_rad_s2;
                 let sent_zero = self.limit_state.last_setpoint_rad_s() == Some(0.0);
                 if speed <= 0.0 && sent_zero && elapsed_s > ramp_s + self.policy.stop_hold_s {
+                    // Stop category 1: the power goes off (once), then the loop ends.
+                    if self.policy.power_off_after_stop && !self.powered_off {
+                        self.powered_off = true;
+                        let sequence = self.last_sent_sequence.map_or(0, |s| s + 1);
+                        let (mut pedals, setpoint) = self.command(
+                            sequence,
+                            self.controller.time_s(),
+                            (0.0, 0.0, SetpointMode::Idle),
+                            (0.0, 0.0),
+                            input.wall_time_ns,
+                        );
+                        pedals.drive_mode = DriveMode::Off;
+                        out.command = Some((pedals, setpoint));
+                        return out;
+                    }
                     out.done = true;
                     return out;
                 }
