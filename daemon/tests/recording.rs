@@ -307,9 +307,10 @@ fn report_regresses_components_against_a_reference_run_without_the_shifts() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// The MCAP writer meets the full disk when it writes its buffered data; the run is then
-/// INVALID and its summary, written atomically, says why. A writer that fails during the run
-/// stops it at once (`TickInput::recording_failed`, exact on the Pair harness).
+/// A disk that refuses every write: the writer fails at its first write, before the run is
+/// under way, and the run stops at once (`TickInput::recording_failed`, exact on the Pair
+/// harness); it is INVALID and its summary, written atomically, says why. (A disk that fills
+/// during a real-time run: `realtime_signal.rs`.)
 #[test]
 fn a_failing_recording_invalidates_the_run_and_the_summary_says_so() {
     let out = dir("rec-full-disk");
@@ -329,12 +330,9 @@ fn a_failing_recording_invalidates_the_run_and_the_summary_says_so() {
     );
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["valid"], false);
-    // When the writer meets the disk is its own: during the run (then the run stopped at
-    // once), or at its end. Either way the summary says so.
     let reasons = summary["invalid_reasons"].to_string();
     assert!(reasons.contains("recording: "), "{reasons}");
-    if summary["completed"] == false {
-        assert!(reasons.contains("the recording failed"), "{reasons}");
-    }
+    assert_eq!(summary["completed"], false);
+    assert!(reasons.contains("the recording failed"), "{reasons}");
     assert!(!out.join("summary.json.tmp").exists());
 }

@@ -341,8 +341,12 @@ fn cdr<T: Serialize>(value: &T) -> Vec<u8> {
     out
 }
 
+/// An error of the `mcap` crate, with the I/O error behind it (`No space left on device`).
 fn mcap_err(e: mcap::McapError) -> String {
-    e.to_string()
+    match e {
+        mcap::McapError::Io(io) => format!("I/O error: {io}"),
+        e => e.to_string(),
+    }
 }
 
 fn write_all(
@@ -490,7 +494,11 @@ impl Recorder {
                 })
                 .ok()
         };
-        failed.store(thread.is_none(), Ordering::Relaxed);
+        // Only here when the thread did not start: one that failed at once has said so
+        // already, and storing `false` would hide it.
+        if thread.is_none() {
+            failed.store(true, Ordering::Relaxed);
+        }
         Self {
             sink: Some(RecordSink {
                 tx,
