@@ -42,7 +42,8 @@ enum Command {
     Bench(cli::bench::Args),
     /// Results recomputed from a recording alone (report.json).
     Report(cli::report::Args),
-    /// A readable copy of a recording that lost its end (killed process).
+    /// A readable copy of a recording that lost its end (killed process) or has damaged chunks,
+    /// skipping each damaged part and saying what it skipped.
     Recover(cli::report::RecoverArgs),
     /// A recording as CSV files, one per topic.
     Export(cli::report::ExportArgs),

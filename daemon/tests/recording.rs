@@ -115,6 +115,22 @@ fn report_from_the_recording_agrees_with_the_summary() {
     );
 }
 
+/// The sequence numbers of every message of an MCAP file (the recorder numbers its records
+/// 0, 1, 2, … in the order written).
+fn sequences(path: &Path) -> Vec<u32> {
+    let bytes = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap().sequence)
+        .collect()
+}
+
+/// `ptbd report` of `recording` into `out`, asserted to succeed; report.json.
+fn report_of(recording: &Path, out: &Path) -> serde_json::Value {
+    common::report_to(recording, out);
+    json(&out.join("report.json"))
+}
+
 #[test]
 fn truncated_recording_is_recovered() {
     let out = dir("rec-recover");
@@ -135,26 +151,129 @@ fn truncated_recording_is_recovered() {
         "a truncated file is not readable as it is"
     );
     let fixed = out.join("fixed.mcap");
-    let o = ptbd(&[
-        "recover",
-        cut.to_str().unwrap(),
-        "--out",
-        fixed.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let o = ptbd(&[
-        "report",
-        fixed.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let steps = json(&out.join("report.json"))["steps"].as_u64().unwrap();
-    // Lost at most the last chunks: most of the first two thirds survive.
+    let (skipped, stdout) = common::recover(&cut, &fixed);
+    // What the cut left of the chunk it went through is skipped, and said so.
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert!(
+        stdout.contains("the writer never finished the file"),
+        "{stdout}"
+    );
+    let report = report_of(&fixed, &out);
+    let steps = report["steps"].as_u64().unwrap();
+    // Lost at most the chunk the cut went through: most of the first two thirds.
     assert!(
         steps > 100_000 && steps < 180_000,
         "{steps} steps recovered"
     );
+    // Every message up to the cut's chunk, none twice.
+    let recovered = sequences(&fixed);
+    assert!(recovered.iter().enumerate().all(|(i, &s)| s == i as u32));
+    assert_eq!(report["valid"], false);
+    assert!(
+        report["invalid_reasons"]
+            .to_string()
+            .contains("recovered by `ptbd recover`"),
+        "{report}"
+    );
+}
+
+/// Two chunks of a finished recording damaged on the disk: one's compressed bytes (its
+/// length intact), the other's record header (where the next record begins is lost).
+/// `ptbd recover` skips exactly those two chunks, says so, and keeps every other message; the
+/// report of the copy names the missing steps and is INVALID.
+#[test]
+fn recover_skips_damaged_chunks_and_keeps_the_rest() {
+    let out = dir("rec-damaged");
+    run_inproc(&out);
+    let original = out.join("recording.mcap");
+    let mut bytes = std::fs::read(&original).unwrap();
+    let all = sequences(&original);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let chunks = &summary.chunk_indexes;
+    assert!(chunks.len() > 20, "{} chunks", chunks.len());
+    // The messages of each chunk: a run of sequence numbers.
+    let in_chunk = |i: usize| -> Vec<u32> {
+        summary
+            .stream_chunk(&bytes, &chunks[i])
+            .unwrap()
+            .map(|m| m.unwrap().sequence)
+            .collect()
+    };
+    let (a, b) = (chunks.len() / 3, 2 * chunks.len() / 3);
+    let (lost_a, lost_b) = (in_chunk(a), in_chunk(b));
+    assert!(lost_a.len() > 1000 && lost_b.len() > 1000);
+    // Bytes flipped in the middle of chunk a's compressed data.
+    let mid = (chunks[a].chunk_start_offset + chunks[a].chunk_length / 2) as usize;
+    for byte in &mut bytes[mid..mid + 16] {
+        *byte ^= 0xff;
+    }
+    // Garbage over chunk b's opcode, length and header.
+    let start = chunks[b].chunk_start_offset as usize;
+    bytes[start..start + 40].fill(0x55);
+    let damaged = out.join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+
+    let fixed = out.join("fixed.mcap");
+    let (skipped, stdout) = common::recover(&damaged, &fixed);
+    assert_eq!(skipped.len(), 2, "{skipped:?}");
+    // Chunk a: its record whole, the messages its indexes list.
+    assert!(
+        skipped[0].starts_with(&format!(
+            "skipped {} bytes at offset {}: chunk content: ",
+            chunks[a].chunk_length, chunks[a].chunk_start_offset
+        )) && skipped[0].ends_with(&format!(
+            "({} messages by its message indexes)",
+            lost_a.len()
+        )),
+        "{}",
+        skipped[0]
+    );
+    // Chunk b: from its start to the next chunk (its message indexes with it).
+    assert_eq!(
+        skipped[1],
+        format!(
+            "skipped {} bytes at offset {}: unknown record opcode 0x55",
+            chunks[b + 1].chunk_start_offset - chunks[b].chunk_start_offset,
+            chunks[b].chunk_start_offset
+        )
+    );
+    let survivors: Vec<u32> = all
+        .iter()
+        .copied()
+        .filter(|s| !lost_a.contains(s) && !lost_b.contains(s))
+        .collect();
+    assert_eq!(
+        stdout.lines().next().unwrap(),
+        format!(
+            "{} messages recovered, 2 parts skipped ({} bytes, {} messages by their indexes); \
+             the file's statistics claim {} messages ({} lost)",
+            survivors.len(),
+            chunks[a].chunk_length + chunks[b + 1].chunk_start_offset
+                - chunks[b].chunk_start_offset,
+            lost_a.len(),
+            all.len(),
+            lost_a.len() + lost_b.len()
+        )
+    );
+    // Exactly the messages before, between and after the two chunks survive, in order.
+    assert_eq!(sequences(&fixed), survivors);
+
+    // The report of the copy: the steps of the two chunks missing, and marked recovered.
+    let rec = ptbd::record::report::read(&std::fs::read(&fixed).unwrap()).unwrap();
+    let steps: Vec<u64> = rec.steps.iter().map(|r| r.step).collect();
+    let first_gap = steps.windows(2).position(|w| w[1] != w[0] + 1).unwrap();
+    let report = report_of(&fixed, &out);
+    assert_eq!(report["valid"], false);
+    let reasons = report["invalid_reasons"].to_string();
+    assert!(
+        reasons.contains(&format!(
+            "steps missing from the recording: {}..",
+            steps[first_gap] + 1
+        )),
+        "{reasons}"
+    );
+    assert!(reasons.contains("recovered by `ptbd recover`, not the recording as written: "));
+    assert!(reasons.contains("2 parts skipped"), "{reasons}");
 }
 
 #[test]

@@ -1,5 +1,5 @@
 //! `ptbd report` and `ptbd recover`: results from a recording alone, and rescue of a
-//! recording that lost its end.
+//! recording that lost its end or has damaged chunks.
 
 use std::path::PathBuf;
 
@@ -26,7 +26,7 @@ pub struct Args {
 /// Arguments of `ptbd recover`.
 #[derive(clap::Args)]
 pub struct RecoverArgs {
-    /// The damaged recording (MCAP, e.g. from a killed process).
+    /// The damaged recording (MCAP, e.g. from a killed process, or with damaged chunks).
     recording: PathBuf,
     /// Where to write the readable copy.
     #[arg(long)]
@@ -106,9 +106,16 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-/// Runs `ptbd recover`.
+/// Runs `ptbd recover`: each part skipped on stderr, what was recovered on stdout.
 pub fn recover(args: &RecoverArgs) -> Result<()> {
-    let n = record::recover(&args.recording, &args.out).map_err(|e| anyhow!(e))?;
-    println!("recovered {n} messages into {}", args.out.display());
+    let recovery = record::recover(&args.recording, &args.out).map_err(|e| anyhow!(e))?;
+    for skipped in &recovery.skipped {
+        eprintln!("skipped {skipped}");
+    }
+    println!("{recovery}");
+    println!(
+        "written to {}, marked as recovered: its report is never VALID",
+        args.out.display()
+    );
     Ok(())
 }

@@ -1,8 +1,9 @@
 //! Edge: every run on disk as one MCAP file. The control step hands its records to a writer
 //! thread through a bounded queue and never waits for the disk (a full queue drops the record
 //! and counts it). The file is chunked (zstd): a killed process loses at most the chunk being
-//! filled, and [`recover`] turns such a file into a readable one. [`report`] recomputes the
-//! results from a recording alone.
+//! filled, and [`recover`] turns a file that lost its end or has damaged chunks into a
+//! readable one, saying what it skipped. [`report`] recomputes the results from a recording
+//! alone.
 //!
 //! Contents: a metadata record `ptbd.run` (rated power, step, tolerance, software version, the
 //! configuration), the schedule as the attachment `schedule.csv` (knots in SI, full
@@ -23,7 +24,10 @@
 
 pub mod html;
 pub mod mdf4;
+pub mod recover;
 pub mod report;
+
+pub use recover::{recover, Recovery, Skipped};
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -533,80 +537,4 @@ impl Recorder {
         };
         Ok((written, self.dropped.load(Ordering::Relaxed)))
     }
-}
-
-/// Reads every message of a possibly truncated recording and writes a complete copy.
-pub fn recover(input: &Path, output: &Path) -> Result<u64, String> {
-    let bytes =
-        std::fs::read(input).map_err(|e| format!("cannot read {}: {e}", input.display()))?;
-    let file =
-        File::create(output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .profile("ptbd")
-        .create(BufWriter::new(file))
-        .map_err(mcap_err)?;
-    let mut count = 0;
-    let mut channels = BTreeMap::new();
-    for record in mcap::read::LinearReader::new_with_options(
-        &bytes,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(mcap_err)?
-    {
-        let Ok(record) = record else { break };
-        match record {
-            mcap::records::Record::Metadata(m) => w.write_metadata(&m).map_err(mcap_err)?,
-            mcap::records::Record::Attachment { header, data, .. } => w
-                .attach(&mcap::Attachment {
-                    log_time: header.log_time,
-                    create_time: header.create_time,
-                    name: header.name,
-                    media_type: header.media_type,
-                    data,
-                })
-                .map_err(mcap_err)?,
-            _ => {}
-        }
-    }
-    for message in
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(mcap_err)?
-    {
-        let Ok(message) = message else { break };
-        let id = match channels.get(&message.channel.id) {
-            Some(&id) => id,
-            None => {
-                let schema = message
-                    .channel
-                    .schema
-                    .as_ref()
-                    .ok_or("a channel without schema")?;
-                let s = w
-                    .add_schema(&schema.name, &schema.encoding, &schema.data)
-                    .map_err(mcap_err)?;
-                let c = w
-                    .add_channel(
-                        s,
-                        &message.channel.topic,
-                        &message.channel.message_encoding,
-                        &message.channel.metadata,
-                    )
-                    .map_err(mcap_err)?;
-                channels.insert(message.channel.id, c);
-                c
-            }
-        };
-        let header = mcap::records::MessageHeader {
-            channel_id: id,
-            sequence: message.sequence,
-            log_time: message.log_time,
-            publish_time: message.publish_time,
-        };
-        w.write_to_known_channel(&header, &message.data)
-            .map_err(mcap_err)?;
-        count += 1;
-    }
-    w.finish().map_err(mcap_err)?;
-    Ok(count)
 }

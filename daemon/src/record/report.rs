@@ -9,7 +9,8 @@ use byteorder::LittleEndian;
 use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::Serialize;
 
-use super::{RunMeta, StepRow};
+use super::recover::RECOVERY_METADATA;
+use super::{Recovery, RunMeta, StepRow};
 use crate::runner::{summarize_state, RunInfo, RunState};
 use crate::summary::Summary;
 use ptbd_core::comparison::{
@@ -43,6 +44,9 @@ pub struct Recording {
     pub watchdog: Option<WatchdogEvent>,
     /// The service's state transitions during the run (`ptbd serve`).
     pub transitions: Vec<super::Transition>,
+    /// What `ptbd recover` skipped, each time it copied this recording (empty: the recording
+    /// as written).
+    pub recoveries: Vec<Recovery>,
 }
 
 fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
@@ -97,12 +101,16 @@ fn parse_schedule(csv: &str, name: &str) -> Result<Schedule, String> {
 /// Decodes a recording from its bytes.
 pub fn read(bytes: &[u8]) -> Result<Recording, String> {
     let e = |e: mcap::McapError| e.to_string();
-    let (mut meta, mut schedule_csv) = (None, None);
+    let (mut meta, mut schedule_csv, mut recoveries) = (None, None, Vec::new());
     for record in mcap::read::LinearReader::new(bytes).map_err(e)? {
         match record.map_err(e)? {
             mcap::records::Record::Metadata(m) if m.name == "ptbd.run" => {
                 meta = Some(parse_meta(&m.metadata)?)
             }
+            mcap::records::Record::Metadata(m) if m.name == RECOVERY_METADATA => recoveries.push(
+                json_opt(&m.metadata, "recovery")?
+                    .ok_or_else(|| format!("metadata `{RECOVERY_METADATA}` lacks `recovery`"))?,
+            ),
             mcap::records::Record::Attachment { header, data, .. }
                 if header.name == "schedule.csv" =>
             {
@@ -124,6 +132,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         loop_statistics: Vec::new(),
         watchdog: None,
         transitions: Vec::new(),
+        recoveries,
     };
     for message in mcap::MessageStream::new(bytes).map_err(e)? {
         let message = message.map_err(e)?;
@@ -210,7 +219,34 @@ pub fn summarize(rec: &Recording) -> Summary {
         s.loop_stats = Some(stats.summary(rec.meta.rate_hz));
     }
     s.set_watchdog(rec.watchdog.clone());
+    if let Some(gaps) = missing_steps(&rec.steps) {
+        s.valid = false;
+        s.invalid_reasons
+            .push(format!("steps missing from the recording: {gaps}"));
+    }
+    for recovery in &rec.recoveries {
+        s.valid = false;
+        s.invalid_reasons.push(format!(
+            "recovered by `ptbd recover`, not the recording as written: {recovery}"
+        ));
+    }
     s
+}
+
+/// The gaps in the step numbers of `steps` (which count from 0), if any: `"1200..1599, 4000"`.
+fn missing_steps(steps: &[StepRow]) -> Option<String> {
+    let mut gaps = Vec::new();
+    let mut next = 0;
+    for row in steps {
+        if row.step > next {
+            gaps.push(match row.step - next {
+                1 => next.to_string(),
+                _ => format!("{next}..{}", row.step - 1),
+            });
+        }
+        next = next.max(row.step + 1);
+    }
+    (!gaps.is_empty()).then(|| gaps.join(", "))
 }
 
 /// `report.json`: the summary's keys (recomputed) plus what only the recording can tell.

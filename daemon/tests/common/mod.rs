@@ -35,13 +35,34 @@ pub fn ptbd_ok(args: &[&str]) -> Output {
 
 /// `ptbd report` of `dir/recording.mcap` into `dir`, asserted to succeed.
 pub fn report(dir: &Path) -> Output {
-    let recording = dir.join("recording.mcap");
+    report_to(&dir.join("recording.mcap"), dir)
+}
+
+/// `ptbd report` of `recording` into `out`, asserted to succeed.
+pub fn report_to(recording: &Path, out: &Path) -> Output {
     ptbd_ok(&[
         "report",
         recording.to_str().unwrap(),
         "--out",
-        dir.to_str().unwrap(),
+        out.to_str().unwrap(),
     ])
+}
+
+/// `ptbd recover` of `damaged` into `fixed`, asserted to succeed: the parts it skipped (its
+/// stderr lines `skipped …`) and its stdout.
+pub fn recover(damaged: &Path, fixed: &Path) -> (Vec<String>, String) {
+    let o = ptbd_ok(&[
+        "recover",
+        damaged.to_str().unwrap(),
+        "--out",
+        fixed.to_str().unwrap(),
+    ]);
+    let skipped = String::from_utf8_lossy(&o.stderr)
+        .lines()
+        .filter(|l| l.starts_with("skipped "))
+        .map(str::to_owned)
+        .collect();
+    (skipped, String::from_utf8_lossy(&o.stdout).into_owned())
 }
 
 /// An empty scratch directory named after the test and the process.

@@ -1,0 +1,426 @@
+//! `ptbd recover`: a readable copy of a recording that lost its end (a killed process) or was
+//! damaged on the disk.
+//!
+//! The file is walked record by record. A chunk that does not decode (bad CRC, bad length,
+//! garbage, a record that does not parse) is skipped whole and the walk goes on after it; where
+//! the damage hides where the next record begins (a length that does not add up, an unknown
+//! opcode, a length past the end of the file), the walk goes on at the next chunk found by
+//! scanning for one that decodes completely (header, length, decompression and CRC). Every part
+//! skipped is returned with its offset, size, reason and, when the message indexes following a
+//! chunk survived, the number of messages they list. The copy carries the metadata record
+//! [`RECOVERY_METADATA`] saying so, and a report of it is never VALID
+//! (`report::summarize`).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use mcap::read::ChunkReader;
+use mcap::records::{op, Channel, MessageHeader, Record};
+use serde::{Deserialize, Serialize};
+
+use super::mcap_err;
+
+/// Name of the metadata record that marks a recovered recording (key `recovery`: a
+/// [`Recovery`] as JSON).
+pub const RECOVERY_METADATA: &str = "ptbd.recovery";
+
+/// A chunk claiming more than this uncompressed is damage, not data (ptbd writes 1 MiB).
+const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// A part of the damaged file that was skipped.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Skipped {
+    /// Where it begins, bytes from the start of the file.
+    pub offset: u64,
+    /// Its length, bytes.
+    pub bytes: u64,
+    /// Why it was skipped.
+    pub reason: String,
+    /// Messages the skipped chunk held according to the message indexes that follow it, when
+    /// they survived.
+    pub messages: Option<u64>,
+}
+
+/// What [`recover`] found and copied.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Recovery {
+    /// Messages copied.
+    pub messages: u64,
+    /// The parts skipped, in file order (the unfinished end of a killed recording among them).
+    pub skipped: Vec<Skipped>,
+    /// Messages read whose channel was defined in a skipped part: not copied.
+    pub orphaned_messages: u64,
+    /// Whether the data section ended as a finished file's does (its data-end record).
+    pub complete: bool,
+    /// Messages the damaged file's own statistics claim, when its summary section is intact.
+    pub claimed_messages: Option<u64>,
+}
+
+impl std::fmt::Display for Skipped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} bytes at offset {}: {}",
+            self.bytes, self.offset, self.reason
+        )?;
+        if let Some(n) = self.messages {
+            write!(f, " ({n} messages by its message indexes)")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for Recovery {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} messages recovered", self.messages)?;
+        if !self.skipped.is_empty() {
+            let bytes: u64 = self.skipped.iter().map(|s| s.bytes).sum();
+            let listed: u64 = self.skipped.iter().filter_map(|s| s.messages).sum();
+            write!(f, ", {} parts skipped ({bytes} bytes", self.skipped.len())?;
+            if listed > 0 {
+                write!(f, ", {listed} messages by their indexes")?;
+            }
+            write!(f, ")")?;
+        }
+        if self.orphaned_messages > 0 {
+            write!(
+                f,
+                ", {} messages of channels defined in a skipped part dropped",
+                self.orphaned_messages
+            )?;
+        }
+        if !self.complete {
+            write!(f, ", the writer never finished the file")?;
+        }
+        if let Some(claimed) = self.claimed_messages {
+            write!(
+                f,
+                "; the file's statistics claim {claimed} messages ({} lost)",
+                claimed.saturating_sub(self.messages)
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Damage met in the input.
+enum Damage {
+    /// The record's length is trustworthy: skip it and go on after it.
+    Contained(String),
+    /// Where the next record begins is unknown: scan for one.
+    Boundary(String),
+}
+
+/// What one record of the input told the walk.
+enum Step {
+    /// Go on with the next record.
+    Next,
+    /// A message index listing this many messages: go on.
+    Index(u64),
+    /// The data section ended.
+    End,
+    /// The record is damaged.
+    Damaged(Damage),
+}
+
+/// A record of the input: opcode, body and where the next one begins.
+fn frame(bytes: &[u8], pos: usize) -> Result<(u8, &[u8], usize), String> {
+    let header = bytes
+        .get(pos..pos + 9)
+        .ok_or("the file ends inside a record's opcode and length")?;
+    let opcode = header[0];
+    if !matches!(opcode, op::HEADER..=op::DATA_END) {
+        return Err(format!("unknown record opcode {opcode:#04x}"));
+    }
+    let len = u64::from_le_bytes(header[1..].try_into().expect("8 bytes"));
+    let available = (bytes.len() - pos - 9) as u64;
+    if len > available {
+        return Err(if opcode == op::CHUNK && len == u64::MAX {
+            "a chunk the writer never completed (the file ends inside it)".to_owned()
+        } else {
+            format!("a record (opcode {opcode:#04x}) of {len} bytes, {available} left in the file")
+        });
+    }
+    let end = pos + 9 + len as usize;
+    Ok((opcode, &bytes[pos + 9..end], end))
+}
+
+/// The records of a chunk, all decoded and its CRC checked, or why not.
+fn decode_chunk(body: &[u8]) -> Result<Vec<Record<'static>>, Damage> {
+    let (header, data) = match mcap::parse_record(op::CHUNK, body) {
+        Ok(Record::Chunk { header, data }) => (header, data),
+        Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
+        Err(e) => return Err(Damage::Boundary(format!("chunk header: {e}"))),
+    };
+    // start and end time, uncompressed size, CRC, compression string, compressed size
+    let header_bytes = 8 + 8 + 8 + 4 + 4 + header.compression.len() as u64 + 8;
+    if header_bytes.checked_add(header.compressed_size) != Some(body.len() as u64) {
+        return Err(Damage::Boundary(format!(
+            "bad chunk length: a record of {} bytes holding {} compressed bytes",
+            body.len(),
+            header.compressed_size
+        )));
+    }
+    if header.uncompressed_size > MAX_CHUNK_BYTES {
+        return Err(Damage::Contained(format!(
+            "a chunk claiming {} bytes uncompressed",
+            header.uncompressed_size
+        )));
+    }
+    let content = |e: mcap::McapError| Damage::Contained(format!("chunk content: {e}"));
+    let records = ChunkReader::new(header, &data)
+        .map_err(content)?
+        .map(|r| r.map(Record::into_owned))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(content)?;
+    match records.iter().find(|r| {
+        !matches!(
+            r,
+            Record::Schema { .. } | Record::Channel(_) | Record::Message { .. }
+        )
+    }) {
+        Some(r) => Err(Damage::Contained(format!(
+            "a record of opcode {:#04x} inside a chunk",
+            r.opcode()
+        ))),
+        None => Ok(records),
+    }
+}
+
+/// Where the walk goes on after damage at `from - 1`: the next chunk that decodes completely,
+/// or the data-end record, or the end of the file.
+fn resync(bytes: &[u8], from: usize) -> usize {
+    (from..bytes.len())
+        .find(|&i| match (bytes[i], frame(bytes, i)) {
+            (op::CHUNK, Ok((_, body, _))) => decode_chunk(body).is_ok(),
+            (op::DATA_END, Ok((_, body, _))) => body.len() == 4,
+            _ => false,
+        })
+        .unwrap_or(bytes.len())
+}
+
+/// The copy being written, with the schemas and channels read so far.
+struct Salvage<W: Write + std::io::Seek> {
+    w: mcap::Writer<W>,
+    schemas: HashMap<u16, (String, String, Vec<u8>)>,
+    channels: HashMap<u16, Channel>,
+    /// Input channel id → the copy's (`None`: defined in a skipped part).
+    ids: HashMap<u16, Option<u16>>,
+    recovery: Recovery,
+}
+
+impl<W: Write + std::io::Seek> Salvage<W> {
+    /// Copies one record of the input (or takes its schema or channel); `Err`: the copy
+    /// cannot be written.
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<Step, String> {
+        if opcode == op::CHUNK {
+            return match decode_chunk(body) {
+                Ok(records) => {
+                    for r in records {
+                        self.take(r)?;
+                    }
+                    Ok(Step::Next)
+                }
+                Err(damage) => Ok(Step::Damaged(damage)),
+            };
+        }
+        match mcap::parse_record(opcode, body) {
+            Err(e) => Ok(Step::Damaged(Damage::Contained(format!(
+                "record of opcode {opcode:#04x}: {e}"
+            )))),
+            Ok(Record::MessageIndex(index)) => Ok(Step::Index(index.records.len() as u64)),
+            Ok(Record::DataEnd(_)) => Ok(Step::End),
+            Ok(Record::Metadata(m)) => {
+                self.w.write_metadata(&m).map_err(mcap_err)?;
+                Ok(Step::Next)
+            }
+            Ok(Record::Attachment { header, data, .. }) => {
+                self.w
+                    .attach(&mcap::Attachment {
+                        log_time: header.log_time,
+                        create_time: header.create_time,
+                        name: header.name,
+                        media_type: header.media_type,
+                        data,
+                    })
+                    .map_err(mcap_err)?;
+                Ok(Step::Next)
+            }
+            Ok(r) => {
+                self.take(r.into_owned())?;
+                Ok(Step::Next)
+            }
+        }
+    }
+
+    /// A schema, channel or message (outside a chunk or out of one); anything else is index
+    /// or header data the copy makes anew.
+    fn take(&mut self, record: Record<'static>) -> Result<(), String> {
+        match record {
+            Record::Schema { header, data } => {
+                self.schemas
+                    .insert(header.id, (header.name, header.encoding, data.into_owned()));
+            }
+            Record::Channel(c) => {
+                self.channels.insert(c.id, c);
+            }
+            Record::Message { header, data } => self.message(&header, &data)?,
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), String> {
+        let id = match self.ids.get(&header.channel_id) {
+            Some(&id) => id,
+            None => {
+                let id = self.add_channel(header.channel_id)?;
+                self.ids.insert(header.channel_id, id);
+                id
+            }
+        };
+        let Some(channel_id) = id else {
+            self.recovery.orphaned_messages += 1;
+            return Ok(());
+        };
+        self.w
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    ..*header
+                },
+                data,
+            )
+            .map_err(mcap_err)?;
+        self.recovery.messages += 1;
+        Ok(())
+    }
+
+    /// The copy's id of input channel `id`, added with its schema; `None` when either was
+    /// not read.
+    fn add_channel(&mut self, id: u16) -> Result<Option<u16>, String> {
+        let Some(channel) = self.channels.get(&id) else {
+            return Ok(None);
+        };
+        let schema_id = match channel.schema_id {
+            0 => 0,
+            s => match self.schemas.get(&s) {
+                Some((name, encoding, data)) => {
+                    self.w.add_schema(name, encoding, data).map_err(mcap_err)?
+                }
+                None => return Ok(None),
+            },
+        };
+        self.w
+            .add_channel(
+                schema_id,
+                &channel.topic,
+                &channel.message_encoding,
+                &channel.metadata,
+            )
+            .map(Some)
+            .map_err(mcap_err)
+    }
+
+    /// Walks the input from after its magic to the end of its data section.
+    fn walk(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let mut pos = mcap::MAGIC.len();
+        // The chunk skipped whole just before, whose message indexes may follow.
+        let mut skipped_chunk = None;
+        while pos < bytes.len() {
+            let reason = match frame(bytes, pos) {
+                Err(reason) => reason,
+                Ok((opcode, body, end)) => match self.record(opcode, body)? {
+                    Step::End => {
+                        self.recovery.complete = true;
+                        return Ok(());
+                    }
+                    Step::Index(n) => {
+                        if let Some(i) = skipped_chunk {
+                            let s: &mut Skipped = &mut self.recovery.skipped[i];
+                            s.messages = Some(s.messages.unwrap_or(0) + n);
+                        }
+                        pos = end;
+                        continue;
+                    }
+                    Step::Next => {
+                        skipped_chunk = None;
+                        pos = end;
+                        continue;
+                    }
+                    Step::Damaged(Damage::Contained(reason)) => {
+                        skipped_chunk =
+                            (opcode == op::CHUNK).then_some(self.recovery.skipped.len());
+                        self.skip(pos, end, reason);
+                        pos = end;
+                        continue;
+                    }
+                    Step::Damaged(Damage::Boundary(reason)) => reason,
+                },
+            };
+            skipped_chunk = None;
+            let next = resync(bytes, pos + 1);
+            self.skip(pos, next, reason);
+            pos = next;
+        }
+        Ok(())
+    }
+
+    fn skip(&mut self, from: usize, to: usize, reason: String) {
+        self.recovery.skipped.push(Skipped {
+            offset: from as u64,
+            bytes: (to - from) as u64,
+            reason,
+            messages: None,
+        });
+    }
+}
+
+/// Reads every message that survives in the recording `input` and writes a complete,
+/// readable copy to `output`, marked as recovered (metadata [`RECOVERY_METADATA`]); returns
+/// what was copied and what was skipped.
+pub fn recover(input: &Path, output: &Path) -> Result<Recovery, String> {
+    let bytes =
+        std::fs::read(input).map_err(|e| format!("cannot read {}: {e}", input.display()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(format!(
+            "{} is not an MCAP file (it does not begin with the MCAP magic)",
+            input.display()
+        ));
+    }
+    let file =
+        File::create(output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
+    let w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .profile("ptbd")
+        .create(BufWriter::new(file))
+        .map_err(mcap_err)?;
+    let mut copy = Salvage {
+        w,
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+        ids: HashMap::new(),
+        recovery: Recovery::default(),
+    };
+    copy.walk(&bytes)?;
+    let mut recovery = copy.recovery;
+    recovery.claimed_messages = mcap::Summary::read(&bytes)
+        .ok()
+        .flatten()
+        .and_then(|s| s.stats)
+        .map(|s| s.message_count);
+    let json = serde_json::to_string(&recovery).map_err(|e| e.to_string())?;
+    let mut w = copy.w;
+    w.write_metadata(&mcap::records::Metadata {
+        name: RECOVERY_METADATA.into(),
+        metadata: BTreeMap::from([("recovery".to_owned(), json)]),
+    })
+    .map_err(mcap_err)?;
+    w.finish().map_err(mcap_err)?;
+    w.into_inner()
+        .flush()
+        .map_err(|e| format!("cannot write {}: {e}", output.display()))?;
+    Ok(recovery)
+}
