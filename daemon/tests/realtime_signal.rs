@@ -1,11 +1,15 @@
 //! A real `ptbd run --clock realtime` process against a real-time bed on Zenoh, stopped by a
 //! real SIGTERM: the controlled stop (SAFE_STOP set-points down the ramp, which the bed obeys),
 //! the recording finalised, the summary written and saying the run was interrupted, exit 0;
-//! and the recording replays bit for bit.
+//! and the recording replays bit for bit. Killed (SIGKILL), it loses at most the chunk being
+//! filled; on a disk that fills during the run, it stops within a chunk of the last data that
+//! reached the disk.
 
 mod common;
 
+use std::os::unix::process::CommandExt;
 use std::process::Command;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bed_sim::realtime::RealtimeOptions as BedOptions;
@@ -54,6 +58,34 @@ fn bed_and_config(
     (embedded, config)
 }
 
+/// Every set-point the daemon sent, as a watcher saw them.
+type Setpoints = Arc<Mutex<Vec<ptb_protocol::DynoSetpoint>>>;
+
+/// [`bed_and_config`] for bed `bed`, with a watcher session the daemon connects to and the
+/// set-points it sees; the session and its subscriber watch as long as they are kept.
+fn watched_bed(
+    out: &std::path::Path,
+    bed: &str,
+) -> (
+    bed_sim_node::spawn::EmbeddedBed<bed_sim_node::realtime::RealtimeStats>,
+    std::path::PathBuf,
+    Setpoints,
+    (zenoh::Session, zenoh::pubsub::Subscriber<()>),
+) {
+    let watcher = ptb_zenoh::loopback_endpoint().unwrap();
+    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![watcher.clone()])).unwrap();
+    let (embedded, config) = bed_and_config(out, bed, Some(&watcher));
+    let setpoints = Setpoints::default();
+    let subscriber = {
+        let setpoints = setpoints.clone();
+        ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(&session, bed, move |s| {
+            setpoints.lock().unwrap().extend(s);
+        })
+        .unwrap()
+    };
+    (embedded, config, setpoints, (session, subscriber))
+}
+
 /// `ptbd run --clock realtime` of `config` for up to `duration_s`, into `out`.
 fn run_realtime(config: &std::path::Path, out: &std::path::Path, duration_s: &str) -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_ptbd"));
@@ -83,18 +115,7 @@ fn exit_status(child: &mut std::process::Child) -> std::process::ExitStatus {
 fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-panic");
-    // Watch what the daemon sends.
-    let watcher = ptb_zenoh::loopback_endpoint().unwrap();
-    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![watcher.clone()])).unwrap();
-    let (bed, config) = bed_and_config(&out, "pan", Some(&watcher));
-    let setpoints = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let _watch = {
-        let setpoints = setpoints.clone();
-        ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(&session, "pan", move |s| {
-            setpoints.lock().unwrap().push(s.unwrap());
-        })
-        .unwrap()
-    };
+    let (bed, config, setpoints, _watcher) = watched_bed(&out, "pan");
     let o = run_realtime(&config, &out, "60")
         .env("PTBD_TEST_PANIC_AT_STEP", "12000")
         .output()
@@ -326,4 +347,132 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
     // The killed run's set-points were refused as the ended run's; one safe stop (the bed's).
     assert!(stats.other_run >= 450, "{stats:?}");
     assert_eq!(stats.safe_stops, 1, "{stats:?}");
+}
+
+/// `ptbd recover` of `out/recording.mcap` into `out/recovered.mcap`: the parts it skipped and
+/// the recording recovered, whose steps are asserted to be 0, 1, 2, … .
+fn recovered(out: &std::path::Path) -> (Vec<String>, report::Recording) {
+    let fixed = out.join("recovered.mcap");
+    let (skipped, _) = common::recover(&out.join("recording.mcap"), &fixed);
+    let rec = report::read(&std::fs::read(&fixed).unwrap()).unwrap();
+    assert!(rec
+        .steps
+        .iter()
+        .enumerate()
+        .all(|(i, r)| r.step == i as u64));
+    (skipped, rec)
+}
+
+/// The steps a chunk of the recording holds at 1 kHz at the most (one second), and what this
+/// VM's stalls and the last sync may add.
+const CHUNK_STEPS: u64 = 1000;
+const SLACK_STEPS: u64 = 1000;
+
+#[test]
+fn a_killed_process_loses_at_most_the_chunk_being_filled() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-kill");
+    let (bed, config, setpoints, _watcher) = watched_bed(&out, "kil");
+    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
+    std::thread::sleep(Duration::from_secs(12));
+    // The newest set-point the daemon sent: one per step.
+    let sent_before_kill = setpoints
+        .lock()
+        .unwrap()
+        .iter()
+        .map(|s| s.header.sequence_number)
+        .max()
+        .unwrap_or(0);
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill (a stall of this VM beyond the watchdog?): {:?}",
+        std::fs::read_to_string(out.join("summary.json"))
+    );
+    child.kill().unwrap(); // SIGKILL: no handler, no finalisation
+    child.wait().unwrap();
+    bed.finish().unwrap();
+    assert!(sent_before_kill > 5_000, "{sent_before_kill} set-points");
+    assert!(!out.join("summary.json").exists());
+
+    let (skipped, rec) = recovered(&out);
+    // At most the chunk being filled is lost: it is the one part skipped (none when the kill
+    // fell between two chunks), and the steps recovered reach to within a chunk of the kill.
+    assert!(skipped.len() <= 1, "{skipped:?}");
+    assert!(
+        skipped
+            .iter()
+            .all(|s| s.contains("a chunk the writer never completed")),
+        "{skipped:?}"
+    );
+    let steps = rec.steps.len() as u64;
+    assert!(
+        steps <= sent_before_kill + 1 && steps + CHUNK_STEPS + SLACK_STEPS >= sent_before_kill,
+        "{steps} steps recovered of {sent_before_kill} sent before the kill"
+    );
+    // What survived replays bit for bit, and its report is never VALID.
+    let recording = out.join("recovered.mcap");
+    let o = ptbd(&["replay", recording.to_str().unwrap()]);
+    assert!(
+        String::from_utf8_lossy(&o.stdout).starts_with(&format!("identical: {steps} steps")),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    common::report_to(&recording, &out);
+    let report = json(&out.join("report.json"));
+    assert_eq!(report["valid"], false);
+    assert!(report["invalid_reasons"]
+        .to_string()
+        .contains("the writer never finished the file"));
+}
+
+/// A file may grow to this many bytes: the disk is full after some seconds of the run.
+const DISK_BYTES: u64 = 1_500_000;
+
+#[test]
+fn a_disk_that_fills_during_the_run_stops_it_within_a_chunk() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = scratch("rt-full");
+    let (bed, config) = bed_and_config(&out, "ful", None);
+    let mut command = run_realtime(&config, &out, "120");
+    // The disk fills at DISK_BYTES: the kernel fails every write past it (EFBIG; its signal
+    // ignored, as a full disk's ENOSPC sends none).
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: DISK_BYTES,
+                rlim_max: DISK_BYTES,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        })
+    };
+    let o = command.output().unwrap();
+    bed.finish().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("File too large"), "{stderr}");
+    assert!(std::fs::metadata(out.join("recording.mcap")).unwrap().len() <= DISK_BYTES);
+
+    // Met during the run: a fault at that step, the controlled stop, an invalid summary.
+    let summary = json(&out.join("summary.json"));
+    assert_eq!(summary["completed"], false);
+    assert_eq!(summary["valid"], false);
+    let event = &summary["watchdog"];
+    assert_eq!(
+        event["reason"], "the recording failed (nothing more reaches its file)",
+        "{summary}"
+    );
+    let stopped_at = event["step"].as_u64().unwrap();
+    // Within a chunk of the last steps on the disk.
+    let (_, rec) = recovered(&out);
+    let on_disk = rec.steps.len() as u64;
+    assert!(on_disk > 1_000, "{on_disk} steps on the disk");
+    assert!(
+        stopped_at >= on_disk && stopped_at <= on_disk + CHUNK_STEPS + SLACK_STEPS,
+        "stopped at step {stopped_at}, {on_disk} steps on the disk"
+    );
 }

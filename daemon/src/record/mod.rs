@@ -1,9 +1,11 @@
 //! Edge: every run on disk as one MCAP file. The control step hands its records to a writer
 //! thread through a bounded queue and never waits for the disk (a full queue drops the record
-//! and counts it). The file is chunked (zstd): a killed process loses at most the chunk being
-//! filled, and [`recover`] turns a file that lost its end or has damaged chunks into a
-//! readable one, saying what it skipped. [`report`] recomputes the results from a recording
-//! alone.
+//! and counts it). The writer ends each chunk (zstd) itself, after a second or 1 MiB
+//! ([`ChunkPolicy`]), and syncs the file to the disk before it takes the next record: a
+//! killed process or a crashed machine loses at most the chunk being filled, and a full or
+//! failing disk is met when a chunk ends, during the run. [`recover`] turns a file that lost
+//! its end or has damaged chunks into a readable one, saying what it skipped. [`report`]
+//! recomputes the results from a recording alone.
 //!
 //! Contents: a metadata record `ptbd.run` (rated power, step, tolerance, software version, the
 //! configuration), the schedule as the attachment `schedule.csv` (knots in SI, full
@@ -31,12 +33,13 @@ pub use recover::{recover, Recovery, Skipped};
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 use byteorder::LittleEndian;
 use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
@@ -48,7 +51,7 @@ use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::{EnvelopeState, Tolerance};
-use ptbd_core::realtime::stats::TickTiming;
+use ptbd_core::realtime::stats::{LatencyHistogram, TickTiming};
 use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::schedule::Schedule;
 
@@ -322,7 +325,7 @@ impl RecordSink {
 /// The writer thread of one recording.
 pub struct Recorder {
     sink: Option<RecordSink>,
-    thread: Option<JoinHandle<Result<u64, String>>>,
+    thread: Option<JoinHandle<Result<Written, String>>>,
     dropped: Arc<AtomicU64>,
     path: PathBuf,
 }
@@ -353,16 +356,112 @@ fn mcap_err(e: mcap::McapError) -> String {
     }
 }
 
+/// When the writer ends a chunk, and whether it then syncs the file.
+///
+/// The writer decides every chunk boundary itself (the `mcap` crate's own size trigger is off),
+/// so every chunk ends here, and with `sync` every chunk reaches the disk (`fdatasync`) before
+/// the writer takes the next record: a crash loses at most the chunk being filled, and a full
+/// or failing disk is met at the latest when that chunk ends, during the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChunkPolicy {
+    /// A chunk ends once this much wall time has passed since its first record reached the
+    /// writer, whether more records come or not.
+    pub span: Duration,
+    /// … or once its records hold this many bytes (uncompressed), whichever comes first.
+    pub max_bytes: u64,
+    /// Whether each chunk, and the end of the file, is synced to the disk.
+    pub sync: bool,
+}
+
+impl Default for ChunkPolicy {
+    /// One second or 1 MiB, synced: at 1 kHz a chunk is a second of the run (about 0.3 MiB);
+    /// an in-process run (some 300 times real time) ends one per MiB, about ten a second.
+    fn default() -> Self {
+        Self {
+            span: Duration::from_secs(1),
+            max_bytes: 1 << 20,
+            sync: true,
+        }
+    }
+}
+
+/// Bytes of a message record besides its data: opcode, length, channel, sequence, two times.
+const MESSAGE_OVERHEAD_BYTES: u64 = 1 + 8 + 2 + 4 + 8 + 8;
+
+/// The open chunk of a recording being written, and the file to sync when it ends.
+struct Chunks {
+    policy: ChunkPolicy,
+    file: File,
+    /// When the open chunk's first record reached the writer; `None`: no chunk is open.
+    opened: Option<Instant>,
+    bytes: u64,
+    syncs: LatencyHistogram,
+}
+
+impl Chunks {
+    /// How long the writer may wait for a record before the open chunk is due.
+    fn wait(&self) -> Option<Duration> {
+        self.opened
+            .map(|t| (t + self.policy.span).saturating_duration_since(Instant::now()))
+    }
+
+    /// Counts a record of `data_bytes` written into the open chunk (opening it); whether the
+    /// chunk is now due to end.
+    fn add(&mut self, data_bytes: usize) -> bool {
+        let opened = *self.opened.get_or_insert_with(Instant::now);
+        self.bytes += data_bytes as u64 + MESSAGE_OVERHEAD_BYTES;
+        self.bytes >= self.policy.max_bytes || opened.elapsed() >= self.policy.span
+    }
+
+    /// Ends the open chunk: written out and, by the policy, synced.
+    fn end<W: std::io::Write + std::io::Seek>(
+        &mut self,
+        w: &mut mcap::Writer<W>,
+    ) -> Result<(), String> {
+        w.flush().map_err(mcap_err)?;
+        self.opened = None;
+        self.bytes = 0;
+        self.sync()
+    }
+
+    fn sync(&mut self) -> Result<(), String> {
+        if self.policy.sync {
+            let t0 = Instant::now();
+            self.file
+                .sync_data()
+                .map_err(|e| format!("cannot sync the recording to the disk: {e}"))?;
+            self.syncs.record_ns(t0.elapsed().as_nanos() as u64);
+        }
+        Ok(())
+    }
+}
+
+/// What the writer thread wrote.
+struct Written {
+    records: u64,
+    syncs: LatencyHistogram,
+}
+
 fn write_all(
     path: &Path,
     meta: &RunMeta,
     schedule: &Schedule,
+    policy: ChunkPolicy,
     rx: Receiver<Event>,
-) -> Result<u64, String> {
+) -> Result<Written, String> {
     let file = File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let mut chunks = Chunks {
+        policy,
+        file: file
+            .try_clone()
+            .map_err(|e| format!("cannot open {} twice: {e}", path.display()))?,
+        opened: None,
+        bytes: 0,
+        syncs: LatencyHistogram::default(),
+    };
     let options = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
-        .chunk_size(Some(256 * 1024))
+        .chunk_size(None)
         .profile("ptbd");
     let mut w = options.create(BufWriter::new(file)).map_err(mcap_err)?;
     let json = serde_json::to_value(meta).map_err(|e| e.to_string())?;
@@ -447,8 +546,23 @@ fn write_all(
         &daemon_topic("transition"),
         "json",
     )?;
+    // The schemas and channels in a chunk of their own, on the disk before the first record:
+    // whatever chunk is lost later, `recover` can still read the others.
+    chunks.end(&mut w)?;
     let mut count = 0u64;
-    for event in rx {
+    loop {
+        let next = match chunks.wait() {
+            None => rx.recv().map_err(|_| RecvTimeoutError::Disconnected),
+            Some(wait) => rx.recv_timeout(wait),
+        };
+        let event = match next {
+            Ok(event) => event,
+            Err(RecvTimeoutError::Timeout) => {
+                chunks.end(&mut w)?;
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         let (channel_id, time_s, data) = match event {
             Event::Step(row) => (step_channel, row.time_s, cdr(&row)),
             Event::Telemetry(t) => (telemetry_channel, t.bed_time_s, ptb_protocol::encode(&t)),
@@ -475,14 +589,41 @@ fn write_all(
         };
         w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
         count += 1;
+        if chunks.add(data.len()) {
+            chunks.end(&mut w)?;
+        }
     }
     w.finish().map_err(mcap_err)?;
-    Ok(count)
+    // The mcap writer leaves its buffer to be flushed on drop, where an error would be lost.
+    w.into_inner()
+        .flush()
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    chunks.sync()?;
+    Ok(Written {
+        records: count,
+        syncs: chunks.syncs,
+    })
+}
+
+/// What a recorder wrote, when it finished.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// Records written.
+    pub records: u64,
+    /// Records dropped because the queue was full.
+    pub dropped: u64,
+    /// How long each sync of a chunk (and of the file's end) took.
+    pub syncs: LatencyHistogram,
 }
 
 impl Recorder {
-    /// Creates `path` and starts the writer thread.
+    /// Creates `path` and starts the writer thread, chunks as [`ChunkPolicy::default`].
     pub fn start(path: &Path, meta: RunMeta, schedule: Schedule) -> Self {
+        Self::start_with(path, meta, schedule, ChunkPolicy::default())
+    }
+
+    /// Creates `path` and starts the writer thread, chunks as `policy`.
+    pub fn start_with(path: &Path, meta: RunMeta, schedule: Schedule, policy: ChunkPolicy) -> Self {
         let (tx, rx) = sync_channel(QUEUE_LEN);
         let dropped = Arc::new(AtomicU64::new(0));
         let failed = Arc::new(AtomicBool::new(false));
@@ -492,7 +633,7 @@ impl Recorder {
             std::thread::Builder::new()
                 .name("ptbd-recorder".into())
                 .spawn(move || {
-                    let result = write_all(&owned, &meta, &schedule, rx);
+                    let result = write_all(&owned, &meta, &schedule, policy, rx);
                     failed.store(result.is_err(), Ordering::Relaxed);
                     result
                 })
@@ -522,7 +663,12 @@ impl Recorder {
 
     /// Closes the queue, waits for the writer and finalises the file; returns (records
     /// written, records dropped).
-    pub fn finish(mut self) -> Result<(u64, u64), String> {
+    pub fn finish(self) -> Result<(u64, u64), String> {
+        self.finish_measured().map(|f| (f.records, f.dropped))
+    }
+
+    /// [`Self::finish`], with the time each sync took.
+    pub fn finish_measured(mut self) -> Result<Finished, String> {
         self.sink = None;
         let written = match self.thread.take() {
             Some(t) => t
@@ -535,6 +681,10 @@ impl Recorder {
                 ))
             }
         };
-        Ok((written, self.dropped.load(Ordering::Relaxed)))
+        Ok(Finished {
+            records: written.records,
+            dropped: self.dropped.load(Ordering::Relaxed),
+            syncs: written.syncs,
+        })
     }
 }
