@@ -5,6 +5,10 @@
 //! The loop runs once per bed publication policy (both by default, one after the other): with
 //! the bed publishing on its own clock a set-point waits for the bed's next tick, with the bed
 //! answering each set-point it does not, so the difference is the bed's sampling phase.
+//!
+//! `--recording unsynced,synced` runs each of those phases once per recording mode (in the
+//! order given, repeats allowed), recording as `ptbd run` does, with or without the sync of
+//! every chunk: the cost of durability to the loop, side by side, and the time of each sync.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -15,8 +19,9 @@ use bed_sim::realtime::{Publish, RealtimeOptions as BedOptions};
 use bed_sim_node::realtime::RealtimeStats;
 use ptb_protocol::Qos;
 use ptb_zenoh::ZenohConfig;
+use ptbd::record::{ChunkPolicy, Finished, Recorder, RunMeta};
 use ptbd::runner::RunInfo;
-use ptbd::summary::Summary;
+use ptbd::summary::{RecordingInfo, Summary};
 use ptbd_core::realtime::stats::{LatencyHistogram, Percentiles};
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_rt::{monotonic_ns, setup_current_thread, PeriodTimer};
@@ -45,9 +50,35 @@ pub struct Args {
     /// to each set-point). Default: both, one after the other.
     #[arg(long, value_parser = str::parse::<Publish>)]
     bed_publish: Option<Publish>,
-    /// Output directory: summary.json of each loop phase in `<out>/<bed-publish>/`.
+    /// How the loop phases record, comma-separated, one phase per entry: `off`, `unsynced`
+    /// (chunks written, not synced), `synced` (each chunk synced to the disk, as in `ptbd run`).
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "off")]
+    recording: Vec<Recording>,
+    /// Output directory: summary.json of each loop phase in `<out>/<bed-publish>/` (and its
+    /// recording in `<out>/<bed-publish>/<n>-<recording>/`).
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
+}
+
+/// How a loop phase records.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Recording {
+    /// Not at all.
+    Off,
+    /// Every record, chunks written but not synced.
+    Unsynced,
+    /// Every record, each chunk synced to the disk when it ends.
+    Synced,
+}
+
+impl Recording {
+    fn label(self) -> &'static str {
+        match self {
+            Recording::Off => "",
+            Recording::Unsynced => ", recording",
+            Recording::Synced => ", recording + sync",
+        }
+    }
 }
 
 /// CPU time of this process (user + system), s.
@@ -149,26 +180,36 @@ fn row(name: &str, p: Percentiles, raw: Option<Percentiles>) {
         )
     });
     println!(
-        "  {name:<32} p50 {:>7.1}  p99 {:>7.1}  p99.9 {:>7.1}  max {:>8.1} µs{ratios}",
+        "  {name:<42} p50 {:>7.1}  p99 {:>7.1}  p99.9 {:>7.1}  max {:>8.1} µs{ratios}",
         p.p50, p.p99, p.p999, p.max
     );
 }
 
-/// What the bench calls a loop phase of `publish`.
-fn label(publish: Publish) -> &'static str {
-    match publish {
+/// What the bench calls a loop phase of `publish` recording as `recording`.
+fn label(publish: Publish, recording: Recording) -> String {
+    let bed = match publish {
         Publish::Clock => "ptbd, bed on its clock",
         Publish::Setpoint => "ptbd, bed answering set-points",
-    }
+    };
+    format!("{bed}{}", recording.label())
 }
 
 /// One loop phase: ptbd against the embedded bed publishing as `publish`.
 struct LoopPhase {
     publish: Publish,
+    recording: Recording,
     summary: Summary,
     bed: RealtimeStats,
+    /// What the recorder wrote, when the phase recorded.
+    recorder: Option<Finished>,
     /// CPU time of the whole process per wall time, cores.
     cpu_cores: f64,
+}
+
+impl LoopPhase {
+    fn label(&self) -> String {
+        label(self.publish, self.recording)
+    }
 }
 
 /// The bed's options for a phase, checked.
@@ -184,17 +225,24 @@ fn bed_options(args: &Args, publish: Publish) -> Result<BedOptions> {
 }
 
 /// Runs the daemon's real-time loop for `args.duration_s` against an embedded real-time bed
-/// publishing as `publish`, on a loopback port of its own.
-fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
+/// publishing as `publish`, on a loopback port of its own, recording as `recording` into
+/// `dir`.
+fn loop_phase(
+    args: &Args,
+    publish: Publish,
+    recording: Recording,
+    dir: &std::path::Path,
+) -> Result<LoopPhase> {
     let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
     let endpoint = ptb_zenoh::loopback_endpoint()?;
-    let controller = super::run::controller_for(&super::demo::embedded_run_config(
+    let config = super::demo::embedded_run_config(
         rated_power_kw,
         "default",
         args.rate_hz,
         "bench",
         &endpoint,
-    )?)?;
+    )?;
+    let controller = super::run::controller_for(&config)?;
     let options = RealtimeOptions {
         rate_hz: args.rate_hz,
         duration_s: Some(args.duration_s),
@@ -219,17 +267,43 @@ fn loop_phase(args: &Args, publish: Publish) -> Result<LoopPhase> {
         rate_hz: args.rate_hz,
         run_id: ptbd::runner::new_run_id(),
     };
+    let path = dir.join("recording.mcap");
+    let recorder = (recording != Recording::Off)
+        .then(|| {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| anyhow!("cannot create {}: {e}", dir.display()))?;
+            let policy = ChunkPolicy {
+                sync: recording == Recording::Synced,
+                ..ChunkPolicy::default()
+            };
+            let meta = RunMeta::new(&controller, &info, &config, false);
+            let schedule = controller.schedule().clone();
+            Ok::<_, anyhow::Error>(Recorder::start_with(&path, meta, schedule, policy))
+        })
+        .transpose()?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let _claim = ptbd::link::claim_bed(&daemon, "bench")?;
-    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, None);
+    let sink = recorder.as_ref().and_then(Recorder::sink);
+    let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, sink);
     let loop_cpu = (cpu_time_s() - cpu0) / ((monotonic_ns() - t0) as f64 / 1e9);
     let bed_stats = bed.finish().map_err(|e| anyhow!("bed: {e}"))?;
-    let summary = result?;
-    super::session::write_summary(&summary, &args.out.join(publish.to_string()))?;
+    let recorder = recorder
+        .map(Recorder::finish_measured)
+        .transpose()
+        .map_err(|e| anyhow!("recording: {e}"))?;
+    let mut summary = result?;
+    summary.recording = recorder.as_ref().map(|f| RecordingInfo {
+        path: path.display().to_string(),
+        records: f.records,
+        dropped: f.dropped,
+    });
+    super::session::write_summary(&summary, dir)?;
     Ok(LoopPhase {
         publish,
+        recording,
         summary,
         bed: bed_stats,
+        recorder,
         cpu_cores: loop_cpu,
     })
 }
@@ -243,6 +317,10 @@ pub fn run(args: &Args) -> Result<()> {
     for &publish in &policies {
         bed_options(args, publish)?;
     }
+    let phases: Vec<(Publish, Recording)> = policies
+        .iter()
+        .flat_map(|&p| args.recording.iter().map(move |&r| (p, r)))
+        .collect();
     println!(
         "ptbd bench: {} s at {} Hz (bed at {} Hz, publishing on {}), SCHED_FIFO priority {} \
          requested",
@@ -256,9 +334,18 @@ pub fn run(args: &Args) -> Result<()> {
             .join(", then "),
         args.rt_priority
     );
-    let phases = policies
+    let phases = phases
         .iter()
-        .map(|&publish| loop_phase(args, publish))
+        .enumerate()
+        .map(|(n, &(publish, recording))| {
+            let dir = args.out.join(publish.to_string());
+            let dir = match recording {
+                Recording::Off => dir,
+                Recording::Unsynced => dir.join(format!("{n}-unsynced")),
+                Recording::Synced => dir.join(format!("{n}-synced")),
+            };
+            loop_phase(args, publish, recording, &dir)
+        })
         .collect::<Result<Vec<_>>>()?;
 
     let (cpu1, t1) = (cpu_time_s(), monotonic_ns());
@@ -275,10 +362,17 @@ pub fn run(args: &Args) -> Result<()> {
     };
     println!("\nround trip (set-point -> measurement echoing it; ping -> pong), same machine, same run, {PAYLOAD_BYTES}-byte payloads, RealTime/express/Drop:");
     for phase in &phases {
-        row(label(phase.publish), rtt(phase)?, Some(raw_p));
+        row(&phase.label(), rtt(phase)?, Some(raw_p));
     }
     row("raw Zenoh ping -> pong", raw_p, None);
-    if let [clock, setpoint] = &phases[..] {
+    let unrecorded = |publish: Publish| {
+        phases
+            .iter()
+            .find(|p| p.publish == publish && p.recording == Recording::Off)
+    };
+    if let (Some(clock), Some(setpoint)) =
+        (unrecorded(Publish::Clock), unrecorded(Publish::Setpoint))
+    {
         let (c, s) = (rtt(clock)?.p50, rtt(setpoint)?.p50);
         println!(
             "  bed sampling phase (p50 clock - setpoint): {:.1} µs, {:.0} % of the clock round trip",
@@ -297,9 +391,9 @@ pub fn run(args: &Args) -> Result<()> {
             .summary
             .loop_stats
             .ok_or_else(|| anyhow!("no loop statistics"))?;
-        row(label(phase.publish), l.jitter_us, None);
+        row(&phase.label(), l.jitter_us, None);
         println!(
-            "  {:<32} missed deadlines {} of {} ({:.3} %)",
+            "  {:<42} missed deadlines {} of {} ({:.3} %)",
             "",
             l.missed_deadlines,
             l.steps,
@@ -308,12 +402,27 @@ pub fn run(args: &Args) -> Result<()> {
     }
     row("raw Zenoh ping loop", raw_jitter, None);
     println!(
-        "  {:<32} missed deadlines {} of {} ({:.3} %)",
+        "  {:<42} missed deadlines {} of {} ({:.3} %)",
         "",
         raw.missed,
         raw.sent,
         share(raw.missed, raw.sent)
     );
+    for phase in phases.iter().filter(|p| p.recorder.is_some()) {
+        let f = phase.recorder.as_ref().expect("filtered");
+        let syncs = f.syncs.percentiles_us();
+        println!(
+            "  recording ({}): {} records, {} dropped; {} syncs (chunks and the end), \
+             p50 {:.2} p99 {:.2} max {:.2} ms",
+            phase.label(),
+            f.records,
+            f.dropped,
+            f.syncs.len(),
+            syncs.p50 / 1e3,
+            syncs.p99 / 1e3,
+            syncs.max / 1e3
+        );
+    }
     for LoopPhase { publish, bed, .. } in &phases {
         println!(
             "  bed ({publish}): {} steps, {} measurements, {} set-points received, {} rejected, \
@@ -323,7 +432,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let cpu: Vec<String> = phases
         .iter()
-        .map(|p| format!("{} phase {:.2}", p.publish, p.cpu_cores))
+        .map(|p| format!("{} phase {:.2}", p.label(), p.cpu_cores))
         .collect();
     println!(
         "  CPU (whole process, cores): {}, ping phase {raw_cpu:.2}",
