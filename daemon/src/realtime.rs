@@ -383,6 +383,10 @@ fn control_loop(
             );
             outbox.record(Event::Watchdog(fired.clone()));
         }
+        for warning in &out.warnings {
+            tracing::warn!("warning at {:.3} s: {}", warning.time_s, warning.reason);
+            outbox.record(Event::Warning(warning.clone()));
+        }
         if let Some(step) = &out.step {
             outbox.record(Event::Step(StepRow::new(step, core.controller().dt_s())));
         }

@@ -94,11 +94,17 @@ pub fn run(
             storage: link.telemetry().as_ref().and_then(Storage::of),
         });
         if let (Some(sink), Some(fired)) = (record, &out.watchdog) {
-            sink.send(Event::Watchdog(fired.clone()));
+            sink.send_waiting(Event::Watchdog(fired.clone()));
+        }
+        for warning in &out.warnings {
+            tracing::warn!("warning at {:.3} s: {}", warning.time_s, warning.reason);
+            if let Some(sink) = record {
+                sink.send_waiting(Event::Warning(warning.clone()));
+            }
         }
         if let (Some(sink), Some(step)) = (record, &out.step) {
-            sink.send(Event::Step(StepRow::new(step, controller.dt_s())));
-            link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
+            sink.send_waiting(Event::Step(StepRow::new(step, controller.dt_s())));
+            link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
         }
         if out.step.as_ref().is_some_and(|s| s.command.step == 0) {
             first_telemetry = link.telemetry();
@@ -129,7 +135,7 @@ pub fn run(
     *controller = end.controller;
     let last_telemetry = link.telemetry();
     if let Some(sink) = record {
-        link.drain_telemetry(&mut |t| sink.send(Event::Telemetry(t)));
+        link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
     }
     let wall_time_s = started.elapsed().as_secs_f64();
     let mut summary = summarize(

@@ -61,8 +61,23 @@ fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
         summary["storage_soc_end"].as_f64().unwrap() < 0.4985,
         "{summary:#}"
     );
-    // A warning first, then the alarm; the run is incomplete and invalid.
+    // A warning first, recorded with its time, then the alarm; the run is incomplete and invalid.
     assert!(summary["limit_warnings"].as_u64().unwrap() >= 1);
+    let bytes = std::fs::read(out.join("recording.mcap")).unwrap();
+    let rec = ptbd::record::report::read(&bytes).unwrap();
+    let warning = rec
+        .warnings
+        .iter()
+        .find(|w| w.reason.starts_with("limit storage_soc"))
+        .expect("the SOC warning recorded");
+    assert!(
+        warning
+            .reason
+            .ends_with("below the warning level 0.499 for 200 ms"),
+        "{warning:?}"
+    );
+    let alarm = summary["watchdog"]["time_s"].as_f64().unwrap();
+    assert!(warning.time_s < alarm, "{warning:?} before {alarm}");
     assert_eq!(summary["completed"], false);
     assert_eq!(summary["valid"], false);
     let stdout = String::from_utf8_lossy(&o.stdout);

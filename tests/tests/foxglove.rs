@@ -193,6 +193,12 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         .iter()
         .for_each(|&m| sink.send(Event::LoopStatistics(m)));
     sink.send(Event::Watchdog(watchdog.clone()));
+    let warning = WatchdogEvent {
+        time_s: 0.001,
+        step: 1,
+        reason: "limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms".into(),
+    };
+    sink.send(Event::Warning(warning.clone()));
     let transition = Transition {
         from: "RUNNING".into(),
         to: "STOPPING".into(),
@@ -234,6 +240,14 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
                 schema: "ptbd.WatchdogEvent",
                 encodings: ("jsonschema", "json"),
                 messages: json_all!([&watchdog]),
+            },
+        ),
+        (
+            daemon("warning"),
+            Topic {
+                schema: "ptbd.LimitWarning",
+                encodings: ("jsonschema", "json"),
+                messages: json_all!([&warning]),
             },
         ),
         (

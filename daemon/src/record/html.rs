@@ -438,6 +438,7 @@ mod tests {
             states: vec![],
             loop_statistics: vec![],
             watchdog: None,
+            warnings: Vec::new(),
             recoveries: vec![],
             transitions: vec![],
         }

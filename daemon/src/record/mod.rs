@@ -106,6 +106,9 @@ pub const TIMING_IDL: &str = "module ptbd {
 /// JSON Schema of the event topic (a [`WatchdogEvent`]).
 pub const EVENT_SCHEMA: &str = r#"{"title":"ptbd.WatchdogEvent","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
 
+/// JSON Schema of the warning topic (a [`WatchdogEvent`] that stops nothing).
+pub const WARNING_SCHEMA: &str = r#"{"title":"ptbd.LimitWarning","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
+
 /// JSON Schema of the transition topic (a [`Transition`]).
 pub const TRANSITION_SCHEMA: &str = r#"{"title":"ptbd.Transition","type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"cause":{"type":"string"},"test_time_s":{"type":"number","description":"test time, s"},"run_id":{"type":"integer"}},"required":["from","to","cause","test_time_s","run_id"]}"#;
 
@@ -288,11 +291,13 @@ pub enum Event {
     LoopStatistics(LoopStatistics),
     /// The watchdog fired.
     Watchdog(WatchdogEvent),
+    /// A limit warning was raised (time, step and what it says, as a watchdog event).
+    Warning(WatchdogEvent),
     /// The service's state machine moved.
     Transition(Transition),
 }
 
-/// A cheap handle for the producer side; never blocks.
+/// A cheap handle for the producer side; never blocks, but for [`RecordSink::send_waiting`].
 #[derive(Clone)]
 pub struct RecordSink {
     tx: SyncSender<Event>,
@@ -304,6 +309,15 @@ impl RecordSink {
     /// Queues an event; a full queue drops it (counted).
     pub fn send(&self, event: Event) {
         if !self.try_send(event) {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Queues an event, waiting while the queue is full: for runs in virtual time, where the
+    /// producer may wait for the disk and nothing need be dropped (never on a real-time loop).
+    /// A writer that has stopped (it failed) counts the event as dropped.
+    pub fn send_waiting(&self, event: Event) {
+        if self.tx.send(event).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
@@ -539,6 +553,13 @@ fn write_all(
         &daemon_topic("event"),
         "json",
     )?;
+    let warning_channel = channel(
+        "ptbd.LimitWarning",
+        "jsonschema",
+        WARNING_SCHEMA,
+        &daemon_topic("warning"),
+        "json",
+    )?;
     let transition_channel = channel(
         "ptbd.Transition",
         "jsonschema",
@@ -571,6 +592,11 @@ fn write_all(
             Event::LoopStatistics(m) => (loop_channel, m.test_time_s, ptb_protocol::encode(&m)),
             Event::Watchdog(e) => (
                 event_channel,
+                e.time_s,
+                serde_json::to_vec(&e).map_err(|e| e.to_string())?,
+            ),
+            Event::Warning(e) => (
+                warning_channel,
                 e.time_s,
                 serde_json::to_vec(&e).map_err(|e| e.to_string())?,
             ),

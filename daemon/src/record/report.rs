@@ -42,6 +42,8 @@ pub struct Recording {
     pub loop_statistics: Vec<LoopStatistics>,
     /// The watchdog's safe stop, if it fired.
     pub watchdog: Option<WatchdogEvent>,
+    /// The limit warnings raised, in order.
+    pub warnings: Vec<WatchdogEvent>,
     /// The service's state transitions during the run (`ptbd serve`).
     pub transitions: Vec<super::Transition>,
     /// What `ptbd recover` skipped, each time it copied this recording (empty: the recording
@@ -131,6 +133,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         states: Vec::new(),
         loop_statistics: Vec::new(),
         watchdog: None,
+        warnings: Vec::new(),
         transitions: Vec::new(),
         recoveries,
     };
@@ -143,6 +146,9 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
             Some("ptbd.WatchdogEvent") => {
                 rec.watchdog = Some(serde_json::from_slice(data).map_err(|e| e.to_string())?)
             }
+            Some("ptbd.LimitWarning") => rec
+                .warnings
+                .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),
             Some("ptbd.Transition") => rec
                 .transitions
                 .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),

@@ -366,6 +366,8 @@ pub struct LimitState {
     pub clamped: u64,
     /// Warnings raised so far (each a value crossing a warning level for its persistence).
     pub warnings: u64,
+    /// What the warnings raised since the last [`Self::take_warnings`] say.
+    raised: Vec<String>,
 }
 
 /// A measurement as the limits see it.
@@ -410,6 +412,11 @@ impl Storage {
 }
 
 impl LimitState {
+    /// The warnings raised since the last call, for the record (each once, when raised).
+    pub fn take_warnings(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.raised)
+    }
+
     /// The set-point speed last sent, rad/s.
     pub fn last_setpoint_rad_s(&self) -> Option<f64> {
         self.last_setpoint_rad_s
@@ -444,6 +451,12 @@ impl LimitState {
             accel_rad_s2.clamp(-a_max, a_max)
         };
         if speed != speed_rad_s || accel != accel_rad_s2 {
+            if self.clamped == 0 {
+                self.raised.push(format!(
+                    "set-point clamped to its limits ({speed_rad_s} rad/s, {accel_rad_s2} rad/s² \
+                     asked; {speed} rad/s, {accel} rad/s² sent); further clamps counted"
+                ));
+            }
             self.clamped += 1;
         }
         self.last_setpoint_rad_s = Some(speed);
@@ -521,6 +534,14 @@ impl LimitState {
         for (name, level, watch, value, unit) in checks {
             let (warning, raised) = watch.update(level, value, now_ns);
             warnings += u64::from(warning);
+            if warning {
+                self.raised.push(format!(
+                    "limit {name}: {} {unit} above the warning level {} {unit} for {} ms",
+                    readable(value),
+                    level.warning,
+                    level.persistence_ms
+                ));
+            }
             if raised && alarm.is_none() {
                 alarm = Some(format!(
                     "limit {name}: {} {unit} above the alarm level {} {unit} for {} ms",
@@ -579,6 +600,18 @@ impl LimitState {
                 let watched = if low { -value } else { value };
                 let (warning, raised) = watch.update(&level, watched, now_ns);
                 warnings += u64::from(warning);
+                if warning {
+                    let (sense, at) = if low {
+                        ("below", -level.warning)
+                    } else {
+                        ("above", level.warning)
+                    };
+                    self.raised.push(format!(
+                        "limit {name}: {}{unit} {sense} the warning level {at}{unit} for {} ms",
+                        readable(value),
+                        level.persistence_ms
+                    ));
+                }
                 if raised && alarm.is_none() {
                     let (sense, at) = if low {
                         ("below", -level.alarm)
@@ -642,6 +675,11 @@ mod tests {
         assert_eq!(s.warnings, 0);
         assert_eq!(s.check(&limits, &with(0.04, 650.0, 10.0), 1000 * MS), None);
         assert_eq!(s.warnings, 1);
+        assert_eq!(
+            s.take_warnings(),
+            ["limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms"]
+        );
+        assert!(s.take_warnings().is_empty(), "each warning once");
         // Below the low alarm (0.02) for 1000 ms: the alarm, as a low one.
         assert_eq!(s.check(&limits, &with(0.015, 650.0, 10.0), 1001 * MS), None);
         assert_eq!(

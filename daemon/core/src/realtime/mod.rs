@@ -284,6 +284,8 @@ pub struct TickOutput {
     pub step: Option<StepRecord>,
     /// The watchdog fired at this tick.
     pub watchdog: Option<WatchdogEvent>,
+    /// Limit warnings raised at this tick (each once, when raised), for the record and the log.
+    pub warnings: Vec<WatchdogEvent>,
     /// Loop statistics for monitors.
     pub loop_statistics: Option<LoopStatistics>,
     /// The daemon's state for monitors.
@@ -779,6 +781,16 @@ impl LoopCore {
                 ));
             }
         }
+        out.warnings = self
+            .limit_state
+            .take_warnings()
+            .into_iter()
+            .map(|reason| WatchdogEvent {
+                time_s: self.controller.time_s(),
+                step: self.controller.steps(),
+                reason,
+            })
+            .collect();
         if input.index % self.policy.stats_every == 0 && input.index > 0 {
             let l = self.stats.summary(self.policy.rate_hz);
             out.loop_statistics = Some(LoopStatistics {
