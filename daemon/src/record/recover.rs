@@ -16,8 +16,8 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-use mcap::read::ChunkReader;
 use mcap::records::{op, Channel, MessageHeader, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::{Deserialize, Serialize};
 
 use super::mcap_err;
@@ -149,8 +149,8 @@ fn frame(bytes: &[u8], pos: usize) -> Result<(u8, &[u8], usize), String> {
 
 /// The records of a chunk, all decoded and its CRC checked, or why not.
 fn decode_chunk(body: &[u8]) -> Result<Vec<Record<'static>>, Damage> {
-    let (header, data) = match mcap::parse_record(op::CHUNK, body) {
-        Ok(Record::Chunk { header, data }) => (header, data),
+    let header = match mcap::parse_record(op::CHUNK, body) {
+        Ok(Record::Chunk { header, .. }) => header,
         Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
         Err(e) => return Err(Damage::Boundary(format!("chunk header: {e}"))),
     };
@@ -170,11 +170,7 @@ fn decode_chunk(body: &[u8]) -> Result<Vec<Record<'static>>, Damage> {
         )));
     }
     let content = |e: mcap::McapError| Damage::Contained(format!("chunk content: {e}"));
-    let records = ChunkReader::new(header, &data)
-        .map_err(content)?
-        .map(|r| r.map(Record::into_owned))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(content)?;
+    let records = chunk_records(body, header.uncompressed_size).map_err(content)?;
     match records.iter().find(|r| {
         !matches!(
             r,
@@ -187,6 +183,39 @@ fn decode_chunk(body: &[u8]) -> Result<Vec<Record<'static>>, Damage> {
         ))),
         None => Ok(records),
     }
+}
+
+/// The records inside the chunk record `body`, its CRC checked, none longer than the chunk's
+/// `uncompressed_size` or its body: mcap's `ChunkReader` sets no such limit, so a corrupt
+/// record length in a compressed chunk made it allocate that many bytes and abort (found by
+/// fuzzing).
+fn chunk_records(body: &[u8], uncompressed_size: u64) -> mcap::McapResult<Vec<Record<'static>>> {
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(
+                usize::try_from(uncompressed_size).map_or(usize::MAX, |n| n.max(body.len())),
+            ),
+    );
+    let record = [&[op::CHUNK][..], &(body.len() as u64).to_le_bytes(), body].concat();
+    let mut input = &record[..];
+    let mut records = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(need) => {
+                let (now, later) = input.split_at(need.min(input.len()));
+                reader.insert(now.len()).copy_from_slice(now);
+                reader.notify_read(now.len());
+                input = later;
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                records.push(mcap::parse_record(opcode, data)?.into_owned());
+            }
+        }
+    }
+    Ok(records)
 }
 
 /// Where the walk goes on after damage at `from - 1`: the next chunk that decodes completely,

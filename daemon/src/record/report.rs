@@ -134,7 +134,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         transitions: Vec::new(),
         recoveries,
     };
-    for message in mcap::MessageStream::new(bytes).map_err(e)? {
+    for message in messages(bytes, false) {
         let message = message.map_err(e)?;
         let data = &message.data[..];
         match message.channel.schema.as_ref().map(|s| s.name.as_str()) {
@@ -153,6 +153,20 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         }
     }
     Ok(rec)
+}
+
+/// The messages of an MCAP file in file order (`ignore_end_magic`: also of a file that lost its
+/// end). No record inside a chunk may be longer than the file, the limit mcap's own
+/// `LinearReader` sets: `mcap::MessageStream` sets none, so a corrupt record length in a
+/// compressed chunk made it allocate that many bytes and abort (found by fuzzing).
+pub(super) fn messages(
+    bytes: &[u8],
+    ignore_end_magic: bool,
+) -> impl Iterator<Item = mcap::McapResult<mcap::Message<'static>>> + '_ {
+    let options = mcap::sans_io::LinearReaderOptions::default()
+        .with_record_length_limit(bytes.len())
+        .with_skip_end_magic(ignore_end_magic);
+    mcap::io::MessageReader::new_with_options(bytes, options)
 }
 
 /// Decodes one of ptbd's own CDR records (after the 4-byte encapsulation header).
@@ -413,4 +427,77 @@ pub fn export_csv(
         files.push(path);
     }
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An MCAP record: opcode, length, body.
+    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    /// A complete MCAP file with one zstd chunk whose only record claims 2⁶⁰ bytes: the chunk is
+    /// a zstd frame with one raw block, so its content is exactly these bytes.
+    fn huge_record_in_a_chunk() -> Vec<u8> {
+        let mut content = vec![0x05]; // a message record ...
+        content.extend_from_slice(&(1u64 << 60).to_le_bytes()); // ... of 2⁶⁰ bytes
+        content.extend_from_slice(&[0; 16]);
+        let mut frame = vec![0x28, 0xb5, 0x2f, 0xfd, 0x20, content.len() as u8];
+        frame.extend_from_slice(&((content.len() as u32) << 3 | 1).to_le_bytes()[..3]);
+        frame.extend_from_slice(&content);
+        let mut chunk = [0u64, 0, content.len() as u64]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect::<Vec<u8>>();
+        chunk.extend_from_slice(&0u32.to_le_bytes()); // no CRC
+        chunk.extend_from_slice(&4u32.to_le_bytes());
+        chunk.extend_from_slice(b"zstd");
+        chunk.extend_from_slice(&(frame.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&frame);
+        let mut file = mcap::MAGIC.to_vec();
+        file.extend(record(0x01, &[0; 8])); // header: empty profile and library
+        file.extend(record(0x06, &chunk));
+        file.extend(record(0x0f, &[0; 4])); // data end
+        file.extend(record(0x02, &[0; 20])); // footer: no summary
+        file.extend_from_slice(mcap::MAGIC);
+        file
+    }
+
+    #[test]
+    fn a_record_longer_than_the_file_is_an_error_not_an_allocation() {
+        let bytes = huge_record_in_a_chunk();
+        for ignore_end_magic in [false, true] {
+            let read: Vec<_> = messages(&bytes, ignore_end_magic).collect();
+            assert!(
+                matches!(
+                    read[..],
+                    [Err(mcap::McapError::RecordTooLarge { opcode: 0x05, len })] if len == 1 << 60
+                ),
+                "{read:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn recover_skips_a_chunk_with_a_record_longer_than_the_chunk() {
+        let dir = std::env::temp_dir().join(format!("ptbd-huge-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (input, output) = (dir.join("damaged.mcap"), dir.join("recovered.mcap"));
+        std::fs::write(&input, huge_record_in_a_chunk()).unwrap();
+        let recovery = super::super::recover(&input, &output).unwrap();
+        assert_eq!(recovery.messages, 0);
+        assert!(recovery.complete, "{recovery:?}");
+        assert!(
+            matches!(&recovery.skipped[..], [s] if s.offset == 25 && s.reason.contains("1152921504606846976")),
+            "{recovery:?}"
+        );
+        let recovered = std::fs::read(&output).unwrap();
+        assert_eq!(messages(&recovered, false).count(), 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
