@@ -309,6 +309,22 @@ pub struct LoopStatistics {
     pub run_id: u64,
 }
 
+impl DynoSetpoint {
+    /// A probe: hold 0 s, mode `IDLE`, run 0 (between runs). A lock-step bed answers it at once
+    /// with its present state (and the run going on, if one is), without advancing its time.
+    pub fn probe(header: Header) -> Self {
+        Self {
+            header,
+            test_time_s: 0.0,
+            speed_rad_s: 0.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
+            mode: SetpointMode::Idle,
+            run_id: 0,
+        }
+    }
+}
+
 impl Message for DynoSetpoint {
     const TYPE_NAME: &'static str = "ptb::DynoSetpoint";
     const KEY_SUFFIX: &'static str = "dyno/setpoint";

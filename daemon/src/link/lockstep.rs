@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use ptb_protocol::{
-    keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry, SetpointMode,
+    keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry,
 };
 use ptb_zenoh::{decode_sample, Publisher};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
@@ -89,15 +89,7 @@ impl ZenohLockstep {
     /// the middle of another daemon's run, and is refused. A bed that does not answer within
     /// [`PROBE_WAIT`] is taken as free (its first step will tell).
     fn refuse_a_taken_bed(&mut self) -> Result<(), LinkError> {
-        let probe = DynoSetpoint {
-            header: Header::new(PROBE_SEQUENCE, 0),
-            test_time_s: 0.0,
-            speed_rad_s: 0.0,
-            acceleration_rad_s2: 0.0,
-            hold_s: 0.0,
-            mode: SetpointMode::Idle,
-            run_id: 0,
-        };
+        let probe = DynoSetpoint::probe(Header::new(PROBE_SEQUENCE, 0));
         self.setpoint.put(&probe).map_err(transport)?;
         let deadline = Instant::now() + PROBE_WAIT;
         while let Some(sample) = self

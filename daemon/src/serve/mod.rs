@@ -22,7 +22,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header, SetpointMode};
+use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header};
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::service::{
     end_state, failed_arm_checks, ArmFacts, Command, RunEnd, RunMachine, RunState, StopCause,
@@ -488,16 +488,7 @@ impl Service {
     fn probe_bed(&mut self) {
         self.probe_sequence += 1;
         let sent = Instant::now();
-        let probe = DynoSetpoint {
-            header: Header::new(self.probe_sequence, header_time_ns()),
-            test_time_s: 0.0,
-            speed_rad_s: 0.0,
-            acceleration_rad_s2: 0.0,
-            hold_s: 0.0,
-            mode: SetpointMode::Idle,
-            // Between runs: a probe belongs to none.
-            run_id: 0,
-        };
+        let probe = DynoSetpoint::probe(Header::new(self.probe_sequence, header_time_ns()));
         if self.probe.put(&probe).is_err() {
             return;
         }
