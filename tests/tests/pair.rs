@@ -25,12 +25,17 @@ const TICK0_NS: u64 = 550_000;
 
 /// The standard pair on the first `until_s` of the C-WTVC.
 fn pair(until_s: f64) -> Pair {
+    pair_with(until_s, &RealtimeOptions::default())
+}
+
+/// The standard pair on the first `until_s` of the C-WTVC, the daemon under `options`.
+fn pair_with(until_s: f64, options: &RealtimeOptions) -> Pair {
     let bed = bed_config(HYBRID);
     let rated = rated_power_kw(&bed);
     let controller = controller(cwtvc(rated, Some(until_s)), rated, 0.001);
     Pair::new(
         controller,
-        &RealtimeOptions::default(),
+        options,
         &bed,
         &BedOptions::default(),
         250_000,
@@ -509,20 +514,11 @@ fn a_run_that_ends_at_speed_ramps_down_first() {
     assert_eq!(p.sent.last().unwrap().1.speed_rad_s, 0.0);
 
     // Limited by a duration: the same ramp, and STOPPED.
-    let bed = bed_config(HYBRID);
-    let rated = rated_power_kw(&bed);
     let options = RealtimeOptions {
         duration_s: Some(70.0),
         ..RealtimeOptions::default()
     };
-    let mut q = Pair::new(
-        controller(cwtvc(rated, Some(90.0)), rated, 0.001),
-        &options,
-        &bed,
-        &BedOptions::default(),
-        250_000,
-        200_000,
-    );
+    let mut q = pair_with(90.0, &options);
     let end = q.run_to_end(90 * S).clone();
     assert_eq!(end.controller.steps(), 70_000);
     assert_eq!(end.state.phase, RunPhase::Stopped);
@@ -560,21 +556,12 @@ fn measurements_of_a_bed_bound_to_another_run_are_refused_until_the_watchdog_fir
 
 #[test]
 fn stop_category_1_powers_off_after_the_configured_hold() {
-    let bed = bed_config(HYBRID);
-    let rated = rated_power_kw(&bed);
     let options = RealtimeOptions {
         stop_hold_s: 2.0,
         stop_category: 1,
         ..RealtimeOptions::default()
     };
-    let mut p = Pair::new(
-        controller(cwtvc(rated, Some(90.0)), rated, 0.001),
-        &options,
-        &bed,
-        &BedOptions::default(),
-        250_000,
-        200_000,
-    );
+    let mut p = pair_with(90.0, &options);
     p.stop_at_ns = Some(70 * S);
     let end = p.run_to_end(100 * S).clone();
     assert_eq!(end.state.phase, RunPhase::Stopped);

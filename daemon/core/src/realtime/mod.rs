@@ -693,6 +693,17 @@ impl LoopCore {
                 });
             }
         }
+        // Before any early return: a warning raised at the last tick is reported too.
+        out.warnings = self
+            .limit_state
+            .take_warnings()
+            .into_iter()
+            .map(|reason| WatchdogEvent {
+                time_s: self.controller.time_s(),
+                step: self.controller.steps(),
+                reason,
+            })
+            .collect();
         if self.safe_stop.is_none() {
             if self.issued.take().is_some() {
                 out.step = Some(self.controller.advance(torque_nm));
@@ -781,16 +792,6 @@ impl LoopCore {
                 ));
             }
         }
-        out.warnings = self
-            .limit_state
-            .take_warnings()
-            .into_iter()
-            .map(|reason| WatchdogEvent {
-                time_s: self.controller.time_s(),
-                step: self.controller.steps(),
-                reason,
-            })
-            .collect();
         if input.index % self.policy.stats_every == 0 && input.index > 0 {
             let l = self.stats.summary(self.policy.rate_hz);
             out.loop_statistics = Some(LoopStatistics {
