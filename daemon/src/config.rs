@@ -188,6 +188,9 @@ impl RunConfig {
         let text = std::fs::read_to_string(path)
             .map_err(|e| ConfigError(format!("cannot read {}: {e}", path.display())))?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
+        config
+            .zenoh
+            .resolve_against(path.parent().unwrap_or(Path::new(".")));
         if config.bed.sim_config.is_relative() {
             config.bed.sim_config = path
                 .parent()

@@ -6,10 +6,10 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, json, ptbd, scratch};
+use common::{bed_sim_binary, json, ptbd, scratch, Proc};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
 use ptbd::record::report;
@@ -20,35 +20,6 @@ const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 /// 80 s: launch, accelerate through the gears to 60 km/h uphill, cruise, brake to a stop.
 const SCHEDULE: &str =
     "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
-
-/// A child process killed when dropped (a failing test leaves nothing running).
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Proc {
-    fn signal(&self, signal: libc::c_int) {
-        // SAFETY: signalling our own child process.
-        unsafe { libc::kill(self.0.id() as libc::pid_t, signal) };
-    }
-
-    /// Waits for the process to exit (at most `timeout`).
-    fn wait(&mut self, timeout: Duration) -> std::process::ExitStatus {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(status) = self.0.try_wait().unwrap() {
-                return status;
-            }
-            assert!(Instant::now() < deadline, "the process did not exit");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
 
 /// A service for bed `bed` on `endpoint` with `clock`, its data in `dir/data`.
 fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
@@ -536,7 +507,10 @@ fn json_logs_are_one_object_per_line() {
     assert!(
         lines.iter().any(|l| l["fields"]["message"]
             .as_str()
-            .is_some_and(|m| m.starts_with("serving on"))),
+            .is_some_and(|m| m == "serving")
+            && l["fields"]["listen"]
+                .as_str()
+                .is_some_and(|v| v.contains("tcp/127.0.0.1"))),
         "{text}"
     );
     assert!(lines

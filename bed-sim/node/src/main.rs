@@ -1,6 +1,6 @@
 //! `bed-sim`: the simulated bed as its own process on Zenoh.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -39,10 +39,11 @@ struct Args {
     /// Bed id in the key expressions (`ptb/v1/<id>/...`).
     #[arg(long, default_value = "bed1")]
     bed_id: String,
-    /// Zenoh endpoints to connect to (the daemon listens on tcp/127.0.0.1:7447 by default).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// Zenoh endpoints to connect to, over the configuration's `[zenoh]` section (without
+    /// either: tcp/127.0.0.1:7447, where the daemon listens by default).
+    #[arg(long)]
     connect: Vec<String>,
-    /// Zenoh endpoints to listen on.
+    /// Zenoh endpoints to listen on, over the configuration's `[zenoh]` section.
     #[arg(long)]
     listen: Vec<String>,
     /// Lock-step (virtual time) or real time.
@@ -74,6 +75,31 @@ struct Args {
     safe_stop_decel_rad_s2: f64,
 }
 
+/// The session: the configuration's `[zenoh]` section (a relative Zenoh file resolved against
+/// the configuration's directory), with the endpoints given on the command line over it.
+fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig, String> {
+    let mut zenoh = match config.zenoh.clone() {
+        Some(table) => {
+            let mut zenoh: ZenohConfig = toml::Value::Table(table)
+                .try_into()
+                .map_err(|e| format!("{}: [zenoh]: {e}", args.config.display()))?;
+            zenoh.resolve_against(args.config.parent().unwrap_or(Path::new(".")));
+            zenoh
+        }
+        None => ZenohConfig::connecting(vec!["tcp/127.0.0.1:7447".into()]),
+    };
+    if !args.connect.is_empty() {
+        zenoh.connect = args.connect.clone();
+    }
+    if !args.listen.is_empty() {
+        zenoh.listen = args.listen.clone();
+    }
+    zenoh
+        .validate()
+        .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    Ok(zenoh)
+}
+
 fn run(args: &Args) -> Result<(), String> {
     ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(|e| format!("--bed-id: {e}"))?;
     let options = RealtimeOptions {
@@ -100,10 +126,7 @@ fn run(args: &Args) -> Result<(), String> {
     let mut bed =
         bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     bed.set_not_ready(args.not_ready);
-    let session = ptb_zenoh::open(&ZenohConfig {
-        listen: args.listen.clone(),
-        connect: args.connect.clone(),
-    })?;
+    let session = ptb_zenoh::open(&zenoh_section(args, &config)?)?;
     let stop = stop_on_signals()?;
     match args.clock {
         Clock::Lockstep => {

@@ -63,6 +63,10 @@ pub struct BedConfig {
     pub load_cell: LoadCellConfig,
     /// The powertrain behind the shaft.
     pub powertrain: PowertrainConfig,
+    /// The `[zenoh]` section of the `bed-sim` process (endpoints, a Zenoh JSON5 file): read by
+    /// the process, ignored by the simulation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<toml::Table>,
 }
 
 fn default_physics_rate_hz() -> f64 {

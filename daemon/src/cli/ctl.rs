@@ -4,17 +4,16 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use super::client::Connect;
 use anyhow::{anyhow, Context, Result};
 use ptb_protocol::keys;
-use ptb_zenoh::ZenohConfig;
 use ptbd::serve::api::{ControlReply, ControlRequest, StatusReply};
 
 /// Arguments of `ptbd ctl`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The daemon's Zenoh endpoint.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: String,
+    #[command(flatten)]
+    link: Connect,
     /// The bed the daemon serves.
     #[arg(long, default_value = "bed1")]
     bed: String,
@@ -84,8 +83,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             args.reply_timeout_s
         ));
     }
-    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![args.connect.clone()]))
-        .map_err(|e| anyhow!(e))?;
+    let session = args.link.open()?;
     let client = Client {
         session,
         bed: args.bed.clone(),
@@ -94,7 +92,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let silent = || {
         eprintln!(
             "no daemon for bed `{}` answered at {} within {} s",
-            args.bed, args.connect, args.reply_timeout_s
+            args.bed,
+            args.link.describe(),
+            args.reply_timeout_s
         );
         Ok(ExitCode::from(NO_DAEMON))
     };

@@ -3,6 +3,7 @@
 #[cfg(feature = "sim")]
 pub mod bench;
 pub mod check_config;
+pub mod client;
 pub mod ctl;
 pub mod cycle;
 #[cfg(feature = "sim")]

@@ -102,6 +102,9 @@ impl ServeConfig {
         let text = std::fs::read_to_string(path)
             .map_err(|e| ConfigError(format!("cannot read {}: {e}", path.display())))?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
+        config
+            .zenoh
+            .resolve_against(path.parent().unwrap_or(Path::new(".")));
         if config.run.data_dir.is_relative() {
             config.run.data_dir = path
                 .parent()

@@ -239,8 +239,10 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     tracing::info!(
         bed = bed_id,
         clock = ?service.config.run.clock,
-        "serving on {:?}",
-        service.config.zenoh.listen
+        listen = ?service.config.zenoh.listen,
+        connect = ?service.config.zenoh.connect,
+        zenoh_config = ?service.config.zenoh.config,
+        "serving"
     );
     service.run(&rx, stop);
     tracing::info!(bed = bed_id, "service stopped");

@@ -1,24 +1,59 @@
-//! Session configuration: a peer with explicit endpoints and no multicast scouting, so nothing
-//! leaves the endpoints a lab configures (tests use 127.0.0.1 with ports of their own, so they
-//! run in parallel).
+//! Session configuration. Without a Zenoh file: a peer with explicit endpoints and no multicast
+//! scouting, so nothing leaves the endpoints a lab configures (tests use 127.0.0.1 with ports of
+//! their own, so they run in parallel). With one (`config = "daemon.json5"`): Zenoh's own JSON5
+//! configuration (mode, authentication, TLS, ...), with the section's endpoints put over it.
+
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use zenoh::{Config, Session, Wait};
 
+/// The daemon's endpoint when a section names none and no Zenoh file.
+const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+
 /// The `[zenoh]` section of a daemon or bed configuration.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields, from = "Section")]
 pub struct ZenohConfig {
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (with a Zenoh file: empty keeps the
+    /// file's).
     pub listen: Vec<String>,
-    /// Endpoints to connect to.
+    /// Endpoints to connect to (with a Zenoh file: empty keeps the file's).
     pub connect: Vec<String>,
+    /// A Zenoh JSON5 configuration file (`configs/zenoh/`); a relative path is resolved by
+    /// [`ZenohConfig::resolve_against`] (the TOML file's directory).
+    pub config: Option<PathBuf>,
+}
+
+/// The section as written: a missing `listen` is the default only without a Zenoh file.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Section {
+    listen: Option<Vec<String>>,
+    #[serde(default)]
+    connect: Vec<String>,
+    config: Option<PathBuf>,
+}
+
+impl From<Section> for ZenohConfig {
+    fn from(s: Section) -> Self {
+        let listen = match (s.listen, &s.config) {
+            (Some(listen), _) => listen,
+            (None, Some(_)) => Vec::new(),
+            (None, None) => vec![DEFAULT_LISTEN.into()],
+        };
+        Self {
+            listen,
+            connect: s.connect,
+            config: s.config,
+        }
+    }
 }
 
 impl Default for ZenohConfig {
     /// The daemon's default: listen on `tcp/127.0.0.1:7447`.
     fn default() -> Self {
-        Self::listening(vec!["tcp/127.0.0.1:7447".into()])
+        Self::listening(vec![DEFAULT_LISTEN.into()])
     }
 }
 
@@ -28,6 +63,7 @@ impl ZenohConfig {
         Self {
             listen,
             connect: Vec::new(),
+            config: None,
         }
     }
 
@@ -36,32 +72,66 @@ impl ZenohConfig {
         Self {
             listen: Vec::new(),
             connect,
+            config: None,
+        }
+    }
+
+    /// The same section with a Zenoh file (its endpoints kept unless the section names some).
+    pub fn with_file(mut self, file: impl Into<PathBuf>) -> Self {
+        self.config = Some(file.into());
+        self
+    }
+
+    /// Resolves a relative Zenoh file against `dir` (the directory of the TOML that names it).
+    pub fn resolve_against(&mut self, dir: &Path) {
+        if let Some(file) = self.config.as_mut().filter(|f| f.is_relative()) {
+            *file = dir.join(&*file);
         }
     }
 
     /// Checks the section; the error names the field and the rule.
     pub fn validate(&self) -> Result<(), String> {
-        if self.listen.is_empty() && self.connect.is_empty() {
-            return Err("zenoh: give at least one endpoint in `listen` or `connect`".into());
+        if self.listen.is_empty() && self.connect.is_empty() && self.config.is_none() {
+            return Err(
+                "zenoh: give at least one endpoint in `listen` or `connect`, or a `config` file"
+                    .into(),
+            );
         }
         session_config(self).map(|_| ())
     }
 }
 
-/// The Zenoh configuration of a [`ZenohConfig`].
+/// The Zenoh configuration of a [`ZenohConfig`]: the file's (or a scouting-free peer's), with
+/// the section's endpoints over it.
 pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
-    let mut config = Config::default();
+    let mut config = match &zenoh.config {
+        Some(file) => Config::from_file(file)
+            .map_err(|e| format!("zenoh.config = {:?}: {e}", file.display().to_string()))?,
+        None => {
+            let mut config = Config::default();
+            for (key, value) in [
+                ("mode", "\"peer\""),
+                ("scouting/multicast/enabled", "false"),
+            ] {
+                config
+                    .insert_json5(key, value)
+                    .map_err(|e| format!("zenoh {key} = {value}: {e}"))?;
+            }
+            config
+        }
+    };
     let list = |v: &[String]| {
         let quoted: Vec<String> = v.iter().map(|s| format!("{s:?}")).collect();
         format!("[{}]", quoted.join(","))
     };
-    let settings = [
-        ("mode", "\"peer\"".to_owned()),
-        ("scouting/multicast/enabled", "false".to_owned()),
-        ("listen/endpoints", list(&zenoh.listen)),
-        ("connect/endpoints", list(&zenoh.connect)),
-    ];
-    for (key, value) in settings {
+    for (key, endpoints) in [
+        ("listen/endpoints", &zenoh.listen),
+        ("connect/endpoints", &zenoh.connect),
+    ] {
+        if endpoints.is_empty() && zenoh.config.is_some() {
+            continue;
+        }
+        let value = list(endpoints);
         config
             .insert_json5(key, &value)
             .map_err(|e| format!("zenoh {key} = {value}: {e}"))?;
@@ -74,8 +144,14 @@ pub fn open(zenoh: &ZenohConfig) -> Result<Session, String> {
     let config = session_config(zenoh)?;
     zenoh::open(config).wait().map_err(|e| {
         format!(
-            "cannot open the Zenoh session (listen {:?}, connect {:?}): {e}",
-            zenoh.listen, zenoh.connect
+            "cannot open the Zenoh session (listen {:?}, connect {:?}{}): {e}",
+            zenoh.listen,
+            zenoh.connect,
+            zenoh
+                .config
+                .as_ref()
+                .map(|f| format!(", config {}", f.display()))
+                .unwrap_or_default()
         )
     })
 }
@@ -104,5 +180,36 @@ mod tests {
         let endpoint = loopback_endpoint().unwrap();
         assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
         assert!(ZenohConfig::connecting(vec![endpoint]).validate().is_ok());
+    }
+
+    #[test]
+    fn a_file_keeps_its_endpoints_unless_the_section_names_some() {
+        let dir = std::env::temp_dir().join(format!("ptb-zenoh-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("client.json5"),
+            r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7999"] },
+                 scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }"#,
+        )
+        .unwrap();
+        let section: ZenohConfig = serde_json::from_str(r#"{"config": "client.json5"}"#).unwrap();
+        assert!(section.listen.is_empty(), "no default listen with a file");
+        let mut section = section;
+        section.resolve_against(&dir);
+        let config = session_config(&section).unwrap();
+        assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
+        assert_eq!(
+            config.get_json("connect/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7999"]"#
+        );
+        section.connect = vec!["tcp/127.0.0.1:7001".into()];
+        let config = session_config(&section).unwrap();
+        assert_eq!(
+            config.get_json("connect/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:7001"]"#
+        );
+        let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
+        assert!(missing.validate().unwrap_err().contains("zenoh.config"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
