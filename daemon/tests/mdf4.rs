@@ -97,19 +97,33 @@ fn csv_columns(path: &Path) -> Vec<(String, Vec<f64>)> {
     columns
 }
 
+/// The Python with asammdf: the project's virtual environment that `scripts/test` makes
+/// (`$PTB_PYTHON`, else `.venv/bin/python` of the checkout).
+fn python() -> PathBuf {
+    std::env::var_os("PTB_PYTHON").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"),
+        PathBuf::from,
+    )
+}
+
 /// The file as asammdf reads it (see `read_mdf4.py`).
 fn asammdf(mf4: &Path) -> Value {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/read_mdf4.py");
-    let o = Command::new("python3")
+    let python = python();
+    let o = Command::new(&python)
         .arg(script)
         .arg(mf4)
         .output()
         .unwrap_or_else(|e| {
-            panic!("cannot run python3 ({e}): this test needs Python 3 with `pip install asammdf`")
+            panic!(
+                "cannot run {} ({e}): this test needs the virtual environment that scripts/test \
+                 makes, with asammdf",
+                python.display()
+            )
         });
     assert!(
         o.status.success(),
-        "read_mdf4.py failed (this test needs `pip install asammdf`): {}",
+        "read_mdf4.py failed (this test needs asammdf; scripts/test installs it): {}",
         String::from_utf8_lossy(&o.stderr)
     );
     serde_json::from_slice(&o.stdout).unwrap()
