@@ -16,6 +16,7 @@
 
 use crate::config::{BedConfig, ConfigError};
 use crate::dyno::Dyno;
+use crate::fault::PlantFaults;
 use crate::load_cell::LoadCell;
 use crate::powertrain::{self, Powertrain, PowertrainCommand};
 use crate::shaft::Shaft;
@@ -92,6 +93,9 @@ pub struct Bed {
     time_s: f64,
     fault_time_s: f64,
     not_ready: bool,
+    /// Fault injection (see [`Bed::set_faults`]): the dyno's torque limit and the factor on
+    /// the powertrain's driving torque.
+    faults: PlantFaults,
     output: BedOutput,
 }
 
@@ -135,6 +139,7 @@ impl Bed {
             time_s: 0.0,
             fault_time_s: 0.0,
             not_ready: false,
+            faults: PlantFaults::NONE,
             output: BedOutput::default(),
         };
         bed.output.telemetry = bed.powertrain.telemetry();
@@ -179,9 +184,12 @@ impl Bed {
             let state = self.powertrain.step(&command, self.output_speed_rad_s, h);
             let dyno_speed = self.dyno.speed_rad_s();
             let shaft_nm = self.shaft.torque_nm(self.output_speed_rad_s, dyno_speed);
-            let dyno_nm = self.dyno.control(reference, reference_acceleration, h);
+            let dyno_nm =
+                self.faults
+                    .dyno_torque_nm(self.dyno.control(reference, reference_acceleration, h));
             let inertia = state.output_inertia_kgm2.max(self.min_output_inertia_kgm2);
-            self.output_speed_rad_s += h * (state.output_torque_nm - shaft_nm) / inertia;
+            let output_torque_nm = self.faults.powertrain_torque_nm(state.output_torque_nm);
+            self.output_speed_rad_s += h * (output_torque_nm - shaft_nm) / inertia;
             self.dyno.accelerate(shaft_nm, dyno_nm, h);
             self.shaft
                 .advance(self.output_speed_rad_s, self.dyno.speed_rad_s(), h);
@@ -235,6 +243,12 @@ impl Bed {
         } else {
             self.output.status &= !BedOutput::NOT_READY;
         }
+    }
+
+    /// Injects plant faults from the next step on: the dyno's torque limited, the
+    /// powertrain's driving torque derated ([`PlantFaults::NONE`]: none).
+    pub fn set_faults(&mut self, faults: PlantFaults) {
+        self.faults = faults;
     }
 
     /// The outputs of the last step (before the first: the initial state).

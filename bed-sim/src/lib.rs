@@ -14,6 +14,9 @@
 //! [`realtime`] is the real-time bed's policy as a tick state machine ([`realtime::BedLoop`]):
 //! set-point timeout, daemon token loss, safe-stop ramp and resume, with time as an input.
 //!
+//! [`fault`] is fault injection as data: the `[faults]` table and the run-time JSON, validated,
+//! and the injector that changes measurements and the plant in a fault's window of bed time.
+//!
 //! Units are SI and carried in the names (`torque_nm`, `speed_rad_s`,
 //! `time_s`); rpm appears only in configuration fields named `*_rpm`.
 //!
@@ -25,6 +28,7 @@
 mod bed;
 pub mod config;
 mod dyno;
+pub mod fault;
 mod load_cell;
 mod noise;
 pub mod powertrain;

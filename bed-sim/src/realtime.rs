@@ -416,6 +416,11 @@ impl BedLoop {
         &self.bed
     }
 
+    /// The plant, to inject its faults ([`Bed::set_faults`]).
+    pub fn bed_mut(&mut self) -> &mut Bed {
+        &mut self.bed
+    }
+
     /// Periods simulated so far.
     pub fn steps(&self) -> u64 {
         self.steps

@@ -63,6 +63,9 @@ pub struct BedConfig {
     pub load_cell: LoadCellConfig,
     /// The powertrain behind the shaft.
     pub powertrain: PowertrainConfig,
+    /// Faults to inject into every run (none by default; see [`crate::fault`]).
+    #[serde(default)]
+    pub faults: crate::fault::FaultsConfig,
 }
 
 fn default_physics_rate_hz() -> f64 {
@@ -145,7 +148,8 @@ impl BedConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.validate_bed()?;
         self.powertrain.validate()?;
-        self.check_integration_stability(self.powertrain.output_inertia_kgm2)
+        self.check_integration_stability(self.powertrain.output_inertia_kgm2)?;
+        self.faults.faults().map(|_| ())
     }
 
     /// Checks the sections of the bed itself (all but `powertrain`).
