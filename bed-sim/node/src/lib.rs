@@ -4,12 +4,15 @@
 //!   `hold_s`), deterministic.
 //! - [`realtime`]: the real-time bed on its own clock, a thin shell around
 //!   [`bed_sim::realtime::BedLoop`].
+//! - [`faults`]: fault injection at the edges (the `[faults]` table and the run-time key
+//!   `ptb/v1/<bed>/sim/fault`), applied by both servers.
 //! - [`spawn`]: either server on a thread of its own, for demos, benches and tests.
 //!
 //! The binary `bed-sim` runs one of them as a process.
 
 #![warn(missing_docs)]
 
+pub mod faults;
 pub mod lockstep;
 mod outputs;
 pub mod realtime;

@@ -14,7 +14,7 @@
 //! (never printed one by one: a flood of bad messages must not flood the log).
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 use bed_sim::{Bed, BedConfig, BedInput};
@@ -23,6 +23,7 @@ use ptb_protocol::{
 };
 use zenoh::Session;
 
+use crate::faults::{Crash, Delays, FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 
 /// What the node did.
@@ -40,6 +41,8 @@ pub struct NodeStats {
     pub runs: u64,
     /// Set-points and pedals of another run refused during a run.
     pub other_run: u64,
+    /// Measurements changed, dropped or garbled by injected faults.
+    pub faulted: u64,
 }
 
 /// A run with no step for this long is over: another run may begin.
@@ -70,14 +73,26 @@ enum Incoming {
 }
 
 /// Serves the bed of `config` as bed `bed_id` on `session` until `stop` is set; `not_ready`:
-/// it reports NOT_READY (a bed a daemon must refuse to arm on).
+/// it reports NOT_READY (a bed a daemon must refuse to arm on). The faults of
+/// `config.faults` and those of the run-time key are injected (see [`crate::faults`]); `crash`
+/// ends the process at a crash fault (none: a crash fault is refused).
 pub fn serve_lockstep(
     session: &Session,
     bed_id: &str,
     config: &BedConfig,
     not_ready: bool,
+    crash: Option<Crash>,
     stop: &AtomicBool,
 ) -> Result<NodeStats, String> {
+    let faults = Arc::new(FaultEdge::new(
+        &Faults {
+            config: config.faults.clone(),
+            crash,
+        },
+        bed_id,
+        Delays::Sleep,
+    )?);
+    let _fault_key = faults.declare(session)?;
     let fresh = || -> Result<Bed, String> {
         let mut bed = Bed::new(config).map_err(|e| e.to_string())?;
         bed.set_not_ready(not_ready);
@@ -123,7 +138,7 @@ pub fn serve_lockstep(
                     run_id,
                     ptb_zenoh::header_time_ns(),
                 );
-                outputs.measurement(&m, &mut buf);
+                faults.publish(&m, &outputs, &mut buf);
                 stats.probes += 1;
                 continue;
             }
@@ -160,6 +175,7 @@ pub fn serve_lockstep(
         if seq == 0 && (new_id || last.is_some_and(|(last_seq, ..)| last_seq > 0)) {
             // A new run: the plant as configured, its time from 0.
             bed = fresh()?;
+            faults.restart();
             last = None;
         }
         if seq == 0 && last.is_none() {
@@ -180,7 +196,7 @@ pub fn serve_lockstep(
         match last {
             Some((last_seq, telemetry, measurement)) if last_seq == seq => {
                 outputs.telemetry(&telemetry, &mut buf);
-                outputs.measurement(&measurement, &mut buf);
+                faults.publish(&measurement, &outputs, &mut buf);
                 stats.repeated += 1;
                 continue;
             }
@@ -197,16 +213,18 @@ pub fn serve_lockstep(
             brake: p.brake,
             drive: p.drive_mode == DriveMode::Drive,
         };
+        faults.before_step(&mut bed);
         let out = bed.step(&input, sp.hold_s);
         let now = ptb_zenoh::header_time_ns();
         let telemetry = out.telemetry.message(seq, bed.time_s(), now);
         let m = measurement(&bed, seq, sp.run_id, now);
         // Telemetry first: the daemon waits for the measurement.
         outputs.telemetry(&telemetry, &mut buf);
-        outputs.measurement(&m, &mut buf);
+        faults.publish(&m, &outputs, &mut buf);
         last = Some((seq, telemetry, m));
         stats.steps += 1;
     }
+    stats.faulted = faults.applied();
     Ok(stats)
 }
 

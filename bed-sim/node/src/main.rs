@@ -72,6 +72,50 @@ struct Args {
     /// Real time: deceleration of the bed's own safe-stop ramp, rad/s².
     #[arg(long, default_value_t = RealtimeOptions::default().safe_stop_decel_rad_s2)]
     safe_stop_decel_rad_s2: f64,
+    /// The restart after a crash fault (set by the crashing bed-sim for its successor): wait
+    /// this long, s, then serve with the same arguments, without the configured crash faults.
+    #[arg(long)]
+    restart_delay_s: Option<f64>,
+}
+
+/// Exit code of a bed-sim that a crash fault ended.
+const EXIT_CRASHED: i32 = 3;
+
+/// A crash fault: a successor started if it asks for a restart (`--restart-delay-s`, the same
+/// arguments otherwise), then the process ends at once with [`EXIT_CRASHED`], without a goodbye:
+/// `_exit` runs no destructor, so no liveliness token is undeclared and no session closed (the
+/// peers see the connection drop, as after a real crash).
+fn crash(restart_after_s: Option<f64>) -> ! {
+    if let Some(delay_s) = restart_after_s {
+        let mut args: Vec<std::ffi::OsString> = Vec::new();
+        let mut skip = false;
+        for arg in std::env::args_os().skip(1) {
+            if std::mem::take(&mut skip) {
+                continue;
+            }
+            if arg == "--restart-delay-s" {
+                skip = true;
+                continue;
+            }
+            if arg.to_string_lossy().starts_with("--restart-delay-s=") {
+                continue;
+            }
+            args.push(arg);
+        }
+        args.push("--restart-delay-s".into());
+        args.push(delay_s.to_string().into());
+        let spawned = std::env::current_exe()
+            .and_then(|exe| std::process::Command::new(exe).args(&args).spawn());
+        match spawned {
+            Ok(child) => eprintln!(
+                "bed-sim: crash; restarting as process {} in {delay_s} s",
+                child.id()
+            ),
+            Err(e) => eprintln!("bed-sim: crash; the restart failed: {e}"),
+        }
+    }
+    // SAFETY: `_exit` ends the process at once; nothing runs after it.
+    unsafe { libc::_exit(EXIT_CRASHED) }
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -95,8 +139,22 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let text = std::fs::read_to_string(&args.config)
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
-    let config = bed_sim::BedConfig::from_toml_str(&text)
+    let mut config = bed_sim::BedConfig::from_toml_str(&text)
         .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    if let Some(delay_s) = args.restart_delay_s {
+        if !(delay_s.is_finite() && delay_s >= 0.0) {
+            return Err(format!(
+                "--restart-delay-s: must be a finite number >= 0, got {delay_s}"
+            ));
+        }
+        // The successor of a crashed bed: not the same crash again.
+        config
+            .faults
+            .inject
+            .retain(|f| f.get("fault").and_then(|k| k.as_str()) != Some("crash"));
+        eprintln!("bed-sim: restarting after a crash in {delay_s} s");
+        std::thread::sleep(std::time::Duration::from_secs_f64(delay_s));
+    }
     let mut bed =
         bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     bed.set_not_ready(args.not_ready);
@@ -117,11 +175,13 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 &config,
                 args.not_ready,
+                Some(crash),
                 &stop,
             )?;
             eprintln!(
-                "bed-sim: {} runs, {} steps, {} probes, {} messages rejected",
-                stats.runs, stats.steps, stats.probes, stats.rejected
+                "bed-sim: {} runs, {} steps, {} probes, {} messages rejected, {} measurements \
+                 faulted",
+                stats.runs, stats.steps, stats.probes, stats.rejected, stats.faulted
             );
         }
         Clock::Realtime => {
@@ -138,16 +198,21 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 bed,
                 &options,
+                &bed_sim_node::faults::Faults {
+                    config: config.faults.clone(),
+                    crash: Some(crash),
+                },
                 &stop,
             )?;
             eprintln!(
                 "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
-                 rejected, {} safe stops",
+                 rejected, {} safe stops, {} measurements faulted",
                 stats.steps,
                 stats.measurements,
                 stats.setpoints_received,
                 stats.rejected,
-                stats.safe_stops
+                stats.safe_stops,
+                stats.faulted
             );
         }
     }

@@ -39,6 +39,11 @@ impl BedOutputs {
         self.note(self.measurement.put_bytes(buf));
     }
 
+    /// Publishes raw bytes on the measurement key (fault injection: garbage).
+    pub(crate) fn measurement_bytes(&self, bytes: &[u8]) {
+        self.note(self.measurement.put_bytes(bytes));
+    }
+
     /// Publishes telemetry.
     pub(crate) fn telemetry(&self, t: &PowertrainTelemetry, buf: &mut Vec<u8>) {
         encode_into(t, buf);

@@ -34,6 +34,7 @@ use ptbd_rt::{
 };
 use zenoh::Session;
 
+use crate::faults::{Delays, FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 
 /// What the real-time loop did.
@@ -54,6 +55,8 @@ pub struct RealtimeStats {
     pub safe_stops: u64,
     /// Set-points accepted.
     pub setpoints_received: u64,
+    /// Measurements changed, dropped or garbled by injected faults.
+    pub faulted: u64,
 }
 
 /// The loop's newest period, as every measurement publishes it.
@@ -118,6 +121,8 @@ struct Shared {
     setpoints_received: AtomicU64,
     daemon: AtomicU8,
     outputs: BedOutputs,
+    /// The injected faults.
+    faults: Arc<FaultEdge>,
     /// The newest period, written by the loop.
     snapshot: Newest<Snapshot, 6>,
     /// Lets one thread at a time publish measurements.
@@ -197,7 +202,7 @@ impl Shared {
             status: s.status,
             run_id: s.run_id,
         };
-        self.outputs.measurement(&m, buf);
+        self.faults.publish(&m, &self.outputs, buf);
     }
 
     /// The loop's measurement of a period, unless an answer is going out right now (then that
@@ -239,8 +244,10 @@ impl Shared {
     }
 }
 
-/// Serves `bed` as bed `bed_id` on `session` in real time until `stop` is set; the loop runs
-/// on the calling thread (which it sets up with [`setup_current_thread`]).
+/// Serves `bed` as bed `bed_id` on `session` in real time until `stop` is set, injecting
+/// `faults` and those of the run-time key (see [`crate::faults`]; their times are the bed's
+/// own, from its start); the loop runs on the calling thread (which it sets up with
+/// [`setup_current_thread`]).
 ///
 /// # Errors
 /// Invalid options (naming the field) or a Zenoh declaration that fails. Failed publications
@@ -250,9 +257,11 @@ pub fn serve_realtime(
     bed_id: &str,
     bed: Bed,
     options: &RealtimeOptions,
+    faults: &Faults,
     stop: &AtomicBool,
 ) -> Result<RealtimeStats, String> {
     let mut core = BedLoop::new(bed, options.clone())?;
+    let faults = Arc::new(FaultEdge::new(faults, bed_id, Delays::Queue)?);
     let z = |e: zenoh::Error| e.to_string();
     let stale_ns = options.stale_ns();
     let shared = Arc::new(Shared {
@@ -265,11 +274,13 @@ pub fn serve_realtime(
         setpoints_received: AtomicU64::new(0),
         daemon: AtomicU8::new(DAEMON_UNSEEN),
         outputs: BedOutputs::declare(session, bed_id)?,
+        faults,
         snapshot: Newest::default(),
         hand_off: HandOff::default(),
         measurements: AtomicU64::new(0),
     });
 
+    let _fault_key = shared.faults.declare(session)?;
     let sh = Arc::clone(&shared);
     let answer = options.publish == Publish::Setpoint;
     let setpoints = ptb_zenoh::subscribe::<DynoSetpoint>(session, bed_id, move |m| {
@@ -328,6 +339,7 @@ pub fn serve_realtime(
             input.pedals = Some(p);
         }
         input.daemon = shared.daemon();
+        shared.faults.before_step(core.bed_mut());
         let t = core.tick(&input);
         if let Some(reason) = t.stopped {
             tracing::warn!(
@@ -370,6 +382,7 @@ pub fn serve_realtime(
             shared.publish_period(echo, &mut measurement_buf);
         }
         published_before = shared.measurements.load(Ordering::Relaxed);
+        shared.faults.flush(&shared.outputs, &mut measurement_buf);
         if t.telemetry_due {
             telemetry_sequence += 1;
             let message = t.output.telemetry.message(
@@ -389,6 +402,7 @@ pub fn serve_realtime(
         other_run: shared.other_run.load(Ordering::Relaxed),
         safe_stops: core.safe_stops(),
         setpoints_received: shared.setpoints_received.load(Ordering::Relaxed),
+        faulted: shared.faults.applied(),
     };
     tracing::info!(
         bed_id,

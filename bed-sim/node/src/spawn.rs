@@ -9,6 +9,7 @@ use bed_sim::realtime::RealtimeOptions;
 use bed_sim::{Bed, BedConfig};
 use ptb_zenoh::ZenohConfig;
 
+use crate::faults::Faults;
 use crate::lockstep::{serve_lockstep, NodeStats};
 use crate::realtime::{serve_realtime, RealtimeStats};
 
@@ -29,6 +30,8 @@ impl<S: Send + 'static> EmbeddedBed<S> {
             + 'static,
     ) -> Result<Self, String> {
         Bed::new(config).map_err(|e| e.to_string())?;
+        // A crash fault needs a process of its own: refused here, before the thread starts.
+        crate::faults::check(&config.faults, false)?;
         let (config, session) = (config.clone(), ptb_zenoh::open(zenoh)?);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
@@ -82,7 +85,7 @@ pub fn lockstep(
     bed_id: &str,
 ) -> Result<EmbeddedBed<NodeStats>, String> {
     EmbeddedBed::spawn(config, zenoh, bed_id, |session, bed_id, config, stop| {
-        serve_lockstep(session, bed_id, config, false, stop)
+        serve_lockstep(session, bed_id, config, false, None, stop)
     })
 }
 
@@ -101,7 +104,11 @@ pub fn realtime(
         bed_id,
         move |session, bed_id, config, stop| {
             let bed = Bed::new(config).map_err(|e| e.to_string())?;
-            serve_realtime(session, bed_id, bed, &options, stop)
+            let faults = Faults {
+                config: config.faults.clone(),
+                crash: None,
+            };
+            serve_realtime(session, bed_id, bed, &options, &faults, stop)
         },
     )
 }

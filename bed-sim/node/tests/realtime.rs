@@ -12,6 +12,7 @@ use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
 use bed_sim::realtime::{Publish, RealtimeOptions, MIN_RATE_HZ};
+use bed_sim_node::faults::Faults;
 use bed_sim_node::realtime::{serve_realtime, RealtimeStats};
 use ptb_protocol::{decode, keys, status, DynoMeasurement, DynoSetpoint, Header};
 use ptb_protocol::{Message, SetpointMode};
@@ -58,8 +59,16 @@ impl Rig {
         let node_stop = Arc::clone(&stop);
         let bed =
             bed_sim::Bed::new(&bed_sim::BedConfig::from_toml_str(CONVENTIONAL).unwrap()).unwrap();
-        let node =
-            thread::spawn(move || serve_realtime(&bed_session, bed_id, bed, &options, &node_stop));
+        let node = thread::spawn(move || {
+            serve_realtime(
+                &bed_session,
+                bed_id,
+                bed,
+                &options,
+                &Faults::default(),
+                &node_stop,
+            )
+        });
         let rig = Rig {
             _serial: serial,
             bed_id,

@@ -1,0 +1,257 @@
+//! Fault injection at the edges: the pure [`Injector`] of `bed_sim::fault` applied to what a
+//! server publishes and to its plant, the run-time key `ptb/v1/<bed>/sim/fault` (a queryable:
+//! each query's JSON is one fault, the reply says what was applied or why it was refused), the
+//! bed's log of every fault that begins or ends, and the crash (the process's own exit
+//! without a goodbye, handed in by the binary).
+//!
+//! Lock-step servers are single-threaded: a delayed measurement is published after a sleep of
+//! the server (the daemon waits for it in any case). The real-time bed keeps delayed
+//! measurements in a queue its loop publishes when they are due. The injector sits behind a
+//! mutex held for the microseconds of one measurement or one query, never across I/O.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use bed_sim::fault::{Emission, Fault, FaultKind, FaultsConfig, Injector, Payload};
+use bed_sim::Bed;
+use ptb_protocol::{keys, DynoMeasurement};
+use ptbd_rt::monotonic_ns;
+use zenoh::query::Queryable;
+use zenoh::Session;
+
+use crate::outputs::BedOutputs;
+
+/// The process's exit at a crash fault, without a goodbye (no liveliness token undeclared,
+/// no session closed); its argument is the restart's delay, s (none: no restart). Only the
+/// `bed-sim` binary has one: an embedded bed cannot crash its host.
+pub type Crash = fn(Option<f64>) -> !;
+
+/// The faults a server injects, and how its process crashes.
+#[derive(Clone, Debug, Default)]
+pub struct Faults {
+    /// The configured faults (the `[faults]` table).
+    pub config: FaultsConfig,
+    /// The crash; none: a crash fault is refused.
+    pub crash: Option<Crash>,
+}
+
+/// The run-time fault key of bed `bed_id`: `ptb/v1/<bed_id>/sim/fault` (simulator only).
+pub fn fault_key(bed_id: &str) -> String {
+    format!("{}/{bed_id}/sim/fault", keys::PREFIX)
+}
+
+/// When a server publishes delayed measurements.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Delays {
+    /// After a sleep of the (single) server thread.
+    Sleep,
+    /// From a queue the loop empties every period ([`FaultEdge::flush`]).
+    Queue,
+}
+
+/// The faults of one server.
+pub(crate) struct FaultEdge {
+    injector: Mutex<Injector>,
+    queue: Mutex<Vec<(u64, Payload)>>,
+    delays: Delays,
+    crash: Option<Crash>,
+    /// The bed's time, s (bits), for run-time faults without `at_s`.
+    bed_time: AtomicU64,
+    bed_id: String,
+}
+
+impl FaultEdge {
+    /// The faults of `faults` for bed `bed_id`.
+    ///
+    /// # Errors
+    /// An invalid fault (naming its field), or a crash fault without a [`Crash`].
+    pub(crate) fn new(faults: &Faults, bed_id: &str, delays: Delays) -> Result<Self, String> {
+        let injector = Injector::new(&faults.config).map_err(|e| e.to_string())?;
+        let edge = Self {
+            injector: Mutex::new(injector),
+            queue: Mutex::new(Vec::new()),
+            delays,
+            crash: faults.crash,
+            bed_time: AtomicU64::new(0),
+            bed_id: bed_id.to_owned(),
+        };
+        for fault in check(&faults.config, faults.crash.is_some())? {
+            tracing::info!(bed_id, "fault configured: {}", fault.to_json());
+        }
+        Ok(edge)
+    }
+
+    fn injector(&self) -> MutexGuard<'_, Injector> {
+        self.injector.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Declares the queryable of the run-time key: each query's payload is one fault as JSON;
+    /// the reply is `{"ok": true, "applied": <the fault>, "bed_time_s": …}` or
+    /// `{"ok": false, "error": "…"}`.
+    pub(crate) fn declare(self: &Arc<Self>, session: &Session) -> Result<Queryable<()>, String> {
+        let edge = Arc::clone(self);
+        ptb_zenoh::query::queryable(session, &fault_key(&self.bed_id), move |query| {
+            let reply = edge.inject(&ptb_zenoh::query::payload_text(&query));
+            if let Err(e) = ptb_zenoh::query::reply(&query, &reply) {
+                tracing::warn!(bed_id = edge.bed_id, "cannot reply to a fault query: {e}");
+            }
+        })
+        .map_err(|e| e.to_string())
+    }
+
+    /// Adds the fault of a query's JSON; the reply's JSON.
+    pub(crate) fn inject(&self, json: &str) -> String {
+        let now_s = f64::from_bits(self.bed_time.load(Ordering::Relaxed));
+        let result = Fault::from_json(json, now_s)
+            .map_err(|e| e.to_string())
+            .and_then(|fault| {
+                can_crash(&fault, self.crash.is_some())
+                    .map(|()| fault)
+                    .map_err(|e| format!("fault.fault {e}"))
+            });
+        match result {
+            Ok(fault) => {
+                tracing::warn!(
+                    bed_id = self.bed_id,
+                    bed_time_s = now_s,
+                    "fault injected at run time: {}",
+                    fault.to_json()
+                );
+                let reply = serde_json::json!({
+                    "ok": true,
+                    "applied": serde_json::to_value(&fault).unwrap_or_default(),
+                    "bed_time_s": now_s,
+                });
+                self.injector().add(fault);
+                reply.to_string()
+            }
+            Err(error) => {
+                tracing::warn!(bed_id = self.bed_id, "fault refused: {error}");
+                serde_json::json!({"ok": false, "error": error}).to_string()
+            }
+        }
+    }
+
+    /// A new run (lock-step): the configured faults from bed time 0.
+    pub(crate) fn restart(&self) {
+        self.injector().restart();
+        self.bed_time.store(0, Ordering::Relaxed);
+    }
+
+    /// Before a step of `bed`: logs the faults that began or ended, sets the plant's faults,
+    /// and crashes the process if a crash is due.
+    pub(crate) fn before_step(&self, bed: &mut Bed) {
+        let t_s = bed.time_s();
+        self.bed_time.store(t_s.to_bits(), Ordering::Relaxed);
+        let mut injector = self.injector();
+        for t in injector.transitions(t_s) {
+            if t.began {
+                tracing::warn!(
+                    bed_id = self.bed_id,
+                    bed_time_s = t_s,
+                    "fault begins: {}",
+                    t.fault.to_json()
+                );
+            } else {
+                tracing::info!(
+                    bed_id = self.bed_id,
+                    bed_time_s = t_s,
+                    "fault ends: {}",
+                    t.fault.to_json()
+                );
+            }
+        }
+        bed.set_faults(injector.plant(t_s));
+        if let (Some(restart_after_s), Some(crash)) = (injector.crash(t_s), self.crash) {
+            tracing::error!(
+                bed_id = self.bed_id,
+                bed_time_s = t_s,
+                "crash fault: exiting without a goodbye{}",
+                restart_after_s.map_or(String::new(), |s| format!(", restart in {s} s"))
+            );
+            crash(restart_after_s);
+        }
+    }
+
+    /// Publishes `m` as the active faults make it (nothing, changed, garbage, several times,
+    /// late).
+    pub(crate) fn publish(&self, m: &DynoMeasurement, outputs: &BedOutputs, buf: &mut Vec<u8>) {
+        let emissions = self.injector().measurement(*m);
+        let mut slept_s = 0.0;
+        for Emission { payload, delay_s } in emissions {
+            if delay_s <= 0.0 {
+                send(&payload, outputs, buf);
+                continue;
+            }
+            match self.delays {
+                Delays::Sleep => {
+                    if delay_s > slept_s {
+                        std::thread::sleep(Duration::from_secs_f64(delay_s - slept_s));
+                        slept_s = delay_s;
+                    }
+                    send(&payload, outputs, buf);
+                }
+                Delays::Queue => {
+                    let due_ns = monotonic_ns() + (delay_s * 1e9) as u64;
+                    self.queue
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push((due_ns, payload));
+                }
+            }
+        }
+    }
+
+    /// Publishes the delayed measurements that are due, in the order they were delayed.
+    pub(crate) fn flush(&self, outputs: &BedOutputs, buf: &mut Vec<u8>) {
+        let now_ns = monotonic_ns();
+        let due: Vec<Payload> = {
+            let mut queue = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+            if queue.is_empty() {
+                return;
+            }
+            let (due, later) = queue.drain(..).partition(|(at, _)| *at <= now_ns);
+            *queue = later;
+            due.into_iter().map(|(_, p)| p).collect()
+        };
+        for payload in &due {
+            send(payload, outputs, buf);
+        }
+    }
+
+    /// Measurements changed, dropped or garbled so far.
+    pub(crate) fn applied(&self) -> u64 {
+        self.injector().applied()
+    }
+}
+
+/// The faults of `config`, refusing a crash fault unless `crash` (the bed-sim process).
+///
+/// # Errors
+/// An invalid fault, or a crash fault an embedded bed cannot inject, naming its field.
+pub(crate) fn check(config: &FaultsConfig, crash: bool) -> Result<Vec<Fault>, String> {
+    let faults = config.faults().map_err(|e| e.to_string())?;
+    for (i, fault) in faults.iter().enumerate() {
+        can_crash(fault, crash).map_err(|e| format!("faults.inject[{i}].fault {e}"))?;
+    }
+    Ok(faults)
+}
+
+fn can_crash(fault: &Fault, crash: bool) -> Result<(), String> {
+    if matches!(fault.kind, FaultKind::Crash { .. }) && !crash {
+        return Err(
+            "is `crash`, which only the bed-sim process can do (an embedded bed cannot \
+                    crash its host)"
+                .into(),
+        );
+    }
+    Ok(())
+}
+
+fn send(payload: &Payload, outputs: &BedOutputs, buf: &mut Vec<u8>) {
+    match payload {
+        Payload::Message(m) => outputs.measurement(m, buf),
+        Payload::Bytes(bytes) => outputs.measurement_bytes(bytes),
+    }
+}
