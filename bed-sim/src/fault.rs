@@ -481,7 +481,6 @@ pub struct Transition {
 /// The active faults applied to the bed's measurements and plant.
 #[derive(Clone, Debug)]
 pub struct Injector {
-    configured: Vec<Fault>,
     faults: Vec<(Fault, bool)>,
     seed: u64,
     random: GaussianNoise,
@@ -497,10 +496,8 @@ impl Injector {
     /// # Errors
     /// The first invalid fault (see [`FaultsConfig::faults`]).
     pub fn new(config: &FaultsConfig) -> Result<Self, ConfigError> {
-        let configured = config.faults()?;
         Ok(Self {
-            faults: configured.iter().cloned().map(|f| (f, false)).collect(),
-            configured,
+            faults: config.faults()?.into_iter().map(|f| (f, false)).collect(),
             seed: config.seed,
             random: GaussianNoise::new(config.seed),
             frozen: None,
@@ -509,15 +506,12 @@ impl Injector {
         })
     }
 
-    /// A new run: the configured faults from bed time 0 and the seed again; faults added at
-    /// run time are dropped.
+    /// A new run: every fault (configured or added at run time) from bed time 0 again, and
+    /// the seed again.
     pub fn restart(&mut self) {
-        self.faults = self
-            .configured
-            .iter()
-            .cloned()
-            .map(|f| (f, false))
-            .collect();
+        for (_, active) in &mut self.faults {
+            *active = false;
+        }
         self.random = GaussianNoise::new(self.seed);
         self.frozen = None;
         self.held = None;
@@ -993,8 +987,14 @@ mod tests {
         i.restart();
         assert_eq!(
             i.plant(4.0).derate,
-            1.0,
-            "a new run drops the run-time faults"
+            0.1,
+            "a new run keeps the run-time faults"
+        );
+        assert_eq!(i.transitions(0.5).len(), 0);
+        assert_eq!(
+            i.transitions(1.0).len(),
+            1,
+            "and logs their beginnings again"
         );
     }
 

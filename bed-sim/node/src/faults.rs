@@ -4,14 +4,13 @@
 //! bed's log of every fault that begins or ends, and the crash (the process's own exit
 //! without a goodbye, handed in by the binary).
 //!
-//! Lock-step servers are single-threaded: a delayed measurement is published after a sleep of
-//! the server (the daemon waits for it in any case). The real-time bed keeps delayed
-//! measurements in a queue its loop publishes when they are due. The injector sits behind a
-//! mutex held for the microseconds of one measurement or one query, never across I/O.
+//! A delayed measurement waits in a queue that the server's loop publishes when it is due
+//! (the lock-step server wakes every 5 ms while it holds one; the real-time loop looks every
+//! period), so a delay never blocks the server. The injector sits behind a mutex held for the
+//! microseconds of one measurement or one query, never across I/O.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
 
 use bed_sim::fault::{Emission, Fault, FaultKind, FaultsConfig, Injector, Payload};
 use bed_sim::Bed;
@@ -41,20 +40,11 @@ pub fn fault_key(bed_id: &str) -> String {
     format!("{}/{bed_id}/sim/fault", keys::PREFIX)
 }
 
-/// When a server publishes delayed measurements.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Delays {
-    /// After a sleep of the (single) server thread.
-    Sleep,
-    /// From a queue the loop empties every period ([`FaultEdge::flush`]).
-    Queue,
-}
-
 /// The faults of one server.
 pub(crate) struct FaultEdge {
     injector: Mutex<Injector>,
+    /// Delayed measurements with the monotonic time they are due, ns.
     queue: Mutex<Vec<(u64, Payload)>>,
-    delays: Delays,
     crash: Option<Crash>,
     /// The bed's time, s (bits), for run-time faults without `at_s`.
     bed_time: AtomicU64,
@@ -66,12 +56,11 @@ impl FaultEdge {
     ///
     /// # Errors
     /// An invalid fault (naming its field), or a crash fault without a [`Crash`].
-    pub(crate) fn new(faults: &Faults, bed_id: &str, delays: Delays) -> Result<Self, String> {
+    pub(crate) fn new(faults: &Faults, bed_id: &str) -> Result<Self, String> {
         let injector = Injector::new(&faults.config).map_err(|e| e.to_string())?;
         let edge = Self {
             injector: Mutex::new(injector),
             queue: Mutex::new(Vec::new()),
-            delays,
             crash: faults.crash,
             bed_time: AtomicU64::new(0),
             bed_id: bed_id.to_owned(),
@@ -133,7 +122,7 @@ impl FaultEdge {
         }
     }
 
-    /// A new run (lock-step): the configured faults from bed time 0.
+    /// A new run (lock-step): every fault from bed time 0 again.
     pub(crate) fn restart(&self) {
         self.injector().restart();
         self.bed_time.store(0, Ordering::Relaxed);
@@ -178,27 +167,12 @@ impl FaultEdge {
     /// late).
     pub(crate) fn publish(&self, m: &DynoMeasurement, outputs: &BedOutputs, buf: &mut Vec<u8>) {
         let emissions = self.injector().measurement(*m);
-        let mut slept_s = 0.0;
         for Emission { payload, delay_s } in emissions {
             if delay_s <= 0.0 {
                 send(&payload, outputs, buf);
-                continue;
-            }
-            match self.delays {
-                Delays::Sleep => {
-                    if delay_s > slept_s {
-                        std::thread::sleep(Duration::from_secs_f64(delay_s - slept_s));
-                        slept_s = delay_s;
-                    }
-                    send(&payload, outputs, buf);
-                }
-                Delays::Queue => {
-                    let due_ns = monotonic_ns() + (delay_s * 1e9) as u64;
-                    self.queue
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push((due_ns, payload));
-                }
+            } else {
+                let due_ns = monotonic_ns() + (delay_s * 1e9) as u64;
+                self.queue().push((due_ns, payload));
             }
         }
     }
@@ -207,7 +181,7 @@ impl FaultEdge {
     pub(crate) fn flush(&self, outputs: &BedOutputs, buf: &mut Vec<u8>) {
         let now_ns = monotonic_ns();
         let due: Vec<Payload> = {
-            let mut queue = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+            let mut queue = self.queue();
             if queue.is_empty() {
                 return;
             }
@@ -218,6 +192,15 @@ impl FaultEdge {
         for payload in &due {
             send(payload, outputs, buf);
         }
+    }
+
+    /// Whether delayed measurements wait to be published.
+    pub(crate) fn delaying(&self) -> bool {
+        !self.queue().is_empty()
+    }
+
+    fn queue(&self) -> MutexGuard<'_, Vec<(u64, Payload)>> {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Measurements changed, dropped or garbled so far.

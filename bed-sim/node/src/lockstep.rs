@@ -23,7 +23,7 @@ use ptb_protocol::{
 };
 use zenoh::Session;
 
-use crate::faults::{Crash, Delays, FaultEdge, Faults};
+use crate::faults::{Crash, FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 
 /// What the node did.
@@ -90,7 +90,6 @@ pub fn serve_lockstep(
             crash,
         },
         bed_id,
-        Delays::Sleep,
     )?);
     let _fault_key = faults.declare(session)?;
     let fresh = || -> Result<Bed, String> {
@@ -121,7 +120,9 @@ pub fn serve_lockstep(
     // The run being served and when its last step was answered.
     let mut run: Option<(u64, Instant)> = None;
     while !stop.load(Ordering::Relaxed) {
-        let msg = match rx.recv_timeout(Duration::from_millis(50)) {
+        faults.flush(&outputs, &mut buf);
+        let wait = if faults.delaying() { 5 } else { 50 };
+        let msg = match rx.recv_timeout(Duration::from_millis(wait)) {
             Ok(m) => m,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => break,

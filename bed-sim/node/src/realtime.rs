@@ -34,7 +34,7 @@ use ptbd_rt::{
 };
 use zenoh::Session;
 
-use crate::faults::{Delays, FaultEdge, Faults};
+use crate::faults::{FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 
 /// What the real-time loop did.
@@ -261,7 +261,7 @@ pub fn serve_realtime(
     stop: &AtomicBool,
 ) -> Result<RealtimeStats, String> {
     let mut core = BedLoop::new(bed, options.clone())?;
-    let faults = Arc::new(FaultEdge::new(faults, bed_id, Delays::Queue)?);
+    let faults = Arc::new(FaultEdge::new(faults, bed_id)?);
     let z = |e: zenoh::Error| e.to_string();
     let stale_ns = options.stale_ns();
     let shared = Arc::new(Shared {
