@@ -4,7 +4,8 @@
 //!
 //! - A run starts at step 0: a set-point of sequence 0 after later ones, or of another run id,
 //!   begins a new run, on a plant in its configured initial state (one bed serves successive
-//!   runs). While a run is going on (a step of it answered within [`RUN_QUIET`]), set-points
+//!   runs). A later step of a run the bed did not begin (a bed started or restarted in the
+//!   middle of it) is refused and counted: the bed's plant is not that run's. While a run is going on (a step of it answered within [`RUN_QUIET`]), set-points
 //!   and pedals of another run are refused and counted: a second daemon cannot take the bed
 //!   over in the middle of a run. Every measurement carries the run's id.
 //! - A probe — `hold_s` = 0 and mode `IDLE` — is answered at once with the bed's present
@@ -188,8 +189,10 @@ pub fn serve_lockstep(
                     sp.run_id
                 );
             }
-        } else if new_id {
-            // Another run's step that is no step 0: nothing to continue.
+        } else if new_id || run.is_none() {
+            // Another run's step that is no step 0, or a step of a run this bed never began (it
+            // was started, or restarted after a crash, in the middle of that run: its plant is
+            // not that run's): nothing to continue.
             stats.other_run += 1;
             continue;
         }
