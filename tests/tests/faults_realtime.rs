@@ -1,0 +1,210 @@
+//! Fault injection (issue #14) in real time: the real-time loop of ptbd against an embedded
+//! real-time bed-sim over real Zenoh on 127.0.0.1, each fault injected through the run-time
+//! key `ptb/v1/<bed>/sim/fault` while the run goes on (from the bed's time at the query).
+//! Wall-clock runs on a shared machine: the reactions are asserted with generous windows
+//! (measurement max age 500 ms, the bed's set-point timeout 0.5 s); their exact steps are the
+//! lock-step tests' (faults.rs).
+
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use bed_sim::realtime::RealtimeOptions as BedOptions;
+use ptb_protocol::DynoMeasurement;
+use ptb_zenoh::ZenohConfig;
+use ptbd::runner::RunInfo;
+use ptbd::summary::Summary;
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::schedule::Schedule;
+use ptbd_integration::{bed_config, controller, CONVENTIONAL};
+
+/// One real-time test at a time: they measure the machine.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// What a real-time run with faults did.
+struct Outcome {
+    summary: Summary,
+    /// The bed's replies to the faults.
+    replies: Vec<serde_json::Value>,
+    /// The measurements on the wire that decoded, and how many did not.
+    seen: Vec<DynoMeasurement>,
+    undecodable: u64,
+}
+
+/// 5 s of a speed ramp at 1 kHz; each of `faults` (JSON) is sent through the key 2 s after
+/// the run began.
+fn run(faults: &[&str]) -> Outcome {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_config(CONVENTIONAL),
+        &ZenohConfig::connecting(vec![endpoint]),
+        "rtf",
+        &BedOptions {
+            setpoint_timeout_s: 0.5,
+            ..BedOptions::default()
+        },
+    )
+    .unwrap();
+    let seen: Arc<Mutex<(Vec<DynoMeasurement>, u64)>> = Arc::default();
+    let sink = Arc::clone(&seen);
+    let _watch = ptb_zenoh::subscribe::<DynoMeasurement>(&daemon, "rtf", move |m| {
+        let mut seen = sink.lock().unwrap();
+        match m {
+            Ok(m) => seen.0.push(m),
+            Err(_) => seen.1 += 1,
+        }
+    })
+    .unwrap();
+    let injector = {
+        let faults: Vec<String> = faults.iter().map(|f| (*f).to_owned()).collect();
+        let daemon = daemon.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(2));
+            faults
+                .iter()
+                .map(|f| {
+                    let key = bed_sim_node::faults::fault_key("rtf");
+                    let reply = ptb_zenoh::query::ask(&daemon, &key, f, Duration::from_secs(2))
+                        .unwrap()
+                        .expect("a reply");
+                    serde_json::from_str(&reply).unwrap()
+                })
+                .collect::<Vec<serde_json::Value>>()
+        })
+    };
+    // From standstill to 18 km/h in 5 s: moving when the faults come.
+    let ramp = Schedule::new(
+        "ramp",
+        vec![0.0, 5.0, 10.0],
+        vec![0.0, 5.0, 5.0],
+        vec![0.0; 3],
+    )
+    .unwrap();
+    let controller = controller(ramp, 200.0, 0.001);
+    let options = RealtimeOptions {
+        rate_hz: 1000.0,
+        duration_s: Some(5.0),
+        max_measurement_age_ms: 500.0,
+        ..RealtimeOptions::default()
+    };
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "rtf".into(),
+        rate_hz: 1000.0,
+        run_id: ptbd::runner::new_run_id(),
+    };
+    let _claim = ptbd::link::claim_bed(&daemon, "rtf").unwrap();
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let summary =
+        ptbd::realtime::run(controller, &daemon, "rtf", &options, &info, stop, None).unwrap();
+    let replies = injector.join().unwrap();
+    drop(bed);
+    let (seen, undecodable) = std::mem::take(&mut *seen.lock().unwrap());
+    Outcome {
+        summary,
+        replies,
+        seen,
+        undecodable,
+    }
+}
+
+/// The bed time from which the fault of reply `i` applies.
+fn applied_at(o: &Outcome, i: usize) -> f64 {
+    let r = &o.replies[i];
+    assert_eq!(r["ok"], true, "{r}");
+    r["applied"]["at_s"].as_f64().unwrap()
+}
+
+/// The first alarm when no measurement echoes the set-points any more (1 kHz, 200 ms).
+const ECHO_LAG: &str =
+    "limit echo_lag_setpoints: 201 set-points above the alarm level 200 set-points for 0 ms";
+
+/// The run ended by the watchdog for `reason` (a prefix), ramped down: the last measurement on
+/// the wire at standstill.
+fn stopped(o: &Outcome, reason: &str) {
+    let s = &o.summary;
+    let w = s.watchdog.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
+    assert!(w.reason.starts_with(reason), "{:?} vs {reason:?}", w.reason);
+    assert!(!s.valid && !s.completed);
+    // The newest measurement (delayed ones may arrive after it).
+    let last = o
+        .seen
+        .iter()
+        .max_by(|a, b| a.bed_time_s.total_cmp(&b.bed_time_s))
+        .expect("measurements");
+    assert!(
+        last.speed_rad_s.abs() < 0.5,
+        "standstill at the end: {last:?}"
+    );
+}
+
+#[test]
+fn duplicated_reordered_and_garbled_measurements_are_refused_and_counted() {
+    let o = run(&[
+        r#"{"fault": "duplicate", "duration_s": 0.5}"#,
+        r#"{"fault": "reorder", "duration_s": 0.5}"#,
+        r#"{"fault": "garbage", "payload": "bytes", "fraction": 0.1, "duration_s": 0.5}"#,
+    ]);
+    let s = &o.summary;
+    assert!(s.watchdog.is_none(), "{s}");
+    let t0 = applied_at(&o, 0);
+    let in_window = |m: &&DynoMeasurement| (t0..t0 + 0.5).contains(&m.bed_time_s);
+    let copies = o
+        .seen
+        .windows(2)
+        .filter(|w| w[0] == w[1] && in_window(&&w[0]))
+        .count();
+    let back = o
+        .seen
+        .windows(2)
+        .filter(|w| w[1].header.sequence_number < w[0].header.sequence_number && in_window(&&w[1]))
+        .count();
+    // 500 periods of 1 ms: every measurement twice, swapped in pairs, a tenth garbage.
+    assert!(copies >= 100 && back >= 100, "{copies} copies, {back} back");
+    assert!(
+        (10..=120).contains(&o.undecodable),
+        "{} garbage",
+        o.undecodable
+    );
+    // Every garbage message refused and counted by the shell; duplicates and reordered ones
+    // by the core's fresh-data filter (those a tick saw).
+    assert!(
+        s.rejected_messages >= o.undecodable,
+        "{} rejected",
+        s.rejected_messages
+    );
+}
+
+#[test]
+fn lost_measurements_are_an_echo_lag_alarm_and_a_controlled_stop() {
+    // All measurements lost for 0.6 s: no set-point echoed, the echo lag's alarm (200
+    // set-points) before the watchdog's 500 ms; the measurements are back for the end of the
+    // stop's ramp (about 0.6 s from 8-9 rad/s) and its 0.5 s at zero.
+    let o = run(&[r#"{"fault": "loss", "duration_s": 0.6}"#]);
+    stopped(&o, ECHO_LAG);
+    let t0 = applied_at(&o, 0);
+    assert!(
+        !o.seen
+            .iter()
+            // (The one of the period the query came in may have gone out before it.)
+            .any(|m| (t0 + 0.0015..t0 + 0.6).contains(&m.bed_time_s)),
+        "none published in the window"
+    );
+}
+
+#[test]
+fn measurements_delayed_by_800_ms_are_an_echo_lag_alarm() {
+    // 800 ms late: the newest echo 800 set-points behind, the echo lag's alarm first.
+    let o = run(&[r#"{"fault": "delay", "delay_s": 0.8, "duration_s": 1.0}"#]);
+    stopped(&o, ECHO_LAG);
+}
+
+#[test]
+fn a_fault_flag_in_real_time_stops_the_run() {
+    let o = run(&[r#"{"fault": "status", "flags": ["DYNO_FAULT"], "duration_s": 1.5}"#]);
+    stopped(&o, "the bed reports DYNO_FAULT");
+    let w = o.summary.watchdog.as_ref().unwrap();
+    // Injected 2 s after the thread began, the run a moment later; the stop at once.
+    assert!((1.0..4.0).contains(&w.time_s), "{w:?}");
+}
