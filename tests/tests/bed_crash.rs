@@ -227,3 +227,24 @@ fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     );
     assert!(!log.contains("real-time loop stopped"), "no goodbye: {log}");
 }
+
+#[test]
+fn an_invalid_fault_is_exit_code_2_naming_the_field() {
+    let dir = scratch("invalid");
+    let config = dir.join("bed.toml");
+    std::fs::write(
+        &config,
+        format!("{CONVENTIONAL}\n[faults]\n[[faults.inject]]\nfault = \"loss\"\nfraction = 1.5\n"),
+    )
+    .unwrap();
+    let o = Command::new(bed_sim_binary())
+        .args(["--config", config.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        stderr.contains("bed.toml: faults.inject[0].fraction must be within [0, 1], got 1.5"),
+        "{stderr}"
+    );
+}

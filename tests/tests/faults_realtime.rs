@@ -208,3 +208,30 @@ fn a_fault_flag_in_real_time_stops_the_run() {
     // Injected 2 s after the thread began, the run a moment later; the stop at once.
     assert!((1.0..4.0).contains(&w.time_s), "{w:?}");
 }
+
+#[test]
+fn a_frozen_bed_in_real_time_is_the_frozen_bed_alarm() {
+    // The measurements still echo every set-point (no echo lag): only their bed time stands.
+    let o = run(&[r#"{"fault": "freeze", "duration_s": 0.5}"#]);
+    stopped(&o, "the bed is frozen: new measurements keep bed time ");
+    let w = o.summary.watchdog.as_ref().unwrap();
+    // Held at least `frozen_bed_ms` (200 ms) by the loop's clock.
+    let held_ms: f64 = w
+        .reason
+        .rsplit(" for ")
+        .next()
+        .unwrap()
+        .trim_end_matches(" ms")
+        .parse()
+        .unwrap();
+    assert!((200.0..400.0).contains(&held_ms), "{w:?}");
+}
+
+#[test]
+fn a_huge_torque_in_real_time_is_the_torque_alarm() {
+    let o = run(&[r#"{"fault": "huge_torque", "duration_s": 0.2}"#]);
+    stopped(
+        &o,
+        "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms",
+    );
+}
