@@ -13,9 +13,9 @@ use ptb_protocol::keys;
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::LinkError;
-use ptbd::runner::{self, RunError, RunInfo};
+use ptbd::runner::RunError;
 use ptbd::summary::Summary;
-use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::runs::{realtime_run, virtual_run};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL};
 use zenoh::Session;
 
@@ -103,22 +103,7 @@ fn lockstep_run(daemon: &Session, bed_id: &str) -> Result<Summary, RunError> {
     let rated = rated_power_kw(&bed_config(CONVENTIONAL));
     let mut controller = controller(cwtvc(rated, Some(12.0)), rated, 0.01);
     let mut link = ZenohLockstep::connect(daemon, bed_id, Duration::from_secs(5)).unwrap();
-    let info = RunInfo {
-        mode: "lockstep".into(),
-        bed: bed_id.into(),
-        rate_hz: 100.0,
-        run_id: ptbd::runner::new_run_id(),
-    };
-    let stop = std::sync::atomic::AtomicBool::new(false);
-    runner::run(
-        &mut controller,
-        &mut link,
-        &info,
-        &RealtimeOptions::default(),
-        &stop,
-        None,
-        |_| {},
-    )
+    virtual_run(&mut controller, &mut link, "lockstep", bed_id)
 }
 
 #[test]
@@ -196,22 +181,7 @@ fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     )
     .unwrap();
     let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
-    let options = RealtimeOptions {
-        rate_hz: 1000.0,
-        duration_s: Some(20.0),
-        max_measurement_age_ms: 500.0,
-        ..RealtimeOptions::default()
-    };
-    let info = RunInfo {
-        mode: "realtime".into(),
-        bed: "rtcrash".into(),
-        rate_hz: 1000.0,
-        run_id: ptbd::runner::new_run_id(),
-    };
-    let _claim = ptbd::link::claim_bed(&daemon, "rtcrash").unwrap();
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let summary =
-        ptbd::realtime::run(controller, &daemon, "rtcrash", &options, &info, stop, None).unwrap();
+    let summary = realtime_run(controller, &daemon, "rtcrash", 20.0);
     let w = summary.watchdog.as_ref().expect("a stop");
     // Zenoh sees the connection drop: the token goes, or the measurements stop first.
     assert!(

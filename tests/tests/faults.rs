@@ -14,9 +14,9 @@ use ptb_protocol::DynoMeasurement;
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::LinkError;
-use ptbd::runner::{self, RunError, RunInfo};
+use ptbd::runner::RunError;
 use ptbd::summary::Summary;
-use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::runs::{virtual_run, Wire};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL};
 use zenoh::Session;
 
@@ -62,41 +62,17 @@ fn lockstep(
     let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
     let node =
         bed_sim_node::spawn::lockstep(&bed, &ZenohConfig::connecting(vec![endpoint]), "f").unwrap();
-    let seen: Arc<Mutex<(Vec<DynoMeasurement>, u64)>> = Arc::default();
-    let sink = Arc::clone(&seen);
-    let _watch = ptb_zenoh::subscribe::<DynoMeasurement>(&daemon, "f", move |m| {
-        let mut seen = sink.lock().unwrap();
-        match m {
-            Ok(m) => seen.0.push(m),
-            Err(_) => seen.1 += 1,
-        }
-    })
-    .unwrap();
+    let wire = Wire::watch(&daemon, "f");
     let mut controller = controller(cwtvc(rated, Some(until_s)), rated, 0.01);
     let mut link = ZenohLockstep::connect(&daemon, "f", timeout).unwrap();
     before(&daemon);
-    let info = RunInfo {
-        mode: "lockstep".into(),
-        bed: "f".into(),
-        rate_hz: 100.0,
-        run_id: ptbd::runner::new_run_id(),
-    };
-    let stop = std::sync::atomic::AtomicBool::new(false);
-    let result = runner::run(
-        &mut controller,
-        &mut link,
-        &info,
-        &RealtimeOptions::default(),
-        &stop,
-        None,
-        |_| {},
-    );
+    let result = virtual_run(&mut controller, &mut link, "lockstep", "f");
     let resent = link.resent();
     drop(link);
     // The answers still on their way (a delayed one, a duplicate) arrive within this.
     std::thread::sleep(Duration::from_millis(100));
     let bed = node.finish().unwrap();
-    let (seen, undecodable) = std::mem::take(&mut *seen.lock().unwrap());
+    let (seen, undecodable) = wire.take();
     Outcome {
         result,
         resent,

@@ -5,16 +5,15 @@
 //! (measurement max age 500 ms, the bed's set-point timeout 0.5 s); their exact steps are the
 //! lock-step tests' (faults.rs).
 
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::Duration;
 
 use bed_sim::realtime::RealtimeOptions as BedOptions;
 use ptb_protocol::DynoMeasurement;
 use ptb_zenoh::ZenohConfig;
-use ptbd::runner::RunInfo;
 use ptbd::summary::Summary;
-use ptbd_core::realtime::RealtimeOptions;
 use ptbd_core::schedule::Schedule;
+use ptbd_integration::runs::{realtime_run, Wire};
 use ptbd_integration::{bed_config, controller, CONVENTIONAL};
 
 /// One real-time test at a time: they measure the machine.
@@ -46,16 +45,7 @@ fn run(faults: &[&str]) -> Outcome {
         },
     )
     .unwrap();
-    let seen: Arc<Mutex<(Vec<DynoMeasurement>, u64)>> = Arc::default();
-    let sink = Arc::clone(&seen);
-    let _watch = ptb_zenoh::subscribe::<DynoMeasurement>(&daemon, "rtf", move |m| {
-        let mut seen = sink.lock().unwrap();
-        match m {
-            Ok(m) => seen.0.push(m),
-            Err(_) => seen.1 += 1,
-        }
-    })
-    .unwrap();
+    let wire = Wire::watch(&daemon, "rtf");
     let injector = {
         let faults: Vec<String> = faults.iter().map(|f| (*f).to_owned()).collect();
         let daemon = daemon.clone();
@@ -82,25 +72,10 @@ fn run(faults: &[&str]) -> Outcome {
     )
     .unwrap();
     let controller = controller(ramp, 200.0, 0.001);
-    let options = RealtimeOptions {
-        rate_hz: 1000.0,
-        duration_s: Some(5.0),
-        max_measurement_age_ms: 500.0,
-        ..RealtimeOptions::default()
-    };
-    let info = RunInfo {
-        mode: "realtime".into(),
-        bed: "rtf".into(),
-        rate_hz: 1000.0,
-        run_id: ptbd::runner::new_run_id(),
-    };
-    let _claim = ptbd::link::claim_bed(&daemon, "rtf").unwrap();
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let summary =
-        ptbd::realtime::run(controller, &daemon, "rtf", &options, &info, stop, None).unwrap();
+    let summary = realtime_run(controller, &daemon, "rtf", 5.0);
     let replies = injector.join().unwrap();
     drop(bed);
-    let (seen, undecodable) = std::mem::take(&mut *seen.lock().unwrap());
+    let (seen, undecodable) = wire.take();
     Outcome {
         summary,
         replies,
