@@ -163,6 +163,16 @@ pub enum FaultKind {
     },
 }
 
+impl FaultKind {
+    /// Whether it changes measurements (the others act on the plant or the process).
+    pub fn acts_on_measurements(&self) -> bool {
+        !matches!(
+            self,
+            FaultKind::TorqueSaturation { .. } | FaultKind::Derate { .. } | FaultKind::Crash { .. }
+        )
+    }
+}
+
 /// The kinds, as written in `fault`.
 pub const KINDS: [&str; 13] = [
     "loss",
@@ -587,7 +597,11 @@ impl Injector {
     /// changed, garbage, or several publications, each with its delay.
     pub fn measurement(&mut self, m: DynoMeasurement) -> Vec<Emission> {
         let t_s = m.bed_time_s;
-        let kinds: Vec<FaultKind> = self.active(t_s).cloned().collect();
+        let kinds: Vec<FaultKind> = self
+            .active(t_s)
+            .filter(|kind| kind.acts_on_measurements())
+            .cloned()
+            .collect();
         if kinds.is_empty() {
             self.frozen = None;
             return match self.held.take() {
@@ -970,6 +984,16 @@ mod tests {
         );
         assert_eq!(i.plant(3.0).derate, 1.0);
         assert_eq!((i.crash(4.99), i.crash(5.0)), (None, Some(Some(2.0))));
+        let m = DynoMeasurement {
+            bed_time_s: 2.5,
+            ..measurement(1)
+        };
+        assert_eq!(
+            messages(&i.measurement(m)),
+            [m],
+            "plant faults leave measurements alone"
+        );
+        assert_eq!(i.applied(), 0);
         let began: Vec<_> = i
             .transitions(2.5)
             .iter()

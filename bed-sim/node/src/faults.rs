@@ -166,7 +166,16 @@ impl FaultEdge {
     /// Publishes `m` as the active faults make it (nothing, changed, garbage, several times,
     /// late).
     pub(crate) fn publish(&self, m: &DynoMeasurement, outputs: &BedOutputs, buf: &mut Vec<u8>) {
-        let emissions = self.injector().measurement(*m);
+        let emissions = {
+            let mut injector = self.injector();
+            if injector.is_empty() {
+                // No fault at all: as published without fault injection.
+                drop(injector);
+                outputs.measurement(m, buf);
+                return;
+            }
+            injector.measurement(*m)
+        };
         for Emission { payload, delay_s } in emissions {
             if delay_s <= 0.0 {
                 send(&payload, outputs, buf);
