@@ -183,10 +183,14 @@ fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
     let summary = realtime_run(controller, &daemon, "rtcrash", 20.0);
     let w = summary.watchdog.as_ref().expect("a stop");
-    // Zenoh sees the connection drop: the token goes, or the measurements stop first.
+    // The kernel closes the dead process's socket: Zenoh sees the session go and with it the
+    // token, usually before the echo lag (200 set-points) or the age limit (500 ms) sees the
+    // measurements stop.
     assert!(
         w.reason == "the bed's liveliness token disappeared"
-            || w.reason.starts_with("no fresh measurement"),
+            || w.reason
+                .starts_with("limit echo_lag_setpoints: 201 set-points above")
+            || w.reason.starts_with("newest measurement is "),
         "{w:?}"
     );
     assert!(w.time_s < 4.0, "before the bed's 4 s: {w:?}");
