@@ -210,3 +210,35 @@ fn a_huge_torque_in_real_time_is_the_torque_alarm() {
         "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms",
     );
 }
+
+#[test]
+fn a_derate_in_real_time_takes_the_driving_torque_away() {
+    // No driving torque at all for 1 s of the ramp: the plant's fault applied by the real-time
+    // loop. The shaft torque falls from driving to dragging; no alarm of the daemon (the
+    // vehicle falls behind its schedule).
+    let o = run(&[r#"{"fault": "derate", "factor": 0, "duration_s": 1.0}"#]);
+    let s = &o.summary;
+    assert!(s.watchdog.is_none(), "{s}");
+    let t0 = applied_at(&o, 0);
+    let torque = |from: f64, to: f64| -> Vec<f64> {
+        o.seen
+            .iter()
+            .filter(|m| (from..to).contains(&m.bed_time_s))
+            .map(|m| m.shaft_torque_nm)
+            .collect()
+    };
+    let before = torque(t0 - 0.5, t0);
+    let during = torque(t0 + 0.2, t0 + 1.0);
+    assert!(
+        before.iter().all(|t| *t > 200.0),
+        "driving before: {before:?}"
+    );
+    // (The powertrain's own inertia may still push the shaft for a moment as the dyno slows
+    // it; on average it drags.)
+    let mean = during.iter().sum::<f64>() / during.len() as f64;
+    assert!(
+        during.len() > 500 && mean < 0.0,
+        "{mean} N·m on average of {}",
+        during.len()
+    );
+}
