@@ -135,10 +135,11 @@ fn duplicated_reordered_and_garbled_measurements_are_refused_and_counted() {
         .windows(2)
         .filter(|w| w[1].header.sequence_number < w[0].header.sequence_number && in_window(&&w[1]))
         .count();
-    // 500 periods of 1 ms: every measurement twice, swapped in pairs, a tenth garbage.
+    // 500 periods of 1 ms: every measurement twice, swapped in pairs, a tenth garbage (each
+    // garbled one sent twice too: about 100 on the wire).
     assert!(copies >= 100 && back >= 100, "{copies} copies, {back} back");
     assert!(
-        (10..=120).contains(&o.undecodable),
+        (30..=250).contains(&o.undecodable),
         "{} garbage",
         o.undecodable
     );
