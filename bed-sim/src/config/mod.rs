@@ -67,6 +67,9 @@ pub struct BedConfig {
     /// the process, ignored by the simulation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub zenoh: Option<toml::Table>,
+    /// Faults to inject into every run (none by default; see [`crate::fault`]).
+    #[serde(default)]
+    pub faults: crate::fault::FaultsConfig,
 }
 
 fn default_physics_rate_hz() -> f64 {
@@ -149,7 +152,8 @@ impl BedConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.validate_bed()?;
         self.powertrain.validate()?;
-        self.check_integration_stability(self.powertrain.output_inertia_kgm2)
+        self.check_integration_stability(self.powertrain.output_inertia_kgm2)?;
+        self.faults.faults().map(|_| ())
     }
 
     /// Checks the sections of the bed itself (all but `powertrain`).
