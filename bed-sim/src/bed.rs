@@ -17,7 +17,10 @@
 use crate::config::{BedConfig, ConfigError};
 use crate::dyno::Dyno;
 use crate::load_cell::LoadCell;
-use crate::powertrain::{self, Powertrain, PowertrainCommand};
+use crate::powertrain::{
+    self, Conditions, Powertrain, PowertrainCommand, Precondition, PreconditionError,
+    PreconditionStatus,
+};
 use crate::shaft::Shaft;
 use crate::telemetry::Telemetry;
 use crate::units::rpm_to_rad_s;
@@ -247,6 +250,26 @@ impl Bed {
     /// allows).
     pub fn rated_power_w(&self) -> f64 {
         self.powertrain.rated_power_w()
+    }
+
+    /// Starts a preconditioning command on the powertrain (see
+    /// [`Precondition`]); drive the bed until [`Bed::precondition_status`]
+    /// is `Done`.
+    ///
+    /// # Errors
+    /// A [`PreconditionError`] if the powertrain cannot run the command now.
+    pub fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
+        self.powertrain.precondition(command)
+    }
+
+    /// Where the last preconditioning command is.
+    pub fn precondition_status(&self) -> PreconditionStatus {
+        self.powertrain.precondition_status()
+    }
+
+    /// The powertrain's state beyond the telemetry (thermal state, fuel).
+    pub fn conditions(&self) -> Conditions {
+        self.powertrain.conditions()
     }
 
     /// The set-point at `elapsed_s` into the step and its acceleration,

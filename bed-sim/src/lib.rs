@@ -35,5 +35,8 @@ mod units;
 
 pub use bed::{Bed, BedInput, BedOutput};
 pub use config::{BedConfig, ConfigError};
-pub use powertrain::{Powertrain, PowertrainCommand, PowertrainState};
+pub use powertrain::{
+    Conditions, Powertrain, PowertrainCommand, PowertrainState, Precondition, PreconditionError,
+    PreconditionStatus,
+};
 pub use telemetry::Telemetry;

@@ -22,6 +22,7 @@
 mod error;
 mod powertrain;
 pub(crate) mod rules;
+mod storage;
 
 use std::f64::consts::TAU;
 
@@ -29,9 +30,10 @@ use serde::{Deserialize, Serialize};
 
 pub use error::ConfigError;
 pub use powertrain::{
-    BatteryConfig, ClutchConfig, EmachineConfig, EngineConfig, GearboxConfig, HybridConfig,
-    PowertrainConfig, StrategyConfig,
+    ClutchConfig, EmachineConfig, EngineBoostConfig, EngineConfig, EngineThermalConfig,
+    FuelMapConfig, GearboxConfig, HybridConfig, PowertrainConfig, StrategyConfig,
 };
+pub use storage::{BatteryConfig, CapacitorConfig, RcConfig};
 
 use rules::{join, non_negative, positive, require, within};
 

@@ -4,7 +4,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::rules::{greater_than, join, non_negative, positive, require, speed_table, within};
+use super::rules::{
+    axis, greater_than, join, non_negative, positive, require, speed_table, table, within,
+};
+use super::storage::BatteryConfig;
 use super::ConfigError;
 use crate::powertrain::curve::{peak_power_w, Table};
 use crate::units::rpm_to_rad_s;
@@ -63,6 +66,100 @@ pub struct EngineConfig {
     pub motoring_speed_rpm: Vec<f64>,
     /// Motoring torque in N·m at `motoring_speed_rpm` (<= 0).
     pub motoring_torque_nm: Vec<f64>,
+    /// The slower, boost-pressure part of the torque build-up (report
+    /// 2.3.1); absent: one first-order lag with the rise and fall time
+    /// constants.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boost: Option<EngineBoostConfig>,
+    /// The fuel rate map; absent: no fuel rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fuel_map: Option<FuelMapConfig>,
+    /// The coarse thermal state (coolant, after-treatment); absent: always
+    /// hot.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thermal: Option<EngineThermalConfig>,
+}
+
+/// Torque build-up as two first-order parts (report 2.3.1): the fast part,
+/// up to the instant torque at the present speed, with
+/// `torque_rise_time_constant_s`, and the rest up to the demand (turbo and
+/// boost pressure) with a time constant over speed. Both fall with
+/// `torque_fall_time_constant_s`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EngineBoostConfig {
+    /// Speeds in rpm of the instant-torque points, strictly increasing.
+    pub instant_torque_speed_rpm: Vec<f64>,
+    /// Torque in N·m the fast part reaches at those speeds (>= 0; above the
+    /// full load it is the full load).
+    pub instant_torque_nm: Vec<f64>,
+    /// Speeds in rpm of the boost time-constant points, strictly increasing.
+    pub time_constant_speed_rpm: Vec<f64>,
+    /// Time constant in s of the boost part at those speeds (> 0): the part
+    /// reaches 63.2 % of its step after one time constant.
+    pub time_constant_s: Vec<f64>,
+}
+
+/// The engine's fuel rate as a map over speed and net torque (bilinear,
+/// held at the edges); 0 while the engine is at its motoring curve (fuel
+/// cut).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FuelMapConfig {
+    /// Speeds in rpm of the map's rows, strictly increasing.
+    pub speed_rpm: Vec<f64>,
+    /// Net torques in N·m of the map's columns, strictly increasing.
+    pub torque_nm: Vec<f64>,
+    /// Fuel rate in g/s, one row per speed with one value per torque (>= 0).
+    pub fuel_g_per_s: Vec<Vec<f64>>,
+    /// Lower heating value of the fuel in J/g (the heat the thermal state
+    /// gets from it).
+    pub lower_heating_value_j_per_g: f64,
+}
+
+/// A coarse thermal state of the engine: a coolant (block) temperature and
+/// an after-treatment temperature, each a single heat store. A cold coolant
+/// raises the friction (the motoring torque, and the full-load torque by the
+/// same amount); a cold after-treatment limits the full-load torque (the
+/// engine's thermal management). Temperatures in °C (names `*_degc`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EngineThermalConfig {
+    /// Temperature of the surroundings in °C, where a soak ends.
+    pub ambient_temperature_degc: f64,
+    /// Coolant temperature in °C at the start.
+    pub initial_coolant_temperature_degc: f64,
+    /// After-treatment temperature in °C at the start.
+    pub initial_aftertreatment_temperature_degc: f64,
+    /// Heat capacity of the engine block with its coolant in J/K.
+    pub coolant_heat_capacity_j_per_k: f64,
+    /// Fraction of the fuel's heat that goes into the coolant (0..1).
+    pub coolant_heat_fraction: f64,
+    /// The thermostat holds the coolant at this temperature in °C once warm.
+    pub thermostat_temperature_degc: f64,
+    /// Time constant in s of the coolant cooling to ambient (soak, and the
+    /// losses of the running engine below the thermostat temperature).
+    pub coolant_soak_time_constant_s: f64,
+    /// Friction (motoring torque) at ambient coolant temperature as a
+    /// multiple of the hot friction (>= 1; linear down to 1 at the
+    /// thermostat temperature).
+    pub cold_friction_factor: f64,
+    /// Exhaust temperature in °C at the after-treatment at zero load.
+    pub exhaust_temperature_idle_degc: f64,
+    /// Exhaust temperature in °C at full load (linear in the load fraction
+    /// between).
+    pub exhaust_temperature_full_load_degc: f64,
+    /// Time constant in s of the after-treatment temperature following the
+    /// exhaust temperature while the engine runs.
+    pub aftertreatment_time_constant_s: f64,
+    /// Time constant in s of the after-treatment cooling to ambient (soak).
+    pub aftertreatment_soak_time_constant_s: f64,
+    /// After-treatment light-off temperature in °C: from it on the full
+    /// load is not limited.
+    pub light_off_temperature_degc: f64,
+    /// Fraction of the full-load torque allowed with the after-treatment at
+    /// ambient temperature (0..1; linear up to 1 at light-off).
+    pub cold_full_load_fraction: f64,
 }
 
 /// The clutch between engine and gearbox input: launch slip control and
@@ -150,31 +247,6 @@ pub struct EmachineConfig {
     pub max_speed_rpm: f64,
     /// Efficiency of the machine with its inverter, (0, 1], both directions.
     pub efficiency: f64,
-}
-
-/// A traction battery: linear open-circuit voltage versus SOC, internal
-/// resistance, SOC window and current limits.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct BatteryConfig {
-    /// Energy in Wh stored between SOC 0 and SOC 1 at open-circuit voltage.
-    pub capacity_wh: f64,
-    /// Open-circuit voltage at SOC 0 in V.
-    pub ocv_empty_v: f64,
-    /// Open-circuit voltage at SOC 1 in V.
-    pub ocv_full_v: f64,
-    /// Internal resistance in Ω.
-    pub internal_resistance_ohm: f64,
-    /// Lower end of the usable SOC window (fraction 0..1).
-    pub soc_min: f64,
-    /// Upper end of the usable SOC window (fraction 0..1).
-    pub soc_max: f64,
-    /// SOC at the start (fraction 0..1).
-    pub initial_soc: f64,
-    /// Maximum discharge current in A.
-    pub max_discharge_current_a: f64,
-    /// Maximum charge current in A (a magnitude).
-    pub max_charge_current_a: f64,
 }
 
 /// The energy-management strategy of the P2 hybrid.
@@ -330,6 +402,19 @@ impl EngineConfig {
             },
         )?;
 
+        if let Some(boost) = &self.boost {
+            boost.validate(&path("boost"))?;
+        }
+        if let Some(fuel_map) = &self.fuel_map {
+            fuel_map.validate(&path("fuel_map"))?;
+        }
+        if let Some(thermal) = &self.thermal {
+            require(self.fuel_map.is_some(), &path("fuel_map"), || {
+                "is missing: the thermal state is heated by the fuel".to_owned()
+            })?;
+            thermal.validate(&path("thermal"))?;
+        }
+
         let full_load = self.full_load_table();
         let idle_rad_s = rpm_to_rad_s(self.idle_speed_rpm);
         require(
@@ -353,6 +438,146 @@ impl EngineConfig {
                     max_power_w / 1e3
                 )
             },
+        )
+    }
+}
+
+impl EngineBoostConfig {
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        table(
+            &path("instant_torque_speed_rpm"),
+            &self.instant_torque_speed_rpm,
+            &path("instant_torque_nm"),
+            &self.instant_torque_nm,
+        )?;
+        for (index, &torque) in self.instant_torque_nm.iter().enumerate() {
+            non_negative(&format!("{}[{index}]", path("instant_torque_nm")), torque)?;
+        }
+        table(
+            &path("time_constant_speed_rpm"),
+            &self.time_constant_speed_rpm,
+            &path("time_constant_s"),
+            &self.time_constant_s,
+        )?;
+        for (index, &time) in self.time_constant_s.iter().enumerate() {
+            positive(&format!("{}[{index}]", path("time_constant_s")), time)?;
+        }
+        Ok(())
+    }
+}
+
+impl FuelMapConfig {
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        axis(&path("speed_rpm"), &self.speed_rpm)?;
+        axis(&path("torque_nm"), &self.torque_nm)?;
+        let rows_path = path("fuel_g_per_s");
+        require(
+            self.fuel_g_per_s.len() == self.speed_rpm.len(),
+            &rows_path,
+            || {
+                format!(
+                    "must have one row per speed_rpm point ({}), got {}",
+                    self.speed_rpm.len(),
+                    self.fuel_g_per_s.len()
+                )
+            },
+        )?;
+        for (row_index, row) in self.fuel_g_per_s.iter().enumerate() {
+            let row_path = format!("{rows_path}[{row_index}]");
+            require(row.len() == self.torque_nm.len(), &row_path, || {
+                format!(
+                    "must have one value per torque_nm point ({}), got {}",
+                    self.torque_nm.len(),
+                    row.len()
+                )
+            })?;
+            for (index, &rate) in row.iter().enumerate() {
+                non_negative(&format!("{row_path}[{index}]"), rate)?;
+            }
+        }
+        positive(
+            &path("lower_heating_value_j_per_g"),
+            self.lower_heating_value_j_per_g,
+        )
+    }
+}
+
+impl EngineThermalConfig {
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        let ambient = self.ambient_temperature_degc;
+        within(&path("ambient_temperature_degc"), ambient, -50.0, 60.0)?;
+        greater_than(
+            &path("thermostat_temperature_degc"),
+            self.thermostat_temperature_degc,
+            "ambient_temperature_degc",
+            ambient,
+        )?;
+        within(
+            &path("initial_coolant_temperature_degc"),
+            self.initial_coolant_temperature_degc,
+            -50.0,
+            self.thermostat_temperature_degc,
+        )?;
+        greater_than(
+            &path("light_off_temperature_degc"),
+            self.light_off_temperature_degc,
+            "ambient_temperature_degc",
+            ambient,
+        )?;
+        greater_than(
+            &path("exhaust_temperature_idle_degc"),
+            self.exhaust_temperature_idle_degc,
+            "ambient_temperature_degc",
+            ambient,
+        )?;
+        greater_than(
+            &path("exhaust_temperature_full_load_degc"),
+            self.exhaust_temperature_full_load_degc,
+            "light_off_temperature_degc",
+            self.light_off_temperature_degc,
+        )?;
+        within(
+            &path("initial_aftertreatment_temperature_degc"),
+            self.initial_aftertreatment_temperature_degc,
+            -50.0,
+            self.exhaust_temperature_full_load_degc,
+        )?;
+        positive(
+            &path("coolant_heat_capacity_j_per_k"),
+            self.coolant_heat_capacity_j_per_k,
+        )?;
+        within(
+            &path("coolant_heat_fraction"),
+            self.coolant_heat_fraction,
+            0.0,
+            1.0,
+        )?;
+        positive(
+            &path("coolant_soak_time_constant_s"),
+            self.coolant_soak_time_constant_s,
+        )?;
+        within(
+            &path("cold_friction_factor"),
+            self.cold_friction_factor,
+            1.0,
+            10.0,
+        )?;
+        positive(
+            &path("aftertreatment_time_constant_s"),
+            self.aftertreatment_time_constant_s,
+        )?;
+        positive(
+            &path("aftertreatment_soak_time_constant_s"),
+            self.aftertreatment_soak_time_constant_s,
+        )?;
+        within(
+            &path("cold_full_load_fraction"),
+            self.cold_full_load_fraction,
+            f64::MIN_POSITIVE,
+            1.0,
         )
     }
 }
@@ -538,48 +763,6 @@ impl EmachineConfig {
             },
         )?;
         within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)
-    }
-}
-
-impl BatteryConfig {
-    fn validate(&self, section: &str) -> Result<(), ConfigError> {
-        let path = |field: &str| join(section, field);
-        positive(&path("capacity_wh"), self.capacity_wh)?;
-        positive(&path("ocv_empty_v"), self.ocv_empty_v)?;
-        require(
-            self.ocv_full_v.is_finite() && self.ocv_full_v >= self.ocv_empty_v,
-            &path("ocv_full_v"),
-            || {
-                format!(
-                    "must be >= ocv_empty_v ({}), got {}",
-                    self.ocv_empty_v, self.ocv_full_v
-                )
-            },
-        )?;
-        positive(
-            &path("internal_resistance_ohm"),
-            self.internal_resistance_ohm,
-        )?;
-        within(&path("soc_min"), self.soc_min, 0.0, 1.0)?;
-        within(&path("soc_max"), self.soc_max, 0.0, 1.0)?;
-        greater_than(&path("soc_max"), self.soc_max, "soc_min", self.soc_min)?;
-        within(&path("initial_soc"), self.initial_soc, 0.0, 1.0)?;
-        positive(
-            &path("max_discharge_current_a"),
-            self.max_discharge_current_a,
-        )?;
-        let current_bound = self.ocv_empty_v / (2.0 * self.internal_resistance_ohm);
-        require(
-            self.max_discharge_current_a <= current_bound,
-            &path("max_discharge_current_a"),
-            || {
-                format!(
-                    "must be <= ocv_empty_v / (2 · internal_resistance_ohm) ({current_bound:.1} A, the current of maximum power), got {}",
-                    self.max_discharge_current_a
-                )
-            },
-        )?;
-        positive(&path("max_charge_current_a"), self.max_charge_current_a)
     }
 }
 

@@ -85,31 +85,48 @@ pub(crate) fn speed_table(
     speeds_rpm: &[f64],
     values: &[f64],
 ) -> Result<(), ConfigError> {
-    let speed_path = join(section, &format!("{name}_speed_rpm"));
-    let value_path = join(section, &format!("{name}_torque_nm"));
-    require(speeds_rpm.len() >= 2, &speed_path, || {
-        format!("must have at least 2 points, got {}", speeds_rpm.len())
-    })?;
-    require(values.len() == speeds_rpm.len(), &value_path, || {
+    table(
+        &join(section, &format!("{name}_speed_rpm")),
+        speeds_rpm,
+        &join(section, &format!("{name}_torque_nm")),
+        values,
+    )
+}
+
+/// A table given as two arrays at `x_path` and `y_path`: at least two
+/// points, equal lengths, finite values, `x` >= 0 and strictly increasing.
+pub(crate) fn table(x_path: &str, x: &[f64], y_path: &str, y: &[f64]) -> Result<(), ConfigError> {
+    axis(x_path, x)?;
+    require(y.len() == x.len(), y_path, || {
         format!(
-            "must have as many points as {name}_speed_rpm ({}), got {}",
-            speeds_rpm.len(),
-            values.len()
+            "must have as many points as {} ({}), got {}",
+            x_path.rsplit('.').next().unwrap_or(x_path),
+            x.len(),
+            y.len()
         )
     })?;
-    for (index, &speed) in speeds_rpm.iter().enumerate() {
-        non_negative(&format!("{speed_path}[{index}]"), speed)?;
-        if index > 0 {
-            let previous = speeds_rpm[index - 1];
-            require(speed > previous, &format!("{speed_path}[{index}]"), || {
-                format!("must be strictly increasing, got {speed} after {previous}")
-            })?;
-        }
-    }
-    for (index, &value) in values.iter().enumerate() {
-        require(value.is_finite(), &format!("{value_path}[{index}]"), || {
+    for (index, &value) in y.iter().enumerate() {
+        require(value.is_finite(), &format!("{y_path}[{index}]"), || {
             format!("must be finite, got {value}")
         })?;
+    }
+    Ok(())
+}
+
+/// The axis of a table or map: at least two points, finite, >= 0 and
+/// strictly increasing.
+pub(crate) fn axis(path: &str, x: &[f64]) -> Result<(), ConfigError> {
+    require(x.len() >= 2, path, || {
+        format!("must have at least 2 points, got {}", x.len())
+    })?;
+    for (index, &value) in x.iter().enumerate() {
+        non_negative(&format!("{path}[{index}]"), value)?;
+        if index > 0 {
+            let previous = x[index - 1];
+            require(value > previous, &format!("{path}[{index}]"), || {
+                format!("must be strictly increasing, got {value} after {previous}")
+            })?;
+        }
     }
     Ok(())
 }

@@ -4,7 +4,8 @@ use crate::config::{ConfigError, PowertrainConfig};
 use crate::telemetry::Telemetry;
 
 use super::driveline::{Driveline, DrivelineRequest};
-use super::{Powertrain, PowertrainCommand, PowertrainState};
+use super::precondition::{Conditioner, Precondition, PreconditionError, PreconditionStatus};
+use super::{Conditions, Powertrain, PowertrainCommand, PowertrainState};
 
 /// A diesel engine with a launch clutch and an automated gearbox. The
 /// accelerator maps to engine torque between the motoring and the
@@ -14,6 +15,7 @@ use super::{Powertrain, PowertrainCommand, PowertrainState};
 pub struct ConventionalPowertrain {
     driveline: Driveline,
     rated_power_w: f64,
+    conditioner: Conditioner,
 }
 
 impl ConventionalPowertrain {
@@ -35,6 +37,7 @@ impl ConventionalPowertrain {
         Ok(Self {
             driveline,
             rated_power_w,
+            conditioner: Conditioner::default(),
         })
     }
 }
@@ -46,6 +49,7 @@ impl Powertrain for ConventionalPowertrain {
         output_speed_rad_s: f64,
         dt_s: f64,
     ) -> PowertrainState {
+        self.conditioner.observe(output_speed_rad_s);
         self.driveline
             .update_gearbox(command.drive, command.accelerator, output_speed_rad_s, dt_s);
         let request = DrivelineRequest {
@@ -72,5 +76,18 @@ impl Powertrain for ConventionalPowertrain {
 
     fn ready(&self) -> bool {
         self.driveline.ready()
+    }
+
+    fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
+        self.conditioner
+            .start(command, self.driveline.engine_mut(), None)
+    }
+
+    fn precondition_status(&self) -> PreconditionStatus {
+        self.conditioner.status()
+    }
+
+    fn conditions(&self) -> Conditions {
+        Conditions::of_engine(self.driveline.engine())
     }
 }

@@ -42,6 +42,47 @@ impl Table {
     }
 }
 
+/// A map `z(x, y)` on a grid with strictly increasing axes (validated by
+/// the configuration): bilinear inside, held at the edges.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Map {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<Vec<f64>>,
+}
+
+impl Map {
+    /// A map with rows `z[i]` at `x[i]`, each with one value per `y`.
+    pub(crate) fn new(x: Vec<f64>, y: Vec<f64>, z: Vec<Vec<f64>>) -> Self {
+        Self { x, y, z }
+    }
+
+    /// Bilinear interpolation at `(x, y)`, held at the edges (NaN counts as
+    /// the first point).
+    pub(crate) fn eval(&self, x: f64, y: f64) -> f64 {
+        let (i, u) = cell(&self.x, x);
+        let (j, v) = cell(&self.y, y);
+        let (i1, j1) = ((i + 1).min(self.x.len() - 1), (j + 1).min(self.y.len() - 1));
+        let low = self.z[i][j] + (self.z[i][j1] - self.z[i][j]) * v;
+        let high = self.z[i1][j] + (self.z[i1][j1] - self.z[i1][j]) * v;
+        low + (high - low) * u
+    }
+}
+
+/// The cell of `value` on `axis` and the fraction within it, 0..1.
+fn cell(axis: &[f64], value: f64) -> (usize, f64) {
+    let last = axis.len() - 1;
+    if value.is_nan() || value <= axis[0] {
+        return (0, 0.0);
+    }
+    if value >= axis[last] {
+        return (last, 0.0);
+    }
+    let upper = axis.partition_point(|&point| point <= value);
+    let (x0, x1) = (axis[upper - 1], axis[upper]);
+    (upper - 1, (value - x0) / (x1 - x0))
+}
+
 /// The maximum of `torque_nm(ω)·ω` over `0..=max_speed_rad_s`, sampled on a
 /// fine uniform grid (20 000 intervals; the error on piecewise-linear curves
 /// is far below 0.01 %).
@@ -74,6 +115,20 @@ mod tests {
         assert_eq!(table.eval(4.0), 0.0);
         assert_eq!(table.eval(100.0), 0.0);
         assert_eq!(table.eval(f64::NAN), 10.0);
+    }
+
+    #[test]
+    fn map_is_bilinear_and_held_at_the_edges() {
+        let map = Map::new(
+            vec![0.0, 10.0],
+            vec![0.0, 1.0, 2.0],
+            vec![vec![0.0, 1.0, 2.0], vec![10.0, 11.0, 14.0]],
+        );
+        assert_eq!(map.eval(5.0, 0.5), 5.5);
+        assert_eq!(map.eval(10.0, 1.5), 12.5);
+        assert_eq!(map.eval(20.0, 5.0), 14.0);
+        assert_eq!(map.eval(f64::NAN, -1.0), 0.0);
+        assert_eq!(map.eval(2.5, 2.0), 5.0);
     }
 
     #[test]

@@ -69,6 +69,11 @@ impl Driveline {
         &self.engine
     }
 
+    /// The engine, to command (preconditioning).
+    pub(crate) fn engine_mut(&mut self) -> &mut Engine {
+        &mut self.engine
+    }
+
     /// The clutch.
     pub(crate) fn clutch(&self) -> &Clutch {
         &self.clutch

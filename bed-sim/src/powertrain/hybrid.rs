@@ -20,8 +20,9 @@ use super::clutch::ClutchState;
 use super::curve::peak_power_w;
 use super::driveline::{Driveline, DrivelineRequest};
 use super::emachine::EMachine;
+use super::precondition::{Conditioner, Precondition, PreconditionError, PreconditionStatus};
 use super::strategy::{HybridMode, Strategy, StrategyInputs};
-use super::{Powertrain, PowertrainCommand, PowertrainState};
+use super::{Conditions, Powertrain, PowertrainCommand, PowertrainState};
 
 /// A P2 parallel hybrid powertrain.
 #[derive(Clone, Debug)]
@@ -31,6 +32,7 @@ pub struct ParallelHybridPowertrain {
     battery: Battery,
     strategy: Strategy,
     rated_power_w: f64,
+    conditioner: Conditioner,
 }
 
 impl ParallelHybridPowertrain {
@@ -59,7 +61,7 @@ impl ParallelHybridPowertrain {
                 } else {
                     0.0
                 };
-                engine.full_load_nm(speed) + emachine.peak_motor_torque_nm(speed).min(boost)
+                engine.hot_full_load_nm(speed) + emachine.peak_motor_torque_nm(speed).min(boost)
             },
             engine.cutoff_speed_rad_s(),
         );
@@ -69,6 +71,7 @@ impl ParallelHybridPowertrain {
             emachine,
             strategy,
             rated_power_w,
+            conditioner: Conditioner::default(),
         })
     }
 }
@@ -80,6 +83,7 @@ impl Powertrain for ParallelHybridPowertrain {
         output_speed_rad_s: f64,
         dt_s: f64,
     ) -> PowertrainState {
+        self.conditioner.observe(output_speed_rad_s);
         self.driveline
             .update_gearbox(command.drive, command.accelerator, output_speed_rad_s, dt_s);
         let input_speed = self.driveline.input_speed_rad_s(output_speed_rad_s);
@@ -136,7 +140,8 @@ impl Powertrain for ParallelHybridPowertrain {
             0.0
         };
         let power_w = self.emachine.electric_power_w(emachine_nm, input_speed);
-        let drawn_w = self.battery.step(power_w, dt_s);
+        let cycler_w = self.conditioner.cycler_power_w(soc, command.drive);
+        let drawn_w = self.battery.step(power_w + cycler_w, dt_s) - cycler_w;
         if drawn_w != power_w {
             emachine_nm *= drawn_w / power_w;
         }
@@ -175,5 +180,18 @@ impl Powertrain for ParallelHybridPowertrain {
 
     fn ready(&self) -> bool {
         self.driveline.ready()
+    }
+
+    fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
+        self.conditioner
+            .start(command, self.driveline.engine_mut(), Some(&self.battery))
+    }
+
+    fn precondition_status(&self) -> PreconditionStatus {
+        self.conditioner.status()
+    }
+
+    fn conditions(&self) -> Conditions {
+        Conditions::of_engine(self.driveline.engine())
     }
 }

@@ -12,10 +12,13 @@ mod emachine;
 mod engine;
 mod gearbox;
 mod hybrid;
+mod precondition;
 mod strategy;
+mod thermal;
 
 pub use conventional::ConventionalPowertrain;
 pub use hybrid::ParallelHybridPowertrain;
+pub use precondition::{Precondition, PreconditionError, PreconditionStatus};
 
 use crate::config::{ConfigError, PowertrainConfig};
 use crate::telemetry::Telemetry;
@@ -43,6 +46,34 @@ pub struct PowertrainState {
     /// Inertia in kg·m² reflected to the output shaft for this sub-step
     /// (depends on the gear and on the clutch state).
     pub output_inertia_kgm2: f64,
+}
+
+/// The powertrain's state beyond its [`Telemetry`]: the engine's thermal
+/// state and fuel, for the procedures and the tests (`None`: not modelled).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Conditions {
+    /// Engine coolant temperature in °C.
+    pub coolant_temperature_degc: Option<f64>,
+    /// After-treatment temperature in °C.
+    pub aftertreatment_temperature_degc: Option<f64>,
+    /// Engine fuel rate in g/s.
+    pub fuel_rate_g_per_s: Option<f64>,
+    /// Fuel burnt in g since the start.
+    pub fuel_mass_g: Option<f64>,
+}
+
+impl Conditions {
+    /// The conditions of an engine.
+    pub(crate) fn of_engine(engine: &engine::Engine) -> Self {
+        let thermal = engine.thermal();
+        let fuel = engine.has_fuel_map();
+        Self {
+            coolant_temperature_degc: thermal.map(thermal::Thermal::coolant_degc),
+            aftertreatment_temperature_degc: thermal.map(thermal::Thermal::aftertreatment_degc),
+            fuel_rate_g_per_s: fuel.then(|| engine.fuel_rate_g_per_s()),
+            fuel_mass_g: fuel.then(|| engine.fuel_mass_g()),
+        }
+    }
 }
 
 /// A powertrain model as the bed drives it.
@@ -77,6 +108,27 @@ pub trait Powertrain {
 
     /// True when the powertrain is in drive and takes the pedals.
     fn ready(&self) -> bool;
+
+    /// Starts a preconditioning command (see [`Precondition`]).
+    ///
+    /// # Errors
+    /// A [`PreconditionError`] saying why the command cannot run; by
+    /// default every command is refused.
+    fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
+        Err(PreconditionError::new(format!(
+            "this powertrain takes no preconditioning commands ({command:?})"
+        )))
+    }
+
+    /// Where the last preconditioning command is.
+    fn precondition_status(&self) -> PreconditionStatus {
+        PreconditionStatus::Idle
+    }
+
+    /// The state beyond the telemetry (thermal, fuel); none by default.
+    fn conditions(&self) -> Conditions {
+        Conditions::default()
+    }
 }
 
 /// Builds the powertrain a configuration describes: a P2 parallel hybrid if
