@@ -73,7 +73,7 @@ fn spun_up(config: &BedConfig, output_speed_rad_s: f64) -> Bed {
 fn full_load_torque_matches_the_table_after_the_lag_and_balances_the_shaft() {
     let config = config(CONVENTIONAL);
     let engine = &config.powertrain.engine;
-    let gearbox = &config.powertrain.gearbox;
+    let gearbox = config.powertrain.gearbox.as_ref().unwrap();
     for output_speed in [30.0, 60.0, 125.0, 170.0] {
         let mut bed = spun_up(&config, output_speed);
         // Engage (0.55 s), lock, then 10 time constants (2 s) at full load.
@@ -117,7 +117,7 @@ fn released_accelerator_in_gear_gives_engine_braking() {
     let output = hold(&mut bed, 125.0, 0.0, 0.0, 1.0);
     let t = output.telemetry;
     let engine = &config.powertrain.engine;
-    let gearbox = &config.powertrain.gearbox;
+    let gearbox = config.powertrain.gearbox.as_ref().unwrap();
     let ratio = gearbox.ratios[t.gear as usize - 1];
     let motoring = interpolate(
         &engine.motoring_speed_rpm,
@@ -136,7 +136,7 @@ fn released_accelerator_in_gear_gives_engine_braking() {
 #[test]
 fn launch_against_a_held_dyno_never_stalls() {
     let config = config(CONVENTIONAL);
-    let launch = config.powertrain.clutch.launch_speed_rpm;
+    let launch = config.powertrain.clutch.as_ref().unwrap().launch_speed_rpm;
     let idle = config.powertrain.engine.idle_speed_rpm;
     let mut bed = Bed::new(&config).unwrap();
     hold(&mut bed, 0.0, 0.0, 0.0, 1.0);

@@ -30,8 +30,9 @@ use serde::{Deserialize, Serialize};
 
 pub use error::ConfigError;
 pub use powertrain::{
-    ClutchConfig, EmachineConfig, EngineBoostConfig, EngineConfig, EngineThermalConfig,
-    FuelMapConfig, GearboxConfig, HybridConfig, PowertrainConfig, StrategyConfig,
+    ClutchConfig, EfficiencyMapConfig, EmachineConfig, EngineBoostConfig, EngineConfig,
+    EngineThermalConfig, FuelMapConfig, GearboxConfig, HybridConfig, PowertrainConfig,
+    SerialHybridConfig, SerialStrategyConfig, StrategyConfig,
 };
 pub use storage::{BatteryConfig, CapacitorConfig, RcConfig};
 

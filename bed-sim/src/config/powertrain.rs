@@ -5,9 +5,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::rules::{
-    axis, greater_than, join, non_negative, positive, require, speed_table, table, within,
+    axis, greater_than, grid, join, non_negative, positive, require, speed_table, table, within,
 };
-use super::storage::BatteryConfig;
+use super::storage::{BatteryConfig, CapacitorConfig};
 use super::ConfigError;
 use crate::powertrain::curve::{peak_power_w, Table};
 use crate::units::rpm_to_rad_s;
@@ -29,13 +29,87 @@ pub struct PowertrainConfig {
     pub output_inertia_kgm2: f64,
     /// The combustion engine.
     pub engine: EngineConfig,
-    /// The clutch between the engine and the gearbox input.
-    pub clutch: ClutchConfig,
-    /// The automated manual gearbox (AMT).
-    pub gearbox: GearboxConfig,
-    /// The hybrid parts; absent for a conventional powertrain.
+    /// The clutch between the engine and the gearbox input (required
+    /// unless the powertrain is a serial hybrid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clutch: Option<ClutchConfig>,
+    /// The automated manual gearbox (AMT) (required unless the powertrain
+    /// is a serial hybrid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gearbox: Option<GearboxConfig>,
+    /// The hybrid parts of a P2 parallel hybrid; absent for a conventional
+    /// powertrain.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hybrid: Option<HybridConfig>,
+    /// The parts of a serial hybrid (the engine drives a generator only);
+    /// with it, `clutch`, `gearbox` and `hybrid` must be absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub serial: Option<SerialHybridConfig>,
+}
+
+/// A serial hybrid: an engine-generator set, the electric storage, and a
+/// traction motor on the output through a fixed ratio.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialHybridConfig {
+    /// Fixed ratio traction-motor speed / output speed.
+    pub ratio: f64,
+    /// Efficiency of the fixed gear, (0, 1], in the direction of power flow.
+    pub efficiency: f64,
+    /// The generator on the engine shaft (its inertia adds to the engine's).
+    pub generator: EmachineConfig,
+    /// The traction motor.
+    pub traction_motor: EmachineConfig,
+    /// A battery as the storage (give this or `capacitor`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery: Option<BatteryConfig>,
+    /// A capacitor as the storage (give this or `battery`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capacitor: Option<CapacitorConfig>,
+    /// The genset's power/SOC rule and the traction control.
+    pub strategy: SerialStrategyConfig,
+}
+
+/// The serial hybrid's rule: the genset delivers
+/// `clamp(traction_power_fraction · P_traction + soc_gain_w_per_soc ·
+/// (soc_target − SOC), 0, max_power_w)` of electric power, at the speed of
+/// its operating line for that power; below `min_power_w` it idles without
+/// load. The traction motor gives the accelerator's share of its torque
+/// limit, up to the output speed limit; braking and the released
+/// accelerator regenerate.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialStrategyConfig {
+    /// SOC the genset steers the storage to (fraction).
+    pub soc_target: f64,
+    /// Genset electric power in W per unit SOC below the target.
+    pub soc_gain_w_per_soc: f64,
+    /// Fraction of the traction motor's electric power the genset follows
+    /// (0..1; the storage buffers the rest).
+    pub traction_power_fraction: f64,
+    /// Below this requested electric power in W the genset idles unloaded.
+    pub min_power_w: f64,
+    /// Largest genset electric power in W.
+    pub max_power_w: f64,
+    /// Electric powers in W of the operating line, strictly increasing.
+    pub operating_power_w: Vec<f64>,
+    /// Engine speeds in rpm of the operating line at those powers.
+    pub operating_speed_rpm: Vec<f64>,
+    /// Time constant in s of the generator's speed control of the genset.
+    pub speed_control_time_constant_s: f64,
+    /// Output speed in rpm of the speed limiter: positive traction torque
+    /// fades to 0 over `speed_limit_band_rpm` below it.
+    pub max_output_speed_rpm: f64,
+    /// Width in rpm (output) over which the limiter fades the torque.
+    pub speed_limit_band_rpm: f64,
+    /// Regenerative torque in N·m at the traction motor with the
+    /// accelerator released (coasting).
+    pub coast_regen_torque_nm: f64,
+    /// Regenerative torque in N·m at the traction motor at full brake pedal.
+    pub regen_torque_at_full_brake_nm: f64,
+    /// Below this traction-motor speed in rpm the regenerative torque fades
+    /// linearly to 0.
+    pub regen_min_speed_rpm: f64,
 }
 
 /// A combustion engine: full-load and motoring curves, idle governor and a
@@ -245,8 +319,30 @@ pub struct EmachineConfig {
     pub overload_time_s: f64,
     /// Maximum speed in rpm; no torque above it.
     pub max_speed_rpm: f64,
-    /// Efficiency of the machine with its inverter, (0, 1], both directions.
-    pub efficiency: f64,
+    /// Efficiency of the machine with its inverter, (0, 1], both directions
+    /// (give this or `[efficiency_map]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub efficiency: Option<f64>,
+    /// Efficiency maps over speed and torque, motoring and generating
+    /// (give this or `efficiency`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub efficiency_map: Option<EfficiencyMapConfig>,
+}
+
+/// Efficiency maps of an e-machine with its inverter over speed and torque
+/// magnitude (bilinear, held at the edges), one for motoring
+/// (`P_el = P_mech / η`) and one for generating (`P_el = P_mech · η`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EfficiencyMapConfig {
+    /// Speeds in rpm of the maps' rows (magnitudes), strictly increasing.
+    pub speed_rpm: Vec<f64>,
+    /// Torques in N·m of the maps' columns (magnitudes), strictly increasing.
+    pub torque_nm: Vec<f64>,
+    /// Motoring efficiency, one row per speed with one value per torque, (0, 1].
+    pub motoring: Vec<Vec<f64>>,
+    /// Generating efficiency, one row per speed with one value per torque, (0, 1].
+    pub generating: Vec<Vec<f64>>,
 }
 
 /// The energy-management strategy of the P2 hybrid.
@@ -293,14 +389,42 @@ impl PowertrainConfig {
         )?;
         let engine_section = join(section, "engine");
         self.engine.validate(&engine_section)?;
-        self.clutch
-            .validate(&join(section, "clutch"), &self.engine, &self.gearbox)?;
-        self.gearbox
-            .validate(&join(section, "gearbox"), &self.engine)?;
+        if let Some(serial) = &self.serial {
+            for (field, present) in [
+                ("clutch", self.clutch.is_some()),
+                ("gearbox", self.gearbox.is_some()),
+                ("hybrid", self.hybrid.is_some()),
+            ] {
+                require(!present, &join(section, field), || {
+                    "must be absent for a serial hybrid ([powertrain.serial])".to_owned()
+                })?;
+            }
+            return serial.validate(&join(section, "serial"), &self.engine);
+        }
+        let (clutch, gearbox) = self.driveline()?;
+        clutch.validate(&join(section, "clutch"), &self.engine, gearbox)?;
+        gearbox.validate(&join(section, "gearbox"), &self.engine)?;
         if let Some(hybrid) = &self.hybrid {
             hybrid.validate(&join(section, "hybrid"), &self.engine)?;
         }
         Ok(())
+    }
+
+    /// The clutch and the gearbox of a conventional or P2 powertrain.
+    ///
+    /// # Errors
+    /// A [`ConfigError`] naming the one that is missing.
+    pub(crate) fn driveline(&self) -> Result<(&ClutchConfig, &GearboxConfig), ConfigError> {
+        let missing = |field: &str| {
+            ConfigError::new(
+                join("powertrain", field),
+                "is missing (a conventional or parallel-hybrid powertrain needs it)",
+            )
+        };
+        Ok((
+            self.clutch.as_ref().ok_or_else(|| missing("clutch"))?,
+            self.gearbox.as_ref().ok_or_else(|| missing("gearbox"))?,
+        ))
     }
 }
 
@@ -472,31 +596,13 @@ impl FuelMapConfig {
         let path = |field: &str| join(section, field);
         axis(&path("speed_rpm"), &self.speed_rpm)?;
         axis(&path("torque_nm"), &self.torque_nm)?;
-        let rows_path = path("fuel_g_per_s");
-        require(
-            self.fuel_g_per_s.len() == self.speed_rpm.len(),
-            &rows_path,
-            || {
-                format!(
-                    "must have one row per speed_rpm point ({}), got {}",
-                    self.speed_rpm.len(),
-                    self.fuel_g_per_s.len()
-                )
-            },
+        grid(
+            &path("fuel_g_per_s"),
+            &self.fuel_g_per_s,
+            self.speed_rpm.len(),
+            self.torque_nm.len(),
+            non_negative,
         )?;
-        for (row_index, row) in self.fuel_g_per_s.iter().enumerate() {
-            let row_path = format!("{rows_path}[{row_index}]");
-            require(row.len() == self.torque_nm.len(), &row_path, || {
-                format!(
-                    "must have one value per torque_nm point ({}), got {}",
-                    self.torque_nm.len(),
-                    row.len()
-                )
-            })?;
-            for (index, &rate) in row.iter().enumerate() {
-                non_negative(&format!("{row_path}[{index}]"), rate)?;
-            }
-        }
         positive(
             &path("lower_heating_value_j_per_g"),
             self.lower_heating_value_j_per_g,
@@ -721,15 +827,131 @@ impl GearboxConfig {
 
 impl HybridConfig {
     fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
-        self.emachine.validate(&join(section, "emachine"), engine)?;
+        self.emachine
+            .validate(&join(section, "emachine"), Some(engine))?;
         self.battery.validate(&join(section, "battery"))?;
         self.strategy
             .validate(&join(section, "strategy"), &self.battery)
     }
 }
 
-impl EmachineConfig {
+impl SerialHybridConfig {
+    /// The storage as the battery model takes it (a capacitor converted);
+    /// `None` if there is none (refused by validation).
+    pub(crate) fn storage(&self) -> Option<BatteryConfig> {
+        self.battery
+            .clone()
+            .or_else(|| self.capacitor.as_ref().map(CapacitorConfig::as_battery))
+    }
+
     fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        positive(&path("ratio"), self.ratio)?;
+        within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)?;
+        self.generator.validate(&path("generator"), Some(engine))?;
+        self.traction_motor
+            .validate(&path("traction_motor"), None)?;
+        match (&self.battery, &self.capacitor) {
+            (Some(battery), None) => battery.validate(&path("battery"))?,
+            (None, Some(capacitor)) => capacitor.validate(&path("capacitor"))?,
+            (Some(_), Some(_)) => {
+                return Err(ConfigError::new(
+                    path("capacitor"),
+                    "must be absent when battery is given (one storage)",
+                ))
+            }
+            (None, None) => {
+                return Err(ConfigError::new(
+                    path("battery"),
+                    "is missing: a serial hybrid needs a battery or a capacitor",
+                ))
+            }
+        }
+        if let Some(storage) = self.storage() {
+            self.strategy
+                .validate(&path("strategy"), &storage, engine)?;
+        }
+        let motor_speed_rpm = self.strategy.max_output_speed_rpm * self.ratio;
+        require(
+            motor_speed_rpm <= self.traction_motor.max_speed_rpm,
+            &join(&path("strategy"), "max_output_speed_rpm"),
+            || {
+                format!(
+                    "must be <= traction_motor.max_speed_rpm / ratio ({:.0} rpm), got {}",
+                    self.traction_motor.max_speed_rpm / self.ratio,
+                    self.strategy.max_output_speed_rpm
+                )
+            },
+        )
+    }
+}
+
+impl SerialStrategyConfig {
+    fn validate(
+        &self,
+        section: &str,
+        storage: &BatteryConfig,
+        engine: &EngineConfig,
+    ) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        within(
+            &path("soc_target"),
+            self.soc_target,
+            storage.soc_min,
+            storage.soc_max,
+        )?;
+        non_negative(&path("soc_gain_w_per_soc"), self.soc_gain_w_per_soc)?;
+        within(
+            &path("traction_power_fraction"),
+            self.traction_power_fraction,
+            0.0,
+            1.0,
+        )?;
+        non_negative(&path("min_power_w"), self.min_power_w)?;
+        greater_than(
+            &path("max_power_w"),
+            self.max_power_w,
+            "min_power_w",
+            self.min_power_w,
+        )?;
+        table(
+            &path("operating_power_w"),
+            &self.operating_power_w,
+            &path("operating_speed_rpm"),
+            &self.operating_speed_rpm,
+        )?;
+        let cutoff = engine.cutoff_speed_rpm();
+        for (index, &speed) in self.operating_speed_rpm.iter().enumerate() {
+            require(
+                speed >= engine.idle_speed_rpm && speed < cutoff,
+                &format!("{}[{index}]", path("operating_speed_rpm")),
+                || {
+                    format!(
+                        "must be within [idle_speed_rpm, cut-off) ([{}, {cutoff}) rpm), got {speed}",
+                        engine.idle_speed_rpm
+                    )
+                },
+            )?;
+        }
+        positive(
+            &path("speed_control_time_constant_s"),
+            self.speed_control_time_constant_s,
+        )?;
+        positive(&path("max_output_speed_rpm"), self.max_output_speed_rpm)?;
+        positive(&path("speed_limit_band_rpm"), self.speed_limit_band_rpm)?;
+        non_negative(&path("coast_regen_torque_nm"), self.coast_regen_torque_nm)?;
+        non_negative(
+            &path("regen_torque_at_full_brake_nm"),
+            self.regen_torque_at_full_brake_nm,
+        )?;
+        positive(&path("regen_min_speed_rpm"), self.regen_min_speed_rpm)
+    }
+}
+
+impl EmachineConfig {
+    /// Checks the machine's rules; `engine`: the engine it turns with (its
+    /// maximum speed must reach the engine's cut-off).
+    fn validate(&self, section: &str, engine: Option<&EngineConfig>) -> Result<(), ConfigError> {
         let path = |field: &str| join(section, field);
         non_negative(&path("inertia_kgm2"), self.inertia_kgm2)?;
         positive(&path("max_motor_torque_nm"), self.max_motor_torque_nm)?;
@@ -751,18 +973,51 @@ impl EmachineConfig {
             },
         )?;
         positive(&path("overload_time_s"), self.overload_time_s)?;
-        let cutoff = engine.cutoff_speed_rpm();
-        require(
-            self.max_speed_rpm.is_finite() && self.max_speed_rpm >= cutoff,
-            &path("max_speed_rpm"),
-            || {
+        positive(&path("max_speed_rpm"), self.max_speed_rpm)?;
+        if let Some(engine) = engine {
+            let cutoff = engine.cutoff_speed_rpm();
+            require(self.max_speed_rpm >= cutoff, &path("max_speed_rpm"), || {
                 format!(
-                    "must be >= the engine cut-off speed ({cutoff} rpm): the P2 machine turns with the engine, got {}",
-                    self.max_speed_rpm
-                )
-            },
-        )?;
-        within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)
+                        "must be >= the engine cut-off speed ({cutoff} rpm): the machine turns with the engine, got {}",
+                        self.max_speed_rpm
+                    )
+            })?;
+        }
+        match (self.efficiency, &self.efficiency_map) {
+            (Some(efficiency), None) => {
+                within(&path("efficiency"), efficiency, f64::MIN_POSITIVE, 1.0)
+            }
+            (None, Some(map)) => map.validate(&path("efficiency_map")),
+            (Some(_), Some(_)) => Err(ConfigError::new(
+                path("efficiency"),
+                "must be absent when efficiency_map is given (one or the other)",
+            )),
+            (None, None) => Err(ConfigError::new(
+                path("efficiency"),
+                "is missing: give a constant efficiency or an efficiency_map",
+            )),
+        }
+    }
+}
+
+impl EfficiencyMapConfig {
+    fn validate(&self, section: &str) -> Result<(), ConfigError> {
+        let path = |field: &str| join(section, field);
+        axis(&path("speed_rpm"), &self.speed_rpm)?;
+        axis(&path("torque_nm"), &self.torque_nm)?;
+        for (name, rows) in [
+            ("motoring", &self.motoring),
+            ("generating", &self.generating),
+        ] {
+            grid(
+                &path(name),
+                rows,
+                self.speed_rpm.len(),
+                self.torque_nm.len(),
+                |path, value| within(path, value, f64::MIN_POSITIVE, 1.0),
+            )?;
+        }
+        Ok(())
     }
 }
 

@@ -130,3 +130,34 @@ pub(crate) fn axis(path: &str, x: &[f64]) -> Result<(), ConfigError> {
     }
     Ok(())
 }
+
+/// A map's values at `path`: one row per point of its first axis (`rows`
+/// of them), each with one value per point of its second (`columns`), each
+/// value passing `rule`.
+pub(crate) fn grid(
+    path: &str,
+    values: &[Vec<f64>],
+    rows: usize,
+    columns: usize,
+    rule: impl Fn(&str, f64) -> Result<(), ConfigError>,
+) -> Result<(), ConfigError> {
+    require(values.len() == rows, path, || {
+        format!(
+            "must have one row per speed point ({rows}), got {}",
+            values.len()
+        )
+    })?;
+    for (row_index, row) in values.iter().enumerate() {
+        let row_path = format!("{path}[{row_index}]");
+        require(row.len() == columns, &row_path, || {
+            format!(
+                "must have one value per torque point ({columns}), got {}",
+                row.len()
+            )
+        })?;
+        for (index, &value) in row.iter().enumerate() {
+            rule(&format!("{row_path}[{index}]"), value)?;
+        }
+    }
+    Ok(())
+}

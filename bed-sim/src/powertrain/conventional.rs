@@ -26,13 +26,18 @@ impl ConventionalPowertrain {
     /// `hybrid` section.
     pub fn new(config: &PowertrainConfig) -> Result<Self, ConfigError> {
         config.validate()?;
-        if config.hybrid.is_some() {
-            return Err(ConfigError::new(
-                "powertrain.hybrid",
-                "must be absent for a conventional powertrain",
-            ));
+        for (field, present) in [
+            ("powertrain.hybrid", config.hybrid.is_some()),
+            ("powertrain.serial", config.serial.is_some()),
+        ] {
+            if present {
+                return Err(ConfigError::new(
+                    field,
+                    "must be absent for a conventional powertrain",
+                ));
+            }
         }
-        let driveline = Driveline::new(config, 0.0);
+        let driveline = Driveline::new(config, 0.0)?;
         let rated_power_w = driveline.engine().max_power_w();
         Ok(Self {
             driveline,

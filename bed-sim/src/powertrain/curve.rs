@@ -14,6 +14,11 @@ pub(crate) struct Table {
 }
 
 impl Table {
+    /// A table of `y` over `x`.
+    pub(crate) fn new(x: Vec<f64>, y: Vec<f64>) -> Self {
+        Self { x, y }
+    }
+
     /// A table of values versus speed, the speeds given in rpm and stored in
     /// rad/s.
     pub(crate) fn from_rpm(speeds_rpm: &[f64], values: &[f64]) -> Self {

@@ -15,7 +15,7 @@
 //!
 //! where `gear(T)` applies the ratio and the mesh efficiency.
 
-use crate::config::PowertrainConfig;
+use crate::config::{ConfigError, PowertrainConfig};
 use crate::telemetry::Telemetry;
 
 use super::clutch::{Clutch, ClutchCommand, ClutchState};
@@ -52,16 +52,23 @@ pub(crate) struct Driveline {
 impl Driveline {
     /// A driveline in neutral with the engine idling; `rotor_inertia_kgm2`
     /// is added to the gearbox input node (0 for a conventional powertrain).
-    pub(crate) fn new(config: &PowertrainConfig, rotor_inertia_kgm2: f64) -> Self {
+    ///
+    /// # Errors
+    /// A [`ConfigError`] if the configuration has no clutch or gearbox.
+    pub(crate) fn new(
+        config: &PowertrainConfig,
+        rotor_inertia_kgm2: f64,
+    ) -> Result<Self, ConfigError> {
+        let (clutch, gearbox) = config.driveline()?;
         let engine = Engine::new(&config.engine);
-        let clutch = Clutch::new(&config.clutch, engine.inertia_kgm2());
-        Self {
+        let clutch = Clutch::new(clutch, engine.inertia_kgm2());
+        Ok(Self {
             engine,
             clutch,
-            gearbox: Gearbox::new(&config.gearbox),
+            gearbox: Gearbox::new(gearbox),
             output_inertia_kgm2: config.output_inertia_kgm2,
-            input_inertia_kgm2: config.gearbox.input_inertia_kgm2 + rotor_inertia_kgm2,
-        }
+            input_inertia_kgm2: gearbox.input_inertia_kgm2 + rotor_inertia_kgm2,
+        })
     }
 
     /// The engine.

@@ -1,5 +1,7 @@
 //! The e-machine: torque and power limits for motoring and generating, an
-//! overload budget for peak power, a speed limit and a constant efficiency.
+//! overload budget for peak power, a speed limit and a constant efficiency
+//! or efficiency maps over speed and torque, one for motoring and one for
+//! generating (report 2.3.2).
 //!
 //! Electric power: `P_el = P_mech / η` motoring, `P_mech · η` generating
 //! (`P_mech = T·ω`). With a constant efficiency the model has no losses at
@@ -12,6 +14,33 @@
 
 use crate::config::EmachineConfig;
 use crate::units::rpm_to_rad_s;
+
+use super::curve::Map;
+
+/// The efficiency of machine and inverter.
+#[derive(Clone, Debug)]
+enum Efficiency {
+    /// The same in both directions everywhere.
+    Constant(f64),
+    /// Maps over speed and torque magnitude in rad/s and N·m.
+    Maps { motoring: Map, generating: Map },
+}
+
+impl Efficiency {
+    fn motoring(&self, speed_rad_s: f64, torque_nm: f64) -> f64 {
+        match self {
+            Self::Constant(efficiency) => *efficiency,
+            Self::Maps { motoring, .. } => motoring.eval(speed_rad_s.abs(), torque_nm.abs()),
+        }
+    }
+
+    fn generating(&self, speed_rad_s: f64, torque_nm: f64) -> f64 {
+        match self {
+            Self::Constant(efficiency) => *efficiency,
+            Self::Maps { generating, .. } => generating.eval(speed_rad_s.abs(), torque_nm.abs()),
+        }
+    }
+}
 
 /// Fraction of the overload budget after which the limits fade to
 /// continuous power.
@@ -29,7 +58,7 @@ pub(crate) struct EMachine {
     continuous_power_w: f64,
     overload_budget_j: f64,
     max_speed_rad_s: f64,
-    efficiency: f64,
+    efficiency: Efficiency,
     overload_j: f64,
     speed_rad_s: f64,
     torque_nm: f64,
@@ -47,7 +76,21 @@ impl EMachine {
             overload_budget_j: (config.peak_motor_power_w - config.continuous_power_w)
                 * config.overload_time_s,
             max_speed_rad_s: rpm_to_rad_s(config.max_speed_rpm),
-            efficiency: config.efficiency,
+            efficiency: match &config.efficiency_map {
+                Some(map) => {
+                    let speeds: Vec<f64> =
+                        map.speed_rpm.iter().copied().map(rpm_to_rad_s).collect();
+                    Efficiency::Maps {
+                        motoring: Map::new(
+                            speeds.clone(),
+                            map.torque_nm.clone(),
+                            map.motoring.clone(),
+                        ),
+                        generating: Map::new(speeds, map.torque_nm.clone(), map.generating.clone()),
+                    }
+                }
+                None => Efficiency::Constant(config.efficiency.unwrap_or(1.0)),
+            },
             overload_j: 0.0,
             speed_rad_s: 0.0,
             torque_nm: 0.0,
@@ -80,11 +123,23 @@ impl EMachine {
         let motoring = self
             .max_motor_torque_nm
             .min(torque_for_power(motor_power_w, speed_rad_s))
-            .min(torque_for_power(discharge_w * self.efficiency, speed_rad_s));
+            .min(torque_for_power(
+                discharge_w
+                    * self
+                        .efficiency
+                        .motoring(speed_rad_s, self.max_motor_torque_nm),
+                speed_rad_s,
+            ));
         let generating = self
             .max_generator_torque_nm
             .min(torque_for_power(generator_power_w, speed_rad_s))
-            .min(torque_for_power(charge_w / self.efficiency, speed_rad_s));
+            .min(torque_for_power(
+                charge_w
+                    / self
+                        .efficiency
+                        .generating(speed_rad_s, self.max_generator_torque_nm),
+                speed_rad_s,
+            ));
         if speed_rad_s >= 0.0 {
             (-generating, motoring)
         } else {
@@ -108,9 +163,9 @@ impl EMachine {
     pub(crate) fn electric_power_w(&self, torque_nm: f64, speed_rad_s: f64) -> f64 {
         let mechanical_w = torque_nm * speed_rad_s;
         if mechanical_w >= 0.0 {
-            mechanical_w / self.efficiency
+            mechanical_w / self.efficiency.motoring(speed_rad_s, torque_nm)
         } else {
-            mechanical_w * self.efficiency
+            mechanical_w * self.efficiency.generating(speed_rad_s, torque_nm)
         }
     }
 
@@ -156,7 +211,11 @@ mod tests {
     use super::*;
 
     fn machine() -> EMachine {
-        EMachine::new(&EmachineConfig {
+        EMachine::new(&config())
+    }
+
+    fn config() -> EmachineConfig {
+        EmachineConfig {
             inertia_kgm2: 0.5,
             max_motor_torque_nm: 800.0,
             max_generator_torque_nm: 800.0,
@@ -165,8 +224,9 @@ mod tests {
             continuous_power_w: 60_000.0,
             overload_time_s: 30.0,
             max_speed_rpm: 3000.0,
-            efficiency: 0.92,
-        })
+            efficiency: Some(0.92),
+            efficiency_map: None,
+        }
     }
 
     #[test]
@@ -199,5 +259,30 @@ mod tests {
         let machine = machine();
         assert!((machine.electric_power_w(100.0, 100.0) - 10_000.0 / 0.92).abs() < 1e-9);
         assert!((machine.electric_power_w(-100.0, 100.0) + 9_200.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn efficiency_maps_give_the_electric_power_of_the_operating_point() {
+        let machine = EMachine::new(&EmachineConfig {
+            efficiency: None,
+            efficiency_map: Some(crate::config::EfficiencyMapConfig {
+                speed_rpm: vec![0.0, 3000.0],
+                torque_nm: vec![0.0, 800.0],
+                motoring: vec![vec![0.70, 0.80], vec![0.90, 0.94]],
+                generating: vec![vec![0.60, 0.76], vec![0.88, 0.92]],
+            }),
+            ..config()
+        });
+        // 1500 rpm, 400 N·m: the cell's middle, η = mean of the corners.
+        let speed = rpm_to_rad_s(1500.0);
+        let motoring = (0.70 + 0.80 + 0.90 + 0.94) / 4.0;
+        let generating = (0.60 + 0.76 + 0.88 + 0.92) / 4.0;
+        let power = machine.electric_power_w(400.0, speed);
+        assert!((power - 400.0 * speed / motoring).abs() < 1e-9 * power);
+        let power = machine.electric_power_w(-400.0, speed);
+        assert!((power + 400.0 * speed * generating).abs() < 1e-9 * power.abs());
+        // Negative speed: the maps are over magnitudes.
+        let power = machine.electric_power_w(-400.0, -speed);
+        assert!((power - 400.0 * speed / motoring).abs() < 1e-9 * power);
     }
 }

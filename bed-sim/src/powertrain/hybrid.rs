@@ -50,7 +50,7 @@ impl ParallelHybridPowertrain {
                 "is missing: a parallel hybrid needs its emachine, battery and strategy",
             ));
         };
-        let driveline = Driveline::new(config, hybrid.emachine.inertia_kgm2);
+        let driveline = Driveline::new(config, hybrid.emachine.inertia_kgm2)?;
         let emachine = EMachine::new(&hybrid.emachine);
         let strategy = Strategy::new(&hybrid.strategy, hybrid.battery.soc_max);
         let engine = driveline.engine();

@@ -1,7 +1,8 @@
 //! The powertrain behind the shaft, as a trait so that richer models can
-//! replace the built-in ones, and the two built-in models: a conventional
-//! diesel with an AMT and a P2 parallel hybrid. Both are built from the same
-//! engine, clutch and gearbox pieces (module `driveline`).
+//! replace the built-in ones, and the three built-in models: a conventional
+//! diesel with an AMT and a P2 parallel hybrid, both built from the same
+//! engine, clutch and gearbox pieces (module `driveline`), and a serial
+//! hybrid (engine-generator set, storage, traction motor on a fixed ratio).
 
 mod battery;
 mod clutch;
@@ -13,12 +14,14 @@ mod engine;
 mod gearbox;
 mod hybrid;
 mod precondition;
+mod serial;
 mod strategy;
 mod thermal;
 
 pub use conventional::ConventionalPowertrain;
 pub use hybrid::ParallelHybridPowertrain;
 pub use precondition::{Precondition, PreconditionError, PreconditionStatus};
+pub use serial::SerialHybridPowertrain;
 
 use crate::config::{ConfigError, PowertrainConfig};
 use crate::telemetry::Telemetry;
@@ -131,13 +134,16 @@ pub trait Powertrain {
     }
 }
 
-/// Builds the powertrain a configuration describes: a P2 parallel hybrid if
-/// it has a `hybrid` section, a conventional powertrain otherwise.
+/// Builds the powertrain a configuration describes: a serial hybrid if it
+/// has a `serial` section, a P2 parallel hybrid if it has a `hybrid`
+/// section, a conventional powertrain otherwise.
 ///
 /// # Errors
 /// A [`ConfigError`] if the configuration breaks a rule.
 pub fn build(config: &PowertrainConfig) -> Result<Box<dyn Powertrain + Send>, ConfigError> {
-    Ok(if config.hybrid.is_some() {
+    Ok(if config.serial.is_some() {
+        Box::new(SerialHybridPowertrain::new(config)?)
+    } else if config.hybrid.is_some() {
         Box::new(ParallelHybridPowertrain::new(config)?)
     } else {
         Box::new(ConventionalPowertrain::new(config)?)

@@ -11,6 +11,9 @@ pub const CONVENTIONAL: &str = include_str!("../../../configs/bed-sim/convention
 /// The shipped parallel-hybrid configuration.
 pub const HYBRID: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
 
+/// The shipped serial-hybrid bus configuration.
+pub const SERIAL_BUS: &str = include_str!("../../../configs/bed-sim/serial-hybrid-bus.toml");
+
 /// Final drive ratio of the daemon's drivetrain.
 pub const FINAL_DRIVE: f64 = 3.5;
 /// Tyre radius of the daemon's drivetrain in m.
