@@ -3,7 +3,7 @@
 mod common;
 
 use bed_sim::{Bed, BedConfig, ConfigError};
-use common::{CONVENTIONAL, HYBRID};
+use common::{CONVENTIONAL, HYBRID, HYBRID_BUS, HYBRID_TRUCK, SERIAL_BUS};
 
 /// The shipped text with `from` replaced by `to` (which must occur once).
 fn edited(text: &str, from: &str, to: &str) -> String {
@@ -17,10 +17,23 @@ fn error(text: &str) -> ConfigError {
 
 #[test]
 fn shipped_configurations_are_valid() {
-    for text in [CONVENTIONAL, HYBRID] {
+    // The report's vehicles at their rated powers (9.2.1-9.2.3), beside
+    // today's 200 kW conventional truck and P2.
+    for (text, rated_kw) in [
+        (CONVENTIONAL, 200.0),
+        (HYBRID, 200.0),
+        (HYBRID_TRUCK, 130.0),
+        (HYBRID_BUS, 193.0),
+        (SERIAL_BUS, 145.0),
+    ] {
         let config = BedConfig::from_toml_str(text).unwrap();
         assert_eq!(config.physics_rate_hz, 10_000.0);
-        Bed::new(&config).unwrap();
+        let bed = Bed::new(&config).unwrap();
+        let rated = bed.rated_power_w() / 1e3;
+        assert!(
+            (rated - rated_kw).abs() < 0.01 * rated_kw,
+            "{rated} kW, not {rated_kw}"
+        );
     }
 }
 

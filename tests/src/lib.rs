@@ -19,6 +19,13 @@ pub const CONVENTIONAL: &str = include_str!("../../configs/bed-sim/conventional.
 /// The shipped parallel-hybrid bed.
 pub const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 
+/// The shipped 130 kW parallel-hybrid truck (report 9.2.2).
+pub const HYBRID_TRUCK: &str = include_str!("../../configs/bed-sim/parallel-hybrid-truck.toml");
+/// The shipped 193 kW parallel-hybrid bus (report 9.2.1).
+pub const HYBRID_BUS: &str = include_str!("../../configs/bed-sim/parallel-hybrid-bus.toml");
+/// The shipped 145 kW serial-hybrid bus limited to 64 km/h (report 9.2.3).
+pub const SERIAL_BUS: &str = include_str!("../../configs/bed-sim/serial-hybrid-bus.toml");
+
 /// A shipped bed configuration, parsed.
 pub fn bed_config(text: &str) -> BedConfig {
     BedConfig::from_toml_str(text).expect("shipped configuration")

@@ -71,7 +71,7 @@ pub struct RcConfig {
 
 /// A (super)capacitor: a capacitance in series with an internal resistance
 /// (report 2.3.4), used between `min_voltage_v` and `max_voltage_v`. Its
-/// SOC is the charge fraction `U / max_voltage_v`.
+/// SOC is the charge fraction `U / rated_voltage_v`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CapacitorConfig {
@@ -79,7 +79,10 @@ pub struct CapacitorConfig {
     pub capacitance_f: f64,
     /// Internal resistance in Ω.
     pub internal_resistance_ohm: f64,
-    /// Highest capacitor voltage in V (SOC 1).
+    /// Rated voltage in V (SOC 1).
+    pub rated_voltage_v: f64,
+    /// Highest capacitor voltage in V in use (top of the SOC window,
+    /// <= the rated voltage).
     pub max_voltage_v: f64,
     /// Lowest capacitor voltage in V in use (bottom of the SOC window).
     pub min_voltage_v: f64,
@@ -252,23 +255,23 @@ impl RcConfig {
 
 impl CapacitorConfig {
     /// The capacitor as the storage model sees it: a battery whose
-    /// open-circuit voltage rises linearly from 0 at SOC 0 to
-    /// `max_voltage_v` at SOC 1, so that its energy `Q·U_max·s²/2` is
-    /// `C·U²/2` and its charge capacity `C·U_max`.
+    /// open-circuit voltage rises linearly from 0 at SOC 0 to the rated
+    /// voltage at SOC 1, so that its energy `Q·U_r·s²/2` is `C·U²/2` and
+    /// its charge capacity `C·U_r`.
     pub(crate) fn as_battery(&self) -> BatteryConfig {
+        let rated = self.rated_voltage_v;
         BatteryConfig {
-            capacity_wh: 0.5 * self.capacitance_f * self.max_voltage_v * self.max_voltage_v
-                / 3600.0,
+            capacity_wh: 0.5 * self.capacitance_f * rated * rated / 3600.0,
             ocv_empty_v: 0.0,
-            ocv_full_v: self.max_voltage_v,
+            ocv_full_v: rated,
             ocv_soc: None,
             ocv_v: None,
             internal_resistance_ohm: self.internal_resistance_ohm,
             charge_internal_resistance_ohm: None,
             rc: None,
-            soc_min: self.min_voltage_v / self.max_voltage_v,
-            soc_max: 1.0,
-            initial_soc: self.initial_voltage_v / self.max_voltage_v,
+            soc_min: self.min_voltage_v / rated,
+            soc_max: self.max_voltage_v / rated,
+            initial_soc: self.initial_voltage_v / rated,
             max_discharge_current_a: self.max_current_a,
             max_charge_current_a: self.max_current_a,
         }
@@ -281,7 +284,18 @@ impl CapacitorConfig {
             &path("internal_resistance_ohm"),
             self.internal_resistance_ohm,
         )?;
+        positive(&path("rated_voltage_v"), self.rated_voltage_v)?;
         positive(&path("max_voltage_v"), self.max_voltage_v)?;
+        require(
+            self.max_voltage_v <= self.rated_voltage_v,
+            &path("max_voltage_v"),
+            || {
+                format!(
+                    "must be <= rated_voltage_v ({}), got {}",
+                    self.rated_voltage_v, self.max_voltage_v
+                )
+            },
+        )?;
         positive(&path("min_voltage_v"), self.min_voltage_v)?;
         require(
             self.min_voltage_v < self.max_voltage_v,

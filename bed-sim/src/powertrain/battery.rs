@@ -440,7 +440,8 @@ mod tests {
         let capacitor = CapacitorConfig {
             capacitance_f: 60.0,
             internal_resistance_ohm: 0.05,
-            max_voltage_v: 750.0,
+            rated_voltage_v: 750.0,
+            max_voltage_v: 720.0,
             min_voltage_v: 375.0,
             initial_voltage_v: 600.0,
             max_current_a: 400.0,

@@ -11,6 +11,10 @@ pub const CONVENTIONAL: &str = include_str!("../../../configs/bed-sim/convention
 /// The shipped parallel-hybrid configuration.
 pub const HYBRID: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");
 
+/// The shipped 130 kW parallel-hybrid truck configuration.
+pub const HYBRID_TRUCK: &str = include_str!("../../../configs/bed-sim/parallel-hybrid-truck.toml");
+/// The shipped 193 kW parallel-hybrid bus configuration.
+pub const HYBRID_BUS: &str = include_str!("../../../configs/bed-sim/parallel-hybrid-bus.toml");
 /// The shipped serial-hybrid bus configuration.
 pub const SERIAL_BUS: &str = include_str!("../../../configs/bed-sim/serial-hybrid-bus.toml");
 

@@ -1,0 +1,199 @@
+//! Every shipped powertrain completes the full cycle with ptbd in lock-step (in process: the
+//! daemon's runner and `LoopCore` in virtual time against bed-sim as a library, 100 Hz), and
+//! each reports what the issue asks of the report's vehicles: system work, the engine's share
+//! of it, the storage's net energy change, the largest speed deviation and the time at full
+//! accelerator (the serial bus cannot follow the motorway part above 64 km/h, report 5.6.2, and
+//! runs it at full accelerator; the deviation below the band is excused there).
+//!
+//! The cycle is the embedded C-WTVC with Minicycle gradients (`default` when the official WHVC
+//! table is not installed), 1800 s.
+
+use std::sync::atomic::AtomicBool;
+
+use bed_sim::Bed;
+use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
+use ptbd::link::inproc::InProcess;
+use ptbd::link::{BedLink, LinkError};
+use ptbd::runner::{self, RunInfo};
+use ptbd::summary::Summary;
+use ptbd_core::realtime::RealtimeOptions;
+use ptbd_integration::{
+    bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL, HYBRID, HYBRID_BUS, HYBRID_TRUCK,
+    SERIAL_BUS,
+};
+
+/// The in-process bed with the integrals of its telemetry over the run.
+struct Metered {
+    inner: InProcess,
+    /// Positive engine work (crankshaft, net torque × speed), J.
+    engine_positive_j: f64,
+    /// Positive and negative e-machine (P2 machine, traction motor) work, J.
+    emachine_positive_j: f64,
+    emachine_negative_j: f64,
+    /// Time with the accelerator at or above 0.99, s.
+    full_accelerator_s: f64,
+    /// Storage energy at the first and the last step, J.
+    storage_first_j: Option<f64>,
+    storage_last_j: f64,
+    /// Highest dyno speed, rad/s.
+    top_speed_rad_s: f64,
+}
+
+impl BedLink for Metered {
+    fn exchange(
+        &mut self,
+        pedals: &DriverPedals,
+        setpoint: &DynoSetpoint,
+    ) -> Result<DynoMeasurement, LinkError> {
+        let measurement = self.inner.exchange(pedals, setpoint)?;
+        let dt = setpoint.hold_s;
+        if pedals.accelerator >= 0.99 {
+            self.full_accelerator_s += dt;
+        }
+        self.top_speed_rad_s = self.top_speed_rad_s.max(measurement.speed_rad_s);
+        if let Some(t) = self.inner.telemetry() {
+            self.engine_positive_j += (t.engine_torque_nm * t.engine_speed_rad_s).max(0.0) * dt;
+            let emachine_w = t.emachine_torque_nm * t.emachine_speed_rad_s;
+            self.emachine_positive_j += emachine_w.max(0.0) * dt;
+            self.emachine_negative_j += (-emachine_w).max(0.0) * dt;
+            if t.present & bed_sim::Telemetry::STORAGE != 0 {
+                self.storage_first_j.get_or_insert(t.storage_energy_j);
+                self.storage_last_j = t.storage_energy_j;
+            }
+        }
+        Ok(measurement)
+    }
+
+    fn telemetry(&mut self) -> Option<PowertrainTelemetry> {
+        self.inner.telemetry()
+    }
+
+    fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry)) {
+        self.inner.drain_telemetry(each);
+    }
+
+    fn rejected_messages(&self) -> u64 {
+        self.inner.rejected_messages()
+    }
+}
+
+/// The full cycle at 100 Hz against the bed of `bed_toml`, with its telemetry integrals.
+fn full_cycle(name: &str, bed_toml: &str) -> (Summary, Metered) {
+    let bed = bed_config(bed_toml);
+    let rated = rated_power_kw(&bed);
+    let mut controller = controller(cwtvc(rated, None), rated, 0.01);
+    let mut link = Metered {
+        inner: InProcess::new(Bed::new(&bed).unwrap()),
+        engine_positive_j: 0.0,
+        emachine_positive_j: 0.0,
+        emachine_negative_j: 0.0,
+        full_accelerator_s: 0.0,
+        storage_first_j: None,
+        storage_last_j: 0.0,
+        top_speed_rad_s: 0.0,
+    };
+    let info = RunInfo {
+        mode: "lockstep".into(),
+        bed: name.into(),
+        rate_hz: 100.0,
+        run_id: runner::new_run_id(),
+    };
+    let stop = AtomicBool::new(false);
+    let summary = runner::run(
+        &mut controller,
+        &mut link,
+        &info,
+        &RealtimeOptions::default(),
+        &stop,
+        None,
+        |_| {},
+    )
+    .unwrap();
+    let system_kwh = summary.system_work_kwh;
+    let storage_kwh = link
+        .storage_first_j
+        .map(|first| (link.storage_last_j - first) / 3.6e6);
+    eprintln!(
+        "| {name} | {rated:.1} | {system_kwh:.2} | {:.3} | {:.1} % | {:.1} % | {} | {:.2} | {:.1} | {:.1} | {:.4} | {:.1} |",
+        summary.reference_work_kwh,
+        100.0 * link.engine_positive_j / 3.6e6 / system_kwh,
+        100.0 * link.emachine_positive_j / 3.6e6 / system_kwh,
+        storage_kwh.map_or("-".to_owned(), |kwh| format!("{kwh:+.3}")),
+        summary.max_speed_deviation_kmh,
+        link.full_accelerator_s,
+        summary.excused_s,
+        summary.speed_r2,
+        link.top_speed_rad_s / 3.5 * 0.5 * 3.6,
+    );
+    assert_eq!(summary.steps, 180_000, "{name}: the whole cycle");
+    assert!(summary.completed, "{name}");
+    assert_eq!(summary.rejected_messages, 0);
+    (summary, link)
+}
+
+/// A parallel or conventional powertrain follows the whole cycle within the tolerance and
+/// delivers the reference work.
+fn check_follows(summary: &Summary) {
+    assert_eq!(summary.tolerance_violations, 0, "{:?}", summary.violations);
+    assert!(summary.speed_r2 >= 0.99, "R² {}", summary.speed_r2);
+    assert!(
+        (summary.work_ratio - 1.0).abs() < 0.05,
+        "system work {} vs reference {} kWh",
+        summary.system_work_kwh,
+        summary.reference_work_kwh
+    );
+}
+
+/// A hybrid sustains its charge: the storage's net change is small beside the system work.
+fn check_charge_sustaining(summary: &Summary, link: &Metered) {
+    let first = link.storage_first_j.expect("a hybrid reports its storage");
+    let change_kwh = (link.storage_last_j - first) / 3.6e6;
+    assert!(
+        change_kwh.abs() < 0.05 * summary.system_work_kwh,
+        "storage {change_kwh} kWh of {} kWh system work",
+        summary.system_work_kwh
+    );
+    assert!(link.emachine_negative_j > 0.0, "the e-machine recuperates");
+}
+
+#[test]
+fn every_shipped_powertrain_completes_the_full_cycle() {
+    eprintln!(
+        "| configuration | rated kW | system work kWh | reference kWh | engine positive work / system work | e-machine positive work / system work | storage net ΔE kWh | max speed deviation km/h | full accelerator s | excused s | speed R² | top speed km/h |"
+    );
+    eprintln!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let (s, link) = full_cycle("conventional", CONVENTIONAL);
+    check_follows(&s);
+    assert!((link.engine_positive_j / 3.6e6 / s.system_work_kwh - 1.0).abs() < 0.1);
+    for (name, text) in [
+        ("parallel-hybrid", HYBRID),
+        ("parallel-hybrid-truck", HYBRID_TRUCK),
+        ("parallel-hybrid-bus", HYBRID_BUS),
+    ] {
+        let (s, link) = full_cycle(name, text);
+        check_follows(&s);
+        check_charge_sustaining(&s, &link);
+    }
+    let (s, link) = full_cycle("serial-hybrid-bus", SERIAL_BUS);
+    check_charge_sustaining(&s, &link);
+    // It cannot follow the motorway part: at full accelerator there, at most 64 km/h, the
+    // deviation excused (report 5.6.2), and less work than the reference. Where the schedule
+    // comes back within reach the look-ahead driver lifts off a moment before the bus is back
+    // in the band: those stretches stay short and shallow.
+    for v in &s.violations {
+        assert!(
+            v.end_s - v.start_s < 1.0 && v.max_excess_kmh < 1.5,
+            "{:?}",
+            s.violations
+        );
+    }
+    assert!(s.violations.len() <= 2, "{:?}", s.violations);
+    assert!(
+        link.full_accelerator_s > 200.0,
+        "{} s",
+        link.full_accelerator_s
+    );
+    assert!(s.excused_s > 100.0, "{} s", s.excused_s);
+    assert!(link.top_speed_rad_s / 3.5 * 0.5 * 3.6 < 64.0);
+    assert!(s.work_ratio < 0.97, "{}", s.work_ratio);
+}
