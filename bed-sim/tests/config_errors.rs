@@ -262,3 +262,98 @@ fn shaft_mode_is_far_below_nyquist_and_damped() {
     assert!(neutral < config.physics_rate_hz / 2.0 / 100.0);
     assert!(config.shaft_damping_ratio(0.5 + 3.2 * 14.93 * 14.93) > 2.0);
 }
+
+#[test]
+fn new_model_rules_name_their_fields() {
+    let cases = [
+        (
+            HYBRID_TRUCK,
+            "ocv_soc = [0.1, 0.3, 0.5, 0.7, 0.9]",
+            "ocv_soc = [0.1, 0.5, 0.3, 0.7, 0.9]",
+            "powertrain.hybrid.battery.ocv_soc[2]",
+            "must be strictly increasing within (0, 1), got 0.3 after 0.5",
+        ),
+        (
+            HYBRID_TRUCK,
+            "charge_capacitance_f = 1300.0",
+            "charge_capacitance_f = -1.0",
+            "powertrain.hybrid.battery.rc.charge_capacitance_f",
+            "must be a finite number > 0, got -1",
+        ),
+        (
+            HYBRID_BUS,
+            "max_speed_rpm = 3000.0\n\n# Efficiency",
+            "max_speed_rpm = 3000.0\nefficiency = 0.9\n\n# Efficiency",
+            "powertrain.hybrid.emachine.efficiency",
+            "must be absent when efficiency_map is given (one or the other)",
+        ),
+        (
+            HYBRID_BUS,
+            "  [0.50, 0.60, 0.65, 0.65, 0.62],\n  [0.70, 0.85,",
+            "  [0.50, 0.60, 0.65, 0.65, 1.62],\n  [0.70, 0.85,",
+            "powertrain.hybrid.emachine.efficiency_map.motoring[0][4]",
+            "must be within (0, 1], got 1.62",
+        ),
+        (
+            SERIAL_BUS,
+            "max_voltage_v = 750.0",
+            "max_voltage_v = 850.0",
+            "powertrain.serial.capacitor.max_voltage_v",
+            "must be <= rated_voltage_v (800), got 850",
+        ),
+        (
+            SERIAL_BUS,
+            "max_output_speed_rpm = 1188.0",
+            "max_output_speed_rpm = 1500.0",
+            "powertrain.serial.strategy.max_output_speed_rpm",
+            "must be <= traction_motor.max_speed_rpm / ratio (1333 rpm), got 1500",
+        ),
+        (
+            SERIAL_BUS,
+            "time_constant_s = [1.5, 0.9, 0.5]",
+            "time_constant_s = [1.5, 0.0, 0.5]",
+            "powertrain.engine.boost.time_constant_s[1]",
+            "must be a finite number > 0, got 0",
+        ),
+        (
+            HYBRID_TRUCK,
+            "cold_full_load_fraction = 0.85",
+            "cold_full_load_fraction = 1.5",
+            "powertrain.engine.thermal.cold_full_load_fraction",
+            "must be within (0, 1], got 1.5",
+        ),
+    ];
+    for (text, from, to, field, rule) in cases {
+        let error = error(&edited(text, from, to));
+        assert_eq!(error.field(), field, "{error}");
+        assert_eq!(error.rule(), rule, "{error}");
+    }
+}
+
+#[test]
+fn a_serial_hybrid_has_no_clutch_and_the_thermal_state_needs_fuel() {
+    let clutch = "\n[powertrain.clutch]\nmax_torque_nm = 1000.0\nlaunch_speed_rpm = 800.0\nengagement_time_s = 0.3\n";
+    let error = self::error(&format!("{SERIAL_BUS}{clutch}"));
+    assert_eq!(error.field(), "powertrain.clutch");
+    assert!(
+        error
+            .rule()
+            .starts_with("must be absent for a serial hybrid"),
+        "{error}"
+    );
+    let map_start = SERIAL_BUS.find("[powertrain.engine.fuel_map]").unwrap();
+    let map_end = SERIAL_BUS.find("# Coarse thermal state").unwrap();
+    let text = format!("{}{}", &SERIAL_BUS[..map_start], &SERIAL_BUS[map_end..]);
+    let error = self::error(&text);
+    assert_eq!(error.field(), "powertrain.engine.fuel_map");
+    assert_eq!(
+        error.rule(),
+        "is missing: the thermal state is heated by the fuel"
+    );
+    let error = self::error(&edited(
+        CONVENTIONAL,
+        "[powertrain.gearbox]",
+        "[powertrain.gearbox_x]",
+    ));
+    assert_eq!(error.field(), "powertrain.gearbox_x");
+}

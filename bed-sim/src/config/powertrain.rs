@@ -5,7 +5,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::rules::{
-    axis, greater_than, grid, join, non_negative, positive, require, speed_table, table, within,
+    axis, fraction, greater_than, grid, join, non_negative, positive, require, speed_table, table,
+    within,
 };
 use super::storage::{BatteryConfig, CapacitorConfig};
 use super::ConfigError;
@@ -679,11 +680,9 @@ impl EngineThermalConfig {
             &path("aftertreatment_soak_time_constant_s"),
             self.aftertreatment_soak_time_constant_s,
         )?;
-        within(
+        fraction(
             &path("cold_full_load_fraction"),
             self.cold_full_load_fraction,
-            f64::MIN_POSITIVE,
-            1.0,
         )
     }
 }
@@ -847,7 +846,7 @@ impl SerialHybridConfig {
     fn validate(&self, section: &str, engine: &EngineConfig) -> Result<(), ConfigError> {
         let path = |field: &str| join(section, field);
         positive(&path("ratio"), self.ratio)?;
-        within(&path("efficiency"), self.efficiency, f64::MIN_POSITIVE, 1.0)?;
+        fraction(&path("efficiency"), self.efficiency)?;
         self.generator.validate(&path("generator"), Some(engine))?;
         self.traction_motor
             .validate(&path("traction_motor"), None)?;
@@ -1014,7 +1013,7 @@ impl EfficiencyMapConfig {
                 rows,
                 self.speed_rpm.len(),
                 self.torque_nm.len(),
-                |path, value| within(path, value, f64::MIN_POSITIVE, 1.0),
+                fraction,
             )?;
         }
         Ok(())

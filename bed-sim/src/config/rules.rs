@@ -45,6 +45,18 @@ pub(crate) fn within(path: &str, value: f64, low: f64, high: f64) -> Result<(), 
     }
 }
 
+/// `value` must lie in `(0, 1]` (an efficiency, a fraction that cannot be 0).
+pub(crate) fn fraction(path: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 && value <= 1.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(
+            path,
+            format!("must be within (0, 1], got {value}"),
+        ))
+    }
+}
+
 /// `value` must be strictly greater than `bound`, named `bound_name` in the
 /// message (e.g. "idle_speed_rpm").
 pub(crate) fn greater_than(
