@@ -4,7 +4,9 @@
 mod common;
 
 use bed_sim::{Bed, BedConfig, BedInput, BedOutput};
-use common::{assert_sane, config, output_speed_rad_s, Vehicle, HYBRID, LOOP_DT_S};
+use common::{
+    assert_sane, config, drive_substeps, output_speed_rad_s, Vehicle, HYBRID, LOOP_DT_S, SUBSTEP_S,
+};
 
 fn hybrid_config(initial_soc: f64) -> BedConfig {
     let mut config = config(HYBRID);
@@ -91,7 +93,7 @@ fn battery_energy_change_equals_the_integral_of_terminal_power_and_losses() {
     let mut vehicle = Vehicle::new(20_000.0);
     // One physics sub-step per call, so each output holds the V and I the
     // battery integrated over that sub-step.
-    let dt = 1e-4;
+    let dt = SUBSTEP_S;
     let profile = |time_s: f64| match time_s {
         t if t < 1.0 => (0.0, 0.0),
         t if t < 8.0 => (0.3, 0.0),
@@ -99,28 +101,11 @@ fn battery_energy_change_equals_the_integral_of_terminal_power_and_losses() {
         t if t < 20.0 => (0.0, 0.0),
         _ => (0.0, 0.6),
     };
-    let mut torque = 0.0;
-    let mut held = BedInput::default();
     let mut start_j = None;
     let (mut terminal_j, mut loss_j, mut throughput_j) = (0.0, 0.0, 0.0);
     let mut last = BedOutput::default();
-    for step in 0..240_000 {
-        // The vehicle model runs at 100 Hz; its set-point is extrapolated
-        // over the 100 sub-steps in between.
-        let sub = step % 100;
-        if sub == 0 {
-            let (accelerator, brake) = profile(step as f64 * dt);
-            held = vehicle.input(torque, accelerator, brake);
-        }
-        let input = BedInput {
-            setpoint_speed_rad_s: held.setpoint_speed_rad_s
-                + held.setpoint_acceleration_rad_s2 * sub as f64 * dt,
-            ..held
-        };
-        last = bed.step(&input, dt);
-        if sub == 99 {
-            torque = last.shaft_torque_nm;
-        }
+    drive_substeps(&mut bed, &mut vehicle, 240_000, profile, |output| {
+        last = *output;
         let t = last.telemetry;
         match start_j {
             None => start_j = Some(t.storage_energy_j),
@@ -130,7 +115,7 @@ fn battery_energy_change_equals_the_integral_of_terminal_power_and_losses() {
                 throughput_j += (t.storage_voltage_v * t.storage_current_a).abs() * dt;
             }
         }
-    }
+    });
     let change_j = last.telemetry.storage_energy_j - start_j.unwrap_or_default();
     let relative = (change_j + terminal_j + loss_j).abs() / change_j.abs();
     eprintln!(

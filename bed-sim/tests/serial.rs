@@ -3,40 +3,8 @@
 
 mod common;
 
-use bed_sim::{Bed, BedInput, BedOutput};
-use common::{config, output_speed_rad_s, Vehicle, SERIAL_BUS};
-
-/// Runs the bus with one physics sub-step per call through `profile`
-/// (accelerator, brake over time) for `duration_s`, calling `each` with
-/// every output.
-fn drive(
-    bed: &mut Bed,
-    duration_s: f64,
-    profile: impl Fn(f64) -> (f64, f64),
-    mut each: impl FnMut(&BedOutput),
-) -> Vehicle {
-    let mut vehicle = Vehicle::new(10_240.0);
-    let dt = 1e-4;
-    let (mut torque, mut held) = (0.0, BedInput::default());
-    for step in 0..(duration_s / dt).round() as usize {
-        let sub = step % 100;
-        if sub == 0 {
-            let (accelerator, brake) = profile(step as f64 * dt);
-            held = vehicle.input(torque, accelerator, brake);
-        }
-        let input = BedInput {
-            setpoint_speed_rad_s: held.setpoint_speed_rad_s
-                + held.setpoint_acceleration_rad_s2 * sub as f64 * dt,
-            ..held
-        };
-        let output = bed.step(&input, dt);
-        if sub == 99 {
-            torque = output.shaft_torque_nm;
-        }
-        each(&output);
-    }
-    vehicle
-}
+use bed_sim::{Bed, BedOutput};
+use common::{config, drive_substeps, output_speed_rad_s, Vehicle, SERIAL_BUS, SUBSTEP_S};
 
 #[test]
 fn rated_power_is_the_traction_motor_peak_through_the_gear() {
@@ -80,10 +48,11 @@ fn balance(config: &bed_sim::BedConfig) -> Balance {
         t if t < 50.0 => (0.0, 0.0),
         _ => (0.0, 0.5),
     };
-    let dt = 1e-4;
+    let dt = SUBSTEP_S;
     let mut last: Option<BedOutput> = None;
     let mut b = Balance::default();
-    drive(&mut bed, 60.0, profile, |output| {
+    let mut vehicle = Vehicle::new(10_240.0);
+    drive_substeps(&mut bed, &mut vehicle, 600_000, profile, |output| {
         let t = output.telemetry;
         if let Some(previous) = last {
             let p = previous.telemetry;

@@ -70,6 +70,33 @@ pub fn controller(schedule: Schedule, rated_power_kw: f64, dt_s: f64) -> Control
     .expect("valid controller")
 }
 
+/// Runs `controller` to its end against `link` in virtual time (lock-step: the daemon's
+/// runner and `LoopCore`, default loop options, no recording), as `mode` on bed `bed`.
+pub fn run_lockstep(
+    controller: &mut Controller,
+    link: &mut dyn ptbd::link::BedLink,
+    mode: &str,
+    bed: &str,
+) -> ptbd::summary::Summary {
+    let info = ptbd::runner::RunInfo {
+        mode: mode.into(),
+        bed: bed.into(),
+        rate_hz: 1.0 / controller.dt_s(),
+        run_id: ptbd::runner::new_run_id(),
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    ptbd::runner::run(
+        controller,
+        link,
+        &info,
+        &ptbd_core::realtime::RealtimeOptions::default(),
+        &stop,
+        None,
+        |_| {},
+    )
+    .expect("the run ends")
+}
+
 /// The recording metadata of a run of [`controller`] (replayable).
 pub fn run_meta(controller: &Controller, mode: &str, bed: &str) -> RunMeta {
     RunMeta {

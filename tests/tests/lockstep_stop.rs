@@ -3,17 +3,13 @@
 //! mode READY, SAFE_STOP set-points after the last SPEED one, falling by exactly the safe
 //! stop's deceleration per step, within the limits, down to 0 and held there.
 
-use std::sync::atomic::AtomicBool;
-
 use ptb_protocol::{
     status, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry,
     SetpointMode,
 };
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
-use ptbd::runner::{self, RunInfo};
-use ptbd_core::realtime::RealtimeOptions;
-use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, HYBRID};
+use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, run_lockstep, HYBRID};
 
 /// The in-process bed, reporting DYNO_FAULT from step `fault_at` on, and what was sent to it.
 struct FaultyBed {
@@ -61,23 +57,7 @@ fn a_dyno_fault_in_lockstep_ramps_down_value_by_value() {
         fault_at: 7000,
         sent: Vec::new(),
     };
-    let info = RunInfo {
-        mode: "inproc".into(),
-        bed: "f".into(),
-        rate_hz: 100.0,
-        run_id: ptbd::runner::new_run_id(),
-    };
-    let stop = AtomicBool::new(false);
-    let summary = runner::run(
-        &mut controller,
-        &mut link,
-        &info,
-        &RealtimeOptions::default(),
-        &stop,
-        None,
-        |_| {},
-    )
-    .unwrap();
+    let summary = run_lockstep(&mut controller, &mut link, "inproc", "f");
     let w = summary.watchdog.as_ref().expect("the fault stops the run");
     assert_eq!(w.reason, "the bed reports DYNO_FAULT");
     // The answer to step 7000 came with the flag; the next tick saw it, before completing that

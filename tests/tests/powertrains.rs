@@ -8,18 +8,14 @@
 //! The cycle is the embedded C-WTVC with Minicycle gradients (`default` when the official WHVC
 //! table is not installed), 1800 s.
 
-use std::sync::atomic::AtomicBool;
-
 use bed_sim::Bed;
 use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
-use ptbd::runner::{self, RunInfo};
 use ptbd::summary::Summary;
-use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{
-    bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL, HYBRID, HYBRID_BUS, HYBRID_TRUCK,
-    SERIAL_BUS,
+    bed_config, controller, cwtvc, rated_power_kw, run_lockstep, CONVENTIONAL, HYBRID, HYBRID_BUS,
+    HYBRID_TRUCK, SERIAL_BUS,
 };
 
 /// The in-process bed with the integrals of its telemetry over the run.
@@ -92,23 +88,7 @@ fn full_cycle(name: &str, bed_toml: &str) -> (Summary, Metered) {
         storage_last_j: 0.0,
         top_speed_rad_s: 0.0,
     };
-    let info = RunInfo {
-        mode: "lockstep".into(),
-        bed: name.into(),
-        rate_hz: 100.0,
-        run_id: runner::new_run_id(),
-    };
-    let stop = AtomicBool::new(false);
-    let summary = runner::run(
-        &mut controller,
-        &mut link,
-        &info,
-        &RealtimeOptions::default(),
-        &stop,
-        None,
-        |_| {},
-    )
-    .unwrap();
+    let summary = run_lockstep(&mut controller, &mut link, "lockstep", name);
     let system_kwh = summary.system_work_kwh;
     let storage_kwh = link
         .storage_first_j

@@ -6,6 +6,9 @@
 
 use bed_sim::{Bed, BedConfig, BedInput, BedOutput};
 
+/// Physics sub-step in s of [`drive_substeps`].
+pub const SUBSTEP_S: f64 = 1e-4;
+
 /// The shipped conventional configuration.
 pub const CONVENTIONAL: &str = include_str!("../../../configs/bed-sim/conventional.toml");
 /// The shipped parallel-hybrid configuration.
@@ -107,5 +110,36 @@ impl Vehicle {
         };
         self.speed_m_s = (self.speed_m_s + acceleration * LOOP_DT_S).max(0.0);
         input
+    }
+}
+
+/// Drives `bed` with one physics sub-step (1e-4 s) per call for `steps` sub-steps, `vehicle`
+/// closing the loop at 100 Hz (its set-point extrapolated over the 100 sub-steps in between)
+/// with the pedals `profile(time_s)` gives; `each` sees every output, so that each holds the
+/// values the plant integrated over its sub-step.
+pub fn drive_substeps(
+    bed: &mut Bed,
+    vehicle: &mut Vehicle,
+    steps: usize,
+    profile: impl Fn(f64) -> (f64, f64),
+    mut each: impl FnMut(&BedOutput),
+) {
+    let (mut torque, mut held) = (0.0, BedInput::default());
+    for step in 0..steps {
+        let sub = step % 100;
+        if sub == 0 {
+            let (accelerator, brake) = profile(step as f64 * SUBSTEP_S);
+            held = vehicle.input(torque, accelerator, brake);
+        }
+        let input = BedInput {
+            setpoint_speed_rad_s: held.setpoint_speed_rad_s
+                + held.setpoint_acceleration_rad_s2 * sub as f64 * SUBSTEP_S,
+            ..held
+        };
+        let output = bed.step(&input, SUBSTEP_S);
+        if sub == 99 {
+            torque = output.shaft_torque_nm;
+        }
+        each(&output);
     }
 }
