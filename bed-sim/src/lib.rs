@@ -1,7 +1,8 @@
 //! `bed-sim`: a simulated powertrain test bed for the powertrain method of
 //! UNECE gtr No. 4 Annex 10 — a dynamometer under speed control, an elastic
-//! shaft with a load cell, and a simulated conventional or P2 parallel-hybrid
-//! truck powertrain behind it.
+//! shaft with a load cell, and a simulated conventional, P2 parallel-hybrid
+//! or serial-hybrid powertrain behind it (component models after report
+//! 2.3; preconditioning commands for the procedures: [`Bed::precondition`]).
 //!
 //! The library is a pure, deterministic, sans-I/O plant: no clock, threads,
 //! sockets or files (its `clippy.toml` rejects them, and it does not depend on Zenoh; the
