@@ -6,7 +6,8 @@
 //! runs it at full accelerator; the deviation below the band is excused there).
 //!
 //! The cycle is the embedded C-WTVC with Minicycle gradients (`default` when the official WHVC
-//! table is not installed), 1800 s.
+//! table is not installed), 1800 s. A cold start (after a 12 h soak) of the 130 kW truck is
+//! compared with its hot start.
 
 use bed_sim::Bed;
 use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
@@ -75,11 +76,22 @@ impl BedLink for Metered {
 
 /// The full cycle at 100 Hz against the bed of `bed_toml`, with its telemetry integrals.
 fn full_cycle(name: &str, bed_toml: &str) -> (Summary, Metered) {
+    full_cycle_from(name, bed_toml, |_| {})
+}
+
+/// [`full_cycle`] on a bed `prepare` has preconditioned.
+fn full_cycle_from(
+    name: &str,
+    bed_toml: &str,
+    prepare: impl FnOnce(&mut Bed),
+) -> (Summary, Metered) {
     let bed = bed_config(bed_toml);
     let rated = rated_power_kw(&bed);
     let mut controller = controller(cwtvc(rated, None), rated, 0.01);
+    let mut plant = Bed::new(&bed).unwrap();
+    prepare(&mut plant);
     let mut link = Metered {
-        inner: InProcess::new(Bed::new(&bed).unwrap()),
+        inner: InProcess::new(plant),
         engine_positive_j: 0.0,
         emachine_positive_j: 0.0,
         emachine_negative_j: 0.0,
@@ -176,4 +188,37 @@ fn every_shipped_powertrain_completes_the_full_cycle() {
     assert!(s.excused_s > 100.0, "{} s", s.excused_s);
     assert!(link.top_speed_rad_s / 3.5 * 0.5 * 3.6 < 64.0);
     assert!(s.work_ratio < 0.97, "{}", s.work_ratio);
+}
+
+#[test]
+fn a_cold_start_burns_more_fuel_for_the_same_cycle() {
+    let fuel = |link: &Metered| link.inner.bed().conditions().fuel_mass_g.unwrap();
+    let (hot, hot_link) = full_cycle("parallel-hybrid-truck hot", HYBRID_TRUCK);
+    let (cold, cold_link) = full_cycle_from("parallel-hybrid-truck cold", HYBRID_TRUCK, |bed| {
+        // A 12 h soak (coolant τ 3 h, after-treatment τ 40 min): the cold start.
+        bed.precondition(bed_sim::Precondition::Soak {
+            duration_s: 12.0 * 3600.0,
+        })
+        .unwrap();
+    });
+    let cold_end = cold_link.inner.bed().conditions();
+    eprintln!(
+        "hot start {:.0} g ({:.1} g/kWh of system work), cold start {:.0} g ({:.1} g/kWh); the cold engine ends at {:.1} °C coolant, {:.0} °C after-treatment",
+        fuel(&hot_link),
+        fuel(&hot_link) / hot.system_work_kwh,
+        fuel(&cold_link),
+        fuel(&cold_link) / cold.system_work_kwh,
+        cold_end.coolant_temperature_degc.unwrap(),
+        cold_end.aftertreatment_temperature_degc.unwrap(),
+    );
+    check_follows(&hot);
+    // The same work, with more friction while the coolant is cold, and a full load limited
+    // while the after-treatment is below light-off: more fuel, a larger speed deviation (the
+    // cold start may leave the tolerance briefly where the cycle asks for full power early).
+    assert!((cold.system_work_kwh / hot.system_work_kwh - 1.0).abs() < 0.01);
+    assert!(fuel(&cold_link) > 1.003 * fuel(&hot_link));
+    assert!(cold.max_speed_deviation_kmh > hot.max_speed_deviation_kmh);
+    // Warm by the end: the thermostat holds the coolant, the after-treatment is lit.
+    assert_eq!(cold_end.coolant_temperature_degc, Some(88.0));
+    assert!(cold_end.aftertreatment_temperature_degc.unwrap() > 220.0);
 }

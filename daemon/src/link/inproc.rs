@@ -21,6 +21,11 @@ impl InProcess {
             unread: None,
         }
     }
+
+    /// The bed (its state beyond the measurements: conditions, preconditioning status).
+    pub fn bed(&self) -> &Bed {
+        &self.bed
+    }
 }
 
 /// The bed's input for the pedals and set-point of a step.
