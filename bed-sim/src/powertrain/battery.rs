@@ -43,6 +43,10 @@ pub(crate) struct Battery {
     max_discharge_current_a: f64,
     max_charge_current_a: f64,
     energy_j: f64,
+    /// SOC and open-circuit voltage of `energy_j` (kept with it: read many
+    /// times per sub-step).
+    soc: f64,
+    open_circuit_voltage_v: f64,
     current_a: f64,
     voltage_v: f64,
 }
@@ -81,16 +85,30 @@ impl Battery {
             max_discharge_current_a: config.max_discharge_current_a,
             max_charge_current_a: config.max_charge_current_a,
             energy_j: 0.0,
+            soc: 0.0,
+            open_circuit_voltage_v: 0.0,
             current_a: 0.0,
             voltage_v: 0.0,
         };
-        battery.energy_j = battery.energy_at_soc_j(config.initial_soc);
+        battery.set_energy_j(battery.energy_at_soc_j(config.initial_soc));
         battery.voltage_v = battery.open_circuit_voltage_v();
         battery
     }
 
     /// State of charge (fraction of the charge capacity).
     pub(crate) fn soc(&self) -> f64 {
+        self.soc
+    }
+
+    /// Sets the stored energy and the SOC and open-circuit voltage with it.
+    fn set_energy_j(&mut self, energy_j: f64) {
+        self.energy_j = energy_j;
+        self.soc = self.soc_of_energy();
+        self.open_circuit_voltage_v = self.ocv_at(self.soc);
+    }
+
+    /// The SOC of the stored energy.
+    fn soc_of_energy(&self) -> f64 {
         let segment = self.segment_of_energy(self.energy_j);
         let (s0, s1) = (self.ocv_soc[segment], self.ocv_soc[segment + 1]);
         let (v0, v1) = (self.ocv_v[segment], self.ocv_v[segment + 1]);
@@ -129,7 +147,7 @@ impl Battery {
 
     /// Open-circuit voltage in V at the present SOC.
     pub(crate) fn open_circuit_voltage_v(&self) -> f64 {
-        self.ocv_at(self.soc())
+        self.open_circuit_voltage_v
     }
 
     /// Terminal power limits in W, (discharge, charge), both >= 0: the
@@ -174,7 +192,7 @@ impl Battery {
         };
         self.current_a = current;
         self.voltage_v = source - resistance * current;
-        self.energy_j -= ocv * current * dt_s;
+        self.set_energy_j(self.energy_j - ocv * current * dt_s);
         if let Some(rc) = &mut self.rc {
             let (r, c) = if current < 0.0 {
                 rc.charge
@@ -190,7 +208,7 @@ impl Battery {
     /// Moves the storage to `soc` at rest (tests).
     #[cfg(test)]
     pub(crate) fn set_soc(&mut self, soc: f64) {
-        self.energy_j = self.energy_at_soc_j(soc.clamp(0.0, 1.0));
+        self.set_energy_j(self.energy_at_soc_j(soc.clamp(0.0, 1.0)));
     }
 
     /// The SOC window (min, max).
@@ -294,11 +312,11 @@ mod tests {
     #[test]
     fn limits_fade_at_the_window_edges() {
         let mut battery = Battery::new(&config());
-        battery.energy_j = battery.energy_at_soc_j(0.15);
+        battery.set_soc(0.15);
         assert_eq!(battery.power_limits_w().0, 0.0);
         assert!(battery.power_limits_w().1 > 0.0);
         assert_eq!(battery.step(50_000.0, 1e-3), 0.0);
-        battery.energy_j = battery.energy_at_soc_j(0.85);
+        battery.set_soc(0.85);
         assert_eq!(battery.power_limits_w().1, 0.0);
         assert_eq!(battery.step(-50_000.0, 1e-3), 0.0);
     }
