@@ -27,14 +27,26 @@ struct RcElement {
     voltage_v: f64,
 }
 
+/// A segment of the OCV table, with what the SOC of an energy needs.
+#[derive(Clone, Copy, Debug)]
+struct OcvSegment {
+    /// SOC, OCV in V and stored energy in J at its start.
+    soc: f64,
+    ocv_v: f64,
+    energy_j: f64,
+    /// OCV slope in V per unit SOC.
+    slope_v: f64,
+    /// `E − E₀ = b·d + a·d²` over the segment (`d` = SOC − start).
+    a_j: f64,
+    b_j: f64,
+}
+
 /// A battery (or capacitor) with its state.
 #[derive(Clone, Debug)]
 pub(crate) struct Battery {
     charge_capacity_as: f64,
-    ocv_soc: Vec<f64>,
-    ocv_v: Vec<f64>,
-    /// Energy in J at each OCV point.
-    ocv_energy_j: Vec<f64>,
+    /// The OCV table's segments, SOC increasing.
+    segments: Vec<OcvSegment>,
     discharge_resistance_ohm: f64,
     charge_resistance_ohm: f64,
     rc: Option<RcElement>,
@@ -61,16 +73,22 @@ impl Battery {
             .map(|(s, v)| 0.5 * (v[0] + v[1]) * (s[1] - s[0]))
             .sum();
         let charge_capacity_as = config.capacity_wh * 3600.0 / mean_ocv;
-        let mut ocv_energy_j = vec![0.0];
+        let mut segments = Vec::new();
+        let mut energy_j = 0.0;
         for (s, v) in ocv_soc.windows(2).zip(ocv_v.windows(2)) {
-            let last = ocv_energy_j[ocv_energy_j.len() - 1];
-            ocv_energy_j.push(last + charge_capacity_as * 0.5 * (v[0] + v[1]) * (s[1] - s[0]));
+            segments.push(OcvSegment {
+                soc: s[0],
+                ocv_v: v[0],
+                energy_j,
+                slope_v: (v[1] - v[0]) / (s[1] - s[0]),
+                a_j: 0.5 * charge_capacity_as * (v[1] - v[0]) / (s[1] - s[0]),
+                b_j: charge_capacity_as * v[0],
+            });
+            energy_j += charge_capacity_as * 0.5 * (v[0] + v[1]) * (s[1] - s[0]);
         }
         let mut battery = Self {
             charge_capacity_as,
-            ocv_soc,
-            ocv_v,
-            ocv_energy_j,
+            segments,
             discharge_resistance_ohm: config.internal_resistance_ohm,
             charge_resistance_ohm: config
                 .charge_internal_resistance_ohm
@@ -109,19 +127,16 @@ impl Battery {
 
     /// The SOC of the stored energy.
     fn soc_of_energy(&self) -> f64 {
-        let segment = self.segment_of_energy(self.energy_j);
-        let (s0, s1) = (self.ocv_soc[segment], self.ocv_soc[segment + 1]);
-        let (v0, v1) = (self.ocv_v[segment], self.ocv_v[segment + 1]);
+        let segment = self.segment(|segment| segment.energy_j <= self.energy_j);
         // E − E₀ = b·d + a·d², solved for d in the cancellation-free form.
-        let a = 0.5 * self.charge_capacity_as * (v1 - v0) / (s1 - s0);
-        let b = self.charge_capacity_as * v0;
-        let energy = self.energy_j - self.ocv_energy_j[segment];
+        let (a, b) = (segment.a_j, segment.b_j);
+        let energy = self.energy_j - segment.energy_j;
         let discriminant = (b * b + 4.0 * a * energy).max(0.0);
         let denominator = b + discriminant.sqrt();
         if denominator > 0.0 {
-            s0 + 2.0 * energy / denominator
+            segment.soc + 2.0 * energy / denominator
         } else {
-            s0
+            segment.soc
         }
     }
 
@@ -228,35 +243,21 @@ impl Battery {
     }
 
     fn ocv_at(&self, soc: f64) -> f64 {
-        let segment = self.segment_of_soc(soc);
-        let (s0, s1) = (self.ocv_soc[segment], self.ocv_soc[segment + 1]);
-        let (v0, v1) = (self.ocv_v[segment], self.ocv_v[segment + 1]);
-        v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
+        let segment = self.segment(|segment| segment.soc <= soc);
+        segment.ocv_v + segment.slope_v * (soc - segment.soc)
     }
 
-    fn segment_of_soc(&self, soc: f64) -> usize {
-        let last = self.ocv_soc.len() - 2;
-        self.ocv_soc
-            .partition_point(|&point| point <= soc)
-            .saturating_sub(1)
-            .min(last)
-    }
-
-    fn segment_of_energy(&self, energy_j: f64) -> usize {
-        let last = self.ocv_energy_j.len() - 2;
-        self.ocv_energy_j
-            .partition_point(|&point| point <= energy_j)
-            .saturating_sub(1)
-            .min(last)
+    /// The last segment whose start passes `starts_before` (the first if none).
+    fn segment(&self, starts_before: impl Fn(&OcvSegment) -> bool) -> OcvSegment {
+        let index = self.segments.iter().rposition(starts_before).unwrap_or(0);
+        self.segments[index]
     }
 
     fn energy_at_soc_j(&self, soc: f64) -> f64 {
-        let segment = self.segment_of_soc(soc);
-        let (s0, s1) = (self.ocv_soc[segment], self.ocv_soc[segment + 1]);
-        let (v0, v1) = (self.ocv_v[segment], self.ocv_v[segment + 1]);
-        let d = soc - s0;
-        self.ocv_energy_j[segment]
-            + self.charge_capacity_as * (v0 * d + 0.5 * (v1 - v0) / (s1 - s0) * d * d)
+        let segment = self.segment(|segment| segment.soc <= soc);
+        let d = soc - segment.soc;
+        segment.energy_j
+            + self.charge_capacity_as * (segment.ocv_v * d + 0.5 * segment.slope_v * d * d)
     }
 }
 
