@@ -13,6 +13,7 @@
 pub mod catalog;
 pub mod config;
 pub mod link;
+pub mod monitor;
 pub mod realtime;
 pub mod record;
 pub mod replay;

@@ -53,6 +53,9 @@ enum Command {
     Serve(cli::serve::Args),
     /// The client of `ptbd serve`: status, load, arm, start, stop, abort, reset, wait.
     Ctl(cli::ctl::Args),
+    /// A read-only terminal view of every daemon reached: state, run, speeds, pedals, torque,
+    /// work against the reference, SOC, loop statistics, alarms, a speed trace.
+    Monitor(cli::monitor::Args),
     /// Every error of a service or test configuration at once (exit 0 or 2).
     CheckConfig(cli::check_config::Args),
 }
@@ -83,6 +86,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => cli::replay::run(&a),
         Command::Serve(a) => ok(cli::serve::run(&a)),
         Command::Ctl(a) => cli::ctl::run(&a),
+        Command::Monitor(a) => ok(cli::monitor::run(&a)),
         Command::CheckConfig(a) => cli::check_config::run(&a),
     };
     match result {

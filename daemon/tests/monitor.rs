@@ -1,0 +1,190 @@
+//! `ptbd monitor` as a person sees it: a real terminal (tmux) showing a real `ptbd serve` and
+//! `bed-sim` (processes, Zenoh on loopback) through a lock-step run; the screen is read with
+//! `tmux capture-pane`. Needs tmux (installed by .ci/run).
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bed_sim_binary, scratch, Proc};
+
+const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+
+/// A tmux session of its own, killed when dropped.
+struct Tmux(String);
+
+impl Tmux {
+    fn new(name: &str, command: &str) -> Self {
+        let o = Command::new("tmux")
+            .args([
+                "new-session",
+                "-d",
+                "-s",
+                name,
+                "-x",
+                "110",
+                "-y",
+                "32",
+                command,
+            ])
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run tmux ({e}): this test needs tmux"));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        Self(name.to_owned())
+    }
+
+    fn screen(&self) -> String {
+        let o = Command::new("tmux")
+            .args(["capture-pane", "-p", "-t", &self.0])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    }
+
+    /// The screen once it contains every one of `texts` (at most `timeout`).
+    fn wait_for(&self, texts: &[&str], timeout: Duration) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let screen = self.screen();
+            if texts.iter().all(|t| screen.contains(t)) {
+                return screen;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{texts:?} not on the screen:\n{screen}"
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn keys(&self, keys: &str) {
+        Command::new("tmux")
+            .args(["send-keys", "-t", &self.0, keys])
+            .status()
+            .unwrap();
+    }
+
+    fn alive(&self) -> bool {
+        Command::new("tmux")
+            .args(["has-session", "-t", &self.0])
+            .stderr(Stdio::null())
+            .status()
+            .unwrap()
+            .success()
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["kill-session", "-t", &self.0])
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["ctl", "--connect", endpoint, "--bed", bed])
+        .args(args)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
+    let config = dir.join(format!("serve-{bed}.toml"));
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
+             data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n"
+        ),
+    )
+    .unwrap();
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+#[test]
+fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
+    let dir = scratch("monitor-tmux");
+    let a = ptb_zenoh::loopback_endpoint().unwrap();
+    let _service = serve(&dir, "mon1", &a);
+    let _bed = Proc(
+        Command::new(bed_sim_binary())
+            .args([
+                "--config",
+                &format!("{CONFIGS}/bed-sim/parallel-hybrid.toml"),
+            ])
+            .args(["--bed-id", "mon1", "--connect", &a])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // The monitor connects to the daemon: it sees the daemon's streams and status (the bed's
+    // measurements and telemetry need the router, which routes; peers do not).
+    let monitor = format!(
+        "{} monitor --connect {a} --bed mon1 2>{}",
+        env!("CARGO_BIN_EXE_ptbd"),
+        dir.join("monitor.log").display()
+    );
+    let tmux = Tmux::new(&format!("ptbd-monitor-{}", std::process::id()), &monitor);
+    let idle = tmux.wait_for(&["mon1", "IDLE", "daemon alive"], Duration::from_secs(30));
+    assert!(idle.contains("ptbd monitor: beds"), "{idle}");
+
+    let schedule = dir.join("run.csv");
+    std::fs::write(
+        &schedule,
+        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
+    )
+    .unwrap();
+    let test = dir.join("run.toml");
+    std::fs::write(
+        &test,
+        format!(
+            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
+            schedule.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    assert!(ctl(&a, "mon1", &["load", test.to_str().unwrap()]).contains("LOADED"));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !ctl(&a, "mon1", &["arm"]).contains("ARMED") {
+        assert!(Instant::now() < deadline, "never armed");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    assert!(ctl(&a, "mon1", &["start"]).contains("RUNNING"));
+    let done = tmux.wait_for(&["FINISHED", " of     80 s"], Duration::from_secs(120));
+    // The numbers of the run, from the streams and the status.
+    for text in [
+        "run 1",
+        "run at 200 kW",
+        "system work",
+        "of ref",
+        "accelerator",
+        "set-point      0.00 rad/s",
+        "speed, km/h, last 60 s",
+        "alarms and faults",
+    ] {
+        assert!(done.contains(text), "`{text}` not on\n{done}");
+    }
+    // Quit with q: the terminal is restored and the process ends.
+    tmux.keys("q");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while tmux.alive() {
+        assert!(
+            Instant::now() < deadline,
+            "q did not quit:\n{}",
+            tmux.screen()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
