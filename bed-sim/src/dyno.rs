@@ -41,6 +41,35 @@ impl Dyno {
         self.speed_rad_s
     }
 
+    /// The controller's integral in N·m.
+    pub(crate) fn integral_nm(&self) -> f64 {
+        self.integral_nm
+    }
+
+    /// The torque in N·m applied in the last sub-step.
+    pub(crate) fn torque_nm(&self) -> f64 {
+        self.torque_nm
+    }
+
+    /// The maximum torque in N·m (both directions).
+    pub(crate) fn max_torque_nm(&self) -> f64 {
+        self.max_torque_nm
+    }
+
+    /// The largest torque change in N·m over `dt_s`.
+    pub(crate) fn max_torque_change_nm(&self, dt_s: f64) -> f64 {
+        self.torque_rate_limit_nm_per_s * dt_s
+    }
+
+    /// Sets the state after a sub-step integrated outside (by the exact
+    /// discretisation, module `linear`): rotor speed, controller integral
+    /// and the torque applied.
+    pub(crate) fn set_state(&mut self, speed_rad_s: f64, integral_nm: f64, torque_nm: f64) {
+        self.speed_rad_s = speed_rad_s;
+        self.integral_nm = integral_nm;
+        self.torque_nm = torque_nm;
+    }
+
     /// Runs the speed controller for a sub-step toward `reference_rad_s`
     /// ramping at `reference_acceleration_rad_s2`; returns the dyno torque in
     /// N·m acting on the rotor (positive accelerates it).
@@ -61,7 +90,7 @@ impl Dyno {
         }
         let command = (self.kp_nm_s_per_rad * error + self.integral_nm + feed_forward)
             .clamp(-self.max_torque_nm, self.max_torque_nm);
-        let max_change = self.torque_rate_limit_nm_per_s * dt_s;
+        let max_change = self.max_torque_change_nm(dt_s);
         self.torque_nm += (command - self.torque_nm).clamp(-max_change, max_change);
         self.torque_nm
     }

@@ -7,9 +7,12 @@
 //! sockets or files (its `clippy.toml` rejects them, and it does not depend on Zenoh; the
 //! Zenoh servers and the `bed-sim` binary are the crate `bed-sim-node`). The caller reads the configuration text
 //! ([`BedConfig::from_toml_str`]), builds a [`Bed`] and calls
-//! [`Bed::step`] at its loop rate; the bed integrates internally at
-//! `physics_rate_hz` (10 kHz by default). The same inputs and seed give
-//! bit-identical outputs.
+//! [`Bed::step`] at its loop rate; the bed steps the powertrain at
+//! `powertrain_rate_hz` (1 kHz by default, at `physics_rate_hz` = 10 kHz
+//! while its clutch slips or it shifts) and advances the shaft, dyno and load
+//! cell by their exact discretisation (`physics = "exact"`), or integrates
+//! everything at `physics_rate_hz` (`physics = "reference"`). The same inputs
+//! and seed give bit-identical outputs.
 //!
 //! [`realtime`] is the real-time bed's policy as a tick state machine ([`realtime::BedLoop`]):
 //! set-point timeout, daemon token loss, safe-stop ramp and resume, with time as an input.
@@ -25,6 +28,7 @@
 mod bed;
 pub mod config;
 mod dyno;
+mod linear;
 mod load_cell;
 mod noise;
 pub mod powertrain;

@@ -40,6 +40,17 @@ impl LoadCell {
         self.filtered_nm += coefficient * (true_torque_nm - self.filtered_nm);
     }
 
+    /// The filter output in N·m (no noise, no saturation).
+    pub(crate) fn filtered_nm(&self) -> f64 {
+        self.filtered_nm
+    }
+
+    /// Sets the filter output after a sub-step integrated outside (module
+    /// `linear`).
+    pub(crate) fn set_filtered_nm(&mut self, filtered_nm: f64) {
+        self.filtered_nm = filtered_nm;
+    }
+
     /// True if `true_torque_nm` is beyond the measuring range.
     pub(crate) fn overrange(&self, true_torque_nm: f64) -> bool {
         true_torque_nm.abs() > self.range_nm

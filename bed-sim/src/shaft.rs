@@ -28,6 +28,16 @@ impl Shaft {
             + self.damping_nm_s_per_rad * (powertrain_speed_rad_s - dyno_speed_rad_s)
     }
 
+    /// Twist in rad.
+    pub(crate) fn twist_rad(&self) -> f64 {
+        self.twist_rad
+    }
+
+    /// Sets the twist after a sub-step integrated outside (module `linear`).
+    pub(crate) fn set_twist_rad(&mut self, twist_rad: f64) {
+        self.twist_rad = twist_rad;
+    }
+
     /// Advances the twist with the speeds at the end of the sub-step
     /// (semi-implicit Euler).
     pub(crate) fn advance(

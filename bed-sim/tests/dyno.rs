@@ -3,6 +3,7 @@
 
 mod common;
 
+use bed_sim::config::Physics;
 use bed_sim::{
     Bed, BedInput, BedOutput, Powertrain, PowertrainCommand, PowertrainState, Telemetry,
 };
@@ -154,35 +155,44 @@ fn load_cell_low_pass_lags_a_torque_step() {
 
 #[test]
 fn a_step_is_split_into_equal_sub_steps() {
-    // One 10 ms step and 100 steps of 0.1 ms with the same extrapolated
-    // set-point give the same state (no noise).
-    let mut config = config(CONVENTIONAL);
-    config.load_cell.noise_std_nm = 0.0;
-    let mut coarse = Bed::new(&config).unwrap();
-    let mut fine = Bed::new(&config).unwrap();
-    let input = |start: f64| BedInput {
-        setpoint_speed_rad_s: 30.0 + 5.0 * start,
-        setpoint_acceleration_rad_s2: 5.0,
-        accelerator: 0.4,
-        drive: true,
-        ..BedInput::default()
-    };
-    let mut coarse_output = coarse.step(&input(0.0), 0.0);
-    let mut fine_output = coarse_output;
-    for step in 0..200 {
-        let start = step as f64 * 0.01;
-        coarse_output = coarse.step(&input(start), 0.01);
-        for sub in 0..100 {
-            fine_output = fine.step(&input(start + sub as f64 * 1e-4), 1e-4);
+    // One 10 ms step and steps of one sub-step each (0.1 ms at the reference
+    // rate, 1 ms at the exact physics' powertrain rate) with the same
+    // extrapolated set-point give the same state (no noise).
+    for (physics, sub_steps) in [(Physics::Reference, 100), (Physics::Exact, 10)] {
+        let mut config = config(CONVENTIONAL);
+        config.load_cell.noise_std_nm = 0.0;
+        config.physics = physics;
+        let mut coarse = Bed::new(&config).unwrap();
+        let mut fine = Bed::new(&config).unwrap();
+        let input = |start: f64| BedInput {
+            setpoint_speed_rad_s: 30.0 + 5.0 * start,
+            setpoint_acceleration_rad_s2: 5.0,
+            accelerator: 0.4,
+            drive: true,
+            ..BedInput::default()
+        };
+        let sub_step_s = 0.01 / f64::from(sub_steps);
+        let mut coarse_output = coarse.step(&input(0.0), 0.0);
+        let mut fine_output = coarse_output;
+        for step in 0..200 {
+            let start = step as f64 * 0.01;
+            coarse_output = coarse.step(&input(start), 0.01);
+            for sub in 0..sub_steps {
+                fine_output = fine.step(&input(start + f64::from(sub) * sub_step_s), sub_step_s);
+            }
         }
+        let difference =
+            (coarse_output.shaft_torque_true_nm - fine_output.shaft_torque_true_nm).abs();
+        assert!(
+            difference < 1e-6 * coarse_output.shaft_torque_true_nm.abs().max(1.0),
+            "{physics:?}: {difference}"
+        );
+        assert!(
+            (coarse_output.dyno_speed_rad_s - fine_output.dyno_speed_rad_s).abs() < 1e-9,
+            "{physics:?}"
+        );
+        assert!((coarse.time_s() - fine.time_s()).abs() < 1e-9);
     }
-    let difference = (coarse_output.shaft_torque_true_nm - fine_output.shaft_torque_true_nm).abs();
-    assert!(
-        difference < 1e-6 * coarse_output.shaft_torque_true_nm.abs().max(1.0),
-        "{difference}"
-    );
-    assert!((coarse_output.dyno_speed_rad_s - fine_output.dyno_speed_rad_s).abs() < 1e-9);
-    assert!((coarse.time_s() - fine.time_s()).abs() < 1e-9);
 }
 
 #[test]
@@ -239,4 +249,38 @@ fn status_flags_report_overrange_and_tracking_faults() {
         "the reading saturates at the range"
     );
     assert!(output.shaft_torque_true_nm > 2000.0);
+}
+
+#[test]
+fn exact_physics_follows_the_reference_at_the_torque_limit() {
+    // 35 kN·m against a dyno limited to 30 kN·m: the dyno saturates and the
+    // exact physics integrates with the reference integrator there.
+    let outputs: Vec<BedOutput> = [Physics::Reference, Physics::Exact]
+        .into_iter()
+        .map(|physics| {
+            let mut config = config(CONVENTIONAL);
+            config.load_cell.noise_std_nm = 0.0;
+            config.physics = physics;
+            let powertrain = ConstantTorque {
+                torque_nm: 35_000.0,
+                inertia_kgm2: 50.0,
+            };
+            let mut bed = Bed::with_powertrain(&config, Box::new(powertrain)).unwrap();
+            let hold = BedInput::default();
+            (0..50).fold(bed.step(&hold, 0.0), |_, _| bed.step(&hold, 0.01))
+        })
+        .collect();
+    let (reference, exact) = (&outputs[0], &outputs[1]);
+    // (35 − 30) kN·m over 54 kg·m² for 0.5 s: about 46 rad/s.
+    assert!(reference.dyno_speed_rad_s > 40.0, "{reference:?}");
+    let speed_error = (exact.dyno_speed_rad_s - reference.dyno_speed_rad_s).abs();
+    assert!(
+        speed_error < 1e-3 * reference.dyno_speed_rad_s,
+        "{exact:?} {reference:?}"
+    );
+    let torque_error = (exact.shaft_torque_nm - reference.shaft_torque_nm).abs();
+    assert!(
+        torque_error < 1e-3 * reference.shaft_torque_nm,
+        "{exact:?} {reference:?}"
+    );
 }

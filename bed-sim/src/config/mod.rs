@@ -6,10 +6,20 @@
 //! document yields a [`ConfigError`] naming the dotted field path and the
 //! rule it breaks.
 //!
+//! # Physics
+//!
+//! `physics = "exact"` (the default) steps the powertrain at
+//! `powertrain_rate_hz` and advances the linear part of the bed (shaft, dyno
+//! under speed control, load-cell filter) over each such sub-step with its
+//! exact discretisation (module `linear`). `physics = "reference"` integrates
+//! everything explicitly (semi-implicit Euler) at `physics_rate_hz`; the exact
+//! physics falls back to that integrator for a sub-step in which the dyno
+//! would leave its torque or torque-rate limit.
+//!
 //! # Integration stability
 //!
-//! The plant is integrated explicitly (semi-implicit Euler) at
-//! `physics_rate_hz`. Validation refuses parameter sets for which that is not
+//! The reference integrator runs at `physics_rate_hz` in either physics.
+//! Validation refuses parameter sets for which that is not
 //! comfortably stable, using the smallest inertia the powertrain can present
 //! at its output (`powertrain.output_inertia_kgm2`, gearbox in neutral):
 //!
@@ -35,7 +45,7 @@ pub use powertrain::{
 
 use rules::{join, non_negative, positive, require, within};
 
-/// Highest accepted `physics_rate_hz`, Hz.
+/// Highest accepted `physics_rate_hz` and `powertrain_rate_hz`, Hz.
 pub const MAX_PHYSICS_RATE_HZ: f64 = 100_000.0;
 
 /// Largest `ω·dt` accepted for the stiffest shaft mode.
@@ -50,11 +60,21 @@ const MAX_CONTROLLER_RATE_DT: f64 = 0.5;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BedConfig {
-    /// Internal integration rate of the plant in Hz (default 10 000). Each
-    /// `Bed::step(dt_s)` is split into `ceil(dt_s · physics_rate_hz)` equal
-    /// sub-steps.
+    /// How the plant is integrated (default [`Physics::Exact`]).
+    #[serde(default)]
+    pub physics: Physics,
+    /// Rate in Hz of the reference integrator (default 10 000): with
+    /// [`Physics::Reference`] each `Bed::step(dt_s)` is split into
+    /// `ceil(dt_s · physics_rate_hz)` equal sub-steps; with
+    /// [`Physics::Exact`] a sub-step in which the dyno reaches a limit is.
     #[serde(default = "default_physics_rate_hz")]
     pub physics_rate_hz: f64,
+    /// Rate in Hz at which [`Physics::Exact`] steps the powertrain (default
+    /// 1000): each `Bed::step(dt_s)` is split into
+    /// `ceil(dt_s · powertrain_rate_hz)` equal sub-steps. Not used by
+    /// [`Physics::Reference`].
+    #[serde(default = "default_powertrain_rate_hz")]
+    pub powertrain_rate_hz: f64,
     /// The dynamometer: rotor inertia and speed controller.
     pub dyno: DynoConfig,
     /// The elastic shaft between the powertrain output and the dyno.
@@ -67,6 +87,26 @@ pub struct BedConfig {
 
 fn default_physics_rate_hz() -> f64 {
     10_000.0
+}
+
+fn default_powertrain_rate_hz() -> f64 {
+    1_000.0
+}
+
+/// How the bed integrates its physics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Physics {
+    /// The powertrain stepped at `powertrain_rate_hz`; the shaft, the dyno
+    /// under speed control and the load-cell filter advanced over each
+    /// sub-step by their exact discretisation (falling back to the reference
+    /// integrator while the dyno is at a torque or rate limit).
+    #[default]
+    Exact,
+    /// Everything integrated explicitly (semi-implicit Euler) at
+    /// `physics_rate_hz`: the 10 kHz reference the exact physics is checked
+    /// against.
+    Reference,
 }
 
 /// The dynamometer: rotor inertia and its speed controller (PI on the speed
@@ -154,6 +194,12 @@ impl BedConfig {
         within(
             "physics_rate_hz",
             self.physics_rate_hz,
+            1.0,
+            MAX_PHYSICS_RATE_HZ,
+        )?;
+        within(
+            "powertrain_rate_hz",
+            self.powertrain_rate_hz,
             1.0,
             MAX_PHYSICS_RATE_HZ,
         )?;

@@ -77,6 +77,16 @@ pub trait Powertrain {
 
     /// True when the powertrain is in drive and takes the pedals.
     fn ready(&self) -> bool;
+
+    /// True while the powertrain's own fast dynamics are active (a slipping
+    /// clutch, a shift in progress) or a discrete event of its own (a shift
+    /// decision) may happen within the next `horizon_s`: with
+    /// `physics = "exact"` the bed then steps it at `physics_rate_hz` for that
+    /// horizon instead of once at `powertrain_rate_hz`. The default, always
+    /// true, steps a model that does not tell at the reference rate.
+    fn transient(&self, _horizon_s: f64) -> bool {
+        true
+    }
 }
 
 /// Builds the powertrain a configuration describes: a P2 parallel hybrid if
