@@ -73,4 +73,8 @@ impl Powertrain for ConventionalPowertrain {
     fn ready(&self) -> bool {
         self.driveline.ready()
     }
+
+    fn transient(&self, horizon_s: f64) -> bool {
+        self.driveline.transient(horizon_s)
+    }
 }

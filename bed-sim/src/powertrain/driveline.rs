@@ -104,6 +104,16 @@ impl Driveline {
         self.gearbox.in_drive()
     }
 
+    /// True while the clutch slips, or a shift is in progress or may start
+    /// within `horizon_s` (see [`crate::Powertrain::transient`]).
+    pub(crate) fn transient(&self, horizon_s: f64) -> bool {
+        self.gearbox.shift_near(horizon_s)
+            || matches!(
+                self.clutch.state(),
+                ClutchState::Launching | ClutchState::Engaging
+            )
+    }
+
     /// Advances the gearbox for the sub-step: the shift schedule (neutral
     /// when `drive` is false; `load` is the accelerator) and any shift in
     /// progress. Call before [`Driveline::step`], so that the torques the

@@ -66,6 +66,14 @@ pub(crate) struct Gearbox {
     gear: Option<usize>,
     shift: Option<Shift>,
     time_in_gear_s: f64,
+    last: Option<LastUpdate>,
+}
+
+/// The inputs of the last update and the output acceleration they showed.
+#[derive(Clone, Copy, Debug)]
+struct LastUpdate {
+    inputs: ShiftInputs,
+    output_acceleration_rad_s2: f64,
 }
 
 impl Gearbox {
@@ -85,11 +93,19 @@ impl Gearbox {
             gear: None,
             shift: None,
             time_in_gear_s: 0.0,
+            last: None,
         }
     }
 
     /// Advances a shift in progress, or starts one when the schedule asks.
     pub(crate) fn update(&mut self, inputs: &ShiftInputs, dt_s: f64) {
+        let output_acceleration_rad_s2 = self.last.map_or(0.0, |last| {
+            (inputs.output_speed_rad_s - last.inputs.output_speed_rad_s) / dt_s
+        });
+        self.last = Some(LastUpdate {
+            inputs: *inputs,
+            output_acceleration_rad_s2,
+        });
         if let Some(shift) = &mut self.shift {
             shift.elapsed_s += dt_s;
             let end_s = if shift.to.is_some() {
@@ -158,6 +174,29 @@ impl Gearbox {
     /// True while a shift is in progress.
     pub(crate) fn shifting(&self) -> bool {
         self.shift.is_some()
+    }
+
+    /// True while a shift is in progress, or when the schedule may start one
+    /// within `horizon_s`: the minimum time in gear runs out, or the schedule
+    /// would shift at the output speed extrapolated over twice the horizon
+    /// with its rate of change in the last update (the inputs of the last
+    /// update otherwise).
+    pub(crate) fn shift_near(&self, horizon_s: f64) -> bool {
+        if self.shift.is_some() {
+            return true;
+        }
+        let Some(last) = self.last else {
+            return false;
+        };
+        if self.time_in_gear_s < self.min_time_in_gear_s {
+            return self.time_in_gear_s + horizon_s >= self.min_time_in_gear_s;
+        }
+        let extrapolated = ShiftInputs {
+            output_speed_rad_s: last.inputs.output_speed_rad_s
+                + 2.0 * horizon_s * last.output_acceleration_rad_s2,
+            ..last.inputs
+        };
+        self.desired_gear(&extrapolated) != self.gear
     }
 
     /// True when the powertrain is in drive: a gear is selected, or a shift
@@ -390,5 +429,42 @@ mod tests {
         assert!(!gearbox.shifting());
         assert!(!gearbox.in_drive());
         assert_eq!(gearbox.torque_factor(), 0.0);
+    }
+
+    #[test]
+    fn says_when_a_shift_is_near() {
+        let mut gearbox = gearbox();
+        assert!(!gearbox.shift_near(1e-3), "no update yet");
+        // Engaging 1st from neutral is a shift.
+        gearbox.update(&inputs(0.0, ClutchState::Open), 1e-4);
+        assert!(gearbox.shift_near(1e-3));
+        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.6);
+        assert_eq!(gearbox.gear_number(), 1);
+        // In 1st at 300 rpm output (900 rpm input, in the band): the minimum
+        // time in gear (1 s) runs out within the horizon only at its end.
+        let steady = inputs(300.0, ClutchState::Locked);
+        while gearbox.time_in_gear_s < gearbox.min_time_in_gear_s - 2e-3 {
+            gearbox.update(&steady, 1e-4);
+            assert!(!gearbox.shift_near(1e-3), "{}", gearbox.time_in_gear_s);
+        }
+        run(&mut gearbox, &steady, 1.5e-3);
+        assert!(gearbox.shift_near(1e-3), "{}", gearbox.time_in_gear_s);
+        run(&mut gearbox, &steady, 0.01);
+        assert!(!gearbox.shift_near(1e-3), "in the band, at constant speed");
+        // Accelerating at 1000 rpm/s output toward the 1500 rpm upshift
+        // (500 rpm output): near once the extrapolation crosses it.
+        gearbox.update(&inputs(489.9, ClutchState::Locked), 1e-4);
+        let mut speed_rpm = 490.0;
+        let mut near_at_rpm = None;
+        while gearbox.gear_number() == 1 && speed_rpm < 520.0 {
+            gearbox.update(&inputs(speed_rpm, ClutchState::Locked), 1e-4);
+            if near_at_rpm.is_none() && gearbox.shift_near(1e-3) {
+                near_at_rpm = Some(speed_rpm);
+            }
+            speed_rpm += 0.1;
+        }
+        let near_at_rpm = near_at_rpm.unwrap();
+        // 2 ms ahead at 1000 rpm/s is 2 rpm of output, 6 rpm of input.
+        assert!((498.0..500.0).contains(&near_at_rpm), "{near_at_rpm}");
     }
 }
