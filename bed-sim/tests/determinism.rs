@@ -2,6 +2,7 @@
 
 mod common;
 
+use bed_sim::config::Physics;
 use bed_sim::{Bed, BedInput, BedOutput};
 use common::{config, Vehicle, CONVENTIONAL, HYBRID, LOOP_DT_S};
 
@@ -51,12 +52,15 @@ fn bits(output: &BedOutput) -> Vec<u64> {
 #[test]
 fn same_seed_gives_bit_identical_outputs_over_ten_seconds() {
     for text in [CONVENTIONAL, HYBRID] {
-        let config = config(text);
-        let first = run(&mut Bed::new(&config).unwrap());
-        let second = run(&mut Bed::new(&config).unwrap());
-        assert_eq!(first.len(), second.len());
-        for (step, (a, b)) in first.iter().zip(&second).enumerate() {
-            assert_eq!(bits(a), bits(b), "step {step}");
+        for physics in [Physics::Exact, Physics::Reference] {
+            let mut config = config(text);
+            config.physics = physics;
+            let first = run(&mut Bed::new(&config).unwrap());
+            let second = run(&mut Bed::new(&config).unwrap());
+            assert_eq!(first.len(), second.len());
+            for (step, (a, b)) in first.iter().zip(&second).enumerate() {
+                assert_eq!(bits(a), bits(b), "{physics:?}, step {step}");
+            }
         }
     }
 }
