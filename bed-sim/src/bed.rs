@@ -17,7 +17,8 @@
 //! `h = dt / ceil(dt · powertrain_rate_hz)`:
 //!
 //! 1. if the powertrain says it is [`Powertrain::transient`] over `h` (a
-//!    slipping clutch, a shift in progress or about to start), the sub-step
+//!    slipping clutch, the torque ramps of a shift, a shift decision or the end
+//!    of its neutral phase within the sub-step), the sub-step
 //!    is split into `ceil(h · physics_rate_hz)` fine ones, each done as
 //!    below;
 //! 2. the powertrain advances as in the reference and its `T_p`, `J_o` are

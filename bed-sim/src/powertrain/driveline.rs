@@ -104,8 +104,9 @@ impl Driveline {
         self.gearbox.in_drive()
     }
 
-    /// True while the clutch slips, or a shift is in progress or may start
-    /// within `horizon_s` (see [`crate::Powertrain::transient`]).
+    /// True while the clutch slips, or a shift is in progress (but for its
+    /// neutral phase) or may start within `horizon_s` (see
+    /// [`crate::Powertrain::transient`] and `Gearbox::shift_near`).
     pub(crate) fn transient(&self, horizon_s: f64) -> bool {
         self.gearbox.shift_near(horizon_s)
             || matches!(

@@ -176,14 +176,19 @@ impl Gearbox {
         self.shift.is_some()
     }
 
-    /// True while a shift is in progress, or when the schedule may start one
-    /// within `horizon_s`: the minimum time in gear runs out, or the schedule
+    /// True while a shift is in progress but for its neutral phase (no gear:
+    /// nothing reaches the output) up to twice `horizon_s` before its end, or
+    /// when the schedule may start a shift within `horizon_s`: the minimum
+    /// time in gear runs out, or the schedule
     /// would shift at the output speed extrapolated over twice the horizon
     /// with its rate of change in the last update (the inputs of the last
     /// update otherwise).
     pub(crate) fn shift_near(&self, horizon_s: f64) -> bool {
-        if self.shift.is_some() {
-            return true;
+        if let Some(shift) = self.shift {
+            // Neutral ends (a gear engages, or a shift into neutral is over) at the same time.
+            let neutral_end_s = self.shift_time_s - self.torque_ramp_time_s;
+            return self.phase() != Some(ShiftPhase::Neutral)
+                || neutral_end_s - shift.elapsed_s <= 2.0 * horizon_s;
         }
         let Some(last) = self.last else {
             return false;
@@ -435,10 +440,19 @@ mod tests {
     fn says_when_a_shift_is_near() {
         let mut gearbox = gearbox();
         assert!(!gearbox.shift_near(1e-3), "no update yet");
-        // Engaging 1st from neutral is a shift.
+        // Engaging 1st from neutral: the neutral phase (0.1 .. 0.5 s) is not
+        // transient until 2 ms before its end, the torque ramp-up is.
         gearbox.update(&inputs(0.0, ClutchState::Open), 1e-4);
+        assert_eq!(gearbox.phase(), Some(ShiftPhase::Neutral));
+        assert!(!gearbox.shift_near(1e-3));
+        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.397);
+        assert!(!gearbox.shift_near(1e-3));
+        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.002);
         assert!(gearbox.shift_near(1e-3));
-        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.6);
+        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.05);
+        assert_eq!(gearbox.phase(), Some(ShiftPhase::TorqueUp));
+        assert!(gearbox.shift_near(1e-3));
+        run(&mut gearbox, &inputs(0.0, ClutchState::Open), 0.2);
         assert_eq!(gearbox.gear_number(), 1);
         // In 1st at 300 rpm output (900 rpm input, in the band): the minimum
         // time in gear (1 s) runs out within the horizon only at its end.
