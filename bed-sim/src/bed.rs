@@ -288,13 +288,7 @@ impl Bed {
                 .shaft
                 .torque_nm(self.output_speed_rad_s, self.dyno.speed_rad_s());
             self.load_cell.filter(shaft_torque_nm, span.coefficient);
-            self.observe(
-                shaft_torque_nm,
-                load.acceleration_rad_s2,
-                substep + 1.0,
-                h,
-                status,
-            );
+            self.observe(shaft_torque_nm, load, substep + 1.0, h, status);
         }
         shaft_torque_nm
     }
@@ -346,13 +340,7 @@ impl Bed {
         self.shaft.set_twist_rad(end[index::TWIST]);
         self.load_cell.set_filtered_nm(end[index::FILTERED]);
         let shaft_torque_nm = self.linear.shaft_torque_nm(&end);
-        self.observe(
-            shaft_torque_nm,
-            load.acceleration_rad_s2,
-            substep + 1.0,
-            h,
-            status,
-        );
+        self.observe(shaft_torque_nm, load, substep + 1.0, h, status);
         shaft_torque_nm
     }
 
@@ -362,7 +350,7 @@ impl Bed {
     fn observe(
         &mut self,
         shaft_torque_nm: f64,
-        acceleration: f64,
+        load: &Load,
         next_substep: f64,
         h: f64,
         status: &mut u32,
@@ -373,7 +361,7 @@ impl Bed {
         if self.dyno.speed_rad_s().abs() > self.max_speed_rad_s {
             *status |= BedOutput::SPEED_OVERRANGE;
         }
-        let (next_reference, _) = self.reference(acceleration, next_substep * h);
+        let (next_reference, _) = self.reference(load.acceleration_rad_s2, next_substep * h);
         if (next_reference - self.dyno.speed_rad_s()).abs() > self.fault_speed_error_rad_s {
             self.fault_time_s += h;
         } else {
