@@ -1,6 +1,7 @@
 //! The torque flange on the shaft: a first-order low-pass (discretized
-//! exactly at the physics rate), additive Gaussian noise per reading, and
-//! saturation at the measuring range.
+//! exactly per sub-step of the reference integrator; the exact physics
+//! advances it as part of the linear system, module `linear`), additive
+//! Gaussian noise per reading, and saturation at the measuring range.
 
 use std::f64::consts::TAU;
 
