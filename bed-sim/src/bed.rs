@@ -38,9 +38,13 @@
 
 use crate::config::{BedConfig, ConfigError, Physics};
 use crate::dyno::Dyno;
+use crate::fault::PlantFaults;
 use crate::linear::{self, LinearPlant};
 use crate::load_cell::LoadCell;
-use crate::powertrain::{self, Powertrain, PowertrainCommand};
+use crate::powertrain::{
+    self, Conditions, Powertrain, PowertrainCommand, Precondition, PreconditionError,
+    PreconditionStatus,
+};
 use crate::shaft::Shaft;
 use crate::telemetry::Telemetry;
 use crate::units::rpm_to_rad_s;
@@ -118,6 +122,9 @@ pub struct Bed {
     time_s: f64,
     fault_time_s: f64,
     not_ready: bool,
+    /// Fault injection (see [`Bed::set_faults`]): the dyno's torque limit and the factor on
+    /// the powertrain's driving torque.
+    faults: PlantFaults,
     output: BedOutput,
 }
 
@@ -164,6 +171,7 @@ impl Bed {
             time_s: 0.0,
             fault_time_s: 0.0,
             not_ready: false,
+            faults: PlantFaults::NONE,
             output: BedOutput::default(),
         };
         bed.output.telemetry = bed.powertrain.telemetry();
@@ -260,7 +268,7 @@ impl Bed {
     fn powertrain_load(&mut self, command: &PowertrainCommand, acceleration: f64, h: f64) -> Load {
         let state = self.powertrain.step(command, self.output_speed_rad_s, h);
         Load {
-            torque_nm: state.output_torque_nm,
+            torque_nm: self.faults.powertrain_torque_nm(state.output_torque_nm),
             inertia_kgm2: state.output_inertia_kgm2.max(self.min_output_inertia_kgm2),
             acceleration_rad_s2: acceleration,
         }
@@ -279,7 +287,9 @@ impl Bed {
                 self.reference(load.acceleration_rad_s2, substep * h);
             let dyno_speed = self.dyno.speed_rad_s();
             let shaft_nm = self.shaft.torque_nm(self.output_speed_rad_s, dyno_speed);
-            let dyno_nm = self.dyno.control(reference, reference_acceleration, h);
+            let dyno_nm =
+                self.faults
+                    .dyno_torque_nm(self.dyno.control(reference, reference_acceleration, h));
             self.output_speed_rad_s += h * (load.torque_nm - shaft_nm) / load.inertia_kgm2;
             self.dyno.accelerate(shaft_nm, dyno_nm, h);
             self.shaft
@@ -295,8 +305,9 @@ impl Bed {
 
     /// Advances the linear part over sub-step `substep` of length `h` by its
     /// exact discretisation under `load`, or with the reference integrator
-    /// at `physics_rate_hz` when the dyno torque would be beyond its limit or
-    /// change faster than its rate limit at either end of the sub-step;
+    /// at `physics_rate_hz` when the dyno torque would be beyond its limit
+    /// (or an injected one) or change faster than its rate limit at either
+    /// end of the sub-step;
     /// returns the shaft torque at the end.
     fn integrate_exact(&mut self, load: &Load, substep: f64, h: f64, status: &mut u32) -> f64 {
         let (start_reference, _) = self.reference(load.acceleration_rad_s2, substep * h);
@@ -321,7 +332,9 @@ impl Bed {
             && start_torque.abs() <= max_torque
             && end_torque.abs() <= max_torque
             && (start_torque - self.dyno.torque_nm()).abs() <= max_change
-            && (end_torque - start_torque).abs() <= max_change;
+            && (end_torque - start_torque).abs() <= max_change
+            && self.faults.dyno_torque_nm(start_torque) == start_torque
+            && self.faults.dyno_torque_nm(end_torque) == end_torque;
         if !within_limits {
             let count = substeps(h, self.physics_rate_hz);
             let h_s = h / count;
@@ -385,6 +398,12 @@ impl Bed {
         }
     }
 
+    /// Injects plant faults from the next step on: the dyno's torque limited, the
+    /// powertrain's driving torque derated ([`PlantFaults::NONE`]: none).
+    pub fn set_faults(&mut self, faults: PlantFaults) {
+        self.faults = faults;
+    }
+
     /// The outputs of the last step (before the first: the initial state).
     pub fn output(&self) -> &BedOutput {
         &self.output
@@ -395,6 +414,26 @@ impl Bed {
     /// allows).
     pub fn rated_power_w(&self) -> f64 {
         self.powertrain.rated_power_w()
+    }
+
+    /// Starts a preconditioning command on the powertrain (see
+    /// [`Precondition`]); drive the bed until [`Bed::precondition_status`]
+    /// is `Done`.
+    ///
+    /// # Errors
+    /// A [`PreconditionError`] if the powertrain cannot run the command now.
+    pub fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
+        self.powertrain.precondition(command)
+    }
+
+    /// Where the last preconditioning command is.
+    pub fn precondition_status(&self) -> PreconditionStatus {
+        self.powertrain.precondition_status()
+    }
+
+    /// The powertrain's state beyond the telemetry (thermal state, fuel).
+    pub fn conditions(&self) -> Conditions {
+        self.powertrain.conditions()
     }
 
     /// The set-point at `elapsed_s` into the step and its acceleration,

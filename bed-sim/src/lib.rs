@@ -1,7 +1,8 @@
 //! `bed-sim`: a simulated powertrain test bed for the powertrain method of
 //! UNECE gtr No. 4 Annex 10 — a dynamometer under speed control, an elastic
-//! shaft with a load cell, and a simulated conventional or P2 parallel-hybrid
-//! truck powertrain behind it.
+//! shaft with a load cell, and a simulated conventional, P2 parallel-hybrid
+//! or serial-hybrid powertrain behind it (component models after report
+//! 2.3; preconditioning commands for the procedures: [`Bed::precondition`]).
 //!
 //! The library is a pure, deterministic, sans-I/O plant: no clock, threads,
 //! sockets or files (its `clippy.toml` rejects them, and it does not depend on Zenoh; the
@@ -17,6 +18,9 @@
 //! [`realtime`] is the real-time bed's policy as a tick state machine ([`realtime::BedLoop`]):
 //! set-point timeout, daemon token loss, safe-stop ramp and resume, with time as an input.
 //!
+//! [`fault`] is fault injection as data: the `[faults]` table and the run-time JSON, validated,
+//! and the injector that changes measurements and the plant in a fault's window of bed time.
+//!
 //! Units are SI and carried in the names (`torque_nm`, `speed_rad_s`,
 //! `time_s`); rpm appears only in configuration fields named `*_rpm`.
 //!
@@ -28,6 +32,7 @@
 mod bed;
 pub mod config;
 mod dyno;
+pub mod fault;
 mod linear;
 mod load_cell;
 mod noise;
@@ -39,5 +44,8 @@ mod units;
 
 pub use bed::{Bed, BedInput, BedOutput};
 pub use config::{BedConfig, ConfigError};
-pub use powertrain::{Powertrain, PowertrainCommand, PowertrainState};
+pub use powertrain::{
+    Conditions, Powertrain, PowertrainCommand, PowertrainState, Precondition, PreconditionError,
+    PreconditionStatus,
+};
 pub use telemetry::Telemetry;

@@ -1,8 +1,10 @@
 //! Shared parts of the integration tests: the shipped bed configurations, the C-WTVC
 //! controller the tests drive, its recording metadata, and [`pair`], the harness that runs
-//! both real-time tick state machines over a simulated link on a mock clock.
+//! both real-time tick state machines over a simulated link on a mock clock; [`runs`], the short
+//! runs of the fault-injection tests.
 
 pub mod pair;
+pub mod runs;
 
 use bed_sim::{Bed, BedConfig};
 use ptbd::catalog::{self, Purpose};
@@ -18,6 +20,13 @@ use ptbd_core::vehicle::GenericVehicle;
 pub const CONVENTIONAL: &str = include_str!("../../configs/bed-sim/conventional.toml");
 /// The shipped parallel-hybrid bed.
 pub const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
+
+/// The shipped 130 kW parallel-hybrid truck (report 9.2.2).
+pub const HYBRID_TRUCK: &str = include_str!("../../configs/bed-sim/parallel-hybrid-truck.toml");
+/// The shipped 193 kW parallel-hybrid bus (report 9.2.1).
+pub const HYBRID_BUS: &str = include_str!("../../configs/bed-sim/parallel-hybrid-bus.toml");
+/// The shipped 145 kW serial-hybrid bus limited to 64 km/h (report 9.2.3).
+pub const SERIAL_BUS: &str = include_str!("../../configs/bed-sim/serial-hybrid-bus.toml");
 
 /// A shipped bed configuration, parsed.
 pub fn bed_config(text: &str) -> BedConfig {
@@ -61,6 +70,33 @@ pub fn controller(schedule: Schedule, rated_power_kw: f64, dt_s: f64) -> Control
         dt_s,
     )
     .expect("valid controller")
+}
+
+/// Runs `controller` to its end against `link` in virtual time (lock-step: the daemon's
+/// runner and `LoopCore`, default loop options, no recording), as `mode` on bed `bed`.
+pub fn run_lockstep(
+    controller: &mut Controller,
+    link: &mut dyn ptbd::link::BedLink,
+    mode: &str,
+    bed: &str,
+) -> ptbd::summary::Summary {
+    let info = ptbd::runner::RunInfo {
+        mode: mode.into(),
+        bed: bed.into(),
+        rate_hz: 1.0 / controller.dt_s(),
+        run_id: ptbd::runner::new_run_id(),
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    ptbd::runner::run(
+        controller,
+        link,
+        &info,
+        &ptbd_core::realtime::RealtimeOptions::default(),
+        &stop,
+        None,
+        |_| {},
+    )
+    .expect("the run ends")
 }
 
 /// The recording metadata of a run of [`controller`] (replayable).

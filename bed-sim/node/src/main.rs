@@ -1,6 +1,6 @@
 //! `bed-sim`: the simulated bed as its own process on Zenoh.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -39,10 +39,11 @@ struct Args {
     /// Bed id in the key expressions (`ptb/v1/<id>/...`).
     #[arg(long, default_value = "bed1")]
     bed_id: String,
-    /// Zenoh endpoints to connect to (the daemon listens on tcp/127.0.0.1:7447 by default).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// Zenoh endpoints to connect to, over the configuration's `[zenoh]` section (without
+    /// either: tcp/127.0.0.1:7447, where the daemon listens by default).
+    #[arg(long)]
     connect: Vec<String>,
-    /// Zenoh endpoints to listen on.
+    /// Zenoh endpoints to listen on, over the configuration's `[zenoh]` section.
     #[arg(long)]
     listen: Vec<String>,
     /// Lock-step (virtual time) or real time.
@@ -72,6 +73,75 @@ struct Args {
     /// Real time: deceleration of the bed's own safe-stop ramp, rad/s².
     #[arg(long, default_value_t = RealtimeOptions::default().safe_stop_decel_rad_s2)]
     safe_stop_decel_rad_s2: f64,
+    /// The restart after a crash fault (set by the crashing bed-sim for its successor): wait
+    /// this long, s, then serve with the same arguments, without the configured crash faults.
+    #[arg(long)]
+    restart_delay_s: Option<f64>,
+}
+
+/// Exit code of a bed-sim that a crash fault ended.
+const EXIT_CRASHED: i32 = 3;
+
+/// A crash fault: a successor started if it asks for a restart (`--restart-delay-s`, the same
+/// arguments otherwise), then the process ends at once with [`EXIT_CRASHED`], without a goodbye:
+/// `_exit` runs no destructor, so no liveliness token is undeclared and no session closed (the
+/// peers see the connection drop, as after a real crash).
+fn crash(restart_after_s: Option<f64>) -> ! {
+    if let Some(delay_s) = restart_after_s {
+        let mut args: Vec<std::ffi::OsString> = Vec::new();
+        let mut skip = false;
+        for arg in std::env::args_os().skip(1) {
+            if std::mem::take(&mut skip) {
+                continue;
+            }
+            if arg == "--restart-delay-s" {
+                skip = true;
+                continue;
+            }
+            if arg.to_string_lossy().starts_with("--restart-delay-s=") {
+                continue;
+            }
+            args.push(arg);
+        }
+        args.push("--restart-delay-s".into());
+        args.push(delay_s.to_string().into());
+        let spawned = std::env::current_exe()
+            .and_then(|exe| std::process::Command::new(exe).args(&args).spawn());
+        match spawned {
+            Ok(child) => eprintln!(
+                "bed-sim: crash; restarting as process {} in {delay_s} s",
+                child.id()
+            ),
+            Err(e) => eprintln!("bed-sim: crash; the restart failed: {e}"),
+        }
+    }
+    // SAFETY: `_exit` ends the process at once; nothing runs after it.
+    unsafe { libc::_exit(EXIT_CRASHED) }
+}
+
+/// The session: the configuration's `[zenoh]` section (a relative Zenoh file resolved against
+/// the configuration's directory), with the endpoints given on the command line over it.
+fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig, String> {
+    let mut zenoh = match config.zenoh.clone() {
+        Some(table) => {
+            let mut zenoh: ZenohConfig = toml::Value::Table(table)
+                .try_into()
+                .map_err(|e| format!("{}: [zenoh]: {e}", args.config.display()))?;
+            zenoh.resolve_against(args.config.parent().unwrap_or(Path::new(".")));
+            zenoh
+        }
+        None => ZenohConfig::connecting(vec!["tcp/127.0.0.1:7447".into()]),
+    };
+    if !args.connect.is_empty() {
+        zenoh.connect = args.connect.clone();
+    }
+    if !args.listen.is_empty() {
+        zenoh.listen = args.listen.clone();
+    }
+    zenoh
+        .validate()
+        .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    Ok(zenoh)
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -95,15 +165,26 @@ fn run(args: &Args) -> Result<(), String> {
     }
     let text = std::fs::read_to_string(&args.config)
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
-    let config = bed_sim::BedConfig::from_toml_str(&text)
+    let mut config = bed_sim::BedConfig::from_toml_str(&text)
         .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    if let Some(delay_s) = args.restart_delay_s {
+        if !(delay_s.is_finite() && delay_s >= 0.0) {
+            return Err(format!(
+                "--restart-delay-s: must be a finite number >= 0, got {delay_s}"
+            ));
+        }
+        // The successor of a crashed bed: not the same crash again.
+        config
+            .faults
+            .inject
+            .retain(|f| f.get("fault").and_then(|k| k.as_str()) != Some("crash"));
+        eprintln!("bed-sim: restarting after a crash in {delay_s} s");
+        std::thread::sleep(std::time::Duration::from_secs_f64(delay_s));
+    }
     let mut bed =
         bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     bed.set_not_ready(args.not_ready);
-    let session = ptb_zenoh::open(&ZenohConfig {
-        listen: args.listen.clone(),
-        connect: args.connect.clone(),
-    })?;
+    let session = ptb_zenoh::open(&zenoh_section(args, &config)?)?;
     let stop = stop_on_signals()?;
     match args.clock {
         Clock::Lockstep => {
@@ -117,11 +198,13 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 &config,
                 args.not_ready,
+                Some(crash),
                 &stop,
             )?;
             eprintln!(
-                "bed-sim: {} runs, {} steps, {} probes, {} messages rejected",
-                stats.runs, stats.steps, stats.probes, stats.rejected
+                "bed-sim: {} runs, {} steps, {} probes, {} messages rejected, {} measurements \
+                 faulted",
+                stats.runs, stats.steps, stats.probes, stats.rejected, stats.faulted
             );
         }
         Clock::Realtime => {
@@ -138,16 +221,21 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 bed,
                 &options,
+                &bed_sim_node::faults::Faults {
+                    config: config.faults.clone(),
+                    crash: Some(crash),
+                },
                 &stop,
             )?;
             eprintln!(
                 "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
-                 rejected, {} safe stops",
+                 rejected, {} safe stops, {} measurements faulted",
                 stats.steps,
                 stats.measurements,
                 stats.setpoints_received,
                 stats.rejected,
-                stats.safe_stops
+                stats.safe_stops,
+                stats.faulted
             );
         }
     }

@@ -32,6 +32,7 @@
 mod error;
 mod powertrain;
 pub(crate) mod rules;
+mod storage;
 
 use std::f64::consts::TAU;
 
@@ -39,9 +40,11 @@ use serde::{Deserialize, Serialize};
 
 pub use error::ConfigError;
 pub use powertrain::{
-    BatteryConfig, ClutchConfig, EmachineConfig, EngineConfig, GearboxConfig, HybridConfig,
-    PowertrainConfig, StrategyConfig,
+    ClutchConfig, EfficiencyMapConfig, EmachineConfig, EngineBoostConfig, EngineConfig,
+    EngineThermalConfig, FuelMapConfig, GearboxConfig, HybridConfig, PowertrainConfig,
+    SerialHybridConfig, SerialStrategyConfig, StrategyConfig,
 };
+pub use storage::{BatteryConfig, CapacitorConfig, RcConfig};
 
 use rules::{join, non_negative, positive, require, within};
 
@@ -83,6 +86,13 @@ pub struct BedConfig {
     pub load_cell: LoadCellConfig,
     /// The powertrain behind the shaft.
     pub powertrain: PowertrainConfig,
+    /// The `[zenoh]` section of the `bed-sim` process (endpoints, a Zenoh JSON5 file): read by
+    /// the process, ignored by the simulation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<toml::Table>,
+    /// Faults to inject into every run (none by default; see [`crate::fault`]).
+    #[serde(default)]
+    pub faults: crate::fault::FaultsConfig,
 }
 
 fn default_physics_rate_hz() -> f64 {
@@ -185,7 +195,8 @@ impl BedConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.validate_bed()?;
         self.powertrain.validate()?;
-        self.check_integration_stability(self.powertrain.output_inertia_kgm2)
+        self.check_integration_stability(self.powertrain.output_inertia_kgm2)?;
+        self.faults.faults().map(|_| ())
     }
 
     /// Checks the sections of the bed itself (all but `powertrain`).
