@@ -1,6 +1,7 @@
 //! The torque flange on the shaft: a first-order low-pass (discretized
-//! exactly at the physics rate), additive Gaussian noise per reading, and
-//! saturation at the measuring range.
+//! exactly per sub-step of the reference integrator; the exact physics
+//! advances it as part of the linear system, module `linear`), additive
+//! Gaussian noise per reading, and saturation at the measuring range.
 
 use std::f64::consts::TAU;
 
@@ -38,6 +39,17 @@ impl LoadCell {
     /// coefficient from [`LoadCell::coefficient`].
     pub(crate) fn filter(&mut self, true_torque_nm: f64, coefficient: f64) {
         self.filtered_nm += coefficient * (true_torque_nm - self.filtered_nm);
+    }
+
+    /// The filter output in N·m (no noise, no saturation).
+    pub(crate) fn filtered_nm(&self) -> f64 {
+        self.filtered_nm
+    }
+
+    /// Sets the filter output after a sub-step integrated outside (module
+    /// `linear`).
+    pub(crate) fn set_filtered_nm(&mut self, filtered_nm: f64) {
+        self.filtered_nm = filtered_nm;
     }
 
     /// True if `true_torque_nm` is beyond the measuring range.

@@ -83,6 +83,10 @@ impl Powertrain for ConventionalPowertrain {
         self.driveline.ready()
     }
 
+    fn transient(&self, horizon_s: f64) -> bool {
+        self.driveline.transient(horizon_s)
+    }
+
     fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
         self.conditioner
             .start(command, self.driveline.engine_mut(), None)

@@ -182,6 +182,10 @@ impl Powertrain for ParallelHybridPowertrain {
         self.driveline.ready()
     }
 
+    fn transient(&self, horizon_s: f64) -> bool {
+        self.driveline.transient(horizon_s)
+    }
+
     fn precondition(&mut self, command: Precondition) -> Result<(), PreconditionError> {
         self.conditioner
             .start(command, self.driveline.engine_mut(), Some(&self.battery))
