@@ -7,12 +7,14 @@
 //! with feature `sim`, or over Zenoh in lock-step), [`runner`] drives a lock-step run to its
 //! end, [`realtime`] runs the loop on its own thread against a live bed, [`record`] writes and
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
-//! the core, [`serve`] is the daemon as a lab service (`ptbd serve`), [`summary`] is a run's
+//! the core, [`serve`] is the daemon as a lab service (`ptbd serve`), [`live`] its live view in
+//! Foxglove, [`summary`] is a run's
 //! result.
 
 pub mod catalog;
 pub mod config;
 pub mod link;
+pub mod live;
 pub mod realtime;
 pub mod record;
 pub mod replay;

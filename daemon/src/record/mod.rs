@@ -46,6 +46,7 @@ use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemet
 use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
+use crate::live::LiveFeed;
 use crate::runner::RunInfo;
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::{Controller, StepRecord};
@@ -297,15 +298,143 @@ pub enum Event {
     Transition(Transition),
 }
 
+/// A topic of the recording, and of the live view (`ptbd serve`'s `[foxglove]`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Topic {
+    /// `daemon/step`: [`StepRow`], `ptbd::Step`.
+    Step,
+    /// `powertrain/telemetry`: the protocol's message.
+    Telemetry,
+    /// `daemon/timing`: [`TickTiming`], `ptbd::Timing`.
+    Timing,
+    /// `daemon/state`: the protocol's message.
+    State,
+    /// `daemon/loop`: the protocol's message.
+    Loop,
+    /// `daemon/event`: the watchdog's safe stop (JSON).
+    Watchdog,
+    /// `daemon/warning`: a limit warning (JSON).
+    Warning,
+    /// `daemon/transition`: the service's run state machine moved (JSON).
+    Transition,
+}
+
+/// Where a topic goes and how its messages are encoded: the one source of the recording's
+/// channels and the live view's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicSchema {
+    /// The topic (`ptb/v1/<bed>/...`, the Zenoh key where there is one).
+    pub topic: String,
+    /// The schema's name (`ptbd::Step`, `ptb::DaemonState`, …).
+    pub schema_name: &'static str,
+    /// `omgidl` or `jsonschema`.
+    pub schema_encoding: &'static str,
+    /// The schema's text.
+    pub schema: &'static str,
+    /// `cdr` or `json`.
+    pub message_encoding: &'static str,
+}
+
+impl TopicSchema {
+    /// A protocol message on its key: the protocol's IDL, CDR.
+    pub fn protocol<M: Message>(bed: &str) -> Self {
+        Self {
+            topic: keys::key::<M>(bed),
+            schema_name: M::TYPE_NAME,
+            schema_encoding: "omgidl",
+            schema: ptb_protocol::IDL,
+            message_encoding: "cdr",
+        }
+    }
+
+    fn daemon(bed: &str, name: &str, schema_name: &'static str, idl: &'static str) -> Self {
+        Self {
+            topic: format!("{}/{bed}/daemon/{name}", keys::PREFIX),
+            schema_name,
+            schema_encoding: "omgidl",
+            schema: idl,
+            message_encoding: "cdr",
+        }
+    }
+
+    fn json(bed: &str, name: &str, schema_name: &'static str, schema: &'static str) -> Self {
+        Self {
+            schema_encoding: "jsonschema",
+            message_encoding: "json",
+            ..Self::daemon(bed, name, schema_name, schema)
+        }
+    }
+}
+
+impl Topic {
+    /// Every topic, in the order of the recording's channels.
+    pub const ALL: [Topic; 8] = [
+        Topic::Step,
+        Topic::Telemetry,
+        Topic::Timing,
+        Topic::State,
+        Topic::Loop,
+        Topic::Watchdog,
+        Topic::Warning,
+        Topic::Transition,
+    ];
+
+    /// The topic's name and schema for `bed`.
+    pub fn schema(self, bed: &str) -> TopicSchema {
+        match self {
+            Topic::Step => TopicSchema::daemon(bed, "step", "ptbd::Step", STEP_IDL),
+            Topic::Telemetry => TopicSchema::protocol::<PowertrainTelemetry>(bed),
+            Topic::Timing => TopicSchema::daemon(bed, "timing", "ptbd::Timing", TIMING_IDL),
+            Topic::State => TopicSchema::protocol::<DaemonState>(bed),
+            Topic::Loop => TopicSchema::protocol::<LoopStatistics>(bed),
+            Topic::Watchdog => TopicSchema::json(bed, "event", "ptbd.WatchdogEvent", EVENT_SCHEMA),
+            Topic::Warning => {
+                TopicSchema::json(bed, "warning", "ptbd.LimitWarning", WARNING_SCHEMA)
+            }
+            Topic::Transition => {
+                TopicSchema::json(bed, "transition", "ptbd.Transition", TRANSITION_SCHEMA)
+            }
+        }
+    }
+}
+
+impl Event {
+    /// The event's topic, its time (test time, s) and its message, as recorded.
+    pub fn encode(&self) -> Result<(Topic, f64, Vec<u8>), String> {
+        Ok(match self {
+            Event::Step(row) => (Topic::Step, row.time_s, cdr(row)),
+            Event::Telemetry(t) => (Topic::Telemetry, t.bed_time_s, ptb_protocol::encode(t)),
+            Event::Timing(t) => (Topic::Timing, t.time_ns as f64 / 1e9, cdr(t)),
+            Event::State(m) => (Topic::State, m.test_time_s, ptb_protocol::encode(m)),
+            Event::LoopStatistics(m) => (Topic::Loop, m.test_time_s, ptb_protocol::encode(m)),
+            Event::Watchdog(e) => (Topic::Watchdog, e.time_s, json(e)?),
+            Event::Warning(e) => (Topic::Warning, e.time_s, json(e)?),
+            Event::Transition(t) => (Topic::Transition, t.test_time_s, json(t)?),
+        })
+    }
+}
+
 /// A cheap handle for the producer side; never blocks, but for [`RecordSink::send_waiting`].
 #[derive(Clone)]
 pub struct RecordSink {
     tx: SyncSender<Event>,
     dropped: Arc<AtomicU64>,
     failed: Arc<AtomicBool>,
+    live: Option<LiveFeed>,
 }
 
 impl RecordSink {
+    /// The same sink, also offering each record to the live view (never waiting for it).
+    pub fn with_live(self, live: Option<LiveFeed>) -> Self {
+        Self { live, ..self }
+    }
+
+    fn offer_live(&self, event: &Event) {
+        if let Some(live) = &self.live {
+            live.offer(event);
+        }
+    }
+
     /// Queues an event; a full queue drops it (counted).
     pub fn send(&self, event: Event) {
         if !self.try_send(event) {
@@ -317,6 +446,7 @@ impl RecordSink {
     /// producer may wait for the disk and nothing need be dropped (never on a real-time loop).
     /// A writer that has stopped (it failed) counts the event as dropped.
     pub fn send_waiting(&self, event: Event) {
+        self.offer_live(&event);
         if self.tx.send(event).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
@@ -329,6 +459,7 @@ impl RecordSink {
 
     /// Queues an event if there is room; `false` (nothing counted) when the queue is full.
     pub fn try_send(&self, event: Event) -> bool {
+        self.offer_live(&event);
         !matches!(
             self.tx.try_send(event),
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_))
@@ -353,6 +484,10 @@ fn schedule_csv(schedule: &Schedule) -> String {
         s.push_str(&format!("{t:?},{v:?},{g:?}\n"));
     }
     s
+}
+
+fn json<T: Serialize>(value: &T) -> Result<Vec<u8>, String> {
+    serde_json::to_vec(value).map_err(|e| e.to_string())
 }
 
 fn cdr<T: Serialize>(value: &T) -> Vec<u8> {
@@ -504,69 +639,17 @@ fn write_all(
     })
     .map_err(mcap_err)?;
     let none = BTreeMap::new();
-    let mut channel = |schema: &str, encoding: &str, text: &str, topic: &str, message: &str| {
+    let mut channels = BTreeMap::new();
+    for topic in Topic::ALL {
+        let t = topic.schema(&meta.bed);
         let id = w
-            .add_schema(schema, encoding, text.as_bytes())
+            .add_schema(t.schema_name, t.schema_encoding, t.schema.as_bytes())
             .map_err(mcap_err)?;
-        w.add_channel(id, topic, message, &none).map_err(mcap_err)
-    };
-    let daemon_topic = |name: &str| format!("{}/{}/daemon/{name}", keys::PREFIX, meta.bed);
-    let step_channel = channel(
-        "ptbd::Step",
-        "omgidl",
-        STEP_IDL,
-        &daemon_topic("step"),
-        "cdr",
-    )?;
-    let telemetry_channel = channel(
-        PowertrainTelemetry::TYPE_NAME,
-        "omgidl",
-        ptb_protocol::IDL,
-        &keys::key::<PowertrainTelemetry>(&meta.bed),
-        "cdr",
-    )?;
-    let timing_channel = channel(
-        "ptbd::Timing",
-        "omgidl",
-        TIMING_IDL,
-        &daemon_topic("timing"),
-        "cdr",
-    )?;
-    let state_channel = channel(
-        DaemonState::TYPE_NAME,
-        "omgidl",
-        ptb_protocol::IDL,
-        &keys::key::<DaemonState>(&meta.bed),
-        "cdr",
-    )?;
-    let loop_channel = channel(
-        LoopStatistics::TYPE_NAME,
-        "omgidl",
-        ptb_protocol::IDL,
-        &keys::key::<LoopStatistics>(&meta.bed),
-        "cdr",
-    )?;
-    let event_channel = channel(
-        "ptbd.WatchdogEvent",
-        "jsonschema",
-        EVENT_SCHEMA,
-        &daemon_topic("event"),
-        "json",
-    )?;
-    let warning_channel = channel(
-        "ptbd.LimitWarning",
-        "jsonschema",
-        WARNING_SCHEMA,
-        &daemon_topic("warning"),
-        "json",
-    )?;
-    let transition_channel = channel(
-        "ptbd.Transition",
-        "jsonschema",
-        TRANSITION_SCHEMA,
-        &daemon_topic("transition"),
-        "json",
-    )?;
+        let channel = w
+            .add_channel(id, &t.topic, t.message_encoding, &none)
+            .map_err(mcap_err)?;
+        channels.insert(topic, channel);
+    }
     // The schemas and channels in a chunk of their own, on the disk before the first record:
     // whatever chunk is lost later, `recover` can still read the others.
     chunks.end(&mut w)?;
@@ -584,28 +667,8 @@ fn write_all(
             }
             Err(RecvTimeoutError::Disconnected) => break,
         };
-        let (channel_id, time_s, data) = match event {
-            Event::Step(row) => (step_channel, row.time_s, cdr(&row)),
-            Event::Telemetry(t) => (telemetry_channel, t.bed_time_s, ptb_protocol::encode(&t)),
-            Event::Timing(t) => (timing_channel, t.time_ns as f64 / 1e9, cdr(&t)),
-            Event::State(m) => (state_channel, m.test_time_s, ptb_protocol::encode(&m)),
-            Event::LoopStatistics(m) => (loop_channel, m.test_time_s, ptb_protocol::encode(&m)),
-            Event::Watchdog(e) => (
-                event_channel,
-                e.time_s,
-                serde_json::to_vec(&e).map_err(|e| e.to_string())?,
-            ),
-            Event::Warning(e) => (
-                warning_channel,
-                e.time_s,
-                serde_json::to_vec(&e).map_err(|e| e.to_string())?,
-            ),
-            Event::Transition(t) => (
-                transition_channel,
-                t.test_time_s,
-                serde_json::to_vec(&t).map_err(|e| e.to_string())?,
-            ),
-        };
+        let (topic, time_s, data) = event.encode()?;
+        let channel_id = channels[&topic];
         let log_time = (time_s.max(0.0) * 1e9) as u64;
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -675,6 +738,7 @@ impl Recorder {
                 tx,
                 dropped: dropped.clone(),
                 failed,
+                live: None,
             }),
             thread,
             dropped,

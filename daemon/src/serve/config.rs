@@ -57,6 +57,27 @@ fn default_state_rate_hz() -> f64 {
     20.0
 }
 
+/// The live view in Foxglove (`[foxglove]`; without the section, off).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeFoxglove {
+    /// Where the Foxglove WebSocket server listens: an IP address and port
+    /// (`127.0.0.1:8765`; port 0: any free port).
+    pub listen: String,
+}
+
+impl ServeFoxglove {
+    /// The address to listen on, or the rule `listen` breaks.
+    pub fn address(&self) -> Result<std::net::SocketAddr, String> {
+        self.listen.parse().map_err(|_| {
+            format!(
+                "foxglove.listen = {:?} must be an IP address and a port, e.g. \"127.0.0.1:8765\"",
+                self.listen
+            )
+        })
+    }
+}
+
 /// A service's configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -74,6 +95,9 @@ pub struct ServeConfig {
     /// The bed's limits; a test's own never loosen them (each run takes the stricter).
     #[serde(default)]
     pub limits: Limits,
+    /// The live view in Foxglove; `None`: off.
+    #[serde(default)]
+    pub foxglove: Option<ServeFoxglove>,
 }
 
 impl ServeConfig {
@@ -133,6 +157,9 @@ impl ServeConfig {
         if !(r.is_finite() && (1.0..=100.0).contains(&r)) {
             errors.push(format!("run.state_rate_hz = {r} must be in 1-100 Hz"));
         }
+        if let Some(Err(e)) = self.foxglove.as_ref().map(ServeFoxglove::address) {
+            errors.push(e);
+        }
         if self.run.data_dir.as_os_str().is_empty() {
             errors.push("run.data_dir must name a directory".into());
         }
@@ -163,6 +190,7 @@ mod tests {
             let c = ServeConfig::parse(text, "shipped").unwrap();
             assert_eq!(c.bed.id, "bed1");
             assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_owned()]);
+            assert_eq!(c.foxglove, None, "the live view is off unless asked for");
         }
     }
 
@@ -186,5 +214,30 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.0.contains("clock"), "{e}");
+    }
+
+    #[test]
+    fn the_live_view_listens_on_an_ip_address_and_port() {
+        let base = "[bed]\nid = \"b\"\n[run]\ndata_dir = \"x\"\n";
+        let live = ServeConfig::parse(
+            &format!("{base}[foxglove]\nlisten = \"0.0.0.0:8765\"\n"),
+            "s",
+        )
+        .unwrap()
+        .foxglove
+        .unwrap();
+        assert_eq!(live.address().unwrap().port(), 8765);
+        for listen in ["localhost:8765", "127.0.0.1", "127.0.0.1:70000", ""] {
+            let e = ServeConfig::parse(
+                &format!("{base}[foxglove]\nlisten = {listen:?}\n"),
+                "s.toml",
+            )
+            .unwrap_err()
+            .0;
+            assert_eq!(
+                e,
+                format!("s.toml: foxglove.listen = {listen:?} must be an IP address and a port, e.g. \"127.0.0.1:8765\"")
+            );
+        }
     }
 }

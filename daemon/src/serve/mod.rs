@@ -34,6 +34,7 @@ use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
 use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, RunConfig};
 use crate::link::lockstep::ZenohLockstep;
+use crate::live::{Live, LiveFeed};
 use crate::record::{report, Event, RecordSink, Recorder, RunMeta, Transition};
 use crate::runner::{self, new_run_id, RunInfo};
 use crate::summary::{RecordingInfo, Summary};
@@ -72,18 +73,24 @@ struct RunOutcome {
 }
 
 /// What the service and a run's thread share.
-#[derive(Default)]
 struct RunShared {
     /// The run's recording, until its thread closes it (the service records its transitions).
     recording: Mutex<Option<RecordSink>>,
     /// Why a stop is in progress, if one is.
     stopping: Mutex<Option<StopCause>>,
+    /// The live view, if the service has one.
+    live: Option<LiveFeed>,
 }
 
 impl RunShared {
+    /// Records a transition of the run, and shows it live.
     fn record(&self, t: Transition) {
+        let event = Event::Transition(t);
+        if let Some(live) = &self.live {
+            live.offer(&event);
+        }
         if let Some(sink) = self.recording.lock().ok().as_ref().and_then(|s| s.as_ref()) {
-            sink.send(Event::Transition(t));
+            sink.send(event);
         }
     }
 }
@@ -170,6 +177,8 @@ struct Service {
     probe_sequence: u64,
     /// SIGINT/SIGTERM arrived: no new run.
     shutting_down: bool,
+    /// The live view's feed, if `[foxglove]` asks for one.
+    live: Option<LiveFeed>,
 }
 
 /// Runs the service until `stop` is set (then: a running test's controlled stop, its
@@ -195,6 +204,17 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
             }
         })
         .map_err(e)?
+    };
+    let live = match &config.foxglove {
+        Some(f) => Some(
+            Live::start(
+                f.address().map_err(|e| anyhow::anyhow!(e))?,
+                &session,
+                &bed_id,
+            )
+            .map_err(|e| anyhow::anyhow!(e))?,
+        ),
+        None => None,
     };
     let run_state = Arc::new(Mutex::new(None));
     let _states = {
@@ -235,6 +255,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         run_state,
         probe_sequence: 0,
         shutting_down: false,
+        live: live.as_ref().map(Live::feed),
     };
     tracing::info!(
         bed = bed_id,
@@ -245,6 +266,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         "serving"
     );
     service.run(&rx, stop);
+    drop(live);
     tracing::info!(bed = bed_id, "service stopped");
     Ok(())
 }
@@ -330,17 +352,20 @@ impl Service {
             from.name(),
             to.name()
         );
+        let transition = Transition {
+            from: from.name().to_owned(),
+            to: to.name().to_owned(),
+            cause: why.to_owned(),
+            test_time_s: self.test_time_s(),
+            run_id: self.run_id,
+        };
         if let Some(active) = &self.active {
             if let Ok(mut stopping) = active.shared.stopping.lock() {
                 *stopping = self.machine.stopping();
             }
-            active.shared.record(Transition {
-                from: from.name().to_owned(),
-                to: to.name().to_owned(),
-                cause: why.to_owned(),
-                test_time_s: self.test_time_s(),
-                run_id: self.run_id,
-            });
+            active.shared.record(transition);
+        } else if let Some(live) = &self.live {
+            live.offer(&Event::Transition(transition));
         }
     }
 
@@ -570,6 +595,7 @@ impl Service {
         let shared = Arc::new(RunShared {
             recording: Mutex::new(recorder.sink()),
             stopping: Mutex::new(None),
+            live: self.live.clone(),
         });
         let stop = Arc::new(AtomicBool::new(false));
         let job = RunJob {
@@ -709,7 +735,11 @@ impl RunJob {
             limits: self.serve.limits.stricter(&self.config.limits),
             ..self.serve.realtime.clone()
         };
-        let sink = self.recorder.sink();
+        // The loop's records are offered to the live view too (never waited for).
+        let sink = self
+            .recorder
+            .sink()
+            .map(|s| s.with_live(self.shared.live.clone()));
         let outcome = match self.clock {
             ServeClock::Realtime => crate::realtime::run(
                 self.controller.clone(),

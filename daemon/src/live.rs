@@ -1,0 +1,187 @@
+//! Edge: the live view of `ptbd serve` (`[foxglove] listen`): the official Foxglove SDK's
+//! WebSocket server, so a lab engineer plots a run live in Foxglove with no tool of ours.
+//!
+//! It publishes the recording's topics with the recording's schemas ([`record::Topic`]) and,
+//! beside them, the bed's set-points, measurements and pedals (the protocol's IDL, CDR):
+//! - the protocol's messages on their Zenoh keys (set-point, measurement, pedals, telemetry,
+//!   state, loop statistics) come from Zenoh subscriptions of the service's session, validated
+//!   and re-encoded as the recording stores them, logged on Zenoh's threads;
+//! - the records that never go over Zenoh (steps, tick timing, the watchdog's event, limit
+//!   warnings) come from the run's recording sink ([`LiveFeed`], a bounded queue it offers each
+//!   such record to and never waits for); the service's transitions, in every state, from the
+//!   service. A thread of its own encodes them as the recording does and logs them.
+//!
+//! Nothing here runs on a control loop's thread, and nothing here can make one wait: the
+//! feed drops when full, and the server keeps a bounded backlog per client that drops its
+//! oldest messages for a slow client ([`BACKLOG`]).
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::sync::Arc;
+
+use foxglove::{ChannelBuilder, Context, RawChannel, Schema, WebSocketServer};
+use ptb_protocol::{
+    DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics, Message,
+    PowertrainTelemetry,
+};
+use zenoh::pubsub::Subscriber;
+use zenoh::Session;
+
+use crate::record::{Event, Topic, TopicSchema};
+
+/// Messages the server keeps per client before it drops the oldest (about 1.5 s of a 1 kHz
+/// run's six per-tick topics).
+pub const BACKLOG: usize = 8192;
+/// Records the feed holds for the live thread before it drops.
+const FEED_LEN: usize = 8192;
+
+/// The recording's topics the feed carries (the others come from Zenoh).
+const FED: [Topic; 5] = [
+    Topic::Step,
+    Topic::Timing,
+    Topic::Watchdog,
+    Topic::Warning,
+    Topic::Transition,
+];
+
+/// Where records reach the live view: offered, never waited for (a full queue drops, counted).
+#[derive(Clone)]
+pub struct LiveFeed {
+    tx: SyncSender<Event>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl LiveFeed {
+    /// Offers `event` if its topic is one the feed carries (not one the live view has from
+    /// Zenoh); a full queue drops it.
+    pub fn offer(&self, event: &Event) {
+        let fed = matches!(
+            event,
+            Event::Step(_)
+                | Event::Timing(_)
+                | Event::Watchdog(_)
+                | Event::Warning(_)
+                | Event::Transition(_)
+        );
+        if fed && self.tx.try_send(event.clone()).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Records dropped because the feed was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+}
+
+/// The running live view; dropping it stops the server.
+pub struct Live {
+    server: Option<foxglove::WebSocketServerHandle>,
+    feed: LiveFeed,
+    _subscribers: Vec<Subscriber<()>>,
+}
+
+fn channel(context: &Arc<Context>, t: &TopicSchema) -> Result<Arc<RawChannel>, String> {
+    ChannelBuilder::new(&t.topic)
+        .context(context)
+        .schema(Schema::new(
+            t.schema_name,
+            t.schema_encoding,
+            t.schema.as_bytes(),
+        ))
+        .message_encoding(t.message_encoding)
+        .build_raw()
+        .map_err(|e| format!("foxglove channel {}: {e}", t.topic))
+}
+
+/// Logs every valid `M` of `bed` on its channel, as the recording encodes it.
+fn relay<M: Message>(
+    context: &Arc<Context>,
+    session: &Session,
+    bed: &str,
+) -> Result<Subscriber<()>, String> {
+    let channel = channel(context, &TopicSchema::protocol::<M>(bed))?;
+    ptb_zenoh::subscribe::<M>(session, bed, move |m| {
+        if let Ok(m) = m {
+            channel.log(&ptb_protocol::encode(&m));
+        }
+    })
+    .map_err(|e| format!("zenoh: {e}"))
+}
+
+/// The live thread: every fed record encoded as the recording does, then logged.
+fn log_fed(rx: Receiver<Event>, channels: BTreeMap<Topic, Arc<RawChannel>>) {
+    for event in rx {
+        match event.encode() {
+            Ok((topic, _, data)) => {
+                if let Some(c) = channels.get(&topic) {
+                    c.log(&data);
+                }
+            }
+            Err(e) => tracing::warn!("live view: cannot encode a record: {e}"),
+        }
+    }
+}
+
+impl Live {
+    /// Starts the server on `listen` with the topics of bed `bed`, fed by `session`.
+    pub fn start(listen: SocketAddr, session: &Session, bed: &str) -> Result<Self, String> {
+        let context = Context::new();
+        let mut channels = BTreeMap::new();
+        for topic in FED {
+            channels.insert(topic, channel(&context, &topic.schema(bed))?);
+        }
+        let subscribers = vec![
+            relay::<DynoSetpoint>(&context, session, bed)?,
+            relay::<DynoMeasurement>(&context, session, bed)?,
+            relay::<DriverPedals>(&context, session, bed)?,
+            relay::<PowertrainTelemetry>(&context, session, bed)?,
+            relay::<DaemonState>(&context, session, bed)?,
+            relay::<LoopStatistics>(&context, session, bed)?,
+        ];
+        let (tx, rx) = sync_channel(FEED_LEN);
+        std::thread::Builder::new()
+            .name("ptbd-live".into())
+            .spawn(move || log_fed(rx, channels))
+            .map_err(|e| format!("cannot start the live view's thread: {e}"))?;
+        let server = WebSocketServer::new()
+            .name(format!("ptbd {bed}"))
+            .bind(listen.ip().to_string(), listen.port())
+            .context(&context)
+            .message_backlog_size(BACKLOG)
+            .start_blocking()
+            .map_err(|e| format!("foxglove.listen = \"{listen}\": cannot serve: {e}"))?;
+        tracing::info!(
+            "live view: Foxglove WebSocket on ws://{}:{}",
+            listen.ip(),
+            server.port()
+        );
+        Ok(Self {
+            server: Some(server),
+            feed: LiveFeed {
+                tx,
+                dropped: Arc::new(AtomicU64::new(0)),
+            },
+            _subscribers: subscribers,
+        })
+    }
+
+    /// The feed for the records that do not go over Zenoh.
+    pub fn feed(&self) -> LiveFeed {
+        self.feed.clone()
+    }
+}
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        if let Some(server) = self.server.take() {
+            server.stop().wait_blocking();
+        }
+        let dropped = self.feed.dropped();
+        if dropped > 0 {
+            tracing::warn!("live view: {dropped} records dropped (the feed was full)");
+        }
+    }
+}
