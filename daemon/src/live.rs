@@ -79,6 +79,8 @@ impl LiveFeed {
 /// The running live view; dropping it stops the server.
 pub struct Live {
     server: Option<foxglove::WebSocketServerHandle>,
+    /// The channels' context: dropping it closes them.
+    _context: Arc<Context>,
     feed: LiveFeed,
     _subscribers: Vec<Subscriber<()>>,
 }
@@ -160,6 +162,7 @@ impl Live {
         );
         Ok(Self {
             server: Some(server),
+            _context: context,
             feed: LiveFeed {
                 tx,
                 dropped: Arc::new(AtomicU64::new(0)),

@@ -23,6 +23,11 @@ const SCHEDULE: &str =
 
 /// A service for bed `bed` on `endpoint` with `clock`, its data in `dir/data`.
 fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
+    serve_with(dir, bed, endpoint, clock, "")
+}
+
+/// [`serve`], with `extra` TOML at the end of its configuration.
+fn serve_with(dir: &Path, bed: &str, endpoint: &str, clock: &str, extra: &str) -> Proc {
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
@@ -30,7 +35,7 @@ fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
              data_dir = \"data\"\nstate_rate_hz = 20\n\
              # A stall of this VM (60-90 ms seen) must not fault a run; a killed bed must.\n\
-             [realtime]\nmax_measurement_age_ms = 500\n"
+             [realtime]\nmax_measurement_age_ms = 500\n{extra}"
         ),
     )
     .unwrap();
@@ -179,6 +184,168 @@ fn numbers(summary: &Value) -> Vec<(String, Value)> {
     .iter()
     .map(|k| (k.to_string(), summary[*k].clone()))
     .collect()
+}
+
+/// `load`, `arm`, `start` and `wait` of the test file `test`; the run's result.
+fn load_arm_start_wait(bed: &str, endpoint: &str, test: &Path) -> Value {
+    ok(&ctl(bed, endpoint, &["load", test.to_str().unwrap()]));
+    ok(&ctl(bed, endpoint, &["arm"]));
+    ok(&ctl(bed, endpoint, &["start"]));
+    let o = ctl(bed, endpoint, &["wait", "--timeout-s", "120"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// `tools/foxglove-check/<script>` run by Node with `args`.
+fn foxglove_tool(script: &str, args: &[&str]) -> Command {
+    let tool = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/foxglove-check");
+    assert!(
+        tool.join("node_modules/ws").is_dir() && tool.join("node_modules/@mcap/core").is_dir(),
+        "run `npm ci --prefix tools/foxglove-check` (as .ci/run does)"
+    );
+    let mut c = Command::new("node");
+    c.arg(tool.join(script)).args(args);
+    c
+}
+
+#[test]
+fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
+    let dir = scratch("serve-foxglove");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv4";
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let _service = serve_with(
+        &dir,
+        bed,
+        &endpoint,
+        "lockstep",
+        &format!("[foxglove]\nlisten = \"127.0.0.1:{port}\"\n"),
+    );
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &[]);
+    // Foxglove's protocol over a real WebSocket: subscribed to every channel before the run.
+    let mut client = foxglove_tool("live.mjs", &[&format!("ws://127.0.0.1:{port}")])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node");
+    let mut out = std::io::BufReader::new(client.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    assert_eq!(line.trim(), r#"{"subscribed":11}"#, "{line}");
+    std::thread::sleep(Duration::from_secs(2));
+    let test = test_config(&dir, "short", SCHEDULE, 100.0);
+    let result = load_arm_start_wait(bed, &endpoint, &test);
+    assert_eq!(result["valid"], true, "{result}");
+    let run_id: u64 = result["run_id"].as_str().unwrap().parse().unwrap();
+    // The idle states after the run, then the client's account.
+    wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_secs(1));
+    drop(client.stdin.take());
+    let status = client.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut client.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{stderr}");
+    line.clear();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    let live: Value = serde_json::from_str(&line).unwrap();
+    let counts: Vec<String> = live
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(t, v)| format!("{t}: {}", v["count"]))
+        .collect();
+    println!("received live: {}", counts.join(", "));
+
+    // The same run as Foxglove decodes it from the recording.
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    let o = foxglove_tool(
+        "check.mjs",
+        &[run_dir.join("recording.mcap").to_str().unwrap()],
+    )
+    .output()
+    .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let recorded: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let topic = |name: &str| format!("ptb/v1/{bed}/{name}");
+    let topics: Vec<&String> = live.as_object().unwrap().keys().collect();
+    let mut expected: Vec<String> = [
+        "daemon/step",
+        "daemon/timing",
+        "daemon/event",
+        "daemon/warning",
+        "daemon/transition",
+        "dyno/setpoint",
+        "dyno/measurement",
+        "driver/pedals",
+        "powertrain/telemetry",
+        "daemon/state",
+        "daemon/loop",
+    ]
+    .iter()
+    .map(|t| topic(t))
+    .collect();
+    expected.sort();
+    assert_eq!(topics, expected.iter().collect::<Vec<_>>());
+    // Every recorded topic is live with the recording's schema and encodings.
+    for (name, r) in recorded.as_object().unwrap() {
+        for field in ["schema", "schema_encoding", "encoding"] {
+            assert_eq!(live[name][field], r[field], "{name} {field}");
+        }
+    }
+    // Every step and every telemetry message, each the recording's (decoded alike).
+    for name in ["daemon/step", "powertrain/telemetry"] {
+        let (l, r) = (&live[topic(name)], &recorded[topic(name)]);
+        assert_eq!(l["count"], r["count"], "{name}");
+        assert_eq!(l["first"], r["first"], "{name}");
+        assert_eq!(l["last"], r["last"], "{name}");
+    }
+    let steps = &live[topic("daemon/step")];
+    assert_eq!(steps["count"], 8000);
+    assert_eq!(steps["last"]["step"], 7999);
+    // The transitions, from `load` on (the recording has those of the run).
+    let t = &live[topic("daemon/transition")];
+    assert_eq!(t["count"], 4);
+    assert_eq!(
+        (&t["first"]["from"], &t["first"]["to"], &t["first"]["cause"]),
+        (&"IDLE".into(), &"LOADED".into(), &"load".into())
+    );
+    assert_eq!(t["last"], recorded[topic("daemon/transition")]["last"]);
+    assert_eq!(t["last"]["to"], "FINISHED");
+    assert_eq!(t["last"]["run_id"], run_id);
+    // Every control step's set-point, pedals and measurement (and the arm's probe; a step
+    // resent after 100 ms counts twice), the last of them the last step's.
+    let last_step = &steps["last"];
+    for name in ["dyno/setpoint", "driver/pedals", "dyno/measurement"] {
+        let n = live[topic(name)]["count"].as_u64().unwrap();
+        assert!((8000..8100).contains(&n), "{name}: {n} messages");
+        assert_eq!(live[topic(name)]["last"]["run_id"], run_id, "{name}");
+    }
+    let setpoint = &live[topic("dyno/setpoint")]["last"];
+    assert_eq!(setpoint["hold_s"], 0.01);
+    assert_eq!(setpoint["speed_rad_s"], last_step["setpoint_speed_rad_s"]);
+    assert_eq!(
+        live[topic("driver/pedals")]["last"]["accelerator"],
+        last_step["accelerator"]
+    );
+    // The service's states at 20 Hz in every phase, the last of the finished run.
+    let states = &live[topic("daemon/state")];
+    assert!(states["count"].as_u64().unwrap() >= 20, "{states}");
+    assert_eq!(states["last"]["run_id"], run_id);
+    // A lock-step run has no real-time ticks, watchdog or warnings.
+    for name in [
+        "daemon/timing",
+        "daemon/event",
+        "daemon/warning",
+        "daemon/loop",
+    ] {
+        assert_eq!(live[topic(name)]["count"], 0, "{name}");
+    }
 }
 
 #[test]
@@ -662,12 +829,7 @@ fn a_schedule_ending_at_speed_ramps_down_and_finishes() {
     // 40 s that end at 50 km/h.
     let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,50,0\n40,50,0\n";
     let test = test_config(&dir, "at-speed", schedule, 100.0);
-    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-    ok(&ctl(bed, &endpoint, &["arm"]));
-    ok(&ctl(bed, &endpoint, &["start"]));
-    let o = ctl(bed, &endpoint, &["wait", "--timeout-s", "120"]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let result: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let result = load_arm_start_wait(bed, &endpoint, &test);
     // The ramp at the end is the end of the run, not a fault.
     assert_eq!(result["state"], "FINISHED", "{result}");
     assert_eq!(result["valid"], true, "{result}");

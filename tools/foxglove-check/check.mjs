@@ -5,11 +5,7 @@
  *
  * - the file: `@mcap/core`'s indexed reader, zstd chunks through `@foxglove/wasm-zstd`,
  *   CRCs checked, message counts checked against the summary's statistics;
- * - `omgidl` schemas with `cdr` messages: `parseIDL(schema text)` from
- *   `@foxglove/omgidl-parser`, then `new MessageReader(schema name, definitions)` from
- *   `@foxglove/omgidl-serialization` and `readMessage` on every message;
- * - `jsonschema` schemas with `json` messages: `JSON.parse` on every message, the schema's
- *   `required` keys present and each declared property of its declared JSON type.
+ * - every message through the decoder of its channel's schema (`decode.mjs`).
  *
  * Usage: `node check.mjs RECORDING.mcap`. Prints one JSON object on stdout, keyed by topic:
  * `{schema, schema_encoding, encoding, count, first, last}` with the first and last decoded
@@ -20,92 +16,14 @@
 import { readFileSync } from "node:fs";
 
 import { McapIndexedReader } from "@mcap/core";
-import { parseIDL } from "@foxglove/omgidl-parser";
-import { MessageReader } from "@foxglove/omgidl-serialization";
 import zstd from "@foxglove/wasm-zstd";
+
+import { decoder, toJson } from "./decode.mjs";
 
 /** Stops with a clear message. */
 function fail(message) {
   process.stderr.write(`foxglove-check: ${message}\n`);
   process.exit(1);
-}
-
-/** JSON text of a decoded value; bigints as exact integers, typed arrays as arrays. */
-function toJson(value) {
-  if (typeof value === "bigint") {
-    return value.toString();
-  }
-  if (ArrayBuffer.isView(value)) {
-    return toJson(Array.from(value));
-  }
-  if (Array.isArray(value)) {
-    return `[${value.map(toJson).join(",")}]`;
-  }
-  if (value !== null && typeof value === "object") {
-    const members = Object.entries(value).map(([k, v]) => `${JSON.stringify(k)}:${toJson(v)}`);
-    return `{${members.join(",")}}`;
-  }
-  return JSON.stringify(value) ?? "null";
-}
-
-/** The JSON Schema type names a parsed JSON value satisfies. */
-function jsonTypes(value) {
-  if (value === null) return ["null"];
-  if (Array.isArray(value)) return ["array"];
-  if (Number.isInteger(value)) return ["number", "integer"];
-  return [typeof value];
-}
-
-/** A decoder for a `jsonschema` channel: parses and checks required keys and property types. */
-function jsonDecoder(schemaText) {
-  const schema = JSON.parse(schemaText);
-  const required = schema.required ?? [];
-  const properties = schema.properties ?? {};
-  return (bytes) => {
-    const message = JSON.parse(new TextDecoder().decode(bytes));
-    for (const key of required) {
-      if (!(key in message)) throw new Error(`required key \`${key}\` missing`);
-    }
-    for (const [key, { type }] of Object.entries(properties)) {
-      if (key in message && type !== undefined && !jsonTypes(message[key]).includes(type)) {
-        throw new Error(`\`${key}\` is not of type ${type}: ${JSON.stringify(message[key])}`);
-      }
-    }
-    return message;
-  };
-}
-
-/**
- * `parseIDL`, with a syntax error cut to its first lines (the parser appends its grammar
- * state) plus the schema line it points at.
- */
-function parseIdlText(text) {
-  try {
-    return parseIDL(text);
-  } catch (e) {
-    const lines = e.message.split("\n");
-    const unexpected = lines.find((l) => l.startsWith("Unexpected"))?.split(" Instead")[0];
-    const at = /line (\d+) col (\d+)/.exec(lines[0]);
-    const source = at ? ` [schema line ${at[1]}: \`${text.split("\n")[at[1] - 1]?.trim()}\`]` : "";
-    throw new Error(unexpected ? `${lines[0]} ${unexpected}${source}` : e.message);
-  }
-}
-
-/** The decoder of a channel, built from its schema as Foxglove builds it. */
-function decoderFor(channel, schema) {
-  if (schema === undefined) {
-    throw new Error("channel has no schema");
-  }
-  const text = new TextDecoder().decode(schema.data);
-  const kind = `${schema.encoding}/${channel.messageEncoding}`;
-  if (kind === "omgidl/cdr") {
-    const reader = new MessageReader(schema.name, parseIdlText(text));
-    return (bytes) => reader.readMessage(bytes);
-  }
-  if (kind === "jsonschema/json") {
-    return jsonDecoder(text);
-  }
-  throw new Error(`schema/message encoding ${kind} is not checked by this tool`);
 }
 
 async function main() {
@@ -138,7 +56,11 @@ async function main() {
     const schema = reader.schemasById.get(channel.schemaId);
     let decode;
     try {
-      decode = decoderFor(channel, schema);
+      if (schema === undefined) {
+        throw new Error("channel has no schema");
+      }
+      const text = new TextDecoder().decode(schema.data);
+      decode = decoder(schema.name, schema.encoding, text, channel.messageEncoding);
     } catch (e) {
       const what = `schema ${schema?.name} (${schema?.encoding})`;
       fail(`topic ${channel.topic}: ${what} rejected: ${e.message}`);
