@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, Proc};
+use common::{bed_sim_binary, scratch, spawn_serve, Proc};
 use ptb_protocol::keys;
 use serde_json::Value;
 use zenoh::{Config, Session, Wait};
@@ -185,13 +185,7 @@ impl Lab {
             ),
         )
         .unwrap();
-        Proc(
-            Command::new(env!("CARGO_BIN_EXE_ptbd"))
-                .args(["serve", "--config", config.to_str().unwrap()])
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        )
+        spawn_serve(&config)
     }
 
     /// A lock-step `bed-sim` for `bed` as the bed role: its TOML is the shipped parallel hybrid

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, Proc};
+use common::{bed_sim_binary, scratch, spawn_serve, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 
@@ -100,17 +100,13 @@ fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
-             data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n"
+             data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n\
+             # A warning level the run crosses (the hybrid's shaft torque), far below its alarm.\n\
+             [limits]\nmeasured_torque_nm = {{ warning = 1000.0, alarm = 30000.0, persistence_ms = 20.0 }}\n"
         ),
     )
     .unwrap();
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_ptbd"))
-            .args(["serve", "--config", config.to_str().unwrap()])
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
+    spawn_serve(&config)
 }
 
 #[test]
@@ -172,10 +168,21 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
         "accelerator",
         "set-point      0.00 rad/s",
         "speed, km/h, last 60 s",
-        "alarms and faults",
+        "alarms, faults and warnings",
+        "warning ",
+        "limit measured_torque_nm",
     ] {
         assert!(done.contains(text), "`{text}` not on\n{done}");
     }
+    // The warning the screen shows is the service's status.
+    let status: serde_json::Value = serde_json::from_str(&ctl(&a, "mon1", &["status"])).unwrap();
+    let warnings = status["warnings"].as_array().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("limit measured_torque_nm")),
+        "{status}"
+    );
     // Quit with q: the terminal is restored and the process ends.
     tmux.keys("q");
     let deadline = Instant::now() + Duration::from_secs(10);

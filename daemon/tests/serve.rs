@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, json, ptbd, scratch, Proc};
+use common::{bed_sim_binary, json, ptbd, scratch, spawn_serve, Proc};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
 use ptbd::record::report;
@@ -39,13 +39,7 @@ fn serve_with(dir: &Path, bed: &str, endpoint: &str, clock: &str, extra: &str) -
         ),
     )
     .unwrap();
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_ptbd"))
-            .args(["serve", "--config", config.to_str().unwrap()])
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    )
+    spawn_serve(&config)
 }
 
 /// A bed-sim process for `bed`, connecting to `endpoint`.

@@ -52,21 +52,27 @@ pub fn draw(frame: &mut Frame, fleet: &Fleet) {
         Paragraph::new(loop_line(bed)).block(Block::new().borders(Borders::ALL).title(" loop ")),
         timing,
     );
-    let alarms_text: Vec<Line> = match &bed.status {
-        Some(s) if !s.alarms.is_empty() => s
-            .alarms
+    // The newest three: alarms (red) before warnings (yellow).
+    let mut notices: Vec<Line> = Vec::new();
+    if let Some(s) = &bed.status {
+        let red = Style::new().fg(Color::Red);
+        let yellow = Style::new().fg(Color::Yellow);
+        let alarms = s.alarms.iter().rev().map(|a| Line::styled(a.clone(), red));
+        let warnings = s
+            .warnings
             .iter()
             .rev()
-            .take(3)
-            .map(|a| Line::styled(a.clone(), Style::new().fg(Color::Red)))
-            .collect(),
-        _ => vec![Line::from("none")],
-    };
+            .map(|w| Line::styled(format!("warning {w}"), yellow));
+        notices.extend(alarms.chain(warnings).take(3));
+    }
+    if notices.is_empty() {
+        notices.push(Line::from("none"));
+    }
     frame.render_widget(
-        Paragraph::new(alarms_text).block(
+        Paragraph::new(notices).block(
             Block::new()
                 .borders(Borders::ALL)
-                .title(" alarms and faults "),
+                .title(" alarms, faults and warnings "),
         ),
         alarms,
     );
@@ -265,6 +271,9 @@ mod tests {
             test_time_s: 0.0,
             last_result: None,
             alarms: alarms.iter().map(|a| a.to_string()).collect(),
+            warnings: vec![
+                "61.230 s: limit measured_torque_nm: 28000 N·m above the warning level".into(),
+            ],
         }
     }
 
@@ -410,6 +419,7 @@ mod tests {
             "system work  0.278 of ref",
             "rejected         3 messages",
             "run 42 FAULTED: watchdog",
+            "warning 61.230 s: limit measured_torque_nm",
             "storage SOC   51.2 %",
             "1000 Hz · 90000 steps · missed 2 · jitter p99 61 µs · round trip p99 700 µs",
         ] {

@@ -421,6 +421,7 @@ pub struct RecordSink {
     dropped: Arc<AtomicU64>,
     failed: Arc<AtomicBool>,
     live: Option<LiveFeed>,
+    warnings: Option<SyncSender<String>>,
 }
 
 impl RecordSink {
@@ -429,9 +430,18 @@ impl RecordSink {
         Self { live, ..self }
     }
 
+    /// The same sink, also offering each limit warning's text (`"<time> s: <reason>"`) to
+    /// `warnings` (the service's status); a full queue drops it there (it is recorded anyway).
+    pub fn with_warnings(self, warnings: Option<SyncSender<String>>) -> Self {
+        Self { warnings, ..self }
+    }
+
     fn offer_live(&self, event: &Event) {
         if let Some(live) = &self.live {
             live.offer(event);
+        }
+        if let (Some(tx), Event::Warning(w)) = (&self.warnings, event) {
+            let _ = tx.try_send(format!("{:.3} s: {}", w.time_s, w.reason));
         }
     }
 
@@ -739,6 +749,7 @@ impl Recorder {
                 dropped: dropped.clone(),
                 failed,
                 live: None,
+                warnings: None,
             }),
             thread,
             dropped,

@@ -105,4 +105,6 @@ pub struct StatusReply {
     pub last_result: Option<LastResult>,
     /// Alarms and faults, newest last.
     pub alarms: Vec<String>,
+    /// Limit warnings of the current (or last) run (`"<test time> s: <what>"`), newest last.
+    pub warnings: Vec<String>,
 }

@@ -17,7 +17,7 @@ pub mod config;
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -80,6 +80,8 @@ struct RunShared {
     stopping: Mutex<Option<StopCause>>,
     /// The live view, if the service has one.
     live: Option<LiveFeed>,
+    /// The run's limit warnings, for the status (never waited for).
+    warnings: SyncSender<String>,
 }
 
 impl RunShared {
@@ -179,6 +181,10 @@ struct Service {
     shutting_down: bool,
     /// The live view's feed, if `[foxglove]` asks for one.
     live: Option<LiveFeed>,
+    /// Limit warnings of the current (or last) run, newest last, and where its loop sends them.
+    warnings: Vec<String>,
+    warnings_rx: Receiver<String>,
+    warnings_tx: SyncSender<String>,
 }
 
 /// Runs the service until `stop` is set (then: a running test's controlled stop, its
@@ -238,6 +244,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         let _ = tx.send(Request::Status(q));
     })
     .map_err(e)?;
+    let (warnings_tx, warnings_rx) = mpsc::sync_channel(MAX_ALARMS);
     let mut service = Service {
         state: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
         probe: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
@@ -250,6 +257,9 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         active: None,
         last_result: None,
         alarms: Vec::new(),
+        warnings: Vec::new(),
+        warnings_rx,
+        warnings_tx,
         bed,
         state_sequence: 0,
         run_state,
@@ -289,6 +299,7 @@ impl Service {
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
+            self.take_warnings();
             self.poll_run();
             self.watch_armed();
             self.watch_running();
@@ -325,6 +336,16 @@ impl Service {
         });
         if let Err(e) = ptb_zenoh::query::reply(query, &text) {
             tracing::warn!("cannot reply to a query: {e}");
+        }
+    }
+
+    /// The warnings the run's loop raised since the last look (the newest [`MAX_ALARMS`] kept).
+    fn take_warnings(&mut self) {
+        while let Ok(w) = self.warnings_rx.try_recv() {
+            self.warnings.push(w);
+            if self.warnings.len() > MAX_ALARMS {
+                self.warnings.remove(0);
+            }
         }
     }
 
@@ -566,6 +587,9 @@ impl Service {
     }
 
     fn start_run(&mut self) -> Result<ActiveRun, String> {
+        // A new run's warnings; what the last one left behind is gone with it.
+        self.take_warnings();
+        self.warnings.clear();
         let loaded = self.loaded.as_ref().ok_or("nothing loaded")?;
         let run_id = loaded.run_id;
         let dir = self.config.run.data_dir.join(format!(
@@ -596,6 +620,7 @@ impl Service {
             recording: Mutex::new(recorder.sink()),
             stopping: Mutex::new(None),
             live: self.live.clone(),
+            warnings: self.warnings_tx.clone(),
         });
         let stop = Arc::new(AtomicBool::new(false));
         let job = RunJob {
@@ -705,6 +730,7 @@ impl Service {
             test_time_s,
             last_result: self.last_result.clone(),
             alarms: self.alarms.clone(),
+            warnings: self.warnings.clone(),
         }
     }
 }
@@ -736,10 +762,10 @@ impl RunJob {
             ..self.serve.realtime.clone()
         };
         // The loop's records are offered to the live view too (never waited for).
-        let sink = self
-            .recorder
-            .sink()
-            .map(|s| s.with_live(self.shared.live.clone()));
+        let sink = self.recorder.sink().map(|s| {
+            s.with_live(self.shared.live.clone())
+                .with_warnings(Some(self.shared.warnings.clone()))
+        });
         let outcome = match self.clock {
             ServeClock::Realtime => crate::realtime::run(
                 self.controller.clone(),

@@ -5,7 +5,7 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// Runs `ptbd` with `args` (whatever its exit status).
@@ -135,4 +135,15 @@ impl Proc {
             std::thread::sleep(Duration::from_millis(20));
         }
     }
+}
+
+/// `ptbd serve --config <config>` as a child process, its log discarded.
+pub fn spawn_serve(config: &Path) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
 }
