@@ -3,8 +3,6 @@
 //! with the 10 kHz reference, side by side. The time of one iteration is the wall time of a
 //! 1800 s cycle: 1800 s divided by it is the real-time factor.
 
-use std::sync::atomic::AtomicBool;
-
 use bed_sim::config::Physics;
 use bed_sim::{Bed, BedConfig};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -60,7 +58,7 @@ fn full_cycle(config: &BedConfig) {
         &mut InProcess::new(bed),
         &info,
         &RealtimeOptions::default(),
-        &AtomicBool::new(false),
+        &ptbd::stop::StopFlags::default(),
         None,
         |_| {},
     )

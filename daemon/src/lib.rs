@@ -24,4 +24,5 @@ pub mod record;
 pub mod replay;
 pub mod runner;
 pub mod serve;
+pub mod stop;
 pub mod summary;

@@ -41,7 +41,7 @@ const FEED_LEN: usize = 8192;
 const FED: [Topic; 5] = [
     Topic::Step,
     Topic::Timing,
-    Topic::Watchdog,
+    Topic::Fault,
     Topic::Warning,
     Topic::Transition,
 ];
@@ -61,7 +61,7 @@ impl LiveFeed {
             event,
             Event::Step(_)
                 | Event::Timing(_)
-                | Event::Watchdog(_)
+                | Event::Fault(_)
                 | Event::Warning(_)
                 | Event::Transition(_)
         );

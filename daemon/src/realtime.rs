@@ -28,7 +28,9 @@ use ptb_protocol::{
 };
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::controller::Controller;
+use ptbd_core::fault::{Alert, Fault};
 use ptbd_core::realtime::limits::Storage;
+use ptbd_core::realtime::stop::StopAfterPanic;
 use ptbd_core::realtime::{LoopCore, LoopEnd, LoopPolicy, RealtimeOptions, TickInput};
 use ptbd_rt::{monotonic_ns, setup_current_thread, Newest, PeriodTimer, Read};
 use zenoh::Session;
@@ -36,7 +38,8 @@ use zenoh::Session;
 use crate::link::LinkError;
 use crate::record::{Event, RecordSink, StepRow};
 use crate::runner::{summarize, RunInfo};
-use crate::summary::Summary;
+use crate::stop::StopFlags;
+use crate::summary::{Summary, MAX_WARNINGS};
 
 /// The storage of the newest telemetry for the loop's limits, lock-free: each value on its
 /// own, so a tick may pair values of two consecutive samples (10 ms apart), harmless for limits
@@ -119,8 +122,9 @@ fn transport(e: impl std::fmt::Display) -> LinkError {
     LinkError::Transport(e.to_string())
 }
 
-/// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop` set →
-/// the controlled stop, the run incomplete. The caller holds the daemon's claim on the bed
+/// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop`'s
+/// requests (and an E-stop on the bed's key) go to the core at every tick: the controlled
+/// stop as it decides. The caller holds the daemon's claim on the bed
 /// ([`crate::link::claim_bed`]) for the run.
 pub fn run(
     controller: Controller,
@@ -128,7 +132,7 @@ pub fn run(
     bed_id: &str,
     options: &RealtimeOptions,
     info: &RunInfo,
-    stop: Arc<AtomicBool>,
+    stop: Arc<StopFlags>,
     record: Option<RecordSink>,
 ) -> Result<Summary, LinkError> {
     let policy = LoopPolicy {
@@ -220,8 +224,7 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(5));
     }
     let started_ns = monotonic_ns();
-    let (decel_rad_s2, period_ns, limits) = (policy.decel_rad_s2, policy.period_ns, policy.limits);
-    let (end, setup) = {
+    let (end, setup, warnings) = {
         let inbox = inbox.clone();
         let options = options.clone();
         let panic_at = test_panic_step();
@@ -230,18 +233,18 @@ pub fn run(
             .spawn(move || {
                 let setup = setup_current_thread(options.rt_priority, options.cpu).to_string();
                 let core = LoopCore::new(controller, policy);
+                let mut warnings = Vec::new();
                 // A panic of the loop is caught at the thread's boundary: the controlled stop
                 // still goes out, from the set-point last published.
                 let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    control_loop(core, &inbox, &mut outbox, &options, &stop, panic_at)
+                    control_loop(core, &inbox, &mut outbox, &options, &stop, panic_at, &mut warnings)
                 }));
                 match run {
-                    Ok(end) => Ok((end, setup)),
+                    Ok(end) => Ok((end, setup, warnings)),
                     Err(_) => {
-                        let last = outbox.last_setpoint;
-                        emergency_stop(&mut outbox, last, &limits, decel_rad_s2, period_ns);
+                        stop_after_panic(&mut outbox, &policy, &inbox, &stop);
                         Err(LinkError::Transport(
-                            "the real-time loop panicked; the controlled stop was sent from the last set-point".into(),
+                            "the real-time loop panicked; the controlled stop (category 1) was sent from the last set-point".into(),
                         ))
                     }
                 }
@@ -262,7 +265,10 @@ pub fn run(
         wall_time_s,
     );
     summary.loop_stats = Some(end.stats.summary(options.rate_hz));
-    summary.set_watchdog(end.watchdog);
+    summary.set_fault(end.fault);
+    summary.estop = end.estop;
+    summary.stop_category = end.stop_category.map(|c| c.number());
+    summary.add_warnings(&warnings);
     summary.clamped_setpoints = end.clamped_setpoints;
     summary.limit_warnings = end.limit_warnings;
     if let Some(time_s) = end.interrupted_at_s {
@@ -277,64 +283,35 @@ fn test_panic_step() -> Option<u64> {
     std::env::var("PTBD_TEST_PANIC_AT_STEP").ok()?.parse().ok()
 }
 
-/// The controlled stop without the core (after its panic): `SAFE_STOP` set-points from
-/// `last` down to zero at `decel_rad_s2` on the loop's period, computed from time, pedals
-/// released, then zero held for half a second.
-fn emergency_stop(
-    outbox: &mut Outbox,
-    last: Option<DynoSetpoint>,
-    limits: &ptbd_core::realtime::limits::Limits,
-    decel_rad_s2: f64,
-    period_ns: u64,
-) {
-    use ptbd_core::realtime::watchdog::SafeStopRamp;
-    let Some(last) = last else {
+/// The controlled stop after a panic of the loop ([`StopAfterPanic`], the core's policy):
+/// from the set-point last published, category 1, the E-stop's ramp from the tick one is
+/// pending; the panic recorded as the run's fault.
+fn stop_after_panic(outbox: &mut Outbox, policy: &LoopPolicy, inbox: &Inbox, stop: &StopFlags) {
+    let Some(last) = outbox.last_setpoint else {
         return;
     };
     tracing::error!(
         "the real-time loop panicked: the controlled stop from {:.2} rad/s",
         last.speed_rad_s
     );
-    let ramp = SafeStopRamp {
-        start_speed_rad_s: last.speed_rad_s,
-        decel_rad_s2,
-    };
-    let end_s = last.speed_rad_s.abs() / decel_rad_s2 + 0.5;
-    let mut limit_state = ptbd_core::realtime::limits::LimitState::default();
-    limit_state.clamp(limits, last.speed_rad_s, 0.0, monotonic_ns());
-    let mut timer = PeriodTimer::new(Duration::from_nanos(period_ns), Duration::from_micros(50));
-    let t0 = monotonic_ns();
-    let mut sequence = last.header.sequence_number;
+    outbox.record(Event::Fault(
+        Fault::LoopPanicked.alert(last.test_time_s, last.header.sequence_number),
+    ));
+    let estop =
+        || inbox.estop.load(Ordering::Relaxed) || stop.estop_requested() || stop.gateway_is_lost();
+    let mut after = StopAfterPanic::new(last, policy, estop(), monotonic_ns());
+    let mut timer = PeriodTimer::new(
+        Duration::from_nanos(policy.period_ns),
+        Duration::from_micros(50),
+    );
     loop {
         let tick = timer.wait();
-        let elapsed_s = (tick.woke_ns - t0) as f64 * 1e-9;
-        if elapsed_s > end_s {
+        let Some((pedals, setpoint)) = after.tick(tick.woke_ns, header_time_ns(), estop()) else {
             break;
-        }
-        sequence += 1;
-        let header = ptb_protocol::Header::new(sequence, header_time_ns());
-        let _ = outbox.pedals.put(&DriverPedals {
-            header,
-            test_time_s: last.test_time_s,
-            accelerator: 0.0,
-            brake: 0.0,
-            drive_mode: ptb_protocol::DriveMode::Ready,
-            run_id: last.run_id,
-        });
-        // Within the limits, as every set-point.
-        let (speed, accel) = limit_state.clamp(
-            limits,
-            ramp.speed_rad_s(elapsed_s),
-            ramp.acceleration_rad_s2(elapsed_s),
-            tick.woke_ns,
-        );
-        let _ = outbox.setpoint.put(&DynoSetpoint {
-            header,
-            speed_rad_s: speed,
-            acceleration_rad_s2: accel,
-            mode: ptb_protocol::SetpointMode::SafeStop,
-            ..last
-        });
+        };
+        let _ = outbox.pedals.put(&pedals);
+        let _ = outbox.setpoint.put(&setpoint);
+        outbox.last_setpoint = Some(setpoint);
     }
 }
 
@@ -344,8 +321,9 @@ fn control_loop(
     inbox: &Inbox,
     outbox: &mut Outbox,
     options: &RealtimeOptions,
-    stop: &AtomicBool,
+    stop: &StopFlags,
     panic_at: Option<u64>,
+    warnings: &mut Vec<Alert>,
 ) -> LoopEnd {
     let mut timer = PeriodTimer::new(
         Duration::from_nanos(core.policy().period_ns),
@@ -370,22 +348,32 @@ fn control_loop(
             newest,
             bed_alive: inbox.bed_alive.load(Ordering::Relaxed),
             shell_rejected: inbox.rejected.load(Ordering::Relaxed),
-            stop_requested: stop.load(Ordering::Relaxed),
-            estop: inbox.estop.load(Ordering::Relaxed),
+            stop: stop.request(),
+            estop: inbox.estop.load(Ordering::Relaxed) || stop.estop_requested(),
+            gateway_lost: stop.gateway_is_lost(),
             recording_failed: outbox.record.as_ref().is_some_and(RecordSink::failed),
             storage: inbox.storage.get(),
         });
-        if let Some(fired) = &out.watchdog {
+        if let Some(fault) = &out.fault {
             tracing::warn!(
-                "watchdog at {:.3} s: {}; safe stop",
-                fired.time_s,
-                fired.reason
+                code = fault.code,
+                "fault at {:.3} s: {}; the controlled stop",
+                fault.time_s,
+                fault.message
             );
-            outbox.record(Event::Watchdog(fired.clone()));
+            outbox.record(Event::Fault(fault.clone()));
         }
         for warning in &out.warnings {
-            tracing::warn!("warning at {:.3} s: {}", warning.time_s, warning.reason);
+            tracing::warn!(
+                code = warning.code,
+                "warning at {:.3} s: {}",
+                warning.time_s,
+                warning.message
+            );
             outbox.record(Event::Warning(warning.clone()));
+            if warnings.len() < MAX_WARNINGS {
+                warnings.push(warning.clone());
+            }
         }
         if let Some(step) = &out.step {
             outbox.record(Event::Step(StepRow::new(step, core.controller().dt_s())));

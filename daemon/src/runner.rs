@@ -1,12 +1,13 @@
 //! Edge: drives a [`Controller`] against a [`BedLink`] to the end of the schedule in virtual
 //! time and sums it up. The only clock read is the wall time for the summary.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use crate::link::{BedLink, LinkError};
 use crate::record::{Event, RecordSink, StepRow};
+use crate::stop::StopFlags;
 use crate::summary::{Summary, MIN_SPEED_R2};
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
@@ -52,14 +53,15 @@ pub fn new_run_id() -> u64 {
 
 /// Runs the controller to the end of its schedule in virtual time (lock-step or in process):
 /// the same tick state machine as in real time ([`LoopCore`]), one tick per step at
-/// `k·dt`, each set-point answered by the bed before the next tick. `stop` set → the
-/// controlled stop (in virtual time), the run incomplete. `observe` sees every tick's output.
+/// `k·dt`, each set-point answered by the bed before the next tick. `stop`'s requests, and an
+/// E-stop the link hears, go to the core as in real time (the controlled stop in virtual time;
+/// a requested one leaves the run incomplete). `observe` sees every tick's output.
 pub fn run(
     controller: &mut Controller,
     link: &mut dyn BedLink,
     info: &RunInfo,
     options: &RealtimeOptions,
-    stop: &AtomicBool,
+    stop: &StopFlags,
     record: Option<&RecordSink>,
     mut observe: impl FnMut(&TickOutput),
 ) -> Result<Summary, RunError> {
@@ -77,6 +79,7 @@ pub fn run(
     let period_ns = policy.period_ns;
     let mut core = LoopCore::new(controller.clone(), policy);
     let (mut first_telemetry, mut newest, mut failed) = (None, None, None);
+    let mut warnings = Vec::new();
     for index in 0.. {
         let now_ns = index * period_ns;
         let out = core.tick(&TickInput {
@@ -87,21 +90,28 @@ pub fn run(
             newest,
             bed_alive: true,
             shell_rejected: link.rejected_messages(),
-            stop_requested: stop.load(Ordering::Relaxed),
-            // Virtual time: a stop is the stop flag's; the E-stop key is the real-time loop's.
-            estop: false,
+            stop: stop.request(),
+            estop: stop.estop_requested() || link.estop(),
+            gateway_lost: stop.gateway_is_lost(),
             recording_failed: record.is_some_and(RecordSink::failed),
             storage: link.telemetry().as_ref().and_then(Storage::of),
         });
-        if let (Some(sink), Some(fired)) = (record, &out.watchdog) {
-            sink.send_waiting(Event::Watchdog(fired.clone()));
+        if let (Some(sink), Some(fired)) = (record, &out.fault) {
+            sink.send_waiting(Event::Fault(fired.clone()));
         }
         for warning in &out.warnings {
-            tracing::warn!("warning at {:.3} s: {}", warning.time_s, warning.reason);
+            tracing::warn!(
+                code = warning.code,
+                "warning at {:.3} s: {}",
+                warning.time_s,
+                warning.message
+            );
             if let Some(sink) = record {
                 sink.send_waiting(Event::Warning(warning.clone()));
             }
         }
+        let room = crate::summary::MAX_WARNINGS.saturating_sub(warnings.len());
+        warnings.extend(out.warnings.iter().take(room).cloned());
         if let (Some(sink), Some(step)) = (record, &out.step) {
             sink.send_waiting(Event::Step(StepRow::new(step, controller.dt_s())));
             link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
@@ -151,7 +161,10 @@ pub fn run(
     }
     summary.clamped_setpoints = end.clamped_setpoints;
     summary.limit_warnings = end.limit_warnings;
-    summary.set_watchdog(end.watchdog);
+    summary.set_fault(end.fault);
+    summary.estop = end.estop;
+    summary.stop_category = end.stop_category.map(|c| c.number());
+    summary.add_warnings(&warnings);
     match failed {
         None => Ok(summary),
         Some(error) => {
@@ -295,7 +308,10 @@ pub(crate) fn summarize_state(
         wall_time_s,
         real_time_factor: duration_s / wall_time_s.max(1e-9),
         loop_stats: None,
-        watchdog: None,
+        fault: None,
+        estop: None,
+        warnings: Vec::new(),
+        stop_category: None,
         run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
         certification: true,
         recording: None,

@@ -6,9 +6,12 @@ use serde::{Deserialize, Serialize};
 
 use ptbd_core::driver::PedalActivity;
 use ptbd_core::evaluation::Violation;
+use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::LoopSummary;
-use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::sequence::ChargeBalance;
+
+/// Warnings listed in a summary (all are counted).
+pub const MAX_WARNINGS: usize = 100;
 
 /// Smallest speed R² of a valid test (report Table 9.1).
 pub const MIN_SPEED_R2: f64 = 0.97;
@@ -90,9 +93,19 @@ pub struct Summary {
     /// Statistics of the real-time loop (real-time runs only; machine-dependent).
     #[serde(rename = "loop", default, skip_serializing_if = "Option::is_none")]
     pub loop_stats: Option<LoopSummary>,
-    /// Why the watchdog stopped the run, if it did.
+    /// The fault that stopped the run, if one did (`{code, message, time_s, step}`; codes in
+    /// docs/safety.md).
+    #[serde(default, alias = "watchdog")]
+    pub fault: Option<Alert>,
+    /// The software E-stop, if one came (also during a stop already under way).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estop: Option<Alert>,
+    /// The limit warnings raised (the first [`MAX_WARNINGS`]; `limit_warnings` counts all).
     #[serde(default)]
-    pub watchdog: Option<WatchdogEvent>,
+    pub warnings: Vec<Alert>,
+    /// How the controlled stop ended, if there was one: 1 (power off) or 2 (power kept on).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_category: Option<u8>,
     /// The run's id (`ptbd serve`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub run_id: Option<String>,
@@ -132,16 +145,23 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
 }
 
 impl Summary {
-    /// Records why the watchdog stopped the run, if it did: such a test is invalid.
-    pub fn set_watchdog(&mut self, event: Option<WatchdogEvent>) {
-        if let Some(event) = &event {
+    /// Records the fault that stopped the run, if one did: such a test is invalid.
+    pub fn set_fault(&mut self, fault: Option<Alert>) {
+        if let Some(fault) = &fault {
             self.valid = false;
             self.invalid_reasons.push(format!(
-                "watchdog at {:.3} s: {}",
-                event.time_s, event.reason
+                "fault at {:.3} s: {} [{}]",
+                fault.time_s, fault.message, fault.code
             ));
         }
-        self.watchdog = event;
+        self.fault = fault;
+    }
+
+    /// Lists `warnings` (the first [`MAX_WARNINGS`]).
+    pub fn add_warnings<'a>(&mut self, warnings: impl IntoIterator<Item = &'a Alert>) {
+        let room = MAX_WARNINGS.saturating_sub(self.warnings.len());
+        self.warnings
+            .extend(warnings.into_iter().take(room).cloned());
     }
 
     /// Judges the storage's net energy change against `max_energy_ratio` of the system work

@@ -5,8 +5,6 @@
 
 mod common;
 
-use std::sync::atomic::AtomicBool;
-
 use common::{json, ptbd, ptbd_ok, scratch};
 use ptbd::config::RunConfig;
 use ptbd::link::inproc::InProcess;
@@ -66,7 +64,7 @@ fn a_conventional_powertrain_with_the_generic_efficiencies_gives_its_engines_rat
         200.0,
         &mut link,
         &info(),
-        &AtomicBool::new(false),
+        &ptbd::stop::StopFlags::default(),
         |p| {
             if let Progress::Iteration { step, .. } = p {
                 sequence.push((step.declared_kw, step.determined_kw));
@@ -112,7 +110,7 @@ fn hybrid_candidate_kw(bed_text: &str, number: usize) -> f64 {
         TABLE_7_1[number - 1],
         &mut link,
         &info(),
-        &AtomicBool::new(false),
+        &ptbd::stop::StopFlags::default(),
     )
     .unwrap();
     test.result.candidate().unwrap().mean_w / 1e3

@@ -196,10 +196,7 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     assert_eq!(summary["valid"], false);
     let reasons = summary["invalid_reasons"].to_string();
     assert!(reasons.contains("interrupted by a signal"), "{reasons}");
-    assert!(
-        summary["watchdog"].is_null(),
-        "a stop, not a fault: {summary}"
-    );
+    assert!(summary["fault"].is_null(), "a stop, not a fault: {summary}");
     let steps = summary["steps"].as_u64().unwrap();
     assert!((5_000..120_000).contains(&steps), "{steps} steps");
     assert_eq!(summary["recording"]["dropped"], 0);
@@ -252,10 +249,12 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
     assert!(status.success(), "{status:?}");
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["valid"], false);
+    assert_eq!(summary["fault"]["code"], "estop", "{summary}");
     assert_eq!(
-        summary["watchdog"]["reason"], "E-stop from the safety gateway",
-        "{summary}"
+        summary["fault"]["message"],
+        "E-stop from the safety gateway"
     );
+    assert_eq!(summary["stop_category"], 1, "an E-stop ends in category 1");
     let steps = summary["steps"].as_u64().unwrap();
     assert!((5_000..120_000).contains(&steps), "{steps}");
 }
@@ -478,9 +477,10 @@ fn a_disk_that_fills_during_the_run_stops_it_within_a_chunk() {
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["completed"], false);
     assert_eq!(summary["valid"], false);
-    let event = &summary["watchdog"];
+    let event = &summary["fault"];
+    assert_eq!(event["code"], "recording_failed");
     assert_eq!(
-        event["reason"], "the recording failed (nothing more reaches its file)",
+        event["message"], "the recording failed (nothing more reaches its file)",
         "{summary}"
     );
     let stopped_at = event["step"].as_u64().unwrap();

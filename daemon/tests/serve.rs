@@ -751,13 +751,20 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     let result = &status["last_result"];
     assert_eq!(result["valid"], false);
     assert!(
-        result["invalid_reasons"].to_string().contains("watchdog"),
+        result["invalid_reasons"].to_string().contains("fault at"),
         "{result}"
     );
-    assert!(!status["alarms"].as_array().unwrap().is_empty());
+    // The bed's token gone, or its measurements stale first: the loop's own fault.
+    let codes = alarm_codes(&status);
+    assert!(
+        codes
+            .iter()
+            .any(|c| c == "bed_token_lost" || c == "stale_measurement"),
+        "{status}"
+    );
     let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
     let summary = json(&run_dir.join("summary.json"));
-    assert!(summary["watchdog"].is_object(), "{summary}");
+    assert!(summary["fault"]["code"].is_string(), "{summary}");
     assert!(
         json(&run_dir.join("report.json"))["steps"]
             .as_u64()
@@ -766,12 +773,13 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     );
     let t = transitions(&run_dir);
     assert_eq!(t.len(), 3, "{t:?}");
+    let code = summary["fault"]["code"].as_str().unwrap();
     assert_eq!(
         t[1],
-        owned(["RUNNING", "STOPPING", "fault: the loop's watchdog"])
+        owned(["RUNNING", "STOPPING", &format!("fault: {code}")])
     );
     assert_eq!((t[2].0.as_str(), t[2].1.as_str()), ("STOPPING", "FAULTED"));
-    assert!(t[2].2.starts_with("watchdog: "), "{t:?}");
+    assert!(t[2].2.starts_with(&format!("fault {code}: ")), "{t:?}");
     // A test sequence needs a bed that goes on with the run after the soak: not in real time.
     let sequence = test_config(&dir, "seq", SCHEDULE, 1000.0);
     let text = std::fs::read_to_string(&sequence).unwrap() + "[sequence]\n";
@@ -1004,6 +1012,377 @@ fn a_schedule_ending_at_speed_ramps_down_and_finishes() {
             owned(["RUNNING", "FINISHED", "end of the schedule"])
         ]
     );
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+/// 50 km/h from 13 s on, for a minute: a real-time test that reaches cruise quickly.
+const CRUISE: &str = "time_s,speed_kmh,gradient_percent\n0,0,0\n1,0,0\n13,50,0\n75,50,0\n";
+
+/// What a test hears of the daemon on a bed's keys: every set-point and pedals command, with
+/// the time it arrived.
+#[derive(Clone, Default)]
+struct Heard {
+    setpoints: std::sync::Arc<std::sync::Mutex<Vec<(Instant, ptb_protocol::DynoSetpoint)>>>,
+    pedals: std::sync::Arc<std::sync::Mutex<Vec<ptb_protocol::DriverPedals>>>,
+}
+
+impl Heard {
+    /// Subscribes on `session` to `bed`'s set-points and pedals; keep the handles alive.
+    fn listen(session: &zenoh::Session, bed: &str) -> (Self, impl Sized) {
+        let heard = Heard::default();
+        let (s, p) = (heard.setpoints.clone(), heard.pedals.clone());
+        let subs = (
+            ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(session, bed, move |m| {
+                if let Ok(m) = m {
+                    s.lock().unwrap().push((Instant::now(), m));
+                }
+            })
+            .unwrap(),
+            ptb_zenoh::subscribe::<ptb_protocol::DriverPedals>(session, bed, move |m| {
+                if let Ok(m) = m {
+                    p.lock().unwrap().push(m);
+                }
+            })
+            .unwrap(),
+        );
+        (heard, subs)
+    }
+
+    fn setpoints(&self) -> Vec<(Instant, ptb_protocol::DynoSetpoint)> {
+        self.setpoints.lock().unwrap().clone()
+    }
+
+    /// Waits (at most `timeout`) until a set-point of test time `time_s` or later arrived.
+    fn wait_for_test_time(&self, time_s: f64, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        while !self
+            .setpoints()
+            .last()
+            .is_some_and(|(_, s)| s.test_time_s >= time_s)
+        {
+            assert!(Instant::now() < deadline, "no set-point of {time_s} s");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The last set-point and pedals: a category-1 end (IDLE, drive mode OFF) or not.
+    fn ended_powered_off(&self) -> bool {
+        let last = self.setpoints().last().map(|(_, s)| s.mode);
+        let pedals = self.pedals.lock().unwrap().last().map(|p| p.drive_mode);
+        last == Some(ptb_protocol::SetpointMode::Idle)
+            && pedals == Some(ptb_protocol::DriveMode::Off)
+    }
+}
+
+/// The E-stop's sample on `bed`'s key.
+fn estop(session: &zenoh::Session, bed: &str) {
+    use zenoh::Wait;
+    session
+        .put(ptb_protocol::keys::safety_estop(bed), "stop")
+        .wait()
+        .unwrap();
+}
+
+/// The alarm codes of a status reply.
+fn alarm_codes(status: &Value) -> Vec<String> {
+    status["alarms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a["code"].as_str().unwrap().to_owned())
+        .collect()
+}
+
+/// A real-time service and bed: a forged `DaemonState` changes nothing; `stop` at cruise and an
+/// E-stop 1 s later switch to the E-stop's ramp and end in category 1, the E-stop latched until
+/// `reset`; an E-stop while ARMED faults the test and no set-point moves the dyno; `abort`
+/// ramps at the E-stop's deceleration and ends with IDLE and drive mode OFF.
+#[test]
+fn estop_wins_in_every_state_of_a_realtime_service() {
+    let dir = scratch("serve-estop");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv6";
+    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let (heard, _subs) = Heard::listen(&session, bed);
+    let test = test_config(&dir, "cruise", CRUISE, 1000.0);
+    let shaft = {
+        // The pair's vehicle: the shaft's rad/s² per m/s² of the vehicle.
+        let config = ptbd::config::RunConfig::load(&test).unwrap();
+        let built = config.build().unwrap();
+        built.controller.chassis().drivetrain().shaft_per_vehicle()
+    };
+    let limits = ptbd_core::realtime::limits::Limits::default();
+    let (slow, fast) = (
+        ptbd_core::realtime::RealtimeOptions::default().safe_stop_decel_mps2 * shaft,
+        limits.estop_decel_mps2 * shaft,
+    );
+    let start = |heard: &Heard| {
+        ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+        let deadline = Instant::now() + Duration::from_secs(20);
+        // The bed's first measurements may take a moment after its start.
+        while !ctl(bed, &endpoint, &["arm"]).status.success() {
+            assert!(Instant::now() < deadline, "arm refused for 20 s");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        ok(&ctl(bed, &endpoint, &["start"]));
+        heard.wait_for_test_time(14.0, Duration::from_secs(40));
+    };
+
+    // 1. A forged DaemonState (STOPPING) on the bed's key: the service does not follow it.
+    start(&heard);
+    let mut forged = ptb_zenoh::publisher::<DaemonState>(&session, bed).unwrap();
+    for i in 0..20 {
+        let header = ptb_protocol::Header::new(1_000_000 + i, 0);
+        forged
+            .put(&DaemonState::empty(header, RunPhase::Stopping, 1))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let status = reply(
+        &ctl(bed, &endpoint, &["status"]),
+        "status-reply.schema.json",
+    );
+    assert_eq!(status["state"], "RUNNING", "{status}");
+    // 2. `stop` at cruise, the E-stop 1 s later.
+    assert_eq!(ok(&ctl(bed, &endpoint, &["stop"]))["state"], "STOPPING");
+    std::thread::sleep(Duration::from_secs(1));
+    let before = heard.setpoints().len();
+    let at = Instant::now();
+    estop(&session, bed);
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
+    let sent = heard.setpoints();
+    let ramp: Vec<_> = sent
+        .iter()
+        .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop)
+        .collect();
+    let slow_n = ramp
+        .iter()
+        .filter(|(_, s)| (s.acceleration_rad_s2 + slow).abs() < 1e-9)
+        .count();
+    assert!(slow_n > 500, "{slow_n} set-points on the stop's ramp first");
+    // After the first set-point of the E-stop's ramp, never the slower one again.
+    let first_fast = ramp
+        .iter()
+        .position(|(_, s)| (s.acceleration_rad_s2 + fast).abs() < 1e-9)
+        .expect("the E-stop's ramp");
+    assert!(ramp[first_fast..]
+        .iter()
+        .all(|(_, s)| s.acceleration_rad_s2 == -fast || s.acceleration_rad_s2 == 0.0));
+    // From the set-point last sent: no jump.
+    let (v0, v1) = (
+        ramp[first_fast - 1].1.speed_rad_s,
+        ramp[first_fast].1.speed_rad_s,
+    );
+    assert!((v0 - v1).abs() <= fast * 0.005, "{v0} -> {v1}");
+    let late = sent[before..]
+        .iter()
+        .take_while(|(_, s)| s.acceleration_rad_s2 != -fast)
+        .filter(|(t, _)| *t >= at)
+        .count();
+    println!(
+        "E-stop during a stop ramp: {late} set-points of the slower ramp after the E-stop's sample, \
+         then {fast:.1} rad/s² (was {slow:.1}) from {v1:.2} rad/s"
+    );
+    assert!(heard.ended_powered_off(), "category 1");
+    assert!(status["estop_latched"].as_bool().unwrap(), "{status}");
+    assert!(
+        alarm_codes(&status).contains(&"estop".to_owned()),
+        "{status}"
+    );
+    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
+    let summary = json(&run_dir.join("summary.json"));
+    assert_eq!(summary["fault"]["code"], "estop", "{summary}");
+    assert_eq!(summary["stop_category"], 1);
+    ok(&ctl(bed, &endpoint, &["reset"]));
+
+    // 3. An E-stop while ARMED: FAULTED, latched, `start` refused, nothing moves.
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    ok(&ctl(bed, &endpoint, &["arm"]));
+    let before = heard.setpoints().len();
+    estop(&session, bed);
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(10));
+    assert!(status["estop_latched"].as_bool().unwrap());
+    refused(&ctl(bed, &endpoint, &["start"]), "the E-stop is latched");
+    refused(&ctl(bed, &endpoint, &["arm"]), "the E-stop is latched");
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(heard.setpoints()[before..]
+        .iter()
+        .all(|(_, s)| s.speed_rad_s == 0.0 && s.mode != ptb_protocol::SetpointMode::Speed));
+    ok(&ctl(bed, &endpoint, &["reset"]));
+    let status = reply(
+        &ctl(bed, &endpoint, &["status"]),
+        "status-reply.schema.json",
+    );
+    assert_eq!(status["estop_latched"], false);
+
+    // 4. `abort` at cruise: the E-stop's ramp, then IDLE with drive mode OFF; STOPPED.
+    start(&heard);
+    let before = heard.setpoints().len();
+    assert_eq!(ok(&ctl(bed, &endpoint, &["abort"]))["state"], "STOPPING");
+    wait_for(bed, &endpoint, "STOPPED", Duration::from_secs(30));
+    let ramp: Vec<_> = heard.setpoints()[before..]
+        .iter()
+        .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s > 0.0)
+        .map(|(_, s)| s.acceleration_rad_s2)
+        .collect();
+    assert!(
+        ramp.len() > 100 && ramp.iter().all(|a| *a == -fast),
+        "{ramp:?}"
+    );
+    assert!(heard.ended_powered_off(), "category 1");
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+/// A panic of a real-time run's loop in `ptbd serve`: the controlled stop (category 1), and the
+/// run's summary and report written, INVALID with the cause.
+#[test]
+fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
+    let dir = scratch("serve-panic");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv7";
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"realtime\"\n\
+             data_dir = \"data\"\n[realtime]\nmax_measurement_age_ms = 500\n"
+        ),
+    )
+    .unwrap();
+    let mut service = Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .env("PTBD_TEST_PANIC_AT_STEP", "3000")
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let (heard, _subs) = Heard::listen(&session, bed);
+    let test = test_config(&dir, "cruise", CRUISE, 1000.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !ctl(bed, &endpoint, &["arm"]).status.success() {
+        assert!(Instant::now() < deadline, "arm refused for 20 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    ok(&ctl(bed, &endpoint, &["start"]));
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
+    assert!(heard.ended_powered_off(), "category 1 after the panic");
+    let result = &status["last_result"];
+    assert_eq!(result["valid"], false);
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    let summary = json(&run_dir.join("summary.json"));
+    assert_eq!(summary["valid"], false);
+    assert_eq!(summary["fault"]["code"], "loop_panicked", "{summary}");
+    assert!(
+        summary["invalid_reasons"].to_string().contains("panicked"),
+        "{summary}"
+    );
+    let report = json(&run_dir.join("report.json"));
+    assert_eq!(report["valid"], false);
+    assert!(report["steps"].as_u64().unwrap() >= 2000, "{report}");
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+/// A lock-step service that requires the safety gateway: `arm` refused without its token, its
+/// loss during a run an E-stop (latched); an E-stop sample during a lock-step run ramps down
+/// at the E-stop's deceleration and ends in category 1, as in real time.
+#[test]
+fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
+    let dir = scratch("serve-gateway");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "sv8";
+    let mut service = serve_with(
+        &dir,
+        bed,
+        &endpoint,
+        "lockstep",
+        "[safety]\nrequire_gateway = true\n",
+    );
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(bed, &endpoint, &[]);
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let (heard, _subs) = Heard::listen(&session, bed);
+    let test = test_config(&dir, "cruise", CRUISE, 1000.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    let no_gateway = refused(&ctl(bed, &endpoint, &["arm"]), "safety gateway");
+    assert!(
+        no_gateway["error"]
+            .as_str()
+            .unwrap()
+            .contains("require_gateway = true"),
+        "{no_gateway}"
+    );
+    let arm_with_gateway = || {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while !ctl(bed, &endpoint, &["arm"]).status.success() {
+            assert!(Instant::now() < deadline, "arm refused for 20 s");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    // The gateway comes: arm, start; it goes at 14 s of test time: an E-stop.
+    let gateway =
+        ptb_zenoh::liveliness::declare(&session, &ptb_protocol::keys::safety_liveliness(bed))
+            .unwrap();
+    arm_with_gateway();
+    ok(&ctl(bed, &endpoint, &["start"]));
+    heard.wait_for_test_time(14.0, Duration::from_secs(60));
+    drop(gateway);
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
+    assert!(status["estop_latched"].as_bool().unwrap(), "{status}");
+    assert!(
+        alarm_codes(&status).contains(&"safety_gateway_lost".to_owned()),
+        "{status}"
+    );
+    assert!(heard.ended_powered_off(), "category 1");
+    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
+    let summary = json(&run_dir.join("summary.json"));
+    assert_eq!(summary["fault"]["code"], "safety_gateway_lost", "{summary}");
+    refused(&ctl(bed, &endpoint, &["arm"]), "the E-stop is latched");
+    ok(&ctl(bed, &endpoint, &["reset"]));
+
+    // An E-stop sample during a lock-step run.
+    let _gateway =
+        ptb_zenoh::liveliness::declare(&session, &ptb_protocol::keys::safety_liveliness(bed))
+            .unwrap();
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    arm_with_gateway();
+    ok(&ctl(bed, &endpoint, &["start"]));
+    heard.wait_for_test_time(14.0, Duration::from_secs(60));
+    let before = heard.setpoints().len();
+    estop(&session, bed);
+    let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
+    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
+    let summary = json(&run_dir.join("summary.json"));
+    assert_eq!(summary["fault"]["code"], "estop", "{summary}");
+    assert_eq!(summary["stop_category"], 1);
+    let shaft = {
+        let built = ptbd::config::RunConfig::load(&test)
+            .unwrap()
+            .build()
+            .unwrap();
+        built.controller.chassis().drivetrain().shaft_per_vehicle()
+    };
+    let fast = ptbd_core::realtime::limits::Limits::default().estop_decel_mps2 * shaft;
+    let ramp: Vec<_> = heard.setpoints()[before..]
+        .iter()
+        .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s > 0.0)
+        .map(|(_, s)| s.acceleration_rad_s2)
+        .collect();
+    assert!(
+        ramp.len() > 100 && ramp.iter().all(|a| *a == -fast),
+        "{ramp:?}"
+    );
+    assert!(heard.ended_powered_off(), "category 1");
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }

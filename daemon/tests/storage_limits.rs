@@ -39,7 +39,11 @@ fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
     ]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     let summary = json(&out.join("summary.json"));
-    let reason = summary["watchdog"]["reason"].as_str().unwrap_or_default();
+    assert_eq!(
+        summary["fault"]["code"], "limit_storage_soc_low",
+        "{summary:#}\n{stderr}"
+    );
+    let reason = summary["fault"]["message"].as_str().unwrap_or_default();
     assert_eq!(
         reason.split(": ").next(),
         Some("limit storage_soc"),
@@ -68,15 +72,16 @@ fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
     let warning = rec
         .warnings
         .iter()
-        .find(|w| w.reason.starts_with("limit storage_soc"))
+        .find(|w| w.code == "limit_storage_soc_low")
         .expect("the SOC warning recorded");
     assert!(
         warning
-            .reason
+            .message
             .ends_with("below the warning level 0.499 for 200 ms"),
         "{warning:?}"
     );
-    let alarm = summary["watchdog"]["time_s"].as_f64().unwrap();
+    let alarm = summary["fault"]["time_s"].as_f64().unwrap();
+    assert_eq!(summary["warnings"][0]["code"], "limit_storage_soc_low");
     assert!(warning.time_s < alarm, "{warning:?} before {alarm}");
     assert_eq!(summary["completed"], false);
     assert_eq!(summary["valid"], false);

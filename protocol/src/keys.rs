@@ -26,6 +26,12 @@ pub fn bed_liveliness(bed_id: &str) -> String {
     format!("{PREFIX}/{bed_id}/alive/bed")
 }
 
+/// The liveliness token the lab's safety gateway declares while it is up (required by
+/// `ptbd serve` with `[safety] require_gateway = true`): `ptb/v1/<bed_id>/alive/safety`.
+pub fn safety_liveliness(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/alive/safety")
+}
+
 /// The liveliness token the daemon declares while it is up:
 /// `ptb/v1/<bed_id>/alive/daemon`. Its loss makes the bed ramp the dyno to
 /// a stop.

@@ -86,7 +86,7 @@ pub fn run_lockstep(
         rate_hz: 1.0 / controller.dt_s(),
         run_id: ptbd::runner::new_run_id(),
     };
-    let stop = std::sync::atomic::AtomicBool::new(false);
+    let stop = ptbd::stop::StopFlags::default();
     ptbd::runner::run(
         controller,
         link,

@@ -25,9 +25,9 @@ use ptb_protocol::{
     decode, encode, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Stamped,
 };
 use ptbd_core::controller::{Controller, StepRecord};
-use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::fault::Alert;
 use ptbd_core::realtime::{
-    LoopCore, LoopEnd, LoopPolicy, RealtimeOptions as LoopOptions, TickInput,
+    LoopCore, LoopEnd, LoopPolicy, RealtimeOptions as LoopOptions, StopRequest, TickInput,
 };
 use ptbd_rt::{Clock, MockClock, MockHandle};
 
@@ -208,6 +208,8 @@ pub struct Pair {
     pub stalls: Vec<(u64, u64)>,
     /// A stop is requested (signal, operator) from this time on.
     pub stop_at_ns: Option<u64>,
+    /// An `abort` is requested from this time on.
+    pub abort_at_ns: Option<u64>,
     /// The E-stop key has a sample from this time on.
     pub estop_at_ns: Option<u64>,
     /// The run's recording fails (a full disk) at this time.
@@ -222,8 +224,8 @@ pub struct Pair {
     pub ticks: Vec<DaemonTick>,
     /// Every completed control step.
     pub steps: Vec<StepRecord>,
-    /// The watchdog's event.
-    pub watchdog: Option<WatchdogEvent>,
+    /// The last fault the daemon raised (the run's first, or an E-stop during its stop).
+    pub fault: Option<Alert>,
     /// Every daemon state published.
     pub states: Vec<DaemonState>,
     /// Every bed tick, with its time.
@@ -282,6 +284,7 @@ impl Pair {
             bed_frozen_at_ns: None,
             stalls: Vec::new(),
             stop_at_ns: None,
+            abort_at_ns: None,
             estop_at_ns: None,
             recording_fails_at_ns: None,
             bed_tamper: None,
@@ -289,7 +292,7 @@ impl Pair {
             pedals_sent: Vec::new(),
             ticks: Vec::new(),
             steps: Vec::new(),
-            watchdog: None,
+            fault: None,
             states: Vec::new(),
             bed_ticks: Vec::new(),
             events: 0,
@@ -517,16 +520,23 @@ impl Pair {
             newest: self.daemon_newest,
             bed_alive: self.bed_token_alive(woke_ns),
             shell_rejected: self.daemon_rejected,
-            stop_requested: self.stop_at_ns.is_some_and(|t| woke_ns >= t),
+            stop: if self.abort_at_ns.is_some_and(|t| woke_ns >= t) {
+                StopRequest::Abort
+            } else if self.stop_at_ns.is_some_and(|t| woke_ns >= t) {
+                StopRequest::Stop
+            } else {
+                StopRequest::None
+            },
             estop: self.estop_at_ns.is_some_and(|t| woke_ns >= t),
+            gateway_lost: false,
             recording_failed: self.recording_fails_at_ns.is_some_and(|t| woke_ns >= t),
             // The harness carries no telemetry (the storage limits are tested in lock-step).
             storage: None,
         };
         self.daemon_tick += 1;
         let out = core.tick(&input);
-        if out.watchdog.is_some() {
-            self.watchdog = out.watchdog.clone();
+        if out.fault.is_some() {
+            self.fault = out.fault.clone();
         }
         self.steps.extend(out.step);
         if out.done {

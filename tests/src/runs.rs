@@ -1,7 +1,6 @@
 //! Short runs the fault-injection tests share: to its end in virtual time against a link, in
 //! real time against a bed on a session, and what went over the wire meanwhile.
 
-use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
 use ptb_protocol::DynoMeasurement;
@@ -27,7 +26,7 @@ pub fn virtual_run(
         rate_hz: 1.0 / controller.dt_s(),
         run_id: runner::new_run_id(),
     };
-    let stop = AtomicBool::new(false);
+    let stop = ptbd::stop::StopFlags::default();
     runner::run(
         controller,
         link,
@@ -61,7 +60,7 @@ pub fn realtime_run(
         run_id: runner::new_run_id(),
     };
     let _claim = ptbd::link::claim_bed(session, bed).expect("a free bed");
-    let stop = Arc::new(AtomicBool::new(false));
+    let stop = Arc::new(ptbd::stop::StopFlags::default());
     ptbd::realtime::run(controller, session, bed, &options, &info, stop, None)
         .expect("a real-time run")
 }

@@ -157,7 +157,7 @@ fn a_crashed_lockstep_bed_is_lost_at_its_step_and_its_successor_serves_the_next_
     )
     .unwrap();
     let second = lockstep_run(&daemon, "crash").expect("the successor serves a whole run");
-    assert!(second.watchdog.is_none() && second.completed, "{second}");
+    assert!(second.fault.is_none() && second.completed, "{second}");
     assert_eq!(second.steps, 1200);
 }
 
@@ -182,15 +182,15 @@ fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     .unwrap();
     let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
     let summary = realtime_run(controller, &daemon, "rtcrash", 20.0);
-    let w = summary.watchdog.as_ref().expect("a stop");
+    let w = summary.fault.as_ref().expect("a stop");
     // The kernel closes the dead process's socket: Zenoh sees the session go and with it the
     // token, usually before the echo lag (200 set-points) or the age limit (500 ms) sees the
     // measurements stop.
     assert!(
-        w.reason == "the bed's liveliness token disappeared"
-            || w.reason
+        w.message == "the bed's liveliness token disappeared"
+            || w.message
                 .starts_with("limit echo_lag_setpoints: 201 set-points above")
-            || w.reason.starts_with("newest measurement is "),
+            || w.message.starts_with("newest measurement is "),
         "{w:?}"
     );
     assert!(w.time_s < 4.0, "before the bed's 4 s: {w:?}");

@@ -92,7 +92,7 @@ fn baseline() -> &'static (Summary, NodeStats) {
     BASELINE.get_or_init(|| {
         let o = lockstep("", UNTIL_S, SHORT, |_| {});
         let s = o.summary().clone();
-        assert!(s.watchdog.is_none() && s.completed, "{s}");
+        assert!(s.fault.is_none() && s.completed, "{s}");
         assert_eq!(s.steps, 1200);
         (s, o.bed)
     })
@@ -119,14 +119,14 @@ fn same_results_as_baseline(s: &Summary) {
         "{s}"
     );
     assert_eq!(s.speed_r2.to_bits(), b.speed_r2.to_bits());
-    assert!(s.watchdog.is_none());
+    assert!(s.fault.is_none());
 }
 
 /// The run was stopped by the daemon at `step` for `reason`, ramped down to standstill.
 fn stopped(o: &Outcome, step: u64, reason: &str) {
     let s = o.summary();
-    let w = s.watchdog.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
-    assert_eq!((w.step, w.reason.as_str()), (step, reason));
+    let w = s.fault.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
+    assert_eq!((w.step, w.message.as_str()), (step, reason));
     assert!(!s.valid && !s.completed);
     assert!(
         o.final_speed_rad_s().abs() < 0.5,
@@ -238,31 +238,31 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
         "{spiked:?}"
     );
     assert!(spiked.iter().all(|t| *t < 30_000.0), "{spiked:?}");
-    assert!(s.watchdog.is_none() && s.completed, "{s}");
+    assert!(s.fault.is_none() && s.completed, "{s}");
     assert_eq!(s.limit_warnings, 1, "one warning for the spike");
     let o = with_fault("fault = \"torque_spike\"\ntorque_nm = 40000\nduration_s = 0.05");
     // Above 30 000 N·m from the answer to step 800 on: held 20 ms, the alarm at step 802.
-    let w = o.summary().watchdog.clone().expect("a stop");
+    let w = o.summary().fault.clone().expect("a stop");
     assert_eq!(w.step, 802);
     assert!(
-        w.reason.starts_with("limit measured_torque_nm: "),
+        w.message.starts_with("limit measured_torque_nm: "),
         "{}",
-        w.reason
+        w.message
     );
     // The value held at the alarm: above 30 000 N·m, below the spike on the torque before it.
-    let held: f64 = w.reason["limit measured_torque_nm: ".len()..]
+    let held: f64 = w.message["limit measured_torque_nm: ".len()..]
         .split(' ')
         .next()
         .and_then(|v| v.parse().ok())
         .expect("a value");
     assert!((30_000.0..41_600.0).contains(&held), "{held}");
     assert!(
-        w.reason
+        w.message
             .ends_with("N·m above the alarm level 30000 N·m for 20 ms"),
         "{}",
-        w.reason
+        w.message
     );
-    stopped(&o, 802, &w.reason);
+    stopped(&o, 802, &w.message);
 }
 
 #[test]
@@ -312,7 +312,7 @@ fn fault_flags_stop_the_run_and_not_ready_does_not_during_a_run() {
     // NOT_READY refuses `arm` (daemon/tests/serve.rs); during a run it is no alarm.
     let o = with_fault("fault = \"status\"\nflags = [\"NOT_READY\"]");
     let s = o.summary();
-    assert!(s.watchdog.is_none() && s.completed, "{s}");
+    assert!(s.fault.is_none() && s.completed, "{s}");
     assert!(o
         .seen
         .iter()
@@ -327,7 +327,7 @@ fn a_saturated_dyno_is_a_dyno_fault() {
     // DYNO_FAULT and the daemon stops at once. The saturation over, the dyno follows the
     // stop's ramp to standstill.
     let o = with_fault("fault = \"torque_saturation\"\nmax_torque_nm = 50\nduration_s = 2");
-    let w = o.summary().watchdog.clone().expect("a stop");
+    let w = o.summary().fault.clone().expect("a stop");
     // More than the fault delay after the saturation began (the error must build up first).
     assert!((901..1000).contains(&w.step), "{w:?}");
     stopped(&o, w.step, "the bed reports DYNO_FAULT");
@@ -342,7 +342,7 @@ fn a_derated_powertrain_delivers_less_and_is_no_alarm() {
     let o = with_fault("fault = \"derate\"\nfactor = 0.2");
     let s = o.summary();
     let b = &baseline().0;
-    assert!(s.watchdog.is_none() && s.completed, "{s}");
+    assert!(s.fault.is_none() && s.completed, "{s}");
     assert!(
         s.system_work_kwh < 0.8 * b.system_work_kwh,
         "{} vs {} kWh",

@@ -99,8 +99,12 @@ const ECHO_LAG: &str =
 /// the wire at standstill.
 fn stopped(o: &Outcome, reason: &str) {
     let s = &o.summary;
-    let w = s.watchdog.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
-    assert!(w.reason.starts_with(reason), "{:?} vs {reason:?}", w.reason);
+    let w = s.fault.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
+    assert!(
+        w.message.starts_with(reason),
+        "{:?} vs {reason:?}",
+        w.message
+    );
     assert!(!s.valid && !s.completed);
     // The newest measurement (delayed ones may arrive after it).
     let last = o
@@ -122,7 +126,7 @@ fn duplicated_reordered_and_garbled_measurements_are_refused_and_counted() {
         r#"{"fault": "garbage", "payload": "bytes", "fraction": 0.1, "duration_s": 0.5}"#,
     ]);
     let s = &o.summary;
-    assert!(s.watchdog.is_none(), "{s}");
+    assert!(s.fault.is_none(), "{s}");
     let t0 = applied_at(&o, 0);
     let in_window = |m: &&DynoMeasurement| (t0..t0 + 0.5).contains(&m.bed_time_s);
     let copies = o
@@ -180,7 +184,7 @@ fn measurements_delayed_by_800_ms_are_an_echo_lag_alarm() {
 fn a_fault_flag_in_real_time_stops_the_run() {
     let o = run(&[r#"{"fault": "status", "flags": ["DYNO_FAULT"], "duration_s": 1.5}"#]);
     stopped(&o, "the bed reports DYNO_FAULT");
-    let w = o.summary.watchdog.as_ref().unwrap();
+    let w = o.summary.fault.as_ref().unwrap();
     // Injected 2 s after the thread began, the run a moment later; the stop at once.
     assert!((1.0..4.0).contains(&w.time_s), "{w:?}");
 }
@@ -190,10 +194,11 @@ fn a_frozen_bed_in_real_time_is_the_frozen_bed_alarm() {
     // The measurements still echo every set-point (no echo lag): only their bed time stands.
     let o = run(&[r#"{"fault": "freeze", "duration_s": 0.5}"#]);
     stopped(&o, "the bed is frozen: new measurements keep bed time ");
-    let w = o.summary.watchdog.as_ref().unwrap();
+    let w = o.summary.fault.as_ref().unwrap();
     // Held at least `frozen_bed_ms` (200 ms) by the loop's clock.
+    assert_eq!(w.code, "bed_frozen");
     let held_ms: f64 = w
-        .reason
+        .message
         .rsplit(" for ")
         .next()
         .unwrap()
@@ -219,7 +224,7 @@ fn a_derate_in_real_time_takes_the_driving_torque_away() {
     // vehicle falls behind its schedule).
     let o = run(&[r#"{"fault": "derate", "factor": 0, "duration_s": 1.0}"#]);
     let s = &o.summary;
-    assert!(s.watchdog.is_none(), "{s}");
+    assert!(s.fault.is_none(), "{s}");
     let t0 = applied_at(&o, 0);
     let torque = |from: f64, to: f64| -> Vec<f64> {
         o.seen

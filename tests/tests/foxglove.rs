@@ -20,8 +20,8 @@ use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
 use ptbd::record::{Event, RecordSink, Recorder, StepRow, Transition};
 use ptbd::runner::{self, RunInfo};
+use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::TickTiming;
-use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_integration::{bed_config, controller as cwtvc_controller, cwtvc, run_meta, HYBRID};
 use serde_json::Value;
 
@@ -110,7 +110,7 @@ fn drive(path: &Path) -> (Vec<StepRow>, Vec<PowertrainTelemetry>, Recorder) {
     };
     let mut steps = vec![];
     let sink = recorder.sink().unwrap();
-    let stop = std::sync::atomic::AtomicBool::new(false);
+    let stop = ptbd::stop::StopFlags::default();
     let options = ptbd_core::realtime::RealtimeOptions::default();
     runner::run(
         &mut controller,
@@ -189,27 +189,29 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         state(1, RunPhase::Stopping, 3),
     ];
     let loops = [loop_statistics(0, 1), loop_statistics(1, 3)];
-    let watchdog = WatchdogEvent {
-        time_s: 0.002,
-        step: 2,
-        reason: "newest measurement is 1.3 ms old (limit 1.0 ms)".into(),
-    };
+    let watchdog = Alert::new(
+        "stale_measurement",
+        "newest measurement is 1.3 ms old (limit 1.0 ms)".into(),
+        0.002,
+        2,
+    );
     timing.iter().for_each(|&t| sink.send(Event::Timing(t)));
     states.iter().for_each(|&m| sink.send(Event::State(m)));
     loops
         .iter()
         .for_each(|&m| sink.send(Event::LoopStatistics(m)));
-    sink.send(Event::Watchdog(watchdog.clone()));
-    let warning = WatchdogEvent {
-        time_s: 0.001,
-        step: 1,
-        reason: "limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms".into(),
-    };
+    sink.send(Event::Fault(watchdog.clone()));
+    let warning = Alert::new(
+        "limit_storage_soc_low",
+        "limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms".into(),
+        0.001,
+        1,
+    );
     sink.send(Event::Warning(warning.clone()));
     let transition = Transition {
         from: "RUNNING".into(),
         to: "STOPPING".into(),
-        cause: "fault: the loop's watchdog".into(),
+        cause: "fault: stale_measurement".into(),
         test_time_s: 0.002,
         run_id: 7,
     };
@@ -244,7 +246,7 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         (
             daemon("event"),
             Topic {
-                schema: "ptbd.WatchdogEvent",
+                schema: "ptbd.Alert",
                 encodings: ("jsonschema", "json"),
                 messages: json_all!([&watchdog]),
             },

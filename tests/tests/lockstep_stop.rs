@@ -65,8 +65,8 @@ fn a_dyno_fault_in_lockstep_ramps_down_value_by_value() {
         sent: Vec::new(),
     };
     let summary = run_lockstep(&mut controller, &mut link, "inproc", "f");
-    let w = summary.watchdog.as_ref().expect("the fault stops the run");
-    assert_eq!(w.reason, "the bed reports DYNO_FAULT");
+    let w = summary.fault.as_ref().expect("the fault stops the run");
+    assert_eq!(w.message, "the bed reports DYNO_FAULT");
     // The answer to step 7000 came with the flag; the next tick saw it, before completing that
     // step: 7000 steps (0-6999) done.
     assert_eq!(w.step, 7000);

@@ -80,7 +80,7 @@ fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
         run_id: other_run + 1,
     };
     let controller = controller(cwtvc(200.0, Some(10.0)), 200.0, 0.001);
-    let stop_run = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop_run = std::sync::Arc::new(ptbd::stop::StopFlags::default());
     let result = ptbd::realtime::run(
         controller, &daemon, "taken", &options, &info, stop_run, None,
     );

@@ -12,7 +12,8 @@
 
 use bed_sim::realtime::{Mode, RealtimeOptions as BedOptions, StopReason};
 use ptb_protocol::{DriveMode, DynoSetpoint, RunPhase, SetpointMode};
-use ptbd_core::realtime::watchdog::WatchdogEvent;
+use ptbd_core::fault::Alert;
+use ptbd_core::realtime::stop::StopCategory;
 use ptbd_core::realtime::LoopEnd;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::pair::{Pair, Tamper, RUN_ID};
@@ -45,11 +46,11 @@ fn pair_with(until_s: f64, options: &RealtimeOptions) -> Pair {
 
 /// The standard pair on 90 s whose bed's measurements `tamper` changes from 60 s on: how the
 /// run ended, and the fault that ended it.
-fn tampered_from_60_s(tamper: Tamper) -> (LoopEnd, WatchdogEvent) {
+fn tampered_from_60_s(tamper: Tamper) -> (LoopEnd, Alert) {
     let mut p = pair(90.0);
     p.bed_tamper = Some((60 * S, tamper));
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.clone().expect("a fault");
+    let w = end.fault.clone().expect("a fault");
     (end, w)
 }
 
@@ -97,7 +98,7 @@ fn a_clean_link_gives_the_exact_round_trip_and_a_valid_run() {
         30_000,
         "every step handed over for the recording, the last too"
     );
-    assert!(end.watchdog.is_none());
+    assert!(end.fault.is_none());
     assert_eq!(end.refused.total(), 0);
     assert_eq!(end.state.phase, RunPhase::Finished);
     assert!(end.controller.evaluation().violations().is_empty());
@@ -130,10 +131,10 @@ fn a_killed_bed_stops_the_run_when_its_token_goes() {
     let mut p = pair(90.0);
     p.bed_killed_at_ns = Some(70 * S);
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the watchdog fired");
+    let w = end.fault.expect("the watchdog fired");
     // The token is gone 1 ms after the kill, at 70.001 s; the next tick is 70.00155 s, tick
     // 70001, before whose step 70 000 steps are complete.
-    assert!(w.reason.contains("liveliness"), "{}", w.reason);
+    assert!(w.message.contains("liveliness"), "{}", w.message);
     assert_eq!(w.step, 70_000);
     assert_eq!(w.time_s, 70.0);
     assert_eq!(end.state.phase, RunPhase::Faulted);
@@ -147,10 +148,10 @@ fn a_hung_bed_fires_the_watchdog_on_the_age_and_the_ramp_follows_time_sample_by_
     p.run_until(70 * S);
     let decel = ramp_decel(&p);
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.as_ref().expect("the watchdog fired");
+    let w = end.fault.as_ref().expect("the watchdog fired");
     // The last measurement (bed tick 69.99925 s) arrived at 69.99945 s: older than 50 ms
     // first at the tick at 70.04955 s, tick 70 049.
-    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    assert!(w.message.contains("ms old"), "{}", w.message);
     assert_eq!(w.step, 70_048);
     let t0 = TICK0_NS + 70_049 * MS;
     // The ramp begins at the shaft speed last measured, within a few rad/s of the set-point.
@@ -265,8 +266,8 @@ fn a_stall_while_running_ends_the_run_on_the_bed_which_never_resumes_it() {
     assert!(p.bed_rejected > 0);
     // The daemon's first tick after the stall (tick 70 000, after 69 999 steps) sees the bed's
     // measurement of no run: a fault at once.
-    let w = end.watchdog.expect("the daemon stopped");
-    assert!(w.reason.contains("the bed left run"), "{}", w.reason);
+    let w = end.fault.expect("the daemon stopped");
+    assert!(w.message.contains("the bed left run"), "{}", w.message);
     assert_eq!(w.step, 69_999);
     assert_eq!(end.state.phase, RunPhase::Faulted);
 }
@@ -293,7 +294,7 @@ fn duplicated_and_reordered_measurements_are_refused_and_never_go_back() {
     // Every refused measurement is counted in the state monitors see.
     assert_eq!(end.state.rejected_messages, end.refused.total());
     assert_eq!(end.controller.steps(), 30_000);
-    assert!(end.watchdog.is_none());
+    assert!(end.fault.is_none());
     assert!(end.controller.evaluation().violations().is_empty());
 }
 
@@ -303,9 +304,9 @@ fn a_frozen_measurement_stream_is_refused_until_the_watchdog_fires() {
     // From 70 s the bed repeats its last measurement, sequence number and all.
     p.bed_frozen_at_ns = Some(70 * S);
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the watchdog fired");
+    let w = end.fault.expect("the watchdog fired");
     // Fresh until the bed tick at 69.99925 s, arrived 69.99945 s: as for a hung bed.
-    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    assert!(w.message.contains("ms old"), "{}", w.message);
     assert_eq!(w.step, 70_048);
     // One copy per millisecond was refused as a duplicate until then (and after).
     assert!(end.refused.duplicate >= 49, "{:?}", end.refused);
@@ -318,7 +319,7 @@ fn a_requested_stop_ramps_down_and_ends_the_run_incomplete() {
     p.run_until(70 * S);
     let decel = ramp_decel(&p);
     let end = p.run_to_end(100 * S).clone();
-    assert!(end.watchdog.is_none());
+    assert!(end.fault.is_none());
     // The first tick at or after 70 s is tick 69 999 (70.00055 s − 1 ms = 69.99955 s is
     // before): tick 70 000 at 70.00055 s, after 69 999 steps.
     let t0 = TICK0_NS + 70_000 * MS;
@@ -414,11 +415,12 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
     p.run_until(60 * S);
     let decel = ramp_decel(&p);
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the torque alarm");
+    let w = end.fault.expect("the torque alarm");
     // First held at the tick at 60.00055 s; 20 ms later, the tick at 60.02055 s (tick 60 020,
     // after 60 019 steps).
+    assert_eq!(w.code, "limit_measured_torque");
     assert_eq!(
-        w.reason,
+        w.message,
         "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms"
     );
     assert_eq!(w.step, 60_019);
@@ -437,7 +439,8 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
 #[test]
 fn a_dyno_fault_flag_stops_at_once() {
     let (end, w) = tampered_from_60_s(|m| m.status |= ptb_protocol::status::DYNO_FAULT);
-    assert_eq!(w.reason, "the bed reports DYNO_FAULT");
+    assert_eq!(w.code, "bed_dyno_fault");
+    assert_eq!(w.message, "the bed reports DYNO_FAULT");
     // Held first at the tick at 60.00055 s: tick 60 000, after 59 999 steps.
     assert_eq!(w.step, 59_999);
     assert_eq!(end.clamped_setpoints, 0, "a clean run clamps nothing");
@@ -453,8 +456,9 @@ fn an_estop_ramps_down_with_the_fastest_deceleration() {
         * c.chassis().drivetrain().shaft_per_vehicle();
     assert!(estop_decel > ramp_decel(&p));
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the E-stop");
-    assert_eq!(w.reason, "E-stop from the safety gateway");
+    let w = end.fault.expect("the E-stop");
+    assert_eq!(w.code, "estop");
+    assert_eq!(w.message, "E-stop from the safety gateway");
     let t0 = TICK0_NS + 70_000 * MS;
     let v0 = end.stop_from_rad_s.unwrap();
     assert_on_the_ramp(&p, t0, v0, estop_decel);
@@ -466,9 +470,9 @@ fn a_failing_recording_is_a_fault_at_once() {
     let mut p = pair(90.0);
     p.recording_fails_at_ns = Some(70 * S);
     let end = p.run_to_end(100 * S).clone();
-    let w = end.watchdog.expect("the recording's fault");
+    let w = end.fault.expect("the recording's fault");
     assert_eq!(
-        w.reason,
+        w.message,
         "the recording failed (nothing more reaches its file)"
     );
     // The first tick at or after 70 s: tick 70 000 at 70.00055 s, after 69 999 steps.
@@ -482,7 +486,7 @@ fn a_bed_whose_time_stands_still_under_new_measurements_is_frozen() {
     let (end, w) = tampered_from_60_s(|m| m.bed_time_s = 60.0);
     // Bed time 60 s first held at the tick at 60.00055 s; 200 ms later: tick 60 200.
     assert_eq!(
-        w.reason,
+        w.message,
         "the bed is frozen: new measurements keep bed time 60 s for 200 ms"
     );
     assert_eq!(w.step, 60_199);
@@ -500,7 +504,7 @@ fn a_run_that_ends_at_speed_ramps_down_first() {
     p.run_until(69 * S);
     let decel = ramp_decel(&p);
     let end = p.run_to_end(80 * S).clone();
-    assert!(end.watchdog.is_none());
+    assert!(end.fault.is_none());
     assert_eq!(end.controller.steps(), 70_000);
     assert_eq!(
         end.state.phase,
@@ -530,7 +534,7 @@ fn a_bed_that_leaves_the_run_is_a_fault_at_once() {
     // From 60 s the bed's measurements say it follows no run (it ended ours on its own).
     let (end, w) = tampered_from_60_s(|m| m.run_id = 0);
     assert_eq!(
-        w.reason,
+        w.message,
         format!("the bed left run {RUN_ID} (its measurements say run 0): it stopped on its own")
     );
     // As for the status flag: the first one seen at the tick at 60.00055 s, after 59 999 steps.
@@ -546,8 +550,8 @@ fn measurements_of_a_bed_bound_to_another_run_are_refused_until_the_watchdog_fir
     // The bed answers for another daemon's run from the start: nothing of it is used.
     p.bed_tamper = Some((0, |m| m.run_id = RUN_ID + 1));
     let end = p.run_to_end(40 * S).clone();
-    let w = end.watchdog.expect("the watchdog fired");
-    assert!(w.reason.contains("ms old"), "{}", w.reason);
+    let w = end.fault.expect("the watchdog fired");
+    assert!(w.message.contains("ms old"), "{}", w.message);
     // Before a first measurement the age counts from the first tick: 50 ms, 51 ticks.
     assert_eq!(w.step, 50);
     assert!(end.refused.foreign_run >= 50, "{:?}", end.refused);
@@ -562,9 +566,10 @@ fn stop_category_1_powers_off_after_the_configured_hold() {
         ..RealtimeOptions::default()
     };
     let mut p = pair_with(90.0, &options);
-    p.stop_at_ns = Some(70 * S);
+    // A fault follows `realtime.stop_category` (an operator's `stop` is always category 2).
+    p.bed_tamper = Some((70 * S, |m| m.status |= ptb_protocol::status::DYNO_FAULT));
     let end = p.run_to_end(100 * S).clone();
-    assert_eq!(end.state.phase, RunPhase::Stopped);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
     // The ramp to zero, zero held for 2 s, then exactly one IDLE set-point with drive mode OFF.
     let (last_at, last) = *p.sent.last().unwrap();
     assert_eq!(last.mode, SetpointMode::Idle);
@@ -584,4 +589,202 @@ fn stop_category_1_powers_off_after_the_configured_hold() {
     // The bed obeys: unpowered at standstill.
     let (_, after) = p.bed_ticks.last().unwrap();
     assert_eq!(after.mode, Mode::Idle);
+}
+
+/// What asks for a stop in the matrix of [`every_phase_and_every_stop_request`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Request {
+    Estop,
+    Abort,
+    Stop,
+}
+
+/// Where a run is when the request comes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Driving the schedule.
+    Running,
+    /// On an operator's `stop` ramp (asked at 70 s).
+    StopRamp,
+    /// On an alarm's ramp (a DYNO_FAULT from 70 s).
+    AlarmRamp,
+    /// On the ramp at the end of a schedule that ends at speed.
+    EndRamp,
+    /// At zero, in the hold after a `stop` ramp.
+    Hold,
+}
+
+/// The shaft's E-stop deceleration of the pair's vehicle, rad/s².
+fn estop_decel(p: &Pair) -> f64 {
+    let c = p.daemon().expect("running").controller();
+    ptbd_core::realtime::limits::Limits::default().estop_decel_mps2
+        * c.chassis().drivetrain().shaft_per_vehicle()
+}
+
+/// Every set-point sent at or after `t_ns` follows the ramp at `decel` from `from_rad_s`, or
+/// from the set-point sent last before it (a request during a stop rebases the ramp there: no
+/// jump, from that value).
+fn assert_ramp_from(p: &Pair, t_ns: u64, decel: f64, from_rad_s: Option<f64>, what: &str) {
+    let (_, before) = *p.sent.iter().rev().find(|(t, _)| *t < t_ns).unwrap();
+    let after: Vec<_> = sent(p, SetpointMode::SafeStop)
+        .into_iter()
+        .filter(|(t, _)| *t >= t_ns)
+        .collect();
+    assert!(!after.is_empty());
+    let t0 = after[0].0;
+    let v0 = from_rad_s.unwrap_or(before.speed_rad_s);
+    for (t, sp) in after {
+        let want = (v0 - decel * (t - t0) as f64 * 1e-9).max(0.0);
+        assert!(
+            (sp.speed_rad_s - want).abs() < 1e-9,
+            "{what}: {t} ns: {} rad/s, the ramp from {v0} at {decel} rad/s² gives {want}",
+            sp.speed_rad_s
+        );
+    }
+}
+
+/// The stop ended in `category`: 1 with one IDLE set-point and drive mode OFF last; 2 at zero
+/// in SAFE_STOP with drive READY, never IDLE.
+fn assert_ends_in_category(p: &Pair, category: u8) {
+    let (_, last) = *p.sent.last().unwrap();
+    let (_, pedals) = *p.pedals_sent.last().unwrap();
+    let idle = p
+        .sent
+        .iter()
+        .filter(|(_, s)| s.mode == SetpointMode::Idle)
+        .count();
+    assert_eq!(last.speed_rad_s, 0.0);
+    assert_eq!((pedals.accelerator, pedals.brake), (0.0, 0.0));
+    if category == 1 {
+        assert_eq!(
+            (last.mode, pedals.drive_mode, idle),
+            (SetpointMode::Idle, DriveMode::Off, 1)
+        );
+    } else {
+        assert_eq!(
+            (last.mode, pedals.drive_mode, idle),
+            (SetpointMode::SafeStop, DriveMode::Ready, 0)
+        );
+    }
+}
+
+/// Each phase × {E-stop, abort, stop}, exact to the tick: the E-stop and `abort` switch at once
+/// to the E-stop's ramp from the set-point last sent and end in category 1; a `stop` starts a
+/// category-2 ramp while running and changes nothing on a ramp already under way (never
+/// slower, never softer).
+#[test]
+fn every_phase_and_every_stop_request() {
+    for phase in [
+        Phase::Running,
+        Phase::StopRamp,
+        Phase::AlarmRamp,
+        Phase::EndRamp,
+        Phase::Hold,
+    ] {
+        for request in [Request::Estop, Request::Abort, Request::Stop] {
+            let mut p = match phase {
+                Phase::EndRamp => pair(70.0),
+                // A hold long enough to ask in it.
+                Phase::Hold => pair_with(
+                    90.0,
+                    &RealtimeOptions {
+                        stop_hold_s: 2.0,
+                        ..RealtimeOptions::default()
+                    },
+                ),
+                _ => pair(90.0),
+            };
+            let at_ns = match phase {
+                Phase::Running => 70 * S,
+                Phase::StopRamp | Phase::AlarmRamp => 71 * S,
+                // The end's ramp begins at the tick of step 70 000 (70.00055 s).
+                Phase::EndRamp => 70 * S + 500 * MS,
+                // At 70 s the C-WTVC is at 35.6 km/h: at 2 m/s² at rest after 5 s, then held.
+                Phase::Hold => 76 * S,
+            };
+            match phase {
+                Phase::StopRamp | Phase::Hold => p.stop_at_ns = Some(70 * S),
+                Phase::AlarmRamp => {
+                    p.bed_tamper = Some((70 * S, |m| m.status |= ptb_protocol::status::DYNO_FAULT))
+                }
+                Phase::Running | Phase::EndRamp => {}
+            }
+            match request {
+                Request::Estop => p.estop_at_ns = Some(at_ns),
+                Request::Abort => p.abort_at_ns = Some(at_ns),
+                // A stop on its own during a stop ramp is the same request again.
+                Request::Stop if p.stop_at_ns.is_none() => p.stop_at_ns = Some(at_ns),
+                Request::Stop => {}
+            }
+            p.run_until(60 * S);
+            let (slow, fast) = (ramp_decel(&p), estop_decel(&p));
+            let end = p.run_to_end(120 * S).clone();
+            let what = format!("{phase:?} × {request:?}");
+            let was_ramping = phase != Phase::Running;
+            // A stop that begins while running starts from the measured shaft speed (within a
+            // step of the set-point sent); one under way ramps on from the set-point sent.
+            let from = (!was_ramping).then(|| end.stop_from_rad_s.unwrap());
+            if phase == Phase::Hold {
+                let (t_zero, _) = *p
+                    .sent
+                    .iter()
+                    .find(|(_, s)| s.mode == SetpointMode::SafeStop && s.speed_rad_s == 0.0)
+                    .unwrap();
+                assert!(t_zero < at_ns, "{what}: at rest before the request");
+            }
+            match request {
+                Request::Estop | Request::Abort => {
+                    if phase != Phase::Hold {
+                        assert_ramp_from(&p, at_ns, fast, from, &what);
+                    }
+                    assert_ends_in_category(&p, 1);
+                    assert_eq!(end.stop_category, Some(StopCategory::One), "{what}");
+                }
+                Request::Stop => {
+                    // Running: the safe-stop ramp; on a ramp: the ramp under way, unchanged.
+                    let t0 = if was_ramping {
+                        p.sent
+                            .iter()
+                            .find(|(_, s)| s.mode == SetpointMode::SafeStop)
+                            .unwrap()
+                            .0
+                    } else {
+                        at_ns
+                    };
+                    if phase != Phase::Hold {
+                        assert_ramp_from(&p, t0, slow, end.stop_from_rad_s, &what);
+                    }
+                    assert_ends_in_category(&p, 2);
+                    assert_eq!(end.stop_category, Some(StopCategory::Two), "{what}");
+                }
+            }
+            let expected = match (phase, request) {
+                (_, Request::Estop) | (Phase::AlarmRamp, _) => RunPhase::Faulted,
+                (Phase::EndRamp, _) => RunPhase::Finished,
+                _ => RunPhase::Stopped,
+            };
+            assert_eq!(end.state.phase, expected, "{what}");
+            if request == Request::Estop {
+                assert_eq!(end.estop.as_ref().map(|e| e.code.as_str()), Some("estop"));
+            }
+            assert_within_the_limits(&p);
+        }
+    }
+}
+
+/// An E-stop before the run's first tick: no `SPEED` set-point ever goes out, the power goes
+/// off (category 1).
+#[test]
+fn an_estop_at_the_start_sends_no_speed_setpoint() {
+    let mut p = pair(30.0);
+    p.estop_at_ns = Some(0);
+    let end = p.run_to_end(10 * S).clone();
+    assert_eq!(sent(&p, SetpointMode::Speed).len(), 0);
+    assert!(p
+        .sent
+        .iter()
+        .all(|(_, s)| s.speed_rad_s == 0.0 && s.mode != SetpointMode::Speed));
+    assert_ends_in_category(&p, 1);
+    assert_eq!(end.state.phase, RunPhase::Faulted);
+    assert_eq!(end.fault.unwrap().code, "estop");
 }

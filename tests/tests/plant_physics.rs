@@ -2,8 +2,6 @@
 //! 100 Hz for each shipped powertrain, once with each, gives the same system work, speed
 //! regression R² and maximum speed deviation within 0.1 %.
 
-use std::sync::atomic::AtomicBool;
-
 use bed_sim::config::Physics;
 use ptbd::link::inproc::InProcess;
 use ptbd::runner::{self, RunInfo};
@@ -31,7 +29,7 @@ fn full_cycle(text: &str, physics: Physics) -> Summary {
         &mut link,
         &info,
         &RealtimeOptions::default(),
-        &AtomicBool::new(false),
+        &ptbd::stop::StopFlags::default(),
         None,
         |_| {},
     )

@@ -65,7 +65,7 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
         std::env::temp_dir().join(format!("ptbd-rt-{}-{duration_s}.mcap", std::process::id()));
     let meta = run_meta(&controller, "realtime", "rt");
     let recorder = Recorder::start(&path, meta, controller.schedule().clone());
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop = std::sync::Arc::new(ptbd::stop::StopFlags::default());
     let _claim = ptbd::link::claim_bed(&daemon, "rt").unwrap();
     let summary = ptbd::realtime::run(
         controller,
@@ -116,7 +116,7 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
         .states
         .iter()
         .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
-    assert!(recording.watchdog.is_none());
+    assert!(recording.fault.is_none());
     let html = ptbd::record::html::report_html(&recording, &report::report(&recording, None, 1.0))
         .unwrap();
     assert!(html.contains("Loop period jitter") && html.contains("Round trip set-point"));
@@ -135,7 +135,7 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     assert_eq!(report.tolerance_violations, s.tolerance_violations);
     let l = s.loop_stats.unwrap();
     assert_eq!(s.steps, 20_000, "every step executed: duration x rate");
-    assert!(s.watchdog.is_none(), "{:?}", s.watchdog);
+    assert!(s.fault.is_none(), "{:?}", s.fault);
     assert_eq!(s.tolerance_violations, 0, "{:?}", s.violations);
     // Valid but for being 20 s of the 1800 s schedule: an incomplete run is never valid.
     assert_eq!(
@@ -159,19 +159,19 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
 #[test]
 fn lost_bed_stops_safely_and_invalidates_the_test() {
     let (s, recording, report) = run(30.0, Some(Duration::from_secs(3)));
-    let w = s.watchdog.as_ref().expect("watchdog fired");
+    let w = s.fault.as_ref().expect("watchdog fired");
     // The recording holds the event: the report comes to the same verdict on its own.
-    assert_eq!(recording.watchdog.as_ref(), Some(w));
-    assert_eq!(report.watchdog, s.watchdog);
+    assert_eq!(recording.fault.as_ref(), Some(w));
+    assert_eq!(report.fault, s.fault);
     assert_eq!(report.invalid_reasons, s.invalid_reasons);
     assert!(recording
         .states
         .iter()
         .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
     assert!(
-        w.reason.contains("liveliness") || w.reason.contains("old"),
+        w.message.contains("liveliness") || w.message.contains("old"),
         "{}",
-        w.reason
+        w.message
     );
     assert!(w.time_s > 1.0 && w.time_s < 10.0, "fired at {} s", w.time_s);
     assert!(!s.valid);

@@ -3,8 +3,6 @@
 //! 1800 s cycle per powertrain (the conventional and the parallel-hybrid bed); determinism
 //! over Zenoh on the first 300 s, run twice; the hybrid's full cycle recorded and replayed.
 
-use std::sync::atomic::AtomicBool;
-
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::record::{report, Recorder};
@@ -46,7 +44,7 @@ fn run_over_zenoh(
         )
     });
     let sink = recorder.as_ref().and_then(Recorder::sink);
-    let stop = AtomicBool::new(false);
+    let stop = ptbd::stop::StopFlags::default();
     let options = RealtimeOptions::default();
     let summary = runner::run(
         &mut controller,

@@ -37,6 +37,7 @@ pub mod cycle_work;
 pub mod driver;
 pub mod evaluation;
 pub mod family;
+pub mod fault;
 pub mod ideal;
 pub mod pretest;
 pub mod rated_power;

@@ -13,6 +13,11 @@
 //! ```
 //!
 //! A bed that comes back after a fault is never resumed: `reset`, then `load` and `arm` again.
+//!
+//! **The E-stop latches** ([`RunMachine::estop`]), in every state: a running test's loop
+//! stops on its own authority (the E-stop's ramp, category 1) and the run ends FAULTED; an
+//! armed test faults at once; in any state `arm` and `start` are refused, naming the E-stop,
+//! until `reset` (allowed then in IDLE and LOADED too).
 
 use ptb_protocol::RunPhase;
 
@@ -159,6 +164,7 @@ pub enum StopCause {
 pub struct RunMachine {
     state: RunState,
     stopping: Option<StopCause>,
+    estop_latched: bool,
 }
 
 impl Default for RunMachine {
@@ -166,9 +172,13 @@ impl Default for RunMachine {
         Self {
             state: RunState::Idle,
             stopping: None,
+            estop_latched: false,
         }
     }
 }
+
+/// The refusal of `arm` and `start` while the E-stop is latched.
+pub const ESTOP_LATCHED: &str = "the E-stop is latched: `reset` first";
 
 impl RunMachine {
     /// The state now.
@@ -181,10 +191,31 @@ impl RunMachine {
         self.stopping
     }
 
+    /// Whether an E-stop is latched (until `reset`).
+    pub fn estop_latched(&self) -> bool {
+        self.estop_latched
+    }
+
+    /// An E-stop: latched; a test in motion begins its stop as after a fault (its loop takes
+    /// the E-stop's ramp on its own), an armed test faults at once.
+    pub fn estop(&mut self) -> RunState {
+        self.estop_latched = true;
+        self.fault()
+    }
+
     /// Whether `command` is allowed now; the error is the rule that refuses it.
     pub fn check(&self, command: Command) -> Result<RunState, String> {
         use RunState::*;
         let s = self.state;
+        if self.estop_latched {
+            match (command, s) {
+                (Command::Arm | Command::Start, _) => {
+                    return Err(format!("{}: {ESTOP_LATCHED}", command.name()))
+                }
+                (Command::Reset, Idle | Loaded) => return Ok(Idle),
+                _ => {}
+            }
+        }
         let needs = |what: &str| {
             Err(format!(
                 "{} needs {what}; the state is {}",
@@ -238,6 +269,9 @@ impl RunMachine {
             Command::Abort => self.stopping,
             _ => None,
         };
+        if command == Command::Reset {
+            self.estop_latched = false;
+        }
         self.state = next;
         Ok(next)
     }
@@ -308,6 +342,9 @@ pub struct ArmFacts {
     pub pretest: Vec<crate::pretest::Check>,
     /// The loaded test is a certification test (only then do failed pre-test checks refuse).
     pub certification: bool,
+    /// The safety gateway's token, where `[safety] require_gateway` asks for it (`None`: not
+    /// required).
+    pub gateway_alive: Option<bool>,
 }
 
 /// Newest measurement accepted for arming, s.
@@ -317,8 +354,38 @@ pub const ARM_MAX_SPEED_RAD_S: f64 = 1.0;
 
 /// The pre-checks of `arm` that fail, each named with what was found (empty: arm).
 pub fn failed_arm_checks(f: &ArmFacts) -> Vec<String> {
+    let mut failed = failed_start_checks(f);
+    if let Err(e) = &f.directory {
+        failed.push(format!("recording directory: {e}"));
+    } else if f.free_bytes < f.needed_bytes {
+        failed.push(format!(
+            "recording directory: {} MB free, the run needs {} MB",
+            f.free_bytes / 1_000_000,
+            f.needed_bytes / 1_000_000
+        ));
+    }
+    if f.certification {
+        failed.extend(
+            f.pretest
+                .iter()
+                .filter(|c| !c.passed)
+                .map(|c| format!("{}: {}", c.name, c.reason)),
+        );
+    }
+    failed
+}
+
+/// The checks `start` makes again (the bed may have changed since `arm`): the bed's token, a
+/// fresh measurement, its status, the shaft at rest, the safety gateway (the rest of `facts`
+/// is `arm`'s alone).
+pub fn failed_start_checks(f: &ArmFacts) -> Vec<String> {
     use ptb_protocol::status::{DYNO_FAULT, NOT_READY, SPEED_OVERRANGE, TORQUE_OVERRANGE};
     let mut failed = Vec::new();
+    if f.gateway_alive == Some(false) {
+        failed.push(
+            "safety gateway: its liveliness token is not alive (require_gateway = true)".to_owned(),
+        );
+    }
     if !f.bed_alive {
         failed.push("bed token: the bed's liveliness token is not alive".to_owned());
     }
@@ -345,23 +412,6 @@ pub fn failed_arm_checks(f: &ArmFacts) -> Vec<String> {
             }
         }
     }
-    if let Err(e) = &f.directory {
-        failed.push(format!("recording directory: {e}"));
-    } else if f.free_bytes < f.needed_bytes {
-        failed.push(format!(
-            "recording directory: {} MB free, the run needs {} MB",
-            f.free_bytes / 1_000_000,
-            f.needed_bytes / 1_000_000
-        ));
-    }
-    if f.certification {
-        failed.extend(
-            f.pretest
-                .iter()
-                .filter(|c| !c.passed)
-                .map(|c| format!("{}: {}", c.name, c.reason)),
-        );
-    }
     failed
 }
 
@@ -375,6 +425,7 @@ mod tests {
         RunMachine {
             state,
             stopping: (state == Stopping).then_some(StopCause::Stop),
+            estop_latched: false,
         }
     }
 
@@ -585,6 +636,7 @@ mod tests {
             needed_bytes: 100_000_000,
             pretest: vec![crate::pretest::schedule_check(true)],
             certification: true,
+            gateway_alive: None,
         };
         assert!(failed_arm_checks(&good).is_empty());
         let not_for_certification = ArmFacts {
@@ -633,6 +685,55 @@ mod tests {
             ..good
         };
         assert_eq!(failed_arm_checks(&none), ["measurement: none from the bed"]);
+        // `start` checks the bed and the gateway again, not the directory or the pre-tests.
+        let moved = ArmFacts {
+            measurement: Some((ptb_protocol::status::DYNO_FAULT, 5.0, 0.01)),
+            gateway_alive: Some(false),
+            directory: Err("gone".into()),
+            ..stale
+        };
+        assert_eq!(
+            failed_start_checks(&moved),
+            [
+                "safety gateway: its liveliness token is not alive (require_gateway = true)",
+                "bed status: DYNO_FAULT",
+                "shaft speed: 5.00 rad/s (at most 1 rad/s at rest)"
+            ]
+        );
+    }
+
+    #[test]
+    fn an_estop_latches_in_every_state_until_reset() {
+        for state in RunState::ALL {
+            let mut m = machine(state);
+            let after = m.estop();
+            assert!(m.estop_latched());
+            // A test in motion stops as after a fault; an armed one faults at once.
+            let expected = match state {
+                RunState::Running | RunState::Stopping => RunState::Stopping,
+                RunState::Armed => RunState::Faulted,
+                s => s,
+            };
+            assert_eq!(after, expected, "{state:?}");
+            for c in [Command::Arm, Command::Start] {
+                assert_eq!(
+                    m.check(c),
+                    Err(format!("{}: {ESTOP_LATCHED}", c.name())),
+                    "{state:?}"
+                );
+            }
+            if state.in_motion() {
+                assert_eq!(m.stopping(), Some(StopCause::Fault));
+                assert_eq!(m.run_ended(RunEnd::Faulted), RunState::Faulted);
+            }
+            // Reset clears it, also from IDLE and LOADED.
+            assert_eq!(m.apply(Command::Reset), Ok(RunState::Idle), "{state:?}");
+            assert!(!m.estop_latched());
+            assert_eq!(
+                m.check(Command::Arm).unwrap_err(),
+                "arm needs a LOADED test; the state is IDLE"
+            );
+        }
     }
 
     fn phase_index(s: RunState) -> usize {

@@ -311,7 +311,7 @@ fn loop_phase(
             Ok::<_, anyhow::Error>(Recorder::start_with(&path, meta, schedule, policy))
         })
         .transpose()?;
-    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stop = Arc::new(ptbd::stop::StopFlags::default());
     let _claim = ptbd::link::claim_bed(&daemon, "bench")?;
     let sink = recorder.as_ref().and_then(Recorder::sink);
     let result = ptbd::realtime::run(controller, &daemon, "bench", &options, &info, stop, sink);
@@ -365,16 +365,16 @@ fn soak(args: &Args, soak_s: f64) -> Result<()> {
         kb(rss_end)
     );
     println!(
-        "  steps {}, missed deadlines {} ({:.4} %), rejected messages {}, watchdog {}",
+        "  steps {}, missed deadlines {} ({:.4} %), rejected messages {}, fault {}",
         l.steps,
         l.missed_deadlines,
         100.0 * l.missed_deadlines as f64 / l.steps.max(1) as f64,
         phase.summary.rejected_messages,
         phase
             .summary
-            .watchdog
+            .fault
             .as_ref()
-            .map_or("silent".into(), |w| w.reason.clone())
+            .map_or("none".into(), ToString::to_string)
     );
     row("jitter", l.jitter_us, None);
     row("round trip", l.rtt_us, None);

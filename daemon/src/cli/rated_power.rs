@@ -74,7 +74,9 @@ fn inproc_link(_: &RunConfig) -> Result<Box<dyn BedLink>> {
 }
 
 fn execute(config: &RunConfig, args: &Args, link: &mut dyn BedLink, info: &RunInfo) -> Result<()> {
-    let signal = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
+    let signal = ptbd::stop::StopFlags::with_signal(
+        runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?,
+    );
     eprintln!(
         "rated power: nine tests of Table 7.1 per iteration, declared {} kW, bed `{}` ({})",
         args.declared_kw, info.bed, info.mode

@@ -261,7 +261,9 @@ fn run_realtime(
     let _ = std::fs::remove_file(args.out.join("summary.json"));
     let meta = RunMeta::new(&controller, info, config, args.replay_pedals.is_some());
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
-    let stop = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
+    let stop = std::sync::Arc::new(ptbd::stop::StopFlags::with_signal(
+        runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?,
+    ));
     let result = ptbd::realtime::run(
         controller,
         &session,

@@ -48,7 +48,9 @@ pub fn execute(
     // An old summary never stands beside a new recording.
     let _ = std::fs::remove_file(out.join("summary.json"));
     let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
-    let stop = runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
+    let stop = ptbd::stop::StopFlags::with_signal(
+        runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?,
+    );
     let total = controller.total_steps();
     let bar = ProgressBar::new(total);
     bar.set_style(
@@ -99,14 +101,12 @@ pub fn finish(
         Err(e) => {
             // A run that failed after it began (a panic of the loop, a lost session): its
             // summary from what the recording holds, invalid with the reason.
-            let recorded = std::fs::read(recording)
-                .map_err(|e| e.to_string())
-                .and_then(|bytes| ptbd::record::report::read(&bytes));
-            if let (Ok(_), Ok(rec)) = (&finished, recorded) {
-                let mut summary = ptbd::record::report::summarize(&rec);
-                summary.valid = false;
-                summary.invalid_reasons.push(format!("{e:#}"));
-                write_summary(&summary, out)?;
+            if finished.is_ok() {
+                if let Ok(summary) =
+                    ptbd::record::report::summary_of_failed_run(recording, &format!("{e:#}"))
+                {
+                    write_summary(&summary, out)?;
+                }
             }
             return Err(e);
         }

@@ -4,6 +4,8 @@
 //! they arrive.
 
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
@@ -39,6 +41,9 @@ pub struct ZenohLockstep {
     timeout: Duration,
     rejected: u64,
     resent: u64,
+    /// Set by any sample on the bed's E-stop key.
+    estop: Arc<AtomicBool>,
+    _estop: Subscriber<()>,
 }
 
 /// Telemetry messages the subscriber keeps before it loses the oldest (one arrives per step
@@ -83,6 +88,14 @@ impl ZenohLockstep {
             .with(RingChannel::new(TELEMETRY_RING))
             .wait()
             .map_err(transport)?;
+        let estop = Arc::new(AtomicBool::new(false));
+        let _estop = {
+            let estop = estop.clone();
+            ptb_zenoh::subscribe_any(session, &keys::safety_estop(bed_id), move || {
+                estop.store(true, Ordering::Relaxed)
+            })
+            .map_err(transport)?
+        };
         let mut link = Self {
             session: session.clone(),
             bed_id: bed_id.to_owned(),
@@ -96,6 +109,8 @@ impl ZenohLockstep {
             timeout,
             rejected: 0,
             resent: 0,
+            estop,
+            _estop,
         };
         ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)
             .map_err(LinkError::Transport)?;
@@ -226,6 +241,10 @@ impl BedLink for ZenohLockstep {
 
     fn rejected_messages(&self) -> u64 {
         self.rejected
+    }
+
+    fn estop(&self) -> bool {
+        self.estop.load(Ordering::Relaxed)
     }
 
     /// A lock-step bed replies once it is done (a SOC precondition in its bed time: up to

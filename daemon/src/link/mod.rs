@@ -133,6 +133,11 @@ pub trait BedLink {
     fn drain_telemetry(&mut self, each: &mut dyn FnMut(PowertrainTelemetry));
     /// Messages received and rejected (malformed, implausible, stale).
     fn rejected_messages(&self) -> u64;
+    /// Whether an E-stop arrived on the bed's `safety/estop` key (links that hear it; in
+    /// process there is none).
+    fn estop(&self) -> bool {
+        false
+    }
     /// Has the bed carry out `command` at standstill (drive off) and returns the bed's
     /// conditions once the bed reports it done; [`LinkError::Refused`] with the bed's reason if
     /// it cannot (no storage, no thermal state, not at standstill), another error if it does

@@ -57,7 +57,11 @@ pub fn draw(frame: &mut Frame, fleet: &Fleet) {
     if let Some(s) = &bed.status {
         let red = Style::new().fg(Color::Red);
         let yellow = Style::new().fg(Color::Yellow);
-        let alarms = s.alarms.iter().rev().map(|a| Line::styled(a.clone(), red));
+        let alarms = s
+            .alarms
+            .iter()
+            .rev()
+            .map(|a| Line::styled(a.to_string(), red));
         let warnings = s
             .warnings
             .iter()
@@ -250,8 +254,9 @@ mod tests {
     use super::*;
     use crate::monitor::Update;
     use crate::serve::api::{Loaded, StatusReply};
+    use ptbd_core::fault::Alert;
 
-    fn status(state: &str, alarms: &[&str]) -> StatusReply {
+    fn status(state: &str, alarms: &[Alert]) -> StatusReply {
         StatusReply {
             state: state.into(),
             version: "0.1.0".into(),
@@ -270,10 +275,14 @@ mod tests {
             }),
             test_time_s: 0.0,
             last_result: None,
-            alarms: alarms.iter().map(|a| a.to_string()).collect(),
-            warnings: vec![
-                "61.230 s: limit measured_torque_nm: 28000 N·m above the warning level".into(),
-            ],
+            estop_latched: false,
+            alarms: alarms.to_vec(),
+            warnings: vec![Alert::new(
+                "limit_measured_torque",
+                "limit measured_torque_nm: 28000 N·m above the warning level".into(),
+                61.23,
+                61_230,
+            )],
         }
     }
 
@@ -358,7 +367,12 @@ mod tests {
             "lab1",
             Update::Status(Box::new(status(
                 "STOPPING",
-                &["run 42 FAULTED: watchdog: no measurement for 20 ms"],
+                &[Alert::new(
+                    "stale_measurement",
+                    "newest measurement is 20.0 ms old (limit 20.0 ms)".into(),
+                    90.0,
+                    90_000,
+                )],
             ))),
         );
         fleet.select("lab1");
@@ -418,8 +432,8 @@ mod tests {
             "0.42 accelerator",
             "system work  0.278 of ref",
             "rejected         3 messages",
-            "run 42 FAULTED: watchdog",
-            "warning 61.230 s: limit measured_torque_nm",
+            "90.000 s [stale_measurement] newest measurement is 20.0 ms old",
+            "warning 61.230 s [limit_measured_torque] limit measured_torque_nm",
             "storage SOC   51.2 %",
             "1000 Hz · 90000 steps · missed 2 · jitter p99 61 µs · round trip p99 700 µs",
         ] {

@@ -8,8 +8,8 @@
 
 pub mod html;
 
+use crate::stop::StopFlags;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::Serialize;
 
@@ -157,7 +157,7 @@ pub fn run_test(
     condition: TestCondition,
     link: &mut dyn BedLink,
     info: &RunInfo,
-    signal: &AtomicBool,
+    signal: &StopFlags,
 ) -> Result<TestRun, RatedPowerError> {
     let settings = &config.rated_power;
     let number = TABLE_7_1
@@ -183,7 +183,7 @@ pub fn run_test(
         )
         .map_err(RatedPowerError::Config)?;
     let mut monitor = TestMonitor::new(&plan, settings);
-    let stop = AtomicBool::new(false);
+    let stop = StopFlags::default();
     let summary = runner::run(
         &mut controller,
         link,
@@ -196,13 +196,14 @@ pub fn run_test(
                 .step
                 .as_ref()
                 .is_some_and(|step| monitor.record(step, dt_s).is_some());
-            if ended || signal.load(Ordering::Relaxed) {
-                stop.store(true, Ordering::Relaxed);
+            if ended {
+                stop.stop();
             }
+            stop.follow(signal);
         },
     )
     .map_err(|e| link_error(e.error))?;
-    if signal.load(Ordering::Relaxed) {
+    if signal.any() {
         return Err(RatedPowerError::Interrupted(number));
     }
     Ok(TestRun {
@@ -219,7 +220,7 @@ pub fn run_iteration(
     declared_kw: f64,
     link: &mut dyn BedLink,
     info: &RunInfo,
-    signal: &AtomicBool,
+    signal: &StopFlags,
     mut on_test: impl FnMut(usize, &TestSummary),
 ) -> Result<IterationRun, RatedPowerError> {
     let vehicle = GenericVehicle::from_rated_power_kw(declared_kw)
@@ -250,7 +251,7 @@ pub fn determine(
     declared_kw: f64,
     link: &mut dyn BedLink,
     info: &RunInfo,
-    signal: &AtomicBool,
+    signal: &StopFlags,
     mut progress: impl FnMut(Progress<'_>),
 ) -> Result<Outcome, RatedPowerError> {
     let settings = &config.rated_power;

@@ -440,7 +440,7 @@ mod tests {
             timing: vec![],
             states: vec![],
             loop_statistics: vec![],
-            watchdog: None,
+            fault: None,
             warnings: Vec::new(),
             recoveries: vec![],
             transitions: vec![],

@@ -54,8 +54,8 @@ use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::{EnvelopeState, Tolerance};
+use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::{LatencyHistogram, TickTiming};
-use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::schedule::Schedule;
 
 /// OMG IDL of the step record (schema `ptbd::Step`).
@@ -106,11 +106,16 @@ pub const TIMING_IDL: &str = "module ptbd {
 };
 ";
 
-/// JSON Schema of the event topic (a [`WatchdogEvent`]).
-pub const EVENT_SCHEMA: &str = r#"{"title":"ptbd.WatchdogEvent","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
+/// JSON Schema of the event topic (an [`Alert`]: a fault, codes in docs/safety.md).
+pub const EVENT_SCHEMA: &str = r#"{"title":"ptbd.Fault","type":"object","properties":{"code":{"type":"string","description":"stable snake_case code"},"message":{"type":"string"},"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"}},"required":["code","message","time_s","step"]}"#;
 
-/// JSON Schema of the warning topic (a [`WatchdogEvent`] that stops nothing).
-pub const WARNING_SCHEMA: &str = r#"{"title":"ptbd.LimitWarning","type":"object","properties":{"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"},"reason":{"type":"string"}},"required":["time_s","step","reason"]}"#;
+/// JSON Schema of the warning topic (an [`Alert`] that stops nothing).
+pub const WARNING_SCHEMA: &str = r#"{"title":"ptbd.Warning","type":"object","properties":{"code":{"type":"string","description":"stable snake_case code"},"message":{"type":"string"},"time_s":{"type":"number","description":"test time, s"},"step":{"type":"integer"}},"required":["code","message","time_s","step"]}"#;
+
+/// Schema names of the fault topic, the first the one written (older recordings: the other).
+pub const FAULT_SCHEMA_NAMES: [&str; 2] = ["ptbd.Fault", "ptbd.WatchdogEvent"];
+/// Schema names of the warning topic, the first the one written.
+pub const WARNING_SCHEMA_NAMES: [&str; 2] = ["ptbd.Warning", "ptbd.LimitWarning"];
 
 /// JSON Schema of the transition topic (a [`Transition`]).
 pub const TRANSITION_SCHEMA: &str = r#"{"title":"ptbd.Transition","type":"object","properties":{"from":{"type":"string"},"to":{"type":"string"},"cause":{"type":"string"},"test_time_s":{"type":"number","description":"test time, s"},"run_id":{"type":"integer"}},"required":["from","to","cause","test_time_s","run_id"]}"#;
@@ -297,10 +302,10 @@ pub enum Event {
     State(DaemonState),
     /// Loop statistics the loop published.
     LoopStatistics(LoopStatistics),
-    /// The watchdog fired.
-    Watchdog(WatchdogEvent),
-    /// A limit warning was raised (time, step and what it says, as a watchdog event).
-    Warning(WatchdogEvent),
+    /// A fault stopped the run (or an E-stop came during a stop under way).
+    Fault(Alert),
+    /// A warning was raised.
+    Warning(Alert),
     /// The service's state machine moved.
     Transition(Transition),
 }
@@ -318,8 +323,8 @@ pub enum Topic {
     State,
     /// `daemon/loop`: the protocol's message.
     Loop,
-    /// `daemon/event`: the watchdog's safe stop (JSON).
-    Watchdog,
+    /// `daemon/event`: a fault, the controlled stop's cause (JSON).
+    Fault,
     /// `daemon/warning`: a limit warning (JSON).
     Warning,
     /// `daemon/transition`: the service's run state machine moved (JSON).
@@ -381,7 +386,7 @@ impl Topic {
         Topic::Timing,
         Topic::State,
         Topic::Loop,
-        Topic::Watchdog,
+        Topic::Fault,
         Topic::Warning,
         Topic::Transition,
     ];
@@ -394,9 +399,9 @@ impl Topic {
             Topic::Timing => TopicSchema::daemon(bed, "timing", "ptbd::Timing", TIMING_IDL),
             Topic::State => TopicSchema::protocol::<DaemonState>(bed),
             Topic::Loop => TopicSchema::protocol::<LoopStatistics>(bed),
-            Topic::Watchdog => TopicSchema::json(bed, "event", "ptbd.WatchdogEvent", EVENT_SCHEMA),
+            Topic::Fault => TopicSchema::json(bed, "event", FAULT_SCHEMA_NAMES[0], EVENT_SCHEMA),
             Topic::Warning => {
-                TopicSchema::json(bed, "warning", "ptbd.LimitWarning", WARNING_SCHEMA)
+                TopicSchema::json(bed, "warning", WARNING_SCHEMA_NAMES[0], WARNING_SCHEMA)
             }
             Topic::Transition => {
                 TopicSchema::json(bed, "transition", "ptbd.Transition", TRANSITION_SCHEMA)
@@ -414,7 +419,7 @@ impl Event {
             Event::Timing(t) => (Topic::Timing, t.time_ns as f64 / 1e9, cdr(t)),
             Event::State(m) => (Topic::State, m.test_time_s, ptb_protocol::encode(m)),
             Event::LoopStatistics(m) => (Topic::Loop, m.test_time_s, ptb_protocol::encode(m)),
-            Event::Watchdog(e) => (Topic::Watchdog, e.time_s, json(e)?),
+            Event::Fault(e) => (Topic::Fault, e.time_s, json(e)?),
             Event::Warning(e) => (Topic::Warning, e.time_s, json(e)?),
             Event::Transition(t) => (Topic::Transition, t.test_time_s, json(t)?),
         })
@@ -428,7 +433,7 @@ pub struct RecordSink {
     dropped: Arc<AtomicU64>,
     failed: Arc<AtomicBool>,
     live: Option<LiveFeed>,
-    warnings: Option<SyncSender<String>>,
+    tap: Option<SyncSender<Event>>,
 }
 
 impl RecordSink {
@@ -437,18 +442,21 @@ impl RecordSink {
         Self { live, ..self }
     }
 
-    /// The same sink, also offering each limit warning's text (`"<time> s: <reason>"`) to
-    /// `warnings` (the service's status); a full queue drops it there (it is recorded anyway).
-    pub fn with_warnings(self, warnings: Option<SyncSender<String>>) -> Self {
-        Self { warnings, ..self }
+    /// The same sink, also offering each fault, warning and daemon state of the loop to `tap`
+    /// (the service hears its run from the run itself, never through its own broadcasts); a
+    /// full queue drops it there (it is recorded anyway), the loop never waits.
+    pub fn with_tap(self, tap: Option<SyncSender<Event>>) -> Self {
+        Self { tap, ..self }
     }
 
     fn offer_live(&self, event: &Event) {
         if let Some(live) = &self.live {
             live.offer(event);
         }
-        if let (Some(tx), Event::Warning(w)) = (&self.warnings, event) {
-            let _ = tx.try_send(format!("{:.3} s: {}", w.time_s, w.reason));
+        if let Some(tx) = &self.tap {
+            if matches!(event, Event::Warning(_) | Event::Fault(_) | Event::State(_)) {
+                let _ = tx.try_send(event.clone());
+            }
         }
     }
 
@@ -756,7 +764,7 @@ impl Recorder {
                 dropped: dropped.clone(),
                 failed,
                 live: None,
-                warnings: None,
+                tap: None,
             }),
             thread,
             dropped,

@@ -10,7 +10,7 @@ use ptb_protocol::{DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::Serialize;
 
 use super::recover::RECOVERY_METADATA;
-use super::{Recovery, RunMeta, StepRow};
+use super::{Recovery, RunMeta, StepRow, FAULT_SCHEMA_NAMES, WARNING_SCHEMA_NAMES};
 use crate::runner::{summarize_state, RunInfo, RunState};
 use crate::summary::Summary;
 use ptbd_core::comparison::{
@@ -18,8 +18,8 @@ use ptbd_core::comparison::{
 };
 use ptbd_core::driver::{PedalActivity, Pedals};
 use ptbd_core::evaluation::Evaluation;
+use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::{LoopStats, TickTiming};
-use ptbd_core::realtime::watchdog::WatchdogEvent;
 use ptbd_core::schedule::trace::Table;
 use ptbd_core::schedule::Schedule;
 use ptbd_core::sequence::DEFAULT_MAX_ENERGY_RATIO;
@@ -41,10 +41,10 @@ pub struct Recording {
     pub states: Vec<DaemonState>,
     /// Every loop-statistics message the loop published (real-time runs).
     pub loop_statistics: Vec<LoopStatistics>,
-    /// The watchdog's safe stop, if it fired.
-    pub watchdog: Option<WatchdogEvent>,
+    /// The fault that stopped the run, if one did.
+    pub fault: Option<Alert>,
     /// The limit warnings raised, in order.
-    pub warnings: Vec<WatchdogEvent>,
+    pub warnings: Vec<Alert>,
     /// The service's state transitions during the run (`ptbd serve`).
     pub transitions: Vec<super::Transition>,
     /// What `ptbd recover` skipped, each time it copied this recording (empty: the recording
@@ -134,7 +134,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         timing: Vec::new(),
         states: Vec::new(),
         loop_statistics: Vec::new(),
-        watchdog: None,
+        fault: None,
         warnings: Vec::new(),
         transitions: Vec::new(),
         recoveries,
@@ -145,10 +145,12 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         match message.channel.schema.as_ref().map(|s| s.name.as_str()) {
             Some("ptbd::Step") => rec.steps.push(own_cdr(data)?),
             Some("ptbd::Timing") => rec.timing.push(own_cdr(data)?),
-            Some("ptbd.WatchdogEvent") => {
-                rec.watchdog = Some(serde_json::from_slice(data).map_err(|e| e.to_string())?)
+            // The first fault is the run's; an E-stop during its stop follows it.
+            Some(name) if FAULT_SCHEMA_NAMES.contains(&name) => {
+                let fault = serde_json::from_slice(data).map_err(|e| e.to_string())?;
+                rec.fault.get_or_insert(fault);
             }
-            Some("ptbd.LimitWarning") => rec
+            Some(name) if WARNING_SCHEMA_NAMES.contains(&name) => rec
                 .warnings
                 .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),
             Some("ptbd.Transition") => rec
@@ -190,6 +192,16 @@ fn own_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
 /// Decodes a protocol message (checked like any received message).
 fn protocol<M: Message>(data: &[u8]) -> Result<M, String> {
     ptb_protocol::decode::<M>(data).map_err(|e| e.to_string())
+}
+
+/// The summary of a run that failed after it began (its loop panicked, its session was lost),
+/// from what its finalised recording holds: never valid, `error` the first reason.
+pub fn summary_of_failed_run(recording: &Path, error: &str) -> Result<Summary, String> {
+    let bytes = std::fs::read(recording).map_err(|e| e.to_string())?;
+    let mut summary = summarize(&read(&bytes)?);
+    summary.valid = false;
+    summary.invalid_reasons.insert(0, error.to_owned());
+    Ok(summary)
 }
 
 /// Recomputes the run's results from the recording.
@@ -240,7 +252,7 @@ pub fn summarize(rec: &Recording) -> Summary {
         }
         s.loop_stats = Some(stats.summary(rec.meta.rate_hz));
     }
-    s.set_watchdog(rec.watchdog.clone());
+    s.set_fault(rec.fault.clone());
     // Judged as the run judged it: the charge balance against the recorded configuration's
     // limit, for certification as decided before the run began.
     let limit = crate::config::RunConfig::parse(&rec.meta.config, "the recorded configuration")

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use ptbd_core::fault::Alert;
 use serde::{Deserialize, Serialize};
 
 /// A query to `ptb/v1/<bed>/daemon/control`.
@@ -103,8 +104,11 @@ pub struct StatusReply {
     pub test_time_s: f64,
     /// The last run's result.
     pub last_result: Option<LastResult>,
-    /// Alarms and faults, newest last.
-    pub alarms: Vec<String>,
-    /// Limit warnings of the current (or last) run (`"<test time> s: <what>"`), newest last.
-    pub warnings: Vec<String>,
+    /// The E-stop is latched: `arm` and `start` are refused until `reset`.
+    #[serde(default)]
+    pub estop_latched: bool,
+    /// Faults of the service and its runs, newest last (codes in docs/safety.md).
+    pub alarms: Vec<Alert>,
+    /// Warnings of the current (or last) run, newest last.
+    pub warnings: Vec<Alert>,
 }

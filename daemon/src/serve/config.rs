@@ -98,6 +98,19 @@ pub struct ServeConfig {
     /// The live view in Foxglove; `None`: off.
     #[serde(default)]
     pub foxglove: Option<ServeFoxglove>,
+    /// The lab's safety gateway.
+    #[serde(default)]
+    pub safety: ServeSafety,
+}
+
+/// `[safety]`: what the service asks of the lab's safety gateway (docs/safety.md).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeSafety {
+    /// The gateway must declare `ptb/v1/<bed>/alive/safety`: `arm` and `start` are refused
+    /// without it, and its loss while a test is in motion is an E-stop.
+    #[serde(default)]
+    pub require_gateway: bool,
 }
 
 impl ServeConfig {

@@ -26,8 +26,10 @@ use std::time::{Duration, Instant};
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header};
 use ptb_zenoh::{header_time_ns, Publisher};
+use ptbd_core::fault::{Alert, Fault};
 use ptbd_core::service::{
-    end_state, failed_arm_checks, ArmFacts, Command, RunEnd, RunMachine, RunState, StopCause,
+    end_state, failed_arm_checks, failed_start_checks, ArmFacts, Command, RunEnd, RunMachine,
+    RunState, StopCause,
 };
 use zenoh::query::Query;
 use zenoh::Session;
@@ -41,6 +43,7 @@ use crate::procedure::{self, TestBed, TestOptions};
 use crate::rated_power;
 use crate::record::{report, Event, RecordSink, Recorder, RunMeta, Transition};
 use crate::runner::{self, new_run_id, RunInfo};
+use crate::stop::StopFlags;
 use crate::summary::{RecordingInfo, Summary};
 
 /// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
@@ -50,6 +53,17 @@ const RECORDING_BYTES_PER_STEP: u64 = 400;
 const BED_STATUS_WAIT: Duration = Duration::from_secs(1);
 /// Alarms kept for the status reply.
 const MAX_ALARMS: usize = 32;
+/// Faults, warnings and states of a run's loop on their way to the service (20 states a
+/// second: a few seconds' worth; a full queue drops, the loop never waits).
+const EVENT_QUEUE: usize = 256;
+
+/// Pushes `alert`, keeping the newest [`MAX_ALARMS`].
+fn keep_newest(list: &mut Vec<Alert>, alert: Alert) {
+    list.push(alert);
+    if list.len() > MAX_ALARMS {
+        list.remove(0);
+    }
+}
 
 /// A query handed from Zenoh's callback to the service thread.
 enum Request {
@@ -57,11 +71,15 @@ enum Request {
     Status(Query),
 }
 
-/// The bed as the service watches it between runs.
+/// The bed as the service watches it in every state.
 #[derive(Default)]
 struct BedWatch {
     alive: AtomicBool,
     newest: Mutex<Option<(DynoMeasurement, Instant)>>,
+    /// A sample arrived on the bed's E-stop key since the service last looked.
+    estop: AtomicBool,
+    /// The safety gateway's token is alive.
+    gateway_alive: AtomicBool,
 }
 
 /// The loaded test.
@@ -86,8 +104,8 @@ struct RunShared {
     stopping: Mutex<Option<StopCause>>,
     /// The live view, if the service has one.
     live: Option<LiveFeed>,
-    /// The run's limit warnings, for the status (never waited for).
-    warnings: SyncSender<String>,
+    /// Where the run's loop sends its faults, warnings and states (never waited for).
+    events: SyncSender<Event>,
 }
 
 impl RunShared {
@@ -105,7 +123,7 @@ impl RunShared {
 
 /// The run in progress.
 struct ActiveRun {
-    stop: Arc<AtomicBool>,
+    stop: Arc<StopFlags>,
     shared: Arc<RunShared>,
     thread: JoinHandle<RunOutcome>,
 }
@@ -175,22 +193,27 @@ struct Service {
     run_id: u64,
     active: Option<ActiveRun>,
     last_result: Option<LastResult>,
-    alarms: Vec<String>,
+    /// Faults of the service and of its runs, newest last.
+    alarms: Vec<Alert>,
     bed: Arc<BedWatch>,
     state: Publisher<DaemonState>,
     state_sequence: u64,
-    /// The last state a run published (its numbers stay in the idle states after it).
-    run_state: Arc<Mutex<Option<DaemonState>>>,
+    /// The last state the run's loop handed over (its numbers stay in the idle states after
+    /// it); never the service's own broadcast.
+    run_state: Option<DaemonState>,
+    /// The run in progress raised a fault of its own (its loop is stopping on it).
+    run_faulted: bool,
     probe: Publisher<DynoSetpoint>,
     probe_sequence: u64,
     /// SIGINT/SIGTERM arrived: no new run.
     shutting_down: bool,
     /// The live view's feed, if `[foxglove]` asks for one.
     live: Option<LiveFeed>,
-    /// Limit warnings of the current (or last) run, newest last, and where its loop sends them.
-    warnings: Vec<String>,
-    warnings_rx: Receiver<String>,
-    warnings_tx: SyncSender<String>,
+    /// Warnings of the current (or last) run, newest last.
+    warnings: Vec<Alert>,
+    /// Where the run's loop sends its faults, warnings and states, and where they arrive.
+    events_rx: Receiver<Event>,
+    events_tx: SyncSender<Event>,
 }
 
 /// Runs the service until `stop` is set (then: a running test's controlled stop, its
@@ -228,13 +251,18 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         ),
         None => None,
     };
-    let run_state = Arc::new(Mutex::new(None));
-    let _states = {
-        let run_state = run_state.clone();
-        ptb_zenoh::subscribe::<DaemonState>(&session, &bed_id, move |s| {
-            if let (Ok(s), Ok(mut held)) = (s, run_state.lock()) {
-                *held = Some(s);
-            }
+    // The E-stop in every state, not only inside a run's loop (which hears it on its own).
+    let _estop = {
+        let bed = bed.clone();
+        ptb_zenoh::subscribe_any(&session, &keys::safety_estop(&bed_id), move || {
+            bed.estop.store(true, Ordering::Relaxed)
+        })
+        .map_err(e)?
+    };
+    let _gateway = {
+        let bed = bed.clone();
+        ptb_zenoh::liveliness::watch(&session, &keys::safety_liveliness(&bed_id), move |alive| {
+            bed.gateway_alive.store(alive, Ordering::Relaxed)
         })
         .map_err(e)?
     };
@@ -250,7 +278,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         let _ = tx.send(Request::Status(q));
     })
     .map_err(e)?;
-    let (warnings_tx, warnings_rx) = mpsc::sync_channel(MAX_ALARMS);
+    let (events_tx, events_rx) = mpsc::sync_channel(EVENT_QUEUE);
     let mut service = Service {
         state: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
         probe: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
@@ -264,11 +292,12 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         last_result: None,
         alarms: Vec::new(),
         warnings: Vec::new(),
-        warnings_rx,
-        warnings_tx,
+        events_rx,
+        events_tx,
         bed,
         state_sequence: 0,
-        run_state,
+        run_state: None,
+        run_faulted: false,
         probe_sequence: 0,
         shutting_down: false,
         live: live.as_ref().map(Live::feed),
@@ -305,10 +334,11 @@ impl Service {
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
-            self.take_warnings();
+            self.watch_estop();
+            self.take_events();
             self.poll_run();
             self.watch_armed();
-            self.watch_running();
+            self.watch_gateway();
             if stop.load(Ordering::Relaxed) && !stopping {
                 stopping = true;
                 self.shutting_down = true;
@@ -345,22 +375,81 @@ impl Service {
         }
     }
 
-    /// The warnings the run's loop raised since the last look (the newest [`MAX_ALARMS`] kept).
-    fn take_warnings(&mut self) {
-        while let Ok(w) = self.warnings_rx.try_recv() {
-            self.warnings.push(w);
-            if self.warnings.len() > MAX_ALARMS {
-                self.warnings.remove(0);
+    /// What the run's loop handed over since the last look: its warnings (the newest
+    /// [`MAX_ALARMS`] kept), its faults (the run's stop on its own authority: the machine
+    /// follows), its states.
+    fn take_events(&mut self) {
+        while let Ok(event) = self.events_rx.try_recv() {
+            match event {
+                Event::Warning(w) => keep_newest(&mut self.warnings, w),
+                Event::Fault(f) => {
+                    let from = self.machine.state();
+                    if from.in_motion() {
+                        self.run_faulted = true;
+                        if f.code == Fault::Estop.code()
+                            || f.code == Fault::SafetyGatewayLost.code()
+                        {
+                            self.machine.estop();
+                        } else {
+                            self.machine.fault();
+                        }
+                        self.transition(from, &format!("fault: {}", f.code));
+                    }
+                    self.alarm(f);
+                }
+                Event::State(s) => self.run_state = Some(s),
+                _ => {}
             }
         }
     }
 
-    fn alarm(&mut self, text: String) {
-        tracing::warn!("{text}");
-        self.alarms.push(text);
-        if self.alarms.len() > MAX_ALARMS {
-            self.alarms.remove(0);
+    fn alarm(&mut self, alert: Alert) {
+        tracing::warn!(code = alert.code, "{}", alert.message);
+        keep_newest(&mut self.alarms, alert);
+    }
+
+    /// An alert of the service itself (not of a run's loop), at the run's test time.
+    fn service_alert(&self, fault: Fault) -> Alert {
+        let (time_s, step) = self
+            .run_state
+            .map_or((0.0, 0), |s| (s.test_time_s, s.steps));
+        fault.alert(time_s, step)
+    }
+
+    /// The E-stop, in every state: latched until `reset`; a test in motion ramps down on its
+    /// loop's authority (its own subscription, and the flag here), an armed one faults.
+    fn watch_estop(&mut self) {
+        if !self.bed.estop.swap(false, Ordering::Relaxed) {
+            return;
         }
+        if let Some(active) = &self.active {
+            active.stop.estop();
+        }
+        let from = self.machine.state();
+        let first = !self.machine.estop_latched();
+        self.machine.estop();
+        if first {
+            self.alarm(self.service_alert(Fault::Estop));
+        }
+        self.transition(from, "fault: estop");
+    }
+
+    /// The required safety gateway's token lost while a test is in motion: an E-stop.
+    fn watch_gateway(&mut self) {
+        if !self.config.safety.require_gateway
+            || self.bed.gateway_alive.load(Ordering::Relaxed)
+            || !self.machine.state().in_motion()
+            || self.machine.estop_latched()
+        {
+            return;
+        }
+        if let Some(active) = &self.active {
+            active.stop.gateway_lost();
+        }
+        let from = self.machine.state();
+        self.machine.estop();
+        self.alarm(self.service_alert(Fault::SafetyGatewayLost));
+        self.transition(from, "fault: safety_gateway_lost");
     }
 
     fn run_id_text(&self) -> Option<String> {
@@ -398,11 +487,7 @@ impl Service {
 
     /// Test time of the run in progress (or the last one), s.
     fn test_time_s(&self) -> f64 {
-        self.run_state
-            .lock()
-            .ok()
-            .and_then(|s| s.map(|s| s.test_time_s))
-            .unwrap_or(0.0)
+        self.run_state.map_or(0.0, |s| s.test_time_s)
     }
 
     fn reply(&self, result: Result<Vec<String>, String>) -> ControlReply {
@@ -506,13 +591,22 @@ impl Service {
                 if self.shutting_down {
                     return Err("the service is shutting down (SIGINT/SIGTERM): no new run".into());
                 }
+                // The bed may have changed since `arm`: at rest, no fault, measuring.
+                let failed = failed_start_checks(&self.bed_facts());
+                if !failed.is_empty() {
+                    return Err(format!("start checks failed: {}", failed.join("; ")));
+                }
                 self.active = Some(self.start_run()?);
                 self.machine.apply(Command::Start)?;
             }
             Command::Stop | Command::Abort => {
                 self.machine.apply(command)?;
                 if let Some(active) = &self.active {
-                    active.stop.store(true, Ordering::Relaxed);
+                    if command == Command::Abort {
+                        active.stop.abort();
+                    } else {
+                        active.stop.stop();
+                    }
                 }
             }
             Command::Reset => {
@@ -524,9 +618,10 @@ impl Service {
         Ok(())
     }
 
-    /// What `arm` checks: in lock-step a probe set-point the bed answers without advancing its
-    /// time (a bed there answers set-points only), in real time the newest measurement.
-    fn arm_facts(&mut self) -> ArmFacts {
+    /// What `start` checks again (and `arm` first): in lock-step a probe set-point the bed
+    /// answers without advancing its time (a bed there answers set-points only), in real time
+    /// the newest measurement; the gateway's token if it is required.
+    fn bed_facts(&mut self) -> ArmFacts {
         if self.config.run.clock == ServeClock::Lockstep {
             self.probe_bed();
         }
@@ -534,13 +629,31 @@ impl Service {
             self.bed.newest.lock().ok().and_then(|m| {
                 m.map(|(m, at)| (m.status, m.speed_rad_s, at.elapsed().as_secs_f64()))
             });
+        ArmFacts {
+            bed_alive: self.bed.alive.load(Ordering::Relaxed),
+            measurement,
+            directory: Ok(()),
+            free_bytes: 0,
+            needed_bytes: 0,
+            pretest: Vec::new(),
+            certification: false,
+            gateway_alive: self
+                .config
+                .safety
+                .require_gateway
+                .then(|| self.bed.gateway_alive.load(Ordering::Relaxed)),
+        }
+    }
+
+    /// What `arm` checks: the bed ([`Self::bed_facts`]), the recording directory, the loaded
+    /// test's pre-test checks.
+    fn arm_facts(&mut self) -> ArmFacts {
+        let bed = self.bed_facts();
         let loaded = self.loaded.as_ref();
         let steps = loaded.map_or(0, |l| l.built.controller.total_steps());
         let dir = &self.config.run.data_dir;
         let directory = writable(dir);
         ArmFacts {
-            bed_alive: self.bed.alive.load(Ordering::Relaxed),
-            measurement,
             free_bytes: directory
                 .as_ref()
                 .ok()
@@ -571,6 +684,7 @@ impl Service {
             // The pre-test checks are a certification cycle's; a rated-power procedure has none.
             certification: loaded
                 .is_none_or(|l| l.config.certification && l.config.procedure == Procedure::Cycle),
+            ..bed
         }
     }
 
@@ -597,41 +711,16 @@ impl Service {
     fn watch_armed(&mut self) {
         if self.machine.state() == RunState::Armed && !self.bed.alive.load(Ordering::Relaxed) {
             self.machine.fault();
-            self.alarm(format!(
-                "run {}: the bed's token disappeared while ARMED",
-                self.run_id
-            ));
-            self.transition(RunState::Armed, "fault");
-        }
-    }
-
-    /// A fault of a running test: its loop began the controlled stop on its own (watchdog).
-    fn watch_running(&mut self) {
-        if self.machine.state() != RunState::Running {
-            return;
-        }
-        let Some(state) = self.run_state.lock().ok().and_then(|s| *s) else {
-            return;
-        };
-        // A stop the service did not ask for, before the end of the schedule (where a run that
-        // ends at speed ramps down as it should).
-        let end_s = self.loaded.as_ref().map_or(f64::INFINITY, |l| {
-            l.built.controller.schedule().end_time_s()
-        });
-        if state.phase == ptb_protocol::RunPhase::Stopping && state.test_time_s < end_s - 1e-6 {
-            self.machine.fault();
-            self.alarm(format!(
-                "run {}: the loop began its controlled stop at {:.3} s on its own (watchdog)",
-                self.run_id, state.test_time_s
-            ));
-            self.transition(RunState::Running, "fault: the loop's watchdog");
+            self.alarm(self.service_alert(Fault::BedTokenLost));
+            self.transition(RunState::Armed, "fault: bed_token_lost");
         }
     }
 
     fn start_run(&mut self) -> Result<ActiveRun, String> {
-        // A new run's warnings; what the last one left behind is gone with it.
-        self.take_warnings();
+        // A new run's warnings and state; what the last one left behind is gone with it.
+        self.take_events();
         self.warnings.clear();
+        self.run_faulted = false;
         let loaded = self.loaded.as_ref().ok_or("nothing loaded")?;
         let run_id = loaded.run_id;
         let dir = self.config.run.data_dir.join(format!(
@@ -669,9 +758,9 @@ impl Service {
             recording: Mutex::new(recorder.sink()),
             stopping: Mutex::new(None),
             live: self.live.clone(),
-            warnings: self.warnings_tx.clone(),
+            events: self.events_tx.clone(),
         });
-        let stop = Arc::new(AtomicBool::new(false));
+        let stop = Arc::new(StopFlags::default());
         let job = RunJob {
             config: loaded.config.clone(),
             controller,
@@ -685,7 +774,7 @@ impl Service {
             stop: stop.clone(),
             shared: shared.clone(),
         };
-        *self.run_state.lock().map_err(|_| "state lock poisoned")? = None;
+        self.run_state = None;
         let thread = std::thread::Builder::new()
             .name(format!("run {run_id}"))
             .spawn(move || job.run())
@@ -722,9 +811,14 @@ impl Service {
         });
         let state = self.machine.run_ended(outcome.end);
         // The run's thread recorded this last transition before it closed the recording.
-        if state == RunState::Faulted {
+        // A run that failed without a fault of its loop (the bed lost, the thread gone).
+        if state == RunState::Faulted && !self.run_faulted {
             let why = outcome.result.invalid_reasons.join("; ");
-            self.alarm(format!("run {} FAULTED: {why}", self.run_id));
+            let alert = self.service_alert(Fault::RunFailed);
+            self.alarm(Alert {
+                message: format!("run {} FAULTED: {why}", self.run_id),
+                ..alert
+            });
         }
         self.last_result = Some(LastResult {
             state: state.name().to_owned(),
@@ -740,7 +834,7 @@ impl Service {
 
     fn publish_state(&mut self) {
         self.state_sequence += 1;
-        let last = self.run_state.lock().ok().and_then(|s| *s);
+        let last = self.run_state;
         let header = Header::new(self.state_sequence, header_time_ns());
         let phase = self.machine.state().phase();
         let state = DaemonState {
@@ -779,6 +873,7 @@ impl Service {
             }),
             test_time_s,
             last_result: self.last_result.clone(),
+            estop_latched: self.machine.estop_latched(),
             alarms: self.alarms.clone(),
             warnings: self.warnings.clone(),
         }
@@ -799,7 +894,7 @@ struct RunJob {
     clock: ServeClock,
     serve: ServeConfig,
     session: Session,
-    stop: Arc<AtomicBool>,
+    stop: Arc<StopFlags>,
     shared: Arc<RunShared>,
 }
 
@@ -849,11 +944,11 @@ impl TestBed for ServeBed<'_> {
     }
 
     fn soak(&mut self, duration_s: f64) -> Result<bool, String> {
-        if self.job.stop.load(Ordering::Relaxed) {
+        if self.job.stop.any() {
             return Ok(false);
         }
         self.precondition(&PreconditionCommand::Soak { duration_s })
-            .map(|_| !self.job.stop.load(Ordering::Relaxed))
+            .map(|_| !self.job.stop.any())
     }
 }
 
@@ -916,7 +1011,7 @@ impl RunJob {
                     Err(e) => vec![e.clone()],
                     Ok(t) => t.invalid_reasons.clone(),
                 };
-                let end = if self.stop.load(Ordering::Relaxed) {
+                let end = if self.stop.any() {
                     RunEnd::Stopped
                 } else {
                     RunEnd::Faulted
@@ -998,7 +1093,7 @@ impl RunJob {
                 vec!["the rated power did not converge within rated_power.max_iterations".into()],
             ),
             (Ok(_), Err(e)) => (RunEnd::Faulted, vec![e]),
-            (Err(e), _) if self.stop.load(Ordering::Relaxed) => (RunEnd::Stopped, vec![e.clone()]),
+            (Err(e), _) if self.stop.any() => (RunEnd::Stopped, vec![e.clone()]),
             (Err(e), _) => (RunEnd::Faulted, vec![e.clone()]),
         };
         let stopping = self.stopping();
@@ -1099,7 +1194,7 @@ impl RunJob {
         // The loop's records are offered to the live view too (never waited for).
         let sink = recorder.sink().map(|s| {
             s.with_live(self.shared.live.clone())
-                .with_warnings(Some(self.shared.warnings.clone()))
+                .with_tap(Some(self.shared.events.clone()))
         });
         let outcome = match self.clock {
             ServeClock::Realtime => crate::realtime::run(
@@ -1121,7 +1216,7 @@ impl RunJob {
         let end = match &result {
             _ if failed => RunEnd::Faulted,
             Err(_) => RunEnd::Faulted,
-            Ok(s) if s.watchdog.is_some() => RunEnd::Faulted,
+            Ok(s) if s.fault.is_some() => RunEnd::Faulted,
             Ok(s) if !s.completed => RunEnd::Stopped,
             Ok(_) => RunEnd::Completed,
         };
@@ -1136,7 +1231,7 @@ impl RunJob {
             Err(e) => e.to_string(),
             Ok(s) if failed => s.invalid_reasons.last().cloned().unwrap_or_default(),
             Ok(_) if continues => "end of the cycle; the test goes on".into(),
-            Ok(s) => s.watchdog.as_ref().map_or_else(
+            Ok(s) => s.fault.as_ref().map_or_else(
                 || {
                     if end == RunEnd::Completed {
                         "end of the schedule".into()
@@ -1144,7 +1239,7 @@ impl RunJob {
                         "the controlled stop is done".into()
                     }
                 },
-                |w| format!("watchdog: {}", w.reason),
+                |w| format!("fault {}: {}", w.code, w.message),
             ),
         };
         self.record_end(
@@ -1177,11 +1272,14 @@ impl RunJob {
                 invalid_reasons.push(format!("recording: {e}"));
                 Some(summary)
             }
-            (Err(e), finished) => {
+            // A run that failed after it began (its loop panicked): its summary from what the
+            // recording holds, invalid with the cause.
+            (Err(e), Ok(_)) => report::summary_of_failed_run(&path, &e.to_string())
+                .map_err(|r| invalid_reasons.push(format!("{e}; its recording: {r}")))
+                .ok(),
+            (Err(e), Err(r)) => {
                 invalid_reasons.push(e.to_string());
-                if let Err(e) = finished {
-                    invalid_reasons.push(format!("recording: {e}"));
-                }
+                invalid_reasons.push(format!("recording: {r}"));
                 None
             }
         };
@@ -1243,6 +1341,8 @@ impl RunJob {
                 if let Some(state) = &t.state {
                     if Instant::now() >= next {
                         let _ = states.put(state);
+                        // The service hears its run from the run, never from the broadcast.
+                        let _ = self.shared.events.try_send(Event::State(*state));
                         next = Instant::now() + every;
                     }
                 }

@@ -15,8 +15,9 @@
 //!   voltage against a band (low alarm, low warning, high warning, high alarm) and its current
 //!   |I| against a level, each with its persistence.
 
-use ptb_protocol::status::{DYNO_FAULT, SPEED_OVERRANGE, TORQUE_OVERRANGE};
 use serde::{Deserialize, Serialize};
+
+use crate::fault::{BedFlag, Crossing, Fault, Limit, Warning};
 
 /// A high limit: a warning level, an alarm (shutdown) level, and how long a value must stay
 /// above a level before it counts.
@@ -366,8 +367,8 @@ pub struct LimitState {
     pub clamped: u64,
     /// Warnings raised so far (each a value crossing a warning level for its persistence).
     pub warnings: u64,
-    /// What the warnings raised since the last [`Self::take_warnings`] say.
-    raised: Vec<String>,
+    /// The warnings raised since the last [`Self::take_warnings`].
+    raised: Vec<Warning>,
 }
 
 /// A measurement as the limits see it.
@@ -413,8 +414,15 @@ impl Storage {
 
 impl LimitState {
     /// The warnings raised since the last call, for the record (each once, when raised).
-    pub fn take_warnings(&mut self) -> Vec<String> {
+    pub fn take_warnings(&mut self) -> Vec<Warning> {
         std::mem::take(&mut self.raised)
+    }
+
+    /// Where the set-point starts: as if `speed_rad_s` had been sent at `at_ns` (monotonic),
+    /// so that the first one keeps the acceleration limit from the shaft as measured.
+    pub fn start_from(&mut self, speed_rad_s: f64, at_ns: u64) {
+        self.last_setpoint_rad_s = Some(speed_rad_s);
+        self.last_setpoint_ns = at_ns;
     }
 
     /// The set-point speed last sent, rad/s.
@@ -452,10 +460,12 @@ impl LimitState {
         };
         if speed != speed_rad_s || accel != accel_rad_s2 {
             if self.clamped == 0 {
-                self.raised.push(format!(
-                    "set-point clamped to its limits ({speed_rad_s} rad/s, {accel_rad_s2} rad/s² \
-                     asked; {speed} rad/s, {accel} rad/s² sent); further clamps counted"
-                ));
+                self.raised.push(Warning::SetpointClamped {
+                    asked_rad_s: speed_rad_s,
+                    asked_rad_s2: accel_rad_s2,
+                    sent_rad_s: speed,
+                    sent_rad_s2: accel,
+                });
             }
             self.clamped += 1;
         }
@@ -464,26 +474,21 @@ impl LimitState {
         (speed, accel)
     }
 
-    /// Checks the held measurement against the limits and the set-point last sent; the reason
-    /// of an alarm, if one is raised.
-    pub fn check(&mut self, limits: &Limits, m: &Measured, now_ns: u64) -> Option<String> {
-        for (flag, name) in [
-            (DYNO_FAULT, "DYNO_FAULT"),
-            (TORQUE_OVERRANGE, "TORQUE_OVERRANGE"),
-            (SPEED_OVERRANGE, "SPEED_OVERRANGE"),
-        ] {
-            if m.status & flag != 0 {
-                return Some(format!("the bed reports {name}"));
-            }
+    /// Checks the held measurement against the limits and the set-point last sent; the alarm,
+    /// if one is raised.
+    pub fn check(&mut self, limits: &Limits, m: &Measured, now_ns: u64) -> Option<Fault> {
+        if let Some(flag) = BedFlag::of(m.status) {
+            return Some(Fault::BedStatus(flag));
         }
         if let Some(t) = m.new_bed_time_s {
             match self.bed_time {
                 Some((last, since)) if last == t => {
                     let frozen_ms = now_ns.saturating_sub(since) as f64 * 1e-6;
                     if frozen_ms >= limits.frozen_bed_ms {
-                        return Some(format!(
-                            "the bed is frozen: new measurements keep bed time {t} s for {frozen_ms:.0} ms"
-                        ));
+                        return Some(Fault::BedFrozen {
+                            bed_time_s: t,
+                            frozen_ms,
+                        });
                     }
                 }
                 _ => self.bed_time = Some((t, now_ns)),
@@ -492,151 +497,88 @@ impl LimitState {
         let tracking = self
             .last_setpoint_rad_s
             .map_or(0.0, |sp| (m.speed_rad_s - sp).abs());
-        let checks = [
+        let mut checks = vec![
             (
-                "measured_speed_rad_s",
-                &limits.measured_speed_rad_s,
+                Limit::MeasuredSpeed,
+                limits.measured_speed_rad_s,
                 &mut self.speed,
                 m.speed_rad_s.abs(),
-                "rad/s",
             ),
             (
-                "measured_torque_nm",
-                &limits.measured_torque_nm,
+                Limit::MeasuredTorque,
+                limits.measured_torque_nm,
                 &mut self.torque,
                 m.torque_nm.abs(),
-                "N·m",
             ),
             (
-                "tracking_error_rad_s",
-                &limits.tracking_error_rad_s,
+                Limit::TrackingError,
+                limits.tracking_error_rad_s,
                 &mut self.tracking,
                 tracking,
-                "rad/s",
             ),
             (
-                "echo_lag_setpoints",
-                &limits.echo_lag_setpoints,
+                Limit::EchoLag,
+                limits.echo_lag_setpoints,
                 &mut self.echo,
                 m.echo_lag,
-                "set-points",
             ),
             (
-                "rejections_per_s",
-                &limits.rejections_per_s,
+                Limit::Rejections,
+                limits.rejections_per_s,
                 &mut self.rejections,
                 m.rejections_per_s,
-                "/s",
             ),
         ];
-        let mut alarm = None;
-        let mut warnings = 0;
-        for (name, level, watch, value, unit) in checks {
-            let (warning, raised) = watch.update(level, value, now_ns);
-            warnings += u64::from(warning);
-            if warning {
-                self.raised.push(format!(
-                    "limit {name}: {} {unit} above the warning level {} {unit} for {} ms",
-                    readable(value),
-                    level.warning,
-                    level.persistence_ms
-                ));
-            }
-            if raised && alarm.is_none() {
-                alarm = Some(format!(
-                    "limit {name}: {} {unit} above the alarm level {} {unit} for {} ms",
-                    readable(value),
-                    level.alarm,
-                    level.persistence_ms
-                ));
-            }
-        }
         if let Some(st) = m.storage {
             // Each side of a band on its own watch; the low side on the negated value.
             let (soc, voltage) = (&limits.storage_soc, &limits.storage_voltage_v);
-            let sides = [
+            checks.extend([
+                (Limit::StorageSocLow, soc.low(), &mut self.soc_low, st.soc),
                 (
-                    "storage_soc",
-                    true,
-                    soc.low(),
-                    &mut self.soc_low,
-                    st.soc,
-                    "",
-                ),
-                (
-                    "storage_soc",
-                    false,
+                    Limit::StorageSocHigh,
                     soc.high(),
                     &mut self.soc_high,
                     st.soc,
-                    "",
                 ),
                 (
-                    "storage_voltage_v",
-                    true,
+                    Limit::StorageVoltageLow,
                     voltage.low(),
                     &mut self.voltage_low,
                     st.voltage_v,
-                    " V",
                 ),
                 (
-                    "storage_voltage_v",
-                    false,
+                    Limit::StorageVoltageHigh,
                     voltage.high(),
                     &mut self.voltage_high,
                     st.voltage_v,
-                    " V",
                 ),
                 (
-                    "storage_current_a",
-                    false,
+                    Limit::StorageCurrent,
                     limits.storage_current_a,
                     &mut self.current,
                     st.current_a.abs(),
-                    " A",
                 ),
-            ];
-            for (name, low, level, watch, value, unit) in sides {
-                let watched = if low { -value } else { value };
-                let (warning, raised) = watch.update(&level, watched, now_ns);
-                warnings += u64::from(warning);
-                if warning {
-                    let (sense, at) = if low {
-                        ("below", -level.warning)
-                    } else {
-                        ("above", level.warning)
-                    };
-                    self.raised.push(format!(
-                        "limit {name}: {}{unit} {sense} the warning level {at}{unit} for {} ms",
-                        readable(value),
-                        level.persistence_ms
-                    ));
-                }
-                if raised && alarm.is_none() {
-                    let (sense, at) = if low {
-                        ("below", -level.alarm)
-                    } else {
-                        ("above", level.alarm)
-                    };
-                    alarm = Some(format!(
-                        "limit {name}: {}{unit} {sense} the alarm level {at}{unit} for {} ms",
-                        readable(value),
-                        level.persistence_ms
-                    ));
-                }
+            ]);
+        }
+        let mut alarm = None;
+        for (limit, level, watch, value) in checks {
+            let sign = if limit.low() { -1.0 } else { 1.0 };
+            let (warning, raised) = watch.update(&level, sign * value, now_ns);
+            let crossing = |at: f64| Crossing {
+                limit,
+                value,
+                level: sign * at,
+                persistence_ms: level.persistence_ms,
+            };
+            if warning {
+                self.warnings += 1;
+                self.raised.push(Warning::Limit(crossing(level.warning)));
+            }
+            if raised && alarm.is_none() {
+                alarm = Some(Fault::Limit(crossing(level.alarm)));
             }
         }
-        self.warnings += warnings;
         alarm
-    }
-}
-
-/// A value for a message: plain, or with an exponent when huge.
-fn readable(value: f64) -> String {
-    if value.abs() < 1e9 {
-        format!("{value}")
-    } else {
-        format!("{value:e}")
     }
 }
 
@@ -675,15 +617,19 @@ mod tests {
         assert_eq!(s.warnings, 0);
         assert_eq!(s.check(&limits, &with(0.04, 650.0, 10.0), 1000 * MS), None);
         assert_eq!(s.warnings, 1);
+        let w = s.take_warnings();
+        assert_eq!(w.len(), 1);
+        assert_eq!(w[0].code(), "limit_storage_soc_low");
         assert_eq!(
-            s.take_warnings(),
-            ["limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms"]
+            w[0].to_string(),
+            "limit storage_soc: 0.04 below the warning level 0.05 for 1000 ms"
         );
         assert!(s.take_warnings().is_empty(), "each warning once");
         // Below the low alarm (0.02) for 1000 ms: the alarm, as a low one.
         assert_eq!(s.check(&limits, &with(0.015, 650.0, 10.0), 1001 * MS), None);
         assert_eq!(
             s.check(&limits, &with(0.015, 650.0, 10.0), 2001 * MS)
+                .map(|f| f.to_string())
                 .as_deref(),
             Some("limit storage_soc: 0.015 below the alarm level 0.02 for 1000 ms")
         );
@@ -692,6 +638,7 @@ mod tests {
         assert_eq!(s.check(&limits, &with(0.99, 650.0, 10.0), 0), None);
         assert_eq!(
             s.check(&limits, &with(0.99, 650.0, 10.0), 1000 * MS)
+                .map(|f| f.to_string())
                 .as_deref(),
             Some("limit storage_soc: 0.99 above the alarm level 0.98 for 1000 ms")
         );
@@ -702,6 +649,7 @@ mod tests {
         assert_eq!(s.check(&limits, &with(0.5, 1300.0, 10.0), 100 * MS), None);
         assert_eq!(
             s.check(&limits, &with(0.5, 1300.0, 10.0), 200 * MS)
+                .map(|f| f.to_string())
                 .as_deref(),
             Some("limit storage_voltage_v: 1300 V above the alarm level 1200 V for 100 ms")
         );
@@ -710,6 +658,7 @@ mod tests {
         assert_eq!(s.check(&limits, &with(0.5, 650.0, -2000.0), 0), None);
         assert_eq!(
             s.check(&limits, &with(0.5, 650.0, -2000.0), 100 * MS)
+                .map(|f| f.to_string())
                 .as_deref(),
             Some("limit storage_current_a: 2000 A above the alarm level 1500 A for 100 ms")
         );
@@ -755,8 +704,9 @@ mod tests {
         // The held measurement (no new one) is the watchdog's business, not this.
         assert_eq!(s.check(&limits, &quiet(0.0, 0.0), 500 * MS), None);
         let e = s.check(&limits, &at(1.0), 200 * MS).unwrap();
+        assert_eq!(e.code(), "bed_frozen");
         assert_eq!(
-            e,
+            e.to_string(),
             "the bed is frozen: new measurements keep bed time 1 s for 200 ms"
         );
         let mut s = LimitState::default();
@@ -767,6 +717,7 @@ mod tests {
         assert!(s
             .check(&limits, &lag, 0)
             .unwrap()
+            .to_string()
             .starts_with("limit echo_lag_setpoints: 201 set-points"));
         let mut s = LimitState::default();
         let noisy = Measured {
@@ -782,6 +733,7 @@ mod tests {
         assert!(s
             .check(&limits, &flood, 0)
             .unwrap()
+            .to_string()
             .starts_with("limit rejections_per_s: 600 /s"));
     }
 
@@ -825,6 +777,8 @@ mod tests {
         assert_eq!(s.check(&limits, &quiet(0.0, 1e300), 21 * MS), None);
         assert_eq!(s.check(&limits, &quiet(0.0, 1e300), 40 * MS), None);
         let alarm = s.check(&limits, &quiet(0.0, -1e300), 41 * MS).unwrap();
+        assert_eq!(alarm.code(), "limit_measured_torque");
+        let alarm = alarm.to_string();
         assert!(
             alarm.starts_with("limit measured_torque_nm: 1e300 N·m above the alarm level 30000"),
             "{alarm}"
@@ -833,6 +787,8 @@ mod tests {
         // NaN counts as above every level; over-speed has no persistence.
         let mut s = LimitState::default();
         let alarm = s.check(&limits, &quiet(321.0, 0.0), 0).unwrap();
+        assert_eq!(alarm.code(), "limit_measured_speed");
+        let alarm = alarm.to_string();
         assert!(
             alarm.starts_with("limit measured_speed_rad_s: 321 rad/s"),
             "{alarm}"
@@ -844,20 +800,22 @@ mod tests {
     #[test]
     fn the_bed_status_flags_are_alarms_at_once() {
         let limits = Limits::default();
-        for (flag, name) in [
-            (DYNO_FAULT, "DYNO_FAULT"),
-            (TORQUE_OVERRANGE, "TORQUE_OVERRANGE"),
-            (SPEED_OVERRANGE, "SPEED_OVERRANGE"),
+        for (bit, code) in [
+            (ptb_protocol::status::DYNO_FAULT, "bed_dyno_fault"),
+            (
+                ptb_protocol::status::TORQUE_OVERRANGE,
+                "bed_torque_overrange",
+            ),
+            (ptb_protocol::status::SPEED_OVERRANGE, "bed_speed_overrange"),
         ] {
             let mut s = LimitState::default();
             let m = Measured {
-                status: flag,
+                status: bit,
                 ..quiet(0.0, 0.0)
             };
-            assert_eq!(
-                s.check(&limits, &m, 0),
-                Some(format!("the bed reports {name}"))
-            );
+            let alarm = s.check(&limits, &m, 0).unwrap();
+            assert_eq!(alarm.code(), code);
+            assert!(alarm.to_string().starts_with("the bed reports "));
         }
         let mut s = LimitState::default();
         let ready = Measured {
@@ -882,6 +840,8 @@ mod tests {
             "40 rad/s off, 0 of 500 ms"
         );
         let alarm = s.check(&limits, &quiet(60.0, 0.0), 500 * MS).unwrap();
+        assert_eq!(alarm.code(), "limit_tracking_error");
+        let alarm = alarm.to_string();
         assert!(
             alarm.starts_with("limit tracking_error_rad_s: 40 rad/s"),
             "{alarm}"

@@ -39,6 +39,7 @@
 
 pub mod limits;
 pub mod stats;
+pub mod stop;
 pub mod watchdog;
 
 use ptb_protocol::{
@@ -49,8 +50,10 @@ use serde::{Deserialize, Serialize};
 
 use self::limits::{LimitState, Limits, Measured, Storage};
 use self::stats::{LoopStats, TickTiming};
-use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
+use self::stop::{stop_command, ControlledStop, StopCategory, StopDemand, StopStep};
+use self::watchdog::Watchdog;
 use crate::controller::{Command, Controller, StepRecord};
+use crate::fault::{Alert, Fault};
 
 /// Below this set-point speed a run that ends is at rest (no ramp needed), rad/s.
 const END_AT_REST_RAD_S: f64 = 0.1;
@@ -188,8 +191,9 @@ pub struct LoopPolicy {
     pub limits: Limits,
     /// How long the set-point stays at zero after the ramp before the loop ends, s.
     pub stop_hold_s: f64,
-    /// Stop category 1: after the hold, one `IDLE` set-point with drive mode OFF (power off).
-    pub power_off_after_stop: bool,
+    /// How a stop after a fault or at the end of a run ends (`realtime.stop_category`); `stop`
+    /// is always category 2, `abort` and the E-stop category 1 ([`stop`]).
+    pub fault_category: StopCategory,
     /// The daemon state goes out every this many ticks.
     pub state_every: u64,
     /// Loop statistics go out every this many ticks (once a second).
@@ -238,12 +242,53 @@ impl LoopPolicy {
                 * controller.chassis().drivetrain().shaft_per_vehicle(),
             limits: options.limits,
             stop_hold_s: options.stop_hold_s,
-            power_off_after_stop: options.stop_category == 1,
+            fault_category: StopCategory::from_number(options.stop_category)
+                .ok_or_else(|| "realtime.stop_category must be 1 or 2".to_owned())?,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
             stats_every: (options.rate_hz.round() as u64).max(1),
             run_id: 0,
         })
     }
+}
+
+/// What asks for a controlled stop (the table of [`stop`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopKind {
+    /// The operator's `stop`, a signal: category 2.
+    Stop,
+    /// The operator's `abort`: the E-stop's ramp, category 1.
+    Abort,
+    /// The software E-stop (or the safety gateway lost): the E-stop's ramp, category 1.
+    Estop,
+    /// A fault, the end of a run at speed: the safe-stop ramp, `realtime.stop_category`.
+    Fault,
+}
+
+impl LoopPolicy {
+    /// The ramp and the end of a stop asked for by `kind`.
+    pub fn demand(&self, kind: StopKind) -> StopDemand {
+        let (decel_rad_s2, category) = match kind {
+            StopKind::Stop => (self.decel_rad_s2, StopCategory::Two),
+            StopKind::Abort | StopKind::Estop => (self.estop_decel_rad_s2, StopCategory::One),
+            StopKind::Fault => (self.decel_rad_s2, self.fault_category),
+        };
+        StopDemand {
+            decel_rad_s2,
+            category,
+        }
+    }
+}
+
+/// A stop the operator (or a signal) asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StopRequest {
+    /// None.
+    #[default]
+    None,
+    /// `stop`, SIGINT/SIGTERM: category 2.
+    Stop,
+    /// `abort`: category 1 at the E-stop's deceleration.
+    Abort,
 }
 
 /// What the shell holds at a tick.
@@ -263,10 +308,14 @@ pub struct TickInput {
     pub bed_alive: bool,
     /// Messages the shell could not decode so far.
     pub shell_rejected: u64,
-    /// The operator or a signal asks the loop to stop: the controlled stop begins (once).
-    pub stop_requested: bool,
-    /// The lab's safety gateway sent an E-stop: the stop at once with the fastest ramp.
+    /// The operator or a signal asks the loop to stop (the controlled stop begins; an
+    /// `abort` during a `stop` makes it stricter).
+    pub stop: StopRequest,
+    /// The lab's safety gateway sent an E-stop: in every phase, the E-stop's ramp at once when
+    /// it is faster than the one under way, category 1.
     pub estop: bool,
+    /// The safety gateway is required and its token is gone: an E-stop.
+    pub gateway_lost: bool,
     /// The run's recording failed (a full disk, an I/O error): a fault, the test invalid.
     pub recording_failed: bool,
     /// The storage as the bed's newest telemetry reports it (`None`: no storage reported).
@@ -282,10 +331,11 @@ pub struct TickOutput {
     /// The control step completed at this tick, for the recording (also at the last tick,
     /// the one that is `done`).
     pub step: Option<StepRecord>,
-    /// The watchdog fired at this tick.
-    pub watchdog: Option<WatchdogEvent>,
+    /// A fault raised at this tick (the first that stops the run, or an E-stop during a stop
+    /// already under way), for the record and the log.
+    pub fault: Option<Alert>,
     /// Limit warnings raised at this tick (each once, when raised), for the record and the log.
-    pub warnings: Vec<WatchdogEvent>,
+    pub warnings: Vec<Alert>,
     /// Loop statistics for monitors.
     pub loop_statistics: Option<LoopStatistics>,
     /// The daemon's state for monitors.
@@ -339,16 +389,6 @@ impl SentRing {
     }
 }
 
-/// A safe stop in progress.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct SafeStop {
-    ramp: SafeStopRamp,
-    /// When it began, monotonic ns.
-    since_ns: u64,
-    /// The tick it began at.
-    from_tick: u64,
-}
-
 /// How a run ended.
 #[derive(Debug, Clone)]
 pub struct LoopEnd {
@@ -356,8 +396,11 @@ pub struct LoopEnd {
     pub controller: Controller,
     /// Every tick's timing, summed up.
     pub stats: LoopStats,
-    /// Why the watchdog stopped the run, if it did.
-    pub watchdog: Option<WatchdogEvent>,
+    /// The fault that stopped the run, if one did.
+    pub fault: Option<Alert>,
+    /// An E-stop (or the gateway lost) during the run, also one that came during a stop
+    /// already under way.
+    pub estop: Option<Alert>,
     /// Measurements refused.
     pub refused: Refused,
     /// Test time at which a requested stop began, s, if one was requested.
@@ -366,6 +409,8 @@ pub struct LoopEnd {
     pub clamped_setpoints: u64,
     /// Where the ramp of the controlled stop began, rad/s, if there was one.
     pub stop_from_rad_s: Option<f64>,
+    /// How the controlled stop ended, if there was one.
+    pub stop_category: Option<StopCategory>,
     /// Limit warnings raised.
     pub limit_warnings: u64,
     /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
@@ -389,8 +434,11 @@ pub struct LoopCore {
     last_echoed: Option<u64>,
     issued: Option<Command>,
     last_record: Option<StepRecord>,
-    safe_stop: Option<SafeStop>,
-    event: Option<WatchdogEvent>,
+    stop: Option<ControlledStop>,
+    /// Where the stop's first ramp began, rad/s.
+    stop_from_rad_s: Option<f64>,
+    fault: Option<Alert>,
+    estop: Option<Alert>,
     interrupted_at_s: Option<f64>,
     timing: TickTiming,
     deadline_ns: u64,
@@ -403,8 +451,6 @@ pub struct LoopCore {
     bound: bool,
     /// The run id of a measurement after the bed had been bound (it left the run).
     left_run: Option<u64>,
-    /// Stop category 1: the power-off command went out.
-    powered_off: bool,
 }
 
 /// Rejected messages per second, measured over one-second windows.
@@ -443,8 +489,10 @@ impl LoopCore {
             last_echoed: None,
             issued: None,
             last_record: None,
-            safe_stop: None,
-            event: None,
+            stop: None,
+            stop_from_rad_s: None,
+            fault: None,
+            estop: None,
             interrupted_at_s: None,
             timing: TickTiming::default(),
             deadline_ns: 0,
@@ -454,7 +502,6 @@ impl LoopCore {
             rejections: RejectionRate::default(),
             bound: false,
             left_run: None,
-            powered_off: false,
         }
     }
 
@@ -480,7 +527,7 @@ impl LoopCore {
 
     /// The run's phase now.
     pub fn phase(&self) -> RunPhase {
-        if self.safe_stop.is_some() {
+        if self.stop.is_some() {
             RunPhase::Stopping
         } else {
             RunPhase::Running
@@ -564,11 +611,12 @@ impl LoopCore {
         }
     }
 
+    /// The pedals and the `SPEED` set-point of a running step.
     fn command(
         &self,
         sequence: u64,
         time_s: f64,
-        setpoint: (f64, f64, SetpointMode),
+        setpoint: (f64, f64),
         pedals: (f64, f64),
         wall_time_ns: u64,
     ) -> (DriverPedals, DynoSetpoint) {
@@ -579,12 +627,7 @@ impl LoopCore {
                 test_time_s: time_s,
                 accelerator: pedals.0,
                 brake: pedals.1,
-                // Power kept on, no traction during a stop (stop category 2).
-                drive_mode: if setpoint.2 == SetpointMode::Speed {
-                    DriveMode::Drive
-                } else {
-                    DriveMode::Ready
-                },
+                drive_mode: DriveMode::Drive,
                 run_id: self.policy.run_id,
             },
             DynoSetpoint {
@@ -593,10 +636,69 @@ impl LoopCore {
                 speed_rad_s: setpoint.0,
                 acceleration_rad_s2: setpoint.1,
                 hold_s: self.controller.dt_s(),
-                mode: setpoint.2,
+                mode: SetpointMode::Speed,
                 run_id: self.policy.run_id,
             },
         )
+    }
+
+    /// A stop of `kind` from `now_ns`: it begins (from [`Self::stop_from_rad_s`]), or the one
+    /// under way takes what is stricter in it (from the set-point last sent).
+    fn demand(&mut self, kind: StopKind, now_ns: u64) {
+        let demand = self.policy.demand(kind);
+        match self.stop.as_mut() {
+            Some(stop) => {
+                let sent = self.limit_state.last_setpoint_rad_s().unwrap_or(0.0);
+                stop.escalate(demand, sent, now_ns);
+            }
+            None => {
+                let from = self.stop_from_rad_s();
+                self.stop_from_rad_s = Some(from);
+                self.stop = Some(ControlledStop::begin(
+                    from,
+                    demand,
+                    self.policy.stop_hold_s,
+                    now_ns,
+                ));
+            }
+        }
+    }
+
+    /// A fault of the running loop, other than the E-stop: the bed's own word first (it ended
+    /// the run: its measurements then look stale), the watchdog, the limits, the recording.
+    fn detect(
+        &mut self,
+        new: Option<Stamped<DynoMeasurement>>,
+        age_ns: u64,
+        input: &TickInput,
+    ) -> Option<Fault> {
+        if let Some(theirs) = self.left_run {
+            return Some(Fault::BedLeftRun {
+                run_id: self.policy.run_id,
+                theirs,
+            });
+        }
+        if let Some(f) = self.policy.watchdog.check(age_ns, input.bed_alive) {
+            return Some(f);
+        }
+        if let Some(m) = self.held.map(|h| h.msg) {
+            let measured = Measured {
+                speed_rad_s: m.speed_rad_s,
+                torque_nm: m.shaft_torque_nm,
+                status: m.status,
+                new_bed_time_s: new.map(|n| n.msg.bed_time_s),
+                echo_lag: self
+                    .last_sent_sequence
+                    .map_or(0.0, |s| s.saturating_sub(m.setpoint_sequence) as f64),
+                rejections_per_s: self.rejections.rate_per_s,
+                storage: input.storage,
+            };
+            let limits = self.policy.limits;
+            if let Some(f) = self.limit_state.check(&limits, &measured, input.woke_ns) {
+                return Some(f);
+            }
+        }
+        input.recording_failed.then_some(Fault::RecordingFailed)
     }
 
     /// One tick (see the module doc). After publishing the command the shell calls
@@ -629,68 +731,45 @@ impl LoopCore {
         let age_ns = input.woke_ns.saturating_sub(since_ns);
         self.timing.measurement_age_ns = age_ns;
         let mut out = TickOutput::default();
-        if self.safe_stop.is_none() {
-            let limits = &self.policy.limits;
-            // The bed's own word first: it ended the run (its measurements then look stale).
-            let fault = self
-                .left_run
-                .map(|theirs| {
-                    format!(
-                        "the bed left run {} (its measurements say run {theirs}): it stopped \
-                         on its own",
-                        self.policy.run_id
-                    )
-                })
-                .or_else(|| self.policy.watchdog.check(age_ns, input.bed_alive))
-                .or_else(|| {
-                    let m = self.held?.msg;
-                    let measured = Measured {
-                        speed_rad_s: m.speed_rad_s,
-                        torque_nm: m.shaft_torque_nm,
-                        status: m.status,
-                        new_bed_time_s: new.map(|n| n.msg.bed_time_s),
-                        echo_lag: self
-                            .last_sent_sequence
-                            .map_or(0.0, |s| s.saturating_sub(m.setpoint_sequence) as f64),
-                        rejections_per_s: self.rejections.rate_per_s,
-                        storage: input.storage,
-                    };
-                    self.limit_state.check(limits, &measured, input.woke_ns)
-                })
-                .or_else(|| {
-                    input
-                        .estop
-                        .then(|| "E-stop from the safety gateway".to_owned())
-                })
-                .or_else(|| {
-                    input
-                        .recording_failed
-                        .then(|| "the recording failed (nothing more reaches its file)".to_owned())
-                });
-            let mut decel = self.policy.decel_rad_s2;
-            if let Some(reason) = fault {
-                if input.estop {
-                    decel = self.policy.estop_decel_rad_s2;
-                }
-                let fired = WatchdogEvent {
-                    time_s: self.controller.time_s(),
-                    step: self.controller.steps(),
-                    reason,
-                };
-                out.watchdog = Some(fired.clone());
-                self.event = Some(fired);
-            } else if input.stop_requested {
-                self.interrupted_at_s = Some(self.controller.time_s());
+        let (time_s, step) = (self.controller.time_s(), self.controller.steps());
+        // The E-stop first, in every phase: it wins over every other stop.
+        if self.estop.is_none() {
+            let estop = if input.estop {
+                Some(Fault::Estop)
+            } else if input.gateway_lost {
+                Some(Fault::SafetyGatewayLost)
+            } else {
+                None
+            };
+            if let Some(fault) = estop {
+                let alert = fault.alert(time_s, step);
+                out.fault = Some(alert.clone());
+                self.estop = Some(alert.clone());
+                self.fault.get_or_insert(alert);
+                self.demand(StopKind::Estop, input.woke_ns);
             }
-            if self.event.is_some() || self.interrupted_at_s.is_some() {
-                self.safe_stop = Some(SafeStop {
-                    ramp: SafeStopRamp {
-                        start_speed_rad_s: self.stop_from_rad_s(),
-                        decel_rad_s2: decel,
-                    },
-                    since_ns: input.woke_ns,
-                    from_tick: input.index,
-                });
+        }
+        if self.stop.is_none() {
+            if let Some(fault) = self.detect(new, age_ns, input) {
+                let alert = fault.alert(time_s, step);
+                out.fault = Some(alert.clone());
+                self.fault = Some(alert);
+                self.demand(StopKind::Fault, input.woke_ns);
+            }
+        }
+        // The operator's stop: a run in motion becomes incomplete; an `abort` during any stop
+        // makes it stricter.
+        let requested = match input.stop {
+            StopRequest::None => None,
+            StopRequest::Stop => Some(StopKind::Stop),
+            StopRequest::Abort => Some(StopKind::Abort),
+        };
+        if let Some(kind) = requested {
+            if self.stop.is_none() {
+                self.interrupted_at_s = Some(time_s);
+            }
+            if self.stop.is_none() || kind == StopKind::Abort {
+                self.demand(kind, input.woke_ns);
             }
         }
         // Before any early return: a warning raised at the last tick is reported too.
@@ -698,13 +777,9 @@ impl LoopCore {
             .limit_state
             .take_warnings()
             .into_iter()
-            .map(|reason| WatchdogEvent {
-                time_s: self.controller.time_s(),
-                step: self.controller.steps(),
-                reason,
-            })
+            .map(|w| w.alert(time_s, step))
             .collect();
-        if self.safe_stop.is_none() {
+        if self.stop.is_none() {
             if self.issued.take().is_some() {
                 out.step = Some(self.controller.advance(torque_nm));
                 self.last_record = out.step;
@@ -720,18 +795,23 @@ impl LoopCore {
                     out.done = true;
                     return out;
                 }
-                self.safe_stop = Some(SafeStop {
-                    ramp: SafeStopRamp {
-                        start_speed_rad_s: self.stop_from_rad_s(),
-                        decel_rad_s2: self.policy.decel_rad_s2,
-                    },
-                    since_ns: input.woke_ns,
-                    from_tick: input.index,
-                });
+                self.demand(StopKind::Fault, input.woke_ns);
             }
         }
-        match self.safe_stop {
+        match self.stop.as_mut() {
             None => {
+                if self.limit_state.last_setpoint_rad_s().is_none() {
+                    // The first set-point ramps from the shaft as measured (plausible values
+                    // only; none: at rest), one period's reach of the acceleration limit.
+                    let limits = &self.policy.limits;
+                    let measured = self
+                        .held
+                        .map(|h| h.msg.speed_rad_s)
+                        .filter(|v| v.is_finite() && v.abs() <= limits.setpoint_speed_max_rad_s)
+                        .unwrap_or(0.0);
+                    let at_ns = input.woke_ns.saturating_sub(self.policy.period_ns);
+                    self.limit_state.start_from(measured, at_ns);
+                }
                 let c = self.controller.command();
                 // Never outside the limits, whatever the model computed.
                 let (speed, accel) = self.limit_state.clamp(
@@ -743,53 +823,39 @@ impl LoopCore {
                 out.command = Some(self.command(
                     c.step,
                     c.time_s,
-                    (speed, accel, SetpointMode::Speed),
+                    (speed, accel),
                     (c.pedals.accelerator, c.pedals.brake),
                     input.wall_time_ns,
                 ));
                 self.issued = Some(c);
             }
             Some(stop) => {
-                // From time, not from ticks: see the catch-up policy.
-                let elapsed_s = input.woke_ns.saturating_sub(stop.since_ns) as f64 * 1e-9;
-                let speed = stop.ramp.speed_rad_s(elapsed_s);
-                let ramp_s = stop.ramp.start_speed_rad_s / stop.ramp.decel_rad_s2;
                 let sent_zero = self.limit_state.last_setpoint_rad_s() == Some(0.0);
-                if speed <= 0.0 && sent_zero && elapsed_s > ramp_s + self.policy.stop_hold_s {
-                    // Stop category 1: the power goes off (once), then the loop ends.
-                    if self.policy.power_off_after_stop && !self.powered_off {
-                        self.powered_off = true;
-                        let sequence = self.last_sent_sequence.map_or(0, |s| s + 1);
-                        let (mut pedals, setpoint) = self.command(
-                            sequence,
-                            self.controller.time_s(),
-                            (0.0, 0.0, SetpointMode::Idle),
-                            (0.0, 0.0),
-                            input.wall_time_ns,
-                        );
-                        pedals.drive_mode = DriveMode::Off;
-                        out.command = Some((pedals, setpoint));
-                        return out;
-                    }
-                    out.done = true;
-                    return out;
-                }
+                let step = stop.step(input.woke_ns, sent_zero);
                 // Strictly after the set-point last sent: a bed takes only newer ones.
                 let sequence = self.last_sent_sequence.map_or(0, |s| s + 1);
-                // The ramp keeps the limits by construction; the clamp makes it certain.
-                let (speed, accel) = self.limit_state.clamp(
-                    &self.policy.limits,
-                    speed,
-                    stop.ramp.acceleration_rad_s2(elapsed_s),
-                    input.woke_ns,
-                );
-                out.command = Some(self.command(
-                    sequence,
+                let stamp = (
+                    Header::new(sequence, input.wall_time_ns),
                     self.controller.time_s(),
-                    (speed, accel, SetpointMode::SafeStop),
-                    (0.0, 0.0),
-                    input.wall_time_ns,
-                ));
+                    self.controller.dt_s(),
+                    self.policy.run_id,
+                );
+                out.command = stop_command(
+                    step,
+                    &self.policy.limits,
+                    &mut self.limit_state,
+                    input.woke_ns,
+                    stamp,
+                );
+                match step {
+                    StopStep::Done => {
+                        out.done = true;
+                        return out;
+                    }
+                    // The power-off is the last command: nothing else goes out with it.
+                    StopStep::PowerOff => return out,
+                    StopStep::Ramp { .. } => {}
+                }
             }
         }
         if input.index % self.policy.stats_every == 0 && input.index > 0 {
@@ -831,7 +897,7 @@ impl LoopCore {
     /// The end of the run: the controller, the statistics and the last state.
     pub fn finish(self, wall_time_ns: u64) -> LoopEnd {
         // FINISHED only for a schedule driven to its end.
-        let phase = match (&self.event, self.interrupted_at_s) {
+        let phase = match (&self.fault, self.interrupted_at_s) {
             (Some(_), _) => RunPhase::Faulted,
             (None, Some(_)) => RunPhase::Stopped,
             (None, None) if self.controller.finished() => RunPhase::Finished,
@@ -844,9 +910,11 @@ impl LoopCore {
             refused: self.refused,
             interrupted_at_s: self.interrupted_at_s,
             clamped_setpoints: self.limit_state.clamped,
-            stop_from_rad_s: self.safe_stop.map(|s| s.ramp.start_speed_rad_s),
+            stop_from_rad_s: self.stop_from_rad_s,
+            stop_category: self.stop.map(|s| s.category()),
             limit_warnings: self.limit_state.warnings,
-            watchdog: self.event,
+            fault: self.fault,
+            estop: self.estop,
             stats: self.stats,
             controller: self.controller,
         }
@@ -905,5 +973,48 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.starts_with("limits.estop_decel_mps2 = 5 m/s²"), "{e}");
+    }
+
+    #[test]
+    fn the_first_setpoint_ramps_from_the_measured_shaft_speed() {
+        let c = controller();
+        let policy = LoopPolicy::new(&RealtimeOptions::default(), &c).unwrap();
+        let reach = policy.limits.setpoint_acceleration_max_rad_s2 * 1e-3;
+        let mut core = LoopCore::new(c, policy);
+        // The shaft still turns at 20 rad/s; the schedule asks for standstill.
+        let m = DynoMeasurement {
+            header: Header::new(1, 0),
+            setpoint_sequence: 0,
+            bed_time_s: 0.0,
+            shaft_torque_nm: 0.0,
+            speed_rad_s: 20.0,
+            status: 0,
+            run_id: 0,
+        };
+        let out = core.tick(&TickInput {
+            index: 0,
+            deadline_ns: 1_000_000,
+            woke_ns: 1_000_000,
+            wall_time_ns: 0,
+            newest: Some(Stamped {
+                msg: m,
+                received_ns: 900_000,
+            }),
+            bed_alive: true,
+            shell_rejected: 0,
+            stop: StopRequest::None,
+            estop: false,
+            gateway_lost: false,
+            recording_failed: false,
+            storage: None,
+        });
+        let (_, setpoint) = out.command.unwrap();
+        assert_eq!(setpoint.mode, SetpointMode::Speed);
+        // One period's reach of the acceleration limit from 20 rad/s, not a jump to 0.
+        assert!(
+            (setpoint.speed_rad_s - (20.0 - reach)).abs() < 1e-9,
+            "{}",
+            setpoint.speed_rad_s
+        );
     }
 }

@@ -3,7 +3,7 @@
 //! safe stop — pedals to zero, the set-point ramped down at a fixed deceleration — and the test
 //! is invalid.
 
-use serde::{Deserialize, Serialize};
+use crate::fault::Fault;
 
 /// Watchdog settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -12,31 +12,16 @@ pub struct Watchdog {
     pub max_measurement_age_ns: u64,
 }
 
-/// Why the watchdog fired, and when.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct WatchdogEvent {
-    /// Test time, s.
-    pub time_s: f64,
-    /// Step number.
-    pub step: u64,
-    /// What happened.
-    pub reason: String,
-}
-
 impl Watchdog {
-    /// `Some(reason)` when the loop must stop: the measurement is too old, or the bed is gone.
-    pub fn check(&self, measurement_age_ns: u64, bed_alive: bool) -> Option<String> {
+    /// The fault when the loop must stop: the bed is gone, or the measurement is too old.
+    pub fn check(&self, measurement_age_ns: u64, bed_alive: bool) -> Option<Fault> {
         if !bed_alive {
-            return Some("the bed's liveliness token disappeared".to_owned());
+            return Some(Fault::BedTokenLost);
         }
-        if measurement_age_ns > self.max_measurement_age_ns {
-            return Some(format!(
-                "newest measurement is {:.1} ms old (limit {:.1} ms)",
-                measurement_age_ns as f64 / 1e6,
-                self.max_measurement_age_ns as f64 / 1e6
-            ));
-        }
-        None
+        (measurement_age_ns > self.max_measurement_age_ns).then(|| Fault::StaleMeasurement {
+            age_ms: measurement_age_ns as f64 / 1e6,
+            limit_ms: self.max_measurement_age_ns as f64 / 1e6,
+        })
     }
 }
 
@@ -75,8 +60,10 @@ mod tests {
             max_measurement_age_ns: 50_000_000,
         };
         assert_eq!(w.check(49_000_000, true), None);
-        assert!(w.check(51_000_000, true).unwrap().contains("51.0 ms old"));
-        assert!(w.check(0, false).unwrap().contains("liveliness"));
+        let stale = w.check(51_000_000, true).unwrap();
+        assert_eq!(stale.code(), "stale_measurement");
+        assert!(stale.to_string().contains("51.0 ms old"));
+        assert_eq!(w.check(0, false), Some(Fault::BedTokenLost));
     }
 
     #[test]
