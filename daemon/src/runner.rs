@@ -12,6 +12,7 @@ use crate::summary::{Summary, MIN_SPEED_R2};
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
 use ptbd_core::controller::Controller;
+use ptbd_core::fault::Fault;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
 use ptbd_core::reference::ReferenceWhtc;
@@ -168,6 +169,11 @@ pub fn run(
     match failed {
         None => Ok(summary),
         Some(error) => {
+            // The bed did not answer: the run's fault, where no other came first.
+            if summary.fault.is_none() {
+                let (time_s, step) = (controller.time_s(), controller.steps());
+                summary.fault = Some(Fault::BedLost.alert(time_s, step));
+            }
             summary.valid = false;
             summary
                 .invalid_reasons

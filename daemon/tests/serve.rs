@@ -1053,13 +1053,13 @@ impl Heard {
         self.setpoints.lock().unwrap().clone()
     }
 
-    /// Waits (at most `timeout`) until a set-point of test time `time_s` or later arrived.
-    fn wait_for_test_time(&self, time_s: f64, timeout: Duration) {
+    /// Waits (at most `timeout`) until a `SPEED` set-point of test time `time_s` or later
+    /// arrived after the first `from` (those of earlier runs).
+    fn wait_for_test_time(&self, from: usize, time_s: f64, timeout: Duration) {
         let deadline = Instant::now() + timeout;
-        while !self
-            .setpoints()
-            .last()
-            .is_some_and(|(_, s)| s.test_time_s >= time_s)
+        while !self.setpoints()[from..]
+            .iter()
+            .any(|(_, s)| s.mode == ptb_protocol::SetpointMode::Speed && s.test_time_s >= time_s)
         {
             assert!(Instant::now() < deadline, "no set-point of {time_s} s");
             std::thread::sleep(Duration::from_millis(20));
@@ -1128,8 +1128,9 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
             assert!(Instant::now() < deadline, "arm refused for 20 s");
             std::thread::sleep(Duration::from_millis(200));
         }
+        let from = heard.setpoints().len();
         ok(&ctl(bed, &endpoint, &["start"]));
-        heard.wait_for_test_time(14.0, Duration::from_secs(40));
+        heard.wait_for_test_time(from, 14.0, Duration::from_secs(40));
     };
 
     // 1. A forged DaemonState (STOPPING) on the bed's key: the service does not follow it.
@@ -1234,6 +1235,19 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
         "{ramp:?}"
     );
     assert!(heard.ended_powered_off(), "category 1");
+    let stop = &heard.setpoints()[before..];
+    let first = stop
+        .iter()
+        .find(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop)
+        .unwrap();
+    let zero = stop.iter().find(|(_, s)| s.speed_rad_s == 0.0).unwrap();
+    let off = stop.last().unwrap();
+    println!(
+        "abort: {:.2} rad/s to 0 in {:.3} s, IDLE and drive OFF {:.3} s after the first SAFE_STOP",
+        first.1.speed_rad_s,
+        (zero.0 - first.0).as_secs_f64(),
+        (off.0 - first.0).as_secs_f64()
+    );
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }
@@ -1334,8 +1348,9 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
         ptb_zenoh::liveliness::declare(&session, &ptb_protocol::keys::safety_liveliness(bed))
             .unwrap();
     arm_with_gateway();
+    let from = heard.setpoints().len();
     ok(&ctl(bed, &endpoint, &["start"]));
-    heard.wait_for_test_time(14.0, Duration::from_secs(60));
+    heard.wait_for_test_time(from, 14.0, Duration::from_secs(60));
     drop(gateway);
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
     assert!(status["estop_latched"].as_bool().unwrap(), "{status}");
@@ -1356,8 +1371,9 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
             .unwrap();
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
     arm_with_gateway();
+    let from = heard.setpoints().len();
     ok(&ctl(bed, &endpoint, &["start"]));
-    heard.wait_for_test_time(14.0, Duration::from_secs(60));
+    heard.wait_for_test_time(from, 14.0, Duration::from_secs(60));
     let before = heard.setpoints().len();
     estop(&session, bed);
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));

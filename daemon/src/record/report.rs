@@ -253,6 +253,7 @@ pub fn summarize(rec: &Recording) -> Summary {
         s.loop_stats = Some(stats.summary(rec.meta.rate_hz));
     }
     s.set_fault(rec.fault.clone());
+    s.add_warnings(&rec.warnings);
     // Judged as the run judged it: the charge balance against the recorded configuration's
     // limit, for certification as decided before the run began.
     let limit = crate::config::RunConfig::parse(&rec.meta.config, "the recorded configuration")
