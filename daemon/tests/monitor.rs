@@ -180,7 +180,8 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
     assert!(
         warnings
             .iter()
-            .any(|w| w.as_str().unwrap().contains("limit measured_torque_nm")),
+            .any(|w| w["code"] == "limit_measured_torque"
+                && w["message"].as_str().unwrap().contains("limit measured_torque_nm")),
         "{status}"
     );
     // Quit with q: the terminal is restored and the process ends.

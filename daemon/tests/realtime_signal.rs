@@ -129,7 +129,7 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     assert_eq!(o.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
-        stderr.contains("the real-time loop panicked; the controlled stop was sent"),
+        stderr.contains("the real-time loop panicked; the controlled stop (category 1) was sent"),
         "{stderr}"
     );
     // The ramp went out after the panic: SAFE_STOP set-points, falling, down to 0.
@@ -165,6 +165,9 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
         );
     }
     assert_eq!(stop.last().unwrap().speed_rad_s, 0.0);
+    // Category 1: the last set-point is the power-off, one IDLE after the ramp and the hold.
+    let last = sent.last().unwrap();
+    assert_eq!((last.mode, last.speed_rad_s), (ptb_protocol::SetpointMode::Idle, 0.0));
     assert!(bed.safe_stops >= 1, "the bed obeyed them: {bed:?}");
     // The recording was finalised and holds the steps before the panic.
     let rec = report::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();
@@ -176,6 +179,7 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     assert_eq!(summary["duration_s"], 12.0, "{summary:#}");
     let reasons = summary["invalid_reasons"].to_string();
     assert!(reasons.contains("the real-time loop panicked"), "{reasons}");
+    assert_eq!(summary["fault"]["code"], "loop_panicked", "{summary:#}");
 }
 
 #[test]

@@ -246,7 +246,7 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         (
             daemon("event"),
             Topic {
-                schema: "ptbd.Alert",
+                schema: "ptbd.Fault",
                 encodings: ("jsonschema", "json"),
                 messages: json_all!([&watchdog]),
             },
@@ -254,7 +254,7 @@ fn send_realtime(sink: &RecordSink) -> Vec<(String, Topic)> {
         (
             daemon("warning"),
             Topic {
-                schema: "ptbd.LimitWarning",
+                schema: "ptbd.Warning",
                 encodings: ("jsonschema", "json"),
                 messages: json_all!([&warning]),
             },

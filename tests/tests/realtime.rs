@@ -175,6 +175,6 @@ fn lost_bed_stops_safely_and_invalidates_the_test() {
     );
     assert!(w.time_s > 1.0 && w.time_s < 10.0, "fired at {} s", w.time_s);
     assert!(!s.valid);
-    assert!(s.invalid_reasons.iter().any(|r| r.contains("watchdog")));
+    assert!(s.invalid_reasons.iter().any(|r| r.contains("fault at")));
     assert!(s.steps < 30_000, "the run ended early");
 }
