@@ -178,10 +178,11 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
     let status: serde_json::Value = serde_json::from_str(&ctl(&a, "mon1", &["status"])).unwrap();
     let warnings = status["warnings"].as_array().unwrap();
     assert!(
-        warnings
-            .iter()
-            .any(|w| w["code"] == "limit_measured_torque"
-                && w["message"].as_str().unwrap().contains("limit measured_torque_nm")),
+        warnings.iter().any(|w| w["code"] == "limit_measured_torque"
+            && w["message"]
+                .as_str()
+                .unwrap()
+                .contains("limit measured_torque_nm")),
         "{status}"
     );
     // Quit with q: the terminal is restored and the process ends.

@@ -167,7 +167,10 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     assert_eq!(stop.last().unwrap().speed_rad_s, 0.0);
     // Category 1: the last set-point is the power-off, one IDLE after the ramp and the hold.
     let last = sent.last().unwrap();
-    assert_eq!((last.mode, last.speed_rad_s), (ptb_protocol::SetpointMode::Idle, 0.0));
+    assert_eq!(
+        (last.mode, last.speed_rad_s),
+        (ptb_protocol::SetpointMode::Idle, 0.0)
+    );
     assert!(bed.safe_stops >= 1, "the bed obeyed them: {bed:?}");
     // The recording was finalised and holds the steps before the panic.
     let rec = report::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();

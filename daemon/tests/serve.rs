@@ -1084,6 +1084,52 @@ fn estop(session: &zenoh::Session, bed: &str) {
         .unwrap();
 }
 
+/// `arm`, again until the bed's first measurements (or the gateway's token) are there (at
+/// most 20 s).
+fn arm_when_ready(bed: &str, endpoint: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !ctl(bed, endpoint, &["arm"]).status.success() {
+        assert!(Instant::now() < deadline, "arm refused for 20 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The decelerations of the safe stop and of the E-stop at the shaft of `test`'s vehicle,
+/// rad/s² (the shipped defaults through its drivetrain).
+fn stop_decels(test: &Path) -> (f64, f64) {
+    let built = ptbd::config::RunConfig::load(test)
+        .unwrap()
+        .build()
+        .unwrap();
+    let shaft = built.controller.chassis().drivetrain().shaft_per_vehicle();
+    (
+        ptbd_core::realtime::RealtimeOptions::default().safe_stop_decel_mps2 * shaft,
+        ptbd_core::realtime::limits::Limits::default().estop_decel_mps2 * shaft,
+    )
+}
+
+/// The run's summary.json of a status reply's last result.
+fn last_summary(status: &Value) -> Value {
+    json(&PathBuf::from(status["last_result"]["directory"].as_str().unwrap()).join("summary.json"))
+}
+
+impl Heard {
+    /// The set-points after the first `from` ramp down at exactly `decel_rad_s2` while moving,
+    /// and the stop ends in category 1.
+    fn assert_category_1_ramp(&self, from: usize, decel_rad_s2: f64) {
+        let ramp: Vec<_> = self.setpoints()[from..]
+            .iter()
+            .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s > 0.0)
+            .map(|(_, s)| s.acceleration_rad_s2)
+            .collect();
+        assert!(
+            ramp.len() > 100 && ramp.iter().all(|a| *a == -decel_rad_s2),
+            "{ramp:?}"
+        );
+        assert!(self.ended_powered_off(), "category 1");
+    }
+}
+
 /// The alarm codes of a status reply.
 fn alarm_codes(status: &Value) -> Vec<String> {
     status["alarms"]
@@ -1109,25 +1155,10 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
     let (heard, _subs) = Heard::listen(&session, bed);
     let test = test_config(&dir, "cruise", CRUISE, 1000.0);
-    let shaft = {
-        // The pair's vehicle: the shaft's rad/s² per m/s² of the vehicle.
-        let config = ptbd::config::RunConfig::load(&test).unwrap();
-        let built = config.build().unwrap();
-        built.controller.chassis().drivetrain().shaft_per_vehicle()
-    };
-    let limits = ptbd_core::realtime::limits::Limits::default();
-    let (slow, fast) = (
-        ptbd_core::realtime::RealtimeOptions::default().safe_stop_decel_mps2 * shaft,
-        limits.estop_decel_mps2 * shaft,
-    );
+    let (slow, fast) = stop_decels(&test);
     let start = |heard: &Heard| {
         ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-        let deadline = Instant::now() + Duration::from_secs(20);
-        // The bed's first measurements may take a moment after its start.
-        while !ctl(bed, &endpoint, &["arm"]).status.success() {
-            assert!(Instant::now() < deadline, "arm refused for 20 s");
-            std::thread::sleep(Duration::from_millis(200));
-        }
+        arm_when_ready(bed, &endpoint);
         let from = heard.setpoints().len();
         ok(&ctl(bed, &endpoint, &["start"]));
         heard.wait_for_test_time(from, 14.0, Duration::from_secs(40));
@@ -1194,8 +1225,7 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
         alarm_codes(&status).contains(&"estop".to_owned()),
         "{status}"
     );
-    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
-    let summary = json(&run_dir.join("summary.json"));
+    let summary = last_summary(&status);
     assert_eq!(summary["fault"]["code"], "estop", "{summary}");
     assert_eq!(summary["stop_category"], 1);
     ok(&ctl(bed, &endpoint, &["reset"]));
@@ -1225,16 +1255,7 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
     let before = heard.setpoints().len();
     assert_eq!(ok(&ctl(bed, &endpoint, &["abort"]))["state"], "STOPPING");
     wait_for(bed, &endpoint, "STOPPED", Duration::from_secs(30));
-    let ramp: Vec<_> = heard.setpoints()[before..]
-        .iter()
-        .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s > 0.0)
-        .map(|(_, s)| s.acceleration_rad_s2)
-        .collect();
-    assert!(
-        ramp.len() > 100 && ramp.iter().all(|a| *a == -fast),
-        "{ramp:?}"
-    );
-    assert!(heard.ended_powered_off(), "category 1");
+    heard.assert_category_1_ramp(before, fast);
     let stop = &heard.setpoints()[before..];
     let first = stop
         .iter()
@@ -1282,11 +1303,7 @@ fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
     let (heard, _subs) = Heard::listen(&session, bed);
     let test = test_config(&dir, "cruise", CRUISE, 1000.0);
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !ctl(bed, &endpoint, &["arm"]).status.success() {
-        assert!(Instant::now() < deadline, "arm refused for 20 s");
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    arm_when_ready(bed, &endpoint);
     ok(&ctl(bed, &endpoint, &["start"]));
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
     assert!(heard.ended_powered_off(), "category 1 after the panic");
@@ -1336,18 +1353,11 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
             .contains("require_gateway = true"),
         "{no_gateway}"
     );
-    let arm_with_gateway = || {
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while !ctl(bed, &endpoint, &["arm"]).status.success() {
-            assert!(Instant::now() < deadline, "arm refused for 20 s");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    };
     // The gateway comes: arm, start; it goes at 14 s of test time: an E-stop.
     let gateway =
         ptb_zenoh::liveliness::declare(&session, &ptb_protocol::keys::safety_liveliness(bed))
             .unwrap();
-    arm_with_gateway();
+    arm_when_ready(bed, &endpoint);
     let from = heard.setpoints().len();
     ok(&ctl(bed, &endpoint, &["start"]));
     heard.wait_for_test_time(from, 14.0, Duration::from_secs(60));
@@ -1359,8 +1369,7 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
         "{status}"
     );
     assert!(heard.ended_powered_off(), "category 1");
-    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
-    let summary = json(&run_dir.join("summary.json"));
+    let summary = last_summary(&status);
     assert_eq!(summary["fault"]["code"], "safety_gateway_lost", "{summary}");
     refused(&ctl(bed, &endpoint, &["arm"]), "the E-stop is latched");
     ok(&ctl(bed, &endpoint, &["reset"]));
@@ -1370,35 +1379,17 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
         ptb_zenoh::liveliness::declare(&session, &ptb_protocol::keys::safety_liveliness(bed))
             .unwrap();
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-    arm_with_gateway();
+    arm_when_ready(bed, &endpoint);
     let from = heard.setpoints().len();
     ok(&ctl(bed, &endpoint, &["start"]));
     heard.wait_for_test_time(from, 14.0, Duration::from_secs(60));
     let before = heard.setpoints().len();
     estop(&session, bed);
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(30));
-    let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
-    let summary = json(&run_dir.join("summary.json"));
+    let summary = last_summary(&status);
     assert_eq!(summary["fault"]["code"], "estop", "{summary}");
     assert_eq!(summary["stop_category"], 1);
-    let shaft = {
-        let built = ptbd::config::RunConfig::load(&test)
-            .unwrap()
-            .build()
-            .unwrap();
-        built.controller.chassis().drivetrain().shaft_per_vehicle()
-    };
-    let fast = ptbd_core::realtime::limits::Limits::default().estop_decel_mps2 * shaft;
-    let ramp: Vec<_> = heard.setpoints()[before..]
-        .iter()
-        .filter(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s > 0.0)
-        .map(|(_, s)| s.acceleration_rad_s2)
-        .collect();
-    assert!(
-        ramp.len() > 100 && ramp.iter().all(|a| *a == -fast),
-        "{ramp:?}"
-    );
-    assert!(heard.ended_powered_off(), "category 1");
+    heard.assert_category_1_ramp(before, stop_decels(&test).1);
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }

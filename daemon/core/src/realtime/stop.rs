@@ -267,11 +267,6 @@ impl StopAfterPanic {
         self.last = out.1;
         Some(out)
     }
-
-    /// The stop as it stands.
-    pub fn stop(&self) -> &ControlledStop {
-        &self.stop
-    }
 }
 
 #[cfg(test)]
