@@ -18,6 +18,10 @@
 //! [`realtime`] is the real-time bed's policy as a tick state machine ([`realtime::BedLoop`]):
 //! set-point timeout, daemon token loss, safe-stop ramp and resume, with time as an input.
 //!
+//! [`lockstep`] is the lock-step bed's policy as a state machine ([`lockstep::LockstepBed`]):
+//! one step per set-point by its `hold_s`, run binding (a run begins at step 0, another run
+//! refused while one goes on, no resume), repeats from a cache, probes, with time as an input.
+//!
 //! [`fault`] is fault injection as data: the `[faults]` table and the run-time JSON, validated,
 //! and the injector that changes measurements and the plant in a fault's window of bed time.
 //!
@@ -35,6 +39,7 @@ mod dyno;
 pub mod fault;
 mod linear;
 mod load_cell;
+pub mod lockstep;
 mod noise;
 pub mod powertrain;
 pub mod procedure;

@@ -1,31 +1,27 @@
-//! The bed on Zenoh, lock-step (virtual time): it answers each set-point by advancing the
-//! simulation by the set-point's `hold_s` with the pedals of the same step, then publishes the
-//! telemetry and the measurement that echoes the set-point's sequence.
+//! The bed on Zenoh, lock-step (virtual time): a thin shell around the pure state machine
+//! [`bed_sim::lockstep::LockstepBed`], which holds the policy (read its module doc): one step
+//! per set-point by its `hold_s` with the pedals of the same step, a run begun at step 0 on a
+//! fresh plant, another run's set-points and pedals refused while one goes on (a step of it
+//! handled within [`bed_sim::lockstep::RUN_QUIET_NS`]), no resume of a run the bed did not begin, repeated steps
+//! answered from a cache, probes (`hold_s` = 0, mode `IDLE`) answered at once without
+//! advancing time, the run's id in every measurement. This module only moves messages, reads
+//! the monotonic clock for each one, publishes the telemetry and then the measurement of each
+//! answer, and applies the injected faults (see [`crate::faults`]).
 //!
-//! - A run starts at step 0: a set-point of sequence 0 after later ones, or of another run id,
-//!   begins a new run, on a plant in its configured initial state (one bed serves successive
-//!   runs) unless the bed was preconditioned since the last run's step. A later step of a run the bed did not begin (a bed started or restarted in the
-//!   middle of it) is refused and counted: the bed's plant is not that run's. While a run is going on (a step of it answered within [`RUN_QUIET`]), set-points
-//!   and pedals of another run are refused and counted: a second daemon cannot take the bed
-//!   over in the middle of a run. Every measurement carries the run's id.
-//! - A probe — `hold_s` = 0 and mode `IDLE` — is answered at once with the bed's present
-//!   state, without advancing its time (a daemon's pre-check before it arms).
-//! - A preconditioning query (`ptb/v1/<bed>/precondition`) is carried out between steps, to its
-//!   end in bed time, before the reply; the next run then begins on the preconditioned plant
-//!   (its time going on), not on a fresh one.
+//! A preconditioning query (`ptb/v1/<bed>/precondition`) is carried out between steps, to its
+//! end in bed time, before the reply ([`LockstepBed::precondition`]); the next run then begins
+//! on the preconditioned plant (its time going on), not on a fresh one.
 //!
 //! Messages that do not decode, fail validation or belong to no step are dropped and counted
 //! (never printed one by one: a flood of bad messages must not flood the log).
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use bed_sim::{Bed, BedConfig, BedInput};
-use ptb_protocol::precondition::PreconditionCommand;
-use ptb_protocol::{
-    DecodeError, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, SetpointMode,
-};
+use bed_sim::lockstep::{Counters, Decision, Input, LockstepBed, Now};
+use bed_sim::BedConfig;
+use ptb_protocol::{DecodeError, DriverPedals, DynoSetpoint};
 use zenoh::query::Query;
 use zenoh::Session;
 
@@ -46,31 +42,26 @@ pub struct NodeStats {
     pub probes: u64,
     /// Runs begun (step 0 seen).
     pub runs: u64,
-    /// Set-points and pedals of another run refused during a run.
+    /// Set-points and pedals of another run refused during a run, and later steps of a run the
+    /// bed did not begin.
     pub other_run: u64,
     /// Measurements changed, dropped or garbled by injected faults.
     pub faulted: u64,
 }
 
-/// A run with no step for this long is over: another run may begin.
-pub const RUN_QUIET: Duration = Duration::from_millis(200);
-
-/// Whether a set-point is a probe: answered with the present state, time standing still.
-fn is_probe(sp: &DynoSetpoint) -> bool {
-    sp.hold_s == 0.0 && sp.mode == SetpointMode::Idle
-}
-
-/// The measurement of the bed's present state in run `run_id`, echoing `sequence`.
-fn measurement(bed: &Bed, sequence: u64, run_id: u64, now_ns: u64) -> DynoMeasurement {
-    let out = bed.output();
-    DynoMeasurement {
-        header: Header::new(sequence, now_ns),
-        setpoint_sequence: sequence,
-        bed_time_s: bed.time_s(),
-        shaft_torque_nm: out.shaft_torque_nm,
-        speed_rad_s: out.dyno_speed_rad_s,
-        status: out.status,
-        run_id,
+impl NodeStats {
+    /// The state machine's counters, with the measurements the faults changed.
+    fn new(c: Counters, faulted: u64) -> Self {
+        let r = c.refused;
+        Self {
+            steps: c.steps,
+            rejected: r.malformed + r.no_hold + r.superseded + r.stale,
+            repeated: c.repeated,
+            probes: c.probes,
+            runs: c.runs,
+            other_run: r.other_run + r.not_begun_here,
+            faulted,
+        }
     }
 }
 
@@ -100,12 +91,7 @@ pub fn serve_lockstep(
         bed_id,
     )?);
     let _fault_key = faults.declare(session)?;
-    let fresh = || -> Result<Bed, String> {
-        let mut bed = Bed::new(config).map_err(|e| e.to_string())?;
-        bed.set_not_ready(not_ready);
-        Ok(bed)
-    };
-    let mut bed = fresh()?;
+    let mut bed = LockstepBed::new(config, not_ready).map_err(|e| e.to_string())?;
     let z = |e: zenoh::Error| e.to_string();
     let (tx, rx) = mpsc::channel();
     let tx2 = tx.clone();
@@ -129,15 +115,6 @@ pub fn serve_lockstep(
     let outputs = BedOutputs::declare(session, bed_id)?;
     let mut buf = Vec::with_capacity(256);
 
-    let mut stats = NodeStats::default();
-    let mut pedals: Option<DriverPedals> = None;
-    let mut pending: Option<DynoSetpoint> = None;
-    // The last answer, kept to repeat it when the daemon publishes the same step again.
-    let mut last: Option<(u64, ptb_protocol::PowertrainTelemetry, DynoMeasurement)> = None;
-    // The run being served and when its last step was answered.
-    let mut run: Option<(u64, Instant)> = None;
-    // Preconditioned since the last run's step: the next run begins on this plant, not afresh.
-    let mut conditioned = false;
     while !stop.load(Ordering::Relaxed) {
         faults.flush(&outputs, &mut buf);
         let wait = if faults.delaying() { 5 } else { 50 };
@@ -146,128 +123,49 @@ pub fn serve_lockstep(
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         };
-        match msg {
-            Incoming::Setpoint(Ok(sp)) if is_probe(&sp) => {
-                // The run going on, if one is (0: the bed is free).
-                let run_id = run
-                    .filter(|(_, last)| last.elapsed() < RUN_QUIET)
-                    .map_or(0, |(id, _)| id);
-                let m = measurement(
-                    &bed,
-                    sp.header.sequence_number,
-                    run_id,
-                    ptb_zenoh::header_time_ns(),
-                );
-                faults.publish(&m, &outputs, &mut buf);
-                stats.probes += 1;
-                continue;
-            }
-            Incoming::Setpoint(Ok(sp)) if sp.hold_s > 0.0 => {
-                if other_run(run, sp.run_id) {
-                    stats.other_run += 1;
-                    continue;
-                }
-                pending = Some(sp);
-            }
-            Incoming::Pedals(Ok(p)) => {
-                if other_run(run, p.run_id) {
-                    stats.other_run += 1;
-                    continue;
-                }
-                pedals = Some(p);
-            }
+        let input = match msg {
+            Incoming::Setpoint(m) => m.map_or_else(Input::Malformed, Input::Setpoint),
+            Incoming::Pedals(m) => m.map_or_else(Input::Malformed, Input::Pedals),
             Incoming::Precondition(query) => {
                 // Between steps, also of a run (a test sequence's soak); bed-sim refuses what
                 // needs standstill while the output turns.
                 let reply = match precondition::parse(&query) {
                     Err(refused) => refused,
-                    Ok(command) => {
-                        conditioned |= command != PreconditionCommand::Status;
-                        precondition::carry_out(&mut bed, &command)
-                    }
+                    Ok(command) => precondition::logged(&command, bed.precondition(&command)),
                 };
                 precondition::reply(&query, &reply);
                 continue;
             }
-            Incoming::Setpoint(_) | Incoming::Pedals(Err(_)) => stats.rejected += 1,
-        }
-        let (Some(sp), Some(p)) = (pending, pedals) else {
-            continue;
         };
-        let seq = sp.header.sequence_number;
-        if p.header.sequence_number != seq || p.run_id != sp.run_id {
-            // Wait for the pedals of this step; pedals of a later step mean the set-point is stale.
-            if p.run_id == sp.run_id && p.header.sequence_number > seq {
-                stats.rejected += 1;
-                pending = None;
+        let now = Now {
+            monotonic_ns: ptbd_rt::monotonic_ns(),
+            publish_time_ns: ptb_zenoh::header_time_ns(),
+        };
+        let decision = bed.handle(input, now, |plant, begun| {
+            // A new run after another: every fault from bed time 0 again.
+            if begun.is_some_and(|b| b.previous_run.is_some()) {
+                faults.restart();
             }
-            continue;
-        }
-        pending = None;
-        let new_id = run.is_some_and(|(id, _)| id != sp.run_id);
-        if seq == 0 && (new_id || last.is_some_and(|(last_seq, ..)| last_seq > 0)) {
-            // A new run: the plant as configured, its time from 0; after preconditioning, the
-            // plant as preconditioned, its time going on.
-            if !conditioned {
-                bed = fresh()?;
-            }
-            faults.restart();
-            last = None;
-        }
-        if seq == 0 && last.is_none() {
-            stats.runs += 1;
-            if let Some((ended, _)) = run.filter(|(id, _)| *id != sp.run_id) {
+            faults.before_step(plant);
+        });
+        if let Decision::Step { begun: Some(b), .. } = decision {
+            if let Some(ended) = b.previous_run.filter(|&id| id != b.run_id) {
                 tracing::info!(
-                    run_id = sp.run_id,
+                    run_id = b.run_id,
                     "run {} begins (run {ended} over)",
-                    sp.run_id
+                    b.run_id
                 );
             }
-        } else if new_id || run.is_none() {
-            // Another run's step that is no step 0, or a step of a run this bed never began (it
-            // was started, or restarted after a crash, in the middle of that run: its plant is
-            // not that run's): nothing to continue.
-            stats.other_run += 1;
-            continue;
         }
-        run = Some((sp.run_id, Instant::now()));
-        conditioned = false;
-        match last {
-            Some((last_seq, telemetry, measurement)) if last_seq == seq => {
-                outputs.telemetry(&telemetry, &mut buf);
-                faults.publish(&measurement, &outputs, &mut buf);
-                stats.repeated += 1;
-                continue;
+        match decision {
+            Decision::Step { answer, .. } | Decision::Repeat(answer) => {
+                // Telemetry first: the daemon waits for the measurement.
+                outputs.telemetry(&answer.telemetry, &mut buf);
+                faults.publish(&answer.measurement, &outputs, &mut buf);
             }
-            Some((last_seq, ..)) if last_seq > seq => {
-                stats.rejected += 1;
-                continue;
-            }
-            _ => {}
+            Decision::Probe(m) => faults.publish(&m, &outputs, &mut buf),
+            Decision::Held | Decision::Refused(_) => {}
         }
-        let input = BedInput {
-            setpoint_speed_rad_s: sp.speed_rad_s,
-            setpoint_acceleration_rad_s2: sp.acceleration_rad_s2,
-            accelerator: p.accelerator,
-            brake: p.brake,
-            drive: p.drive_mode == DriveMode::Drive,
-        };
-        faults.before_step(&mut bed);
-        let out = bed.step(&input, sp.hold_s);
-        let now = ptb_zenoh::header_time_ns();
-        let telemetry = out.telemetry.message(seq, bed.time_s(), now);
-        let m = measurement(&bed, seq, sp.run_id, now);
-        // Telemetry first: the daemon waits for the measurement.
-        outputs.telemetry(&telemetry, &mut buf);
-        faults.publish(&m, &outputs, &mut buf);
-        last = Some((seq, telemetry, m));
-        stats.steps += 1;
     }
-    stats.faulted = faults.applied();
-    Ok(stats)
-}
-
-/// Whether a message of run `run_id` is another run's while `run` is going on.
-fn other_run(run: Option<(u64, Instant)>, run_id: u64) -> bool {
-    run.is_some_and(|(id, last)| id != run_id && last.elapsed() < RUN_QUIET)
+    Ok(NodeStats::new(bed.counters(), faults.applied()))
 }

@@ -1,6 +1,6 @@
 //! The preconditioning queryable `ptb/v1/<bed>/precondition` (docs/protocol.md, section 10) at
 //! the edge of both servers. The lock-step server carries a command out to its end in bed time
-//! before it replies ([`bed_sim::procedure::carry_out`]); the real-time server hands it to its
+//! before it replies ([`bed_sim::lockstep::LockstepBed::precondition`]); the real-time server hands it to its
 //! loop, replies `running`, and reports the state and conditions to `status` queries.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -28,21 +28,16 @@ pub(crate) fn reply(query: &Query, reply: &PreconditionReply) {
     }
 }
 
-/// The lock-step server's answer: `command` carried out on `bed` to its end.
-pub(crate) fn carry_out(bed: &mut Bed, command: &PreconditionCommand) -> PreconditionReply {
-    match procedure::carry_out(bed, command) {
-        Ok(conditions) => {
-            let state = procedure::state(bed.precondition_status());
-            if *command != PreconditionCommand::Status {
-                tracing::info!(?command, ?conditions, "preconditioned");
-            }
-            PreconditionReply::accepted(state, conditions)
+/// The lock-step server's answer to `command` (carried out to its end), logged.
+pub(crate) fn logged(command: &PreconditionCommand, reply: PreconditionReply) -> PreconditionReply {
+    match (&reply.error, &reply.conditions) {
+        (Some(error), _) => tracing::warn!(?command, "precondition refused: {error}"),
+        (None, Some(conditions)) if *command != PreconditionCommand::Status => {
+            tracing::info!(?command, ?conditions, "preconditioned");
         }
-        Err(error) => {
-            tracing::warn!(?command, "precondition refused: {error}");
-            PreconditionReply::refused(error)
-        }
+        _ => {}
     }
+    reply
 }
 
 /// Loop ticks between two updates of the conditions that `status` reports.
