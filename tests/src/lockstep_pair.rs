@@ -21,6 +21,8 @@ use ptb_protocol::{
 };
 use ptbd_rt::{Clock, MockClock, MockHandle};
 
+use crate::pair::{InFlight, Wire, WireKey};
+
 /// Quiet time after which a daemon publishes the same step again, ns (ptbd's link:
 /// `RESEND_AFTER`).
 pub const RESEND_AFTER_NS: u64 = 100_000_000;
@@ -196,22 +198,6 @@ impl SimDaemon {
     }
 }
 
-/// What travels.
-#[derive(Debug, Clone, PartialEq, Eq)]
-enum Wire {
-    Setpoint(Vec<u8>),
-    Pedals(Vec<u8>),
-    Measurement(Vec<u8>),
-}
-
-/// A packet on its way: delivered at `at_ns`, ties in send order.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
-struct InFlight {
-    at_ns: u64,
-    order: u64,
-    index: usize,
-}
-
 /// The lock-step bed and simulated daemons over a simulated link, on a mock clock.
 pub struct LockstepPair {
     clock: MockClock,
@@ -290,7 +276,7 @@ impl LockstepPair {
         self.in_flight.push(Reverse(InFlight {
             at_ns: self.now_ns() + self.latency_ns,
             order: self.order,
-            index: self.payloads.len() - 1,
+            wire: WireKey(self.payloads.len() - 1),
         }));
     }
 
@@ -341,7 +327,7 @@ impl LockstepPair {
         let Some(Reverse(packet)) = self.in_flight.pop() else {
             return;
         };
-        match self.payloads[packet.index].take() {
+        match self.payloads[packet.wire.0].take() {
             Some(Wire::Setpoint(bytes)) => {
                 self.bed_input(decode::<DynoSetpoint>(&bytes).map(Input::Setpoint))
             }

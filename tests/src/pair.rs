@@ -105,7 +105,7 @@ impl Rng {
 
 /// What travels.
 #[derive(Debug, Clone, PartialEq, Eq)]
-enum Wire {
+pub(crate) enum Wire {
     Setpoint(Vec<u8>),
     Pedals(Vec<u8>),
     Measurement(Vec<u8>),
@@ -113,15 +113,15 @@ enum Wire {
 
 /// A packet on its way: delivered at `at_ns`, ties in send order.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
-struct InFlight {
-    at_ns: u64,
-    order: u64,
-    wire: WireKey,
+pub(crate) struct InFlight {
+    pub(crate) at_ns: u64,
+    pub(crate) order: u64,
+    pub(crate) wire: WireKey,
 }
 
 /// [`Wire`] made orderable by an index into the payload store.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-struct WireKey(usize);
+pub(crate) struct WireKey(pub(crate) usize);
 
 /// What a faulty bed does to each measurement.
 pub type Tamper = fn(&mut DynoMeasurement);

@@ -7,7 +7,7 @@
 //! takes 120 µs, step k of a run from 0 is published at k·120 µs, handled by the bed at
 //! k·120 + 50 µs and answered at the daemon at k·120 + 100 µs.
 
-use bed_sim::lockstep::{Counters, Decision, Plant, Refusal, Refusals, RunBegun, RUN_QUIET_NS};
+use bed_sim::lockstep::{Decision, Plant, Refusal, RUN_QUIET_NS};
 use ptb_protocol::DynoMeasurement;
 use ptbd_integration::lockstep_pair::{
     DaemonEnd, LockstepPair, Script, OBSERVER_SEQUENCE, RESEND_AFTER_NS,
@@ -47,12 +47,31 @@ fn plants(answers: &[(u64, DynoMeasurement)]) -> Vec<(u64, u64, u64, u64, u32)> 
     answers.iter().map(|(_, m)| plant(m)).collect()
 }
 
-/// The runs begun, in order, by bed (0, after a restart 1).
-fn begun(p: &LockstepPair) -> Vec<(usize, RunBegun)> {
+/// The bed's counters: steps, runs, repeats, probes, refusals of another run going on, of a
+/// run not begun here, and any other refusals.
+fn tally(p: &LockstepPair) -> [u64; 7] {
+    let c = p.bed().counters();
+    let r = c.refused;
+    [
+        c.steps,
+        c.runs,
+        c.repeated,
+        c.probes,
+        r.other_run,
+        r.not_begun_here,
+        r.stale + r.superseded + r.no_hold + r.malformed,
+    ]
+}
+
+/// The runs begun, in order: the bed (0, after a restart 1), the run, the run before, the
+/// plant.
+fn begun(p: &LockstepPair) -> Vec<(usize, u64, Option<u64>, Plant)> {
     p.decisions
         .iter()
         .filter_map(|(_, bed, d)| match d {
-            Decision::Step { begun: Some(b), .. } => Some((*bed, *b)),
+            Decision::Step { begun: Some(b), .. } => {
+                Some((*bed, b.run_id, b.previous_run, b.plant))
+            }
             _ => None,
         })
         .collect()
@@ -76,27 +95,10 @@ fn the_bed_binds_to_the_first_run_and_answers_each_step_by_its_hold() {
         assert!((m.bed_time_s - (k + 1) as f64 * 0.01).abs() < 1e-9, "{m:?}");
     }
     assert_eq!((d.resent, d.ignored), (0, 0));
-    assert_eq!(
-        begun(&p),
-        [(
-            0,
-            RunBegun {
-                run_id: A,
-                previous_run: None,
-                plant: Plant::Fresh
-            }
-        )]
-    );
+    assert_eq!(begun(&p), [(0, A, None, Plant::Fresh)]);
     // Each step: its pedals held, then its set-point stepped.
     assert_eq!(p.decisions.len(), 200);
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 100,
-            runs: 1,
-            ..Counters::default()
-        }
-    );
+    assert_eq!(tally(&p), [100, 1, 0, 0, 0, 0, 0]);
     assert!((p.bed().bed().time_s() - 1.0).abs() < 1e-9);
 }
 
@@ -176,19 +178,7 @@ fn another_runs_set_points_and_pedals_are_refused_while_a_run_goes_on() {
             .run_id
             == A
     }));
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 2000,
-            runs: 1,
-            probes: 1,
-            refused: Refusals {
-                other_run: 6,
-                ..Refusals::default()
-            },
-            ..Counters::default()
-        }
-    );
+    assert_eq!(tally(&p), [2000, 1, 0, 1, 6, 0, 0]);
 }
 
 #[test]
@@ -231,15 +221,7 @@ fn a_resend_is_answered_from_the_cache_bit_identically_without_advancing_the_pla
         clean.bed().bed().time_s().to_bits()
     );
     assert!((p.bed().bed().time_s() - 0.5).abs() < 1e-9);
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 50,
-            repeated: 2,
-            runs: 1,
-            ..Counters::default()
-        }
-    );
+    assert_eq!(tally(&p), [50, 1, 2, 0, 0, 0, 0]);
 }
 
 #[test]
@@ -287,15 +269,7 @@ fn a_probe_is_answered_with_the_present_state_without_advancing_time() {
         (mid.shaft_torque_nm, mid.speed_rad_s, mid.status),
         (step_50.shaft_torque_nm, step_50.speed_rad_s, step_50.status)
     );
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 100,
-            probes: 5,
-            runs: 1,
-            ..Counters::default()
-        }
-    );
+    assert_eq!(tally(&p), [100, 1, 0, 5, 0, 0, 0]);
 }
 
 #[test]
@@ -341,24 +315,7 @@ fn a_restarted_bed_refuses_the_later_steps_of_the_run_and_begins_a_new_one_afres
     // B's run on the restarted bed: its first, on a fresh plant, as if alone.
     assert_eq!(
         begun(&p),
-        [
-            (
-                0,
-                RunBegun {
-                    run_id: A,
-                    previous_run: None,
-                    plant: Plant::Fresh
-                }
-            ),
-            (
-                1,
-                RunBegun {
-                    run_id: B,
-                    previous_run: None,
-                    plant: Plant::Fresh
-                }
-            ),
-        ]
+        [(0, A, None, Plant::Fresh), (1, B, None, Plant::Fresh)]
     );
     assert_eq!(
         b_run.end,
@@ -367,18 +324,7 @@ fn a_restarted_bed_refuses_the_later_steps_of_the_run_and_begins_a_new_one_afres
         })
     );
     assert_eq!(b_run.answer_bytes, alone(b).daemons[0].answer_bytes);
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 100,
-            runs: 1,
-            refused: Refusals {
-                not_begun_here: 10,
-                ..Refusals::default()
-            },
-            ..Counters::default()
-        }
-    );
+    assert_eq!(tally(&p), [100, 1, 0, 0, 0, 10, 0]);
 }
 
 #[test]
@@ -399,27 +345,6 @@ fn a_run_ended_by_its_quiet_time_lets_another_run_begin_on_a_fresh_plant() {
     assert!(b.answers.iter().all(|(_, m)| m.run_id == B));
     // The fresh plant: B's run measures as A's did, to the bit.
     assert_eq!(plants(&b.answers), plants(&a.answers));
-    assert_eq!(
-        begun(&p)[1],
-        (
-            0,
-            RunBegun {
-                run_id: B,
-                previous_run: Some(A),
-                plant: Plant::Fresh
-            }
-        )
-    );
-    assert_eq!(
-        p.bed().counters(),
-        Counters {
-            steps: 200,
-            runs: 2,
-            refused: Refusals {
-                other_run: 4,
-                ..Refusals::default()
-            },
-            ..Counters::default()
-        }
-    );
+    assert_eq!(begun(&p)[1], (0, B, Some(A), Plant::Fresh));
+    assert_eq!(tally(&p), [200, 2, 0, 0, 4, 0, 0]);
 }
