@@ -120,7 +120,8 @@ fn transport(e: impl std::fmt::Display) -> LinkError {
 }
 
 /// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop` set →
-/// the controlled stop, the run incomplete. The caller holds the daemon's claim on the bed
+/// the controlled stop, the run incomplete (set while the start waits for the bed: at once
+/// [`LinkError::Stopped`], nothing sent). The caller holds the daemon's claim on the bed
 /// ([`crate::link::claim_bed`]) for the run.
 pub fn run(
     controller: Controller,
@@ -204,6 +205,12 @@ pub fn run(
         && inbox.measurement.load() != Read::Empty
         && bound_elsewhere(inbox.measurement.load()).is_none())
     {
+        // A stop or a signal ends the wait at once: the loop never began, nothing was sent.
+        if stop.load(Ordering::Relaxed) {
+            return Err(LinkError::Stopped(format!(
+                "stopped while waiting for bed `{bed_id}` to be alive and measuring: no set-point was sent"
+            )));
+        }
         if monotonic_ns() > deadline {
             return Err(LinkError::Transport(
                 match bound_elsewhere(inbox.measurement.load()) {

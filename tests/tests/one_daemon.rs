@@ -174,3 +174,45 @@ fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
     assert!(stats.steps > 50, "the other run went on: {stats:?}");
     assert_eq!(stats.probes, 2, "{stats:?}");
 }
+
+#[test]
+fn a_stop_ends_the_wait_for_the_bed_at_once() {
+    // No bed on `absent`: the start would wait its whole startup_timeout_s (an hour); a stop
+    // while it waits ends it at once, before the loop began.
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint])).unwrap();
+    let options = RealtimeOptions {
+        rate_hz: 1000.0,
+        duration_s: Some(1.0),
+        startup_timeout_s: 3600.0,
+        ..RealtimeOptions::default()
+    };
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "absent".into(),
+        rate_hz: 1000.0,
+        run_id: ptbd::runner::new_run_id(),
+    };
+    let controller = controller(cwtvc(200.0, Some(10.0)), 200.0, 0.001);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (done, result) = std::sync::mpsc::channel();
+    let run = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let r = ptbd::realtime::run(controller, &daemon, "absent", &options, &info, stop, None);
+            done.send(r.map(|_| ())).unwrap();
+        })
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let result = result
+        .recv_timeout(Duration::from_secs(5))
+        .expect("the wait ends within 5 s of the stop, not after its 3600 s");
+    run.join().unwrap();
+    let Err(LinkError::Stopped(e)) = result else {
+        panic!("not stopped: {result:?}");
+    };
+    assert_eq!(
+        e,
+        "stopped while waiting for bed `absent` to be alive and measuring: no set-point was sent"
+    );
+}

@@ -110,6 +110,9 @@ pub enum LinkError {
     /// The transport failed.
     #[error("transport: {0}")]
     Transport(String),
+    /// A stop or a signal came before the run began, with what was not done.
+    #[error("{0}")]
+    Stopped(String),
     /// The bed refused a command (a preconditioning command it cannot carry out), with its
     /// reason.
     #[error("{0}")]
