@@ -93,6 +93,8 @@ fn a_conventional_powertrain_with_the_generic_efficiencies_gives_its_engines_rat
     for test in &last.tests {
         assert!(test.result.candidate().is_some());
         assert_eq!(test.preconditioning.not_applicable.len(), 2);
+        // The limit derived from the vehicle keeps every full-accelerator launch.
+        assert_eq!(test.clamped_setpoints, 0);
     }
 }
 
@@ -115,6 +117,7 @@ fn hybrid_candidate_kw(bed_text: &str, number: usize) -> f64 {
         &AtomicBool::new(false),
     )
     .unwrap();
+    assert_eq!(test.clamped_setpoints, 0, "test {number}");
     test.result.candidate().unwrap().mean_w / 1e3
 }
 

@@ -878,6 +878,22 @@ fn check_config_lists_every_error_at_once() {
             String::from_utf8_lossy(&o.stderr)
         );
     }
+    // The limits in force, and where they come from.
+    let o = ptbd(&["check-config", &format!("{CONFIGS}/daemon/realtime.toml")]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains(
+            "limits.setpoint_acceleration_max_rad_s2 = 60.9 rad/s², derived from the vehicle: \
+             1.5 × 5.80 m/s² (full brake) × 7.000 rad/m = 60.9 rad/s²"
+        ) && out.contains("the controlled stop from it: 21.9 s (+ 10 s to end the run) of the service manager's 60 s"),
+        "{out}"
+    );
+    let o = ptbd(&["check-config", &format!("{CONFIGS}/daemon/serve.toml")]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("limits.setpoint_acceleration_max_rad_s2: derived from each test's vehicle (no dyno rating: a test may only tighten it)"),
+        "{out}"
+    );
     let fails = |name: &str, text: &str, words: &[&str]| {
         let file = dir.join(name);
         std::fs::write(&file, text).unwrap();
@@ -897,6 +913,21 @@ fn check_config_lists_every_error_at_once() {
             "run.state_rate_hz = 500",
             "3 error(s) in this service configuration",
         ],
+    );
+    // Loosened beyond the derived 60.9 rad/s² with no dyno rating; tightened below the E-stop's
+    // 35 rad/s² at the shaft.
+    fails(
+        "loose.toml",
+        "rated_power_kw = 200\nschedule = \"cwtvc\"\n[limits]\nsetpoint_acceleration_max_rad_s2 = 100\n",
+        &[
+            "limits.setpoint_acceleration_max_rad_s2 = 100 rad/s² is above the limit derived from the vehicle (60.9 rad/s²)",
+            "1 error(s) in this test configuration",
+        ],
+    );
+    fails(
+        "tight.toml",
+        "rated_power_kw = 200\nschedule = \"cwtvc\"\n[limits]\nsetpoint_acceleration_max_rad_s2 = 20\n",
+        &["limits.estop_decel_mps2 = 5 m/s² is 35 rad/s² at the dyno, above limits.setpoint_acceleration_max_rad_s2 = 20"],
     );
     fails(
         "test.toml",

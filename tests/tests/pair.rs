@@ -389,20 +389,42 @@ fn a_killed_daemon_makes_the_bed_ramp_down_when_its_token_goes() {
     assert_bed_ramp(&p, i, BedOptions::default().safe_stop_decel_rad_s2);
 }
 
-/// Every set-point the daemon sent: within ±300 rad/s and at most 300 rad/s² from the one
-/// before (the default limits), however the model ran away.
-fn assert_within_the_limits(p: &Pair) {
-    let mut last: Option<f64> = None;
+/// The set-point acceleration limit in force for the pair's vehicle, rad/s².
+fn acceleration_limit(p: &Pair) -> f64 {
+    p.daemon()
+        .expect("running")
+        .policy()
+        .limits
+        .setpoint_acceleration_rad_s2()
+}
+
+/// The largest change of the set-point from one sent to the next among the first `n` sent,
+/// rad/s.
+fn largest_step_rad_s(p: &Pair, n: usize) -> f64 {
+    p.sent[..n]
+        .windows(2)
+        .map(|w| (w[1].1.speed_rad_s - w[0].1.speed_rad_s).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Every set-point the daemon sent: within ±300 rad/s (the default limit) and at most
+/// `a_max_rad_s2` from the one before, however the model ran away.
+fn assert_within_the_limits(p: &Pair, a_max_rad_s2: f64) {
+    let mut last: Option<(u64, f64)> = None;
     for (t, sp) in &p.sent {
         assert!(sp.speed_rad_s.abs() <= 300.0, "{t}: {sp:?}");
-        assert!(sp.acceleration_rad_s2.abs() <= 300.0 + 1e-9, "{t}: {sp:?}");
-        if let Some(v) = last {
+        assert!(
+            sp.acceleration_rad_s2.abs() <= a_max_rad_s2 + 1e-9,
+            "{t}: {sp:?}"
+        );
+        if let Some((t0, v)) = last {
+            let reach = a_max_rad_s2 * (t - t0) as f64 * 1e-9;
             assert!(
-                (sp.speed_rad_s - v).abs() <= 0.3 + 1e-9,
+                (sp.speed_rad_s - v).abs() <= reach + 1e-9,
                 "{t}: {v} -> {sp:?}"
             );
         }
-        last = Some(sp.speed_rad_s);
+        last = Some((*t, sp.speed_rad_s));
     }
 }
 
@@ -413,7 +435,23 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
     p.bed_tamper = Some((60 * S, |m| m.shaft_torque_nm = 1e300));
     p.run_until(60 * S);
     let decel = ramp_decel(&p);
+    let a_max = acceleration_limit(&p);
+    // Derived from the 200 kW generic vehicle: 1.5 × 5.80 m/s² (full brake) × 7 rad/m.
+    assert!((a_max - 60.916).abs() < 1e-2, "{a_max}");
+    let clean = p.sent.len();
+    // The clean run's largest step at 1 kHz: 0.0099 rad/s (9.9 rad/s², 1.4 m/s²).
+    let clean_step = largest_step_rad_s(&p, clean);
+    assert!((0.0098..0.0099).contains(&clean_step), "{clean_step}");
     let end = p.run_to_end(100 * S).clone();
+    // In the tick the spike is first held the model jumps by orders of magnitude; the
+    // set-point by the limit's 1 ms: 0.061 rad/s, 6.2 times the clean run's largest step
+    // (300 rad/s² allowed 0.3 rad/s, 30 times).
+    let spike_step = largest_step_rad_s(&p, clean + 10);
+    assert!((spike_step - a_max * 1e-3).abs() < 1e-9, "{spike_step}");
+    assert!(
+        spike_step < 6.5 * clean_step,
+        "{spike_step} vs {clean_step}"
+    );
     let w = end.watchdog.expect("the torque alarm");
     // First held at the tick at 60.00055 s; 20 ms later, the tick at 60.02055 s (tick 60 020,
     // after 60 019 steps).
@@ -424,7 +462,7 @@ fn a_huge_finite_torque_is_an_alarm_after_its_persistence_and_the_setpoint_stays
     assert_eq!(w.step, 60_019);
     assert_eq!(end.state.phase, RunPhase::Faulted);
     // The model ran away for 20 ms; what went out did not.
-    assert_within_the_limits(&p);
+    assert_within_the_limits(&p, a_max);
     assert!(
         end.clamped_setpoints >= 19,
         "{} clamped",

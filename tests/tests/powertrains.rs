@@ -14,6 +14,7 @@ use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTeleme
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
 use ptbd::summary::Summary;
+use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{
     bed_config, controller, cwtvc, rated_power_kw, run_lockstep, CONVENTIONAL, HYBRID, HYBRID_BUS,
     HYBRID_TRUCK, SERIAL_BUS,
@@ -34,6 +35,37 @@ struct Metered {
     storage_last_j: f64,
     /// Highest dyno speed, rad/s.
     top_speed_rad_s: f64,
+    /// Every set-point speed sent, rad/s.
+    setpoints_rad_s: Vec<f64>,
+    /// From this bed time on, s, the load cell reports this torque, N·m (an independent bed
+    /// that reported 1e6 N·m).
+    spike: Option<(f64, f64)>,
+}
+
+impl Metered {
+    /// bed-sim in process behind the meter; `spike` as [`Metered::spike`].
+    fn new(plant: Bed, spike: Option<(f64, f64)>) -> Self {
+        Self {
+            inner: InProcess::new(plant),
+            engine_positive_j: 0.0,
+            emachine_positive_j: 0.0,
+            emachine_negative_j: 0.0,
+            full_accelerator_s: 0.0,
+            storage_first_j: None,
+            storage_last_j: 0.0,
+            top_speed_rad_s: 0.0,
+            setpoints_rad_s: Vec::new(),
+            spike,
+        }
+    }
+
+    /// The largest change of the set-point between two steps among `steps`, rad/s.
+    fn largest_step_rad_s(&self, steps: std::ops::Range<usize>) -> f64 {
+        self.setpoints_rad_s[steps]
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max)
+    }
 }
 
 impl BedLink for Metered {
@@ -42,7 +74,13 @@ impl BedLink for Metered {
         pedals: &DriverPedals,
         setpoint: &DynoSetpoint,
     ) -> Result<DynoMeasurement, LinkError> {
-        let measurement = self.inner.exchange(pedals, setpoint)?;
+        let mut measurement = self.inner.exchange(pedals, setpoint)?;
+        self.setpoints_rad_s.push(setpoint.speed_rad_s);
+        if let Some((from_s, torque_nm)) = self.spike {
+            if measurement.bed_time_s >= from_s {
+                measurement.shaft_torque_nm = torque_nm;
+            }
+        }
         let dt = setpoint.hold_s;
         if pedals.accelerator >= 0.99 {
             self.full_accelerator_s += dt;
@@ -97,17 +135,23 @@ fn full_cycle_from(
     let mut controller = controller(cwtvc(rated, None), rated, 0.01);
     let mut plant = Bed::new(&bed).unwrap();
     prepare(&mut plant);
-    let mut link = Metered {
-        inner: InProcess::new(plant),
-        engine_positive_j: 0.0,
-        emachine_positive_j: 0.0,
-        emachine_negative_j: 0.0,
-        full_accelerator_s: 0.0,
-        storage_first_j: None,
-        storage_last_j: 0.0,
-        top_speed_rad_s: 0.0,
-    };
+    let mut link = Metered::new(plant, None);
+    let a_max = RealtimeOptions::default()
+        .limits_in_force(&controller)
+        .unwrap()
+        .limits
+        .setpoint_acceleration_rad_s2();
     let summary = run_lockstep(&mut controller, &mut link, "lockstep", name);
+    // The limit derived from the vehicle never clamps a clean run: its largest step (0.10 to
+    // 0.16 rad/s, the shipped powertrains' gear shifts and launches) is at most half the
+    // limit's 10 ms (0.61 rad/s).
+    let largest = link.largest_step_rad_s(0..link.setpoints_rad_s.len());
+    eprintln!(
+        "{name}: largest set-point step {largest:.4} rad/s of {:.4} rad/s",
+        a_max * 0.01
+    );
+    assert_eq!(summary.clamped_setpoints, 0, "{name}");
+    assert!(largest < 0.5 * a_max * 0.01, "{name}: {largest} rad/s");
     let system_kwh = summary.system_work_kwh;
     let storage_kwh = link
         .storage_first_j
@@ -229,4 +273,45 @@ fn a_cold_start_burns_more_fuel_for_the_same_cycle() {
     // Warm by the end: the thermostat holds the coolant, the after-treatment is lit.
     assert_eq!(cold_end.coolant_temperature_degc, Some(88.0));
     assert!(cold_end.aftertreatment_temperature_degc.unwrap() > 220.0);
+}
+
+#[test]
+fn a_torque_of_1e6_nm_moves_the_setpoint_by_the_limit_only() {
+    // The 200 kW hybrid at 100 Hz; its load cell reports 1e6 N·m from 30 s (its bed time).
+    let bed = bed_config(HYBRID);
+    let rated = rated_power_kw(&bed);
+    let mut controller = controller(cwtvc(rated, Some(40.0)), rated, 0.01);
+    let a_max = RealtimeOptions::default()
+        .limits_in_force(&controller)
+        .unwrap()
+        .limits
+        .setpoint_acceleration_rad_s2();
+    // 1.5 × 5.80 m/s² (full brake) × 7 rad/m = 60.9 rad/s²: 0.609 rad/s per step.
+    assert!((a_max - 60.916).abs() < 1e-2, "{a_max}");
+    let mut link = Metered::new(Bed::new(&bed).unwrap(), Some((30.0, 1e6)));
+    let summary = run_lockstep(&mut controller, &mut link, "lockstep", "spike");
+    let w = summary.watchdog.as_ref().expect("the torque alarm");
+    assert!(
+        w.reason.starts_with("limit measured_torque_nm: "),
+        "{}",
+        w.reason
+    );
+    // The clean 30 s: 0.094 rad/s at most (9.4 rad/s², 1.3 m/s²).
+    let clean = link.largest_step_rad_s(0..3000);
+    assert!((0.093..0.095).contains(&clean), "{clean}");
+    // From the spike on: the model's vehicle jumps by 4 m/s in a step, the set-point by the
+    // limit's 10 ms, 0.609 rad/s: 6.5 times the clean run's largest step (before:
+    // 300 rad/s² · 10 ms = 3.0 rad/s, 32 times).
+    let spiked = link.largest_step_rad_s(2999..link.setpoints_rad_s.len());
+    eprintln!(
+        "clean {clean:.4} rad/s, spiked {spiked:.4} rad/s, limit {:.4} rad/s",
+        a_max * 0.01
+    );
+    assert!((spiked - a_max * 0.01).abs() < 1e-9, "{spiked}");
+    assert!(spiked < 7.0 * clean, "{spiked} vs {clean}");
+    assert!(
+        summary.clamped_setpoints >= 2,
+        "{}",
+        summary.clamped_setpoints
+    );
 }

@@ -5,7 +5,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use ptbd::config::RunConfig;
-use ptbd::serve::config::ServeConfig;
+use ptbd::serve::config::{ServeConfig, ServeService, STOP_MARGIN_S};
+use ptbd_core::realtime::LoopPolicy;
 
 /// Arguments of `ptbd check-config`.
 #[derive(clap::Args)]
@@ -30,34 +31,95 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         .get("run")
         .and_then(|r| r.as_table())
         .is_some_and(|r| r.contains_key("data_dir"));
-    let (kind, errors) = if serve {
-        let errors = match toml::from_str::<ServeConfig>(&text) {
-            Ok(c) => c.errors(),
-            Err(e) => vec![e.to_string()],
-        };
-        ("service configuration", errors)
-    } else {
-        let errors = match toml::from_str::<RunConfig>(&text) {
+    let (kind, checked) = if serve {
+        let checked = match toml::from_str::<ServeConfig>(&text) {
             Ok(c) => {
-                let mut errors = c.errors();
+                let errors = c.errors();
                 if errors.is_empty() {
-                    if let Err(e) = c.build() {
-                        errors.push(e);
-                    }
+                    Ok(service_limits(&c))
+                } else {
+                    Err(errors)
                 }
-                errors
             }
-            Err(e) => vec![e.to_string()],
+            Err(e) => Err(vec![e.to_string()]),
         };
-        ("test configuration", errors)
+        ("service configuration", checked)
+    } else {
+        let checked = match toml::from_str::<RunConfig>(&text) {
+            Ok(c) => {
+                let errors = c.errors();
+                if errors.is_empty() {
+                    test_limits(&c).map_err(|e| vec![e])
+                } else {
+                    Err(errors)
+                }
+            }
+            Err(e) => Err(vec![e.to_string()]),
+        };
+        ("test configuration", checked)
     };
-    if errors.is_empty() {
-        println!("{source}: a valid {kind}");
-        return Ok(ExitCode::SUCCESS);
-    }
+    let errors = match checked {
+        Ok(limits) => {
+            println!("{source}: a valid {kind}");
+            for line in limits {
+                println!("  {line}");
+            }
+            return Ok(ExitCode::SUCCESS);
+        }
+        Err(errors) => errors,
+    };
     for e in &errors {
         eprintln!("{source}: {}", e.trim_end());
     }
     eprintln!("{source}: {} error(s) in this {kind}", errors.len());
     Ok(ExitCode::from(2))
+}
+
+/// The set-point limits a service imposes on every test, and where they come from.
+fn service_limits(c: &ServeConfig) -> Vec<String> {
+    let rating = c.dyno.map(|d| d.acceleration_max_rad_s2);
+    let acceleration = match (c.limits.setpoint_acceleration_max_rad_s2, rating) {
+        (Some(a), _) => format!("{a} rad/s², configured (each test's at most this)"),
+        (None, Some(r)) => format!(
+            "derived from each test's vehicle, at most the dyno's rating dyno.acceleration_max_rad_s2 = {r} rad/s²"
+        ),
+        (None, None) => "derived from each test's vehicle (no dyno rating: a test may only tighten it)".into(),
+    };
+    vec![
+        format!(
+            "limits.setpoint_speed_max_rad_s = {} rad/s",
+            c.limits.setpoint_speed_max_rad_s
+        ),
+        format!("limits.setpoint_acceleration_max_rad_s2: {acceleration}"),
+        format!(
+            "service.stop_timeout_s = {} s (TimeoutStopSec of the systemd unit)",
+            c.service.stop_timeout_s
+        ),
+    ]
+}
+
+/// The set-point limits in force for a test on its own (`ptbd run`: no dyno rating) and where
+/// they come from, or the first rule they break: the stop ramps within the acceleration limit,
+/// the controlled stop within the shipped unit's stop timeout.
+fn test_limits(c: &RunConfig) -> Result<Vec<String>, String> {
+    let built = c.build()?;
+    let options = c.loop_options();
+    LoopPolicy::new(&options, &built.controller)?;
+    let in_force = options.limits_in_force(&built.controller)?;
+    let per_vehicle = built.controller.chassis().drivetrain().shaft_per_vehicle();
+    let service = ServeService::default();
+    service.check_stop(&options, per_vehicle, "through the drivetrain")?;
+    Ok(vec![
+        format!(
+            "limits.setpoint_speed_max_rad_s = {} rad/s",
+            options.limits.setpoint_speed_max_rad_s
+        ),
+        in_force.describe(),
+        format!(
+            "the controlled stop from it: {:.1} s (+ {STOP_MARGIN_S} s to end the run) of the \
+             service manager's {} s",
+            options.longest_stop_s(per_vehicle),
+            service.stop_timeout_s
+        ),
+    ])
 }

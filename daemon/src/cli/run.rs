@@ -15,7 +15,7 @@ use ptbd::runner::{self, RunInfo};
 use ptbd::summary::Summary;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, ReplayDriver};
-use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 
 /// How the bed is reached.
 #[derive(Clone, Copy, ValueEnum)]
@@ -174,6 +174,9 @@ pub fn run(args: &Args) -> Result<()> {
         config.validate().map_err(|e| anyhow!("--rate-hz: {e}"))?;
     }
     let mut built = config.build().map_err(|e| anyhow!(e))?;
+    // The limits in force for the test's vehicle (no dyno rating without a service).
+    LoopPolicy::new(&config.loop_options(), &built.controller)
+        .map_err(|e| anyhow!("{}: {e}", args.config.display()))?;
     if let Some(path) = &args.replay_pedals {
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow!("cannot read {}: {e}", path.display()))?;

@@ -46,6 +46,8 @@ pub struct TestRun {
     pub result: TestResult,
     /// Storage SOC in the telemetry of the test's first step.
     pub soc_at_start: Option<f64>,
+    /// Set-points the limits clamped (0: the test's full accelerator stayed within them).
+    pub clamped_setpoints: u64,
 }
 
 /// The nine tests with the generic vehicle of one declared value.
@@ -209,6 +211,7 @@ pub fn run_test(
         preconditioning,
         result: monitor.result(),
         soc_at_start: summary.storage_soc_start,
+        clamped_setpoints: summary.clamped_setpoints,
     })
 }
 

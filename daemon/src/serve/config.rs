@@ -4,11 +4,12 @@
 use std::path::{Path, PathBuf};
 
 use ptb_zenoh::ZenohConfig;
-use ptbd_core::realtime::limits::Limits;
-use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::controller::Controller;
+use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
+use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::config::{ConfigError, RunConfig};
 
 /// The bed a service controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,6 +79,77 @@ impl ServeFoxglove {
     }
 }
 
+/// The dyno on the bed (`[dyno]`; without the section, no rating is declared).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServeDyno {
+    /// The dyno's rated acceleration at the connection shaft, rad/s² (its data sheet's largest
+    /// speed change; 0-10000). The set-point acceleration limit derived from a test's vehicle
+    /// never exceeds it, and a configuration may loosen the limit up to it, no further
+    /// (`Limits::in_force`). Without it a configuration may only tighten the derived limit.
+    pub acceleration_max_rad_s2: f64,
+}
+
+/// What the service manager allows the service (`[service]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServeService {
+    /// How long the service manager waits for the service to end after SIGTERM, s (1-3600):
+    /// it must match `TimeoutStopSec` of the unit (configs/systemd/ptbd@.service: 60). A
+    /// controlled stop that could take longer is refused ([`Self::check_stop`]).
+    pub stop_timeout_s: f64,
+}
+
+impl Default for ServeService {
+    fn default() -> Self {
+        Self {
+            stop_timeout_s: 60.0,
+        }
+    }
+}
+
+/// What the end of a run takes after the stop's hold, s: the recording's last chunk synced and
+/// its end written, summary.json, the report, the process's exit.
+pub const STOP_MARGIN_S: f64 = 10.0;
+
+/// The heavy-duty speed limiter, m/s (90 km/h; the WHVC tops out at 87.8 km/h and the
+/// rated-power tests end at 90 km/h): a bed that drives a cycle must take this vehicle speed
+/// within its set-point speed limit, so at most `setpoint_speed_max_rad_s` / 25 m/s rad per m
+/// of vehicle speed. Where the vehicle is not known (the service at start), the stop is
+/// judged with that conversion: the fastest ramp any test that drives the cycle can have, so
+/// a service refused by it could run no such test.
+pub const SPEED_LIMITER_MPS: f64 = 25.0;
+
+impl ServeService {
+    /// Refuses `options` if its controlled stop (the ramp from `limits.setpoint_speed_max_rad_s`
+    /// at the slowest deceleration, `realtime.safe_stop_decel_mps2`, through
+    /// `shaft_per_vehicle_rad_per_m` — `conversion` says which — then `realtime.stop_hold_s`,
+    /// then [`STOP_MARGIN_S`]) could outlast the service manager's `stop_timeout_s`.
+    pub fn check_stop(
+        &self,
+        options: &RealtimeOptions,
+        shaft_per_vehicle_rad_per_m: f64,
+        conversion: &str,
+    ) -> Result<(), String> {
+        let stop_s = options.longest_stop_s(shaft_per_vehicle_rad_per_m) + STOP_MARGIN_S;
+        if stop_s <= self.stop_timeout_s {
+            return Ok(());
+        }
+        Err(format!(
+            "the controlled stop from limits.setpoint_speed_max_rad_s = {} rad/s at \
+             realtime.safe_stop_decel_mps2 = {} m/s² ({:.2} rad/s² {conversion}), then \
+             realtime.stop_hold_s = {} s and {STOP_MARGIN_S} s to end the run, takes {stop_s:.1} s: \
+             longer than service.stop_timeout_s = {} s (TimeoutStopSec of the systemd unit), \
+             the service manager would kill ptbd during the stop",
+            options.limits.setpoint_speed_max_rad_s,
+            options.safe_stop_decel_mps2,
+            options.safe_stop_decel_mps2 * shaft_per_vehicle_rad_per_m,
+            options.stop_hold_s,
+            self.stop_timeout_s
+        ))
+    }
+}
+
 /// A service's configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,6 +170,12 @@ pub struct ServeConfig {
     /// The live view in Foxglove; `None`: off.
     #[serde(default)]
     pub foxglove: Option<ServeFoxglove>,
+    /// The dyno's rating; `None`: not declared.
+    #[serde(default)]
+    pub dyno: Option<ServeDyno>,
+    /// What the service manager allows.
+    #[serde(default)]
+    pub service: ServeService,
 }
 
 impl ServeConfig {
@@ -164,16 +242,76 @@ impl ServeConfig {
             errors.push("run.data_dir must name a directory".into());
         }
         // The loop's own settings, at the rate of any valid test.
-        if let Err(e) = (RealtimeOptions {
+        let options = RealtimeOptions {
             rate_hz: 1000.0,
-            limits: self.limits,
-            ..self.realtime.clone()
-        })
-        .validate()
-        {
+            ..self.loop_options()
+        };
+        if let Err(e) = options.validate() {
+            errors.push(e);
+        }
+        let rating = options.dyno_acceleration_max_rad_s2;
+        if let Some(r) = rating {
+            if !(r.is_finite() && r > 0.0 && r <= SETPOINT_ACCELERATION_CEILING_RAD_S2) {
+                errors.push(format!(
+                    "dyno.acceleration_max_rad_s2 = {r} must be > 0 and at most \
+                     {SETPOINT_ACCELERATION_CEILING_RAD_S2} rad/s²"
+                ));
+            }
+        }
+        if let (Some(a), Some(r)) = (self.limits.setpoint_acceleration_max_rad_s2, rating) {
+            if a > r {
+                errors.push(format!(
+                    "limits.setpoint_acceleration_max_rad_s2 = {a} rad/s² is above the dyno's \
+                     rating, dyno.acceleration_max_rad_s2 = {r} rad/s²: a configuration may not \
+                     loosen the limit beyond it"
+                ));
+            }
+        }
+        let t = self.service.stop_timeout_s;
+        if !(t.is_finite() && (1.0..=3600.0).contains(&t)) {
+            errors.push(format!(
+                "service.stop_timeout_s = {t} must be in 1-3600 s (TimeoutStopSec of the systemd unit)"
+            ));
+        } else if let Err(e) = self.service.check_stop(
+            &options,
+            self.limits.setpoint_speed_max_rad_s / SPEED_LIMITER_MPS,
+            "at the shaft of a vehicle at its 90 km/h limiter at that speed",
+        ) {
             errors.push(e);
         }
         errors
+    }
+
+    /// The loop's own options: its `[realtime]`, its `[limits]`, its dyno's rating.
+    pub fn loop_options(&self) -> RealtimeOptions {
+        RealtimeOptions {
+            limits: self.limits,
+            dyno_acceleration_max_rad_s2: self.dyno.map(|d| d.acceleration_max_rad_s2),
+            ..self.realtime.clone()
+        }
+    }
+
+    /// The loop's options for `test`: the service's, at the test's rate, with the stricter of
+    /// the two sets of limits, limit by limit.
+    pub fn test_options(&self, test: &RunConfig) -> RealtimeOptions {
+        RealtimeOptions {
+            rate_hz: test.control_loop.rate_hz,
+            limits: self.limits.stricter(&test.limits),
+            ..self.loop_options()
+        }
+    }
+
+    /// Refuses `test` on this service with the reason: its limits in force for its vehicle
+    /// (the acceleration limit within the dyno's rating, the stop ramps within it) and its
+    /// controlled stop within the service manager's stop timeout.
+    pub fn check_test(&self, test: &RunConfig, controller: &Controller) -> Result<(), String> {
+        let options = self.test_options(test);
+        LoopPolicy::new(&options, controller)?;
+        self.service.check_stop(
+            &options,
+            controller.chassis().drivetrain().shaft_per_vehicle(),
+            "through the test's drivetrain",
+        )
     }
 }
 
@@ -214,6 +352,116 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.0.contains("clock"), "{e}");
+    }
+
+    #[test]
+    fn the_stop_timeout_is_the_systemd_units() {
+        let unit = include_str!("../../../configs/systemd/ptbd@.service");
+        let timeout_s: f64 = unit
+            .lines()
+            .find_map(|l| l.strip_prefix("TimeoutStopSec="))
+            .expect("the unit sets TimeoutStopSec")
+            .trim()
+            .parse()
+            .unwrap();
+        assert_eq!(timeout_s, 60.0);
+        assert_eq!(ServeService::default().stop_timeout_s, timeout_s);
+        for text in [
+            include_str!("../../../configs/daemon/serve.toml"),
+            include_str!("../../../configs/daemon/serve-lockstep.toml"),
+        ] {
+            let c = ServeConfig::parse(text, "shipped").unwrap();
+            assert_eq!(c.service.stop_timeout_s, timeout_s);
+        }
+    }
+
+    #[test]
+    fn a_stop_that_could_outlast_the_service_manager_is_refused() {
+        let base = "[bed]\nid = \"b\"\n[run]\ndata_dir = \"x\"\n";
+        // At start, a vehicle at its 25 m/s limiter at 300 rad/s: 25 m/s / 2 m/s² = 12.5 s,
+        // + 0.5 s hold + 10 s: 23 s of 60.
+        let c = ServeConfig::parse(base, "s").unwrap();
+        let k = c.limits.setpoint_speed_max_rad_s / SPEED_LIMITER_MPS;
+        assert_eq!(c.realtime.safe_stop_decel_mps2, 2.0);
+        assert!((c.loop_options().longest_stop_s(k) - 13.0).abs() < 1e-9);
+        // 0.5 m/s²: 50 s + 0.5 s + 10 s = 60.5 s.
+        let e = ServeConfig::parse(
+            &format!("{base}[realtime]\nsafe_stop_decel_mps2 = 0.5\n"),
+            "s.toml",
+        )
+        .unwrap_err()
+        .0;
+        assert_eq!(
+            e,
+            "s.toml: the controlled stop from limits.setpoint_speed_max_rad_s = 300 rad/s at \
+             realtime.safe_stop_decel_mps2 = 0.5 m/s² (6.00 rad/s² at the shaft of a vehicle at \
+             its 90 km/h limiter at that speed), then realtime.stop_hold_s = 0.5 s and 10 s to \
+             end the run, takes 60.5 s: longer than service.stop_timeout_s = 60 s (TimeoutStopSec \
+             of the systemd unit), the service manager would kill ptbd during the stop"
+        );
+        // A shorter timeout than the 23 s.
+        let e = ServeConfig::parse(&format!("{base}[service]\nstop_timeout_s = 20\n"), "s")
+            .unwrap_err()
+            .0;
+        assert!(
+            e.contains("takes 23.0 s: longer than service.stop_timeout_s = 20 s"),
+            "{e}"
+        );
+        // `load`: a test at the wheel hub (0.5 m tyre: 2 rad/m) from 300 rad/s at 2 m/s²
+        // (4 rad/s²) ramps 75 s; with its own speed limit of 60 rad/s (30 m/s), 15 s.
+        let test = |extra: &str| {
+            let t = RunConfig::parse(
+                &format!("rated_power_kw = 200\nschedule = \"cwtvc\"\n[drivetrain]\nconnection = \"wheel-hub\"\n{extra}"),
+                "t",
+            )
+            .unwrap();
+            let built = t.build().unwrap();
+            c.check_test(&t, &built.controller)
+        };
+        let e = test("").unwrap_err();
+        assert!(
+            e.contains("(4.00 rad/s² through the test's drivetrain)") && e.contains("takes 85.5 s"),
+            "{e}"
+        );
+        test("[limits]\nsetpoint_speed_max_rad_s = 60\n").unwrap();
+    }
+
+    #[test]
+    fn the_dyno_rating_bounds_a_loosened_acceleration_limit() {
+        let base = "[bed]\nid = \"b\"\n[run]\ndata_dir = \"x\"\n";
+        let e = ServeConfig::parse(&format!("{base}[dyno]\nacceleration_max_rad_s2 = 0\n"), "s")
+            .unwrap_err()
+            .0;
+        assert_eq!(
+            e,
+            "s: dyno.acceleration_max_rad_s2 = 0 must be > 0 and at most 10000 rad/s²"
+        );
+        let e = ServeConfig::parse(
+            &format!("{base}[dyno]\nacceleration_max_rad_s2 = 150\n[limits]\nsetpoint_acceleration_max_rad_s2 = 200\n"),
+            "s",
+        )
+        .unwrap_err()
+        .0;
+        assert!(e.starts_with("s: limits.setpoint_acceleration_max_rad_s2 = 200 rad/s² is above the dyno's rating, dyno.acceleration_max_rad_s2 = 150 rad/s²"), "{e}");
+        // A test loosening the derived 60.9 rad/s² (200 kW, shipped drivetrain) to 100 rad/s²:
+        // refused without a rating, loaded on a dyno rated 150 rad/s².
+        let test = RunConfig::parse(
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[limits]\nsetpoint_acceleration_max_rad_s2 = 100\n",
+            "t",
+        )
+        .unwrap();
+        let built = test.build().unwrap();
+        let unrated = ServeConfig::parse(base, "s").unwrap();
+        let e = unrated.check_test(&test, &built.controller).unwrap_err();
+        assert!(e.contains("and none is declared"), "{e}");
+        let rated = ServeConfig::parse(
+            &format!("{base}[dyno]\nacceleration_max_rad_s2 = 150\n"),
+            "s",
+        )
+        .unwrap();
+        rated.check_test(&test, &built.controller).unwrap();
+        let policy = LoopPolicy::new(&rated.test_options(&test), &built.controller).unwrap();
+        assert_eq!(policy.limits.setpoint_acceleration_max_rad_s2, Some(100.0));
     }
 
     #[test]

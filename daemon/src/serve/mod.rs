@@ -462,6 +462,9 @@ impl Service {
         };
         let config = RunConfig::parse(&text, &source).map_err(|e| e.0)?;
         let built = config.build().map_err(|e| format!("{source}: {e}"))?;
+        self.config
+            .check_test(&config, &built.controller)
+            .map_err(|e| format!("{source}: {e}"))?;
         if config.procedure == Procedure::RatedPower
             && self.config.run.clock == ServeClock::Realtime
         {
@@ -956,9 +959,10 @@ impl RunJob {
         let bed = &self.serve.bed;
         let declared_kw = self.config.rated_power_kw;
         // The service's loop settings; of the two sets of limits, the stricter (as in a cycle).
+        let options = self.serve.test_options(&self.config);
         let config = RunConfig {
-            limits: self.serve.limits.stricter(&self.config.limits),
-            realtime: self.serve.realtime.clone(),
+            limits: options.limits,
+            realtime: options,
             ..self.config.clone()
         };
         let outcome = ZenohLockstep::connect(
@@ -1091,11 +1095,7 @@ impl RunJob {
             recorder
         });
         // The service's loop settings; of the two sets of limits, the stricter.
-        let options = ptbd_core::realtime::RealtimeOptions {
-            rate_hz: self.config.control_loop.rate_hz,
-            limits: self.serve.limits.stricter(&self.config.limits),
-            ..self.serve.realtime.clone()
-        };
+        let options = self.serve.test_options(&self.config);
         // The loop's records are offered to the live view too (never waited for).
         let sink = recorder.sink().map(|s| {
             s.with_live(self.shared.live.clone())

@@ -3,7 +3,9 @@
 //!
 //! - The set-point is clamped before it is sent: to ±`setpoint_speed_max_rad_s`, and its change
 //!   per tick to `setpoint_acceleration_max_rad_s2`·dt (its acceleration field too), whatever
-//!   the model computes. Each clamped set-point is counted ([`LimitState::clamped`]).
+//!   the model computes. Each clamped set-point is counted ([`LimitState::clamped`]). The
+//!   acceleration limit fits the test's vehicle: unless configured it is derived from it
+//!   ([`VehicleAccelerations`], [`Limits::in_force`]).
 //! - Measured values against a warning and an alarm level, each held for `persistence_ms`
 //!   before it counts (as a test bed's alarm table: high warning, high shutdown): the shaft
 //!   speed (over-speed), the shaft torque (its magnitude: 1e300 N·m is an alarm, not a
@@ -17,6 +19,9 @@
 
 use ptb_protocol::status::{DYNO_FAULT, SPEED_OVERRANGE, TORQUE_OVERRANGE};
 use serde::{Deserialize, Serialize};
+
+use crate::chassis::Drivetrain;
+use crate::driver::VehicleModel;
 
 /// A high limit: a warning level, an alarm (shutdown) level, and how long a value must stay
 /// above a level before it counts.
@@ -144,8 +149,12 @@ pub struct Limits {
     /// Largest set-point speed sent, rad/s (0-1000); the set-point is clamped to it.
     pub setpoint_speed_max_rad_s: f64,
     /// Largest set-point acceleration sent, rad/s² (0-10000); its change per tick is clamped
-    /// to it.
-    pub setpoint_acceleration_max_rad_s2: f64,
+    /// to it. `None` (the default): derived from the test's vehicle with
+    /// [`DERIVED_ACCELERATION_MARGIN`] ([`VehicleAccelerations`]); a configured value may be
+    /// smaller, and larger only up to the dyno's rating ([`Limits::in_force`]). The loop reads
+    /// the value in force, [`Limits::setpoint_acceleration_rad_s2`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub setpoint_acceleration_max_rad_s2: Option<f64>,
     /// Measured shaft speed |ω|, rad/s (over-speed).
     pub measured_speed_rad_s: Level,
     /// Measured shaft torque |T|, N·m.
@@ -174,7 +183,7 @@ impl Default for Limits {
     fn default() -> Self {
         Self {
             setpoint_speed_max_rad_s: 300.0,
-            setpoint_acceleration_max_rad_s2: 300.0,
+            setpoint_acceleration_max_rad_s2: None,
             measured_speed_rad_s: Level {
                 warning: 300.0,
                 alarm: 320.0,
@@ -245,9 +254,14 @@ impl Limits {
             setpoint_speed_max_rad_s: self
                 .setpoint_speed_max_rad_s
                 .min(other.setpoint_speed_max_rad_s),
-            setpoint_acceleration_max_rad_s2: self
-                .setpoint_acceleration_max_rad_s2
-                .min(other.setpoint_acceleration_max_rad_s2),
+            // A configured limit is stricter than none (the derived one): the smaller of two.
+            setpoint_acceleration_max_rad_s2: match (
+                self.setpoint_acceleration_max_rad_s2,
+                other.setpoint_acceleration_max_rad_s2,
+            ) {
+                (Some(a), Some(b)) => Some(a.min(b)),
+                (a, b) => a.or(b),
+            },
             measured_speed_rad_s: self
                 .measured_speed_rad_s
                 .stricter(&other.measured_speed_rad_s),
@@ -282,12 +296,14 @@ impl Limits {
             1000.0,
             "rad/s",
         )?;
-        within(
-            "setpoint_acceleration_max_rad_s2",
-            self.setpoint_acceleration_max_rad_s2,
-            10_000.0,
-            "rad/s²",
-        )?;
+        if let Some(a) = self.setpoint_acceleration_max_rad_s2 {
+            within(
+                "setpoint_acceleration_max_rad_s2",
+                a,
+                SETPOINT_ACCELERATION_CEILING_RAD_S2,
+                "rad/s²",
+            )?;
+        }
         within("estop_decel_mps2", self.estop_decel_mps2, 20.0, "m/s²")?;
         if !(10.0..=10_000.0).contains(&self.frozen_bed_ms) {
             return Err(format!(
@@ -311,6 +327,161 @@ impl Limits {
             .validate("storage_voltage_v", (0.0, 2000.0), "V")?;
         self.storage_current_a
             .validate("storage_current_a", 10_000.0, "A")
+    }
+}
+
+/// The largest set-point acceleration any configuration may give, rad/s² (also the bound of a
+/// dyno's rating).
+pub const SETPOINT_ACCELERATION_CEILING_RAD_S2: f64 = 10_000.0;
+
+/// The derived set-point acceleration limit over the largest acceleration the loop means to
+/// command: 1.5. It covers what [`VehicleAccelerations`] leaves out: the road load on top of
+/// the full brake (rolling resistance, drag and a climb of the schedules' ±8 % add up to
+/// 1.6 m/s² for the lightest generic vehicle of 20 kW at 90 km/h, 28 % of its full brake;
+/// 0.9 m/s², 16 %, at 200 kW) and a powertrain that pulls harder than the driver's model at
+/// a launch.
+pub const DERIVED_ACCELERATION_MARGIN: f64 = 1.5;
+
+/// The largest accelerations of a test's simulated vehicle, from which the set-point
+/// acceleration limit is derived when none is configured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleAccelerations {
+    /// Full accelerator: the driver model's largest propulsion force (the rated power at the
+    /// wheel hub over its corner speed, [`VehicleModel::max_drive_force_n`]) over the chassis
+    /// mass, m/s².
+    pub drive_mps2: f64,
+    /// Full brake: the friction brake at full pedal
+    /// (`drivetrain.max_brake_deceleration_mps2` of the test mass) over the chassis mass, m/s².
+    pub brake_mps2: f64,
+    /// The fastest stop ramp the loop commands (the E-stop's or the safe stop's), m/s².
+    pub stop_mps2: f64,
+    /// Shaft speed at the dyno connection per vehicle speed
+    /// ([`Drivetrain::shaft_per_vehicle`]), rad/m.
+    pub shaft_per_vehicle_rad_per_m: f64,
+}
+
+impl VehicleAccelerations {
+    /// The accelerations of the vehicle the driver's `model` describes on `drivetrain`, with
+    /// the loop's fastest stop ramp `stop_mps2`.
+    pub fn of(model: &VehicleModel, drivetrain: &Drivetrain, stop_mps2: f64) -> Self {
+        Self {
+            drive_mps2: model.max_drive_force_n(0.0) / model.mass_kg,
+            brake_mps2: model.max_brake_force_n / model.mass_kg,
+            stop_mps2,
+            shaft_per_vehicle_rad_per_m: drivetrain.shaft_per_vehicle(),
+        }
+    }
+
+    /// The largest of the three, m/s², and what it is.
+    pub fn largest(&self) -> (f64, &'static str) {
+        [
+            (self.drive_mps2, "full accelerator"),
+            (self.brake_mps2, "full brake"),
+            (self.stop_mps2, "stop ramp"),
+        ]
+        .into_iter()
+        .fold((0.0, "none"), |a, b| if b.0 > a.0 { b } else { a })
+    }
+
+    /// The derived limit: [`DERIVED_ACCELERATION_MARGIN`] × the largest acceleration × the
+    /// shaft speed per vehicle speed, rad/s².
+    pub fn setpoint_limit_rad_s2(&self) -> f64 {
+        DERIVED_ACCELERATION_MARGIN * self.largest().0 * self.shaft_per_vehicle_rad_per_m
+    }
+}
+
+/// Where the set-point acceleration limit in force comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AccelerationSource {
+    /// Derived from the test's vehicle with the margin.
+    Derived,
+    /// Derived, but the dyno's rating is lower: the rating.
+    DynoRating,
+    /// Configured (`limits.setpoint_acceleration_max_rad_s2`).
+    Configured,
+}
+
+/// The limits in force for one test: the set-point acceleration limit resolved.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitsInForce {
+    /// The limits, `setpoint_acceleration_max_rad_s2` always `Some`.
+    pub limits: Limits,
+    /// Where the acceleration limit comes from.
+    pub source: AccelerationSource,
+    /// What the vehicle gives.
+    pub vehicle: VehicleAccelerations,
+}
+
+impl LimitsInForce {
+    /// The acceleration limit, its value and where it came from, in words.
+    pub fn describe(&self) -> String {
+        let a = self.limits.setpoint_acceleration_rad_s2();
+        let v = &self.vehicle;
+        let (largest, what) = v.largest();
+        let derived = format!(
+            "{DERIVED_ACCELERATION_MARGIN} × {largest:.2} m/s² ({what}) × {:.3} rad/m = {:.1} rad/s²",
+            v.shaft_per_vehicle_rad_per_m,
+            v.setpoint_limit_rad_s2()
+        );
+        let from = match self.source {
+            AccelerationSource::Derived => format!("derived from the vehicle: {derived}"),
+            AccelerationSource::DynoRating => {
+                format!("the dyno's rating, dyno.acceleration_max_rad_s2 (derived from the vehicle: {derived})")
+            }
+            AccelerationSource::Configured => {
+                format!("configured (derived from the vehicle: {derived})")
+            }
+        };
+        format!("limits.setpoint_acceleration_max_rad_s2 = {a:.1} rad/s², {from}")
+    }
+}
+
+impl Limits {
+    /// The set-point acceleration limit the loop clamps to, rad/s²: the one in force
+    /// ([`Self::in_force`] resolves it, as `LoopPolicy::new` does). Unresolved, 0: the
+    /// set-point holds its speed (fail-safe).
+    pub fn setpoint_acceleration_rad_s2(&self) -> f64 {
+        self.setpoint_acceleration_max_rad_s2.unwrap_or(0.0)
+    }
+
+    /// The limits in force for a test whose vehicle has `vehicle`'s accelerations, on a dyno
+    /// rated for `dyno_rating_rad_s2` (`[dyno] acceleration_max_rad_s2` of the service;
+    /// `None`: not declared). Not configured, the acceleration limit is the derived one, at
+    /// most the rating; a configured value at most the derived one tightens it; one above
+    /// loosens it, which only the dyno's rating allows: above the rating, or without one, the
+    /// error names the field and the rule.
+    pub fn in_force(
+        &self,
+        vehicle: &VehicleAccelerations,
+        dyno_rating_rad_s2: Option<f64>,
+    ) -> Result<LimitsInForce, String> {
+        let derived = vehicle.setpoint_limit_rad_s2();
+        let (value, source) = match (self.setpoint_acceleration_max_rad_s2, dyno_rating_rad_s2) {
+            (None, Some(rating)) if rating < derived => (rating, AccelerationSource::DynoRating),
+            (None, _) => (derived, AccelerationSource::Derived),
+            (Some(a), _) if a <= derived => (a, AccelerationSource::Configured),
+            (Some(a), Some(rating)) if a <= rating => (a, AccelerationSource::Configured),
+            (Some(a), rating) => {
+                return Err(format!(
+                    "limits.setpoint_acceleration_max_rad_s2 = {a} rad/s² is above the limit derived \
+                     from the vehicle ({derived:.1} rad/s²): a configuration may loosen it only up \
+                     to the dyno's rating, {}",
+                    rating.map_or(
+                        "and none is declared (dyno.acceleration_max_rad_s2 of the service configuration)"
+                            .to_owned(),
+                        |r| format!("dyno.acceleration_max_rad_s2 = {r} rad/s²")
+                    )
+                ))
+            }
+        };
+        Ok(LimitsInForce {
+            limits: Limits {
+                setpoint_acceleration_max_rad_s2: Some(value),
+                ..*self
+            },
+            source,
+            vehicle: *vehicle,
+        })
     }
 }
 
@@ -434,7 +605,7 @@ impl LimitState {
         now_ns: u64,
     ) -> (f64, f64) {
         let v_max = limits.setpoint_speed_max_rad_s;
-        let a_max = limits.setpoint_acceleration_max_rad_s2;
+        let a_max = limits.setpoint_acceleration_rad_s2();
         let mut speed = if speed_rad_s.is_nan() {
             0.0
         } else {
@@ -785,9 +956,100 @@ mod tests {
             .starts_with("limit rejections_per_s: 600 /s"));
     }
 
+    /// The generic vehicle of 200 kW on the shipped drivetrain (gearbox output, final drive
+    /// 3.5, tyre 0.5 m, full brake 6 m/s²), with the shipped E-stop's 5 m/s².
+    fn generic_200_kw() -> VehicleAccelerations {
+        let vehicle = crate::vehicle::GenericVehicle::from_rated_power_kw(200.0).unwrap();
+        let chassis = crate::chassis::Chassis::new(vehicle, Drivetrain::default()).unwrap();
+        let model = crate::controller::Controller::vehicle_model(&vehicle, &chassis);
+        VehicleAccelerations::of(&model, &Drivetrain::default(), 5.0)
+    }
+
+    #[test]
+    fn the_acceleration_limit_is_derived_from_the_vehicle() {
+        let v = generic_200_kw();
+        // eq. 1: m_test = 15.1 · 200^1.31 = 15 607.2 kg; eq. 2: m_curb = 7629.1 kg; the chassis
+        // mass (eq. 7, k_rot = 0.07, eq. 6): 15 607.2 + 0.07 · 7629.1 = 16 141.3 kg.
+        // Full brake: 6 m/s² · 15 607.2 kg / 16 141.3 kg = 5.801 m/s².
+        assert!((v.brake_mps2 - 5.8015).abs() < 1e-3, "{v:?}");
+        // Full accelerator: 200 kW · 0.95² / 5 m/s / 16 141.3 kg = 2.237 m/s².
+        assert!((v.drive_mps2 - 2.2365).abs() < 1e-3, "{v:?}");
+        assert_eq!(v.largest(), (v.brake_mps2, "full brake"));
+        // At the gearbox output: 3.5 / 0.5 m = 7 rad/m; 1.5 · 5.801 m/s² · 7 rad/m = 60.92 rad/s²,
+        // 0.609 rad/s per 10 ms step (the old fixed 300 rad/s² allowed 3 rad/s).
+        assert_eq!(v.shaft_per_vehicle_rad_per_m, 7.0);
+        assert!((v.setpoint_limit_rad_s2() - 60.916).abs() < 1e-2, "{v:?}");
+        let in_force = Limits::default().in_force(&v, None).unwrap();
+        assert_eq!(in_force.source, AccelerationSource::Derived);
+        assert_eq!(
+            in_force.limits.setpoint_acceleration_max_rad_s2,
+            Some(v.setpoint_limit_rad_s2())
+        );
+        assert_eq!(
+            in_force.describe(),
+            "limits.setpoint_acceleration_max_rad_s2 = 60.9 rad/s², derived from the vehicle: \
+             1.5 × 5.80 m/s² (full brake) × 7.000 rad/m = 60.9 rad/s²"
+        );
+        // Both stop ramps fit with room: the E-stop's 5 m/s² is 35 rad/s².
+        assert!(5.0 * 7.0 < v.setpoint_limit_rad_s2());
+    }
+
+    #[test]
+    fn a_configuration_tightens_the_acceleration_limit_and_loosens_it_only_to_the_dyno_rating() {
+        let v = generic_200_kw();
+        let configured = |a: f64| Limits {
+            setpoint_acceleration_max_rad_s2: Some(a),
+            ..Limits::default()
+        };
+        let tight = configured(40.0).in_force(&v, None).unwrap();
+        assert_eq!(
+            (tight.limits.setpoint_acceleration_rad_s2(), tight.source),
+            (40.0, AccelerationSource::Configured)
+        );
+        let loose = configured(100.0).in_force(&v, Some(150.0)).unwrap();
+        assert_eq!(loose.limits.setpoint_acceleration_rad_s2(), 100.0);
+        assert_eq!(
+            configured(200.0).in_force(&v, Some(150.0)).unwrap_err(),
+            "limits.setpoint_acceleration_max_rad_s2 = 200 rad/s² is above the limit derived from \
+             the vehicle (60.9 rad/s²): a configuration may loosen it only up to the dyno's \
+             rating, dyno.acceleration_max_rad_s2 = 150 rad/s²"
+        );
+        let e = configured(100.0).in_force(&v, None).unwrap_err();
+        assert!(
+            e.ends_with(
+                "and none is declared (dyno.acceleration_max_rad_s2 of the service configuration)"
+            ),
+            "{e}"
+        );
+        // A dyno rated below the derived limit caps it.
+        let capped = Limits::default().in_force(&v, Some(50.0)).unwrap();
+        assert_eq!(
+            (capped.limits.setpoint_acceleration_rad_s2(), capped.source),
+            (50.0, AccelerationSource::DynoRating)
+        );
+        // Of a service's and a test's limits, a configured one is the stricter.
+        let both = Limits::default().stricter(&configured(40.0));
+        assert_eq!(both.setpoint_acceleration_max_rad_s2, Some(40.0));
+        assert_eq!(
+            configured(30.0)
+                .stricter(&configured(40.0))
+                .setpoint_acceleration_max_rad_s2,
+            Some(30.0)
+        );
+        assert_eq!(
+            Limits::default()
+                .stricter(&Limits::default())
+                .setpoint_acceleration_max_rad_s2,
+            None
+        );
+    }
+
     #[test]
     fn the_setpoint_never_leaves_its_limits() {
-        let limits = Limits::default();
+        let limits = Limits {
+            setpoint_acceleration_max_rad_s2: Some(300.0),
+            ..Limits::default()
+        };
         let mut s = LimitState::default();
         // A jump and a runaway: the change per tick and the value are bounded.
         let mut now = 0;
@@ -929,7 +1191,7 @@ mod tests {
             ),
             (
                 Limits {
-                    setpoint_acceleration_max_rad_s2: f64::INFINITY,
+                    setpoint_acceleration_max_rad_s2: Some(f64::INFINITY),
                     ..Limits::default()
                 },
                 "limits.setpoint_acceleration_max_rad_s2",

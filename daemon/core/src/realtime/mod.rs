@@ -47,7 +47,7 @@ use ptb_protocol::{
 };
 use serde::{Deserialize, Serialize};
 
-use self::limits::{LimitState, Limits, Measured, Storage};
+use self::limits::{LimitState, Limits, LimitsInForce, Measured, Storage, VehicleAccelerations};
 use self::stats::{LoopStats, TickTiming};
 use self::watchdog::{SafeStopRamp, Watchdog, WatchdogEvent};
 use crate::controller::{Command, Controller, StepRecord};
@@ -88,6 +88,11 @@ pub struct RealtimeOptions {
     /// The limits (`[limits]` of the configuration, set where the options are built).
     #[serde(skip)]
     pub limits: Limits,
+    /// The dyno's rated acceleration, rad/s² (`[dyno]` of the service configuration, set where
+    /// the options are built; `None`: not declared): how far a configuration may loosen the
+    /// set-point acceleration limit ([`Limits::in_force`]).
+    #[serde(skip)]
+    pub dyno_acceleration_max_rad_s2: Option<f64>,
 }
 
 impl Default for RealtimeOptions {
@@ -105,6 +110,7 @@ impl Default for RealtimeOptions {
             stop_hold_s: 0.5,
             stop_category: 2,
             limits: Limits::default(),
+            dyno_acceleration_max_rad_s2: None,
         }
     }
 }
@@ -167,6 +173,29 @@ impl RealtimeOptions {
         }
         self.limits.validate()
     }
+
+    /// The longest the controlled stop takes, s: the ramp from `limits.setpoint_speed_max_rad_s`
+    /// at the slowest deceleration, `safe_stop_decel_mps2` (the E-stop's is at least as fast),
+    /// converted to the dyno shaft by `shaft_per_vehicle_rad_per_m`, then the hold at zero.
+    pub fn longest_stop_s(&self, shaft_per_vehicle_rad_per_m: f64) -> f64 {
+        self.limits.setpoint_speed_max_rad_s
+            / (self.safe_stop_decel_mps2 * shaft_per_vehicle_rad_per_m)
+            + self.stop_hold_s
+    }
+
+    /// The limits in force for `controller`'s vehicle: the set-point acceleration limit
+    /// derived from it (with the loop's fastest stop ramp) unless configured, within the
+    /// dyno's rating ([`Limits::in_force`]).
+    pub fn limits_in_force(&self, controller: &Controller) -> Result<LimitsInForce, String> {
+        let chassis = controller.chassis();
+        let vehicle = VehicleAccelerations::of(
+            &Controller::vehicle_model(controller.vehicle(), chassis),
+            chassis.drivetrain(),
+            self.limits.estop_decel_mps2.max(self.safe_stop_decel_mps2),
+        );
+        self.limits
+            .in_force(&vehicle, self.dyno_acceleration_max_rad_s2)
+    }
 }
 
 /// The loop's settings in the units it counts in.
@@ -204,7 +233,8 @@ impl LoopPolicy {
         options.validate()?;
         let dt_s = controller.dt_s();
         let per_vehicle = controller.chassis().drivetrain().shaft_per_vehicle();
-        let a_max = options.limits.setpoint_acceleration_max_rad_s2;
+        let limits = options.limits_in_force(controller)?.limits;
+        let a_max = limits.setpoint_acceleration_rad_s2();
         for (name, decel_mps2) in [
             (
                 "realtime.safe_stop_decel_mps2",
@@ -236,7 +266,7 @@ impl LoopPolicy {
                 .estop_decel_mps2
                 .max(options.safe_stop_decel_mps2)
                 * controller.chassis().drivetrain().shaft_per_vehicle(),
-            limits: options.limits,
+            limits,
             stop_hold_s: options.stop_hold_s,
             power_off_after_stop: options.stop_category == 1,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
@@ -537,7 +567,7 @@ impl LoopCore {
     fn stop_from_rad_s(&self) -> f64 {
         let sent = self.limit_state.last_setpoint_rad_s().unwrap_or(0.0);
         let limits = &self.policy.limits;
-        let reach = limits.setpoint_acceleration_max_rad_s2 * self.policy.period_ns as f64 * 1e-9;
+        let reach = limits.setpoint_acceleration_rad_s2() * self.policy.period_ns as f64 * 1e-9;
         self.held
             .map(|h| h.msg.speed_rad_s)
             .filter(|v| v.is_finite() && v.abs() <= limits.setpoint_speed_max_rad_s)
@@ -888,7 +918,7 @@ mod tests {
         };
         let e = LoopPolicy::new(
             &tight(Limits {
-                setpoint_acceleration_max_rad_s2: 10.0,
+                setpoint_acceleration_max_rad_s2: Some(10.0),
                 ..Limits::default()
             }),
             &c,
@@ -898,7 +928,7 @@ mod tests {
         // The E-stop's 5 m/s² (35 rad/s²) against a 20 rad/s² limit.
         let e = LoopPolicy::new(
             &tight(Limits {
-                setpoint_acceleration_max_rad_s2: 20.0,
+                setpoint_acceleration_max_rad_s2: Some(20.0),
                 ..Limits::default()
             }),
             &c,
