@@ -222,8 +222,9 @@ fn duplicates_and_reordered_answers_are_never_used() {
 #[test]
 fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted() {
     // +28 000 N·m for 5 answers: the daemon takes the torque as measured (it is plausible),
-    // so its vehicle speeds up and the true shaft torque falls under the spike: above the
-    // warning level (25 000 N·m) for the first 3 answers (20 ms), never above the alarm's.
+    // so its vehicle speeds up and the true shaft torque falls under the spike, as fast as the
+    // set-point's acceleration limit lets the dyno follow (the vehicle's, 60.9 rad/s²): above
+    // the warning level (25 000 N·m) for the first 4 answers (30 ms), never above the alarm's.
     let o = with_fault("fault = \"torque_spike\"\ntorque_nm = 28000\nduration_s = 0.05");
     let s = o.summary();
     let spiked: Vec<f64> = o
@@ -234,7 +235,7 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
         .collect();
     assert_eq!(
         spiked.iter().filter(|t| **t > 25_000.0).count(),
-        3,
+        4,
         "{spiked:?}"
     );
     assert!(spiked.iter().all(|t| *t < 30_000.0), "{spiked:?}");
