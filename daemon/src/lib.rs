@@ -5,7 +5,8 @@
 //! Everything here touches files, sockets, threads or the clock: [`catalog`] resolves schedule
 //! names and files, [`config`] parses run configurations, [`link`] reaches the bed (in process
 //! with feature `sim`, or over Zenoh in lock-step), [`runner`] drives a lock-step run to its
-//! end, [`realtime`] runs the loop on its own thread against a live bed, [`record`] writes and
+//! end, [`realtime`] runs the loop on its own thread against a live bed, [`cycle`] is the one
+//! path of a cycle (recorder, loop, finish, the core's outcome, summary, report), [`record`] writes and
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
 //! the core, [`rated_power`] runs the rated-power procedure (report ch. 7), [`serve`] is the daemon as a lab service (`ptbd serve`), [`live`] its live view in
 //! Foxglove, [`summary`] is a run's
@@ -13,6 +14,7 @@
 
 pub mod catalog;
 pub mod config;
+pub mod cycle;
 pub mod link;
 pub mod live;
 pub mod monitor;

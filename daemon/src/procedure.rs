@@ -177,7 +177,8 @@ pub struct TestOptions {
 }
 
 /// Runs the test of `config` on `bed` into `out` and writes `out/test.json` (also when a
-/// cycle fails after the pre-test checks: what was driven until then).
+/// cycle fails after the pre-test checks: what was driven until then). What may run is the
+/// caller's [`ptbd_core::outcome::admit`].
 pub fn run_test(
     config: &RunConfig,
     built: &Built,
@@ -186,9 +187,6 @@ pub fn run_test(
     run_id: u64,
     options: TestOptions,
 ) -> Result<TestResult, String> {
-    if options.balance_soc && config.sequence.is_some() {
-        return Err("--balance-soc balances a single cycle (a test without [sequence]): find the balanced initial SOC with hot cycles, then run the sequence from it (a cold start cannot be repeated without its soak)".into());
-    }
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let status = bed.precondition(&PreconditionCommand::Status);
     let pretest = pretest_checks(&crate::pretest::facts(config, built, Some(status.clone())));

@@ -265,15 +265,14 @@ pub fn run(
         wall_time_s,
     );
     summary.loop_stats = Some(end.stats.summary(options.rate_hz));
-    summary.set_fault(end.fault);
+    summary.fault = end.fault;
+    summary.interrupted_at_s = end.interrupted_at_s;
     summary.estop = end.estop;
     summary.stop_category = end.stop_category.map(|c| c.number());
     summary.add_warnings(&warnings);
     summary.clamped_setpoints = end.clamped_setpoints;
     summary.limit_warnings = end.limit_warnings;
-    if let Some(time_s) = end.interrupted_at_s {
-        summary.set_interrupted(time_s);
-    }
+    summary.judge(&summary.facts());
     Ok(summary)
 }
 

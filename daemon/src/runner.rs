@@ -8,10 +8,11 @@ use std::time::Instant;
 use crate::link::{BedLink, LinkError};
 use crate::record::{Event, RecordSink, StepRow};
 use crate::stop::StopFlags;
-use crate::summary::{Summary, MIN_SPEED_R2};
+use crate::summary::Summary;
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
 use ptbd_core::controller::Controller;
+use ptbd_core::outcome::Facts;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
 use ptbd_core::reference::ReferenceWhtc;
@@ -156,27 +157,23 @@ pub fn run(
         link.rejected_messages() + end.refused.total(),
         wall_time_s,
     );
-    if let Some(time_s) = end.interrupted_at_s {
-        summary.set_interrupted(time_s);
-    }
+    summary.interrupted_at_s = end.interrupted_at_s;
     summary.clamped_setpoints = end.clamped_setpoints;
     summary.limit_warnings = end.limit_warnings;
-    summary.set_fault(end.fault);
+    summary.fault = end.fault;
     summary.estop = end.estop;
     summary.stop_category = end.stop_category.map(|c| c.number());
     summary.add_warnings(&warnings);
+    summary.judge(&Facts {
+        failed: failed.as_ref().map(ToString::to_string),
+        ..summary.facts()
+    });
     match failed {
         None => Ok(summary),
-        Some(error) => {
-            summary.valid = false;
-            summary
-                .invalid_reasons
-                .push(format!("the run failed: {error}"));
-            Err(RunError {
-                error,
-                summary: Some(Box::new(summary)),
-            })
-        }
+        Some(error) => Err(RunError {
+            error,
+            summary: Some(Box::new(summary)),
+        }),
     }
 }
 
@@ -252,36 +249,19 @@ pub(crate) fn summarize_state(
     };
     let (storage_first, storage_last) = (storage(&first), storage(&last));
     let violations = e.violations();
-    let speed_r2 = fit.map_or(0.0, |f| f.r2);
-    let mut invalid_reasons = Vec::new();
-    if !violations.is_empty() {
-        invalid_reasons.push(format!(
-            "{} stretches outside the speed tolerance",
-            violations.len()
-        ));
-    }
-    if speed_r2 < MIN_SPEED_R2 {
-        invalid_reasons.push(format!("speed R² {speed_r2:.4} below {MIN_SPEED_R2}"));
-    }
     let duration_s = c.steps as f64 * c.dt_s;
-    // A run that did not drive its schedule to the end is never valid.
-    let completed = duration_s >= s.duration_s() - 1e-9;
-    if !completed {
-        invalid_reasons.push(format!(
-            "incomplete: {duration_s:.2} s of the schedule's {:.2} s driven",
-            s.duration_s()
-        ));
-    }
-    Summary {
+    let mut summary = Summary {
         schedule: s.name().to_owned(),
         rated_power_kw: c.rated_power_kw,
         duration_s,
+        schedule_duration_s: s.duration_s(),
+        interrupted_at_s: None,
         system_work_kwh: j_to_kwh(e.system_work_j()),
         wheel_hub_positive_work_kwh: j_to_kwh(e.wheel_hub_positive_j()),
         wheel_hub_negative_work_kwh: j_to_kwh(e.wheel_hub_negative_j()),
         reference_work_kwh: j_to_kwh(reference_j),
         work_ratio: e.system_work_j() / reference_j,
-        speed_r2,
+        speed_r2: fit.map_or(0.0, |f| f.r2),
         speed_slope: fit.map_or(0.0, |f| f.slope),
         speed_intercept_kmh: fit.map_or(0.0, |f| mps_to_kmh(f.intercept)),
         max_speed_deviation_kmh: mps_to_kmh(e.max_deviation_mps()),
@@ -302,9 +282,10 @@ pub(crate) fn summarize_state(
         rejected_messages,
         clamped_setpoints: 0,
         limit_warnings: 0,
-        completed,
-        valid: invalid_reasons.is_empty(),
-        invalid_reasons,
+        // Decided below.
+        completed: false,
+        valid: false,
+        invalid_reasons: Vec::new(),
         wall_time_s,
         real_time_factor: duration_s / wall_time_s.max(1e-9),
         loop_stats: None,
@@ -315,5 +296,7 @@ pub(crate) fn summarize_state(
         run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
         certification: true,
         recording: None,
-    }
+    };
+    summary.judge(&summary.facts());
+    summary
 }

@@ -7,14 +7,12 @@ use serde::{Deserialize, Serialize};
 use ptbd_core::driver::PedalActivity;
 use ptbd_core::evaluation::Violation;
 use ptbd_core::fault::Alert;
+use ptbd_core::outcome::{Facts, Verdict};
 use ptbd_core::realtime::stats::LoopSummary;
 use ptbd_core::sequence::ChargeBalance;
 
 /// Warnings listed in a summary (all are counted).
 pub const MAX_WARNINGS: usize = 100;
-
-/// Smallest speed R² of a valid test (report Table 9.1).
-pub const MIN_SPEED_R2: f64 = 0.97;
 
 /// Everything `summary.json` holds. `wall_time_s`, `real_time_factor` and `loop` depend on
 /// the machine; all others are deterministic for a lock-step or in-process run.
@@ -26,6 +24,12 @@ pub struct Summary {
     pub rated_power_kw: f64,
     /// Test time driven, s.
     pub duration_s: f64,
+    /// The schedule's duration, s.
+    #[serde(default)]
+    pub schedule_duration_s: f64,
+    /// Test time at which a signal or a requested stop ended the run, s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub interrupted_at_s: Option<f64>,
     /// System work W_sys = W_wheelhub / 0.95² (eq. 10), kWh.
     pub system_work_kwh: f64,
     /// Positive wheel-hub work, kWh.
@@ -65,8 +69,8 @@ pub struct Summary {
     pub storage_soc_end: Option<f64>,
     /// Net energy change of the storage over the run, kWh (charge balance, spec section 8).
     pub storage_energy_change_kwh: Option<f64>,
-    /// The charge balance judged against the test's limit (hybrids; set by the test's edge,
-    /// [`Self::judge_charge_balance`]).
+    /// The charge balance judged against the test's limit (hybrids; judged when the test's
+    /// edge gives the limit, [`Self::judge`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub charge_balance: Option<ChargeBalance>,
     /// Pedal activity.
@@ -145,16 +149,35 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
 }
 
 impl Summary {
-    /// Records the fault that stopped the run, if one did: such a test is invalid.
-    pub fn set_fault(&mut self, fault: Option<Alert>) {
-        if let Some(fault) = &fault {
-            self.valid = false;
-            self.invalid_reasons.push(format!(
-                "fault at {:.3} s: {} [{}]",
-                fault.time_s, fault.message, fault.code
-            ));
+    /// The facts of the run this summary holds, for [`ptbd_core::outcome::verdict`] (the
+    /// edge adds what it knows beyond them: a failure, the recording, the balance's limit).
+    pub fn facts(&self) -> Facts {
+        Facts {
+            tolerance_violations: self.tolerance_violations,
+            speed_r2: self.speed_r2,
+            duration_s: self.duration_s,
+            schedule_duration_s: self.schedule_duration_s,
+            fault: self.fault.clone(),
+            interrupted_at_s: self.interrupted_at_s,
+            storage_energy_change_kwh: self.storage_energy_change_kwh,
+            system_work_kwh: self.system_work_kwh,
+            ..Facts::default()
         }
-        self.fault = fault;
+    }
+
+    /// Judges the run on `facts` ([`ptbd_core::outcome::verdict`]): validity, the reasons,
+    /// completion and the charge balance are the core's decision, replacing any before.
+    pub fn judge(&mut self, facts: &Facts) {
+        let Verdict {
+            valid,
+            completed,
+            charge_balance,
+            invalid_reasons,
+        } = ptbd_core::outcome::verdict(facts);
+        self.valid = valid;
+        self.completed = completed;
+        self.charge_balance = charge_balance;
+        self.invalid_reasons = invalid_reasons;
     }
 
     /// Lists `warnings` (the first [`MAX_WARNINGS`]).
@@ -162,34 +185,6 @@ impl Summary {
         let room = MAX_WARNINGS.saturating_sub(self.warnings.len());
         self.warnings
             .extend(warnings.into_iter().take(room).cloned());
-    }
-
-    /// Judges the storage's net energy change against `max_energy_ratio` of the system work
-    /// (a run with a storage, driven to the end of its schedule: the balance is a cycle's; an
-    /// incomplete run is invalid anyway): an unbalanced cycle is not valid (report 2.1.1: the
-    /// neutral state of charge).
-    pub fn judge_charge_balance(&mut self, max_energy_ratio: f64) {
-        let Some(change_kwh) = self.storage_energy_change_kwh.filter(|_| self.completed) else {
-            return;
-        };
-        let balance = ChargeBalance::judge(change_kwh, self.system_work_kwh, max_energy_ratio);
-        if !balance.passed {
-            self.valid = false;
-            self.invalid_reasons.push(format!(
-                "charge balance: |ΔE| {:.3} kWh is {:.2} % of the system work, at most {:.2} %",
-                change_kwh.abs(),
-                100.0 * balance.ratio,
-                100.0 * max_energy_ratio
-            ));
-        }
-        self.charge_balance = Some(balance);
-    }
-
-    /// Marks the run stopped early by a signal at test time `time_s`: not valid.
-    pub fn set_interrupted(&mut self, time_s: f64) {
-        self.valid = false;
-        self.invalid_reasons
-            .push(format!("interrupted by a signal at {time_s:.2} s"));
     }
 }
 

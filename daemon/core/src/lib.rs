@@ -24,6 +24,8 @@
 //!   Table 7.1, eq. 12-14, the iteration.
 //! - [`service`]: the run state machine of `ptbd serve` (IDLE … FAULTED), every command
 //!   allowed or refused with its rule.
+//! - [`outcome`]: the run's outcome decided once: the verdict (valid, the ordered invalid
+//!   reasons), the cause of the end, what a clock admits.
 //! - [`sequence`]: the cold/soak/hot test sequence, its weighting, the charge balance and the
 //!   initial-SOC adjustment; [`pretest`]: the pre-test checks of a certification run.
 //! - [`units`]: km/h and rpm conversions for the edges.
@@ -39,6 +41,7 @@ pub mod evaluation;
 pub mod family;
 pub mod fault;
 pub mod ideal;
+pub mod outcome;
 pub mod pretest;
 pub mod rated_power;
 pub mod realtime;

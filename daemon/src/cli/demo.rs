@@ -100,7 +100,8 @@ pub fn run(args: &Args) -> Result<()> {
                 &config.loop_options(),
                 &args.out,
                 meta,
-                super::session::Judge::of(&config),
+                ptbd::cycle::Judge::of(&config),
+                false,
             )
         });
     // A bed error explains a daemon timeout, so it is reported first.

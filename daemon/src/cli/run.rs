@@ -7,14 +7,16 @@ use anyhow::{anyhow, Context, Result};
 use clap::ValueEnum;
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptbd::config::{Built, Procedure, RunConfig};
+use ptbd::cycle::{self, Judge};
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::BedLink;
 use ptbd::procedure::{self, TestBed, TestOptions};
-use ptbd::record::{Recorder, RunMeta};
+use ptbd::record::RunMeta;
 use ptbd::runner::{self, RunInfo};
 use ptbd::summary::Summary;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, ReplayDriver};
+use ptbd_core::outcome::{self, Plan};
 use ptbd_core::realtime::RealtimeOptions;
 
 /// How the bed is reached.
@@ -92,11 +94,12 @@ impl TestBed for LinkBed<'_> {
         let mut controller = self.controller.clone();
         let mut meta = RunMeta::new(&controller, self.info, self.config, self.replayed);
         meta.certification = Some(certification);
-        let judge = session::Judge {
+        let judge = Judge {
             certification,
-            ..session::Judge::of(self.config)
+            ..Judge::of(self.config)
         };
-        let summary = session::execute(
+        // A test of several cycles: each evaluated in its directory (report.json, .html).
+        session::execute(
             &mut controller,
             self.link,
             self.info,
@@ -104,14 +107,9 @@ impl TestBed for LinkBed<'_> {
             dir,
             meta,
             judge,
+            dir != self.out,
         )
-        .map_err(|e| format!("{e:#}"))?;
-        // A test of several cycles: each evaluated in its directory (report.json, .html).
-        if dir != self.out {
-            ptbd::record::report::write_for_file(&dir.join("recording.mcap"), dir)
-                .map_err(|e| format!("report: {e}"))?;
-        }
-        Ok(summary)
+        .map_err(|e| format!("{e:#}"))
     }
 
     fn soak(&mut self, duration_s: f64) -> Result<bool, String> {
@@ -163,12 +161,17 @@ pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let mut config = RunConfig::load(&args.config)?;
-    if config.procedure == Procedure::RatedPower {
-        return Err(anyhow!(
-            "{}: procedure = \"rated_power\" is no cycle: run it with `ptbd rated-power --config {0} --declared-kw P`, or load it into `ptbd serve`",
-            args.config.display()
-        ));
-    }
+    outcome::admit(&Plan {
+        clock: match args.clock {
+            Clock::Lockstep => outcome::Clock::Lockstep,
+            Clock::Realtime => outcome::Clock::Realtime,
+        },
+        cycles_only: true,
+        rated_power: config.procedure == Procedure::RatedPower,
+        sequence: config.sequence.is_some(),
+        balance_soc: args.balance_soc,
+    })
+    .map_err(|r| anyhow!("{}: {r}", args.config.display()))?;
     if let Some(rate_hz) = args.rate_hz {
         config.control_loop.rate_hz = rate_hz;
         config.validate().map_err(|e| anyhow!("--rate-hz: {e}"))?;
@@ -192,11 +195,6 @@ pub fn run(args: &Args) -> Result<()> {
         run_id,
     };
     if args.clock == Clock::Realtime {
-        if config.sequence.is_some() || args.balance_soc {
-            return Err(anyhow!(
-                "a [sequence] test and --balance-soc run with the lock-step clock: a real-time bed never resumes a run it stopped (docs/protocol.md, section 2)"
-            ));
-        }
         return run_realtime(&config, built.controller, &info("realtime"), args);
     }
     match args.bed {
@@ -254,31 +252,31 @@ fn run_realtime(
         "real-time run at {} Hz; waiting for bed `{}`",
         options.rate_hz, config.bed.id
     );
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| anyhow!("cannot create {}: {e}", args.out.display()))?;
-    let recording = args.out.join("recording.mcap");
-    // An old summary never stands beside a new recording.
-    let _ = std::fs::remove_file(args.out.join("summary.json"));
     let meta = RunMeta::new(&controller, info, config, args.replay_pedals.is_some());
-    let recorder = Recorder::start(&recording, meta, controller.schedule().clone());
+    let recorder = cycle::recorder(&args.out, meta, controller.schedule().clone())
+        .map_err(anyhow::Error::msg)?;
     let stop = std::sync::Arc::new(ptbd::stop::StopFlags::with_signal(
         runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?,
     ));
-    let result = ptbd::realtime::run(
-        controller,
-        &session,
-        &config.bed.id,
-        &options,
-        info,
-        stop,
-        recorder.sink(),
-    );
-    session::finish(
-        recorder,
-        &recording,
-        result.map_err(Into::into),
+    let end = cycle::run_cycle(
         &args.out,
-        session::Judge::of(config),
-    )?;
+        recorder,
+        Judge::of(config),
+        false,
+        |sink| {
+            ptbd::realtime::run(
+                controller,
+                &session,
+                &config.bed.id,
+                &options,
+                info,
+                stop,
+                sink,
+            )
+            .map_err(Into::into)
+        },
+        |_, _| {},
+    );
+    session::report_end(end, &args.out)?;
     Ok(())
 }

@@ -347,6 +347,31 @@ impl RatedPowerFile {
     }
 }
 
+/// `summary.json` of the procedure as `ptbd serve` runs it: valid only if it converged and its
+/// results were written ([`ptbd_core::outcome::procedure_verdict`]).
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcedureSummary {
+    /// `rated_power`.
+    pub procedure: String,
+    /// The run's id.
+    pub run_id: String,
+    /// The manufacturer's declared rated power, kW.
+    pub declared_kw: f64,
+    /// The rated power the last iteration determined, kW (none if no iteration ended).
+    pub determined_kw: Option<f64>,
+    /// Whether the last iteration agreed with its declared value within the tolerance.
+    pub converged: bool,
+    /// Whether the procedure ran to its end.
+    pub completed: bool,
+    /// Whether the result is valid.
+    pub valid: bool,
+    /// Why not.
+    pub invalid_reasons: Vec<String>,
+    /// The run's recording (the service's transitions), when it was written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<crate::summary::RecordingInfo>,
+}
+
 /// Writes `rated_power.json` and `rated_power.html` into `out`.
 pub fn write(
     outcome: &Outcome,

@@ -19,6 +19,7 @@ use ptbd_core::comparison::{
 use ptbd_core::driver::{PedalActivity, Pedals};
 use ptbd_core::evaluation::Evaluation;
 use ptbd_core::fault::Alert;
+use ptbd_core::outcome::Facts;
 use ptbd_core::realtime::stats::{LoopStats, TickTiming};
 use ptbd_core::schedule::trace::Table;
 use ptbd_core::schedule::Schedule;
@@ -195,17 +196,20 @@ fn protocol<M: Message>(data: &[u8]) -> Result<M, String> {
 }
 
 /// The summary of a run that failed after it began (its loop panicked, its session was lost),
-/// from what its finalised recording holds: never valid, `error` the first reason.
+/// from what its finalised recording holds: never valid, the failure its first reason.
 pub fn summary_of_failed_run(recording: &Path, error: &str) -> Result<Summary, String> {
     let bytes = std::fs::read(recording).map_err(|e| e.to_string())?;
-    let mut summary = summarize(&read(&bytes)?);
-    summary.valid = false;
-    summary.invalid_reasons.insert(0, error.to_owned());
-    Ok(summary)
+    Ok(summarize_judged(&read(&bytes)?, Some(error)))
 }
 
 /// Recomputes the run's results from the recording.
 pub fn summarize(rec: &Recording) -> Summary {
+    summarize_judged(rec, None)
+}
+
+/// The run's results from the recording, judged as the run judged them, `failed` (why the
+/// run failed after it began) added.
+fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
     let mut evaluation = Evaluation::new(rec.meta.tolerance);
     let mut activity = PedalActivity::default();
     for row in &rec.steps {
@@ -252,26 +256,21 @@ pub fn summarize(rec: &Recording) -> Summary {
         }
         s.loop_stats = Some(stats.summary(rec.meta.rate_hz));
     }
-    s.set_fault(rec.fault.clone());
+    s.fault = rec.fault.clone();
     // Judged as the run judged it: the charge balance against the recorded configuration's
     // limit, for certification as decided before the run began.
     let limit = crate::config::RunConfig::parse(&rec.meta.config, "the recorded configuration")
         .map_or(DEFAULT_MAX_ENERGY_RATIO, |c| {
             c.charge_balance.max_energy_ratio
         });
-    s.judge_charge_balance(limit);
     s.certification = rec.meta.certification.unwrap_or(true);
-    if let Some(gaps) = missing_steps(&rec.steps) {
-        s.valid = false;
-        s.invalid_reasons
-            .push(format!("steps missing from the recording: {gaps}"));
-    }
-    for recovery in &rec.recoveries {
-        s.valid = false;
-        s.invalid_reasons.push(format!(
-            "recovered by `ptbd recover`, not the recording as written: {recovery}"
-        ));
-    }
+    s.judge(&Facts {
+        failed: failed.map(str::to_owned),
+        max_energy_ratio: Some(limit),
+        missing_steps: missing_steps(&rec.steps),
+        recoveries: rec.recoveries.iter().map(ToString::to_string).collect(),
+        ..s.facts()
+    });
     s
 }
 

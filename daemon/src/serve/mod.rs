@@ -27,6 +27,7 @@ use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header};
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::fault::{Alert, Fault};
+use ptbd_core::outcome::{self, End, Plan, ProcedureFacts, Scope};
 use ptbd_core::service::{
     end_state, failed_arm_checks, failed_start_checks, ArmFacts, Command, RunEnd, RunMachine,
     RunState, StopCause,
@@ -37,14 +38,15 @@ use zenoh::Session;
 use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
 use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, Procedure, RunConfig};
+use crate::cycle;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
 use crate::rated_power;
-use crate::record::{report, Event, RecordSink, Recorder, RunMeta, Transition};
+use crate::record::{Event, RecordSink, Recorder, RunMeta, Transition};
 use crate::runner::{self, new_run_id, RunInfo};
 use crate::stop::StopFlags;
-use crate::summary::{RecordingInfo, Summary};
+use crate::summary::Summary;
 
 /// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
 /// 1 kHz tick with telemetry at 100 Hz; twice that, for margin).
@@ -547,21 +549,17 @@ impl Service {
         };
         let config = RunConfig::parse(&text, &source).map_err(|e| e.0)?;
         let built = config.build().map_err(|e| format!("{source}: {e}"))?;
-        if config.procedure == Procedure::RatedPower
-            && self.config.run.clock == ServeClock::Realtime
-        {
-            return Err(format!(
-                "{source}: procedure = \"rated_power\": its nine tests run in virtual time, \
-                 each after the bed's preconditioning: run it with `clock = \"lockstep\"`"
-            ));
-        }
-        if config.sequence.is_some() && self.config.run.clock == ServeClock::Realtime {
-            return Err(format!(
-                "{source}: [sequence]: this service runs in real time, and a real-time bed never \
-                 resumes a run it stopped (docs/protocol.md, section 2: no resume), so the hot cycle could \
-                 not continue the test's run: run a sequence with `clock = \"lockstep\"`"
-            ));
-        }
+        outcome::admit(&Plan {
+            clock: match self.config.run.clock {
+                ServeClock::Lockstep => outcome::Clock::Lockstep,
+                ServeClock::Realtime => outcome::Clock::Realtime,
+            },
+            cycles_only: false,
+            rated_power: config.procedure == Procedure::RatedPower,
+            sequence: config.sequence.is_some(),
+            balance_soc: false,
+        })
+        .map_err(|r| format!("{source}: {r}"))?;
         let ignored = ignored_fields(&text);
         let from = self.machine.state();
         self.machine.apply(Command::Load)?;
@@ -900,14 +898,10 @@ struct RunJob {
 
 /// How one cycle of a run ended.
 struct CycleEnd {
-    /// The end as the service's state machine takes it.
-    end: RunEnd,
     /// The state the cycle's last transition went to.
     last: RunState,
-    /// Its summary, if the loop produced one (written to the cycle's `summary.json`).
-    summary: Option<Summary>,
-    /// Why it is invalid: the summary's reasons and what failed around it.
-    reasons: Vec<String>,
+    /// The cycle's end, summary and reasons.
+    run: cycle::CycleEnd,
 }
 
 /// The bed of a `[sequence]` test in `ptbd serve`: each cycle through [`RunJob::cycle`], the
@@ -933,12 +927,9 @@ impl TestBed for ServeBed<'_> {
 
     fn run_cycle(&mut self, dir: &Path, certification: bool) -> Result<Summary, String> {
         // The first cycle (cold) is followed by the hot one.
-        let cycle = self.job.cycle(dir, self.cycles.is_empty());
-        let summary = cycle
-            .summary
-            .clone()
-            .map(|s| Summary { certification, ..s });
-        let reasons = cycle.reasons.join("; ");
+        let cycle = self.job.cycle(dir, self.cycles.is_empty(), certification);
+        let summary = cycle.run.summary.clone();
+        let reasons = cycle.run.reasons.join("; ");
         self.cycles.push(cycle);
         summary.ok_or(reasons)
     }
@@ -960,10 +951,10 @@ impl RunJob {
         if self.config.sequence.is_some() {
             return self.sequence();
         }
-        let cycle = self.cycle(&self.dir, false);
-        let summary = cycle.summary.as_ref();
+        let cycle = self.cycle(&self.dir, false, self.config.certification);
+        let summary = cycle.run.summary.as_ref();
         RunOutcome {
-            end: cycle.end,
+            end: cycle.run.end.run_end(),
             result: LastResult {
                 run_id: self.info.run_id.to_string(),
                 state: cycle.last.name().to_owned(),
@@ -972,7 +963,7 @@ impl RunJob {
                 directory: self.dir.display().to_string(),
                 system_work_kwh: summary.map(|s| s.system_work_kwh),
                 work_ratio: summary.map(|s| s.work_ratio),
-                invalid_reasons: cycle.reasons,
+                invalid_reasons: cycle.run.reasons,
                 certification: self.config.certification,
             },
         }
@@ -1002,7 +993,7 @@ impl RunJob {
         let stopping = self.stopping();
         let (end, state, reasons) = match (&test, last) {
             (Ok(t), Some(c)) if c.last != RunState::Running => {
-                (c.end, c.last, t.invalid_reasons.clone())
+                (c.run.end.run_end(), c.last, t.invalid_reasons.clone())
             }
             // The test ended between cycles (a stop during the soak, a soak refused, the bed
             // silent): the vehicle stands after the last cycle's controlled stop.
@@ -1045,7 +1036,9 @@ impl RunJob {
 
     /// The rated-power procedure with `rated_power_kw` as the declared value
     /// ([`rated_power::determine`], lock-step): `rated_power.json` and `rated_power.html` in the
-    /// run's directory; the run's recording holds the service's transitions.
+    /// run's directory, as `ptbd rated-power` writes them, and the procedure's `summary.json`
+    /// (the core's [`outcome::procedure_verdict`]); the run's recording holds the service's
+    /// transitions.
     fn rated_power(self) -> RunOutcome {
         let recorder = self.first_recorder.take();
         let bed = &self.serve.bed;
@@ -1056,7 +1049,7 @@ impl RunJob {
             realtime: self.serve.realtime.clone(),
             ..self.config.clone()
         };
-        let outcome = ZenohLockstep::connect(
+        let procedure = ZenohLockstep::connect(
             &self.session,
             &bed.id,
             Duration::from_millis(bed.timeout_ms),
@@ -1082,36 +1075,32 @@ impl RunJob {
             )
             .map_err(|e| e.to_string())
         });
-        let written = outcome
+        let write_error = procedure
             .as_ref()
-            .map_err(Clone::clone)
-            .and_then(|o| rated_power::write(o, &config, &self.info, &self.dir));
-        let (end, reasons) = match (&outcome, written) {
-            (Ok(o), Ok(())) if o.converged => (RunEnd::Completed, Vec::new()),
-            (Ok(_), Ok(())) => (
-                RunEnd::Completed,
-                vec!["the rated power did not converge within rated_power.max_iterations".into()],
-            ),
-            (Ok(_), Err(e)) => (RunEnd::Faulted, vec![e]),
-            (Err(e), _) if self.stop.any() => (RunEnd::Stopped, vec![e.clone()]),
-            (Err(e), _) => (RunEnd::Faulted, vec![e.clone()]),
+            .ok()
+            .and_then(|o| rated_power::write(o, &config, &self.info, &self.dir).err());
+        let mut facts = ProcedureFacts {
+            error: procedure.as_ref().err().cloned(),
+            stop_requested: self.stop.any(),
+            converged: procedure.as_ref().is_ok_and(|o| o.converged),
+            write_error,
+            recording: outcome::Recording::None,
         };
+        let end = facts.end();
         let stopping = self.stopping();
-        let state = end_state(stopping, end);
-        let cause = if end == RunEnd::Completed {
-            "end of the rated-power procedure".to_owned()
-        } else {
-            reasons.join("; ")
-        };
+        let (state, cause) = end.transition(stopping, Scope::RatedPower);
         self.record_end(stopping, state, cause, 0.0);
         if let Ok(mut recording) = self.shared.recording.lock() {
             *recording = None;
         }
-        let mut reasons = reasons;
-        if let Some(Err(e)) = recorder.map(Recorder::finish) {
-            reasons.push(format!("recording: {e}"));
-        }
-        let determined = outcome
+        let finished = recorder.map(Recorder::finish);
+        facts.recording = match &finished {
+            Some(Ok((_, dropped))) => outcome::Recording::Written { dropped: *dropped },
+            Some(Err(e)) => outcome::Recording::Failed(e.to_string()),
+            None => outcome::Recording::None,
+        };
+        let verdict = outcome::procedure_verdict(&facts);
+        let determined = procedure
             .as_ref()
             .ok()
             .and_then(|o| o.iterations.last())
@@ -1119,13 +1108,35 @@ impl RunJob {
         if let Some(kw) = determined {
             tracing::info!(run_id = self.info.run_id, "rated power {kw:.2} kW");
         }
+        let summary = rated_power::ProcedureSummary {
+            procedure: "rated_power".into(),
+            run_id: self.info.run_id.to_string(),
+            declared_kw,
+            determined_kw: determined,
+            converged: facts.converged,
+            completed: verdict.completed,
+            valid: verdict.valid,
+            invalid_reasons: verdict.invalid_reasons,
+            recording: match finished {
+                Some(Ok((records, dropped))) => Some(crate::summary::RecordingInfo {
+                    path: self.dir.join(cycle::RECORDING).display().to_string(),
+                    records,
+                    dropped,
+                }),
+                _ => None,
+            },
+        };
+        let mut reasons = summary.invalid_reasons.clone();
+        if let Err(e) = cycle::write_json(&self.dir.join(cycle::SUMMARY), &summary) {
+            reasons.push(e);
+        }
         RunOutcome {
-            end,
+            end: end.run_end(),
             result: LastResult {
                 run_id: self.info.run_id.to_string(),
                 state: state.name().to_owned(),
-                valid: end == RunEnd::Completed && reasons.is_empty(),
-                completed: end == RunEnd::Completed,
+                valid: reasons.is_empty(),
+                completed: summary.completed,
                 directory: self.dir.display().to_string(),
                 system_work_kwh: None,
                 work_ratio: None,
@@ -1163,155 +1174,87 @@ impl RunJob {
         });
     }
 
-    /// One cycle recorded into `dir` (recording, summary.json, report); `more_follow`: a
-    /// completed cycle is not the run's end (its transition stays in RUNNING).
-    fn cycle(&self, dir: &Path, more_follow: bool) -> CycleEnd {
+    /// One cycle recorded into `dir` ([`cycle::run_cycle`]: recording, summary.json, report);
+    /// `more_follow`: a completed cycle is not the run's end (its transition stays in RUNNING).
+    fn cycle(&self, dir: &Path, more_follow: bool, certification: bool) -> CycleEnd {
         let bed = self.serve.bed.id.clone();
         let info = self.info.clone();
-        let path = dir.join("recording.mcap");
-        if let Err(e) = std::fs::create_dir_all(dir) {
-            return CycleEnd {
-                end: RunEnd::Faulted,
-                last: RunState::Faulted,
-                summary: None,
-                reasons: vec![format!("cannot create {}: {e}", dir.display())],
-            };
-        }
-        let recorder = self.first_recorder.take().unwrap_or_else(|| {
+        let started = self.first_recorder.take().map(Ok).unwrap_or_else(|| {
             let meta = RunMeta::new(&self.controller, &info, &self.config, false);
-            let recorder = Recorder::start(&path, meta, self.controller.schedule().clone());
+            let recorder = cycle::recorder(dir, meta, self.controller.schedule().clone())?;
             if let Ok(mut recording) = self.shared.recording.lock() {
                 *recording = recorder.sink();
             }
-            recorder
+            Ok::<_, String>(recorder)
         });
+        let recorder = match started {
+            Ok(recorder) => recorder,
+            Err(e) => {
+                return CycleEnd {
+                    last: RunState::Faulted,
+                    run: cycle::CycleEnd {
+                        end: End::Failed(e.clone()),
+                        summary: None,
+                        reasons: vec![e.clone()],
+                        error: Some(e),
+                    },
+                }
+            }
+        };
         // The service's loop settings; of the two sets of limits, the stricter.
         let options = ptbd_core::realtime::RealtimeOptions {
             rate_hz: self.config.control_loop.rate_hz,
             limits: self.serve.limits.stricter(&self.config.limits),
             ..self.serve.realtime.clone()
         };
-        // The loop's records are offered to the live view too (never waited for).
-        let sink = recorder.sink().map(|s| {
-            s.with_live(self.shared.live.clone())
-                .with_tap(Some(self.shared.events.clone()))
-        });
-        let outcome = match self.clock {
-            ServeClock::Realtime => crate::realtime::run(
-                self.controller.clone(),
-                &self.session,
-                &bed,
-                &options,
-                &info,
-                self.stop.clone(),
-                sink,
-            )
-            .map_err(runner::RunError::from),
-            ServeClock::Lockstep => self.lockstep(&info, &options, sink),
+        let judge = cycle::Judge {
+            certification,
+            ..cycle::Judge::of(&self.config)
         };
-        // A run that failed after it began has its (invalid) summary; it ends FAULTED.
-        let failed = outcome.is_err();
-        let result = outcome.or_else(|e| e.summary.map(|s| *s).ok_or(e.error));
-        // The last transition, as the service's state machine will make it.
-        let end = match &result {
-            _ if failed => RunEnd::Faulted,
-            Err(_) => RunEnd::Faulted,
-            Ok(s) if s.fault.is_some() => RunEnd::Faulted,
-            Ok(s) if !s.completed => RunEnd::Stopped,
-            Ok(_) => RunEnd::Completed,
-        };
-        let stopping = self.stopping();
-        let continues = more_follow && end == RunEnd::Completed;
-        let last = if continues {
-            RunState::Running
+        let scope = if more_follow {
+            Scope::CycleOfMany
         } else {
-            end_state(stopping, end)
+            Scope::LastCycle
         };
-        let cause = match &result {
-            Err(e) => e.to_string(),
-            Ok(s) if failed => s.invalid_reasons.last().cloned().unwrap_or_default(),
-            Ok(_) if continues => "end of the cycle; the test goes on".into(),
-            Ok(s) => s.fault.as_ref().map_or_else(
-                || {
-                    if end == RunEnd::Completed {
-                        "end of the schedule".into()
-                    } else {
-                        "the controlled stop is done".into()
-                    }
-                },
-                |w| format!("fault {}: {}", w.code, w.message),
-            ),
-        };
-        self.record_end(
-            stopping,
-            last,
-            cause,
-            result.as_ref().map_or(0.0, |s| s.duration_s),
-        );
-        if let Ok(mut recording) = self.shared.recording.lock() {
-            *recording = None;
-        }
-        let finished = recorder.finish();
-        let mut invalid_reasons = Vec::new();
-        let summary = match (result, finished) {
-            (Ok(mut summary), Ok((records, dropped))) => {
-                summary.recording = Some(RecordingInfo {
-                    path: path.display().to_string(),
-                    records,
-                    dropped,
+        let mut last = RunState::Faulted;
+        let run = cycle::run_cycle(
+            dir,
+            recorder,
+            judge,
+            true,
+            |sink| {
+                // The loop's records are offered to the live view too (never waited for).
+                let sink = sink.map(|s| {
+                    s.with_live(self.shared.live.clone())
+                        .with_tap(Some(self.shared.events.clone()))
                 });
-                if dropped > 0 {
-                    summary.valid = false;
-                    summary
-                        .invalid_reasons
-                        .push(format!("{dropped} records dropped by the recording"));
+                match self.clock {
+                    ServeClock::Realtime => crate::realtime::run(
+                        self.controller.clone(),
+                        &self.session,
+                        &bed,
+                        &options,
+                        &info,
+                        self.stop.clone(),
+                        sink,
+                    )
+                    .map_err(runner::RunError::from),
+                    ServeClock::Lockstep => self.lockstep(&info, &options, sink),
                 }
-                Some(summary)
-            }
-            (Ok(summary), Err(e)) => {
-                invalid_reasons.push(format!("recording: {e}"));
-                Some(summary)
-            }
-            // A run that failed after it began (its loop panicked): its summary from what the
-            // recording holds, invalid with the cause.
-            (Err(e), Ok(_)) => report::summary_of_failed_run(&path, &e.to_string())
-                .map_err(|r| invalid_reasons.push(format!("{e}; its recording: {r}")))
-                .ok(),
-            (Err(e), Err(r)) => {
-                invalid_reasons.push(e.to_string());
-                invalid_reasons.push(format!("recording: {r}"));
-                None
-            }
-        };
-        let summary = summary.map(|mut s| {
-            s.judge_charge_balance(self.config.charge_balance.max_energy_ratio);
-            s.certification = self.config.certification;
-            s.valid &= invalid_reasons.is_empty();
-            s.invalid_reasons.extend(invalid_reasons.iter().cloned());
-            s
-        });
-        if let Some(s) = &summary {
-            if let Err(e) = write_json(&dir.join("summary.json"), s) {
-                invalid_reasons.push(e);
-            }
-        }
-        if let Err(e) = report::write_for_file(&path, dir) {
-            invalid_reasons.push(format!("report: {e}"));
-        }
-        let mut reasons = summary
-            .as_ref()
-            .map_or(Vec::new(), |s| s.invalid_reasons.clone());
-        for r in invalid_reasons {
-            if !reasons.contains(&r) {
-                reasons.push(r);
-            }
-        }
-        CycleEnd {
-            end,
-            last,
-            summary,
-            reasons,
-        }
+            },
+            |end, summary| {
+                // The last transition, as the service's state machine will make it, recorded
+                // before the recording is closed.
+                let stopping = self.stopping();
+                let (to, cause) = end.transition(stopping, scope);
+                last = to;
+                self.record_end(stopping, to, cause, summary.map_or(0.0, |s| s.duration_s));
+                if let Ok(mut recording) = self.shared.recording.lock() {
+                    *recording = None;
+                }
+            },
+        );
+        CycleEnd { last, run }
     }
 
     /// A lock-step run; the loop's states go out at the service's rate (in wall time).
@@ -1349,9 +1292,4 @@ impl RunJob {
             },
         )
     }
-}
-
-fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    crate::summary::write_atomic(path, &text)
 }

@@ -1,0 +1,158 @@
+//! Edge: one cycle, recorded and judged — the one path of `ptbd run` (both clocks), `ptbd
+//! serve` and the procedures' cycles. The recorder is started ([`recorder`]), the loop drives
+//! the run (lock-step [`crate::runner::run`] or real-time [`crate::realtime::run`], given as a
+//! closure), the recording is finalised, a run that failed after it began is summed up from
+//! its recording ([`report::summary_of_failed_run`]), the core decides the outcome
+//! ([`ptbd_core::outcome`]), `summary.json` is written, then the report.
+
+use std::path::Path;
+
+use ptbd_core::outcome::{self, End, Facts};
+use ptbd_core::schedule::Schedule;
+
+use crate::record::{report, RecordSink, Recorder, RunMeta};
+use crate::runner::RunError;
+use crate::summary::{RecordingInfo, Summary};
+
+/// The recording's file in a cycle's directory.
+pub const RECORDING: &str = "recording.mcap";
+/// The summary's file in a cycle's directory.
+pub const SUMMARY: &str = "summary.json";
+
+/// How a cycle is judged beyond its evaluation.
+#[derive(Debug, Clone, Copy)]
+pub struct Judge {
+    /// Largest |ΔE_storage| / W_sys of a balanced cycle (`charge_balance.max_energy_ratio`).
+    pub max_energy_ratio: f64,
+    /// Whether the run is for certification (a certification test whose pre-test checks
+    /// passed).
+    pub certification: bool,
+}
+
+impl Judge {
+    /// The judgement a configuration asks for, before any pre-test check.
+    pub fn of(config: &crate::config::RunConfig) -> Self {
+        Self {
+            max_energy_ratio: config.charge_balance.max_energy_ratio,
+            certification: config.certification,
+        }
+    }
+}
+
+/// How a cycle ended.
+#[derive(Debug, Clone)]
+pub struct CycleEnd {
+    /// Why it ended (the core's [`End`]).
+    pub end: End,
+    /// Its summary, judged and written to `summary.json`, if there is one (a run that failed
+    /// before it began, or whose recording is lost too, has none).
+    pub summary: Option<Summary>,
+    /// Why it is invalid: the summary's reasons and what failed around it.
+    pub reasons: Vec<String>,
+    /// What went wrong beyond the run's verdict — the run's failure, the recording's, writing
+    /// the summary or the report — for a command's exit status.
+    pub error: Option<String>,
+}
+
+/// Creates `dir` and starts its recording (an old summary never stands beside a new
+/// recording).
+pub fn recorder(dir: &Path, meta: RunMeta, schedule: Schedule) -> Result<Recorder, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let _ = std::fs::remove_file(dir.join(SUMMARY));
+    Ok(Recorder::start(&dir.join(RECORDING), meta, schedule))
+}
+
+/// Drives one cycle recorded by `recorder` into `dir`: `drive` runs the loop with the
+/// recorder's sink; `ended` sees the end before the recording is finalised (the service
+/// records its last transition there). Then the outcome, `summary.json`, and with `report`
+/// the report (`report.json`, `report.html`).
+pub fn run_cycle(
+    dir: &Path,
+    recorder: Recorder,
+    judge: Judge,
+    report: bool,
+    drive: impl FnOnce(Option<RecordSink>) -> Result<Summary, RunError>,
+    ended: impl FnOnce(&End, Option<&Summary>),
+) -> CycleEnd {
+    let path = dir.join(RECORDING);
+    let (summary, failed) = match drive(recorder.sink()) {
+        Ok(summary) => (Some(summary), None),
+        Err(e) => (e.summary.map(|s| *s), Some(e.error.to_string())),
+    };
+    let end = match &summary {
+        Some(s) => End::of(&Facts {
+            failed: failed.clone(),
+            ..s.facts()
+        }),
+        None => End::Failed(failed.clone().unwrap_or_default()),
+    };
+    ended(&end, summary.as_ref());
+    let finished = recorder.finish();
+    let mut errors: Vec<String> = failed.iter().cloned().collect();
+    let summary = match (summary, &finished) {
+        (Some(s), _) => Some(s),
+        // A run that failed after it began (its loop panicked): its summary from what the
+        // recording holds.
+        (None, Ok(_)) => {
+            let error = failed.clone().unwrap_or_default();
+            report::summary_of_failed_run(&path, &error)
+                .map_err(|r| errors.push(format!("its recording: {r}")))
+                .ok()
+        }
+        (None, Err(_)) => None,
+    };
+    let recording = match &finished {
+        Ok((_, dropped)) => outcome::Recording::Written { dropped: *dropped },
+        Err(e) => {
+            errors.push(format!("recording: {e}"));
+            outcome::Recording::Failed(e.to_string())
+        }
+    };
+    let summary = summary.map(|mut s| {
+        if let Ok((records, dropped)) = &finished {
+            s.recording = Some(RecordingInfo {
+                path: path.display().to_string(),
+                records: *records,
+                dropped: *dropped,
+            });
+        }
+        s.certification = judge.certification;
+        s.judge(&Facts {
+            failed: failed.clone(),
+            max_energy_ratio: Some(judge.max_energy_ratio),
+            recording: recording.clone(),
+            ..s.facts()
+        });
+        s
+    });
+    if let Some(s) = &summary {
+        if let Err(e) = write_json(&dir.join(SUMMARY), s) {
+            errors.push(e);
+        }
+    }
+    if report {
+        if let Err(e) = report::write_for_file(&path, dir) {
+            errors.push(format!("report: {e}"));
+        }
+    }
+    let mut reasons = summary
+        .as_ref()
+        .map_or_else(Vec::new, |s| s.invalid_reasons.clone());
+    for e in &errors {
+        if !reasons.iter().any(|r| r.ends_with(e.as_str())) {
+            reasons.push(e.clone());
+        }
+    }
+    CycleEnd {
+        end,
+        summary,
+        reasons,
+        error: (!errors.is_empty()).then(|| errors.join("; ")),
+    }
+}
+
+/// Writes `value` as pretty JSON to `path`, atomically.
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
+    crate::summary::write_atomic(path, &text)
+}
