@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use bed_sim::realtime::{Publish, RealtimeOptions as BedOptions};
 use bed_sim_node::realtime::RealtimeStats;
 use ptb_protocol::Qos;
@@ -327,7 +327,7 @@ fn loop_phase(
         records: f.records,
         dropped: f.dropped,
     });
-    super::session::write_summary(&summary, dir)?;
+    write_summary(&summary, dir)?;
     Ok(LoopPhase {
         publish,
         recording,
@@ -523,6 +523,17 @@ pub fn run(args: &Args) -> Result<()> {
         "  CPU (whole process, cores): {}, ping phase {raw_cpu:.2}",
         cpu.join(", ")
     );
+    Ok(())
+}
+
+/// Writes `out/summary.json` and prints the summary.
+fn write_summary(summary: &ptbd::summary::Summary, out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("cannot create output directory {}", out.display()))?;
+    let path = out.join(ptbd::cycle::SUMMARY);
+    ptbd::cycle::write_json(&path, summary).map_err(anyhow::Error::msg)?;
+    println!("{summary}");
+    println!("summary written to {}", path.display());
     Ok(())
 }
 

@@ -69,14 +69,3 @@ pub fn report_end(end: CycleEnd, out: &Path) -> Result<Summary> {
         (error, _) => Err(anyhow!(error.unwrap_or_else(|| end.reasons.join("; ")))),
     }
 }
-
-/// Writes `out/summary.json` and prints the summary.
-pub fn write_summary(summary: &Summary, out: &Path) -> Result<()> {
-    std::fs::create_dir_all(out)
-        .with_context(|| format!("cannot create output directory {}", out.display()))?;
-    let path = out.join(cycle::SUMMARY);
-    cycle::write_json(&path, summary).map_err(anyhow::Error::msg)?;
-    println!("{summary}");
-    println!("summary written to {}", path.display());
-    Ok(())
-}
