@@ -22,6 +22,7 @@
 //!   matching, loop statistics), driven by a thin shell in `ptbd`.
 //! - [`rated_power`]: the rated power of the hybrid system (report ch. 7): the nine tests of
 //!   Table 7.1, eq. 12-14, the iteration.
+//! - [`fault`]: every fault and warning as a type with a stable code, reported as an `Alert`.
 //! - [`service`]: the run state machine of `ptbd serve` (IDLE … FAULTED), every command
 //!   allowed or refused with its rule.
 //! - [`outcome`]: the run's outcome decided once: the verdict (valid, the ordered invalid

@@ -13,17 +13,19 @@
 //!    (0: the bed ended the run on its own) is a fault.
 //! 2. **Round trip**: a new measurement that echoes a set-point for the first time gives the
 //!    set-point's round trip (a bed on its own clock re-echoes; those do not count).
-//! 3. **Watchdog** ([`watchdog::Watchdog`]): the held measurement older than the limit (before
-//!    the first one: the time since the first tick), or the bed's token gone → safe stop,
-//!    test invalid. A requested stop (signal, operator) → the
-//!    same controlled stop, the run incomplete.
+//! 3. **The E-stop first**, in every phase (running, any stop's ramp, the hold): the E-stop's
+//!    ramp from the set-point last sent when it is faster than the one under way, category 1
+//!    ([`stop`]). Then, while running, the faults: the bed left the run, the **watchdog**
+//!    ([`watchdog::Watchdog`]: the held measurement older than the limit — before the first
+//!    one, the time since the first tick — or the bed's token gone), the limits, a failed
+//!    recording → the controlled stop, test invalid. A requested stop (`stop`, a signal:
+//!    category 2; `abort`: category 1, also during a stop, which it makes stricter) → the run
+//!    incomplete.
 //! 4. **Running**: the held torque completes step `k − 1` in the controller, then the command
-//!    for step `k` goes out. **Controlled stop** (stop category 2, power kept on): pedals zero
-//!    with drive mode READY, set-point `SAFE_STOP` on the ramp ([`watchdog::SafeStopRamp`])
-//!    from the measured shaft speed (the set-point last sent if that is implausible), then
-//!    zero held for [`LoopPolicy::stop_hold_s`], then (stop category 1,
-//!    [`LoopPolicy::power_off_after_stop`]) one `IDLE` set-point with drive mode OFF, then the
-//!    loop ends.
+//!    for step `k` goes out. **Controlled stop** ([`stop::ControlledStop`]): pedals zero with
+//!    drive mode READY, set-point `SAFE_STOP` on the ramp from the measured shaft speed
+//!    (within a step of the set-point last sent), zero held for [`LoopPolicy::stop_hold_s`],
+//!    then, in category 1, one `IDLE` set-point with drive mode OFF; then the loop ends.
 //! 5. Loop statistics every second, the daemon state at its rate.
 //!
 //! The end of the run (of the schedule, or of a configured duration) is the end at rest, or,
