@@ -28,7 +28,7 @@ use ptb_protocol::{
 };
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::controller::Controller;
-use ptbd_core::fault::{Alert, Fault};
+use ptbd_core::fault::Fault;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::stop::StopAfterPanic;
 use ptbd_core::realtime::{LoopCore, LoopEnd, LoopPolicy, RealtimeOptions, TickInput};
@@ -39,7 +39,7 @@ use crate::link::LinkError;
 use crate::record::{Event, RecordSink, StepRow};
 use crate::runner::{summarize, RunInfo};
 use crate::stop::StopFlags;
-use crate::summary::{Summary, MAX_WARNINGS};
+use crate::summary::Summary;
 
 /// The storage of the newest telemetry for the loop's limits, lock-free: each value on its
 /// own, so a tick may pair values of two consecutive samples (10 ms apart), harmless for limits
@@ -231,7 +231,7 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(5));
     }
     let started_ns = monotonic_ns();
-    let (end, setup, warnings) = {
+    let (end, setup) = {
         let inbox = inbox.clone();
         let options = options.clone();
         let panic_at = test_panic_step();
@@ -240,14 +240,13 @@ pub fn run(
             .spawn(move || {
                 let setup = setup_current_thread(options.rt_priority, options.cpu).to_string();
                 let core = LoopCore::new(controller, policy);
-                let mut warnings = Vec::new();
                 // A panic of the loop is caught at the thread's boundary: the controlled stop
                 // still goes out, from the set-point last published.
                 let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    control_loop(core, &inbox, &mut outbox, &options, &stop, panic_at, &mut warnings)
+                    control_loop(core, &inbox, &mut outbox, &options, &stop, panic_at)
                 }));
                 match run {
-                    Ok(end) => Ok((end, setup, warnings)),
+                    Ok(end) => Ok((end, setup)),
                     Err(_) => {
                         stop_after_panic(&mut outbox, &policy, &inbox, &stop);
                         Err(LinkError::Transport(
@@ -272,13 +271,7 @@ pub fn run(
         wall_time_s,
     );
     summary.loop_stats = Some(end.stats.summary(options.rate_hz));
-    summary.fault = end.fault;
-    summary.interrupted_at_s = end.interrupted_at_s;
-    summary.estop = end.estop;
-    summary.stop_category = end.stop_category.map(|c| c.number());
-    summary.add_warnings(&warnings);
-    summary.clamped_setpoints = end.clamped_setpoints;
-    summary.limit_warnings = end.limit_warnings;
+    summary.record_loop(&end);
     summary.judge(&summary.facts());
     Ok(summary)
 }
@@ -329,7 +322,6 @@ fn control_loop(
     options: &RealtimeOptions,
     stop: &StopFlags,
     panic_at: Option<u64>,
-    warnings: &mut Vec<Alert>,
 ) -> LoopEnd {
     let mut timer = PeriodTimer::new(
         Duration::from_nanos(core.policy().period_ns),
@@ -377,9 +369,6 @@ fn control_loop(
                 warning.message
             );
             outbox.record(Event::Warning(warning.clone()));
-            if warnings.len() < MAX_WARNINGS {
-                warnings.push(warning.clone());
-            }
         }
         if let Some(step) = &out.step {
             outbox.record(Event::Step(StepRow::new(step, core.controller().dt_s())));

@@ -81,7 +81,6 @@ pub fn run(
     let period_ns = policy.period_ns;
     let mut core = LoopCore::new(controller.clone(), policy);
     let (mut first_telemetry, mut newest, mut failed) = (None, None, None);
-    let mut warnings = Vec::new();
     for index in 0.. {
         let now_ns = index * period_ns;
         let out = core.tick(&TickInput {
@@ -112,8 +111,6 @@ pub fn run(
                 sink.send_waiting(Event::Warning(warning.clone()));
             }
         }
-        let room = crate::summary::MAX_WARNINGS.saturating_sub(warnings.len());
-        warnings.extend(out.warnings.iter().take(room).cloned());
         if let (Some(sink), Some(step)) = (record, &out.step) {
             sink.send_waiting(Event::Step(StepRow::new(step, controller.dt_s())));
             link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
@@ -144,44 +141,36 @@ pub fn run(
         core.end_tick(now_ns);
     }
     let end = core.finish(header_time_ns());
-    *controller = end.controller;
     let last_telemetry = link.telemetry();
     if let Some(sink) = record {
         link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
     }
     let wall_time_s = started.elapsed().as_secs_f64();
     let mut summary = summarize(
-        controller,
+        &end.controller,
         info,
         first_telemetry,
         last_telemetry,
         link.rejected_messages() + end.refused.total(),
         wall_time_s,
     );
-    summary.interrupted_at_s = end.interrupted_at_s;
-    summary.clamped_setpoints = end.clamped_setpoints;
-    summary.limit_warnings = end.limit_warnings;
-    summary.fault = end.fault;
-    summary.estop = end.estop;
-    summary.stop_category = end.stop_category.map(|c| c.number());
-    summary.add_warnings(&warnings);
+    summary.record_loop(&end);
+    // The bed did not answer: the run's fault, where no other came first.
+    if failed.is_some() && summary.fault.is_none() {
+        let c = &end.controller;
+        summary.fault = Some(Fault::BedLost.alert(c.time_s(), c.steps()));
+    }
     summary.judge(&Facts {
         failed: failed.as_ref().map(ToString::to_string),
         ..summary.facts()
     });
+    *controller = end.controller;
     match failed {
         None => Ok(summary),
-        Some(error) => {
-            // The bed did not answer: the run's fault, where no other came first.
-            if summary.fault.is_none() {
-                let (time_s, step) = (controller.time_s(), controller.steps());
-                summary.fault = Some(Fault::BedLost.alert(time_s, step));
-            }
-            Err(RunError {
-                error,
-                summary: Some(Box::new(summary)),
-            })
-        }
+        Some(error) => Err(RunError {
+            error,
+            summary: Some(Box::new(summary)),
+        }),
     }
 }
 

@@ -9,10 +9,8 @@ use ptbd_core::evaluation::Violation;
 use ptbd_core::fault::Alert;
 use ptbd_core::outcome::{Facts, Verdict};
 use ptbd_core::realtime::stats::LoopSummary;
+use ptbd_core::realtime::{LoopEnd, MAX_WARNINGS};
 use ptbd_core::sequence::ChargeBalance;
-
-/// Warnings listed in a summary (all are counted).
-pub const MAX_WARNINGS: usize = 100;
 
 /// Everything `summary.json` holds. `wall_time_s`, `real_time_factor` and `loop` depend on
 /// the machine; all others are deterministic for a lock-step or in-process run.
@@ -178,6 +176,18 @@ impl Summary {
         self.completed = completed;
         self.charge_balance = charge_balance;
         self.invalid_reasons = invalid_reasons;
+    }
+
+    /// What the loop's end tells of the run: its fault, E-stop, interruption, stop category,
+    /// clamps and warnings (both clocks; before [`Self::judge`]).
+    pub fn record_loop(&mut self, end: &LoopEnd) {
+        self.interrupted_at_s = end.interrupted_at_s;
+        self.clamped_setpoints = end.clamped_setpoints;
+        self.limit_warnings = end.limit_warnings;
+        self.fault.clone_from(&end.fault);
+        self.estop.clone_from(&end.estop);
+        self.stop_category = end.stop_category.map(|c| c.number());
+        self.add_warnings(&end.warnings);
     }
 
     /// Lists `warnings` (the first [`MAX_WARNINGS`]).

@@ -237,11 +237,6 @@ impl Fault {
         }
     }
 
-    /// Whether the fault is an E-stop (the fastest ramp, stop category 1).
-    pub fn is_estop(&self) -> bool {
-        matches!(self, Fault::Estop | Fault::SafetyGatewayLost)
-    }
-
     /// The fault as reported at `time_s`, step `step`.
     pub fn alert(&self, time_s: f64, step: u64) -> Alert {
         Alert::new(self.code(), self.to_string(), time_s, step)

@@ -386,15 +386,11 @@ impl Service {
                 Event::Warning(w) => keep_newest(&mut self.warnings, w),
                 Event::Fault(f) => {
                     let from = self.machine.state();
+                    // The loop stops on its own authority; the machine follows. The E-stop's
+                    // latch is the service's own (it hears the key and the gateway itself).
                     if from.in_motion() {
                         self.run_faulted = true;
-                        if f.code == Fault::Estop.code()
-                            || f.code == Fault::SafetyGatewayLost.code()
-                        {
-                            self.machine.estop();
-                        } else {
-                            self.machine.fault();
-                        }
+                        self.machine.fault();
                         self.transition(from, &format!("fault: {}", f.code));
                     }
                     self.alarm(f);

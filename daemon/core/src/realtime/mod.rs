@@ -57,6 +57,9 @@ use self::watchdog::Watchdog;
 use crate::controller::{Command, Controller, StepRecord};
 use crate::fault::{Alert, Fault};
 
+/// Warnings a run keeps for its summary (all are counted).
+pub const MAX_WARNINGS: usize = 100;
+
 /// Below this set-point speed a run that ends is at rest (no ramp needed), rad/s.
 const END_AT_REST_RAD_S: f64 = 0.1;
 
@@ -445,6 +448,8 @@ pub struct LoopEnd {
     pub stop_category: Option<StopCategory>,
     /// Limit warnings raised.
     pub limit_warnings: u64,
+    /// The first [`MAX_WARNINGS`] warnings raised, for the summary (all are counted).
+    pub warnings: Vec<Alert>,
     /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
     pub state: DaemonState,
 }
@@ -471,6 +476,8 @@ pub struct LoopCore {
     stop_from_rad_s: Option<f64>,
     fault: Option<Alert>,
     estop: Option<Alert>,
+    /// The first [`MAX_WARNINGS`] warnings.
+    warnings: Vec<Alert>,
     interrupted_at_s: Option<f64>,
     timing: TickTiming,
     deadline_ns: u64,
@@ -525,6 +532,7 @@ impl LoopCore {
             stop_from_rad_s: None,
             fault: None,
             estop: None,
+            warnings: Vec::new(),
             interrupted_at_s: None,
             timing: TickTiming::default(),
             deadline_ns: 0,
@@ -811,6 +819,9 @@ impl LoopCore {
             .into_iter()
             .map(|w| w.alert(time_s, step))
             .collect();
+        let room = MAX_WARNINGS.saturating_sub(self.warnings.len());
+        self.warnings
+            .extend(out.warnings.iter().take(room).cloned());
         if self.stop.is_none() {
             if self.issued.take().is_some() {
                 out.step = Some(self.controller.advance(torque_nm));
@@ -945,6 +956,7 @@ impl LoopCore {
             stop_from_rad_s: self.stop_from_rad_s,
             stop_category: self.stop.map(|s| s.category()),
             limit_warnings: self.limit_state.warnings,
+            warnings: self.warnings,
             fault: self.fault,
             estop: self.estop,
             stats: self.stats,
