@@ -152,9 +152,32 @@ fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
             }
         })
     };
-    std::thread::sleep(Duration::from_millis(300));
+    // The bed is in that run once it answers one of its set-points.
+    let answers = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let _answers = {
+        let answers = answers.clone();
+        ptb_zenoh::subscribe::<ptb_protocol::DynoMeasurement>(&daemon, "busy", move |m| {
+            if m.is_ok_and(|m| m.run_id == other_run) {
+                answers.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        })
+        .unwrap()
+    };
+    let answered = |n: u64| {
+        let deadline = std::time::Instant::now() + Duration::from_secs(15);
+        while answers.load(std::sync::atomic::Ordering::Relaxed) < n {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the bed answered fewer than {n} of the other run's set-points in 15 s"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    answered(1);
     let refused =
         ptbd::link::lockstep::ZenohLockstep::connect(&daemon, "busy", Duration::from_secs(5));
+    // The probe did not disturb that run: the bed goes on answering it.
+    answered(answers.load(std::sync::atomic::Ordering::Relaxed) + 50);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     other.join().unwrap();
     let Err(LinkError::Transport(e)) = refused else {
