@@ -85,7 +85,8 @@ impl Controller {
         }
         tolerance.validate()?;
         let chassis = Chassis::new(vehicle, drivetrain)?;
-        let driver = Driver::from_config(driver, Self::vehicle_model(&vehicle, &chassis))?;
+        let driver =
+            Driver::from_config(driver, Self::vehicle_model(&vehicle, &chassis), tolerance)?;
         Ok(Self {
             schedule,
             vehicle,

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{check_non_negative, check_positive, pedals_for_force, rate_limit};
-use super::{DriverInput, DriverInternals, Pedals, VehicleModel};
+use super::{DriverInput, DriverInternals, FullLoadHold, Pedals, VehicleModel};
 
 /// Parameters of the look-ahead driver.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -59,17 +59,19 @@ impl LookAheadParams {
 pub struct LookAheadDriver {
     params: LookAheadParams,
     model: VehicleModel,
+    hold: FullLoadHold,
     integral_mps: f64,
     pedals: Pedals,
     pub(super) internals: DriverInternals,
 }
 
 impl LookAheadDriver {
-    /// A driver with its parameters and vehicle model.
-    pub fn new(params: LookAheadParams, model: VehicleModel) -> Self {
+    /// A driver with its parameters, vehicle model and full-load hold.
+    pub fn new(params: LookAheadParams, model: VehicleModel, hold: FullLoadHold) -> Self {
         Self {
             params,
             model,
+            hold,
             integral_mps: 0.0,
             pedals: Pedals::default(),
             internals: DriverInternals::default(),
@@ -113,6 +115,7 @@ impl LookAheadDriver {
                 brake: want.brake.max(0.3),
             };
         }
+        let want = self.hold.apply(input, dt_s, self.pedals.accelerator, want);
         self.pedals = Pedals {
             accelerator: rate_limit(
                 self.pedals.accelerator,

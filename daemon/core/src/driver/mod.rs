@@ -11,6 +11,7 @@
 
 mod activity;
 mod full_load;
+mod full_load_hold;
 mod look_ahead;
 mod pid;
 mod replay;
@@ -19,10 +20,12 @@ use serde::{Deserialize, Serialize};
 
 pub use activity::PedalActivity;
 pub use full_load::FullLoadDriver;
+pub use full_load_hold::FullLoadHold;
 pub use look_ahead::{LookAheadDriver, LookAheadParams};
 pub use pid::{PidDriver, PidParams};
 pub use replay::ReplayDriver;
 
+use crate::evaluation::Tolerance;
 use crate::schedule::Schedule;
 use crate::vehicle::GenericVehicle;
 
@@ -149,16 +152,22 @@ pub enum Driver {
 }
 
 impl Driver {
-    /// The configured closed-loop driver.
-    pub fn from_config(config: &DriverConfig, model: VehicleModel) -> Result<Self, String> {
+    /// The configured closed-loop driver, holding full accelerator below the band of
+    /// `tolerance` ([`FullLoadHold`]).
+    pub fn from_config(
+        config: &DriverConfig,
+        model: VehicleModel,
+        tolerance: Tolerance,
+    ) -> Result<Self, String> {
+        let hold = FullLoadHold::new(tolerance);
         Ok(match config {
             DriverConfig::LookAhead(p) => {
                 p.validate()?;
-                Self::LookAhead(LookAheadDriver::new(*p, model))
+                Self::LookAhead(LookAheadDriver::new(*p, model, hold))
             }
             DriverConfig::Pid(p) => {
                 p.validate()?;
-                Self::Pid(PidDriver::new(*p, model))
+                Self::Pid(PidDriver::new(*p, model, hold))
             }
         })
     }
@@ -213,7 +222,8 @@ mod tests {
         )
         .unwrap();
         let params = LookAheadParams::default();
-        let mut d = Driver::LookAhead(LookAheadDriver::new(params, model));
+        let hold = FullLoadHold::new(Tolerance::default());
+        let mut d = Driver::LookAhead(LookAheadDriver::new(params, model, hold));
         let input = DriverInput {
             time_s: 10.0,
             speed_mps: 9.0,

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{check_non_negative, check_positive, pedals_for_force};
-use super::{DriverInput, DriverInternals, Pedals, VehicleModel};
+use super::{DriverInput, DriverInternals, FullLoadHold, Pedals, VehicleModel};
 
 /// Parameters of the plain PID driver.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -42,19 +42,23 @@ impl PidParams {
 pub struct PidDriver {
     params: PidParams,
     model: VehicleModel,
+    hold: FullLoadHold,
     integral_mps: f64,
     last_error_mps: Option<f64>,
+    accelerator: f64,
     pub(super) internals: DriverInternals,
 }
 
 impl PidDriver {
     /// A PID driver; the vehicle model only scales its output to pedal units.
-    pub fn new(params: PidParams, model: VehicleModel) -> Self {
+    pub fn new(params: PidParams, model: VehicleModel, hold: FullLoadHold) -> Self {
         Self {
             params,
             model,
+            hold,
             integral_mps: 0.0,
             last_error_mps: None,
+            accelerator: 0.0,
             internals: DriverInternals::default(),
         }
     }
@@ -78,6 +82,9 @@ impl PidDriver {
             demand_acceleration_mps2: accel_mps2,
             demand_force_n: force_n,
         };
-        pedals_for_force(&self.model, force_n, input.speed_mps)
+        let want = pedals_for_force(&self.model, force_n, input.speed_mps);
+        let pedals = self.hold.apply(input, dt_s, self.accelerator, want);
+        self.accelerator = pedals.accelerator;
+        pedals
     }
 }

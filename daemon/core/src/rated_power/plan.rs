@@ -135,7 +135,7 @@ impl TestPlan {
             dt_s,
         )?;
         let model = Controller::vehicle_model(&vehicle, controller.chassis());
-        let before = Driver::from_config(driver, model)?;
+        let before = Driver::from_config(driver, model, tolerance)?;
         controller.set_driver(Driver::FullLoad(FullLoadDriver::new(
             before,
             self.full_load_from_s,
