@@ -22,7 +22,11 @@ fn stand_until_done(bed: &mut Bed, limit_s: f64) -> (f64, f64) {
 
 #[test]
 fn soc_precondition_charges_and_discharges_to_the_target_in_virtual_time() {
-    for text in [HYBRID_TRUCK, SERIAL_BUS] {
+    // The serial bus ships with its store full (its charge-balanced start); the cycler is
+    // tested from the middle of its window, 580 V.
+    let serial_mid = SERIAL_BUS.replace("initial_voltage_v = 750.0", "initial_voltage_v = 580.0");
+    assert_ne!(serial_mid, SERIAL_BUS);
+    for text in [HYBRID_TRUCK, serial_mid.as_str()] {
         let mut bed = bed(text);
         let start = bed.output().telemetry;
         let target = start.storage_soc + 0.1;

@@ -8,7 +8,7 @@ use std::time::Instant;
 use crate::link::{BedLink, LinkError};
 use crate::record::{Event, RecordSink, StepRow};
 use crate::stop::StopFlags;
-use crate::summary::Summary;
+use crate::summary::{SpeedR2Rule, Summary};
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
 use ptbd_core::controller::Controller;
@@ -259,9 +259,12 @@ pub(crate) fn summarize_state(
         reference_work_kwh: j_to_kwh(reference_j),
         work_ratio: e.system_work_j() / reference_j,
         speed_r2: fit.map_or(0.0, |f| f.r2),
+        speed_r2_not_excused: e.speed_regression_not_excused().map_or(0.0, |f| f.r2),
+        speed_r2_rule: SpeedR2Rule::of(e.tolerance()),
         speed_slope: fit.map_or(0.0, |f| f.slope),
         speed_intercept_kmh: fit.map_or(0.0, |f| mps_to_kmh(f.intercept)),
         max_speed_deviation_kmh: mps_to_kmh(e.max_deviation_mps()),
+        max_speed_deviation_not_excused_kmh: mps_to_kmh(e.max_deviation_not_excused_mps()),
         tolerance_violations: violations.len(),
         violations,
         excused_s: e.excused_s(),
@@ -275,7 +278,7 @@ pub(crate) fn summarize_state(
             .zip(storage_last)
             .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
         charge_balance: None,
-        pedal_activity: *c.pedal_activity,
+        pedal_activity: c.pedal_activity.clone(),
         rejected_messages,
         clamped_setpoints: 0,
         limit_warnings: 0,

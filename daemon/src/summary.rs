@@ -5,7 +5,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use ptbd_core::driver::PedalActivity;
-use ptbd_core::evaluation::Violation;
+use ptbd_core::evaluation::{R2Samples, Tolerance, Violation};
 use ptbd_core::fault::Alert;
 use ptbd_core::outcome::{Facts, Verdict};
 use ptbd_core::realtime::stats::LoopSummary;
@@ -39,14 +39,25 @@ pub struct Summary {
     pub reference_work_kwh: f64,
     /// System work / reference work.
     pub work_ratio: f64,
-    /// R² of actual vs target speed.
+    /// R² of actual vs target speed, every sample.
     pub speed_r2: f64,
+    /// R² of actual vs target speed over the samples not excused at full accelerator.
+    #[serde(default)]
+    pub speed_r2_not_excused: f64,
+    /// The speed R² rule the run was judged by (`tolerance.min_speed_r2`,
+    /// `tolerance.speed_r2_samples`; a ptbd assumption, docs/procedures.md).
+    #[serde(default)]
+    pub speed_r2_rule: SpeedR2Rule,
     /// Slope of actual vs target speed.
     pub speed_slope: f64,
     /// Intercept of actual vs target speed, km/h.
     pub speed_intercept_kmh: f64,
     /// Largest |actual − target| speed, km/h.
     pub max_speed_deviation_kmh: f64,
+    /// Largest |actual − target| speed over the samples not excused at full accelerator,
+    /// km/h.
+    #[serde(default)]
+    pub max_speed_deviation_not_excused_kmh: f64,
     /// Number of stretches outside the tolerance envelope (not excused).
     pub tolerance_violations: usize,
     /// The stretches.
@@ -123,6 +134,36 @@ fn yes() -> bool {
     true
 }
 
+/// The speed R² rule of a run: the smallest valid R² (0: not judged) and its samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SpeedR2Rule {
+    /// Smallest valid R².
+    pub min: f64,
+    /// The samples it is taken over.
+    pub samples: R2Samples,
+}
+
+impl Default for SpeedR2Rule {
+    /// The default tolerance's rule (also for a summary written before the rule was kept).
+    fn default() -> Self {
+        let t = Tolerance::default();
+        Self {
+            min: t.min_speed_r2,
+            samples: t.speed_r2_samples,
+        }
+    }
+}
+
+impl SpeedR2Rule {
+    /// The rule of `tolerance`.
+    pub fn of(tolerance: &Tolerance) -> Self {
+        Self {
+            min: tolerance.min_speed_r2,
+            samples: tolerance.speed_r2_samples,
+        }
+    }
+}
+
 /// Where a run was recorded and how completely.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecordingInfo {
@@ -152,7 +193,12 @@ impl Summary {
     pub fn facts(&self) -> Facts {
         Facts {
             tolerance_violations: self.tolerance_violations,
-            speed_r2: self.speed_r2,
+            speed_r2: match self.speed_r2_rule.samples {
+                R2Samples::NotExcused => self.speed_r2_not_excused,
+                R2Samples::All => self.speed_r2,
+            },
+            min_speed_r2: self.speed_r2_rule.min,
+            speed_r2_samples: self.speed_r2_rule.samples,
             duration_s: self.duration_s,
             schedule_duration_s: self.schedule_duration_s,
             fault: self.fault.clone(),
@@ -233,10 +279,34 @@ impl fmt::Display for Summary {
         )?;
         writeln!(
             f,
-            "speed regression    R² {:.5}, slope {:.4}, intercept {:+.3} km/h",
-            self.speed_r2, self.speed_slope, self.speed_intercept_kmh
+            "speed regression    R² {:.5} (not excused {:.5}), slope {:.4}, intercept {:+.3} km/h",
+            self.speed_r2, self.speed_r2_not_excused, self.speed_slope, self.speed_intercept_kmh
         )?;
-        writeln!(f, "speed deviation     max {:.2} km/h, {} violations, {:.1} s excused at full accelerator", self.max_speed_deviation_kmh, self.tolerance_violations, self.excused_s)?;
+        let rule = &self.speed_r2_rule;
+        if rule.min > 0.0 {
+            let samples = match rule.samples {
+                R2Samples::NotExcused => "the samples not excused",
+                R2Samples::All => "all samples",
+            };
+            writeln!(
+                f,
+                "speed R² rule       at least {} over {samples}",
+                rule.min
+            )?;
+        } else {
+            writeln!(
+                f,
+                "speed R² rule       not judged (tolerance.min_speed_r2 = 0)"
+            )?;
+        }
+        writeln!(
+            f,
+            "speed deviation     max {:.2} km/h ({:.2} not excused), {} violations, {:.1} s excused at full accelerator",
+            self.max_speed_deviation_kmh,
+            self.max_speed_deviation_not_excused_kmh,
+            self.tolerance_violations,
+            self.excused_s
+        )?;
         if let (Some(a), Some(b), Some(e)) = (
             self.storage_soc_start,
             self.storage_soc_end,
@@ -264,6 +334,14 @@ impl fmt::Display for Summary {
             self.pedal_activity.brake_travel,
             self.pedal_activity.reversals
         )?;
+        let a = &self.pedal_activity;
+        if a.cruise_s > 0.0 {
+            writeln!(
+                f,
+                "pedals at cruise    {:.0} s: {} reversals ({:.2} per min), accelerator within ±{:.3} of its 10 s mean",
+                a.cruise_s, a.cruise_reversals, a.cruise_reversals_per_min, a.cruise_accelerator_spread
+            )?;
+        }
         if let Some(l) = &self.loop_stats {
             writeln!(
                 f,

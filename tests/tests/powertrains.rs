@@ -220,17 +220,9 @@ fn every_shipped_powertrain_completes_the_full_cycle() {
     let (s, link) = full_cycle("serial-hybrid-bus", SERIAL_BUS);
     check_charge_sustaining(&s, &link);
     // It cannot follow the motorway part: at full accelerator there, at most 64 km/h, the
-    // deviation excused (report 5.6.2), and less work than the reference. Where the schedule
-    // comes back within reach the look-ahead driver lifts off a moment before the bus is back
-    // in the band: those stretches stay short and shallow.
-    for v in &s.violations {
-        assert!(
-            v.end_s - v.start_s < 1.0 && v.max_excess_kmh < 1.5,
-            "{:?}",
-            s.violations
-        );
-    }
-    assert!(s.violations.len() <= 2, "{:?}", s.violations);
+    // deviation excused (report 5.6.2), and less work than the reference. The driver keeps the
+    // accelerator fully pressed until the bus is back in the band: no stretch outside it.
+    assert_eq!(s.violations, vec![]);
     assert!(
         link.full_accelerator_s > 200.0,
         "{} s",

@@ -87,13 +87,14 @@ impl Controller {
         let chassis = Chassis::new(vehicle, drivetrain)?;
         let driver =
             Driver::from_config(driver, Self::vehicle_model(&vehicle, &chassis), tolerance)?;
+        let activity = PedalActivity::with_cruise(schedule.steady_cruise());
         Ok(Self {
             schedule,
             vehicle,
             chassis,
             driver,
             evaluation: Evaluation::new(tolerance),
-            activity: PedalActivity::default(),
+            activity,
             dt_s,
             step: 0,
             pending: None,
@@ -193,7 +194,7 @@ impl Controller {
             command.pedals.accelerator,
             chassis.wheel_work_j,
         );
-        self.activity.record(command.pedals);
+        self.activity.record(command.pedals, time_s, self.dt_s);
         StepRecord {
             command,
             time_s,

@@ -85,6 +85,29 @@ impl Regression {
     }
 }
 
+/// Default smallest speed R² of a valid test: the figure of the report's Table 9.1, where it
+/// is a limit of HiLS *model verification* (simulated against measured chassis-dyno speed,
+/// Kokujikan No. 281, report ch. 9.2), not of the powertrain test. The report gives the
+/// powertrain test one speed rule, the ±2 km/h band with the full-accelerator exception
+/// for the certification (report 5.6.1; the exception: 2.4.2, 5.6.2, 7.3); ptbd judges R² as
+/// well, an assumption
+/// (docs/procedures.md, "Validity"), taken by default over the samples the exception does not
+/// excuse (as the regulation omits gear-shift periods from its regressions, report 2.4.1).
+pub const DEFAULT_MIN_SPEED_R2: f64 = 0.97;
+
+/// Which samples the speed regression that decides validity is taken over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum R2Samples {
+    /// Every sample but those excused at full accelerator (below the band with the
+    /// accelerator fully pressed): a vehicle that cannot reach the target is judged where it
+    /// can follow.
+    #[default]
+    NotExcused,
+    /// Every sample of the run.
+    All,
+}
+
 /// The speed tolerance of a valid test.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -96,6 +119,10 @@ pub struct Tolerance {
     /// Accelerator position from which a deviation below the band is excused (the
     /// full-accelerator exception, report 2.4.2).
     pub full_accelerator: f64,
+    /// Smallest speed R² of a valid test (0: R² is not judged); see [`DEFAULT_MIN_SPEED_R2`].
+    pub min_speed_r2: f64,
+    /// The samples the judged R² is taken over.
+    pub speed_r2_samples: R2Samples,
 }
 
 impl Default for Tolerance {
@@ -104,6 +131,8 @@ impl Default for Tolerance {
             speed_kmh: 2.0,
             time_s: 1.0,
             full_accelerator: 0.99,
+            min_speed_r2: DEFAULT_MIN_SPEED_R2,
+            speed_r2_samples: R2Samples::NotExcused,
         }
     }
 }
@@ -124,6 +153,12 @@ impl Tolerance {
             return Err(format!(
                 "tolerance.full_accelerator = {} must be in 0..1",
                 self.full_accelerator
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_speed_r2) {
+            return Err(format!(
+                "tolerance.min_speed_r2 = {} must be in 0..1 (0: not judged)",
+                self.min_speed_r2
             ));
         }
         Ok(())
@@ -166,7 +201,9 @@ pub struct Evaluation {
     positive_j: f64,
     negative_j: f64,
     speed: Regression,
+    speed_not_excused: Regression,
     max_deviation_mps: f64,
+    max_deviation_not_excused_mps: f64,
     violations: Vec<Violation>,
     open: Option<Violation>,
     excused_s: f64,
@@ -200,8 +237,9 @@ impl Evaluation {
         }
         self.samples += 1;
         let target = schedule.target(time_s).speed_mps;
+        let deviation_mps = (speed_mps - target).abs();
         self.speed.add(target, speed_mps);
-        self.max_deviation_mps = self.max_deviation_mps.max((speed_mps - target).abs());
+        self.max_deviation_mps = self.max_deviation_mps.max(deviation_mps);
         let (lo, hi) = self.tolerance.envelope_mps(schedule, time_s);
         let excess_mps = (lo - speed_mps).max(speed_mps - hi);
         let state = if excess_mps <= 0.0 {
@@ -211,6 +249,11 @@ impl Evaluation {
         } else {
             EnvelopeState::Outside
         };
+        if state != EnvelopeState::Excused {
+            self.speed_not_excused.add(target, speed_mps);
+            self.max_deviation_not_excused_mps =
+                self.max_deviation_not_excused_mps.max(deviation_mps);
+        }
         match state {
             EnvelopeState::Outside => {
                 let excess_kmh = excess_mps * 3.6;
@@ -254,9 +297,33 @@ impl Evaluation {
         self.speed.result()
     }
 
+    /// Speed regression actual vs target over the samples not excused at full accelerator.
+    pub fn speed_regression_not_excused(&self) -> Option<RegressionResult> {
+        self.speed_not_excused.result()
+    }
+
+    /// The R² that decides validity, over the samples the tolerance names (0 without a fit).
+    pub fn judged_speed_r2(&self) -> f64 {
+        match self.tolerance.speed_r2_samples {
+            R2Samples::NotExcused => self.speed_regression_not_excused(),
+            R2Samples::All => self.speed_regression(),
+        }
+        .map_or(0.0, |f| f.r2)
+    }
+
+    /// The tolerance the run is judged against.
+    pub fn tolerance(&self) -> &Tolerance {
+        &self.tolerance
+    }
+
     /// Largest |actual − target| speed at equal time, m/s.
     pub fn max_deviation_mps(&self) -> f64 {
         self.max_deviation_mps
+    }
+
+    /// Largest |actual − target| speed at equal time over the samples not excused, m/s.
+    pub fn max_deviation_not_excused_mps(&self) -> f64 {
+        self.max_deviation_not_excused_mps
     }
 
     /// Stretches outside the envelope (closed and open).
@@ -362,6 +429,52 @@ mod tests {
         assert_eq!(v.len(), 1);
         assert!((v[0].start_s - 5.1).abs() < 1e-12 && (v[0].end_s - 5.3).abs() < 1e-12);
         assert!((e.excused_s() - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_judged_r2_leaves_out_the_excused_samples() {
+        // Target 0 -> 20 m/s over 20 s; the vehicle follows exactly but for 10..15 s, where it
+        // stays at 10 m/s at full accelerator (excused: below the band, pedal fully pressed).
+        let s = Schedule::new("r", vec![0.0, 20.0], vec![0.0, 20.0], vec![0.0; 2]).unwrap();
+        let run = |tol: Tolerance| {
+            let mut e = Evaluation::new(tol);
+            for k in 1..=200 {
+                let t = k as f64 * 0.1;
+                let limited = (10.0..15.0).contains(&t);
+                let (v, acc) = if limited { (10.0, 1.0) } else { (t, 0.5) };
+                e.record(&s, t, 0.1, v, acc, 0.0);
+            }
+            e
+        };
+        let e = run(Tolerance::default());
+        assert!(e.violations().is_empty(), "{:?}", e.violations());
+        // Below the band once t − 1 s − 2 km/h passes 10 m/s, 1.56 s after 10 s (on a ramp
+        // of 1 m/s² that is also the largest deviation before): excused from then to 15 s.
+        let band_s = 1.0 + 2.0 / 3.6;
+        assert!(
+            (e.excused_s() - (5.0 - band_s)).abs() < 0.1 + 1e-9,
+            "{}",
+            e.excused_s()
+        );
+        // Over the samples not excused the line is nearly exact; over all it is not.
+        let all = e.speed_regression().unwrap();
+        let not_excused = e.speed_regression_not_excused().unwrap();
+        assert!(
+            not_excused.r2 > 0.995 && all.r2 < not_excused.r2,
+            "{all:?} {not_excused:?}"
+        );
+        assert_eq!(
+            not_excused.samples + (e.excused_s() / 0.1).round() as u64,
+            200
+        );
+        assert_eq!(e.judged_speed_r2(), not_excused.r2);
+        assert!((e.max_deviation_mps() - 4.9).abs() < 1e-9);
+        assert!(e.max_deviation_not_excused_mps() < band_s + 0.1);
+        let e = run(Tolerance {
+            speed_r2_samples: R2Samples::All,
+            ..Tolerance::default()
+        });
+        assert_eq!(e.judged_speed_r2(), all.r2);
     }
 
     #[test]

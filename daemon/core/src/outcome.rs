@@ -16,12 +16,10 @@
 
 use std::fmt;
 
+use crate::evaluation::R2Samples;
 use crate::fault::Alert;
 use crate::sequence::ChargeBalance;
 use crate::service::{end_state, RunEnd, RunState, StopCause};
-
-/// Smallest speed R² of a valid test (report Table 9.1).
-pub const MIN_SPEED_R2: f64 = 0.97;
 
 /// How a run's recording ended.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -43,8 +41,13 @@ pub enum Recording {
 pub struct Facts {
     /// Stretches outside the speed tolerance (not excused).
     pub tolerance_violations: usize,
-    /// R² of actual vs target speed.
+    /// R² of actual vs target speed over `speed_r2_samples`.
     pub speed_r2: f64,
+    /// The smallest valid `speed_r2` (0: not judged; a ptbd assumption, see
+    /// [`crate::evaluation::DEFAULT_MIN_SPEED_R2`]).
+    pub min_speed_r2: f64,
+    /// The samples `speed_r2` is taken over.
+    pub speed_r2_samples: R2Samples,
     /// Test time driven, s.
     pub duration_s: f64,
     /// The schedule's duration, s.
@@ -111,8 +114,15 @@ pub fn verdict(f: &Facts) -> Verdict {
             f.tolerance_violations
         ));
     }
-    if f.speed_r2 < MIN_SPEED_R2 {
-        reasons.push(format!("speed R² {:.4} below {MIN_SPEED_R2}", f.speed_r2));
+    if f.speed_r2 < f.min_speed_r2 {
+        let samples = match f.speed_r2_samples {
+            R2Samples::NotExcused => "samples not excused at full accelerator",
+            R2Samples::All => "all samples",
+        };
+        reasons.push(format!(
+            "speed R² {:.4} below {} ({samples})",
+            f.speed_r2, f.min_speed_r2
+        ));
     }
     let completed = f.completed();
     if !completed {
@@ -369,6 +379,7 @@ mod tests {
     fn valid() -> Facts {
         Facts {
             speed_r2: 0.999,
+            min_speed_r2: 0.97,
             duration_s: 1800.0,
             schedule_duration_s: 1800.0,
             system_work_kwh: 10.0,
@@ -403,8 +414,24 @@ mod tests {
             speed_r2: r2,
             ..valid()
         };
-        assert_eq!(reasons(&at(0.9699)), ["speed R² 0.9699 below 0.97"]);
+        assert_eq!(
+            reasons(&at(0.9699)),
+            ["speed R² 0.9699 below 0.97 (samples not excused at full accelerator)"]
+        );
         assert!(verdict(&at(0.97)).valid);
+        let all = Facts {
+            speed_r2_samples: R2Samples::All,
+            ..at(0.9)
+        };
+        assert_eq!(reasons(&all), ["speed R² 0.9000 below 0.97 (all samples)"]);
+        // 0: R² is not judged.
+        assert!(
+            verdict(&Facts {
+                min_speed_r2: 0.0,
+                ..at(0.1)
+            })
+            .valid
+        );
     }
 
     #[test]

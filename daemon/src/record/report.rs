@@ -211,7 +211,7 @@ pub fn summarize(rec: &Recording) -> Summary {
 /// run failed after it began) added.
 fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
     let mut evaluation = Evaluation::new(rec.meta.tolerance);
-    let mut activity = PedalActivity::default();
+    let mut activity = PedalActivity::with_cruise(rec.schedule.steady_cruise());
     for row in &rec.steps {
         evaluation.record(
             &rec.schedule,
@@ -221,10 +221,14 @@ fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
             row.accelerator,
             row.wheel_work_j,
         );
-        activity.record(Pedals {
-            accelerator: row.accelerator,
-            brake: row.brake,
-        });
+        activity.record(
+            Pedals {
+                accelerator: row.accelerator,
+                brake: row.brake,
+            },
+            row.time_s,
+            row.dt_s,
+        );
     }
     let state = RunState {
         schedule: &rec.schedule,

@@ -41,7 +41,8 @@ pub struct Pedals {
 /// What the driver worked out on its way to the pedals; recorded with every step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DriverInternals {
-    /// Target minus actual speed, m/s.
+    /// The speed the driver follows (the target; at cruise the look-ahead driver its mean)
+    /// minus the actual speed, m/s.
     pub speed_error_mps: f64,
     /// Feed-forward acceleration from the schedule around now, m/s² (look-ahead only).
     pub feed_forward_mps2: f64,
@@ -130,6 +131,20 @@ pub enum DriverConfig {
     LookAhead(LookAheadParams),
     /// The plain PID baseline.
     Pid(PidParams),
+}
+
+impl DriverConfig {
+    /// The same driver without the look-ahead driver's gentle cruise mode: one that must
+    /// hold a speed exactly (the rated-power test's initial speed, report 7.1).
+    pub fn without_cruise(&self) -> Self {
+        match self {
+            Self::LookAhead(p) => Self::LookAhead(LookAheadParams {
+                cruise_window_s: 0.0,
+                ..*p
+            }),
+            Self::Pid(p) => Self::Pid(*p),
+        }
+    }
 }
 
 impl Default for DriverConfig {

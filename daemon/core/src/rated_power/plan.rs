@@ -135,7 +135,8 @@ impl TestPlan {
             dt_s,
         )?;
         let model = Controller::vehicle_model(&vehicle, controller.chassis());
-        let before = Driver::from_config(driver, model, tolerance)?;
+        // The initial speed is held exactly, not gently as at cruise.
+        let before = Driver::from_config(&driver.without_cruise(), model, tolerance)?;
         controller.set_driver(Driver::FullLoad(FullLoadDriver::new(
             before,
             self.full_load_from_s,

@@ -17,6 +17,12 @@ pub const MINICYCLE_BOUNDARIES_S: [f64; 13] = [
     1.0, 48.0, 139.0, 218.0, 243.0, 282.0, 306.0, 347.0, 653.0, 740.0, 900.0, 1176.0, 1800.0,
 ];
 
+/// Shortest stretch of steady cruise, s ([`Schedule::steady_cruise`]).
+pub const CRUISE_MIN_S: f64 = 10.0;
+
+/// Largest span of the target over 10 s at steady cruise, m/s: 0.05 m/s² × 10 s.
+pub const CRUISE_RANGE_MPS: f64 = 0.5;
+
 /// Target of the schedule at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Target {
@@ -193,6 +199,55 @@ impl Schedule {
         (lo, hi)
     }
 
+    /// Mean target speed over [t0, t1] (t0 < t1), m/s: the exact integral of the
+    /// piecewise-linear speed (the trapezoids between the ends and the knots inside) over the
+    /// window's length.
+    pub fn mean_speed_mps(&self, t0: f64, t1: f64) -> f64 {
+        let first = self.time_s.partition_point(|&t| t <= t0);
+        let inside = self.time_s[first..]
+            .iter()
+            .zip(&self.speed_mps[first..])
+            .take_while(|(&t, _)| t < t1)
+            .map(|(&t, &v)| (t, v));
+        let mut last = (t0, self.target(t0).speed_mps);
+        let mut area = 0.0;
+        for (t, v) in inside.chain([(t1, self.target(t1).speed_mps)]) {
+            area += 0.5 * (last.1 + v) * (t - last.0);
+            last = (t, v);
+        }
+        area / (t1 - t0)
+    }
+
+    /// The stretches of steady cruise, [start, end] in s: at least [`CRUISE_MIN_S`] on the 1 s
+    /// grid from the start where the target, above 1 m/s, spans at most
+    /// [`CRUISE_RANGE_MPS`] over [t − 5 s, t + 5 s] (a mean acceleration below 0.05 m/s²
+    /// across any part of the window). Where the driver should hold the pedal (report ch.
+    /// 10.2); [`crate::driver::PedalActivity`] counts its activity there.
+    pub fn steady_cruise(&self) -> Vec<(f64, f64)> {
+        let start = self.start_time_s();
+        let steps = self.duration_s().floor() as usize;
+        let at_cruise = |k: usize| {
+            let t = start + k as f64;
+            let (lo, hi) = self.speed_range_mps(t - 5.0, t + 5.0);
+            lo > 1.0 && hi - lo <= CRUISE_RANGE_MPS
+        };
+        let mut stretches = Vec::new();
+        let mut first = None;
+        for k in 0..=steps + 1 {
+            match (first, k <= steps && at_cruise(k)) {
+                (None, true) => first = Some(k),
+                (Some(a), false) => {
+                    if (k - 1 - a) as f64 >= CRUISE_MIN_S {
+                        stretches.push((start + a as f64, start + (k - 1) as f64));
+                    }
+                    first = None;
+                }
+                _ => {}
+            }
+        }
+        stretches
+    }
+
     /// Distance of the target trace, m (exact for the piecewise-linear speed).
     pub fn distance_m(&self) -> f64 {
         self.time_s
@@ -207,6 +262,51 @@ impl Schedule {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn steady_cruise_is_10_s_or_more_within_half_a_metre_per_second() {
+        // Standing 0..20 s, up to 20 m/s by 40 s, 20 m/s ± 0.1 (jitter) to 100 s, down.
+        let speed: Vec<f64> = (0..=130)
+            .map(|t| match t {
+                0..=20 => 0.0,
+                21..=40 => (t - 20) as f64,
+                41..=100 => 20.0 + if t % 2 == 0 { 0.1 } else { -0.1 },
+                _ => (20.0 - (t - 100) as f64).max(0.0),
+            })
+            .collect();
+        let s = Schedule::new(
+            "c",
+            (0..=130).map(f64::from).collect(),
+            speed,
+            vec![0.0; 131],
+        )
+        .unwrap();
+        // From 5 s after the ramp's end to 5 s before the fall: 45..95 s (a standstill is no
+        // cruise).
+        assert_eq!(s.steady_cruise(), vec![(45.0, 95.0)]);
+        // Too short a stretch is none.
+        let short = Schedule::new(
+            "s",
+            vec![0.0, 10.0, 28.0, 40.0],
+            vec![0.0, 20.0, 20.0, 0.0],
+            vec![0.0; 4],
+        )
+        .unwrap();
+        assert_eq!(short.steady_cruise(), vec![]);
+    }
+
+    #[test]
+    fn the_mean_speed_is_the_integral_over_the_window() {
+        // 0 -> 2 m/s over 1 s, then 2 m/s to 3 s.
+        let s = sample();
+        assert!((s.mean_speed_mps(0.0, 3.0) - s.distance_m() / 3.0).abs() < 1e-12);
+        // 0.5..1.5 s: 0.5·(1 + 2)·0.5 + 2·0.5 = 1.75 m over 1 s.
+        assert!((s.mean_speed_mps(0.5, 1.5) - 1.75).abs() < 1e-12);
+        // Within one segment: the mid-point speed; outside the schedule: the end values.
+        assert!((s.mean_speed_mps(0.25, 0.75) - 1.0).abs() < 1e-12);
+        assert!((s.mean_speed_mps(3.0, 5.0) - 2.0).abs() < 1e-12);
+        assert!((s.mean_speed_mps(-2.0, 0.0)).abs() < 1e-12);
+    }
 
     fn sample() -> Schedule {
         Schedule::new(
