@@ -1,9 +1,10 @@
 //! Shared parts of the integration tests: the shipped bed configurations, the C-WTVC
 //! controller the tests drive, its recording metadata, and [`pair`], the harness that runs
 //! both real-time tick state machines over a simulated link on a mock clock; [`lockstep_pair`],
-//! the lock-step bed's state machine against simulated daemons, alike; [`runs`], the short runs
-//! of the fault-injection tests.
+//! the lock-step bed's state machine against simulated daemons, alike; [`clock`], their mock
+//! clock; [`runs`], the short runs of the fault-injection tests.
 
+pub mod clock;
 pub mod lockstep_pair;
 pub mod pair;
 pub mod runs;

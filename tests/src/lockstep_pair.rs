@@ -13,13 +13,13 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
+use crate::clock::{MockClock, MockHandle};
 use bed_sim::lockstep::{Decision, Input, LockstepBed, Now};
 use bed_sim::BedConfig;
 use ptb_protocol::{
     decode, encode, DecodeError, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
     SetpointMode,
 };
-use ptbd_rt::{Clock, MockClock, MockHandle};
 
 use crate::pair::{InFlight, Wire, WireKey};
 

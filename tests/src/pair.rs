@@ -17,6 +17,7 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
+use crate::clock::{MockClock, MockHandle};
 use bed_sim::realtime::{
     accept, Admission, BedLoop, BedTick, BedTickInput, Binding, DaemonToken, OfRun, RealtimeOptions,
 };
@@ -29,7 +30,6 @@ use ptbd_core::fault::Alert;
 use ptbd_core::realtime::{
     LoopCore, LoopEnd, LoopPolicy, RealtimeOptions as LoopOptions, StopRequest, TickInput,
 };
-use ptbd_rt::{Clock, MockClock, MockHandle};
 
 /// The daemon's run id in every Pair.
 pub const RUN_ID: u64 = 1_765_000_000_001;

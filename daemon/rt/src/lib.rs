@@ -1,8 +1,8 @@
 //! ptbd-rt: what a real-time loop thread needs around a pure tick state machine, shared by the
 //! ptbd daemon and the bed simulator.
 //!
-//! - [`clock`]: the [`Clock`] trait; [`MonotonicClock`] (`CLOCK_MONOTONIC`) for the shells and
-//!   [`MockClock`], whose [`MockHandle`] alone moves time, for tests and replay.
+//! - [`clock`]: [`monotonic_ns`] (`CLOCK_MONOTONIC`), the shells' time (the pure state
+//!   machines take time as data; the test harness has its own mock clock).
 //! - [`timer`]: [`PeriodTimer`], absolute deadlines (`start + k·period`) with
 //!   `clock_nanosleep(TIMER_ABSTIME)` and a short spin, so a late tick never shifts the next.
 //! - [`thread`]: best-effort real-time setup of the calling thread (SCHED_FIFO, pinning,
@@ -23,7 +23,7 @@ pub mod thread;
 pub mod timer;
 mod words;
 
-pub use clock::{monotonic_ns, Clock, MockClock, MockHandle, MonotonicClock};
+pub use clock::monotonic_ns;
 pub use hand_off::{HandOff, Turn};
 pub use seqlock::{Newest, Read, Words};
 pub use thread::{setup_current_thread, RtSetup};
