@@ -49,15 +49,36 @@ fn bed_sim(bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
 
 /// A bed-sim process of the shipped bed configuration `config`.
 fn bed_sim_of(config: &str, bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
-    Proc(
+    // The bed also connects to a watcher of the test's own, which sees its token (peers do
+    // not route another peer's tokens on), and is returned once it does.
+    let watch = ptb_zenoh::loopback_endpoint().unwrap();
+    let watcher = ptb_zenoh::open(&ZenohConfig::listening(vec![watch.clone()])).unwrap();
+    let process = Proc(
         Command::new(bed_sim_binary())
             .args(["--config", &format!("{CONFIGS}/bed-sim/{config}")])
-            .args(["--bed-id", bed, "--connect", endpoint])
+            .args(["--bed-id", bed, "--connect", endpoint, "--connect", &watch])
             .args(extra)
             .stderr(Stdio::null())
             .spawn()
             .unwrap(),
-    )
+    );
+    let key = ptb_protocol::keys::bed_liveliness(bed);
+    ptb_zenoh::liveliness::wait_for(&watcher, &key, Duration::from_secs(20))
+        .unwrap_or_else(|e| panic!("bed-sim never came up: {e}"));
+    process
+}
+
+/// Waits (20 s at most) until something listens on `endpoint` (`tcp/127.0.0.1:PORT`).
+fn listening(endpoint: &str) {
+    let address = endpoint.trim_start_matches("tcp/");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(address).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "nothing listens on {endpoint} after 20 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// `ptbd ctl` for `bed` at `endpoint`.
@@ -236,7 +257,6 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
     let mut line = String::new();
     std::io::BufRead::read_line(&mut out, &mut line).unwrap();
     assert_eq!(line.trim(), r#"{"subscribed":11}"#, "{line}");
-    std::thread::sleep(Duration::from_secs(2));
     let test = test_config(&dir, "short", SCHEDULE, 100.0);
     let result = load_arm_start_wait(bed, &endpoint, &test);
     assert_eq!(result["valid"], true, "{result}");
@@ -422,13 +442,12 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
 
     // A bed that is not ready: refused on NOT_READY.
     let not_ready = bed_sim(bed, &endpoint, &["--not-ready"]);
-    std::thread::sleep(Duration::from_secs(2));
     refused(&ctl(bed, &endpoint, &["arm"]), "bed status: NOT_READY");
     drop(not_ready);
+    // The service sees the bed's token go within its liveliness lease.
     std::thread::sleep(Duration::from_secs(1));
 
     let _bed = bed_sim(bed, &endpoint, &[]);
-    std::thread::sleep(Duration::from_secs(2));
     let mut results = Vec::new();
     for run in 0..2 {
         if run > 0 {
@@ -654,7 +673,7 @@ fn a_lockstep_service_determines_the_rated_power_as_ptbd_rated_power_does() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    listening(&own);
     let _other = bed_sim_of("conventional.toml", "ignored", &own, &[]);
     let o = cli.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -674,7 +693,6 @@ fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
     let mut service = serve(&dir, bed, &endpoint, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &[]);
-    std::thread::sleep(Duration::from_secs(2));
     // The whole C-WTVC: far longer than the test waits.
     let test = dir.join("cwtvc.toml");
     std::fs::write(
@@ -731,7 +749,6 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let rt = ["--clock", "realtime", "--setpoint-timeout-s", "0.5"];
     let mut bed_process = bed_sim(bed, &endpoint, &rt);
-    std::thread::sleep(Duration::from_secs(2));
     let test = test_config(&dir, "rt", SCHEDULE, 1000.0);
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
     ok(&ctl(bed, &endpoint, &["arm"]));
@@ -786,7 +803,6 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     std::fs::write(&sequence, text).unwrap();
     // A bed that comes back is not resumed.
     let _again = bed_sim(bed, &endpoint, &rt);
-    std::thread::sleep(Duration::from_secs(2));
     refused(
         &ctl(bed, &endpoint, &["start"]),
         "`reset`, `load` and `arm`",
@@ -965,7 +981,6 @@ fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
         &endpoint,
         &["--clock", "realtime", "--setpoint-timeout-s", "0.5"],
     );
-    std::thread::sleep(Duration::from_secs(2));
     let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n5,0,0\n20,50,0\n35,0,0\n";
     let test = test_config(&dir, "jitter", schedule, 1000.0);
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
@@ -1025,7 +1040,6 @@ fn a_schedule_ending_at_speed_ramps_down_and_finishes() {
     let mut service = serve(&dir, bed, &endpoint, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &[]);
-    std::thread::sleep(Duration::from_secs(2));
     // 40 s that end at 50 km/h.
     let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,50,0\n40,50,0\n";
     let test = test_config(&dir, "at-speed", schedule, 100.0);
