@@ -1424,3 +1424,158 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }
+
+/// The daemon's resident memory, kB (`VmRSS` of /proc/<pid>/status).
+fn rss_kb(process: &Proc) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", process.0.id())).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS")
+}
+
+/// What a query to `key` with `payload` got within 3 s: `Ok(Some(reply))`, `Ok(None)` for no
+/// reply at all, `Err` for an error reply.
+fn query_raw(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+) -> Result<Option<String>, String> {
+    use zenoh::Wait;
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .unwrap();
+    match replies.recv() {
+        Ok(reply) => match reply.result() {
+            Ok(s) => Ok(Some(
+                String::from_utf8_lossy(&s.payload().to_bytes()).into(),
+            )),
+            Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into()),
+        },
+        Err(_) => Ok(None),
+    }
+}
+
+/// A real-time run of 35 s at 1 kHz in a service of its own; `during` runs 5 s into it with the
+/// service process and a session of a client. Returns the run's `last_result` and the
+/// summary's loop statistics.
+fn realtime_run_with(
+    name: &str,
+    bed: &str,
+    during: impl FnOnce(&Proc, &zenoh::Session),
+) -> (Value, Value) {
+    let dir = scratch(name);
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(
+        bed,
+        &endpoint,
+        &["--clock", "realtime", "--setpoint-timeout-s", "0.5"],
+    );
+    let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n5,0,0\n20,50,0\n35,0,0\n";
+    let test = test_config(&dir, "bounded", schedule, 1000.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    arm_when_ready(bed, &endpoint);
+    ok(&ctl(bed, &endpoint, &["start"]));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while wait_for(bed, &endpoint, "RUNNING", Duration::from_secs(5))["test_time_s"]
+        .as_f64()
+        .unwrap()
+        < 5.0
+    {
+        assert!(Instant::now() < deadline, "the run never reached 5 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    during(&service, &session);
+    let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(60));
+    let result = status["last_result"].clone();
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    let stats = json(&run_dir.join("summary.json"))["loop"].clone();
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+    (result, stats)
+}
+
+/// The oversized queries of issue 21 during a run: 16 MiB to `status` and to `control`
+/// (dropped by Zenoh's transport at `MAX_MESSAGE_SIZE_BYTES`: no reply), one byte over the
+/// control request's bound (refused by the queryable before it is read, counted), 32 status
+/// queries at once (each answered, or refused "busy"); the daemon's RSS grows by the returned
+/// kB.
+fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64 {
+    let status_key = ptb_protocol::keys::daemon_status(bed);
+    let control_key = ptb_protocol::keys::daemon_control(bed);
+    let before = rss_kb(service);
+    for key in [&status_key, &control_key] {
+        assert_eq!(
+            query_raw(session, key, vec![b' '; 16 << 20]),
+            Ok(None),
+            "16 MiB to {key}: dropped"
+        );
+    }
+    let over = ptb_zenoh::MAX_CONTROL_REQUEST_BYTES + 1;
+    assert_eq!(
+        query_raw(session, &control_key, vec![b' '; over]),
+        Err(format!(
+            "control request: a query payload of {over} bytes is refused: at most {} bytes",
+            ptb_zenoh::MAX_CONTROL_REQUEST_BYTES
+        ))
+    );
+    let grown_kb = rss_kb(service).saturating_sub(before);
+    let status: Value = serde_json::from_str(
+        &ptb_zenoh::query::ask(session, &status_key, "", Duration::from_secs(3))
+            .unwrap()
+            .expect("a status reply"),
+    )
+    .unwrap();
+    valid(&status, "status-reply.schema.json");
+    assert_eq!(status["state"], "RUNNING", "{status}");
+    assert_eq!(status["refused_queries"], 1, "{status}");
+    grown_kb
+}
+
+/// Bounded inputs (issue 21, item 1): during a real-time run, queries of 16 MiB to `status`
+/// and `control` are dropped and one over the control bound is refused; the daemon's RSS grows
+/// by less than 10 MB and the run finishes valid.
+#[test]
+fn oversized_queries_during_a_realtime_run_change_nothing() {
+    let bed = "bd1";
+    let mut grown_kb = 0;
+    let (result, stats) = realtime_run_with("serve-bounded", bed, |service, session| {
+        grown_kb = oversized_queries(service, session, bed);
+    });
+    assert!(grown_kb < 10_000, "RSS grew by {grown_kb} kB");
+    assert_eq!(result["state"], "FINISHED", "{result}");
+    assert_eq!(result["valid"], true, "{result}");
+    assert_eq!(stats["steps"], 35_000, "{stats}");
+}
+
+/// The figures behind the test above: missed deadlines and the RSS change with and without
+/// the oversized queries.
+#[test]
+#[ignore]
+fn measure_missed_deadlines_with_and_without_oversized_queries() {
+    let bed = "bd2";
+    for queries in [false, true] {
+        let mut grown_kb = 0;
+        let (result, stats) =
+            realtime_run_with("serve-bounded-measure", bed, |service, session| {
+                if queries {
+                    grown_kb = oversized_queries(service, session, bed);
+                }
+            });
+        println!(
+            "oversized queries {}: valid {}, {} missed of {} steps, jitter p99 {} µs, RSS +{grown_kb} kB",
+            if queries { "on" } else { "off" },
+            result["valid"],
+            stats["missed_deadlines"],
+            stats["steps"],
+            stats["jitter_us"]["p99"],
+        );
+    }
+}

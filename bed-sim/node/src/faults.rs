@@ -81,7 +81,13 @@ impl FaultEdge {
     pub(crate) fn declare(self: &Arc<Self>, session: &Session) -> Result<Queryable<()>, String> {
         let edge = Arc::clone(self);
         ptb_zenoh::query::queryable(session, &fault_key(&self.bed_id), move |query| {
-            let reply = edge.inject(&ptb_zenoh::query::payload_text(&query));
+            let reply = match ptb_zenoh::query::payload_text(&query, ptb_zenoh::MAX_BED_QUERY_BYTES)
+            {
+                Ok(json) => edge.inject(&json),
+                Err(e) => {
+                    serde_json::json!({"ok": false, "error": format!("fault: {e}")}).to_string()
+                }
+            };
             if let Err(e) = ptb_zenoh::query::reply(&query, &reply) {
                 tracing::warn!(bed_id = edge.bed_id, "cannot reply to a fault query: {e}");
             }

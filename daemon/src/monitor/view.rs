@@ -276,6 +276,7 @@ mod tests {
             test_time_s: 0.0,
             last_result: None,
             estop_latched: false,
+            refused_queries: 0,
             alarms: alarms.to_vec(),
             warnings: vec![Alert::new(
                 "limit_measured_torque",

@@ -111,4 +111,8 @@ pub struct StatusReply {
     pub alarms: Vec<Alert>,
     /// Warnings of the current (or last) run, newest last.
     pub warnings: Vec<Alert>,
+    /// Queries the service refused before reading them since it started: larger than
+    /// `ptb_zenoh::MAX_CONTROL_REQUEST_BYTES`, or its queue full ("busy").
+    #[serde(default)]
+    pub refused_queries: u64,
 }

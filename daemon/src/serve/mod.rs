@@ -17,8 +17,8 @@ pub mod config;
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -67,10 +67,40 @@ fn keep_newest(list: &mut Vec<Alert>, alert: Alert) {
     }
 }
 
-/// A query handed from Zenoh's callback to the service thread.
+/// Queries waiting for the service thread (a poller at 50 Hz and a few commands: it answers
+/// each within a millisecond); a full queue answers "busy" at once.
+const QUERY_QUEUE: usize = 16;
+
+/// A query handed from Zenoh's callback to the service thread: a control request with its
+/// text (at most [`ptb_zenoh::MAX_CONTROL_REQUEST_BYTES`]), or a status query (its payload
+/// never read).
 enum Request {
-    Control(Query),
+    Control(Query, String),
     Status(Query),
+}
+
+/// The queries the service refused before reading them (oversized, or the queue full).
+#[derive(Default)]
+struct Refused(AtomicU64);
+
+impl Refused {
+    /// Answers `query` with the error `why` and counts it.
+    fn refuse(&self, query: &Query, why: &str) {
+        self.0.fetch_add(1, Ordering::Relaxed);
+        tracing::debug!(key = %query.key_expr(), "query refused: {why}");
+        let _ = ptb_zenoh::query::reply_err(query, why);
+    }
+
+    /// Hands `request` to the service thread, or answers "busy" when its queue is full.
+    fn hand_on(&self, queue: &SyncSender<Request>, request: Request) {
+        if let Err(TrySendError::Full(r)) = queue.try_send(request) {
+            let (Request::Control(q, _) | Request::Status(q)) = &r;
+            self.refuse(
+                q,
+                &format!("busy: {QUERY_QUEUE} queries are waiting for the service; ask again"),
+            );
+        }
+    }
 }
 
 /// The bed as the service watches it in every state.
@@ -216,6 +246,8 @@ struct Service {
     /// Where the run's loop sends its faults, warnings and states, and where they arrive.
     events_rx: Receiver<Event>,
     events_tx: SyncSender<Event>,
+    /// Queries refused before they were read.
+    refused: Arc<Refused>,
 }
 
 /// Runs the service until `stop` is set (then: a running test's controlled stop, its
@@ -268,18 +300,26 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         })
         .map_err(e)?
     };
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = mpsc::sync_channel(QUERY_QUEUE);
+    let refused = Arc::new(Refused::default());
     let _control = {
-        let tx = tx.clone();
+        let (tx, refused) = (tx.clone(), refused.clone());
         ptb_zenoh::query::queryable(&session, &keys::daemon_control(&bed_id), move |q| {
-            let _ = tx.send(Request::Control(q));
+            match ptb_zenoh::query::payload_text(&q, ptb_zenoh::MAX_CONTROL_REQUEST_BYTES) {
+                Ok(text) => refused.hand_on(&tx, Request::Control(q, text)),
+                Err(e) => refused.refuse(&q, &format!("control request: {e}")),
+            }
         })
         .map_err(e)?
     };
-    let _status = ptb_zenoh::query::queryable(&session, &keys::daemon_status(&bed_id), move |q| {
-        let _ = tx.send(Request::Status(q));
-    })
-    .map_err(e)?;
+    // A status query's payload is never read.
+    let _status = {
+        let refused = refused.clone();
+        ptb_zenoh::query::queryable(&session, &keys::daemon_status(&bed_id), move |q| {
+            refused.hand_on(&tx, Request::Status(q))
+        })
+        .map_err(e)?
+    };
     let (events_tx, events_rx) = mpsc::sync_channel(EVENT_QUEUE);
     let mut service = Service {
         state: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
@@ -303,6 +343,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         probe_sequence: 0,
         shutting_down: false,
         live: live.as_ref().map(Live::feed),
+        refused,
     };
     tracing::info!(
         bed = bed_id,
@@ -325,8 +366,8 @@ impl Service {
         let mut stopping = false;
         loop {
             match rx.recv_timeout(next_state.saturating_duration_since(Instant::now())) {
-                Ok(Request::Control(q)) => {
-                    let reply = self.control(&ptb_zenoh::query::payload_text(&q));
+                Ok(Request::Control(q, text)) => {
+                    let reply = self.control(&text);
                     self.answer(&q, &reply);
                 }
                 Ok(Request::Status(q)) => {
@@ -873,6 +914,7 @@ impl Service {
             estop_latched: self.machine.estop_latched(),
             alarms: self.alarms.clone(),
             warnings: self.warnings.clone(),
+            refused_queries: self.refused.0.load(Ordering::Relaxed),
         }
     }
 }

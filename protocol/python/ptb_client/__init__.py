@@ -6,7 +6,7 @@
 - ``python -m ptb_client.example_bed``: a minimal lock-step bed to start a bed adapter from.
 """
 
-from .client import Client, NoAnswer, session_config
+from .client import Client, NoAnswer, Refused, session_config
 from .messages import DecodeError, decode, encode, payload_size
 
-__all__ = ["Client", "NoAnswer", "session_config", "DecodeError", "decode", "encode", "payload_size"]
+__all__ = ["Client", "NoAnswer", "Refused", "session_config", "DecodeError", "decode", "encode", "payload_size"]

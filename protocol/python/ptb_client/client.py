@@ -23,13 +23,24 @@ class NoAnswer(RuntimeError):
     """No daemon answered a query in time."""
 
 
+class Refused(RuntimeError):
+    """The daemon refused a query before reading it (too large, or its queue full: "busy");
+    the message is its error reply (docs/protocol.md section 8)."""
+
+
+#: The largest message a session receives, bytes: ptb_zenoh::MAX_MESSAGE_SIZE_BYTES
+#: (protocol/zenoh/src/limits.rs, where the figure is derived).
+MAX_MESSAGE_SIZE_BYTES = 1 << 20
+
+
 def session_config(
     connect: Optional[Iterable[str]] = None,
     listen: Optional[Iterable[str]] = None,
     config_file: Optional[Path] = None,
 ) -> zenoh.Config:
     """As ptbd opens its sessions: a Zenoh JSON5 file (configs/zenoh/) with the endpoints given
-    over it, or a peer without multicast scouting on the endpoints (default: the daemon's)."""
+    over it, or a peer without multicast scouting on the endpoints (default: the daemon's);
+    either way receiving no message over :data:`MAX_MESSAGE_SIZE_BYTES`."""
     if config_file is not None:
         config = zenoh.Config.from_file(str(config_file))
     else:
@@ -42,6 +53,7 @@ def session_config(
         config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     if listen is not None:
         config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_SIZE_BYTES))
     return config
 
 
@@ -89,11 +101,13 @@ class Client:
         return subscriber
 
     def ask(self, key: str, payload: str) -> Optional[Dict[str, Any]]:
-        """The first reply to a query on ``key``, parsed as JSON; ``None`` when none came."""
+        """The first reply to a query on ``key``, parsed as JSON; ``None`` when none came;
+        :class:`Refused` for an error reply."""
         replies = self.session.get(key, payload=payload, timeout=self.reply_timeout_s)
         for reply in replies:
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_string())
+            raise Refused(f"{key} refused the query: {reply.err.payload.to_string()}")
         return None
 
     def status(self, bed_id: str) -> Dict[str, Any]:

@@ -2,11 +2,18 @@
 //! scouting, so nothing leaves the endpoints a lab configures (tests use 127.0.0.1 with ports of
 //! their own, so they run in parallel). With one (`config = "daemon.json5"`): Zenoh's own JSON5
 //! configuration (mode, authentication, TLS, ...), with the section's endpoints put over it.
+//! Either way the session receives no message larger than [`MAX_MESSAGE_SIZE_BYTES`]
+//! (`transport/link/rx/max_message_size`, put over what a file says).
 
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use zenoh::{Config, Session, Wait};
+
+use crate::MAX_MESSAGE_SIZE_BYTES;
+
+/// Where Zenoh's configuration bounds the size of a received message.
+pub const MAX_MESSAGE_SIZE_KEY: &str = "transport/link/rx/max_message_size";
 
 /// The daemon's endpoint when a section names none and no Zenoh file.
 const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
@@ -102,7 +109,7 @@ impl ZenohConfig {
 }
 
 /// The Zenoh configuration of a [`ZenohConfig`]: the file's (or a scouting-free peer's), with
-/// the section's endpoints over it.
+/// the section's endpoints and [`MAX_MESSAGE_SIZE_BYTES`] over it.
 pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
     let mut config = match &zenoh.config {
         Some(file) => Config::from_file(file)
@@ -120,6 +127,10 @@ pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
             config
         }
     };
+    let max = MAX_MESSAGE_SIZE_BYTES.to_string();
+    config
+        .insert_json5(MAX_MESSAGE_SIZE_KEY, &max)
+        .map_err(|e| format!("zenoh {MAX_MESSAGE_SIZE_KEY} = {max}: {e}"))?;
     let list = |v: &[String]| {
         let quoted: Vec<String> = v.iter().map(|s| format!("{s:?}")).collect();
         format!("[{}]", quoted.join(","))
@@ -179,7 +190,38 @@ mod tests {
             .contains("at least one endpoint"));
         let endpoint = loopback_endpoint().unwrap();
         assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
-        assert!(ZenohConfig::connecting(vec![endpoint]).validate().is_ok());
+        assert!(ZenohConfig::connecting(vec![endpoint.clone()])
+            .validate()
+            .is_ok());
+        let config = session_config(&ZenohConfig::connecting(vec![endpoint])).unwrap();
+        assert_eq!(
+            config.get_json(MAX_MESSAGE_SIZE_KEY).unwrap(),
+            "1048576",
+            "a session without a file receives at most 1 MiB"
+        );
+    }
+
+    #[test]
+    fn every_shipped_zenoh_config_states_the_message_size_bound() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/zenoh");
+        let mut files = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json5") {
+                let config = Config::from_file(&path).unwrap();
+                assert_eq!(
+                    config.get_json(MAX_MESSAGE_SIZE_KEY).unwrap(),
+                    MAX_MESSAGE_SIZE_BYTES.to_string(),
+                    "{}",
+                    path.display()
+                );
+                files += 1;
+            }
+        }
+        assert!(
+            files >= 5,
+            "router, daemon, bed, operator, monitor: {files} files"
+        );
     }
 
     #[test]
@@ -207,6 +249,11 @@ mod tests {
         assert_eq!(
             config.get_json("connect/endpoints").unwrap(),
             r#"["tcp/127.0.0.1:7001"]"#
+        );
+        // The file's own bound (Zenoh's default of 1 GiB here) gives way to the protocol's.
+        assert_eq!(
+            config.get_json(MAX_MESSAGE_SIZE_KEY).unwrap(),
+            MAX_MESSAGE_SIZE_BYTES.to_string()
         );
         let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
         assert!(missing.validate().unwrap_err().contains("zenoh.config"));

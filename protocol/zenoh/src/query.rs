@@ -1,5 +1,8 @@
 //! Queries and queryables: the low-rate, language-neutral JSON API of `ptbd serve` (control and
-//! status). The service answers on its own thread, never the control loop's.
+//! status). The service answers on its own thread, never the control loop's. A queryable reads
+//! a payload only through [`payload_text`], which refuses one above the queryable's bound
+//! before it copies it; a refusal, or a service too busy to take the query, is an error reply
+//! ([`reply_err`]), which [`ask`] returns as an error.
 
 use std::time::Duration;
 
@@ -19,12 +22,38 @@ pub fn queryable(
         .wait()
 }
 
-/// The query's payload as text (empty when it has none; invalid UTF-8 replaced).
-pub fn payload_text(query: &Query) -> String {
-    query
-        .payload()
-        .map(|p| String::from_utf8_lossy(&p.to_bytes()).into_owned())
-        .unwrap_or_default()
+/// A payload larger than its queryable reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Oversized {
+    /// The payload's size, bytes.
+    pub len: usize,
+    /// The queryable's bound, bytes.
+    pub max: usize,
+}
+
+impl std::fmt::Display for Oversized {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "a query payload of {} bytes is refused: at most {} bytes",
+            self.len, self.max
+        )
+    }
+}
+
+/// The query's payload as text (empty when it has none; invalid UTF-8 replaced), if it has at
+/// most `max_bytes`: the size is checked before the payload is copied.
+pub fn payload_text(query: &Query, max_bytes: usize) -> Result<String, Oversized> {
+    let Some(payload) = query.payload() else {
+        return Ok(String::new());
+    };
+    if payload.len() > max_bytes {
+        return Err(Oversized {
+            len: payload.len(),
+            max: max_bytes,
+        });
+    }
+    Ok(String::from_utf8_lossy(&payload.to_bytes()).into_owned())
 }
 
 /// Replies `text` to `query` on the query's own key.
@@ -32,8 +61,15 @@ pub fn reply(query: &Query, text: &str) -> zenoh::Result<()> {
     query.reply(query.key_expr().clone(), text).wait()
 }
 
+/// Replies to `query` with an error (a refused payload, a busy service): `ask` returns it as an
+/// error.
+pub fn reply_err(query: &Query, text: &str) -> zenoh::Result<()> {
+    query.reply_err(text).wait()
+}
+
 /// Sends `payload` to the queryable `key` and returns the first reply's text; `None` when no
-/// queryable answered within `timeout`.
+/// queryable answered within `timeout`; an error reply ([`reply_err`]) is an error naming the
+/// key.
 pub fn ask(
     session: &Session,
     key: &str,
@@ -46,12 +82,16 @@ pub fn ask(
         .timeout(timeout)
         .wait()
         .map_err(|e| e.to_string())?;
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result() {
-            return Ok(Some(
+    if let Ok(reply) = replies.recv() {
+        return match reply.result() {
+            Ok(sample) => Ok(Some(
                 String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned(),
-            ));
-        }
+            )),
+            Err(e) => Err(format!(
+                "{key} refused the query: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            )),
+        };
     }
     Ok(None)
 }
