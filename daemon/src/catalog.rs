@@ -91,10 +91,21 @@ fn with_minicycle(trace: &Schedule, rated_power_kw: f64) -> Result<Resolved, Sch
     })
 }
 
+/// Largest schedule file read, bytes: 16 MiB (the complete WHVC table at 1 Hz has 60 kB; a
+/// 10 Hz trace of a day, 8 MB).
+pub const MAX_SCHEDULE_BYTES: u64 = 16 << 20;
+
+/// The schedule names that are not files.
+const NAMES: [&str; 4] = ["default", "cwtvc", "whvc", "whvc-931-1800"];
+
+/// Whether `spec` names a file (anything but the names of the module doc).
+pub fn is_file(spec: &str) -> bool {
+    !NAMES.contains(&spec)
+}
+
 fn read(path: &Path) -> Result<String, ScheduleError> {
-    std::fs::read_to_string(path).map_err(|e| {
-        ScheduleError::new(format!("cannot read schedule file {}: {e}", path.display()))
-    })
+    crate::input_file::read_regular(path, MAX_SCHEDULE_BYTES)
+        .map_err(|e| ScheduleError::new(format!("schedule file: {e}")))
 }
 
 /// Resolves a schedule name or file (see the module doc).

@@ -224,11 +224,32 @@ impl RunConfig {
         Ok(config)
     }
 
+    /// [`Self::parse`] for the text of a file a request named (`ptbd serve`'s `load`): a
+    /// syntax error says where (line and column) and what, never quotes the text around it.
+    pub fn parse_named_file(text: &str, source: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text).map_err(|e| {
+            let at = e.span().map_or(String::new(), |span| {
+                let before = &text.as_bytes()[..span.start.min(text.len())];
+                let line = before.iter().filter(|b| **b == b'\n').count() + 1;
+                let column = before.iter().rev().take_while(|b| **b != b'\n').count() + 1;
+                format!(" at line {line}, column {column}")
+            });
+            ConfigError(format!(
+                "{source}: not a valid test configuration{at}: {}",
+                e.message().trim_end()
+            ))
+        })?;
+        config
+            .validate()
+            .map_err(|e| ConfigError(format!("{source}: {e}")))?;
+        Ok(config)
+    }
+
     /// Reads, parses and checks a file; a relative `bed.sim_config` is resolved against the
     /// file's directory.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError(format!("cannot read {}: {e}", path.display())))?;
+        let text = crate::input_file::read_regular(path, ptb_zenoh::MAX_TEST_CONFIG_BYTES as u64)
+            .map_err(ConfigError)?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
         config
             .zenoh

@@ -15,6 +15,7 @@
 pub mod catalog;
 pub mod config;
 pub mod cycle;
+pub mod input_file;
 pub mod link;
 pub mod live;
 pub mod monitor;

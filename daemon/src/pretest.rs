@@ -85,11 +85,13 @@ impl PretestConfig {
     }
 }
 
+/// Largest `rated_power.json` read, bytes (`ptbd rated-power` writes a few kB).
+pub const MAX_RATED_POWER_RESULT_BYTES: u64 = 1 << 20;
+
 /// Reads `declared_kw` and `determined_kw` of a `rated_power.json` (its other fields are
 /// `ptbd rated-power`'s own).
 pub fn read_rated_power(path: &Path) -> Result<RatedPowerResult, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let text = crate::input_file::read_regular(path, MAX_RATED_POWER_RESULT_BYTES)?;
     let value: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
     let field = |name: &str| {

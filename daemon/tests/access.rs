@@ -180,7 +180,7 @@ impl Lab {
             &config,
             format!(
                 "[bed]\nid = {bed:?}\n[zenoh]\nconfig = {:?}\n[run]\nclock = \"lockstep\"\n\
-                 data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n",
+                 data_dir = \"data-{bed}\"\ntests_dir = \".\"\nstate_rate_hz = 20\n",
                 zenoh.to_str().unwrap()
             ),
         )

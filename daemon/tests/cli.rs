@@ -141,7 +141,7 @@ fn bad_schedule_files_exit_2_naming_line_and_rule() {
         "/nonexistent/x.csv",
     ]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("cannot read schedule file"));
+    assert!(stderr(&o).contains("schedule file: cannot read"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -100,7 +100,7 @@ fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
-             data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n\
+             data_dir = \"data-{bed}\"\ntests_dir = \".\"\nstate_rate_hz = 20\n\
              # A warning level the run crosses (the hybrid's shaft torque), far below its alarm.\n\
              [limits]\nmeasured_torque_nm = {{ warning = 1000.0, alarm = 30000.0, persistence_ms = 20.0 }}\n"
         ),

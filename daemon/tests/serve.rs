@@ -1,7 +1,8 @@
 //! `ptbd serve` as a real process, commanded with `ptbd ctl` (real processes) and raw queries,
 //! against `bed-sim` as a real process, over Zenoh on loopback: two lock-step runs in one
 //! service, identical to `ptbd run`; the refusals; SIGTERM during a run; a killed bed in real
-//! time. Every JSON reply is validated against the schemas in docs/schemas/.
+//! time; oversized queries during a real-time run and the files `load` may read (issue 21).
+//! Every JSON reply is validated against the schemas in docs/schemas/.
 
 mod common;
 
@@ -33,7 +34,7 @@ fn serve_with(dir: &Path, bed: &str, endpoint: &str, clock: &str, extra: &str) -
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
-             data_dir = \"data\"\nstate_rate_hz = 20\n\
+             data_dir = \"data\"\ntests_dir = \".\"\nstate_rate_hz = 20\n\
              # A stall of this VM (60-90 ms seen) must not fault a run; a killed bed must.\n\
              [realtime]\nmax_measurement_age_ms = 500\n{extra}"
         ),
@@ -1316,7 +1317,7 @@ fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"realtime\"\n\
-             data_dir = \"data\"\n[realtime]\nmax_measurement_age_ms = 500\n"
+             data_dir = \"data\"\ntests_dir = \".\"\n[realtime]\nmax_measurement_age_ms = 500\n"
         ),
     )
     .unwrap();
@@ -1578,4 +1579,169 @@ fn measure_missed_deadlines_with_and_without_oversized_queries() {
             stats["jitter_us"]["p99"],
         );
     }
+}
+
+/// `load` confined (issue 21, item 2): a configuration and every file it names must resolve
+/// inside `[run] tests_dir` or `cycles_dir`, be a regular file and of bounded size; every
+/// refusal names the path, the field and the rule, never the file's content, and a FIFO does
+/// not block the service.
+#[test]
+fn load_reads_only_bounded_regular_files_inside_its_directories() {
+    let dir = scratch("serve-confined");
+    let tests = dir.join("tests");
+    std::fs::create_dir_all(&tests).unwrap();
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "bd3";
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
+             data_dir = \"data\"\ntests_dir = \"tests\"\ncycles_dir = \"{CONFIGS}/cycles\"\n"
+        ),
+    )
+    .unwrap();
+    let marker = "ptbd-secret-4711";
+    let _service = Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .env("PTBD_TEST_MARKER", marker)
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let control = ptb_protocol::keys::daemon_control(bed);
+    let load = |request: Value| -> Value {
+        let text = ptb_zenoh::query::ask(
+            &session,
+            &control,
+            &request.to_string(),
+            Duration::from_secs(5),
+        )
+        .unwrap()
+        .expect("an answer within 5 s");
+        let v: Value = serde_json::from_str(&text).unwrap();
+        valid(&v, "control-reply.schema.json");
+        assert!(!text.contains(marker), "{text}");
+        v
+    };
+    let by_path = |path: &str| load(serde_json::json!({"command": "load", "config": path}));
+    let inline = |toml: &str| load(serde_json::json!({"command": "load", "config_toml": toml}));
+    let tests_c = std::fs::canonicalize(&tests).unwrap();
+    let outside = |field: &str, path: &str, to: &str| {
+        format!(
+            "{field} = {path:?} resolves to {to}: outside the directories a test may name, \
+             run.tests_dir ({}) and run.cycles_dir ({})",
+            tests_c.display(),
+            std::fs::canonicalize(format!("{CONFIGS}/cycles"))
+                .unwrap()
+                .display()
+        )
+    };
+    // Outside: the daemon's environment, a walk up, a symlink out.
+    std::os::unix::fs::symlink("/etc/passwd", tests.join("passwd.toml")).unwrap();
+    for (path, to) in [
+        ("../../../../../../etc/passwd", "/etc/passwd"),
+        ("passwd.toml", "/etc/passwd"),
+    ] {
+        let v = by_path(path);
+        assert_eq!(
+            (&v["ok"], &v["state"]),
+            (&Value::Bool(false), &Value::from("IDLE"))
+        );
+        assert_eq!(v["error"], outside("config", path, to), "{v}");
+    }
+    let v = by_path("/proc/self/environ");
+    let error = v["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("config = \"/proc/self/environ\" resolves to /proc/")
+            && error.contains("/environ: outside the directories a test may name"),
+        "{v}"
+    );
+    // Inside, but no regular file of bounded size: a FIFO (refused at once, the service goes
+    // on), a 100 MB file, a device reached through a symlink.
+    let fifo = tests.join("fifo.toml");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let asked = Instant::now();
+    assert_eq!(
+        by_path("fifo.toml")["error"],
+        format!(
+            "config: {} is a FIFO: only a regular file is read",
+            tests_c.join("fifo.toml").display()
+        )
+    );
+    assert!(asked.elapsed() < Duration::from_secs(5));
+    let big = tests.join("big.toml");
+    std::fs::File::create(&big)
+        .unwrap()
+        .set_len(100_000_000)
+        .unwrap();
+    assert_eq!(
+        by_path("big.toml")["error"],
+        format!(
+            "config: {} has 100000000 bytes: at most 262144 bytes are read",
+            tests_c.join("big.toml").display()
+        )
+    );
+    // A file that is no configuration: where, never what.
+    std::fs::write(tests.join("notes.toml"), format!("{marker} here\n")).unwrap();
+    let v = by_path("notes.toml");
+    let error = v["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("notes.toml: not a valid test configuration at line 1, column "),
+        "{v}"
+    );
+    // The files a configuration names: its schedule, its rated-power result.
+    let v = inline("rated_power_kw = 200\nschedule = \"../../../../../../etc/passwd\"\n");
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: {}",
+            outside("schedule", "../../../../../../etc/passwd", "/etc/passwd")
+        )
+    );
+    std::fs::write(tests.join("s.csv"), SCHEDULE).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", tests.join("zero.json")).unwrap();
+    let v = inline(
+        "rated_power_kw = 200\nschedule = \"s.csv\"\n[pretest]\nrated_power_result = \"zero.json\"\n",
+    );
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: {}",
+            outside("pretest.rated_power_result", "zero.json", "/dev/zero")
+        )
+    );
+    let fifo_csv = tests.join("fifo.csv");
+    let c = std::ffi::CString::new(fifo_csv.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let v = inline("rated_power_kw = 200\nschedule = \"fifo.csv\"\ncertification = false\n");
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: schedule: schedule file: {} is a FIFO: only a regular file is read",
+            tests_c.join("fifo.csv").display()
+        )
+    );
+    // What is inside loads: a test by path naming its schedule beside it, and one naming a
+    // shipped cycle.
+    std::fs::write(
+        tests.join("ok.toml"),
+        "rated_power_kw = 200\nschedule = \"s.csv\"\ncertification = false\n",
+    )
+    .unwrap();
+    let v = by_path("ok.toml");
+    assert_eq!(
+        (&v["ok"], &v["state"]),
+        (&Value::Bool(true), &Value::from("LOADED")),
+        "{v}"
+    );
+    ok(&ctl(bed, &endpoint, &["reset"]));
+    let v = inline(&format!(
+        "rated_power_kw = 200\nschedule = \"{CONFIGS}/cycles/cwtvc.csv\"\ncertification = false\n"
+    ));
+    assert_eq!(v["ok"], true, "{v}");
 }

@@ -10,6 +10,7 @@ use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, RunConfig};
+use crate::input_file::Confinement;
 
 /// The bed a service controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +49,31 @@ pub struct ServeRun {
     /// How often `daemon/state` is published, in every state, Hz.
     #[serde(default = "default_state_rate_hz")]
     pub state_rate_hz: f64,
+    /// The lab's test directory: a `load` may name only files inside it (the configuration,
+    /// its schedule, its rated-power result) or inside `cycles_dir`, after symlinks and `..`
+    /// are resolved; relative paths of an inline configuration are resolved here. `None`: a
+    /// test names no file but the cycles.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tests_dir: Option<PathBuf>,
+    /// The shipped cycles (`configs/cycles`), which a test may also name; default: `../cycles`
+    /// beside the configuration file, if that directory exists.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cycles_dir: Option<PathBuf>,
+}
+
+impl ServeRun {
+    /// The directories a `load` may name files in ([`Confinement`]); the error names the field
+    /// of one that is no directory.
+    pub fn confinement(&self) -> Result<Confinement, String> {
+        let mut roots: Vec<(&Path, &'static str)> = Vec::new();
+        if let Some(dir) = &self.tests_dir {
+            roots.push((dir, "run.tests_dir"));
+        }
+        if let Some(dir) = &self.cycles_dir {
+            roots.push((dir, "run.cycles_dir"));
+        }
+        Confinement::new(&roots)
+    }
 }
 
 fn default_clock() -> ServeClock {
@@ -211,21 +237,33 @@ impl ServeConfig {
         }
     }
 
-    /// Reads, parses and checks a file; a relative `data_dir` is resolved against the file's
-    /// directory.
+    /// Reads, parses and checks a file; a relative `data_dir`, `tests_dir` or `cycles_dir` is
+    /// resolved against the file's directory, and the last two must be directories.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| ConfigError(format!("cannot read {}: {e}", path.display())))?;
-        let mut config = Self::parse(&text, &path.display().to_string())?;
-        config
-            .zenoh
-            .resolve_against(path.parent().unwrap_or(Path::new(".")));
-        if config.run.data_dir.is_relative() {
-            config.run.data_dir = path
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(&config.run.data_dir);
+        let source = path.display().to_string();
+        let mut config = Self::parse(&text, &source)?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        config.zenoh.resolve_against(dir);
+        let run = &mut config.run;
+        for p in [
+            Some(&mut run.data_dir),
+            run.tests_dir.as_mut(),
+            run.cycles_dir.as_mut(),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if p.is_relative() {
+                *p = dir.join(&*p);
+            }
         }
+        if run.cycles_dir.is_none() {
+            run.cycles_dir = Some(dir.join("../cycles")).filter(|d| d.is_dir());
+        }
+        run.confinement()
+            .map_err(|e| ConfigError(format!("{source}: {e}")))?;
         Ok(config)
     }
 

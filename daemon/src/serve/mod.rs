@@ -39,6 +39,7 @@ use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
 use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, Procedure, RunConfig};
 use crate::cycle;
+use crate::input_file::Confinement;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
@@ -168,6 +169,25 @@ const IGNORED: [(&str, Option<&str>); 5] = [
     ("zenoh", None),
     ("realtime", None),
 ];
+
+/// Confines the files a loaded test names (its schedule, its rated-power result; relative ones
+/// resolved against `base`) to `files`: each is replaced by its canonical path, which is what
+/// the build and the pre-test checks then read ([`crate::input_file::read_regular`]: regular
+/// files of bounded size only).
+fn confine_files(
+    files: &Confinement,
+    base: Option<&Path>,
+    config: &mut RunConfig,
+) -> Result<(), String> {
+    if crate::catalog::is_file(&config.schedule) {
+        let path = files.confine(Path::new(&config.schedule), base, "schedule")?;
+        config.schedule = path.display().to_string();
+    }
+    if let Some(result) = &mut config.pretest.rated_power_result {
+        *result = files.confine(result, base, "pretest.rated_power_result")?;
+    }
+    Ok(())
+}
 
 /// The fields of `text` (TOML) that the service ignores, as `section.field`.
 fn ignored_fields(text: &str) -> Vec<String> {
@@ -567,24 +587,39 @@ impl Service {
 
     fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
         self.machine.check(Command::Load)?;
-        let (text, source) = match (&request.config, &request.config_toml) {
-            (Some(path), None) => (
-                std::fs::read_to_string(path)
-                    .map_err(|e| format!("cannot read {}: {e}", path.display()))?,
-                path.display().to_string(),
-            ),
-            (None, Some(text)) => (
-                text.clone(),
-                request
+        let files = self.config.run.confinement()?;
+        let max = ptb_zenoh::MAX_TEST_CONFIG_BYTES;
+        let (config, text, source) = match (&request.config, &request.config_toml) {
+            (Some(path), None) => {
+                let file = files.confine(path, files.base(), "config")?;
+                let text = crate::input_file::read_regular(&file, max as u64)
+                    .map_err(|e| format!("config: {e}"))?;
+                let source = path.display().to_string();
+                let mut config = RunConfig::parse_named_file(&text, &source).map_err(|e| e.0)?;
+                confine_files(&files, file.parent(), &mut config)
+                    .map_err(|e| format!("{source}: {e}"))?;
+                (config, text, source)
+            }
+            (None, Some(text)) => {
+                if text.len() > max {
+                    return Err(format!(
+                        "config_toml has {} bytes: at most {max} bytes",
+                        text.len()
+                    ));
+                }
+                let source = request
                     .source
                     .clone()
-                    .unwrap_or_else(|| "config_toml".into()),
-            ),
+                    .unwrap_or_else(|| "config_toml".into());
+                let mut config = RunConfig::parse(text, &source).map_err(|e| e.0)?;
+                confine_files(&files, files.base(), &mut config)
+                    .map_err(|e| format!("{source}: {e}"))?;
+                (config, text.clone(), source)
+            }
             _ => {
                 return Err("load takes exactly one of `config` (a path) and `config_toml`".into())
             }
         };
-        let config = RunConfig::parse(&text, &source).map_err(|e| e.0)?;
         let built = config.build().map_err(|e| format!("{source}: {e}"))?;
         self.config
             .check_test(&config, &built.controller)

@@ -17,7 +17,7 @@ def test_a_lockstep_run_commanded_and_watched_from_python(tmp_path, ptbd, bed_si
     serve = tmp_path / "serve.toml"
     serve.write_text(
         f'[bed]\nid = "{bed}"\n[zenoh]\nlisten = ["{endpoint}"]\n'
-        '[run]\nclock = "lockstep"\ndata_dir = "data"\nstate_rate_hz = 20\n'
+        '[run]\nclock = "lockstep"\ndata_dir = "data"\ntests_dir = "."\nstate_rate_hz = 20\n'
     )
     processes.start(ptbd, "serve", "--config", serve)
     with Client(connect=[endpoint]) as client:
