@@ -134,16 +134,31 @@ pub struct RecordingInfo {
     pub dropped: u64,
 }
 
-/// Writes `text` to `path` atomically: a temporary file beside it, then a rename, so a
-/// crash or a full disk leaves the old file or the new one, never half of one.
+/// Writes `text` to `path` atomically and durably: a temporary file beside it (`<name>.tmp`),
+/// synced, renamed over `path`, then the directory synced. A crash or a full disk leaves the
+/// old file or the new one, never half of one, and once this returns the new one is on the
+/// disk. Every result file goes through it (summary.json, report.json and .html, test.json,
+/// rated_power.*, family.*).
 pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, text)
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!("cannot write {}: {e}", path.display())
+    use std::io::Write;
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| {
+            f.write_all(text.as_bytes())?;
+            f.sync_all()
         })
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .and_then(|()| std::fs::File::open(dir)?.sync_all());
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("cannot write {}: {e}", path.display())
+    })
 }
 
 impl Summary {
@@ -308,5 +323,33 @@ impl fmt::Display for Summary {
                 self.invalid_reasons.join("; ")
             )
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::write_atomic;
+
+    #[test]
+    fn an_atomic_write_replaces_the_file_whole_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("ptbd-atomic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("report.html");
+        write_atomic(&path, "old").unwrap();
+        write_atomic(&path, "new").unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "new");
+        let names: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["report.html"]);
+        let missing = dir.join("nope/summary.json");
+        let e = write_atomic(&missing, "x").unwrap_err();
+        assert!(
+            e.starts_with(&format!("cannot write {}: ", missing.display())),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -150,6 +150,24 @@ fn truncated_recording_is_recovered() {
         Some(2),
         "a truncated file is not readable as it is"
     );
+    // The damaged file is the evidence: never its own copy, by its name or a link to it.
+    let link = out.join("link.mcap");
+    std::os::unix::fs::symlink(&cut, &link).unwrap();
+    for same in [&cut, &link] {
+        let o = ptbd(&[
+            "recover",
+            cut.to_str().unwrap(),
+            "--out",
+            same.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2));
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("is the recording being recovered"),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    assert_eq!(std::fs::read(&cut).unwrap(), bytes[..bytes.len() * 2 / 3]);
     let fixed = out.join("fixed.mcap");
     let (skipped, stdout) = common::recover(&cut, &fixed);
     // What the cut left of the chunk it went through is skipped, and said so.

@@ -46,8 +46,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let path = out.join("replay.json");
-        std::fs::write(&path, serde_json::to_string_pretty(&json)? + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        ptbd::summary::write_atomic(&path, &(serde_json::to_string_pretty(&json)? + "\n"))
+            .map_err(anyhow::Error::msg)?;
     }
     Ok(code)
 }

@@ -730,6 +730,35 @@ pub struct Finished {
     pub syncs: LatencyHistogram,
 }
 
+/// Sets its flag when dropped during a panic: a writer thread that panicked has failed, at once
+/// (the loop reads the flag every tick and faults), not only when the recorder is finished.
+struct FailOnPanic(Arc<AtomicBool>);
+
+impl Drop for FailOnPanic {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+/// Starts the writer thread running `write`; `failed` is set when it returns an error or
+/// panics. `None`: the thread did not start.
+fn spawn_writer(
+    failed: Arc<AtomicBool>,
+    write: impl FnOnce() -> Result<Written, String> + Send + 'static,
+) -> Option<JoinHandle<Result<Written, String>>> {
+    std::thread::Builder::new()
+        .name("ptbd-recorder".into())
+        .spawn(move || {
+            let guard = FailOnPanic(failed);
+            let result = write();
+            guard.0.store(result.is_err(), Ordering::Relaxed);
+            result
+        })
+        .ok()
+}
+
 impl Recorder {
     /// Creates `path` and starts the writer thread, chunks as [`ChunkPolicy::default`].
     pub fn start(path: &Path, meta: RunMeta, schedule: Schedule) -> Self {
@@ -742,17 +771,9 @@ impl Recorder {
         let dropped = Arc::new(AtomicU64::new(0));
         let failed = Arc::new(AtomicBool::new(false));
         let owned = path.to_path_buf();
-        let thread = {
-            let failed = failed.clone();
-            std::thread::Builder::new()
-                .name("ptbd-recorder".into())
-                .spawn(move || {
-                    let result = write_all(&owned, &meta, &schedule, policy, rx);
-                    failed.store(result.is_err(), Ordering::Relaxed);
-                    result
-                })
-                .ok()
-        };
+        let thread = spawn_writer(failed.clone(), move || {
+            write_all(&owned, &meta, &schedule, policy, rx)
+        });
         // Only here when the thread did not start: one that failed at once has said so
         // already, and storing `false` would hide it.
         if thread.is_none() {
@@ -802,5 +823,29 @@ impl Recorder {
             dropped: self.dropped.load(Ordering::Relaxed),
             syncs: written.syncs,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panic_of_the_writer_thread_is_a_failure_at_once() {
+        let failed = Arc::new(AtomicBool::new(false));
+        let (go, wait) = sync_channel::<()>(1);
+        let thread = spawn_writer(failed.clone(), move || {
+            let _ = wait.recv();
+            panic!("a bug in the writer");
+        })
+        .expect("the thread starts");
+        assert!(!failed.load(Ordering::Relaxed));
+        go.send(()).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !failed.load(Ordering::Relaxed) {
+            assert!(Instant::now() < deadline, "the panic never set `failed`");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert!(thread.join().is_err());
     }
 }

@@ -29,6 +29,19 @@ pub const RECOVERY_METADATA: &str = "ptbd.recovery";
 /// A chunk claiming more than this uncompressed is damage, not data (ptbd writes 1 MiB).
 const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
+/// The rescan's budget: the uncompressed bytes it may decode in candidates that turn out
+/// damaged, in all, are at most this many times the file's size plus [`RESCAN_EXTRA_BYTES`].
+/// Every offset costs a constant check first (opcode, length, chunk header, compression name);
+/// only a candidate that passes them all is decompressed and its CRC checked. Without a budget
+/// a crafted file of nested candidates made that quadratic in the file's size; with it
+/// `recover` takes time linear in the file's size (and in what its intact chunks hold). ptbd's
+/// chunks compress about tenfold, so a damaged real file stays far within it.
+const RESCAN_BUDGET_PER_BYTE: u64 = 16;
+/// See [`RESCAN_BUDGET_PER_BYTE`]: 64 MiB, room for a small file's damaged chunks.
+const RESCAN_EXTRA_BYTES: u64 = 64 << 20;
+/// The longest compression name a candidate chunk may carry (`zstd`, `lz4` or none).
+const MAX_COMPRESSION_NAME: usize = 16;
+
 /// A part of the damaged file that was skipped.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Skipped {
@@ -218,12 +231,39 @@ fn chunk_records(body: &[u8], uncompressed_size: u64) -> mcap::McapResult<Vec<Re
     Ok(records)
 }
 
+/// The uncompressed size a chunk record's `body` claims, if its header is consistent with the
+/// body's length: constant work, before anything is decompressed.
+fn claimed_size(body: &[u8]) -> Option<u64> {
+    let u64_at = |at: usize| Some(u64::from_le_bytes(body.get(at..at + 8)?.try_into().ok()?));
+    // start and end time, uncompressed size, CRC, compression name, compressed size
+    let uncompressed = u64_at(16)?;
+    let name_len = u32::from_le_bytes(body.get(28..32)?.try_into().ok()?) as usize;
+    if name_len > MAX_COMPRESSION_NAME {
+        return None;
+    }
+    let compressed = u64_at(32 + name_len)?;
+    let header = 40 + name_len as u64;
+    (header.checked_add(compressed) == Some(body.len() as u64) && uncompressed <= MAX_CHUNK_BYTES)
+        .then_some(uncompressed)
+}
+
 /// Where the walk goes on after damage at `from - 1`: the next chunk that decodes completely,
-/// or the data-end record, or the end of the file.
-fn resync(bytes: &[u8], from: usize) -> usize {
+/// or the data-end record, or the end of the file. A candidate that passes the constant checks
+/// ([`claimed_size`]) is decoded only while `budget` (uncompressed bytes) covers its claim;
+/// a damaged one is taken from it ([`RESCAN_BUDGET_PER_BYTE`]).
+fn resync(bytes: &[u8], from: usize, budget: &mut u64) -> usize {
     (from..bytes.len())
         .find(|&i| match (bytes[i], frame(bytes, i)) {
-            (op::CHUNK, Ok((_, body, _))) => decode_chunk(body).is_ok(),
+            (op::CHUNK, Ok((_, body, _))) => match claimed_size(body) {
+                Some(claim) if claim <= *budget => {
+                    let intact = decode_chunk(body).is_ok();
+                    if !intact {
+                        *budget -= claim;
+                    }
+                    intact
+                }
+                _ => false,
+            },
             (op::DATA_END, Ok((_, body, _))) => body.len() == 4,
             _ => false,
         })
@@ -356,6 +396,8 @@ impl<W: Write + std::io::Seek> Salvage<W> {
     /// Walks the input from after its magic to the end of its data section.
     fn walk(&mut self, bytes: &[u8]) -> Result<(), String> {
         let mut pos = mcap::MAGIC.len();
+        let mut budget = RESCAN_EXTRA_BYTES
+            .saturating_add(RESCAN_BUDGET_PER_BYTE.saturating_mul(bytes.len() as u64));
         // The chunk skipped whole just before, whose message indexes may follow.
         let mut skipped_chunk = None;
         while pos < bytes.len() {
@@ -390,7 +432,7 @@ impl<W: Write + std::io::Seek> Salvage<W> {
                 },
             };
             skipped_chunk = None;
-            let next = resync(bytes, pos + 1);
+            let next = resync(bytes, pos + 1, &mut budget);
             self.skip(pos, next, reason);
             pos = next;
         }
@@ -409,10 +451,23 @@ impl<W: Write + std::io::Seek> Salvage<W> {
 
 /// Reads every message that survives in the recording `input` and writes a complete,
 /// readable copy to `output`, marked as recovered (metadata [`RECOVERY_METADATA`]); returns
-/// what was copied and what was skipped.
+/// what was copied and what was skipped. An `output` that is `input` (the same file, by any
+/// path or link) is refused before anything is written: the damaged file is the evidence.
 pub fn recover(input: &Path, output: &Path) -> Result<Recovery, String> {
+    use std::os::unix::fs::MetadataExt;
     let bytes =
         std::fs::read(input).map_err(|e| format!("cannot read {}: {e}", input.display()))?;
+    let same =
+        |a: &std::fs::Metadata, b: &std::fs::Metadata| a.dev() == b.dev() && a.ino() == b.ino();
+    if let (Ok(i), Ok(o)) = (std::fs::metadata(input), std::fs::metadata(output)) {
+        if same(&i, &o) {
+            return Err(format!(
+                "--out {} is the recording being recovered ({}): write the copy to another file",
+                output.display(),
+                input.display()
+            ));
+        }
+    }
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(format!(
             "{} is not an MCAP file (it does not begin with the MCAP magic)",
@@ -452,4 +507,66 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, String> {
         .flush()
         .map_err(|e| format!("cannot write {}: {e}", output.display()))?;
     Ok(recovery)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A finished MCAP file with one chunk of `messages` messages; the chunk's record.
+    fn one_chunk(messages: u64) -> Vec<u8> {
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .create(std::io::Cursor::new(Vec::new()))
+            .unwrap();
+        let channel = w.add_channel(0, "t", "json", &BTreeMap::new()).unwrap();
+        for i in 0..messages {
+            let header = MessageHeader {
+                channel_id: channel,
+                sequence: i as u32,
+                log_time: i,
+                publish_time: i,
+            };
+            w.write_to_known_channel(&header, b"{\"x\": 1}").unwrap();
+        }
+        w.finish().unwrap();
+        let file = w.into_inner().into_inner();
+        let mut budget = u64::MAX;
+        let at = resync(&file, mcap::MAGIC.len(), &mut budget);
+        let (opcode, _, end) = frame(&file, at).unwrap();
+        assert_eq!((opcode, budget), (op::CHUNK, u64::MAX));
+        file[at..end].to_vec()
+    }
+
+    #[test]
+    fn the_rescan_decodes_damaged_candidates_within_its_budget_only() {
+        let good = one_chunk(1000);
+        let claim = claimed_size(&good[9..]).unwrap();
+        assert!(claim > 10_000, "{claim}");
+        let mut bad = good.clone();
+        bad[9 + 24] ^= 0xff; // the CRC of the uncompressed records
+        assert!(matches!(decode_chunk(&bad[9..]), Err(Damage::Contained(_))));
+        let mut file = mcap::MAGIC.to_vec();
+        file.push(0xff);
+        for _ in 0..5 {
+            file.extend_from_slice(&bad);
+        }
+        let good_at = file.len();
+        file.extend_from_slice(&good);
+        // Enough budget: each damaged candidate decoded once, the intact chunk found.
+        let mut budget = 10 * claim;
+        assert_eq!(resync(&file, mcap::MAGIC.len() + 1, &mut budget), good_at);
+        assert_eq!(budget, 5 * claim);
+        // Two and a half candidates' worth: two decoded, none after (the constant checks only).
+        let mut budget = 5 * claim / 2;
+        assert_eq!(
+            resync(&file, mcap::MAGIC.len() + 1, &mut budget),
+            file.len()
+        );
+        assert_eq!(budget, 5 * claim / 2 - 2 * claim);
+        // A header whose lengths do not add up is no candidate at all.
+        let mut short = good.clone();
+        short.pop();
+        assert_eq!(claimed_size(&short[9..]), None);
+    }
 }

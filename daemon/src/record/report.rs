@@ -394,12 +394,10 @@ pub fn write(
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let path = out.join("report.json");
     let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())? + "\n";
-    std::fs::write(&path, json).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    crate::summary::write_atomic(&path, &json)?;
     let html =
         super::html::report_html(recording, &report).map_err(|e| format!("report.html: {e}"))?;
-    let html_path = out.join("report.html");
-    std::fs::write(&html_path, html)
-        .map_err(|e| format!("cannot write {}: {e}", html_path.display()))?;
+    crate::summary::write_atomic(&out.join("report.html"), &html)?;
     Ok((report, path))
 }
 
