@@ -58,6 +58,12 @@ impl FaultsConfig {
     /// # Errors
     /// The first broken rule, naming `faults.inject[i].<field>`.
     pub fn faults(&self) -> Result<Vec<Fault>, ConfigError> {
+        if self.inject.len() > MAX_FAULTS {
+            return Err(ConfigError::new(
+                "faults.inject",
+                format!("has {} faults: at most {MAX_FAULTS}", self.inject.len()),
+            ));
+        }
         self.inject
             .iter()
             .enumerate()
@@ -488,6 +494,13 @@ pub struct Transition {
     pub began: bool,
 }
 
+/// The most faults an injector holds, configured and added at run time together.
+pub const MAX_FAULTS: usize = 16;
+
+/// The most copies of one measurement the faults publish (each active `duplicate` doubles
+/// them, up to this many).
+pub const MAX_COPIES: usize = 4;
+
 /// The active faults applied to the bed's measurements and plant.
 #[derive(Clone, Debug)]
 pub struct Injector {
@@ -527,9 +540,15 @@ impl Injector {
         self.held = None;
     }
 
-    /// Adds a fault (given at run time).
-    pub fn add(&mut self, fault: Fault) {
+    /// Adds a fault (given at run time); refused when [`MAX_FAULTS`] are held already.
+    pub fn add(&mut self, fault: Fault) -> Result<(), String> {
+        if self.faults.len() >= MAX_FAULTS {
+            return Err(format!(
+                "{MAX_FAULTS} faults are held already (configured and added): no more"
+            ));
+        }
         self.faults.push((fault, false));
+        Ok(())
     }
 
     /// Whether any fault is configured or added.
@@ -651,7 +670,8 @@ impl Injector {
             match *kind {
                 FaultKind::Loss { fraction } if self.draw(fraction) => out.clear(),
                 FaultKind::Duplicate { fraction } if self.draw(fraction) => {
-                    out.extend(out.clone());
+                    let copies = out.len().min(MAX_COPIES.saturating_sub(out.len()));
+                    out.extend_from_within(..copies);
                 }
                 FaultKind::Delay { delay_s, jitter_s } => {
                     let late = delay_s + jitter_s * self.uniform();
@@ -901,6 +921,30 @@ mod tests {
             messages(&i.measurement(measurement(3))),
             [measurement(3); 2]
         );
+        // Duplicates on duplicates: at most MAX_COPIES, however many are active.
+        let five = "[[inject]]\nfault = \"duplicate\"\n".repeat(5);
+        let mut i = injector(&five, 1);
+        assert_eq!(
+            messages(&i.measurement(measurement(3))),
+            [measurement(3); MAX_COPIES]
+        );
+    }
+
+    #[test]
+    fn faults_are_bounded_configured_and_added() {
+        let mut i = injector(&"[[inject]]\nfault = \"loss\"\n".repeat(MAX_FAULTS - 1), 1);
+        let fault = || Fault::from_json(r#"{"fault": "duplicate"}"#, 0.0).unwrap();
+        i.add(fault()).unwrap();
+        assert_eq!(
+            i.add(fault()).unwrap_err(),
+            "16 faults are held already (configured and added): no more"
+        );
+        let config: FaultsConfig =
+            toml::from_str(&"[[inject]]\nfault = \"loss\"\n".repeat(MAX_FAULTS + 1)).unwrap();
+        assert_eq!(
+            Injector::new(&config).unwrap_err().to_string(),
+            "faults.inject has 17 faults: at most 16"
+        );
     }
 
     #[test]
@@ -1006,7 +1050,8 @@ mod tests {
             .map(|t| (t.fault.at_s, t.began))
             .collect();
         assert_eq!(ended, [(2.0, false)]);
-        i.add(Fault::from_json(r#"{"fault": "derate", "factor": 0.1}"#, 4.0).unwrap());
+        i.add(Fault::from_json(r#"{"fault": "derate", "factor": 0.1}"#, 4.0).unwrap())
+            .unwrap();
         assert_eq!(i.plant(4.0).derate, 0.1);
         i.restart();
         assert_eq!(

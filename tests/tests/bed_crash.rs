@@ -222,3 +222,59 @@ fn an_invalid_fault_is_exit_code_2_naming_the_field() {
         "{stderr}"
     );
 }
+
+/// Issue 21: a `bed-sim` process answers the run-time fault key only when started with
+/// `--allow-faults` (without it no one on the network can ask for a crash); with it, a query
+/// over [`ptb_zenoh::MAX_BED_QUERY_BYTES`] is refused without being read, and the faults it
+/// holds are bounded.
+#[test]
+fn the_fault_key_is_answered_only_with_allow_faults_and_within_bounds() {
+    let dir = scratch("allow-faults");
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let key = bed_sim_node::faults::fault_key("af");
+    let crash = r#"{"fault": "crash"}"#;
+    let ask = |payload: &str, timeout_s: u64| {
+        ptb_zenoh::query::ask(&daemon, &key, payload, Duration::from_secs(timeout_s)).unwrap()
+    };
+    let bed = Bed::start(&dir, "af", &endpoint, "", &[]);
+    ptb_zenoh::liveliness::wait_for(
+        &daemon,
+        &keys::bed_liveliness("af"),
+        Duration::from_secs(20),
+    )
+    .unwrap();
+    assert_eq!(ask(crash, 2), None, "no fault key without --allow-faults");
+    drop(bed);
+    let dir = scratch("allow-faults-on");
+    let _bed = Bed::start(&dir, "af", &endpoint, "", &["--allow-faults"]);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let reply = loop {
+        if let Some(reply) = ask(r#"{"fault": "loss", "fraction": 0.0}"#, 1) {
+            break reply;
+        }
+        assert!(Instant::now() < deadline, "the fault key never answered");
+    };
+    let v: serde_json::Value = serde_json::from_str(&reply).unwrap();
+    assert_eq!(v["ok"], true, "{v}");
+    let big = format!(r#"{{"fault": "loss", "note": "{}"}}"#, "x".repeat(5000));
+    let v: serde_json::Value = serde_json::from_str(&ask(&big, 2).unwrap()).unwrap();
+    assert_eq!(
+        v["error"],
+        format!(
+            "fault: a query payload of {} bytes is refused: at most 4096 bytes",
+            big.len()
+        )
+    );
+    for _ in 1..bed_sim::fault::MAX_FAULTS {
+        let v: serde_json::Value =
+            serde_json::from_str(&ask(r#"{"fault": "loss", "fraction": 0.0}"#, 2).unwrap())
+                .unwrap();
+        assert_eq!(v["ok"], true, "{v}");
+    }
+    let v: serde_json::Value = serde_json::from_str(&ask(crash, 2).unwrap()).unwrap();
+    assert_eq!(
+        v["error"],
+        "fault: 16 faults are held already (configured and added): no more"
+    );
+}

@@ -33,6 +33,10 @@ pub struct Faults {
     pub config: FaultsConfig,
     /// The crash; none: a crash fault is refused.
     pub crash: Option<Crash>,
+    /// Faults may be added at run time (the queryable `sim/fault` is declared): `bed-sim
+    /// --allow-faults`, and the embedded bed of tests, demos and benches. Without it no one
+    /// on the network can inject a fault or a crash.
+    pub at_run_time: bool,
 }
 
 /// The run-time fault key of bed `bed_id`: `ptb/v1/<bed_id>/sim/fault` (simulator only).
@@ -46,6 +50,7 @@ pub(crate) struct FaultEdge {
     /// Delayed measurements with the monotonic time they are due, ns.
     queue: Mutex<Vec<(u64, Payload)>>,
     crash: Option<Crash>,
+    at_run_time: bool,
     /// The bed's time, s (bits), for run-time faults without `at_s`.
     bed_time: AtomicU64,
     bed_id: String,
@@ -62,6 +67,7 @@ impl FaultEdge {
             injector: Mutex::new(injector),
             queue: Mutex::new(Vec::new()),
             crash: faults.crash,
+            at_run_time: faults.at_run_time,
             bed_time: AtomicU64::new(0),
             bed_id: bed_id.to_owned(),
         };
@@ -75,10 +81,17 @@ impl FaultEdge {
         self.injector.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Declares the queryable of the run-time key: each query's payload is one fault as JSON;
-    /// the reply is `{"ok": true, "applied": <the fault>, "bed_time_s": …}` or
-    /// `{"ok": false, "error": "…"}`.
-    pub(crate) fn declare(self: &Arc<Self>, session: &Session) -> Result<Queryable<()>, String> {
+    /// Declares the queryable of the run-time key if faults may be added at run time
+    /// ([`Faults::at_run_time`]; `None`: not declared): each query's payload is one fault as
+    /// JSON (at most [`ptb_zenoh::MAX_BED_QUERY_BYTES`]); the reply is
+    /// `{"ok": true, "applied": <the fault>, "bed_time_s": …}` or `{"ok": false, "error": "…"}`.
+    pub(crate) fn declare(
+        self: &Arc<Self>,
+        session: &Session,
+    ) -> Result<Option<Queryable<()>>, String> {
+        if !self.at_run_time {
+            return Ok(None);
+        }
         let edge = Arc::clone(self);
         ptb_zenoh::query::queryable(session, &fault_key(&self.bed_id), move |query| {
             let reply = match ptb_zenoh::query::payload_text(&query, ptb_zenoh::MAX_BED_QUERY_BYTES)
@@ -92,6 +105,7 @@ impl FaultEdge {
                 tracing::warn!(bed_id = edge.bed_id, "cannot reply to a fault query: {e}");
             }
         })
+        .map(Some)
         .map_err(|e| e.to_string())
     }
 
@@ -104,6 +118,12 @@ impl FaultEdge {
                 can_crash(&fault, self.crash.is_some())
                     .map(|()| fault)
                     .map_err(|e| format!("fault.fault {e}"))
+            })
+            .and_then(|fault| {
+                self.injector()
+                    .add(fault.clone())
+                    .map(|()| fault)
+                    .map_err(|e| format!("fault: {e}"))
             });
         match result {
             Ok(fault) => {
@@ -118,7 +138,6 @@ impl FaultEdge {
                     "applied": serde_json::to_value(&fault).unwrap_or_default(),
                     "bed_time_s": now_s,
                 });
-                self.injector().add(fault);
                 reply.to_string()
             }
             Err(error) => {

@@ -25,7 +25,7 @@ use ptb_protocol::{DecodeError, DriverPedals, DynoSetpoint};
 use zenoh::query::Query;
 use zenoh::Session;
 
-use crate::faults::{Crash, FaultEdge, Faults};
+use crate::faults::{FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 use crate::precondition;
 
@@ -80,16 +80,10 @@ pub fn serve_lockstep(
     bed_id: &str,
     config: &BedConfig,
     not_ready: bool,
-    crash: Option<Crash>,
+    faults: &Faults,
     stop: &AtomicBool,
 ) -> Result<NodeStats, String> {
-    let faults = Arc::new(FaultEdge::new(
-        &Faults {
-            config: config.faults.clone(),
-            crash,
-        },
-        bed_id,
-    )?);
+    let faults = Arc::new(FaultEdge::new(faults, bed_id)?);
     let _fault_key = faults.declare(session)?;
     let mut bed = LockstepBed::new(config, not_ready).map_err(|e| e.to_string())?;
     let z = |e: zenoh::Error| e.to_string();

@@ -73,6 +73,10 @@ struct Args {
     /// Real time: deceleration of the bed's own safe-stop ramp, rad/s².
     #[arg(long, default_value_t = RealtimeOptions::default().safe_stop_decel_rad_s2)]
     safe_stop_decel_rad_s2: f64,
+    /// Answer `ptb/v1/<bed>/sim/fault`: faults (a crash too) may be added at run time by
+    /// anyone on the network who may query the key. Off: only the configuration's `[faults]`.
+    #[arg(long)]
+    allow_faults: bool,
     /// The restart after a crash fault (set by the crashing bed-sim for its successor): wait
     /// this long, s, then serve with the same arguments, without the configured crash faults.
     #[arg(long)]
@@ -186,6 +190,11 @@ fn run(args: &Args) -> Result<(), String> {
     bed.set_not_ready(args.not_ready);
     let session = ptb_zenoh::open(&zenoh_section(args, &config)?)?;
     let stop = stop_on_signals()?;
+    let faults = bed_sim_node::faults::Faults {
+        config: config.faults.clone(),
+        crash: Some(crash),
+        at_run_time: args.allow_faults,
+    };
     match args.clock {
         Clock::Lockstep => {
             eprintln!(
@@ -198,7 +207,7 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 &config,
                 args.not_ready,
-                Some(crash),
+                &faults,
                 &stop,
             )?;
             eprintln!(
@@ -221,10 +230,7 @@ fn run(args: &Args) -> Result<(), String> {
                 &args.bed_id,
                 bed,
                 &options,
-                &bed_sim_node::faults::Faults {
-                    config: config.faults.clone(),
-                    crash: Some(crash),
-                },
+                &faults,
                 &stop,
             )?;
             eprintln!(

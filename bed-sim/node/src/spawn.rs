@@ -85,7 +85,12 @@ pub fn lockstep(
     bed_id: &str,
 ) -> Result<EmbeddedBed<NodeStats>, String> {
     EmbeddedBed::spawn(config, zenoh, bed_id, |session, bed_id, config, stop| {
-        serve_lockstep(session, bed_id, config, false, None, stop)
+        let faults = Faults {
+            config: config.faults.clone(),
+            crash: None,
+            at_run_time: true,
+        };
+        serve_lockstep(session, bed_id, config, false, &faults, stop)
     })
 }
 
@@ -107,6 +112,7 @@ pub fn realtime(
             let faults = Faults {
                 config: config.faults.clone(),
                 crash: None,
+                at_run_time: true,
             };
             serve_realtime(session, bed_id, bed, &options, &faults, stop)
         },
