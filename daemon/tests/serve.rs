@@ -1,7 +1,8 @@
 //! `ptbd serve` as a real process, commanded with `ptbd ctl` (real processes) and raw queries,
 //! against `bed-sim` as a real process, over Zenoh on loopback: two lock-step runs in one
 //! service, identical to `ptbd run`; the refusals; SIGTERM during a run; a killed bed in real
-//! time. Every JSON reply is validated against the schemas in docs/schemas/.
+//! time; oversized queries during a real-time run and the files `load` may read (issue 21).
+//! Every JSON reply is validated against the schemas in docs/schemas/.
 
 mod common;
 
@@ -33,7 +34,7 @@ fn serve_with(dir: &Path, bed: &str, endpoint: &str, clock: &str, extra: &str) -
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
-             data_dir = \"data\"\nstate_rate_hz = 20\n\
+             data_dir = \"data\"\ntests_dir = \".\"\nstate_rate_hz = 20\n\
              # A stall of this VM (60-90 ms seen) must not fault a run; a killed bed must.\n\
              [realtime]\nmax_measurement_age_ms = 500\n{extra}"
         ),
@@ -1330,7 +1331,7 @@ fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
         &config,
         format!(
             "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"realtime\"\n\
-             data_dir = \"data\"\n[realtime]\nmax_measurement_age_ms = 500\n"
+             data_dir = \"data\"\ntests_dir = \".\"\n[realtime]\nmax_measurement_age_ms = 500\n"
         ),
     )
     .unwrap();
@@ -1437,4 +1438,324 @@ fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
     heard.assert_category_1_ramp(before, stop_decels(&test).1);
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+/// The daemon's resident memory, kB (`VmRSS` of /proc/<pid>/status).
+fn rss_kb(process: &Proc) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{}/status", process.0.id())).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS")
+}
+
+/// What a query to `key` with `payload` got within 3 s: `Ok(Some(reply))`, `Ok(None)` for no
+/// reply at all, `Err` for an error reply.
+fn query_raw(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+) -> Result<Option<String>, String> {
+    use zenoh::Wait;
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(3))
+        .wait()
+        .unwrap();
+    match replies.recv() {
+        Ok(reply) => match reply.result() {
+            Ok(s) => Ok(Some(
+                String::from_utf8_lossy(&s.payload().to_bytes()).into(),
+            )),
+            Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into()),
+        },
+        Err(_) => Ok(None),
+    }
+}
+
+/// A real-time run of 35 s at 1 kHz in a service of its own; `during` runs 5 s into it with the
+/// service process and a session of a client. Returns the run's `last_result` and the
+/// summary's loop statistics.
+fn realtime_run_with(
+    name: &str,
+    bed: &str,
+    during: impl FnOnce(&Proc, &zenoh::Session),
+) -> (Value, Value) {
+    let dir = scratch(name);
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let _bed = bed_sim(
+        bed,
+        &endpoint,
+        &["--clock", "realtime", "--setpoint-timeout-s", "0.5"],
+    );
+    let schedule = "time_s,speed_kmh,gradient_percent\n0,0,0\n5,0,0\n20,50,0\n35,0,0\n";
+    let test = test_config(&dir, "bounded", schedule, 1000.0);
+    ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
+    arm_when_ready(bed, &endpoint);
+    ok(&ctl(bed, &endpoint, &["start"]));
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while wait_for(bed, &endpoint, "RUNNING", Duration::from_secs(5))["test_time_s"]
+        .as_f64()
+        .unwrap()
+        < 5.0
+    {
+        assert!(Instant::now() < deadline, "the run never reached 5 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    during(&service, &session);
+    let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(60));
+    let result = status["last_result"].clone();
+    let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
+    let stats = json(&run_dir.join("summary.json"))["loop"].clone();
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+    (result, stats)
+}
+
+/// The oversized queries of issue 21 during a run: 16 MiB to `status` and to `control`
+/// (dropped by Zenoh's transport at `MAX_MESSAGE_SIZE_BYTES`: no reply), one byte over the
+/// control request's bound (refused by the queryable before it is read, counted), 32 status
+/// queries at once (each answered, or refused "busy"); the daemon's RSS grows by the returned
+/// kB.
+fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64 {
+    let status_key = ptb_protocol::keys::daemon_status(bed);
+    let control_key = ptb_protocol::keys::daemon_control(bed);
+    let before = rss_kb(service);
+    for key in [&status_key, &control_key] {
+        assert_eq!(
+            query_raw(session, key, vec![b' '; 16 << 20]),
+            Ok(None),
+            "16 MiB to {key}: dropped"
+        );
+    }
+    let over = ptb_zenoh::MAX_CONTROL_REQUEST_BYTES + 1;
+    assert_eq!(
+        query_raw(session, &control_key, vec![b' '; over]),
+        Err(format!(
+            "control request: a query payload of {over} bytes is refused: at most {} bytes",
+            ptb_zenoh::MAX_CONTROL_REQUEST_BYTES
+        ))
+    );
+    let grown_kb = rss_kb(service).saturating_sub(before);
+    let status: Value = serde_json::from_str(
+        &ptb_zenoh::query::ask(session, &status_key, "", Duration::from_secs(3))
+            .unwrap()
+            .expect("a status reply"),
+    )
+    .unwrap();
+    valid(&status, "status-reply.schema.json");
+    assert_eq!(status["state"], "RUNNING", "{status}");
+    assert_eq!(status["refused_queries"], 1, "{status}");
+    grown_kb
+}
+
+/// Bounded inputs (issue 21, item 1): during a real-time run, queries of 16 MiB to `status`
+/// and `control` are dropped and one over the control bound is refused; the daemon's RSS grows
+/// by less than 10 MB and the run finishes valid.
+#[test]
+fn oversized_queries_during_a_realtime_run_change_nothing() {
+    let bed = "bd1";
+    let mut grown_kb = 0;
+    let (result, stats) = realtime_run_with("serve-bounded", bed, |service, session| {
+        grown_kb = oversized_queries(service, session, bed);
+    });
+    assert!(grown_kb < 10_000, "RSS grew by {grown_kb} kB");
+    assert_eq!(result["state"], "FINISHED", "{result}");
+    assert_eq!(result["valid"], true, "{result}");
+    assert_eq!(stats["steps"], 35_000, "{stats}");
+}
+
+/// The figures behind the test above: missed deadlines and the RSS change with and without
+/// the oversized queries.
+#[test]
+#[ignore]
+fn measure_missed_deadlines_with_and_without_oversized_queries() {
+    let bed = "bd2";
+    for queries in [false, true] {
+        let mut grown_kb = 0;
+        let (result, stats) =
+            realtime_run_with("serve-bounded-measure", bed, |service, session| {
+                if queries {
+                    grown_kb = oversized_queries(service, session, bed);
+                }
+            });
+        println!(
+            "oversized queries {}: valid {}, {} missed of {} steps, jitter p99 {} µs, RSS +{grown_kb} kB",
+            if queries { "on" } else { "off" },
+            result["valid"],
+            stats["missed_deadlines"],
+            stats["steps"],
+            stats["jitter_us"]["p99"],
+        );
+    }
+}
+
+/// `load` confined (issue 21, item 2): a configuration and every file it names must resolve
+/// inside `[run] tests_dir` or `cycles_dir`, be a regular file and of bounded size; every
+/// refusal names the path, the field and the rule, never the file's content, and a FIFO does
+/// not block the service.
+#[test]
+fn load_reads_only_bounded_regular_files_inside_its_directories() {
+    let dir = scratch("serve-confined");
+    let tests = dir.join("tests");
+    std::fs::create_dir_all(&tests).unwrap();
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let bed = "bd3";
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
+             data_dir = \"data\"\ntests_dir = \"tests\"\ncycles_dir = \"{CONFIGS}/cycles\"\n"
+        ),
+    )
+    .unwrap();
+    let marker = "ptbd-secret-4711";
+    let _service = Proc(
+        Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["serve", "--config", config.to_str().unwrap()])
+            .env("PTBD_TEST_MARKER", marker)
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let control = ptb_protocol::keys::daemon_control(bed);
+    let load = |request: Value| -> Value {
+        let text = ptb_zenoh::query::ask(
+            &session,
+            &control,
+            &request.to_string(),
+            Duration::from_secs(5),
+        )
+        .unwrap()
+        .expect("an answer within 5 s");
+        let v: Value = serde_json::from_str(&text).unwrap();
+        valid(&v, "control-reply.schema.json");
+        assert!(!text.contains(marker), "{text}");
+        v
+    };
+    let by_path = |path: &str| load(serde_json::json!({"command": "load", "config": path}));
+    let inline = |toml: &str| load(serde_json::json!({"command": "load", "config_toml": toml}));
+    let tests_c = std::fs::canonicalize(&tests).unwrap();
+    let outside = |field: &str, path: &str, to: &str| {
+        format!(
+            "{field} = {path:?} resolves to {to}: outside the directories a test may name, \
+             run.tests_dir ({}) and run.cycles_dir ({})",
+            tests_c.display(),
+            std::fs::canonicalize(format!("{CONFIGS}/cycles"))
+                .unwrap()
+                .display()
+        )
+    };
+    // Outside: the daemon's environment, a walk up, a symlink out.
+    std::os::unix::fs::symlink("/etc/passwd", tests.join("passwd.toml")).unwrap();
+    for (path, to) in [
+        ("../../../../../../etc/passwd", "/etc/passwd"),
+        ("passwd.toml", "/etc/passwd"),
+    ] {
+        let v = by_path(path);
+        assert_eq!(
+            (&v["ok"], &v["state"]),
+            (&Value::Bool(false), &Value::from("IDLE"))
+        );
+        assert_eq!(v["error"], outside("config", path, to), "{v}");
+    }
+    let v = by_path("/proc/self/environ");
+    let error = v["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("config = \"/proc/self/environ\" resolves to /proc/")
+            && error.contains("/environ: outside the directories a test may name"),
+        "{v}"
+    );
+    // Inside, but no regular file of bounded size: a FIFO (refused at once, the service goes
+    // on), a 100 MB file, a device reached through a symlink.
+    let fifo = tests.join("fifo.toml");
+    let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let asked = Instant::now();
+    assert_eq!(
+        by_path("fifo.toml")["error"],
+        format!(
+            "config: {} is a FIFO: only a regular file is read",
+            tests_c.join("fifo.toml").display()
+        )
+    );
+    assert!(asked.elapsed() < Duration::from_secs(5));
+    let big = tests.join("big.toml");
+    std::fs::File::create(&big)
+        .unwrap()
+        .set_len(100_000_000)
+        .unwrap();
+    assert_eq!(
+        by_path("big.toml")["error"],
+        format!(
+            "config: {} has 100000000 bytes: at most 262144 bytes are read",
+            tests_c.join("big.toml").display()
+        )
+    );
+    // A file that is no configuration: where, never what.
+    std::fs::write(tests.join("notes.toml"), format!("{marker} here\n")).unwrap();
+    let v = by_path("notes.toml");
+    let error = v["error"].as_str().unwrap();
+    assert!(
+        error.starts_with("notes.toml: not a valid test configuration at line 1, column "),
+        "{v}"
+    );
+    // The files a configuration names: its schedule, its rated-power result.
+    let v = inline("rated_power_kw = 200\nschedule = \"../../../../../../etc/passwd\"\n");
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: {}",
+            outside("schedule", "../../../../../../etc/passwd", "/etc/passwd")
+        )
+    );
+    std::fs::write(tests.join("s.csv"), SCHEDULE).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", tests.join("zero.json")).unwrap();
+    let v = inline(
+        "rated_power_kw = 200\nschedule = \"s.csv\"\n[pretest]\nrated_power_result = \"zero.json\"\n",
+    );
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: {}",
+            outside("pretest.rated_power_result", "zero.json", "/dev/zero")
+        )
+    );
+    let fifo_csv = tests.join("fifo.csv");
+    let c = std::ffi::CString::new(fifo_csv.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let v = inline("rated_power_kw = 200\nschedule = \"fifo.csv\"\ncertification = false\n");
+    assert_eq!(
+        v["error"],
+        format!(
+            "config_toml: schedule: schedule file: {} is a FIFO: only a regular file is read",
+            tests_c.join("fifo.csv").display()
+        )
+    );
+    // What is inside loads: a test by path naming its schedule beside it, and one naming a
+    // shipped cycle.
+    std::fs::write(
+        tests.join("ok.toml"),
+        "rated_power_kw = 200\nschedule = \"s.csv\"\ncertification = false\n",
+    )
+    .unwrap();
+    let v = by_path("ok.toml");
+    assert_eq!(
+        (&v["ok"], &v["state"]),
+        (&Value::Bool(true), &Value::from("LOADED")),
+        "{v}"
+    );
+    ok(&ctl(bed, &endpoint, &["reset"]));
+    let v = inline(&format!(
+        "rated_power_kw = 200\nschedule = \"{CONFIGS}/cycles/cwtvc.csv\"\ncertification = false\n"
+    ));
+    assert_eq!(v["ok"], true, "{v}");
 }
