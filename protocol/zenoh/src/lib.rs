@@ -10,11 +10,13 @@
 #![warn(missing_docs)]
 
 mod config;
+mod limits;
 pub mod liveliness;
 pub mod query;
 mod typed;
 
 pub use config::{loopback_endpoint, open, session_config, ZenohConfig};
+pub use limits::MAX_MESSAGE_SIZE_BYTES;
 pub use typed::{decode_sample, publisher, raw_publisher, subscribe, subscribe_any, Publisher};
 
 /// Wall-clock time for message headers, ns since the UNIX epoch (0 before 1970); never used
