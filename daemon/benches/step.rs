@@ -106,6 +106,8 @@ fn recorder(c: &mut Criterion) {
                     driver: None,
                     run_id: 0,
                     certification: None,
+                    config_sha256: None,
+                    schedule_sha256: None,
                 };
                 let recorder = Recorder::start(&path, meta, schedule.clone());
                 let sink = recorder.sink().unwrap();

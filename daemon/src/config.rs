@@ -9,6 +9,7 @@ use ptb_zenoh::ZenohConfig;
 use ptbd_core::controller::Controller;
 
 use crate::catalog::{self, Purpose};
+use crate::integrity::IntegrityConfig;
 use crate::pretest::PretestConfig;
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::driver::DriverConfig;
@@ -72,6 +73,9 @@ pub struct RunConfig {
     /// procedure.
     #[serde(default)]
     pub procedure: Procedure,
+    /// What ties the run's results to what produced them: the key that signs its manifest.
+    #[serde(default, skip_serializing_if = "IntegrityConfig::is_empty")]
+    pub integrity: IntegrityConfig,
 }
 
 /// What a loaded test does.
@@ -177,6 +181,7 @@ impl RunConfig {
             charge_balance: ChargeBalanceConfig::default(),
             sequence: None,
             procedure: Procedure::Cycle,
+            integrity: IntegrityConfig::default(),
         }
     }
 
@@ -235,6 +240,9 @@ impl RunConfig {
             .resolve_against(path.parent().unwrap_or(Path::new(".")));
         config
             .pretest
+            .resolve_against(path.parent().unwrap_or(Path::new(".")));
+        config
+            .integrity
             .resolve_against(path.parent().unwrap_or(Path::new(".")));
         if config.bed.sim_config.is_relative() {
             config.bed.sim_config = path

@@ -10,12 +10,13 @@
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
 //! the core, [`rated_power`] runs the rated-power procedure (report ch. 7), [`serve`] is the daemon as a lab service (`ptbd serve`), [`live`] its live view in
 //! Foxglove, [`summary`] is a run's
-//! result.
+//! result, [`integrity`] its manifest, signature and verification.
 
 pub mod catalog;
 pub mod config;
 pub mod cycle;
 pub mod link;
+pub mod integrity;
 pub mod live;
 pub mod monitor;
 pub mod pretest;

@@ -63,6 +63,12 @@ enum Command {
     Monitor(cli::monitor::Args),
     /// Every error of a service or test configuration at once (exit 0 or 2).
     CheckConfig(cli::check_config::Args),
+    /// A run directory checked against its manifest: every file's hash, the signature, each
+    /// recording's result recomputed against its summary (exit 0 verified, 1 a mismatch, 2 bad
+    /// input).
+    Verify(cli::verify::Args),
+    /// A key pair to sign run manifests with (`[integrity] signing_key`).
+    Keygen(cli::verify::KeygenArgs),
 }
 
 fn main() -> ExitCode {
@@ -95,6 +101,8 @@ fn main() -> ExitCode {
         Command::Ctl(a) => cli::ctl::run(&a),
         Command::Monitor(a) => ok(cli::monitor::run(&a)),
         Command::CheckConfig(a) => cli::check_config::run(&a),
+        Command::Verify(a) => cli::verify::run(&a),
+        Command::Keygen(a) => ok(cli::verify::keygen(&a)),
     };
     match result {
         Ok(code) => code,

@@ -17,9 +17,22 @@ pub mod run;
 pub mod serve;
 pub mod session;
 pub mod vehicle;
+pub mod verify;
 
-use anyhow::Result;
+use std::path::Path;
+
+use anyhow::{anyhow, Result};
+use ptbd::integrity::{self, Run};
 use ptbd_core::vehicle::GenericVehicle;
+
+/// Writes the run directory's manifest (signed with `run.config`'s `[integrity] signing_key`)
+/// and says where.
+pub fn seal(dir: &Path, run: &Run) -> Result<()> {
+    let path = integrity::seal(dir, run, run.config.integrity.signing_key.as_deref())
+        .map_err(|e| anyhow!("manifest: {e}"))?;
+    println!("manifest written to {}", path.display());
+    Ok(())
+}
 
 /// The generic vehicle, with the CLI's wording for a bad rated power.
 pub fn vehicle_for(rated_power_kw: f64) -> Result<GenericVehicle> {

@@ -106,6 +106,15 @@ fn execute(config: &RunConfig, args: &Args, link: &mut dyn BedLink, info: &RunIn
     }
     })?;
     rated_power::write(&outcome, config, info, &args.out).map_err(|e| anyhow!(e))?;
+    super::seal(
+        &args.out,
+        &ptbd::integrity::Run {
+            config,
+            bed: &info.bed,
+            run_id: info.run_id,
+            schedule: None,
+        },
+    )?;
     let last = outcome.iterations.last().expect("at least one iteration");
     println!(
         "rated power {:.2} kW ({}); results in {}",

@@ -8,6 +8,7 @@ use clap::ValueEnum;
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptbd::config::{Built, Procedure, RunConfig};
 use ptbd::cycle::{self, Judge};
+use ptbd::integrity::Run;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::BedLink;
 use ptbd::procedure::{self, TestBed, TestOptions};
@@ -138,8 +139,17 @@ fn run_test(
     let options = TestOptions {
         balance_soc: args.balance_soc,
     };
-    let result = procedure::run_test(config, built, &mut bed, &args.out, info.run_id, options)
-        .map_err(|e| anyhow!(e))?;
+    let result = procedure::run_test(config, built, &mut bed, &args.out, info.run_id, options);
+    super::seal(
+        &args.out,
+        &Run {
+            config,
+            bed: &info.bed,
+            run_id: info.run_id,
+            schedule: Some(built.controller.schedule()),
+        },
+    )?;
+    let result = result.map_err(|e| anyhow!(e))?;
     println!("{result}");
     println!(
         "test result written to {}",
@@ -256,6 +266,7 @@ fn run_realtime(
         options.rate_hz, config.bed.id
     );
     let meta = RunMeta::new(&controller, info, config, args.replay_pedals.is_some());
+    let schedule = controller.schedule().clone();
     let recorder = cycle::recorder(&args.out, meta, controller.schedule().clone())
         .map_err(anyhow::Error::msg)?;
     let stop = std::sync::Arc::new(ptbd::stop::StopFlags::with_signal(
@@ -280,6 +291,15 @@ fn run_realtime(
         },
         |_, _| {},
     );
+    super::seal(
+        &args.out,
+        &Run {
+            config,
+            bed: &info.bed,
+            run_id: info.run_id,
+            schedule: Some(&schedule),
+        },
+    )?;
     session::report_end(end, &args.out)?;
     Ok(())
 }

@@ -375,6 +375,11 @@ pub struct ProcedureSummary {
     pub recording: Option<crate::summary::RecordingInfo>,
 }
 
+/// The procedure's result file.
+pub const RESULT_JSON: &str = "rated_power.json";
+/// The procedure's result page.
+pub const RESULT_HTML: &str = "rated_power.html";
+
 /// Writes `rated_power.json` and `rated_power.html` into `out`.
 pub fn write(
     outcome: &Outcome,
@@ -385,7 +390,7 @@ pub fn write(
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let file = RatedPowerFile::new(outcome, &config.rated_power, info);
     let json = serde_json::to_string_pretty(&file).map_err(|e| e.to_string())? + "\n";
-    crate::summary::write_atomic(&out.join("rated_power.json"), &json)?;
+    crate::summary::write_atomic(&out.join(RESULT_JSON), &json)?;
     let page = html::page(outcome, &file)?;
-    crate::summary::write_atomic(&out.join("rated_power.html"), &page)
+    crate::summary::write_atomic(&out.join(RESULT_HTML), &page)
 }

@@ -428,6 +428,8 @@ mod tests {
                 driver: None,
                 run_id: 0,
                 certification: None,
+                config_sha256: None,
+                schedule_sha256: None,
             },
             schedule: Schedule::new("s", vec![0.0, 10.0], vec![0.0, 0.0], vec![0.0, 0.0]).unwrap(),
             steps: vec![StepRow {
@@ -443,6 +445,7 @@ mod tests {
             fault: None,
             warnings: Vec::new(),
             recoveries: vec![],
+            schedule_sha256: String::new(),
             transitions: vec![],
         }
     }

@@ -260,6 +260,12 @@ pub struct RunMeta {
     /// `certification` and, where they ran (`ptbd run`), the pre-test checks. Absent in
     /// recordings made before the pre-test checks existed.
     pub certification: Option<bool>,
+    /// SHA-256 of `config` (lowercase hex); the recorder sets it from the configuration it
+    /// records. Absent in recordings made before manifests existed.
+    pub config_sha256: Option<String>,
+    /// SHA-256 of the `schedule.csv` attachment ([`schedule_sha256`]); the recorder sets it
+    /// from the schedule it attaches. Absent in recordings made before manifests existed.
+    pub schedule_sha256: Option<String>,
 }
 
 impl RunMeta {
@@ -285,6 +291,8 @@ impl RunMeta {
             driver: (!replayed_pedals).then(|| config.driver.clone()),
             run_id: info.run_id,
             certification: Some(config.certification),
+            config_sha256: None,
+            schedule_sha256: None,
         }
     }
 }
@@ -511,6 +519,11 @@ fn schedule_csv(schedule: &Schedule) -> String {
     s
 }
 
+/// SHA-256 (lowercase hex) of `schedule` as a recording attaches it (`schedule.csv`).
+pub fn schedule_sha256(schedule: &Schedule) -> String {
+    crate::integrity::sha256_hex(schedule_csv(schedule).as_bytes())
+}
+
 fn json<T: Serialize>(value: &T) -> Result<Vec<u8>, String> {
     serde_json::to_vec(value).map_err(|e| e.to_string())
 }
@@ -638,7 +651,14 @@ fn write_all(
         .chunk_size(None)
         .profile("ptbd");
     let mut w = options.create(BufWriter::new(file)).map_err(mcap_err)?;
-    let json = serde_json::to_value(meta).map_err(|e| e.to_string())?;
+    let csv = schedule_csv(schedule);
+    // The hashes of what is recorded, decided here from it.
+    let meta = RunMeta {
+        config_sha256: Some(crate::integrity::sha256_hex(meta.config.as_bytes())),
+        schedule_sha256: Some(crate::integrity::sha256_hex(csv.as_bytes())),
+        ..meta.clone()
+    };
+    let json = serde_json::to_value(&meta).map_err(|e| e.to_string())?;
     let metadata: BTreeMap<String, String> = json
         .as_object()
         .into_iter()
@@ -660,7 +680,7 @@ fn write_all(
         create_time: 0,
         name: "schedule.csv".into(),
         media_type: "text/csv".into(),
-        data: schedule_csv(schedule).into_bytes().into(),
+        data: csv.into_bytes().into(),
     })
     .map_err(mcap_err)?;
     let none = BTreeMap::new();

@@ -51,7 +51,14 @@ pub struct Recording {
     /// What `ptbd recover` skipped, each time it copied this recording (empty: the recording
     /// as written).
     pub recoveries: Vec<Recovery>,
+    /// SHA-256 of the `schedule.csv` attachment's bytes as stored (lowercase hex).
+    pub schedule_sha256: String,
 }
+
+/// The report's file.
+pub const REPORT_JSON: &str = "report.json";
+/// The report's page.
+pub const REPORT_HTML: &str = "report.html";
 
 fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
     let get = |k: &str| {
@@ -78,6 +85,8 @@ fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
         driver: json_opt(map, "driver")?,
         run_id: json_opt(map, "run_id")?.unwrap_or(0),
         certification: json_opt(map, "certification")?,
+        config_sha256: map.get("config_sha256").filter(|h| *h != "null").cloned(),
+        schedule_sha256: map.get("schedule_sha256").filter(|h| *h != "null").cloned(),
     })
 }
 
@@ -119,13 +128,17 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
             mcap::records::Record::Attachment { header, data, .. }
                 if header.name == "schedule.csv" =>
             {
-                schedule_csv = Some(String::from_utf8_lossy(&data).into_owned())
+                schedule_csv = Some((
+                    String::from_utf8_lossy(&data).into_owned(),
+                    crate::integrity::sha256_hex(&data),
+                ))
             }
             _ => {}
         }
     }
     let meta = meta.ok_or("not a ptbd recording: no `ptbd.run` metadata")?;
-    let schedule_csv = schedule_csv.ok_or("the recording has no schedule.csv attachment")?;
+    let (schedule_csv, schedule_sha256) =
+        schedule_csv.ok_or("the recording has no schedule.csv attachment")?;
     let schedule = parse_schedule(&schedule_csv, "recorded schedule")?;
     let mut rec = Recording {
         meta,
@@ -139,6 +152,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         warnings: Vec::new(),
         transitions: Vec::new(),
         recoveries,
+        schedule_sha256,
     };
     for message in messages(bytes, false) {
         let message = message.map_err(e)?;
@@ -392,12 +406,12 @@ pub fn write(
 ) -> Result<(Report, PathBuf), String> {
     let report = report(recording, reference, shift_margin_s);
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
-    let path = out.join("report.json");
+    let path = out.join(REPORT_JSON);
     let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())? + "\n";
     std::fs::write(&path, json).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
     let html =
         super::html::report_html(recording, &report).map_err(|e| format!("report.html: {e}"))?;
-    let html_path = out.join("report.html");
+    let html_path = out.join(REPORT_HTML);
     std::fs::write(&html_path, html)
         .map_err(|e| format!("cannot write {}: {e}", html_path.display()))?;
     Ok((report, path))

@@ -10,6 +10,7 @@ use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ConfigError, RunConfig};
+use crate::integrity::IntegrityConfig;
 
 /// The bed a service controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -179,6 +180,9 @@ pub struct ServeConfig {
     /// The lab's safety gateway.
     #[serde(default)]
     pub safety: ServeSafety,
+    /// The key that signs every run's manifest (a loaded test's `[integrity]` is ignored).
+    #[serde(default)]
+    pub integrity: IntegrityConfig,
 }
 
 /// `[safety]`: what the service asks of the lab's safety gateway (docs/safety.md).
@@ -219,6 +223,9 @@ impl ServeConfig {
         let mut config = Self::parse(&text, &path.display().to_string())?;
         config
             .zenoh
+            .resolve_against(path.parent().unwrap_or(Path::new(".")));
+        config
+            .integrity
             .resolve_against(path.parent().unwrap_or(Path::new(".")));
         if config.run.data_dir.is_relative() {
             config.run.data_dir = path

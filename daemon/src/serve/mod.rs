@@ -39,6 +39,7 @@ use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
 use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, Procedure, RunConfig};
 use crate::cycle;
+use crate::integrity;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
@@ -131,12 +132,13 @@ struct ActiveRun {
 }
 
 /// Which fields of a loaded test file the service replaces with its own.
-const IGNORED: [(&str, Option<&str>); 5] = [
+const IGNORED: [(&str, Option<&str>); 6] = [
     ("bed", Some("id")),
     ("bed", Some("sim_config")),
     ("bed", Some("timeout_ms")),
     ("zenoh", None),
     ("realtime", None),
+    ("integrity", None),
 ];
 
 /// The fields of `text` (TOML) that the service ignores, as `section.field`.
@@ -943,7 +945,24 @@ impl TestBed for ServeBed<'_> {
 }
 
 impl RunJob {
+    /// The run, then its directory's manifest (signed with the service's key).
     fn run(self) -> RunOutcome {
+        let outcome = self.drive();
+        let run = integrity::Run {
+            config: &self.config,
+            bed: &self.info.bed,
+            run_id: self.info.run_id,
+            schedule: (self.config.procedure == Procedure::Cycle)
+                .then(|| self.controller.schedule()),
+        };
+        let key = self.serve.integrity.signing_key.as_deref();
+        if let Err(e) = integrity::seal(&self.dir, &run, key) {
+            tracing::error!(run_id = self.info.run_id, "manifest of {}: {e}", self.dir.display());
+        }
+        outcome
+    }
+
+    fn drive(&self) -> RunOutcome {
         if self.config.procedure == Procedure::RatedPower {
             return self.rated_power();
         }
@@ -970,7 +989,7 @@ impl RunJob {
 
     /// A `[sequence]` test ([`procedure::run_test`]): cold soak, cold cycle, soak, hot cycle,
     /// each cycle in its directory under the run's, the combined result in `test.json`.
-    fn sequence(self) -> RunOutcome {
+    fn sequence(&self) -> RunOutcome {
         let built = Built {
             controller: self.controller.clone(),
             official: self.official,
@@ -1038,7 +1057,7 @@ impl RunJob {
     /// run's directory, as `ptbd rated-power` writes them, and the procedure's `summary.json`
     /// (the core's [`outcome::procedure_verdict`]); the run's recording holds the service's
     /// transitions.
-    fn rated_power(self) -> RunOutcome {
+    fn rated_power(&self) -> RunOutcome {
         let recorder = self.first_recorder.take();
         let bed = &self.serve.bed;
         let declared_kw = self.config.rated_power_kw;
