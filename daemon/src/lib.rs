@@ -12,11 +12,12 @@
 //! Foxglove, [`summary`] is a run's
 //! result, [`integrity`] its manifest, signature and verification.
 
+pub mod access;
 pub mod catalog;
 pub mod config;
 pub mod cycle;
-pub mod link;
 pub mod integrity;
+pub mod link;
 pub mod live;
 pub mod monitor;
 pub mod pretest;

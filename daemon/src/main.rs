@@ -69,6 +69,9 @@ enum Command {
     Verify(cli::verify::Args),
     /// A key pair to sign run manifests with (`[integrity] signing_key`).
     Keygen(cli::verify::KeygenArgs),
+    /// The lab's Zenoh router with per-bed access rules, a client file per user, random
+    /// passwords and (with --tls) certificates.
+    ZenohConfig(cli::zenoh_config::Args),
 }
 
 fn main() -> ExitCode {
@@ -103,6 +106,7 @@ fn main() -> ExitCode {
         Command::CheckConfig(a) => cli::check_config::run(&a),
         Command::Verify(a) => cli::verify::run(&a),
         Command::Keygen(a) => ok(cli::verify::keygen(&a)),
+        Command::ZenohConfig(a) => ok(cli::zenoh_config::run(&a)),
     };
     match result {
         Ok(code) => code,

@@ -1,9 +1,11 @@
-//! Access control and authentication with the shipped Zenoh configurations (configs/zenoh/):
-//! a router opened in process from `router.json5` (its ACL verbatim; only the listen endpoint,
-//! the dictionary file and, for mTLS, the certificates are put over it), clients opened from the
-//! role files with the test's endpoint and generated passwords, a real `ptbd serve` (daemon role)
-//! and real `bed-sim` processes (bed role) through it. Three beds and three services through one
-//! router, seen by one monitor, each run valid.
+//! Access control and authentication with the lab's Zenoh configuration as `ptbd zenoh-config`
+//! generates it (the shipped configs/zenoh/ is its output for bed1 with placeholders, checked
+//! here too): a router opened in process from the generated `router.json5` verbatim, clients
+//! opened from the generated user files, a real `ptbd serve` (`<bed>-daemon`) and real
+//! `bed-sim` processes (`<bed>-bed`) through it. Per-bed users reach their own bed's keys only;
+//! `<bed>-safety` only puts its E-stop. Three beds and three services through one router, seen
+//! by one monitor, each run valid. A placeholder password and a service open to the network
+//! without access control are refused.
 
 mod common;
 
@@ -13,254 +15,136 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, spawn_serve, Proc};
+use common::{bed_sim_binary, ptbd, ptbd_ok, scratch, spawn_serve, Proc};
 use ptb_protocol::keys;
 use serde_json::Value;
 use zenoh::{Config, Session, Wait};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
-const ROLES: [&str; 4] = ["daemon", "bed", "operator", "monitor"];
-/// The router's address in the shipped client files, replaced by the test's.
-const ROUTER_PLACEHOLDER: &str = "tcp/ptb-router.lab:7447";
-/// The password placeholder of the shipped client files.
-const PASSWORD_PLACEHOLDER: &str = "CHANGE-ME";
 
-/// A router from `configs/zenoh/router.json5` on a port of its own, with generated credentials.
+/// A router from a generated `router.json5` on a port of its own, and its users' files.
 struct Lab {
+    /// The test's directory.
     dir: PathBuf,
-    endpoint: String,
-    passwords: BTreeMap<&'static str, String>,
+    /// The generated files.
+    zenoh: PathBuf,
     _router: Session,
 }
 
-fn shipped(name: &str) -> PathBuf {
-    Path::new(CONFIGS).join("zenoh").join(name)
-}
-
-fn set(config: &mut Config, key: &str, json5: &str) {
-    config
-        .insert_json5(key, json5)
-        .unwrap_or_else(|e| panic!("{key} = {json5}: {e}"));
+/// A generated file's JSON (its `//` comment lines dropped).
+fn read_json5(path: &Path) -> Value {
+    let text: String = std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("//"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    serde_json::from_str(&text).unwrap()
 }
 
 impl Lab {
-    /// User/password authentication over TCP.
-    fn usrpwd(name: &str) -> Self {
+    /// `ptbd zenoh-config --beds <beds> <flags>` for a router on 127.0.0.1, and the router.
+    fn generate(name: &str, beds: &[&str], flags: &[&str]) -> Self {
         let dir = scratch(name);
-        let passwords: BTreeMap<_, _> = ROLES
-            .iter()
-            .map(|role| {
-                (
-                    *role,
-                    format!("{role}-{}-{:x}", std::process::id(), nanos()),
-                )
-            })
-            .collect();
-        let dictionary = dir.join("credentials.txt");
-        let lines: String = passwords
-            .iter()
-            .map(|(u, p)| format!("{u}:{p}\n"))
-            .collect();
-        std::fs::write(&dictionary, lines).unwrap();
+        let zenoh = dir.join("zenoh");
         let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-        Self::open(dir, endpoint, passwords, |config| {
-            set(
-                config,
-                "transport/auth/usrpwd/dictionary_file",
-                &format!("{:?}", dictionary.to_str().unwrap()),
-            );
-        })
-    }
-
-    /// mTLS: the router's TLS block of `router.json5` (commented out there) with certificates of
-    /// a CA generated here; no passwords.
-    fn mtls(name: &str) -> (Self, Pki) {
-        let dir = scratch(name);
-        let pki = Pki::new(&dir);
-        let endpoint = ptb_zenoh::loopback_endpoint()
-            .unwrap()
-            .replace("tcp/", "tls/");
-        let passwords = ROLES.iter().map(|r| (*r, String::new())).collect();
-        let (cert, key) = pki.issue("router");
-        let lab = Self::open(dir, endpoint, passwords, |config| {
-            set(config, "transport/auth/usrpwd/dictionary_file", "null");
-            set(
-                config,
-                "transport/link/tls",
-                &format!(
-                    "{{root_ca_certificate: {:?}, listen_certificate: {cert:?}, \
-                     listen_private_key: {key:?}, enable_mtls: true}}",
-                    pki.ca
-                ),
-            );
-        });
-        (lab, pki)
-    }
-
-    fn open(
-        dir: PathBuf,
-        endpoint: String,
-        passwords: BTreeMap<&'static str, String>,
-        auth: impl FnOnce(&mut Config),
-    ) -> Self {
-        let mut config = Config::from_file(shipped("router.json5")).unwrap();
-        set(&mut config, "listen/endpoints", &format!("[{endpoint:?}]"));
-        auth(&mut config);
+        let address = endpoint.trim_start_matches("tcp/");
+        let beds = beds.join(",");
+        let mut args = vec![
+            "zenoh-config",
+            "--beds",
+            &beds,
+            "--out",
+            zenoh.to_str().unwrap(),
+            "--router",
+            address,
+            "--listen",
+            address,
+        ];
+        args.extend(flags);
+        ptbd_ok(&args);
+        let config = Config::from_file(zenoh.join("router.json5")).unwrap();
         let router = zenoh::open(config).wait().unwrap();
         Self {
             dir,
-            endpoint,
-            passwords,
+            zenoh,
             _router: router,
         }
     }
 
-    /// A TLS client of `role`: its shipped file without the password, and the certificate of
-    /// common name `cn` (none: `None`).
-    fn tls_client(&self, pki: &Pki, role: &str, cn: Option<&str>) -> Result<Session, String> {
-        let text = std::fs::read_to_string(self.client_file(role, None)).unwrap();
-        let text: String = text
-            .lines()
-            .filter(|l| !l.contains("usrpwd:"))
-            .map(|l| format!("{l}\n"))
-            .collect();
-        let path = self.dir.join(format!("{role}-tls.json5"));
-        std::fs::write(&path, text).unwrap();
-        let mut config = Config::from_file(&path).unwrap();
-        let tls = match cn {
-            Some(cn) => {
-                let (cert, key) = pki.issue(cn);
-                format!(
-                    "{{root_ca_certificate: {:?}, connect_certificate: {cert:?}, \
-                     connect_private_key: {key:?}, enable_mtls: true}}",
-                    pki.ca
-                )
-            }
-            None => format!("{{root_ca_certificate: {:?}}}", pki.ca),
-        };
-        set(&mut config, "transport/link/tls", &tls);
-        zenoh::open(config).wait().map_err(|e| e.to_string())
+    /// User/password authentication over TCP.
+    fn usrpwd(name: &str, beds: &[&str]) -> Self {
+        Self::generate(name, beds, &[])
     }
 
-    /// The shipped client file of `role` with this lab's router and `password` (the role's own
-    /// when `None`), written into the lab's directory.
-    fn client_file(&self, role: &str, password: Option<&str>) -> PathBuf {
-        let text = std::fs::read_to_string(shipped(&format!("{role}.json5"))).unwrap();
-        assert!(text.contains(ROUTER_PLACEHOLDER) && text.contains(PASSWORD_PLACEHOLDER));
-        let password = password.unwrap_or(&self.passwords[role]);
-        let text = text
-            .replace(ROUTER_PLACEHOLDER, &self.endpoint)
-            .replace(PASSWORD_PLACEHOLDER, password);
-        let path = self.dir.join(format!("{role}-{password}.json5"));
-        // Written once: a process started before may be reading it.
-        if !path.exists() {
-            let partial = path.with_extension("partial");
-            std::fs::write(&partial, text).unwrap();
-            std::fs::rename(&partial, &path).unwrap();
-        }
+    /// TLS with client certificates (and the passwords).
+    fn mtls(name: &str, beds: &[&str]) -> Self {
+        Self::generate(name, beds, &["--tls"])
+    }
+
+    /// The generated file of `user`.
+    fn file(&self, user: &str) -> PathBuf {
+        self.zenoh.join(format!("{user}.json5"))
+    }
+
+    /// A copy of `user`'s file named `name`, changed by `edit`.
+    fn variant(&self, user: &str, name: &str, edit: impl FnOnce(&mut Value)) -> PathBuf {
+        let mut value = read_json5(&self.file(user));
+        edit(&mut value);
+        let path = self.dir.join(format!("{name}.json5"));
+        std::fs::write(&path, serde_json::to_string_pretty(&value).unwrap()).unwrap();
         path
     }
 
-    /// A client session of `role` with `password` (the role's own when `None`).
-    fn try_client(&self, role: &str, password: Option<&str>) -> Result<Session, String> {
-        let file = self.client_file(role, password);
+    fn open(file: PathBuf) -> Result<Session, String> {
         ptb_zenoh::open(&ptb_zenoh::ZenohConfig::connecting(vec![]).with_file(file))
     }
 
-    fn client(&self, role: &str) -> Session {
-        self.try_client(role, None)
-            .unwrap_or_else(|e| panic!("{role}: {e}"))
+    fn client(&self, user: &str) -> Session {
+        Self::open(self.file(user)).unwrap_or_else(|e| panic!("{user}: {e}"))
     }
 
-    /// `ptbd serve` for `bed` in lock-step, as the daemon role through the router.
-    fn serve(&self, bed: &str) -> Proc {
-        let zenoh = self.client_file("daemon", None);
-        let config = self.dir.join(format!("serve-{bed}.toml"));
-        std::fs::write(
-            &config,
-            format!(
-                "[bed]\nid = {bed:?}\n[zenoh]\nconfig = {:?}\n[run]\nclock = \"lockstep\"\n\
-                 data_dir = \"data-{bed}\"\nstate_rate_hz = 20\n",
-                zenoh.to_str().unwrap()
-            ),
-        )
-        .unwrap();
-        spawn_serve(&config)
-    }
-
-    /// A lock-step `bed-sim` for `bed` as the bed role: its TOML is the shipped parallel hybrid
-    /// with a `[zenoh]` section naming the bed's client file.
-    fn bed_sim(&self, bed: &str) -> Proc {
-        let zenoh = self.client_file("bed", None);
-        let base =
-            std::fs::read_to_string(format!("{CONFIGS}/bed-sim/parallel-hybrid.toml")).unwrap();
-        let config = self.dir.join(format!("bed-{bed}.toml"));
+    /// A TOML with a `[zenoh]` section naming `user`'s file.
+    fn toml_with(&self, base: &str, user: &str, name: &str) -> PathBuf {
+        let config = self.dir.join(name);
+        let zenoh = self.file(user);
         std::fs::write(
             &config,
             format!("{base}\n[zenoh]\nconfig = {:?}\n", zenoh.to_str().unwrap()),
         )
         .unwrap();
+        config
+    }
+
+    /// `ptbd serve` for `bed` in lock-step, as `<bed>-daemon` through the router.
+    fn serve(&self, bed: &str) -> Proc {
+        let base = format!(
+            "[bed]\nid = {bed:?}\n[run]\nclock = \"lockstep\"\ndata_dir = \"data-{bed}\"\n\
+             state_rate_hz = 20\n"
+        );
+        spawn_serve(&self.toml_with(&base, &format!("{bed}-daemon"), &format!("serve-{bed}.toml")))
+    }
+
+    /// The `bed-sim` command for `bed` as `<bed>-bed`: the shipped parallel hybrid with a
+    /// `[zenoh]` section naming the user's file.
+    fn bed_sim_command(&self, bed: &str) -> Command {
+        let base =
+            std::fs::read_to_string(format!("{CONFIGS}/bed-sim/parallel-hybrid.toml")).unwrap();
+        let config = self.toml_with(&base, &format!("{bed}-bed"), &format!("bed-{bed}.toml"));
+        let mut command = Command::new(bed_sim_binary());
+        command.args(["--config", config.to_str().unwrap(), "--bed-id", bed]);
+        command
+    }
+
+    /// A lock-step `bed-sim` for `bed`.
+    fn bed_sim(&self, bed: &str) -> Proc {
         Proc(
-            Command::new(bed_sim_binary())
-                .args(["--config", config.to_str().unwrap(), "--bed-id", bed])
+            self.bed_sim_command(bed)
                 .stderr(Stdio::null())
                 .spawn()
                 .unwrap(),
         )
     }
-}
-
-/// A certificate authority made for one test, and the certificates it issues (PEM files).
-struct Pki {
-    dir: PathBuf,
-    ca: String,
-    issuer: rcgen::Issuer<'static, rcgen::KeyPair>,
-}
-
-impl Pki {
-    fn new(dir: &Path) -> Self {
-        let key = rcgen::KeyPair::generate().unwrap();
-        let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
-        params
-            .distinguished_name
-            .push(rcgen::DnType::CommonName, "ptbd test CA");
-        let cert = params.self_signed(&key).unwrap();
-        let ca = dir.join("ca.pem");
-        std::fs::write(&ca, cert.pem()).unwrap();
-        Self {
-            dir: dir.to_owned(),
-            ca: ca.to_str().unwrap().to_owned(),
-            issuer: rcgen::Issuer::new(params, key),
-        }
-    }
-
-    /// A certificate of common name `cn` for 127.0.0.1: the paths of its PEM and its key's.
-    fn issue(&self, cn: &str) -> (String, String) {
-        let key = rcgen::KeyPair::generate().unwrap();
-        let mut params =
-            rcgen::CertificateParams::new(vec!["127.0.0.1".to_owned(), "localhost".to_owned()])
-                .unwrap();
-        params
-            .distinguished_name
-            .push(rcgen::DnType::CommonName, cn);
-        let cert = params.signed_by(&key, &self.issuer).unwrap();
-        let (cert_path, key_path) = (
-            self.dir.join(format!("{cn}.pem")),
-            self.dir.join(format!("{cn}-key.pem")),
-        );
-        std::fs::write(&cert_path, cert.pem()).unwrap();
-        std::fs::write(&key_path, key.serialize_pem()).unwrap();
-        let path = |p: PathBuf| p.to_str().unwrap().to_owned();
-        (path(cert_path), path(key_path))
-    }
-}
-
-fn nanos() -> u128 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos()
 }
 
 /// Counts the samples on `key` by their first byte.
@@ -312,43 +196,66 @@ fn ask(session: &Session, key: &str, payload: &str) -> Option<Value> {
 
 #[test]
 fn a_wrong_or_missing_password_cannot_connect_and_the_right_one_can() {
-    let lab = Lab::usrpwd("access-auth");
-    for role in ROLES {
-        lab.client(role);
+    let lab = Lab::usrpwd("access-auth", &["acl0"]);
+    // Every user of the lab, with its generated password.
+    let users = ["acl0-daemon", "acl0-bed", "acl0-safety", "operator", "monitor"];
+    for user in users {
+        lab.client(user);
     }
-    let wrong = lab.try_client("operator", Some("not-the-password"));
-    assert!(wrong.is_err(), "a wrong password connected");
-    // No credentials at all: the shipped file without its `usrpwd` line.
-    let text = std::fs::read_to_string(lab.client_file("monitor", None)).unwrap();
-    let anonymous: String = text
-        .lines()
-        .filter(|l| !l.contains("usrpwd:"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    let path = lab.dir.join("anonymous.json5");
-    std::fs::write(&path, anonymous).unwrap();
-    let none = ptb_zenoh::open(&ptb_zenoh::ZenohConfig::connecting(vec![]).with_file(path));
-    assert!(none.is_err(), "no password connected");
+    // passwords.txt: one line per user, 256 random bits each, readable by its owner only.
+    use std::os::unix::fs::PermissionsExt;
+    let dictionary = lab.zenoh.join("passwords.txt");
+    assert_eq!(
+        std::fs::metadata(&dictionary).unwrap().permissions().mode() & 0o777,
+        0o600
+    );
+    let text = std::fs::read_to_string(&dictionary).unwrap();
+    let passwords: Vec<&str> = text.lines().map(|l| l.split_once(':').unwrap().1).collect();
+    assert_eq!(passwords.len(), users.len());
+    assert!(passwords.iter().all(|p| p.len() == 64 && p.chars().all(|c| c.is_ascii_hexdigit())));
+    let distinct: std::collections::BTreeSet<_> = passwords.iter().collect();
+    assert_eq!(distinct.len(), users.len());
+
+    let wrong = lab.variant("operator", "wrong", |v| {
+        v["transport"]["auth"]["usrpwd"]["password"] = "not-the-password".into();
+    });
+    assert!(Lab::open(wrong).is_err(), "a wrong password connected");
+    // Another user's password under this user's name.
+    let swapped = lab.variant("acl0-daemon", "swapped", |v| {
+        v["transport"]["auth"]["usrpwd"]["password"] = passwords[1].into();
+    });
+    assert!(Lab::open(swapped).is_err(), "another user's password connected");
+    let anonymous = lab.variant("monitor", "anonymous", |v| {
+        v["transport"]["auth"] = serde_json::json!({});
+    });
+    assert!(Lab::open(anonymous).is_err(), "no password connected");
 }
 
 #[test]
 fn only_the_daemon_role_reaches_the_bed_with_set_points() {
-    let lab = Lab::usrpwd("access-setpoints");
+    let lab = Lab::usrpwd("access-setpoints", &["acl1", "acl9"]);
     let key = keys::key::<ptb_protocol::DynoSetpoint>("acl1");
-    let bed = lab.client("bed");
+    let bed = lab.client("acl1-bed");
     let (_bed_sub, at_bed) = count_by_tag(&bed, &key);
     let monitor = lab.client("monitor");
     let (_monitor_sub, at_monitor) = count_by_tag(&monitor, "ptb/v1/**");
-    let daemon = lab.client("daemon");
+    let daemon = lab.client("acl1-daemon");
     // The daemon's set-points arrive (at the bed and at the monitor, which sees everything).
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') > 0 && count(&at_monitor, b'D') > 0
     });
-    // A monitor's, a bed credential's and an operator's are dropped by the router.
-    let other_bed = lab.client("bed");
+    // A monitor's, a bed credential's, an operator's and another bed's daemon's are dropped
+    // by the router.
+    let other_bed = lab.client("acl9-bed");
     let operator = lab.client("operator");
+    let other_daemon = lab.client("acl9-daemon");
     for _ in 0..50 {
-        for (session, tag) in [(&monitor, b'M'), (&other_bed, b'B'), (&operator, b'O')] {
+        for (session, tag) in [
+            (&monitor, b'M'),
+            (&other_bed, b'B'),
+            (&operator, b'O'),
+            (&other_daemon, b'X'),
+        ] {
             session.put(key.clone(), vec![tag]).wait().unwrap();
         }
         std::thread::sleep(Duration::from_millis(2));
@@ -367,12 +274,19 @@ fn only_the_daemon_role_reaches_the_bed_with_set_points() {
     );
     // The monitor, which subscribes to everything, gets none of them from the router either
     // (its own it gets from its own session).
-    assert_eq!((count(&at_monitor, b'B'), count(&at_monitor, b'O')), (0, 0));
+    assert_eq!(
+        (
+            count(&at_monitor, b'B'),
+            count(&at_monitor, b'O'),
+            count(&at_monitor, b'X')
+        ),
+        (0, 0, 0)
+    );
 }
 
 #[test]
 fn the_operator_commands_a_served_bed_a_monitor_only_reads_its_status() {
-    let lab = Lab::usrpwd("access-control");
+    let lab = Lab::usrpwd("access-control", &["acl2"]);
     let bed = "acl2";
     let _service = lab.serve(bed);
     let operator = lab.client("operator");
@@ -383,7 +297,7 @@ fn the_operator_commands_a_served_bed_a_monitor_only_reads_its_status() {
     )
     .unwrap();
     let monitor = lab.client("monitor");
-    let bed_credential = lab.client("bed");
+    let bed_credential = lab.client("acl2-bed");
     let control = keys::daemon_control(bed);
     let status = keys::daemon_status(bed);
     let load = r#"{"command": "load", "config_toml": "rated_power_kw = 200\nschedule = \"cwtvc\"\ncertification = false\n", "source": "acl.toml"}"#;
@@ -406,8 +320,8 @@ fn the_operator_commands_a_served_bed_a_monitor_only_reads_its_status() {
 
 #[test]
 fn three_beds_and_three_services_through_one_router_each_run_valid() {
-    let lab = Lab::usrpwd("access-three-beds");
     let beds = ["lab1", "lab2", "lab3"];
+    let lab = Lab::usrpwd("access-three-beds", &beds);
     let monitor = lab.client("monitor");
     let seen: Arc<Mutex<BTreeMap<String, usize>>> = Arc::default();
     let s = seen.clone();
@@ -498,21 +412,33 @@ fn retry_until_ok(session: &Session, key: &str, command: &str) -> Value {
 }
 
 #[test]
-fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_role() {
-    let (lab, pki) = Lab::mtls("access-mtls");
+fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_user() {
+    let lab = Lab::mtls("access-mtls", &["tls1"]);
+    let no_certificate = lab.variant("tls1-daemon", "no-certificate", |v| {
+        let tls = v["transport"]["link"]["tls"].as_object_mut().unwrap();
+        tls.remove("connect_certificate");
+        tls.remove("connect_private_key");
+    });
     assert!(
-        lab.tls_client(&pki, "daemon", None).is_err(),
+        Lab::open(no_certificate).is_err(),
         "a client without a certificate connected"
     );
+    // The certificate alone (no password): its common name is the user the ACL knows.
+    let by_certificate = |user: &str| {
+        let file = lab.variant(user, &format!("{user}-cert"), |v| {
+            v["transport"]["auth"] = serde_json::json!({});
+        });
+        Lab::open(file).unwrap_or_else(|e| panic!("{user}: {e}"))
+    };
     let key = keys::key::<ptb_protocol::DynoSetpoint>("tls1");
-    let bed = lab.tls_client(&pki, "bed", Some("bed")).unwrap();
+    let bed = by_certificate("tls1-bed");
     let (_sub, at_bed) = count_by_tag(&bed, &key);
-    let daemon = lab.tls_client(&pki, "daemon", Some("daemon")).unwrap();
+    let daemon = by_certificate("tls1-daemon");
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') > 0
     });
-    // A certificate named `monitor` is the monitor role: its set-points go nowhere.
-    let monitor = lab.tls_client(&pki, "monitor", Some("monitor")).unwrap();
+    // A certificate named `monitor` is the monitor: its set-points go nowhere.
+    let monitor = by_certificate("monitor");
     for _ in 0..50 {
         monitor.put(key.clone(), vec![b'M']).wait().unwrap();
     }
@@ -522,6 +448,8 @@ fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_role() {
     });
     std::thread::sleep(Duration::from_millis(300));
     assert_eq!(count(&at_bed, b'M'), 0);
+    // The generated files as they are (password and certificate) connect too.
+    lab.client("operator");
 }
 
 /// The router's cost: a set-point-sized ping from the daemon role answered by the bed role at
@@ -529,8 +457,8 @@ fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_role() {
 /// (printed for the closing note and docs/deployment.md; no timed assertion).
 #[test]
 fn measure_the_round_trip_through_the_router_against_peer_to_peer() {
-    let lab = Lab::usrpwd("access-round-trip");
-    let routed = round_trip(&lab.client("daemon"), &lab.client("bed"), "rt1");
+    let lab = Lab::usrpwd("access-round-trip", &["rt1"]);
+    let routed = round_trip(&lab.client("rt1-daemon"), &lab.client("rt1-bed"), "rt1");
     let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let listener =
         ptb_zenoh::open(&ptb_zenoh::ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
@@ -591,4 +519,204 @@ fn round_trip(daemon: &Session, bed: &Session, bed_id: &str) -> (f64, f64) {
     samples.sort_by(f64::total_cmp);
     let at = |q: f64| samples[((samples.len() - 1) as f64 * q) as usize];
     (at(0.5), at(0.99))
+}
+
+/// Whether a token on `key` is seen by `session` (a liveliness query, answered by the router
+/// from what it holds).
+fn token_seen(session: &Session, key: &str) -> bool {
+    let replies = session
+        .liveliness()
+        .get(key.to_owned())
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .unwrap();
+    let mut seen = false;
+    while let Ok(reply) = replies.recv() {
+        seen |= reply.result().is_ok();
+    }
+    seen
+}
+
+#[test]
+fn a_bed_user_reaches_its_own_bed_only() {
+    let lab = Lab::usrpwd("access-per-bed", &["bed1", "bed2"]);
+    let monitor = lab.client("monitor");
+
+    // bed1-daemon cannot declare bed2's daemon token; its own it can.
+    let bed1_daemon = lab.client("bed1-daemon");
+    let _forged = ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed2"))
+        .unwrap();
+    let _own = ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed1"))
+        .unwrap();
+    ptb_zenoh::liveliness::wait_for(
+        &monitor,
+        &keys::daemon_liveliness("bed1"),
+        Duration::from_secs(10),
+    )
+    .unwrap();
+    assert!(
+        !token_seen(&monitor, &keys::daemon_liveliness("bed2")),
+        "bed1-daemon held bed2's alive/daemon"
+    );
+
+    // bed1-bed cannot publish bed2's telemetry (nor answer for it); bed2-bed can.
+    let telemetry = keys::key::<ptb_protocol::PowertrainTelemetry>("bed2");
+    let bed2_daemon = lab.client("bed2-daemon");
+    let (_sub, at_daemon) = count_by_tag(&bed2_daemon, &telemetry);
+    let bed2_bed = lab.client("bed2-bed");
+    publish_until(&bed2_bed, &telemetry, b'B', Duration::from_secs(10), || {
+        count(&at_daemon, b'B') > 0
+    });
+    let bed1_bed = lab.client("bed1-bed");
+    for _ in 0..50 {
+        bed1_bed.put(telemetry.clone(), vec![b'X']).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let before = count(&at_daemon, b'B');
+    publish_until(&bed2_bed, &telemetry, b'B', Duration::from_secs(10), || {
+        count(&at_daemon, b'B') >= before + 20
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(count(&at_daemon, b'X'), 0, "bed1-bed published bed2's telemetry");
+
+    // bed1-safety puts bed1's E-stop and declares its token, nothing else: not bed2's
+    // E-stop, not a set-point of its own bed.
+    let bed1_estop = keys::safety_estop("bed1");
+    let (_e1, at_bed1_daemon) = count_by_tag(&bed1_daemon, &bed1_estop);
+    let (_e2, at_bed2_daemon) = count_by_tag(&bed2_daemon, &keys::safety_estop("bed2"));
+    let setpoint = keys::key::<ptb_protocol::DynoSetpoint>("bed1");
+    let (_s, at_bed1_bed) = count_by_tag(&bed1_bed, &setpoint);
+    let safety = lab.client("bed1-safety");
+    let _gateway =
+        ptb_zenoh::liveliness::declare(&safety, &keys::safety_liveliness("bed1")).unwrap();
+    let _forged_gateway =
+        ptb_zenoh::liveliness::declare(&safety, &keys::safety_liveliness("bed2")).unwrap();
+    publish_until(&safety, &bed1_estop, b'S', Duration::from_secs(10), || {
+        count(&at_bed1_daemon, b'S') > 0
+    });
+    for _ in 0..50 {
+        safety.put(keys::safety_estop("bed2"), vec![b'X']).wait().unwrap();
+        safety.put(setpoint.clone(), vec![b'X']).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let before = count(&at_bed1_daemon, b'S');
+    publish_until(&safety, &bed1_estop, b'S', Duration::from_secs(10), || {
+        count(&at_bed1_daemon, b'S') >= before + 20
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(count(&at_bed2_daemon, b'X'), 0, "bed1-safety put bed2's E-stop");
+    assert_eq!(count(&at_bed1_bed, b'X'), 0, "bed1-safety put a set-point");
+    assert!(token_seen(&monitor, &keys::safety_liveliness("bed1")));
+    assert!(!token_seen(&monitor, &keys::safety_liveliness("bed2")));
+
+    // sim/fault is not granted without --with-sim-faults: a bed's queryable is never asked.
+    let fault = format!("ptb/v1/bed1/sim/fault");
+    let _queryable = bed1_bed
+        .declare_queryable(fault.clone())
+        .callback(|query| {
+            let _ = query.reply(query.key_expr().clone(), "{}").wait();
+        })
+        .wait()
+        .unwrap();
+    let operator = lab.client("operator");
+    assert_eq!(ask(&operator, &fault, r#"{"kind": "crash"}"#), None);
+}
+
+/// The first lines of `child`'s stderr, waiting at most 30 s for it to exit.
+fn refused(mut command: Command) -> (Option<i32>, String) {
+    let mut child = Proc(
+        command
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let status = child.wait(Duration::from_secs(30));
+    let mut stderr = String::new();
+    use std::io::Read;
+    child.0.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    (status.code(), stderr)
+}
+
+#[test]
+fn a_placeholder_password_or_an_unguarded_network_is_refused() {
+    let lab = Lab::usrpwd("access-placeholder", &["ph1"]);
+    // The shipped files' placeholder, in a daemon's and a bed's file.
+    for user in ["ph1-daemon", "ph1-bed"] {
+        let path = lab.file(user);
+        let mut v = read_json5(&path);
+        v["transport"]["auth"]["usrpwd"]["password"] = ptb_zenoh::PLACEHOLDER_PASSWORD.into();
+        std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+    }
+    let serve = lab.toml_with(
+        "[bed]\nid = \"ph1\"\n[run]\nclock = \"lockstep\"\ndata_dir = \"data\"\n",
+        "ph1-daemon",
+        "serve.toml",
+    );
+    let mut command = Command::new(env!("CARGO_BIN_EXE_ptbd"));
+    command.args(["serve", "--config", serve.to_str().unwrap()]);
+    let (code, stderr) = refused(command);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("ph1-daemon.json5") && stderr.contains("placeholder"),
+        "{stderr}"
+    );
+    let (code, stderr) = refused(lab.bed_sim_command("ph1"));
+    assert_ne!(code, Some(0), "{stderr}");
+    assert!(
+        stderr.contains("ph1-bed.json5") && stderr.contains("placeholder"),
+        "{stderr}"
+    );
+
+    // `ptbd serve` listening off this host without a client file of the router: refused,
+    // unless `insecure = true`.
+    let open = lab.dir.join("open.toml");
+    let text = "[bed]\nid = \"ph1\"\n[zenoh]\nlisten = [\"tcp/0.0.0.0:7447\"]\n[run]\nclock = \"lockstep\"\ndata_dir = \"data\"\n";
+    std::fs::write(&open, text).unwrap();
+    let o = ptbd(&["check-config", open.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("\"tcp/0.0.0.0:7447\" leaves this host") && stderr.contains("insecure = true"),
+        "{stderr}"
+    );
+    std::fs::write(&open, format!("insecure = true\n{text}")).unwrap();
+    let o = ptbd(&["check-config", open.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn the_shipped_configs_are_the_generators_output_for_bed1_with_placeholders() {
+    let dir = scratch("access-shipped");
+    ptbd_ok(&[
+        "zenoh-config",
+        "--beds",
+        "bed1",
+        "--placeholders",
+        "--router",
+        "ptb-router.lab:7447",
+        "--listen",
+        "0.0.0.0:7447",
+        "--install-dir",
+        "/etc/ptbd/zenoh",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let shipped = Path::new(CONFIGS).join("zenoh");
+    let names = |d: &Path| {
+        let mut n: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names(&shipped), names(&dir));
+    for name in names(&dir) {
+        assert_eq!(
+            std::fs::read_to_string(shipped.join(&name)).unwrap(),
+            std::fs::read_to_string(dir.join(&name)).unwrap(),
+            "configs/zenoh/{name}: regenerate it (docs/deployment.md)"
+        );
+    }
 }

@@ -18,6 +18,7 @@ pub mod serve;
 pub mod session;
 pub mod vehicle;
 pub mod verify;
+pub mod zenoh_config;
 
 use std::path::Path;
 

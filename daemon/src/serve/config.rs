@@ -183,6 +183,11 @@ pub struct ServeConfig {
     /// The key that signs every run's manifest (a loaded test's `[integrity]` is ignored).
     #[serde(default)]
     pub integrity: IntegrityConfig,
+    /// Serve on a network without access control: a listen or connect endpoint off this host
+    /// with no client file of the lab's router (`[zenoh] config`) is refused unless this is
+    /// `true` (written before the first section).
+    #[serde(default)]
+    pub insecure: bool,
 }
 
 /// `[safety]`: what the service asks of the lab's safety gateway (docs/safety.md).
@@ -250,6 +255,15 @@ impl ServeConfig {
         }
         if let Err(e) = self.zenoh.validate() {
             errors.push(e);
+        }
+        if let (Ok(Some(endpoint)), false) =
+            (ptb_zenoh::unguarded_endpoint(&self.zenoh), self.insecure)
+        {
+            errors.push(format!(
+                "zenoh: {endpoint:?} leaves this host, and no access control guards the session: \
+                 name a client file of the lab's router in `[zenoh] config` (`ptbd zenoh-config`, \
+                 docs/deployment.md), or write `insecure = true` to serve anyone who reaches it"
+            ));
         }
         let r = self.run.state_rate_hz;
         if !(r.is_finite() && (1.0..=100.0).contains(&r)) {

@@ -237,7 +237,7 @@ def main(argv: Optional[list] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m ptb_client.example_bed", description=__doc__.split("\n\n")[0])
     parser.add_argument("--bed", default="bed1", help="bed id in the keys (default bed1)")
     parser.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
-    parser.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 client file (configs/zenoh/bed.json5)")
+    parser.add_argument("--zenoh-config", type=Path, help="Zenoh JSON5 client file (ptbd zenoh-config's <bed>-bed.json5)")
     parser.add_argument("--max-power-kw", type=float, default=200.0, help="drive power limit (default 200)")
     args = parser.parse_args(argv)
     try:

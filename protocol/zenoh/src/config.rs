@@ -11,6 +11,10 @@ use zenoh::{Config, Session, Wait};
 /// The daemon's endpoint when a section names none and no Zenoh file.
 const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
 
+/// The password of the repository's client files (`configs/zenoh/`): a session whose file
+/// still has it is refused (`ptbd zenoh-config` generates the lab's).
+pub const PLACEHOLDER_PASSWORD: &str = "CHANGE-ME";
+
 /// The `[zenoh]` section of a daemon or bed configuration.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, from = "Section")]
@@ -105,8 +109,19 @@ impl ZenohConfig {
 /// the section's endpoints over it.
 pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
     let mut config = match &zenoh.config {
-        Some(file) => Config::from_file(file)
-            .map_err(|e| format!("zenoh.config = {:?}: {e}", file.display().to_string()))?,
+        Some(file) => {
+            let config = Config::from_file(file)
+                .map_err(|e| format!("zenoh.config = {:?}: {e}", file.display().to_string()))?;
+            if config.get_json("transport/auth/usrpwd/password").ok()
+                == Some(format!("{PLACEHOLDER_PASSWORD:?}"))
+            {
+                return Err(format!(
+                    "zenoh.config = {:?}: its password is the placeholder {PLACEHOLDER_PASSWORD:?}:                      generate the lab's credentials with `ptbd zenoh-config` (docs/deployment.md)",
+                    file.display().to_string()
+                ));
+            }
+            config
+        }
         None => {
             let mut config = Config::default();
             for (key, value) in [
@@ -137,6 +152,47 @@ pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
             .map_err(|e| format!("zenoh {key} = {value}: {e}"))?;
     }
     Ok(config)
+}
+
+/// Whether `endpoint` (`tcp/127.0.0.1:7447`, `tls/[::1]:7447`, `tcp/localhost:7447`) stays on
+/// this host.
+pub fn is_loopback(endpoint: &str) -> bool {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let address = address.split(['#', '?']).next().unwrap_or(address);
+    let host = address.rsplit_once(':').map_or(address, |(h, _)| h);
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// The first endpoint of `zenoh` that leaves this host while no access control guards it, if
+/// there is one. Access-controlled: a Zenoh file in client mode with credentials (a user or a
+/// client certificate), i.e. a client of the lab's router, whose ACL decides. Otherwise every
+/// listen and connect endpoint of the session must be loopback.
+pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, String> {
+    let config = session_config(zenoh)?;
+    let get = |key: &str| config.get_json(key).unwrap_or_default();
+    let credentials = get("transport/auth/usrpwd/user") != "null"
+        || get("transport/link/tls/connect_certificate") != "null";
+    if get("mode") == "\"client\"" && credentials {
+        return Ok(None);
+    }
+    let mut endpoints = Vec::new();
+    for key in ["listen/endpoints", "connect/endpoints"] {
+        let text = get(key);
+        // `{"router": [...], "peer": [...]}` per mode, or a plain list.
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        let mut list = |v: &serde_json::Value| {
+            endpoints.extend(v.as_array().into_iter().flatten().filter_map(|e| e.as_str().map(str::to_owned)));
+        };
+        match &value {
+            serde_json::Value::Object(modes) => modes.values().for_each(&mut list),
+            v => list(v),
+        }
+    }
+    Ok(endpoints.into_iter().find(|e| !is_loopback(e)))
 }
 
 /// Opens a session with [`session_config`].
@@ -211,5 +267,42 @@ mod tests {
         let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
         assert!(missing.validate().unwrap_err().contains("zenoh.config"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_placeholder_password_is_refused_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("ptb-zenoh-placeholder-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("bed1-bed.json5");
+        let client = |password: &str| {
+            format!(
+                r#"{{ mode: "client", connect: {{ endpoints: ["tcp/127.0.0.1:7999"] }},
+                     transport: {{ auth: {{ usrpwd: {{ user: "bed1-bed", password: "{password}" }} }} }} }}"#
+            )
+        };
+        std::fs::write(&file, client(PLACEHOLDER_PASSWORD)).unwrap();
+        let section = ZenohConfig::connecting(vec![]).with_file(&file);
+        let e = session_config(&section).unwrap_err();
+        assert!(e.contains("bed1-bed.json5") && e.contains("placeholder"), "{e}");
+        std::fs::write(&file, client("0123456789abcdef0123456789abcdef")).unwrap();
+        assert!(session_config(&section).is_ok());
+        // A client of the router with credentials is guarded by its ACL, wherever it connects.
+        std::fs::write(&file, client("x").replace("127.0.0.1", "10.1.2.3")).unwrap();
+        assert_eq!(unguarded_endpoint(&section), Ok(None));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_peer_off_this_host_is_unguarded() {
+        assert!(is_loopback("tcp/127.0.0.1:7447"));
+        assert!(is_loopback("tls/[::1]:7447"));
+        assert!(is_loopback("tcp/localhost:7447"));
+        assert!(!is_loopback("tcp/0.0.0.0:7447"));
+        assert!(!is_loopback("tcp/192.0.2.7:7447"));
+        assert_eq!(unguarded_endpoint(&ZenohConfig::default()), Ok(None));
+        let lan = ZenohConfig::listening(vec!["tcp/0.0.0.0:7447".into()]);
+        assert_eq!(unguarded_endpoint(&lan), Ok(Some("tcp/0.0.0.0:7447".into())));
+        let connect = ZenohConfig::connecting(vec!["tcp/192.0.2.7:7447".into()]);
+        assert_eq!(unguarded_endpoint(&connect), Ok(Some("tcp/192.0.2.7:7447".into())));
     }
 }

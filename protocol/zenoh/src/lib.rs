@@ -15,7 +15,10 @@ pub mod liveliness;
 pub mod query;
 mod typed;
 
-pub use config::{loopback_endpoint, open, session_config, ZenohConfig};
+pub use config::{
+    is_loopback, loopback_endpoint, open, session_config, unguarded_endpoint, ZenohConfig,
+    PLACEHOLDER_PASSWORD,
+};
 pub use limits::MAX_MESSAGE_SIZE_BYTES;
 pub use typed::{decode_sample, publisher, raw_publisher, subscribe, subscribe_any, Publisher};
 
