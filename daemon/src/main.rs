@@ -63,6 +63,15 @@ enum Command {
     Monitor(cli::monitor::Args),
     /// Every error of a service or test configuration at once (exit 0 or 2).
     CheckConfig(cli::check_config::Args),
+    /// A run directory checked against its manifest: every file's hash, the signature, each
+    /// recording's result recomputed against its summary (exit 0 verified, 1 a mismatch, 2 bad
+    /// input).
+    Verify(cli::verify::Args),
+    /// A key pair to sign run manifests with (`[integrity] signing_key`).
+    Keygen(cli::verify::KeygenArgs),
+    /// The lab's Zenoh router with per-bed access rules, a client file per user, random
+    /// passwords and (with --tls) certificates.
+    ZenohConfig(cli::zenoh_config::Args),
 }
 
 fn main() -> ExitCode {
@@ -95,6 +104,9 @@ fn main() -> ExitCode {
         Command::Ctl(a) => cli::ctl::run(&a),
         Command::Monitor(a) => ok(cli::monitor::run(&a)),
         Command::CheckConfig(a) => cli::check_config::run(&a),
+        Command::Verify(a) => cli::verify::run(&a),
+        Command::Keygen(a) => ok(cli::verify::keygen(&a)),
+        Command::ZenohConfig(a) => ok(cli::zenoh_config::run(&a)),
     };
     match result {
         Ok(code) => code,

@@ -40,6 +40,7 @@ use self::config::{ServeClock, ServeConfig};
 use crate::config::{Built, Procedure, RunConfig};
 use crate::cycle;
 use crate::input_file::Confinement;
+use crate::integrity;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
@@ -162,12 +163,13 @@ struct ActiveRun {
 }
 
 /// Which fields of a loaded test file the service replaces with its own.
-const IGNORED: [(&str, Option<&str>); 5] = [
+const IGNORED: [(&str, Option<&str>); 6] = [
     ("bed", Some("id")),
     ("bed", Some("sim_config")),
     ("bed", Some("timeout_ms")),
     ("zenoh", None),
     ("realtime", None),
+    ("integrity", None),
 ];
 
 /// Confines the files a loaded test names (its schedule, its rated-power result; relative ones
@@ -1020,7 +1022,28 @@ impl TestBed for ServeBed<'_> {
 }
 
 impl RunJob {
+    /// The run, then its directory's manifest (signed with the service's key).
     fn run(self) -> RunOutcome {
+        let outcome = self.drive();
+        let run = integrity::Run {
+            config: &self.config,
+            bed: &self.info.bed,
+            run_id: self.info.run_id,
+            schedule: (self.config.procedure == Procedure::Cycle)
+                .then(|| self.controller.schedule()),
+        };
+        let key = self.serve.integrity.signing_key.as_deref();
+        if let Err(e) = integrity::seal(&self.dir, &run, key) {
+            tracing::error!(
+                run_id = self.info.run_id,
+                "manifest of {}: {e}",
+                self.dir.display()
+            );
+        }
+        outcome
+    }
+
+    fn drive(&self) -> RunOutcome {
         if self.config.procedure == Procedure::RatedPower {
             return self.rated_power();
         }
@@ -1047,13 +1070,13 @@ impl RunJob {
 
     /// A `[sequence]` test ([`procedure::run_test`]): cold soak, cold cycle, soak, hot cycle,
     /// each cycle in its directory under the run's, the combined result in `test.json`.
-    fn sequence(self) -> RunOutcome {
+    fn sequence(&self) -> RunOutcome {
         let built = Built {
             controller: self.controller.clone(),
             official: self.official,
         };
         let mut bed = ServeBed {
-            job: &self,
+            job: self,
             cycles: Vec::new(),
         };
         let test = procedure::run_test(
@@ -1115,7 +1138,7 @@ impl RunJob {
     /// run's directory, as `ptbd rated-power` writes them, and the procedure's `summary.json`
     /// (the core's [`outcome::procedure_verdict`]); the run's recording holds the service's
     /// transitions.
-    fn rated_power(self) -> RunOutcome {
+    fn rated_power(&self) -> RunOutcome {
         let recorder = self.first_recorder.take();
         let bed = &self.serve.bed;
         let declared_kw = self.config.rated_power_kw;

@@ -17,7 +17,10 @@ pub mod liveliness;
 pub mod query;
 mod typed;
 
-pub use config::{loopback_endpoint, open, session_config, ZenohConfig};
+pub use config::{
+    is_loopback, loopback_endpoint, open, session_config, unguarded_endpoint, ZenohConfig,
+    PLACEHOLDER_PASSWORD,
+};
 pub use limits::{
     MAX_BED_QUERY_BYTES, MAX_CONTROL_REQUEST_BYTES, MAX_MESSAGE_SIZE_BYTES, MAX_TEST_CONFIG_BYTES,
 };
