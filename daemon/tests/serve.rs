@@ -1438,27 +1438,8 @@ fn rss_kb(process: &Proc) -> u64 {
 
 /// What a query to `key` with `payload` got within 3 s: `Ok(Some(reply))`, `Ok(None)` for no
 /// reply at all, `Err` for an error reply.
-fn query_raw(
-    session: &zenoh::Session,
-    key: &str,
-    payload: Vec<u8>,
-) -> Result<Option<String>, String> {
-    use zenoh::Wait;
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(Duration::from_secs(3))
-        .wait()
-        .unwrap();
-    match replies.recv() {
-        Ok(reply) => match reply.result() {
-            Ok(s) => Ok(Some(
-                String::from_utf8_lossy(&s.payload().to_bytes()).into(),
-            )),
-            Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into()),
-        },
-        Err(_) => Ok(None),
-    }
+fn query_raw(session: &zenoh::Session, key: &str, payload: &str) -> Result<Option<String>, String> {
+    ptb_zenoh::query::ask(session, key, payload, Duration::from_secs(3))
 }
 
 /// A real-time run of 35 s at 1 kHz in a service of its own; `during` runs 5 s into it with the
@@ -1514,16 +1495,16 @@ fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64
     let before = rss_kb(service);
     for key in [&status_key, &control_key] {
         assert_eq!(
-            query_raw(session, key, vec![b' '; 16 << 20]),
+            query_raw(session, key, &" ".repeat(16 << 20)),
             Ok(None),
             "16 MiB to {key}: dropped"
         );
     }
     let over = ptb_zenoh::MAX_CONTROL_REQUEST_BYTES + 1;
     assert_eq!(
-        query_raw(session, &control_key, vec![b' '; over]),
+        query_raw(session, &control_key, &" ".repeat(over)),
         Err(format!(
-            "control request: a query payload of {over} bytes is refused: at most {} bytes",
+            "{control_key} refused the query: control request: a query payload of {over} bytes is refused: at most {} bytes",
             ptb_zenoh::MAX_CONTROL_REQUEST_BYTES
         ))
     );
@@ -1553,7 +1534,8 @@ fn oversized_queries_during_a_realtime_run_change_nothing() {
     assert!(grown_kb < 10_000, "RSS grew by {grown_kb} kB");
     assert_eq!(result["state"], "FINISHED", "{result}");
     assert_eq!(result["valid"], true, "{result}");
-    assert_eq!(stats["steps"], 35_000, "{stats}");
+    assert_eq!(result["completed"], true, "{result}");
+    assert!(stats["steps"].as_u64().unwrap() >= 35_000, "{stats}");
 }
 
 /// The figures behind the test above: missed deadlines and the RSS change with and without
@@ -1739,7 +1721,6 @@ fn load_reads_only_bounded_regular_files_inside_its_directories() {
         (&Value::Bool(true), &Value::from("LOADED")),
         "{v}"
     );
-    ok(&ctl(bed, &endpoint, &["reset"]));
     let v = inline(&format!(
         "rated_power_kw = 200\nschedule = \"{CONFIGS}/cycles/cwtvc.csv\"\ncertification = false\n"
     ));

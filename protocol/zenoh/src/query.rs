@@ -61,6 +61,9 @@ pub fn reply(query: &Query, text: &str) -> zenoh::Result<()> {
     query.reply(query.key_expr().clone(), text).wait()
 }
 
+/// The error reply by which Zenoh ends a query that no queryable answered in time.
+const ZENOH_TIMEOUT: &str = "Timeout";
+
 /// Replies to `query` with an error (a refused payload, a busy service): `ask` returns it as an
 /// error.
 pub fn reply_err(query: &Query, text: &str) -> zenoh::Result<()> {
@@ -87,10 +90,14 @@ pub fn ask(
             Ok(sample) => Ok(Some(
                 String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned(),
             )),
-            Err(e) => Err(format!(
-                "{key} refused the query: {}",
-                String::from_utf8_lossy(&e.payload().to_bytes())
-            )),
+            Err(e) => {
+                let text = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+                // Zenoh's own end of the wait: no queryable answered.
+                if text == ZENOH_TIMEOUT {
+                    return Ok(None);
+                }
+                Err(format!("{key} refused the query: {text}"))
+            }
         };
     }
     Ok(None)
