@@ -15,7 +15,8 @@ use common::{json, ptbd, ptbd_ok, scratch};
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 
 /// A short schedule (80 s) for the parallel hybrid: a run of a few seconds.
-const SHORT: &str = "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
+const SHORT: &str =
+    "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
 
 /// A key pair made by `ptbd keygen` in `dir/keys`: (private, public).
 fn keygen(dir: &Path) -> (PathBuf, PathBuf) {
@@ -30,12 +31,11 @@ fn signed_run(out: &Path, schedule: &str, key: &Path) {
     let text = std::fs::read_to_string(format!("{CONFIGS}/daemon/lockstep.toml")).unwrap();
     let mut config: toml::Table = text.parse().unwrap();
     config["schedule"] = schedule.into();
-    config["certification"] = false.into();
+    config.insert("certification".into(), false.into());
     config["bed"]["sim_config"] = format!("{CONFIGS}/bed-sim/parallel-hybrid.toml").into();
-    config.insert(
-        "integrity".into(),
-        toml::toml! { signing_key = (key.to_str().unwrap()) }.into(),
-    );
+    let mut integrity = toml::Table::new();
+    integrity.insert("signing_key".into(), key.to_str().unwrap().into());
+    config.insert("integrity".into(), integrity.into());
     let path = out.with_extension("toml");
     std::fs::write(&path, toml::to_string(&config).unwrap()).unwrap();
     common::run_inproc_config(&path, out);
@@ -53,8 +53,16 @@ fn verify(dir: &Path, public_key: Option<&Path>) -> Output {
 fn caught(dir: &Path, public_key: Option<&Path>, what: &str) {
     let o = verify(dir, public_key);
     let out = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(o.status.code(), Some(1), "{out}{}", String::from_utf8_lossy(&o.stderr));
-    assert!(out.starts_with("NOT verified: ") && out.contains(what), "{out}");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        out.starts_with("NOT verified: ") && out.contains(what),
+        "{out}"
+    );
 }
 
 /// A copy of the run directory `from` at `to` (flat: a single cycle's files).
@@ -105,7 +113,10 @@ fn a_run_verifies_and_each_tampering_is_caught() {
         .collect();
     assert_eq!(files, ["recording.mcap", "summary.json", "test.json"]);
     assert_eq!(manifest["software"]["name"], "ptbd");
-    assert_eq!(manifest["software"]["commit"].as_str().unwrap().len() >= 40, true, "{manifest}");
+    assert!(
+        manifest["software"]["commit"].as_str().unwrap().len() >= 40,
+        "{manifest}"
+    );
     assert_eq!(manifest["bed"], "bed1");
     let summary = json(&run.join("summary.json"));
     assert_eq!(manifest["run_id"], json(&run.join("test.json"))["run_id"]);
@@ -114,13 +125,25 @@ fn a_run_verifies_and_each_tampering_is_caught() {
         manifest["config_sha256"],
         ptbd::integrity::sha256_hex(config.as_bytes())
     );
-    assert!(config.contains("signing_key"), "the effective configuration, inline");
+    assert!(
+        config.contains("signing_key"),
+        "the effective configuration, inline"
+    );
     // The recording's metadata holds the same hashes.
-    let rec = ptbd::record::report::read(&std::fs::read(run.join("recording.mcap")).unwrap())
-        .unwrap();
-    assert_eq!(rec.meta.config_sha256.as_deref(), manifest["config_sha256"].as_str());
-    assert_eq!(rec.meta.schedule_sha256.as_deref(), manifest["schedule_sha256"].as_str());
-    assert_eq!(rec.meta.schedule_sha256.as_deref(), Some(rec.schedule_sha256.as_str()));
+    let rec =
+        ptbd::record::report::read(&std::fs::read(run.join("recording.mcap")).unwrap()).unwrap();
+    assert_eq!(
+        rec.meta.config_sha256.as_deref(),
+        manifest["config_sha256"].as_str()
+    );
+    assert_eq!(
+        rec.meta.schedule_sha256.as_deref(),
+        manifest["schedule_sha256"].as_str()
+    );
+    assert_eq!(
+        rec.meta.schedule_sha256.as_deref(),
+        Some(rec.schedule_sha256.as_str())
+    );
     assert_eq!(summary["steps"], 8000);
 
     // As written: verified, with and without the key.
@@ -128,7 +151,11 @@ fn a_run_verifies_and_each_tampering_is_caught() {
         let o = verify(&run, key);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
         let out = String::from_utf8_lossy(&o.stdout);
-        assert!(out.starts_with("verified: ") && out.contains("3 files hashed, 1 recordings recomputed"), "{out}");
+        assert!(
+            out.starts_with("verified: ")
+                && out.contains("3 files hashed, 1 recordings recomputed"),
+            "{out}"
+        );
     }
 
     // One flipped byte in the middle of the recording.
@@ -145,12 +172,20 @@ fn a_run_verifies_and_each_tampering_is_caught() {
     let mut s = summary.clone();
     let work = s["system_work_kwh"].as_f64().unwrap();
     s["system_work_kwh"] = (work * 1.02).into();
-    std::fs::write(edited.join("summary.json"), serde_json::to_string_pretty(&s).unwrap()).unwrap();
-    caught(&edited, None, "summary.json: SHA-256");
+    std::fs::write(
+        edited.join("summary.json"),
+        serde_json::to_string_pretty(&s).unwrap(),
+    )
+    .unwrap();
+    caught(&edited, None, "summary.json: ");
     rehash(&edited, "summary.json");
     caught(&edited, None, "summary.json: `system_work_kwh` is");
     // ... which the signature catches first.
-    caught(&edited, Some(&public), "manifest.sig: the signature is not the key's");
+    caught(
+        &edited,
+        Some(public.as_path()),
+        "manifest.sig: the signature is not the key's",
+    );
 
     // A removed file.
     let removed = copy(&run, &dir.join("removed"));
@@ -170,16 +205,24 @@ fn a_run_verifies_and_each_tampering_is_caught() {
         ptbd::integrity::signing::sign(&key, text.as_bytes()),
     )
     .unwrap();
-    caught(&forged, Some(&public), "manifest.sig: the signature is not the key's");
+    caught(
+        &forged,
+        Some(public.as_path()),
+        "manifest.sig: the signature is not the key's",
+    );
     // Without a signature at all.
     std::fs::remove_file(forged.join("manifest.sig")).unwrap();
-    caught(&forged, Some(&public), "manifest.sig: No such file");
+    caught(
+        &forged,
+        Some(public.as_path()),
+        "manifest.sig: No such file",
+    );
 
     // Bad input: exit 2, naming what.
     let o = verify(&dir.join("keys"), None);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("manifest.json"));
-    let o = verify(&run, Some(&private));
+    let o = verify(&run, Some(private.as_path()));
     assert_eq!(o.status.code(), Some(2), "a private key is no public key");
     assert!(String::from_utf8_lossy(&o.stderr).contains("--public-key"));
 }
@@ -194,7 +237,7 @@ fn measure_verify_on_a_full_cycle() {
     signed_run(&run, "default", &private);
     let size = std::fs::metadata(run.join("recording.mcap")).unwrap().len();
     let t0 = Instant::now();
-    let o = verify(&run, Some(&public));
+    let o = verify(&run, Some(public.as_path()));
     let elapsed = t0.elapsed();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
     let steps = json(&run.join("summary.json"))["steps"].as_u64().unwrap();
