@@ -24,25 +24,26 @@ fn main() {
             println!("cargo:rerun-if-changed={p}");
         }
     }
-    if let Some(r) = git(&["symbolic-ref", "-q", "HEAD"])
-        .and_then(|r| git(&["rev-parse", "--git-path", &r]))
+    if let Some(r) =
+        git(&["symbolic-ref", "-q", "HEAD"]).and_then(|r| git(&["rev-parse", "--git-path", &r]))
     {
         println!("cargo:rerun-if-changed={r}");
     }
-    let commit = std::env::var("PTBD_COMMIT").ok().unwrap_or_else(|| {
-        match git(&["rev-parse", "HEAD"]) {
-            Some(head) => {
-                let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
-                    .is_some_and(|s| !s.is_empty());
-                if dirty {
-                    format!("{head}-dirty")
-                } else {
-                    head
+    let commit =
+        std::env::var("PTBD_COMMIT")
+            .ok()
+            .unwrap_or_else(|| match git(&["rev-parse", "HEAD"]) {
+                Some(head) => {
+                    let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                        .is_some_and(|s| !s.is_empty());
+                    if dirty {
+                        format!("{head}-dirty")
+                    } else {
+                        head
+                    }
                 }
-            }
-            None => "unknown".to_owned(),
-        }
-    });
+                None => "unknown".to_owned(),
+            });
     println!("cargo:rustc-env=PTBD_COMMIT={commit}");
     let profile = std::env::var("PROFILE").unwrap_or_else(|_| "unknown".into());
     println!("cargo:rustc-env=PTBD_BUILD_PROFILE={profile}");

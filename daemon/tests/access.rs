@@ -122,7 +122,11 @@ impl Lab {
             "[bed]\nid = {bed:?}\n[run]\nclock = \"lockstep\"\ndata_dir = \"data-{bed}\"\n\
              state_rate_hz = 20\n"
         );
-        spawn_serve(&self.toml_with(&base, &format!("{bed}-daemon"), &format!("serve-{bed}.toml")))
+        spawn_serve(&self.toml_with(
+            &base,
+            &format!("{bed}-daemon"),
+            &format!("serve-{bed}.toml"),
+        ))
     }
 
     /// The `bed-sim` command for `bed` as `<bed>-bed`: the shipped parallel hybrid with a
@@ -198,7 +202,13 @@ fn ask(session: &Session, key: &str, payload: &str) -> Option<Value> {
 fn a_wrong_or_missing_password_cannot_connect_and_the_right_one_can() {
     let lab = Lab::usrpwd("access-auth", &["acl0"]);
     // Every user of the lab, with its generated password.
-    let users = ["acl0-daemon", "acl0-bed", "acl0-safety", "operator", "monitor"];
+    let users = [
+        "acl0-daemon",
+        "acl0-bed",
+        "acl0-safety",
+        "operator",
+        "monitor",
+    ];
     for user in users {
         lab.client(user);
     }
@@ -212,7 +222,9 @@ fn a_wrong_or_missing_password_cannot_connect_and_the_right_one_can() {
     let text = std::fs::read_to_string(&dictionary).unwrap();
     let passwords: Vec<&str> = text.lines().map(|l| l.split_once(':').unwrap().1).collect();
     assert_eq!(passwords.len(), users.len());
-    assert!(passwords.iter().all(|p| p.len() == 64 && p.chars().all(|c| c.is_ascii_hexdigit())));
+    assert!(passwords
+        .iter()
+        .all(|p| p.len() == 64 && p.chars().all(|c| c.is_ascii_hexdigit())));
     let distinct: std::collections::BTreeSet<_> = passwords.iter().collect();
     assert_eq!(distinct.len(), users.len());
 
@@ -224,7 +236,10 @@ fn a_wrong_or_missing_password_cannot_connect_and_the_right_one_can() {
     let swapped = lab.variant("acl0-daemon", "swapped", |v| {
         v["transport"]["auth"]["usrpwd"]["password"] = passwords[1].into();
     });
-    assert!(Lab::open(swapped).is_err(), "another user's password connected");
+    assert!(
+        Lab::open(swapped).is_err(),
+        "another user's password connected"
+    );
     let anonymous = lab.variant("monitor", "anonymous", |v| {
         v["transport"]["auth"] = serde_json::json!({});
     });
@@ -412,7 +427,7 @@ fn retry_until_ok(session: &Session, key: &str, command: &str) -> Value {
 }
 
 #[test]
-fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_user() {
+fn with_mtls_a_client_needs_a_certificate_and_its_common_name_names_its_rules() {
     let lab = Lab::mtls("access-mtls", &["tls1"]);
     let no_certificate = lab.variant("tls1-daemon", "no-certificate", |v| {
         let tls = v["transport"]["link"]["tls"].as_object_mut().unwrap();
@@ -423,25 +438,33 @@ fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_user() {
         Lab::open(no_certificate).is_err(),
         "a client without a certificate connected"
     );
-    // The certificate alone (no password): its common name is the user the ACL knows.
-    let by_certificate = |user: &str| {
-        let file = lab.variant(user, &format!("{user}-cert"), |v| {
-            v["transport"]["auth"] = serde_json::json!({});
-        });
-        Lab::open(file).unwrap_or_else(|e| panic!("{user}: {e}"))
-    };
     let key = keys::key::<ptb_protocol::DynoSetpoint>("tls1");
-    let bed = by_certificate("tls1-bed");
+    let bed = lab.client("tls1-bed");
     let (_sub, at_bed) = count_by_tag(&bed, &key);
-    let daemon = by_certificate("tls1-daemon");
+    let daemon = lab.client("tls1-daemon");
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') > 0
     });
-    // A certificate named `monitor` is the monitor: its set-points go nowhere.
-    let monitor = by_certificate("monitor");
+    // The monitor's set-points go nowhere ...
+    let monitor = lab.client("monitor");
+    // ... but with tls1-daemon's certificate, the monitor's password gets tls1-daemon's rules:
+    // a certificate's common name is the user the ACL knows.
+    let certified = lab.variant("monitor", "monitor-with-daemon-cert", |v| {
+        let tls = &mut v["transport"]["link"]["tls"];
+        for (field, file) in [
+            ("connect_certificate", "tls1-daemon.pem"),
+            ("connect_private_key", "tls1-daemon-key.pem"),
+        ] {
+            tls[field] = lab.zenoh.join(file).to_str().unwrap().into();
+        }
+    });
+    let certified = Lab::open(certified).unwrap();
     for _ in 0..50 {
         monitor.put(key.clone(), vec![b'M']).wait().unwrap();
     }
+    publish_until(&certified, &key, b'C', Duration::from_secs(10), || {
+        count(&at_bed, b'C') > 0
+    });
     let before = count(&at_bed, b'D');
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') >= before + 20
@@ -521,20 +544,9 @@ fn round_trip(daemon: &Session, bed: &Session, bed_id: &str) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
-/// Whether a token on `key` is seen by `session` (a liveliness query, answered by the router
-/// from what it holds).
+/// Whether a token on `key` is seen by `session` within a second.
 fn token_seen(session: &Session, key: &str) -> bool {
-    let replies = session
-        .liveliness()
-        .get(key.to_owned())
-        .timeout(Duration::from_secs(1))
-        .wait()
-        .unwrap();
-    let mut seen = false;
-    while let Ok(reply) = replies.recv() {
-        seen |= reply.result().is_ok();
-    }
-    seen
+    ptb_zenoh::liveliness::is_alive(session, key, Duration::from_secs(1)).unwrap()
 }
 
 #[test]
@@ -544,10 +556,10 @@ fn a_bed_user_reaches_its_own_bed_only() {
 
     // bed1-daemon cannot declare bed2's daemon token; its own it can.
     let bed1_daemon = lab.client("bed1-daemon");
-    let _forged = ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed2"))
-        .unwrap();
-    let _own = ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed1"))
-        .unwrap();
+    let _forged =
+        ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed2")).unwrap();
+    let _own =
+        ptb_zenoh::liveliness::declare(&bed1_daemon, &keys::daemon_liveliness("bed1")).unwrap();
     ptb_zenoh::liveliness::wait_for(
         &monitor,
         &keys::daemon_liveliness("bed1"),
@@ -577,7 +589,11 @@ fn a_bed_user_reaches_its_own_bed_only() {
         count(&at_daemon, b'B') >= before + 20
     });
     std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(count(&at_daemon, b'X'), 0, "bed1-bed published bed2's telemetry");
+    assert_eq!(
+        count(&at_daemon, b'X'),
+        0,
+        "bed1-bed published bed2's telemetry"
+    );
 
     // bed1-safety puts bed1's E-stop and declares its token, nothing else: not bed2's
     // E-stop, not a set-point of its own bed.
@@ -595,7 +611,10 @@ fn a_bed_user_reaches_its_own_bed_only() {
         count(&at_bed1_daemon, b'S') > 0
     });
     for _ in 0..50 {
-        safety.put(keys::safety_estop("bed2"), vec![b'X']).wait().unwrap();
+        safety
+            .put(keys::safety_estop("bed2"), vec![b'X'])
+            .wait()
+            .unwrap();
         safety.put(setpoint.clone(), vec![b'X']).wait().unwrap();
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -604,13 +623,17 @@ fn a_bed_user_reaches_its_own_bed_only() {
         count(&at_bed1_daemon, b'S') >= before + 20
     });
     std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(count(&at_bed2_daemon, b'X'), 0, "bed1-safety put bed2's E-stop");
+    assert_eq!(
+        count(&at_bed2_daemon, b'X'),
+        0,
+        "bed1-safety put bed2's E-stop"
+    );
     assert_eq!(count(&at_bed1_bed, b'X'), 0, "bed1-safety put a set-point");
     assert!(token_seen(&monitor, &keys::safety_liveliness("bed1")));
     assert!(!token_seen(&monitor, &keys::safety_liveliness("bed2")));
 
     // sim/fault is not granted without --with-sim-faults: a bed's queryable is never asked.
-    let fault = format!("ptb/v1/bed1/sim/fault");
+    let fault = "ptb/v1/bed1/sim/fault".to_owned();
     let _queryable = bed1_bed
         .declare_queryable(fault.clone())
         .callback(|query| {
@@ -634,7 +657,13 @@ fn refused(mut command: Command) -> (Option<i32>, String) {
     let status = child.wait(Duration::from_secs(30));
     let mut stderr = String::new();
     use std::io::Read;
-    child.0.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    child
+        .0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
     (status.code(), stderr)
 }
 
@@ -677,7 +706,8 @@ fn a_placeholder_password_or_an_unguarded_network_is_refused() {
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("\"tcp/0.0.0.0:7447\" leaves this host") && stderr.contains("insecure = true"),
+        stderr.contains("\"tcp/0.0.0.0:7447\" leaves this host")
+            && stderr.contains("insecure = true"),
         "{stderr}"
     );
     std::fs::write(&open, format!("insecure = true\n{text}")).unwrap();

@@ -74,11 +74,26 @@ fn rule(id: &'static str, flow: &'static str, messages: &[&'static str], keys: &
     }
 }
 
-/// Rules to publish `keys`: the puts in, the subscribers matching them out.
+/// Rules to publish `keys`: the puts in, the subscribers matching them out. A subscriber to
+/// any bed's key (`ptb/v1/*/daemon/state`, as `ptbd monitor` subscribes) is made known to the
+/// publisher too: the one wildcard for the bed id in a bed's rules, which lets no message
+/// through (what may be put stays `keys`).
 fn publish(keys: &[String]) -> [Rule; 2] {
+    let mut matching = keys.to_vec();
+    matching.extend(keys.iter().filter_map(|k| {
+        let rest = k.strip_prefix(ptb_protocol::keys::PREFIX)?;
+        let (_, suffix) = rest.trim_start_matches('/').split_once('/')?;
+        Some(format!("{}/*/{suffix}", ptb_protocol::keys::PREFIX))
+    }));
+    matching.dedup();
     [
         rule("publish", "ingress", &["put", "delete"], keys),
-        rule("publish-matching", "egress", &["declare_subscriber"], keys),
+        rule(
+            "publish-matching",
+            "egress",
+            &["declare_subscriber"],
+            &matching,
+        ),
     ]
 }
 
@@ -168,7 +183,10 @@ impl LabSpec {
             .concat();
             let bed_rules = [
                 publish(&k(&["dyno/measurement", "powertrain/telemetry"])).to_vec(),
-                subscribe(&k(&[&["dyno/setpoint", "driver/pedals"][..], fault].concat())).to_vec(),
+                subscribe(&k(
+                    &[&["dyno/setpoint", "driver/pedals"][..], fault].concat()
+                ))
+                .to_vec(),
                 serve(&k(&[&["precondition"][..], fault].concat())).to_vec(),
                 vec![token(ptb_protocol::keys::bed_liveliness(bed))],
                 watch(&k(&["alive/*"])).to_vec(),
@@ -202,7 +220,10 @@ impl LabSpec {
         users.push(User {
             name: "operator".into(),
             rules: [
-                ask(&all(&[&["daemon/control", "daemon/status"][..], fault].concat())).to_vec(),
+                ask(&all(
+                    &[&["daemon/control", "daemon/status"][..], fault].concat()
+                ))
+                .to_vec(),
                 publish(&all(&[&["safety/estop"][..], fault].concat())).to_vec(),
                 watch(&all(&["alive/*"])).to_vec(),
             ]
@@ -354,7 +375,10 @@ impl LabSpec {
         for user in self.users() {
             let secret = password(&user.name);
             dictionary.push_str(&format!("{}:{secret}\n", user.name));
-            let what = format!("The Zenoh client file of user {}: {}.", user.name, user.what);
+            let what = format!(
+                "The Zenoh client file of user {}: {}.",
+                user.name, user.what
+            );
             files.push((
                 format!("{}.json5", user.name),
                 self.header(&what) + &pretty(&self.client(&user.name, &secret)),
@@ -432,12 +456,21 @@ mod tests {
         let lab = spec(&["bed1", "bed2"]);
         for user in lab.users() {
             let bed = user.name.split('-').next().unwrap();
-            for r in &user.rules {
+            // What a user may do; `publish-matching` only makes wildcard subscribers known.
+            for r in user.rules.iter().filter(|r| r.id != "publish-matching") {
                 for k in &r.keys {
                     if user.name.contains('-') {
-                        assert!(k.starts_with(&format!("ptb/v1/{bed}/")), "{}: {k}", user.name);
+                        assert!(
+                            k.starts_with(&format!("ptb/v1/{bed}/")),
+                            "{}: {k}",
+                            user.name
+                        );
                     }
-                    assert!(!k.contains("sim/fault"), "{}: {k} without --with-sim-faults", user.name);
+                    assert!(
+                        !k.contains("sim/fault"),
+                        "{}: {k} without --with-sim-faults",
+                        user.name
+                    );
                 }
             }
             if user.name.ends_with("-safety") {
@@ -449,7 +482,10 @@ mod tests {
                     .collect();
                 assert_eq!(
                     keys,
-                    [&format!("ptb/v1/{bed}/safety/estop"), &format!("ptb/v1/{bed}/alive/safety")]
+                    [
+                        &format!("ptb/v1/{bed}/safety/estop"),
+                        &format!("ptb/v1/{bed}/alive/safety")
+                    ]
                 );
             }
         }
@@ -472,6 +508,9 @@ mod tests {
                 ptb_zenoh::MAX_MESSAGE_SIZE_BYTES
             );
         }
-        assert_eq!(lab.client("monitor", "p")["connect"]["endpoints"][0], "tls/ptb-router.lab:7447");
+        assert_eq!(
+            lab.client("monitor", "p")["connect"]["endpoints"][0],
+            "tls/ptb-router.lab:7447"
+        );
     }
 }

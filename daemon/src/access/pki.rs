@@ -35,7 +35,8 @@ pub fn generate(out: &Path, router: &str, users: &[String]) -> Result<Vec<PathBu
     let ca_key = KeyPair::generate().map_err(err)?;
     let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(err)?;
     ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-    ca.distinguished_name.push(DnType::CommonName, "ptbd lab CA");
+    ca.distinguished_name
+        .push(DnType::CommonName, "ptbd lab CA");
     let ca_cert = ca.self_signed(&ca_key).map_err(err)?;
     let mut written = Vec::new();
     let mut write = |name: String, text: String, mode: u32| -> Result<(), String> {

@@ -68,7 +68,11 @@ pub fn run(args: &Args) -> Result<()> {
          user's file to its host (docs/deployment.md)",
         written.len(),
         spec.beds.len(),
-        if spec.tls { " and the certificates" } else { "" }
+        if spec.tls {
+            " and the certificates"
+        } else {
+            ""
+        }
     );
     Ok(())
 }

@@ -128,7 +128,9 @@ mod tests {
         let key = load_signing_key(&private).unwrap();
         assert_eq!(load_public_key(&public).unwrap(), key.verifying_key());
         assert!(keygen(&dir).unwrap_err().contains("never replaced"));
-        assert!(load_public_key(&private).unwrap_err().contains("public key"));
+        assert!(load_public_key(&private)
+            .unwrap_err()
+            .contains("public key"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -149,9 +149,7 @@ fn check_recording(dir: &Path, path: &str, manifest: &Manifest) -> Result<(), Fa
         ));
     }
     if sha256_hex(rec.meta.config.as_bytes()) != manifest.config_sha256 {
-        return mismatch(format!(
-            "{path}: its configuration is not the manifest's"
-        ));
+        return mismatch(format!("{path}: its configuration is not the manifest's"));
     }
     if rec.meta.schedule_sha256.as_deref() != Some(rec.schedule_sha256.as_str()) {
         return mismatch(format!(
@@ -180,10 +178,7 @@ fn check_recording(dir: &Path, path: &str, manifest: &Manifest) -> Result<(), Fa
     let written: Value = std::fs::read(dir.join(&entry.path))
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok())
-        .map_or_else(
-            || mismatch(format!("{}: not JSON", entry.path)),
-            Ok,
-        )?;
+        .map_or_else(|| mismatch(format!("{}: not JSON", entry.path)), Ok)?;
     // The rated-power procedure's summary is its own (`ProcedureSummary`): its numbers are in
     // rated_power.json, covered by the hashes.
     if written.get("procedure").is_some() {
@@ -196,10 +191,7 @@ fn check_recording(dir: &Path, path: &str, manifest: &Manifest) -> Result<(), Fa
 
 /// `name` in the directory of `path`.
 fn sibling(path: &str, name: &str) -> PathBuf {
-    Path::new(path)
-        .parent()
-        .unwrap_or(Path::new(""))
-        .join(name)
+    Path::new(path).parent().unwrap_or(Path::new("")).join(name)
 }
 
 /// The first result key where `written` (summary.json) and `recomputed` (from the recording)
@@ -208,9 +200,7 @@ fn compare(path: &str, written: &Value, recomputed: &Value) -> Result<(), Failur
     for key in RESULT_KEYS {
         let (a, b) = (&written[key], &recomputed[key]);
         if !same(a, b) {
-            return mismatch(format!(
-                "{path}: `{key}` is {a}, the recording gives {b}"
-            ));
+            return mismatch(format!("{path}: `{key}` is {a}, the recording gives {b}"));
         }
     }
     if written["valid"] == true && recomputed["valid"] != true {

@@ -957,7 +957,11 @@ impl RunJob {
         };
         let key = self.serve.integrity.signing_key.as_deref();
         if let Err(e) = integrity::seal(&self.dir, &run, key) {
-            tracing::error!(run_id = self.info.run_id, "manifest of {}: {e}", self.dir.display());
+            tracing::error!(
+                run_id = self.info.run_id,
+                "manifest of {}: {e}",
+                self.dir.display()
+            );
         }
         outcome
     }

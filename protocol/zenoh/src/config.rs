@@ -185,7 +185,12 @@ pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, String>
         // `{"router": [...], "peer": [...]}` per mode, or a plain list.
         let value: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
         let mut list = |v: &serde_json::Value| {
-            endpoints.extend(v.as_array().into_iter().flatten().filter_map(|e| e.as_str().map(str::to_owned)));
+            endpoints.extend(
+                v.as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|e| e.as_str().map(str::to_owned)),
+            );
         };
         match &value {
             serde_json::Value::Object(modes) => modes.values().for_each(&mut list),
@@ -271,7 +276,8 @@ mod tests {
 
     #[test]
     fn a_placeholder_password_is_refused_naming_the_file() {
-        let dir = std::env::temp_dir().join(format!("ptb-zenoh-placeholder-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("ptb-zenoh-placeholder-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("bed1-bed.json5");
         let client = |password: &str| {
@@ -283,7 +289,10 @@ mod tests {
         std::fs::write(&file, client(PLACEHOLDER_PASSWORD)).unwrap();
         let section = ZenohConfig::connecting(vec![]).with_file(&file);
         let e = session_config(&section).unwrap_err();
-        assert!(e.contains("bed1-bed.json5") && e.contains("placeholder"), "{e}");
+        assert!(
+            e.contains("bed1-bed.json5") && e.contains("placeholder"),
+            "{e}"
+        );
         std::fs::write(&file, client("0123456789abcdef0123456789abcdef")).unwrap();
         assert!(session_config(&section).is_ok());
         // A client of the router with credentials is guarded by its ACL, wherever it connects.
@@ -301,8 +310,14 @@ mod tests {
         assert!(!is_loopback("tcp/192.0.2.7:7447"));
         assert_eq!(unguarded_endpoint(&ZenohConfig::default()), Ok(None));
         let lan = ZenohConfig::listening(vec!["tcp/0.0.0.0:7447".into()]);
-        assert_eq!(unguarded_endpoint(&lan), Ok(Some("tcp/0.0.0.0:7447".into())));
+        assert_eq!(
+            unguarded_endpoint(&lan),
+            Ok(Some("tcp/0.0.0.0:7447".into()))
+        );
         let connect = ZenohConfig::connecting(vec!["tcp/192.0.2.7:7447".into()]);
-        assert_eq!(unguarded_endpoint(&connect), Ok(Some("tcp/192.0.2.7:7447".into())));
+        assert_eq!(
+            unguarded_endpoint(&connect),
+            Ok(Some("tcp/192.0.2.7:7447".into()))
+        );
     }
 }
