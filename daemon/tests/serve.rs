@@ -464,6 +464,13 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
                 run_dir.display()
             );
         }
+        // Sealed by the service: every file hashed, the result recomputed from the recording.
+        let verified = ptbd(&["verify", run_dir.to_str().unwrap()]);
+        let out = String::from_utf8_lossy(&verified.stdout);
+        assert!(
+            verified.status.success() && out.contains("4 files hashed, 1 recordings recomputed"),
+            "{out}"
+        );
         let summary = json(&run_dir.join("summary.json"));
         assert_eq!(summary["run_id"], result["run_id"]);
         assert_eq!(summary["completed"], true);
