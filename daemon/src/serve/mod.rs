@@ -999,7 +999,7 @@ impl RunJob {
             official: self.official,
         };
         let mut bed = ServeBed {
-            job: &self,
+            job: self,
             cycles: Vec::new(),
         };
         let test = procedure::run_test(
