@@ -82,6 +82,14 @@ fn a_cold_start_soak_and_hot_start_are_one_test_with_the_whtc_weighting() {
     );
     let t = json(&out.join("test.json"));
     eprintln!("{stdout}");
+    // One manifest for the test: test.json and each cycle's recording, summary and report,
+    // each cycle's result recomputed from its recording.
+    let verified = common::ptbd(&["verify", out.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&verified.stdout);
+    assert!(
+        verified.status.success() && text.contains("9 files hashed, 2 recordings recomputed"),
+        "{text}"
+    );
     // Every pre-test check passes: a certification run.
     for check in t["pretest"].as_array().unwrap() {
         assert_eq!(check["passed"], true, "{check}");
