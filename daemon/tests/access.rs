@@ -427,7 +427,7 @@ fn retry_until_ok(session: &Session, key: &str, command: &str) -> Value {
 }
 
 #[test]
-fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_user() {
+fn with_mtls_a_client_needs_a_certificate_and_its_common_name_names_its_rules() {
     let lab = Lab::mtls("access-mtls", &["tls1"]);
     let no_certificate = lab.variant("tls1-daemon", "no-certificate", |v| {
         let tls = v["transport"]["link"]["tls"].as_object_mut().unwrap();
@@ -438,25 +438,33 @@ fn with_mtls_a_client_needs_a_certificate_and_its_common_name_is_its_user() {
         Lab::open(no_certificate).is_err(),
         "a client without a certificate connected"
     );
-    // The certificate alone (no password): its common name is the user the ACL knows.
-    let by_certificate = |user: &str| {
-        let file = lab.variant(user, &format!("{user}-cert"), |v| {
-            v["transport"]["auth"] = serde_json::json!({});
-        });
-        Lab::open(file).unwrap_or_else(|e| panic!("{user}: {e}"))
-    };
     let key = keys::key::<ptb_protocol::DynoSetpoint>("tls1");
-    let bed = by_certificate("tls1-bed");
+    let bed = lab.client("tls1-bed");
     let (_sub, at_bed) = count_by_tag(&bed, &key);
-    let daemon = by_certificate("tls1-daemon");
+    let daemon = lab.client("tls1-daemon");
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') > 0
     });
-    // A certificate named `monitor` is the monitor: its set-points go nowhere.
-    let monitor = by_certificate("monitor");
+    // The monitor's set-points go nowhere ...
+    let monitor = lab.client("monitor");
+    // ... but with tls1-daemon's certificate, the monitor's password gets tls1-daemon's rules:
+    // a certificate's common name is the user the ACL knows.
+    let certified = lab.variant("monitor", "monitor-with-daemon-cert", |v| {
+        let tls = &mut v["transport"]["link"]["tls"];
+        for (field, file) in [
+            ("connect_certificate", "tls1-daemon.pem"),
+            ("connect_private_key", "tls1-daemon-key.pem"),
+        ] {
+            tls[field] = lab.zenoh.join(file).to_str().unwrap().into();
+        }
+    });
+    let certified = Lab::open(certified).unwrap();
     for _ in 0..50 {
         monitor.put(key.clone(), vec![b'M']).wait().unwrap();
     }
+    publish_until(&certified, &key, b'C', Duration::from_secs(10), || {
+        count(&at_bed, b'C') > 0
+    });
     let before = count(&at_bed, b'D');
     publish_until(&daemon, &key, b'D', Duration::from_secs(10), || {
         count(&at_bed, b'D') >= before + 20
@@ -536,20 +544,9 @@ fn round_trip(daemon: &Session, bed: &Session, bed_id: &str) -> (f64, f64) {
     (at(0.5), at(0.99))
 }
 
-/// Whether a token on `key` is seen by `session` (a liveliness query, answered by the router
-/// from what it holds).
+/// Whether a token on `key` is seen by `session` within a second.
 fn token_seen(session: &Session, key: &str) -> bool {
-    let replies = session
-        .liveliness()
-        .get(key.to_owned())
-        .timeout(Duration::from_secs(1))
-        .wait()
-        .unwrap();
-    let mut seen = false;
-    while let Ok(reply) = replies.recv() {
-        seen |= reply.result().is_ok();
-    }
-    seen
+    ptb_zenoh::liveliness::is_alive(session, key, Duration::from_secs(1)).unwrap()
 }
 
 #[test]
@@ -636,7 +633,7 @@ fn a_bed_user_reaches_its_own_bed_only() {
     assert!(!token_seen(&monitor, &keys::safety_liveliness("bed2")));
 
     // sim/fault is not granted without --with-sim-faults: a bed's queryable is never asked.
-    let fault = format!("ptb/v1/bed1/sim/fault");
+    let fault = "ptb/v1/bed1/sim/fault".to_owned();
     let _queryable = bed1_bed
         .declare_queryable(fault.clone())
         .callback(|query| {

@@ -74,11 +74,26 @@ fn rule(id: &'static str, flow: &'static str, messages: &[&'static str], keys: &
     }
 }
 
-/// Rules to publish `keys`: the puts in, the subscribers matching them out.
+/// Rules to publish `keys`: the puts in, the subscribers matching them out. A subscriber to
+/// any bed's key (`ptb/v1/*/daemon/state`, as `ptbd monitor` subscribes) is made known to the
+/// publisher too: the one wildcard for the bed id in a bed's rules, which lets no message
+/// through (what may be put stays `keys`).
 fn publish(keys: &[String]) -> [Rule; 2] {
+    let mut matching = keys.to_vec();
+    matching.extend(keys.iter().filter_map(|k| {
+        let rest = k.strip_prefix(ptb_protocol::keys::PREFIX)?;
+        let (_, suffix) = rest.trim_start_matches('/').split_once('/')?;
+        Some(format!("{}/*/{suffix}", ptb_protocol::keys::PREFIX))
+    }));
+    matching.dedup();
     [
         rule("publish", "ingress", &["put", "delete"], keys),
-        rule("publish-matching", "egress", &["declare_subscriber"], keys),
+        rule(
+            "publish-matching",
+            "egress",
+            &["declare_subscriber"],
+            &matching,
+        ),
     ]
 }
 
@@ -441,7 +456,8 @@ mod tests {
         let lab = spec(&["bed1", "bed2"]);
         for user in lab.users() {
             let bed = user.name.split('-').next().unwrap();
-            for r in &user.rules {
+            // What a user may do; `publish-matching` only makes wildcard subscribers known.
+            for r in user.rules.iter().filter(|r| r.id != "publish-matching") {
                 for k in &r.keys {
                     if user.name.contains('-') {
                         assert!(
