@@ -33,6 +33,7 @@ mod flags;
 pub mod keys;
 mod messages;
 pub mod precondition;
+mod view;
 mod wire;
 
 pub use codec::{decode, encode, encode_into};
@@ -43,6 +44,7 @@ pub use messages::{
     DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message,
     Percentiles, PowertrainTelemetry, Qos, QosPriority, Stamped,
 };
+pub use view::DaemonView;
 
 /// Version of this protocol, carried in every [`Header`] and in the key
 /// prefix ([`keys::PREFIX`]). A receiver rejects any other version.

@@ -73,7 +73,7 @@ impl Qos {
         express: false,
         drop_when_congested: true,
     };
-    /// Daemon state and loop statistics for monitors.
+    /// Daemon state, view and loop statistics for monitors.
     pub const STATUS: Qos = Qos {
         priority: QosPriority::Data,
         express: false,
@@ -512,7 +512,7 @@ impl Percentiles {
 /// Largest accepted [`DynoSetpoint::hold_s`], s.
 const MAX_HOLD_S: f64 = 1.0;
 
-fn finite(field: &'static str, value: f64) -> Result<(), DecodeError> {
+pub(crate) fn finite(field: &'static str, value: f64) -> Result<(), DecodeError> {
     if value.is_finite() {
         Ok(())
     } else {
@@ -520,7 +520,12 @@ fn finite(field: &'static str, value: f64) -> Result<(), DecodeError> {
     }
 }
 
-fn within(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), DecodeError> {
+pub(crate) fn within(
+    field: &'static str,
+    value: f64,
+    min: f64,
+    max: f64,
+) -> Result<(), DecodeError> {
     finite(field, value)?;
     if (min..=max).contains(&value) {
         Ok(())
@@ -529,11 +534,11 @@ fn within(field: &'static str, value: f64, min: f64, max: f64) -> Result<(), Dec
     }
 }
 
-fn non_negative(field: &'static str, value: f64) -> Result<(), DecodeError> {
+pub(crate) fn non_negative(field: &'static str, value: f64) -> Result<(), DecodeError> {
     within(field, value, 0.0, f64::MAX)
 }
 
-fn fraction(field: &'static str, value: f64) -> Result<(), DecodeError> {
+pub(crate) fn fraction(field: &'static str, value: f64) -> Result<(), DecodeError> {
     within(field, value, 0.0, 1.0)
 }
 

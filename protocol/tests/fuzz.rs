@@ -6,7 +6,7 @@ use std::fmt::Debug;
 
 use proptest::prelude::*;
 use ptb_protocol::{
-    decode, encode, present, status, DaemonState, DecodeError, DriveMode, DriverPedals,
+    decode, encode, present, status, DaemonState, DaemonView, DecodeError, DriveMode, DriverPedals,
     DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message, Percentiles,
     PowertrainTelemetry, RunPhase, SetpointMode,
 };
@@ -264,6 +264,7 @@ fn decodes_sanely_as_any_type(bytes: &[u8]) -> Result<(), TestCaseError> {
     decodes_sanely::<DriverPedals>(bytes)?;
     decodes_sanely::<PowertrainTelemetry>(bytes)?;
     decodes_sanely::<DaemonState>(bytes)?;
+    decodes_sanely::<DaemonView>(bytes)?;
     decodes_sanely::<LoopStatistics>(bytes)
 }
 

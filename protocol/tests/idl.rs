@@ -7,8 +7,9 @@ use std::collections::BTreeMap;
 use std::fmt;
 
 use ptb_protocol::{
-    present, status, DaemonState, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
-    LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase, SetpointMode, IDL,
+    present, status, DaemonState, DaemonView, DriveMode, DriverPedals, DynoMeasurement,
+    DynoSetpoint, Header, LoopStatistics, Message, Percentiles, PowertrainTelemetry, RunPhase,
+    SetpointMode, IDL,
 };
 use serde::ser::{self, Impossible, Serialize};
 
@@ -44,11 +45,13 @@ fn idl_structs_match_rust_serialization() {
         layouts_of(&samples::loop_statistics()),
         LoopStatistics::TYPE_NAME,
     );
+    record(layouts_of(&samples::view()), DaemonView::TYPE_NAME);
 
     assert_eq!(
         rust.keys().collect::<Vec<_>>(),
         [
             "DaemonState",
+            "DaemonView",
             "DriverPedals",
             "DynoMeasurement",
             "DynoSetpoint",
@@ -191,7 +194,7 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 7 + 7 + 6 + 13 + 12 + 4 + 10);
+    assert_eq!(checked, 3 + 7 + 7 + 6 + 13 + 12 + 4 + 10 + 22);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
@@ -199,12 +202,13 @@ fn idl_offset_comments_are_right() {
         "PowertrainTelemetry",
         "DaemonState",
         "LoopStatistics",
+        "DaemonView",
     ];
     let sizes: Vec<usize> = messages
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [72, 72, 64, 106, 112, 192]);
+    assert_eq!(sizes, [72, 72, 64, 106, 112, 192, 171]);
     assert_eq!(body_len_comment(IDL, "Percentiles"), None, "not a message");
 }
 
@@ -627,6 +631,10 @@ mod samples {
 
     pub fn state() -> DaemonState {
         DaemonState::empty(Header::new(1, 2), RunPhase::Running, 0)
+    }
+
+    pub fn view() -> DaemonView {
+        DaemonView::empty(Header::new(1, 2), RunPhase::Running, 0)
     }
 
     pub fn loop_statistics() -> LoopStatistics {

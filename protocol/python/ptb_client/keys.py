@@ -12,6 +12,7 @@ SUFFIX = {
     "PowertrainTelemetry": "powertrain/telemetry",
     "DaemonState": "daemon/state",
     "LoopStatistics": "daemon/loop",
+    "DaemonView": "daemon/view",
 }
 
 _BED_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")

@@ -28,6 +28,7 @@ MESSAGES = (
     "PowertrainTelemetry",
     "DaemonState",
     "LoopStatistics",
+    "DaemonView",
 )
 
 SetpointMode = CONSTANTS["SetpointMode"]

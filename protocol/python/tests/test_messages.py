@@ -22,6 +22,7 @@ def test_payload_sizes_are_the_documented_ones():
         "PowertrainTelemetry": 110,
         "DaemonState": 116,
         "LoopStatistics": 196,
+        "DaemonView": 175,
     }
 
 
