@@ -20,13 +20,28 @@ pub const RECORDING: &str = "recording.mcap";
 pub const SUMMARY: &str = "summary.json";
 
 /// How a cycle is judged beyond its evaluation.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Judge {
     /// Largest |ΔE_storage| / W_sys of a balanced cycle (`charge_balance.max_energy_ratio`).
     pub max_energy_ratio: f64,
-    /// Whether the run is for certification (a certification test whose pre-test checks
-    /// passed).
-    pub certification: bool,
+    /// Why the run is not for certification (`certification = false`, or the pre-test check
+    /// that failed); `None`: a certification run.
+    pub not_for_certification: Option<String>,
+}
+
+/// Why a test of `certification` with `pretest`'s checks is not for certification, naming the
+/// first failed check; `None`: it is.
+pub fn not_for_certification(
+    certification: bool,
+    pretest: &[ptbd_core::pretest::Check],
+) -> Option<String> {
+    if !certification {
+        return Some("certification = false in the test configuration".into());
+    }
+    pretest
+        .iter()
+        .find(|c| !c.passed)
+        .map(|c| format!("the pre-test check `{}` failed: {}", c.name, c.reason))
 }
 
 impl Judge {
@@ -34,7 +49,7 @@ impl Judge {
     pub fn of(config: &crate::config::RunConfig) -> Self {
         Self {
             max_energy_ratio: config.charge_balance.max_energy_ratio,
-            certification: config.certification,
+            not_for_certification: not_for_certification(config.certification, &[]),
         }
     }
 }
@@ -116,7 +131,8 @@ pub fn run_cycle(
                 dropped: *dropped,
             });
         }
-        s.certification = judge.certification;
+        s.certification = judge.not_for_certification.is_none();
+        s.not_for_certification = judge.not_for_certification.clone();
         s.judge(&Facts {
             failed: failed.clone(),
             max_energy_ratio: Some(judge.max_energy_ratio),
@@ -155,4 +171,34 @@ pub fn run_cycle(
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
     crate::summary::write_atomic(path, &text)
+}
+
+#[cfg(test)]
+mod tests {
+    use ptbd_core::pretest::Check;
+
+    use super::not_for_certification;
+
+    #[test]
+    fn not_for_certification_names_the_setting_or_the_first_failed_check() {
+        let check = |name: &str, passed| Check {
+            name: name.into(),
+            passed,
+            reason: format!("{name} found"),
+        };
+        let checks = [
+            check("schedule", true),
+            check("bed", false),
+            check("vehicle", false),
+        ];
+        assert_eq!(
+            not_for_certification(false, &checks).as_deref(),
+            Some("certification = false in the test configuration")
+        );
+        assert_eq!(
+            not_for_certification(true, &checks).as_deref(),
+            Some("the pre-test check `bed` failed: bed found")
+        );
+        assert_eq!(not_for_certification(true, &checks[..1]), None);
+    }
 }

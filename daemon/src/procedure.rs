@@ -31,7 +31,11 @@ pub trait TestBed {
     fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, String>;
     /// Drives one cycle, recorded and evaluated in `dir` (its summary written there, saying
     /// whether the run is for `certification`).
-    fn run_cycle(&mut self, dir: &Path, certification: bool) -> Result<Summary, String>;
+    fn run_cycle(
+        &mut self,
+        dir: &Path,
+        not_for_certification: Option<&str>,
+    ) -> Result<Summary, String>;
     /// Soaks the bed for `duration_s` (engine off, standing); `false`: interrupted by a stop.
     fn soak(&mut self, duration_s: f64) -> Result<bool, String>;
 }
@@ -85,6 +89,9 @@ pub struct TestResult {
     pub run_id: String,
     /// A certification test whose pre-test checks all passed; `false`: not for certification.
     pub certification: bool,
+    /// Why not, when not (`certification = false`, or the first pre-test check that failed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub not_for_certification: Option<String>,
     /// The pre-test checks, each with its result and reason.
     pub pretest: Vec<Check>,
     /// The cycles in the order driven.
@@ -107,10 +114,11 @@ pub struct TestResult {
 impl TestResult {
     /// A test of run `run_id` before anything is driven: its pre-test checks, whether it is
     /// for certification, nothing completed or valid yet.
-    fn before_driving(run_id: u64, pretest: Vec<Check>, certification: bool) -> Self {
+    fn before_driving(run_id: u64, pretest: Vec<Check>, why_not: Option<String>) -> Self {
         Self {
             run_id: run_id.to_string(),
-            certification,
+            certification: why_not.is_none(),
+            not_for_certification: why_not,
             pretest,
             cycles: Vec::new(),
             sequence: None,
@@ -158,8 +166,8 @@ impl std::fmt::Display for TestResult {
                 writeln!(f, "  weighted work 0.14·W_cold + 0.86·W_hot = {w:.3} kWh")?;
             }
         }
-        if !self.certification {
-            writeln!(f, "  not for certification")?;
+        if let Some(why) = &self.not_for_certification {
+            writeln!(f, "  not for certification: {why}")?;
         }
         if self.valid {
             write!(f, "  result VALID")
@@ -190,8 +198,8 @@ pub fn run_test(
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let status = bed.precondition(&PreconditionCommand::Status);
     let pretest = pretest_checks(&crate::pretest::facts(config, built, Some(status.clone())));
-    let certification = config.certification && pretest.iter().all(|c| c.passed);
-    let mut result = TestResult::before_driving(run_id, pretest, certification);
+    let why_not = crate::cycle::not_for_certification(config.certification, &pretest);
+    let mut result = TestResult::before_driving(run_id, pretest, why_not);
     let status = match status {
         // A single cycle needs no preconditioning: a bed without the command still drives it
         // (the `bed` check failed: not for certification).
@@ -261,7 +269,9 @@ pub fn bed_unreachable(
         built,
         Some(Err(error.clone())),
     ));
-    let mut result = TestResult::before_driving(run_id, pretest, false);
+    let why_not = crate::cycle::not_for_certification(config.certification, &pretest)
+        .unwrap_or_else(|| format!("the bed cannot be reached: {error}"));
+    let mut result = TestResult::before_driving(run_id, pretest, Some(why_not));
     result
         .invalid_reasons
         .push(format!("the bed cannot be reached: {error}"));
@@ -287,7 +297,7 @@ fn drive_cycle(
     start: BedConditions,
     result: &mut TestResult,
 ) -> Result<Summary, String> {
-    let summary = bed.run_cycle(dir, result.certification)?;
+    let summary = bed.run_cycle(dir, result.not_for_certification.as_deref())?;
     result.cycles.push(CycleResult {
         name: name.to_owned(),
         directory: dir

@@ -114,6 +114,9 @@ pub struct Summary {
     /// A certification test; `false`: "not for certification" (`certification = false`).
     #[serde(default = "yes")]
     pub certification: bool,
+    /// Why not, when not (`certification = false`, or the pre-test check that failed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub not_for_certification: Option<String>,
     /// The run's recording, when one was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<RecordingInfo>,
@@ -296,7 +299,10 @@ impl fmt::Display for Summary {
         if !self.certification {
             writeln!(
                 f,
-                "certification       not for certification (certification = false, or a pre-test check failed)"
+                "certification       not for certification: {}",
+                self.not_for_certification
+                    .as_deref()
+                    .unwrap_or("so recorded (test.json names a failed pre-test check)")
             )?;
         }
         if self.valid {

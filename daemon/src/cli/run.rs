@@ -90,12 +90,12 @@ impl TestBed for LinkBed<'_> {
         self.link.precondition(command).map_err(|e| e.to_string())
     }
 
-    fn run_cycle(&mut self, dir: &Path, certification: bool) -> Result<Summary, String> {
+    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, String> {
         let mut controller = self.controller.clone();
         let mut meta = RunMeta::new(&controller, self.info, self.config, self.replayed);
-        meta.certification = Some(certification);
+        meta.certification = Some(why_not.is_none());
         let judge = Judge {
-            certification,
+            not_for_certification: why_not.map(str::to_owned),
             ..Judge::of(self.config)
         };
         // A test of several cycles: each evaluated in its directory (report.json, .html).
