@@ -10,13 +10,14 @@
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
 //! the core, [`rated_power`] runs the rated-power procedure (report ch. 7), [`serve`] is the daemon as a lab service (`ptbd serve`), [`live`] its live view in
 //! Foxglove, [`summary`] is a run's
-//! result.
+//! result, [`monitor`] what `ptbd monitor` and [`web`] (`ptbd web`) show of every daemon.
 
 pub mod catalog;
 pub mod config;
 pub mod cycle;
 pub mod link;
 pub mod live;
+pub mod logs;
 pub mod monitor;
 pub mod pretest;
 pub mod procedure;
@@ -28,3 +29,4 @@ pub mod runner;
 pub mod serve;
 pub mod stop;
 pub mod summary;
+pub mod web;

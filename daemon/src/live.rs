@@ -4,7 +4,7 @@
 //! It publishes the recording's topics with the recording's schemas ([`record::Topic`]) and,
 //! beside them, the bed's set-points, measurements and pedals (the protocol's IDL, CDR):
 //! - the protocol's messages on their Zenoh keys (set-point, measurement, pedals, telemetry,
-//!   state, loop statistics) come from Zenoh subscriptions of the service's session, validated
+//!   state, view, loop statistics) come from Zenoh subscriptions of the service's session, validated
 //!   and re-encoded as the recording stores them, logged on Zenoh's threads;
 //! - the records that never go over Zenoh (steps, tick timing, the watchdog's event, limit
 //!   warnings) come from the run's recording sink ([`LiveFeed`], a bounded queue it offers each
@@ -23,7 +23,7 @@ use std::sync::Arc;
 
 use foxglove::{ChannelBuilder, Context, RawChannel, Schema, WebSocketServer};
 use ptb_protocol::{
-    DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics, Message,
+    DaemonState, DaemonView, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics, Message,
     PowertrainTelemetry,
 };
 use zenoh::pubsub::Subscriber;
@@ -141,6 +141,7 @@ impl Live {
             relay::<DriverPedals>(&context, session, bed)?,
             relay::<PowertrainTelemetry>(&context, session, bed)?,
             relay::<DaemonState>(&context, session, bed)?,
+            relay::<DaemonView>(&context, session, bed)?,
             relay::<LoopStatistics>(&context, session, bed)?,
         ];
         let (tx, rx) = sync_channel(FEED_LEN);
@@ -186,5 +187,39 @@ impl Drop for Live {
         if dropped > 0 {
             tracing::warn!("live view: {dropped} records dropped (the feed was full)");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use ptb_protocol::{DaemonView, Message};
+
+    /// The default Foxglove layout (`configs/foxglove/ptbd-view.json`) reads the daemon's view
+    /// only: every path of every panel is a member of `ptb::DaemonView` on `daemon/view`.
+    #[test]
+    fn the_default_layout_reads_the_view_only() {
+        let text = include_str!("../../configs/foxglove/ptbd-view.json");
+        let layout: serde_json::Value = serde_json::from_str(text).unwrap();
+        let idl = ptb_protocol::IDL;
+        let body = &idl[idl.find("struct DaemonView {").unwrap()..];
+        let body = &body[..body.find("};").unwrap()];
+        let topic = format!("\"{}\"", ptb_protocol::keys::key::<DaemonView>("bed1"));
+        let mut paths = 0;
+        for panel in layout["configById"].as_object().unwrap().values() {
+            let listed = panel["paths"].as_array().into_iter().flatten();
+            for value in listed.map(|p| p["value"].as_str().unwrap()) {
+                let field = value.strip_prefix(&format!("{topic}.")).expect(value);
+                assert!(
+                    body.contains(&format!(" {field};")),
+                    "{field} not in the view"
+                );
+                paths += 1;
+            }
+            if let Some(t) = panel["topicPath"].as_str() {
+                assert_eq!(t, topic);
+            }
+        }
+        assert_eq!(paths, 7);
+        assert_eq!(DaemonView::KEY_SUFFIX, "daemon/view");
     }
 }

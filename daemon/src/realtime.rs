@@ -23,7 +23,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use ptb_protocol::{
-    keys, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics,
+    keys, DaemonState, DaemonView, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics,
     PowertrainTelemetry, Stamped,
 };
 use ptb_zenoh::{header_time_ns, Publisher};
@@ -92,6 +92,7 @@ struct Outbox {
     setpoint: Publisher<DynoSetpoint>,
     pedals: Publisher<DriverPedals>,
     state: Publisher<DaemonState>,
+    view: Publisher<DaemonView>,
     loop_stats: Publisher<LoopStatistics>,
     record: Option<RecordSink>,
     /// The set-point last published (where an emergency ramp begins).
@@ -107,8 +108,9 @@ impl Outbox {
     }
 
     // Each put drops under congestion: a failed put is a lost message, never a blocked loop.
-    fn publish_state(&mut self, state: DaemonState) {
+    fn publish_state(&mut self, state: DaemonState, view: DaemonView) {
         let _ = self.state.put(&state);
+        let _ = self.view.put(&view);
         self.record(Event::State(state));
     }
 
@@ -192,6 +194,7 @@ pub fn run(
         setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         state: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        view: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         loop_stats: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
         record: record.clone(),
         last_setpoint: None,
@@ -386,13 +389,13 @@ fn control_loop(
         if let Some(stats) = out.loop_statistics {
             outbox.publish_loop_stats(stats);
         }
-        if let Some(state) = out.state {
-            outbox.publish_state(state);
+        if let (Some(state), Some(view)) = (out.state, out.view) {
+            outbox.publish_state(state, view);
         }
         let timing = core.end_tick(monotonic_ns());
         outbox.record(Event::Timing(timing));
     }
-    let end = core.finish(header_time_ns());
-    outbox.publish_state(end.state);
+    let end = core.finish(header_time_ns(), monotonic_ns());
+    outbox.publish_state(end.state, end.view);
     end
 }

@@ -81,8 +81,9 @@ pub fn run(
     let period_ns = policy.period_ns;
     let mut core = LoopCore::new(controller.clone(), policy);
     let (mut first_telemetry, mut newest, mut failed) = (None, None, None);
+    let mut now_ns = 0;
     for index in 0.. {
-        let now_ns = index * period_ns;
+        now_ns = index * period_ns;
         let out = core.tick(&TickInput {
             index,
             deadline_ns: now_ns,
@@ -140,7 +141,7 @@ pub fn run(
         }
         core.end_tick(now_ns);
     }
-    let end = core.finish(header_time_ns());
+    let end = core.finish(header_time_ns(), now_ns);
     let last_telemetry = link.telemetry();
     if let Some(sink) = record {
         link.drain_telemetry(&mut |t| sink.send_waiting(Event::Telemetry(t)));
@@ -292,6 +293,7 @@ pub(crate) fn summarize_state(
         stop_category: None,
         run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
         certification: true,
+        not_for_certification: None,
         recording: None,
     };
     summary.judge(&summary.facts());

@@ -172,3 +172,41 @@ fn realtime_needs_a_live_bed_not_inproc() {
         stderr(&o)
     );
 }
+
+/// Quiet success: a clean `ptbd demo` (daemon and simulated bed over Zenoh, a short schedule:
+/// driven to its end, no fault; too short to be valid) prints no warning on stderr, and
+/// `ptbd --help` opens with what the program does.
+#[test]
+fn a_clean_demo_prints_no_warning() {
+    let dir = std::env::temp_dir().join(format!("ptbd-cli-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let schedule = dir.join("short.csv");
+    std::fs::write(
+        &schedule,
+        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n10,30,0\n14,0,0\n16,0,0\n",
+    )
+    .unwrap();
+    let o = ptbd(&[
+        "demo",
+        "--schedule",
+        schedule.to_str().unwrap(),
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("out/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["completed"], true, "{summary}");
+    assert_eq!(summary["fault"], serde_json::Value::Null, "{summary}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.contains("WARN")).collect();
+    assert!(warnings.is_empty(), "warnings on a clean demo:\n{err}");
+
+    let help = ptbd(&["--help"]);
+    let help = String::from_utf8_lossy(&help.stdout);
+    assert!(
+        help.starts_with("ptbd drives a powertrain on a dynamometer"),
+        "{help}"
+    );
+    assert!(!help.contains("edges around ptbd-core"), "{help}");
+}

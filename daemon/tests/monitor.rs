@@ -125,12 +125,15 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
             .spawn()
             .unwrap(),
     );
-    // The monitor connects to the daemon: it sees the daemon's streams and status (the bed's
-    // measurements and telemetry need the router, which routes; peers do not).
+    // The monitor connects to the daemon peer to peer: the daemon's view carries the bed's
+    // measurement and SOC (the bed's own streams would need the router, which routes; peers do
+    // not). Zenoh logs at debug level, all of it to the log file, none on the screen the
+    // monitor draws (stderr is the terminal).
+    let log = dir.join("monitor.log");
     let monitor = format!(
-        "{} monitor --connect {a} --bed mon1 2>{}",
+        "RUST_LOG=debug {} monitor --connect {a} --bed mon1 --log-file {}",
         env!("CARGO_BIN_EXE_ptbd"),
-        dir.join("monitor.log").display()
+        log.display()
     );
     let tmux = Tmux::new(&format!("ptbd-monitor-{}", std::process::id()), &monitor);
     let idle = tmux.wait_for(&["mon1", "IDLE", "daemon alive"], Duration::from_secs(30));
@@ -158,15 +161,20 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
         std::thread::sleep(Duration::from_millis(300));
     }
     assert!(ctl(&a, "mon1", &["start"]).contains("RUNNING"));
+    let running = tmux.wait_for(
+        &["RUNNING", "N·m at", "accelerator", "storage SOC  "],
+        Duration::from_secs(60),
+    );
+    assert!(!running.contains("- no measurement"), "{running}");
     let done = tmux.wait_for(&["FINISHED", " of     80 s"], Duration::from_secs(120));
-    // The numbers of the run, from the streams and the status.
+    // The numbers of the run, from the daemon's view and the status.
     for text in [
         "run 1",
         "run at 200 kW",
         "system work",
         "of ref",
-        "accelerator",
-        "set-point      0.00 rad/s",
+        "N·m at",
+        "pedals      - nothing commanded (no run going on)",
         "speed, km/h, last 60 s",
         "alarms, faults and warnings",
         "warning ",
@@ -184,6 +192,20 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
                 .unwrap()
                 .contains("limit measured_torque_nm")),
         "{status}"
+    );
+    // No log line on the screen, at any time it was looked at; Zenoh's lines in the file.
+    for screen in [&idle, &running, &done] {
+        for text in ["DEBUG", "INFO", "WARN", "zenoh::", "zenoh_"] {
+            assert!(
+                !screen.contains(text),
+                "log text `{text}` on the screen:\n{screen}"
+            );
+        }
+    }
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        logged.contains("DEBUG") && logged.contains("zenoh"),
+        "{logged}"
     );
     // Quit with q: the terminal is restored and the process ends.
     tmux.keys("q");

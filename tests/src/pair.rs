@@ -540,7 +540,7 @@ impl Pair {
         }
         self.steps.extend(out.step);
         if out.done {
-            self.end = Some(core.finish(woke_ns));
+            self.end = Some(core.finish(woke_ns, woke_ns));
             return;
         }
         if let Some((pedals, setpoint)) = out.command {

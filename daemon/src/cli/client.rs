@@ -16,8 +16,9 @@ pub struct Connect {
     /// tcp/127.0.0.1:7447).
     #[arg(long)]
     connect: Option<String>,
-    /// Zenoh JSON5 client configuration, e.g. configs/zenoh/operator.json5 (the router,
-    /// credentials, TLS); `--connect` replaces its endpoints.
+    /// Zenoh JSON5 client configuration of the lab's router, credentials and TLS:
+    /// configs/zenoh/operator.json5 for `ptbd ctl`, monitor.json5 for `ptbd monitor` and
+    /// `ptbd web`; `--connect` replaces its endpoints.
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
 }

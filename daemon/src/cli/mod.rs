@@ -17,6 +17,7 @@ pub mod run;
 pub mod serve;
 pub mod session;
 pub mod vehicle;
+pub mod web;
 
 use anyhow::Result;
 use ptbd_core::vehicle::GenericVehicle;

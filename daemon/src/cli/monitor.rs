@@ -1,30 +1,24 @@
 //! `ptbd monitor`: a read-only terminal view of every daemon the session reaches (directly or
-//! through the lab's router): the daemons are found by their liveliness tokens, the data comes
-//! from the protocol's streams, the state, loaded test and alarms from each service's status
-//! (polled). Nothing is ever published or commanded. The pure part is `ptbd::monitor`.
+//! through the lab's router): the daemons are found by their liveliness tokens, the numbers come
+//! from each daemon's view (`daemon/view`, at its state rate), the state, loaded test and alarms
+//! from each service's status (polled). Nothing is ever published or commanded. The pure part is
+//! `ptbd::monitor`; the subscriptions are `ptbd::monitor::watch`.
+//!
+//! The terminal is the monitor's own: while it draws, every log line (Zenoh's too) goes to the
+//! log file (`--log-file`), never to the screen.
 
-use std::collections::BTreeSet;
 use std::io;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, SyncSender};
-use std::sync::{Arc, Mutex};
+use std::path::PathBuf;
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Result};
-use ptb_protocol::{
-    keys, DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, LoopStatistics, Message,
-    PowertrainTelemetry,
-};
-use ptbd::monitor::{view, Fleet, Update};
-use ptbd::serve::api::StatusReply;
+use ptb_protocol::keys;
+use ptbd::monitor::{view, watch, Fleet, Update};
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
-use zenoh::sample::SampleKind;
-use zenoh::{Session, Wait};
 
 use super::client::Connect;
 
-/// Updates waiting for the screen; beyond this the newest are dropped (never blocks Zenoh).
-const QUEUE: usize = 16_384;
 /// Screen refresh.
 const FRAME: Duration = Duration::from_millis(100);
 
@@ -39,117 +33,63 @@ pub struct Args {
     /// How often each service's status is asked, s.
     #[arg(long, default_value_t = 0.5)]
     status_interval_s: f64,
+    /// Where log lines go while the monitor draws (default: ptbd/monitor.log in the user's
+    /// state directory, $XDG_STATE_HOME or ~/.local/state).
+    #[arg(long)]
+    log_file: Option<PathBuf>,
 }
 
-type Sender = SyncSender<(String, Update)>;
-
-/// The bed id of a key `ptb/v1/<bed>/...`.
-fn bed_of(key: &str) -> String {
-    key.split('/').nth(2).unwrap_or_default().to_owned()
+impl Args {
+    /// The log file: `--log-file`, or `ptbd/monitor.log` in the user's state directory (its
+    /// directory created).
+    pub fn log_file(&self) -> Result<PathBuf> {
+        let path = match &self.log_file {
+            Some(p) => p.clone(),
+            None => dirs::state_dir()
+                .or_else(|| dirs::home_dir().map(|h| h.join(".local/state")))
+                .ok_or_else(|| anyhow!("--log-file: no state or home directory; give a file"))?
+                .join("ptbd/monitor.log"),
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| anyhow!("--log-file {}: {e}", path.display()))?;
+        }
+        Ok(path)
+    }
 }
 
-/// Every bed's `M`, as an update.
-fn stream<M: Message + 'static>(
-    session: &Session,
-    tx: &Sender,
-    wrap: fn(M) -> Update,
-) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let tx = tx.clone();
-    session
-        .declare_subscriber(keys::key::<M>("*"))
-        .callback(move |sample| {
-            if let Ok(m) = ptb_zenoh::decode_sample::<M>(&sample) {
-                let _ = tx.try_send((bed_of(sample.key_expr().as_str()), wrap(m)));
-            }
-        })
-        .wait()
-        .map_err(|e| anyhow!("cannot subscribe to {}: {e}", M::KEY_SUFFIX))
+/// Checks `--status-interval-s` and `--bed` (shared with `ptbd web`).
+pub fn check(status_interval_s: f64, bed: Option<&str>) -> Result<Duration> {
+    if !(status_interval_s.is_finite() && status_interval_s >= 0.05) {
+        return Err(anyhow!(
+            "--status-interval-s {status_interval_s}: must be at least 0.05"
+        ));
+    }
+    if let Some(bed) = bed {
+        keys::validate_bed_id(bed).map_err(|e| anyhow!("--bed: {e}"))?;
+    }
+    Ok(Duration::from_secs_f64(status_interval_s))
 }
 
 /// Runs the monitor until `q`.
 pub fn run(args: &Args) -> Result<()> {
-    if !(args.status_interval_s.is_finite() && args.status_interval_s >= 0.05) {
-        return Err(anyhow!(
-            "--status-interval-s {}: must be at least 0.05",
-            args.status_interval_s
-        ));
-    }
-    if let Some(bed) = &args.bed {
-        keys::validate_bed_id(bed).map_err(|e| anyhow!("--bed: {e}"))?;
-    }
+    let interval = check(args.status_interval_s, args.bed.as_deref())?;
     let session = args.link.open()?;
-    let (tx, rx) = mpsc::sync_channel(QUEUE);
-    let _streams = [
-        stream::<DaemonState>(&session, &tx, Update::State)?,
-        stream::<DynoSetpoint>(&session, &tx, Update::Setpoint)?,
-        stream::<DriverPedals>(&session, &tx, Update::Pedals)?,
-        stream::<DynoMeasurement>(&session, &tx, Update::Measurement)?,
-        stream::<PowertrainTelemetry>(&session, &tx, Update::Telemetry)?,
-        stream::<LoopStatistics>(&session, &tx, Update::Loop)?,
-    ];
-    let beds: Arc<Mutex<BTreeSet<String>>> = Arc::default();
-    let tokens = {
-        let (tx, beds) = (tx.clone(), beds.clone());
-        session
-            .liveliness()
-            .declare_subscriber(keys::daemon_liveliness("*"))
-            .history(true)
-            .callback(move |sample| {
-                let bed = bed_of(sample.key_expr().as_str());
-                let alive = sample.kind() == SampleKind::Put;
-                beds.lock().unwrap().insert(bed.clone());
-                let _ = tx.try_send((bed, Update::Alive(alive)));
-            })
-            .wait()
-            .map_err(|e| anyhow!("cannot watch the daemons' tokens: {e}"))?
-    };
-    let quit = Arc::new(AtomicBool::new(false));
-    let poller = {
-        let (session, quit) = (session.clone(), quit.clone());
-        let interval = Duration::from_secs_f64(args.status_interval_s);
-        std::thread::Builder::new()
-            .name("monitor-status".into())
-            .spawn(move || poll_status(&session, &beds, &tx, &quit, interval))?
-    };
-    let result = show(&rx, args.bed.as_deref());
-    quit.store(true, Ordering::Relaxed);
-    let _ = poller.join();
-    drop(tokens);
-    result
-}
-
-/// Asks every known service for its status, every `interval`.
-fn poll_status(
-    session: &Session,
-    beds: &Mutex<BTreeSet<String>>,
-    tx: &Sender,
-    quit: &AtomicBool,
-    interval: Duration,
-) {
-    while !quit.load(Ordering::Relaxed) {
-        let next = Instant::now() + interval;
-        let known: Vec<String> = beds.lock().unwrap().iter().cloned().collect();
-        for bed in known {
-            let reply = ptb_zenoh::query::ask(session, &keys::daemon_status(&bed), "{}", interval);
-            if let Ok(Some(text)) = reply {
-                if let Ok(status) = serde_json::from_str::<StatusReply>(&text) {
-                    let _ = tx.try_send((bed, Update::Status(Box::new(status))));
-                }
-            }
-        }
-        std::thread::sleep(next.saturating_duration_since(Instant::now()));
-    }
+    let (_watch, rx) = watch::start(&session, interval).map_err(|e| anyhow!(e))?;
+    show(&rx, args.bed.as_deref())
 }
 
 /// The terminal loop: apply what arrived, draw, handle keys.
 fn show(rx: &Receiver<(String, Update)>, first: Option<&str>) -> Result<()> {
     let mut terminal = ratatui::try_init()?;
+    let started = Instant::now();
     let result = (|| -> io::Result<()> {
         let mut fleet = Fleet::new();
         let mut wanted = first.map(str::to_owned);
         loop {
+            let now_s = started.elapsed().as_secs_f64();
             while let Ok((bed, update)) = rx.try_recv() {
-                fleet.apply(&bed, update);
+                fleet.apply(&bed, update, now_s);
             }
             if let Some(bed) = &wanted {
                 if fleet.beds.contains_key(bed) {
@@ -157,7 +97,7 @@ fn show(rx: &Receiver<(String, Update)>, first: Option<&str>) -> Result<()> {
                     wanted = None;
                 }
             }
-            terminal.draw(|f| view::draw(f, &fleet))?;
+            terminal.draw(|f| view::draw(f, &fleet, now_s))?;
             if event::poll(FRAME)? {
                 if let Event::Key(key) = event::read()? {
                     if key.kind != KeyEventKind::Press {

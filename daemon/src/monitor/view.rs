@@ -5,13 +5,13 @@ use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Axis, Block, Borders, Chart, Dataset, GraphType, Paragraph, Tabs};
+use ratatui::widgets::{Axis, Block, Borders, Chart, Dataset, GraphType, Paragraph, Tabs, Wrap};
 use ratatui::Frame;
 
-use super::model::{BedView, Fleet, TRACE_S};
+use super::model::{BedView, Fleet, Shown, TRACE_S};
 
-/// Draws `fleet` over the whole frame.
-pub fn draw(frame: &mut Frame, fleet: &Fleet) {
+/// Draws `fleet` over the whole frame at `now_s` (monitor time, s, for the ages it shows).
+pub fn draw(frame: &mut Frame, fleet: &Fleet, now_s: f64) {
     let [tabs, head, body, timing, alarms] = Layout::vertical([
         Constraint::Length(3),
         Constraint::Length(1),
@@ -42,9 +42,11 @@ pub fn draw(frame: &mut Frame, fleet: &Fleet) {
     };
     frame.render_widget(Paragraph::new(headline(id, bed)), head);
     let [numbers, chart] =
-        Layout::horizontal([Constraint::Length(46), Constraint::Min(20)]).areas(body);
+        Layout::horizontal([Constraint::Length(62), Constraint::Min(20)]).areas(body);
     frame.render_widget(
-        Paragraph::new(run_lines(bed)).block(Block::new().borders(Borders::ALL).title(" run ")),
+        Paragraph::new(run_lines(bed, now_s))
+            .wrap(Wrap { trim: true })
+            .block(Block::new().borders(Borders::ALL).title(" run ")),
         numbers,
     );
     draw_trace(frame, chart, bed);
@@ -70,7 +72,10 @@ pub fn draw(frame: &mut Frame, fleet: &Fleet) {
         notices.extend(alarms.chain(warnings).take(3));
     }
     if notices.is_empty() {
-        notices.push(Line::from("none"));
+        notices.push(Line::from(match bed.status {
+            Some(_) => "none",
+            None => "unknown: no status reply from the service (ptbd serve answers daemon/status)",
+        }));
     }
     frame.render_widget(
         Paragraph::new(notices).block(
@@ -87,11 +92,11 @@ fn headline(id: &str, bed: &BedView) -> Line<'static> {
         .status
         .as_ref()
         .map(|s| s.state.clone())
-        .or_else(|| bed.state.map(|s| format!("{:?}", s.phase).to_uppercase()))
+        .or_else(|| bed.view.map(|v| format!("{:?}", v.phase).to_uppercase()))
         .unwrap_or_else(|| "?".into());
     let run = bed
-        .state
-        .map(|s| s.run_id)
+        .view
+        .map(|v| v.run_id)
         .filter(|&r| r != 0)
         .map_or("no run".to_owned(), |r| format!("run {r}"));
     let schedule = bed
@@ -120,82 +125,127 @@ fn value(v: Option<f64>, width: usize, decimals: usize) -> String {
     })
 }
 
-fn run_lines(bed: &BedView) -> Vec<Line<'static>> {
-    let s = bed.state;
+/// `label` and the text of `shown`, or the reason it is missing (dimmed).
+fn line(label: &str, shown: Shown<String>) -> Line<'static> {
+    match shown {
+        Ok(text) => Line::from(format!("{label:<12}{text}")),
+        Err(why) => Line::from(vec![
+            Span::raw(format!("{label:<12}")),
+            Span::styled(format!("- {why}"), Style::new().fg(Color::DarkGray)),
+        ]),
+    }
+}
+
+fn run_lines(bed: &BedView, now_s: f64) -> Vec<Line<'static>> {
+    let view = bed.view();
+    if let Err(why) = view {
+        return vec![Line::styled(
+            why.to_string(),
+            Style::new().fg(Color::DarkGray),
+        )];
+    }
     let duration = bed
         .status
         .as_ref()
         .and_then(|s| s.loaded.as_ref())
         .map(|l| l.duration_s);
-    let work = s.map(|s| s.system_work_j / 3.6e6);
+    let work = view.map(|v| v.system_work_j / 3.6e6);
     let reference = bed.reference_work_so_far_kwh();
     let ratio = work
-        .zip(reference)
-        .filter(|&(_, r)| r > 0.0)
+        .as_ref()
+        .ok()
+        .zip(reference.as_ref().ok())
+        .filter(|&(_, &r)| r > 0.0)
         .map(|(w, r)| w / r);
-    let soc = bed
-        .telemetry
-        .filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
-        .map(|t| t.storage_soc * 100.0);
-    let lines = [
-        format!(
-            "test time   {} of {} s",
-            value(s.map(|s| s.test_time_s), 8, 1),
-            value(duration, 6, 0)
+    vec![
+        line(
+            "test time",
+            view.map(|v| {
+                format!(
+                    "{} of {} s",
+                    value(Some(v.test_time_s), 8, 1),
+                    value(duration, 6, 0)
+                )
+            }),
         ),
-        format!(
-            "speed       {} target  {} actual km/h",
-            value(s.map(|s| s.target_speed_mps * 3.6), 5, 1),
-            value(s.map(|s| s.vehicle_speed_mps * 3.6), 5, 1)
+        line(
+            "speed",
+            view.map(|v| {
+                format!(
+                    "{:5.1} target  {:5.1} actual km/h",
+                    v.target_speed_mps * 3.6,
+                    v.vehicle_speed_mps * 3.6
+                )
+            }),
         ),
-        format!(
-            "gradient    {} %",
-            value(s.map(|s| s.gradient_percent), 5, 2)
+        line(
+            "gradient",
+            view.map(|v| format!("{:5.2} %", v.gradient_percent)),
         ),
-        format!(
-            "pedals      {} accelerator {} brake",
-            value(bed.pedals.map(|p| p.accelerator), 5, 2),
-            value(bed.pedals.map(|p| p.brake), 5, 2)
+        line(
+            "pedals",
+            bed.commanded()
+                .map(|(a, b, _)| format!("{a:5.2} accelerator {b:5.2} brake")),
         ),
-        format!(
-            "set-point   {} rad/s",
-            value(bed.setpoint.map(|p| p.speed_rad_s), 7, 2)
+        line(
+            "set-point",
+            bed.commanded().map(|(.., s)| format!("{s:7.2} rad/s")),
         ),
-        format!(
-            "shaft       {} N·m at {} rad/s",
-            value(bed.measurement.map(|m| m.shaft_torque_nm), 7, 0),
-            value(bed.measurement.map(|m| m.speed_rad_s), 6, 2)
+        line(
+            "shaft",
+            bed.measured(now_s).map(|(t, w, age)| {
+                let stale = if age > 1.0 {
+                    format!(" ({age:.1} s old)")
+                } else {
+                    String::new()
+                };
+                format!("{t:7.0} N·m at {w:6.2} rad/s{stale}")
+            }),
         ),
-        format!(
-            "wheel power {} kW",
-            value(s.map(|s| s.wheel_power_w / 1e3), 7, 1)
+        line(
+            "wheel power",
+            view.map(|v| format!("{:7.1} kW", v.wheel_power_w / 1e3)),
         ),
-        format!(
-            "system work {} of ref {} kWh ({})",
-            value(work, 6, 3),
-            value(reference, 6, 3),
-            value(ratio, 5, 3).trim()
+        line(
+            "system work",
+            work.map(|w| {
+                format!(
+                    "{w:6.3} of ref {} kWh ({})",
+                    match &reference {
+                        Ok(r) => format!("{r:6.3}"),
+                        Err(_) => "     -".into(),
+                    },
+                    value(ratio, 5, 3).trim()
+                )
+            }),
         ),
-        format!("storage SOC {} %", value(soc, 6, 1)),
-        format!(
-            "rejected    {} messages",
-            value(s.map(|s| s.rejected_messages as f64), 6, 0)
+        line(
+            "storage SOC",
+            bed.soc_percent().map(|soc| format!("{soc:6.1} %")),
         ),
-    ];
-    lines.into_iter().map(Line::from).collect()
+        line(
+            "rejected",
+            view.map(|v| format!("{:6} messages", v.rejected_messages)),
+        ),
+    ]
 }
 
 fn loop_line(bed: &BedView) -> Line<'static> {
-    match bed.loop_stats {
-        Some(l) => {
-            Line::from(format!(
+    match bed.loop_stats() {
+        Ok(l) => Line::from(format!(
             "{:.0} Hz · {} steps · missed {} · jitter p99 {:.0} µs · round trip p99 {:.0} µs · \
              age p99 {:.0} µs",
-            l.rate_hz, l.steps, l.missed_deadlines, l.jitter_us.p99, l.rtt_us.p99,
+            l.rate_hz,
+            l.steps,
+            l.missed_deadlines,
+            l.jitter_us.p99,
+            l.rtt_us.p99,
             l.measurement_age_us.p99
-        ))
-        }
-        None => Line::from("no loop statistics (lock-step runs publish none)"),
+        )),
+        Err(why) => Line::styled(
+            format!("no loop statistics: {why}"),
+            Style::new().fg(Color::DarkGray),
+        ),
     }
 }
 
@@ -244,15 +294,12 @@ fn draw_trace(frame: &mut Frame, area: Rect, bed: &BedView) {
 
 #[cfg(test)]
 mod tests {
-    use ptb_protocol::{
-        DaemonState, DriverPedals, Header, LoopStatistics, Percentiles, PowertrainTelemetry,
-        RunPhase,
-    };
+    use ptb_protocol::{DaemonView, Header, LoopStatistics, Percentiles, RunPhase};
     use ratatui::backend::TestBackend;
     use ratatui::Terminal;
 
     use super::*;
-    use crate::monitor::Update;
+    use crate::monitor::{Missing, Update};
     use crate::serve::api::{Loaded, StatusReply};
     use ptbd_core::fault::Alert;
 
@@ -286,62 +333,45 @@ mod tests {
         }
     }
 
+    /// A view of `lab1` running at `t` s on a ramp to 60 km/h.
+    fn running(i: u64) -> DaemonView {
+        let t = i as f64 * 0.1;
+        let v = (t * 1.0).min(60.0) / 3.6;
+        DaemonView {
+            test_time_s: t,
+            target_speed_mps: v,
+            vehicle_speed_mps: v * 0.99,
+            gradient_percent: 1.5,
+            accelerator: 0.42,
+            setpoint_speed_rad_s: 123.45,
+            wheel_power_w: 5000.0 * v,
+            system_work_j: 1.0e6 * t / 90.0,
+            shaft_torque_nm: 812.0,
+            shaft_speed_rad_s: 123.4,
+            measurement_age_s: 0.0004,
+            storage_soc: 0.512,
+            steps: i * 100,
+            rejected_messages: 3,
+            bed_alive: true,
+            measurement_present: true,
+            storage_present: true,
+            ..DaemonView::empty(Header::new(i, 0), RunPhase::Running, 42)
+        }
+    }
+
     /// 90 s of a ramp to 60 km/h, then a stop by the watchdog, on the second of two beds.
     fn scripted() -> Fleet {
         let mut fleet = Fleet::new();
-        fleet.apply("lab0", Update::Alive(true));
-        fleet.apply("lab1", Update::Alive(true));
-        fleet.apply("lab1", Update::Status(Box::new(status("RUNNING", &[]))));
+        fleet.apply("lab0", Update::Alive(true), 0.0);
+        fleet.apply("lab1", Update::Alive(true), 0.0);
+        fleet.apply(
+            "lab1",
+            Update::Status(Box::new(status("RUNNING", &[]))),
+            0.0,
+        );
         for i in 0..=900 {
-            let t = i as f64 * 0.1;
-            let v = (t * 1.0).min(60.0) / 3.6;
-            fleet.apply(
-                "lab1",
-                Update::State(DaemonState {
-                    header: Header::new(i, 0),
-                    phase: RunPhase::Running,
-                    test_time_s: t,
-                    target_speed_mps: v,
-                    vehicle_speed_mps: v * 0.99,
-                    gradient_percent: 1.5,
-                    wheel_force_n: 5000.0,
-                    wheel_power_w: 5000.0 * v,
-                    system_work_j: 1.0e6 * t / 90.0,
-                    steps: i * 100,
-                    rejected_messages: 3,
-                    run_id: 42,
-                }),
-            );
+            fleet.apply("lab1", Update::View(running(i)), i as f64 * 0.1);
         }
-        fleet.apply(
-            "lab1",
-            Update::Pedals(DriverPedals {
-                header: Header::new(9000, 0),
-                test_time_s: 90.0,
-                accelerator: 0.42,
-                brake: 0.0,
-                drive_mode: ptb_protocol::DriveMode::Drive,
-                run_id: 42,
-            }),
-        );
-        fleet.apply(
-            "lab1",
-            Update::Telemetry(PowertrainTelemetry {
-                header: Header::new(9000, 0),
-                bed_time_s: 90.0,
-                present: ptb_protocol::present::STORAGE,
-                storage_soc: 0.512,
-                storage_voltage_v: 650.0,
-                storage_current_a: 10.0,
-                storage_energy_j: 1.0e7,
-                engine_speed_rad_s: 0.0,
-                engine_torque_nm: 0.0,
-                emachine_speed_rad_s: 0.0,
-                emachine_torque_nm: 0.0,
-                gear: 0,
-                shifting: false,
-            }),
-        );
         let p = |p50, p99| Percentiles {
             p50,
             p99,
@@ -362,6 +392,7 @@ mod tests {
                 rtt_us: p(300.0, 700.0),
                 run_id: 42,
             }),
+            90.0,
         );
         fleet.apply(
             "lab1",
@@ -374,14 +405,19 @@ mod tests {
                     90_000,
                 )],
             ))),
+            90.0,
         );
         fleet.select("lab1");
         fleet
     }
 
     fn render(fleet: &Fleet) -> String {
-        let mut terminal = Terminal::new(TestBackend::new(100, 26)).unwrap();
-        terminal.draw(|f| draw(f, fleet)).unwrap();
+        render_at(fleet, 90.0)
+    }
+
+    fn render_at(fleet: &Fleet, now_s: f64) -> String {
+        let mut terminal = Terminal::new(TestBackend::new(116, 26)).unwrap();
+        terminal.draw(|f| draw(f, fleet, now_s)).unwrap();
         let buffer = terminal.backend().buffer();
         (0..buffer.area.height)
             .map(|y| {
@@ -418,7 +454,7 @@ mod tests {
         // Reference work over 0-90 s of the embedded WHTC at 200 kW.
         let expected =
             ptbd_core::reference::ReferenceWhtc::embedded().positive_work_j(200.0, 0, 90) / 3.6e6;
-        assert_eq!(bed.reference_work_so_far_kwh(), Some(expected));
+        assert_eq!(bed.reference_work_so_far_kwh(), Ok(expected));
         let screen = render(&fleet);
         for text in [
             "lab0",
@@ -435,7 +471,85 @@ mod tests {
             "90.000 s [stale_measurement] newest measurement is 20.0 ms old",
             "warning 61.230 s [limit_measured_torque] limit measured_torque_nm",
             "storage SOC   51.2 %",
+            "shaft           812 N·m at 123.40 rad/s",
+            "set-point    123.45 rad/s",
             "1000 Hz · 90000 steps · missed 2 · jitter p99 61 µs · round trip p99 700 µs",
+        ] {
+            assert!(screen.contains(text), "`{text}` not on\n{screen}");
+        }
+    }
+
+    /// Each value the monitor cannot show says why: no view at all, the bed's token lost (and
+    /// how long ago), no measurement yet, no storage, nothing commanded between runs, no loop
+    /// statistics in lock-step, no status reply.
+    #[test]
+    fn every_missing_value_says_why() {
+        let mut fleet = Fleet::new();
+        fleet.apply("lab2", Update::Alive(true), 0.0);
+        let screen = render_at(&fleet, 1.0);
+        assert!(
+            screen.contains("│no view from the daemon: daemon/view does not reach this"),
+            "{screen}"
+        );
+        assert!(
+            screen.contains("│monitor (an older daemon, or a router ACL without it:"),
+            "{screen}"
+        );
+        assert!(
+            screen.contains("unknown: no status reply from the service"),
+            "{screen}"
+        );
+
+        // The bed's token was alive in the view at 10.0 s, gone from 10.1 s on.
+        fleet.apply("lab2", Update::View(running(100)), 10.0);
+        let gone = DaemonView {
+            bed_alive: false,
+            measurement_present: false,
+            shaft_torque_nm: 0.0,
+            shaft_speed_rad_s: 0.0,
+            measurement_age_s: 0.0,
+            storage_present: false,
+            storage_soc: 0.0,
+            ..running(101)
+        };
+        fleet.apply("lab2", Update::View(gone), 10.1);
+        let (_, bed) = fleet.selected().unwrap();
+        assert_eq!(
+            bed.measured(13.2),
+            Err(Missing::BedGone {
+                lost_s: Some(3.1999999999999993)
+            })
+        );
+        let screen = render_at(&fleet, 13.2);
+        assert!(
+            screen.contains("shaft       - bed token lost 3.2 s ago"),
+            "{screen}"
+        );
+        assert!(
+            screen.contains("storage SOC - the bed reports no storage"),
+            "{screen}"
+        );
+        assert!(screen.contains("pedals       0.42 accelerator"), "{screen}");
+
+        // Alive, but no measurement yet; between runs nothing is commanded.
+        let idle = DaemonView {
+            bed_alive: true,
+            ..DaemonView::empty(Header::new(200, 0), RunPhase::Idle, 0)
+        };
+        fleet.apply("lab2", Update::View(idle), 20.0);
+        let lockstep = StatusReply {
+            clock: "lockstep".into(),
+            loaded: None,
+            ..status("IDLE", &[])
+        };
+        fleet.apply("lab2", Update::Status(Box::new(lockstep)), 20.0);
+        let screen = render_at(&fleet, 20.0);
+        for text in [
+            "shaft       - no measurement: the bed has sent none yet",
+            "pedals      - nothing commanded (no run going on)",
+            "storage SOC - the daemon reads telemetry during a run only",
+            "system work  0.000 of ref      - kWh",
+            "no loop statistics: lock-step runs publish none",
         ] {
             assert!(screen.contains(text), "`{text}` not on\n{screen}");
         }

@@ -24,7 +24,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
-use ptb_protocol::{keys, DaemonState, DynoMeasurement, DynoSetpoint, Header};
+use ptb_protocol::{keys, DaemonState, DaemonView, DynoMeasurement, DynoSetpoint, Header};
 use ptb_zenoh::{header_time_ns, Publisher};
 use ptbd_core::fault::{Alert, Fault};
 use ptbd_core::outcome::{self, End, Plan, ProcedureFacts, Scope};
@@ -82,6 +82,33 @@ struct BedWatch {
     estop: AtomicBool,
     /// The safety gateway's token is alive.
     gateway_alive: AtomicBool,
+}
+
+impl BedWatch {
+    /// The view of `state` between runs: the bed's token and newest measurement as the
+    /// service watches them, nothing commanded.
+    fn view_of(&self, state: &DaemonState) -> DaemonView {
+        let newest = self.newest.lock().ok().and_then(|m| *m);
+        let mut view = DaemonView {
+            test_time_s: state.test_time_s,
+            target_speed_mps: state.target_speed_mps,
+            vehicle_speed_mps: state.vehicle_speed_mps,
+            gradient_percent: state.gradient_percent,
+            wheel_power_w: state.wheel_power_w,
+            system_work_j: state.system_work_j,
+            steps: state.steps,
+            rejected_messages: state.rejected_messages,
+            bed_alive: self.alive.load(Ordering::Relaxed),
+            ..DaemonView::empty(state.header, state.phase, state.run_id)
+        };
+        if let Some((m, at)) = newest {
+            view.measurement_present = true;
+            view.shaft_torque_nm = m.shaft_torque_nm;
+            view.shaft_speed_rad_s = m.speed_rad_s;
+            view.measurement_age_s = at.elapsed().as_secs_f64();
+        }
+        view
+    }
 }
 
 /// The loaded test.
@@ -199,6 +226,7 @@ struct Service {
     alarms: Vec<Alert>,
     bed: Arc<BedWatch>,
     state: Publisher<DaemonState>,
+    view: Publisher<DaemonView>,
     state_sequence: u64,
     /// The last state the run's loop handed over (its numbers stay in the idle states after
     /// it); never the service's own broadcast.
@@ -283,6 +311,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let (events_tx, events_rx) = mpsc::sync_channel(EVENT_QUEUE);
     let mut service = Service {
         state: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
+        view: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
         probe: ptb_zenoh::publisher(&session, &bed_id).map_err(e)?,
         config,
         session,
@@ -841,6 +870,7 @@ impl Service {
             ..last.unwrap_or(DaemonState::empty(header, phase, self.run_id))
         };
         let _ = self.state.put(&state);
+        let _ = self.view.put(&self.bed.view_of(&state));
     }
 
     fn status(&self) -> StatusReply {
@@ -924,9 +954,11 @@ impl TestBed for ServeBed<'_> {
         .map_err(|e| e.to_string())
     }
 
-    fn run_cycle(&mut self, dir: &Path, certification: bool) -> Result<Summary, String> {
+    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, String> {
         // The first cycle (cold) is followed by the hot one.
-        let cycle = self.job.cycle(dir, self.cycles.is_empty(), certification);
+        let cycle = self
+            .job
+            .cycle(dir, self.cycles.is_empty(), why_not.map(str::to_owned));
         let summary = cycle.run.summary.clone();
         let reasons = cycle.run.reasons.join("; ");
         self.cycles.push(cycle);
@@ -950,7 +982,11 @@ impl RunJob {
         if self.config.sequence.is_some() {
             return self.sequence();
         }
-        let cycle = self.cycle(&self.dir, false, self.config.certification);
+        let cycle = self.cycle(
+            &self.dir,
+            false,
+            cycle::not_for_certification(self.config.certification, &[]),
+        );
         let summary = cycle.run.summary.as_ref();
         RunOutcome {
             end: cycle.run.end.run_end(),
@@ -1176,7 +1212,7 @@ impl RunJob {
 
     /// One cycle recorded into `dir` ([`cycle::run_cycle`]: recording, summary.json, report);
     /// `more_follow`: a completed cycle is not the run's end (its transition stays in RUNNING).
-    fn cycle(&self, dir: &Path, more_follow: bool, certification: bool) -> CycleEnd {
+    fn cycle(&self, dir: &Path, more_follow: bool, why_not: Option<String>) -> CycleEnd {
         let bed = self.serve.bed.id.clone();
         let info = self.info.clone();
         let started = self.first_recorder.take().map(Ok).unwrap_or_else(|| {
@@ -1204,7 +1240,7 @@ impl RunJob {
         // The service's loop settings; of the two sets of limits, the stricter.
         let options = self.serve.test_options(&self.config);
         let judge = cycle::Judge {
-            certification,
+            not_for_certification: why_not,
             ..cycle::Judge::of(&self.config)
         };
         let scope = if more_follow {
@@ -1264,8 +1300,11 @@ impl RunJob {
         let timeout = Duration::from_millis(bed.timeout_ms);
         // A sequence's hot cycle continues the run the bed followed a moment ago.
         let mut link = ZenohLockstep::connect_for(&self.session, &bed.id, timeout, info.run_id)?;
-        let mut states: Publisher<DaemonState> = ptb_zenoh::publisher(&self.session, &bed.id)
-            .map_err(|e| crate::link::LinkError::Transport(e.to_string()))?;
+        let transport = |e: zenoh::Error| crate::link::LinkError::Transport(e.to_string());
+        let mut states: Publisher<DaemonState> =
+            ptb_zenoh::publisher(&self.session, &bed.id).map_err(transport)?;
+        let mut views: Publisher<DaemonView> =
+            ptb_zenoh::publisher(&self.session, &bed.id).map_err(transport)?;
         let every = Duration::from_secs_f64(1.0 / self.serve.run.state_rate_hz);
         let mut next = Instant::now();
         let mut controller = self.controller.clone();
@@ -1277,9 +1316,10 @@ impl RunJob {
             &self.stop,
             sink.as_ref(),
             |t| {
-                if let Some(state) = &t.state {
+                if let (Some(state), Some(view)) = (&t.state, &t.view) {
                     if Instant::now() >= next {
                         let _ = states.put(state);
+                        let _ = views.put(view);
                         // The service hears its run from the run, never from the broadcast.
                         let _ = self.shared.events.try_send(Event::State(*state));
                         next = Instant::now() + every;

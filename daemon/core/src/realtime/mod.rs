@@ -45,8 +45,8 @@ pub mod stop;
 pub mod watchdog;
 
 use ptb_protocol::{
-    DaemonState, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics,
-    RunPhase, SetpointMode, Stamped,
+    DaemonState, DaemonView, DriveMode, DriverPedals, DynoMeasurement, DynoSetpoint, Header,
+    LoopStatistics, RunPhase, SetpointMode, Stamped,
 };
 use serde::{Deserialize, Serialize};
 
@@ -375,6 +375,8 @@ pub struct TickOutput {
     pub loop_statistics: Option<LoopStatistics>,
     /// The daemon's state for monitors.
     pub state: Option<DaemonState>,
+    /// The daemon's view for monitors (with each state).
+    pub view: Option<DaemonView>,
     /// The run is over: no command went out; call [`LoopCore::finish`].
     pub done: bool,
 }
@@ -452,6 +454,8 @@ pub struct LoopEnd {
     pub warnings: Vec<Alert>,
     /// The last daemon state (phase `FINISHED`, `STOPPED` or `FAULTED`).
     pub state: DaemonState,
+    /// The last view, of the same phase.
+    pub view: DaemonView,
 }
 
 /// The real-time loop without its clock and sockets.
@@ -486,6 +490,11 @@ pub struct LoopCore {
     limit_state: LimitState,
     last_sent_sequence: Option<u64>,
     rejections: RejectionRate,
+    /// Pedals and set-point speed last commanded, for the view.
+    commanded: Option<(f64, f64, f64)>,
+    /// The bed's token and storage at the last tick, for the view.
+    bed_alive: bool,
+    storage: Option<Storage>,
     /// The bed has echoed this run's id: it is bound to the run.
     bound: bool,
     /// The run id of a measurement after the bed had been bound (it left the run).
@@ -540,6 +549,9 @@ impl LoopCore {
             limit_state: LimitState::default(),
             last_sent_sequence: None,
             rejections: RejectionRate::default(),
+            commanded: None,
+            bed_alive: false,
+            storage: None,
             bound: false,
             left_run: None,
         }
@@ -648,6 +660,42 @@ impl LoopCore {
             steps: c.steps(),
             rejected_messages: self.rejected(),
             run_id: self.policy.run_id,
+        }
+    }
+
+    /// The view for monitors of `state`, at `now_ns` (monotonic): the newest measurement held
+    /// and its age, what was last commanded, the storage and the bed's token of the last tick.
+    fn view(&self, state: &DaemonState, now_ns: u64) -> DaemonView {
+        let (accelerator, brake, setpoint_speed_rad_s) = self.commanded.unwrap_or_default();
+        let measured = self.held.map(|h| {
+            (
+                h.msg.shaft_torque_nm,
+                h.msg.speed_rad_s,
+                now_ns.saturating_sub(h.received_ns) as f64 * 1e-9,
+            )
+        });
+        let (shaft_torque_nm, shaft_speed_rad_s, measurement_age_s) = measured.unwrap_or_default();
+        DaemonView {
+            accelerator,
+            brake,
+            setpoint_speed_rad_s,
+            shaft_torque_nm,
+            shaft_speed_rad_s,
+            measurement_age_s,
+            storage_soc: self.storage.map_or(0.0, |s| s.soc),
+            missed_deadlines: self.stats.missed_deadlines,
+            bed_alive: self.bed_alive,
+            measurement_present: measured.is_some(),
+            storage_present: self.storage.is_some(),
+            test_time_s: state.test_time_s,
+            target_speed_mps: state.target_speed_mps,
+            vehicle_speed_mps: state.vehicle_speed_mps,
+            gradient_percent: state.gradient_percent,
+            wheel_power_w: state.wheel_power_w,
+            system_work_j: state.system_work_j,
+            steps: state.steps,
+            rejected_messages: state.rejected_messages,
+            ..DaemonView::empty(state.header, state.phase, state.run_id)
         }
     }
 
@@ -916,8 +964,15 @@ impl LoopCore {
                 run_id: self.policy.run_id,
             });
         }
+        if let Some((pedals, setpoint)) = &out.command {
+            self.commanded = Some((pedals.accelerator, pedals.brake, setpoint.speed_rad_s));
+        }
+        self.bed_alive = input.bed_alive;
+        self.storage = input.storage;
         if input.index % self.policy.state_every == 0 {
-            out.state = Some(self.state(input.index, self.phase(), input.wall_time_ns));
+            let state = self.state(input.index, self.phase(), input.wall_time_ns);
+            out.view = Some(self.view(&state, input.woke_ns));
+            out.state = Some(state);
         }
         out
     }
@@ -937,8 +992,9 @@ impl LoopCore {
         self.timing
     }
 
-    /// The end of the run: the controller, the statistics and the last state.
-    pub fn finish(self, wall_time_ns: u64) -> LoopEnd {
+    /// The end of the run at `now_ns` (monotonic): the controller, the statistics and the last
+    /// state and view.
+    pub fn finish(self, wall_time_ns: u64, now_ns: u64) -> LoopEnd {
         // FINISHED only for a schedule driven to its end.
         let phase = match (&self.fault, self.interrupted_at_s) {
             (Some(_), _) => RunPhase::Faulted,
@@ -949,6 +1005,7 @@ impl LoopCore {
         };
         let state = self.state(self.stats.steps, phase, wall_time_ns);
         LoopEnd {
+            view: self.view(&state, now_ns),
             state,
             refused: self.refused,
             interrupted_at_s: self.interrupted_at_s,

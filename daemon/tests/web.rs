@@ -1,0 +1,152 @@
+//! `ptbd web` as a person sees it: headless Chromium (the system's /usr/bin/chromium, driven by
+//! the pinned playwright-core of tools/web-check) loads the page during a lock-step run of a
+//! real `ptbd serve` and `bed-sim` (processes, Zenoh on loopback), with every request outside
+//! the page's own server refused: the page shows the bed RUNNING, then FINISHED with the run's
+//! system work as the service's status has it. Screenshots in the test's scratch directory.
+//! Skips, saying so, only where /usr/bin/chromium is absent (.ci/run installs it).
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bed_sim_binary, scratch, spawn_serve, Proc};
+
+const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
+const CHECK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tools/web-check");
+
+fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["ctl", "--connect", endpoint, "--bed", bed])
+        .args(args)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// `ptbd web` on a port of the OS's choosing; its URL from the line it prints.
+fn web(endpoint: &str) -> (Proc, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["web", "--connect", endpoint, "--listen", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no URL in `{line}`"))
+        .to_owned();
+    (Proc(child), url)
+}
+
+#[test]
+fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_work() {
+    if !Path::new("/usr/bin/chromium").exists() {
+        eprintln!("SKIPPED: /usr/bin/chromium is absent (apt-get install chromium)");
+        return;
+    }
+    assert!(
+        Path::new(CHECK)
+            .join("node_modules/playwright-core")
+            .is_dir(),
+        "tools/web-check needs `npm ci --prefix tools/web-check` (scripts/test runs it)"
+    );
+    let dir = scratch("web-chromium");
+    let a = ptb_zenoh::loopback_endpoint().unwrap();
+    let config = dir.join("serve.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[bed]\nid = \"web1\"\n[zenoh]\nlisten = [{a:?}]\n[run]\nclock = \"lockstep\"\n\
+             data_dir = {:?}\nstate_rate_hz = 20\n",
+            dir.join("data").to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let _service = spawn_serve(&config);
+    let _bed = Proc(
+        Command::new(bed_sim_binary())
+            .args([
+                "--config",
+                &format!("{CONFIGS}/bed-sim/parallel-hybrid.toml"),
+            ])
+            .args(["--bed-id", "web1", "--connect", &a])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let (_web, url) = web(&a);
+    let schedule = dir.join("run.csv");
+    std::fs::write(
+        &schedule,
+        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
+    )
+    .unwrap();
+    let test = dir.join("run.toml");
+    std::fs::write(
+        &test,
+        format!(
+            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
+            schedule.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !ctl(&a, "web1", &["load", test.to_str().unwrap()]).contains("LOADED") {
+        assert!(Instant::now() < deadline, "never loaded");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    // The browser opens the page before the run starts and watches it to its end.
+    let check = Command::new("node")
+        .arg(Path::new(CHECK).join("check.mjs"))
+        .args([&url, "web1", dir.to_str().unwrap(), "240"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot run node ({e}): this test needs Node.js"));
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !ctl(&a, "web1", &["arm"]).contains("ARMED") {
+        assert!(Instant::now() < deadline, "never armed");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    assert!(ctl(&a, "web1", &["start"]).contains("RUNNING"));
+    let out = check.wait_with_output().unwrap();
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
+    assert_eq!(seen["errors"], serde_json::json!([]), "{seen:#}");
+    assert_eq!(seen["external"], serde_json::json!([]), "{seen:#}");
+    let states = seen["seen"].as_str().unwrap();
+    let running = states.find("RUNNING").expect(states);
+    let finished = states.find("FINISHED").expect(states);
+    assert!(running < finished, "{states}");
+    // The run's system work, as the service's status has it, on the page.
+    let status: serde_json::Value = serde_json::from_str(&ctl(&a, "web1", &["status"])).unwrap();
+    let work_kwh = status["last_result"]["system_work_kwh"].as_f64().unwrap();
+    assert!(work_kwh > 0.1, "{status}");
+    let work = format!("{work_kwh:.3} kWh");
+    assert!(
+        seen["work"].as_str().unwrap().starts_with(&work),
+        "`{work}` not in {seen:#}"
+    );
+    let result = seen["result"].as_str().unwrap();
+    assert!(result.contains("FINISHED"), "{result}");
+    assert!(result.contains(&work), "{result}");
+    // The page runs on the daemon's host: it links the run's report.
+    assert!(result.contains("report.html"), "{result}");
+    // Mid-run the numbers came from the daemon's view, peer to peer.
+    let mid = seen["running"].as_str().unwrap();
+    assert!(mid.contains("N·m at"), "{mid}");
+    eprintln!(
+        "page: JS heap {:.1} MB at RUNNING, {:.1} MB at the end; CPU {:.3} s per s; screenshots {}",
+        seen["js_heap_mb"].as_f64().unwrap_or(f64::NAN),
+        seen["js_heap_mb_end"].as_f64().unwrap_or(f64::NAN),
+        seen["cpu_s_per_s"].as_f64().unwrap_or(f64::NAN),
+        dir.display()
+    );
+}
