@@ -110,6 +110,13 @@ fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_wor
         .stdout(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("cannot run node ({e}): this test needs Node.js"));
+    // Started once the page shows the loaded test (the browser takes seconds to start).
+    let ready = dir.join("ready");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !ready.exists() {
+        assert!(Instant::now() < deadline, "the page never showed LOADED");
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let deadline = Instant::now() + Duration::from_secs(30);
     while !ctl(&a, "web1", &["arm"]).contains("ARMED") {
         assert!(Instant::now() < deadline, "never armed");

@@ -1,11 +1,13 @@
 // Usage: node check.mjs URL BED OUT_DIR [TIMEOUT_S]
 //
 // Opens the page of `ptbd web` in headless Chromium (/usr/bin/chromium) with every request
-// outside the page's own origin refused, waits until bed BED's card shows RUNNING and then
+// outside the page's own origin refused, waits until bed BED's card shows LOADED (then writes
+// OUT_DIR/ready, for the caller to start the run), RUNNING and then
 // FINISHED with its last result, takes a screenshot at each (OUT_DIR/running.png,
 // OUT_DIR/finished.png), and prints one JSON object: the states the page showed, the texts of
 // the card, the requests it made elsewhere (none expected), the page's JS heap and its CPU time
 // per second of wall time (Chromium's Performance metrics).
+import { writeFileSync } from "node:fs";
 import { chromium } from "playwright-core";
 
 const [url, bed, out, timeoutArg] = process.argv.slice(2);
@@ -36,6 +38,9 @@ try {
     page.waitForFunction(
       ([sel, s]) => document.querySelector(sel + " .state")?.textContent === s,
       [card, s], { timeout, polling: 50 });
+  // The page is live before the run is started: OUT_DIR/ready says so.
+  await stateIs("LOADED");
+  writeFileSync(`${out}/ready`, "LOADED\n");
   await stateIs("RUNNING");
   const m0 = await metrics();
   const t0 = Date.now();
