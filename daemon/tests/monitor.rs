@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, spawn_serve, Proc};
+use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, spawn_serve, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 
@@ -85,15 +85,6 @@ impl Drop for Tmux {
     }
 }
 
-fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(["ctl", "--connect", endpoint, "--bed", bed])
-        .args(args)
-        .output()
-        .unwrap();
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
 fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
     let config = dir.join(format!("serve-{bed}.toml"));
     std::fs::write(
@@ -139,28 +130,9 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
     let idle = tmux.wait_for(&["mon1", "IDLE", "daemon alive"], Duration::from_secs(30));
     assert!(idle.contains("ptbd monitor: beds"), "{idle}");
 
-    let schedule = dir.join("run.csv");
-    std::fs::write(
-        &schedule,
-        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
-    )
-    .unwrap();
-    let test = dir.join("run.toml");
-    std::fs::write(
-        &test,
-        format!(
-            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
-            schedule.to_str().unwrap()
-        ),
-    )
-    .unwrap();
+    let test = eighty_second_test(&dir);
     assert!(ctl(&a, "mon1", &["load", test.to_str().unwrap()]).contains("LOADED"));
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !ctl(&a, "mon1", &["arm"]).contains("ARMED") {
-        assert!(Instant::now() < deadline, "never armed");
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    assert!(ctl(&a, "mon1", &["start"]).contains("RUNNING"));
+    arm_and_start(&a, "mon1");
     let running = tmux.wait_for(
         &["RUNNING", "N·m at", "accelerator", "storage SOC  "],
         Duration::from_secs(60),

@@ -12,19 +12,10 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, spawn_serve, Proc};
+use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, spawn_serve, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 const CHECK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tools/web-check");
-
-fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(["ctl", "--connect", endpoint, "--bed", bed])
-        .args(args)
-        .output()
-        .unwrap();
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// `ptbd web` on a port of the OS's choosing; its URL from the line it prints.
 fn web(endpoint: &str) -> (Proc, String) {
@@ -83,21 +74,7 @@ fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_wor
             .unwrap(),
     );
     let (_web, url) = web(&a);
-    let schedule = dir.join("run.csv");
-    std::fs::write(
-        &schedule,
-        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
-    )
-    .unwrap();
-    let test = dir.join("run.toml");
-    std::fs::write(
-        &test,
-        format!(
-            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
-            schedule.to_str().unwrap()
-        ),
-    )
-    .unwrap();
+    let test = eighty_second_test(&dir);
     let deadline = Instant::now() + Duration::from_secs(30);
     while !ctl(&a, "web1", &["load", test.to_str().unwrap()]).contains("LOADED") {
         assert!(Instant::now() < deadline, "never loaded");
@@ -117,12 +94,7 @@ fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_wor
         assert!(Instant::now() < deadline, "the page never showed LOADED");
         std::thread::sleep(Duration::from_millis(100));
     }
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !ctl(&a, "web1", &["arm"]).contains("ARMED") {
-        assert!(Instant::now() < deadline, "never armed");
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    assert!(ctl(&a, "web1", &["start"]).contains("RUNNING"));
+    arm_and_start(&a, "web1");
     let out = check.wait_with_output().unwrap();
     let seen: serde_json::Value = serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));

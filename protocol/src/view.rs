@@ -99,6 +99,24 @@ impl DaemonView {
     }
 }
 
+impl DaemonView {
+    /// The view of `state` (its run's numbers, header, phase and run), with nothing commanded,
+    /// no measurement, no storage and the bed's token not seen: the caller adds what it holds.
+    pub fn of_state(state: &crate::DaemonState) -> Self {
+        Self {
+            test_time_s: state.test_time_s,
+            target_speed_mps: state.target_speed_mps,
+            vehicle_speed_mps: state.vehicle_speed_mps,
+            gradient_percent: state.gradient_percent,
+            wheel_power_w: state.wheel_power_w,
+            system_work_j: state.system_work_j,
+            steps: state.steps,
+            rejected_messages: state.rejected_messages,
+            ..Self::empty(state.header, state.phase, state.run_id)
+        }
+    }
+}
+
 impl Message for DaemonView {
     const TYPE_NAME: &'static str = "ptb::DaemonView";
     const KEY_SUFFIX: &'static str = "daemon/view";

@@ -169,7 +169,7 @@ impl BedView {
         let v = self.view()?;
         if v.storage_present {
             Ok(v.storage_soc * 100.0)
-        } else if v.phase == RunPhase::Idle {
+        } else if !matches!(v.phase, RunPhase::Running | RunPhase::Stopping) {
             Err(Missing::BetweenRuns)
         } else {
             Err(Missing::NoStorage)

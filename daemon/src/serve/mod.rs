@@ -90,16 +90,8 @@ impl BedWatch {
     fn view_of(&self, state: &DaemonState) -> DaemonView {
         let newest = self.newest.lock().ok().and_then(|m| *m);
         let mut view = DaemonView {
-            test_time_s: state.test_time_s,
-            target_speed_mps: state.target_speed_mps,
-            vehicle_speed_mps: state.vehicle_speed_mps,
-            gradient_percent: state.gradient_percent,
-            wheel_power_w: state.wheel_power_w,
-            system_work_j: state.system_work_j,
-            steps: state.steps,
-            rejected_messages: state.rejected_messages,
             bed_alive: self.alive.load(Ordering::Relaxed),
-            ..DaemonView::empty(state.header, state.phase, state.run_id)
+            ..DaemonView::of_state(state)
         };
         if let Some((m, at)) = newest {
             view.measurement_present = true;

@@ -41,7 +41,7 @@ fn bed_json(id: &str, bed: &BedView, now_s: f64) -> Value {
     let reference = bed.reference_work_so_far_kwh();
     let ratio = match (&work, &reference) {
         (Ok(w), Ok(r)) if *r > 0.0 => Ok(w / r),
-        (Err(e), _) | (_, Err(e)) => Err(e.clone()),
+        (Err(e), _) | (_, Err(e)) => Err(*e),
         _ => Err(crate::monitor::Missing::NoReferenceYet),
     };
     let last = status.and_then(|s| s.last_result.as_ref()).map(|r| {

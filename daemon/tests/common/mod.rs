@@ -152,3 +152,44 @@ pub fn spawn_serve(config: &Path) -> Proc {
             .unwrap(),
     )
 }
+
+/// `ptbd ctl --connect <endpoint> --bed <bed> <args>`, its stdout.
+pub fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["ctl", "--connect", endpoint, "--bed", bed])
+        .args(args)
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// An 80 s test (a ramp to 60 km/h and back, 200 kW, not for certification) written into
+/// `dir`; its file.
+pub fn eighty_second_test(dir: &Path) -> PathBuf {
+    let schedule = dir.join("run.csv");
+    std::fs::write(
+        &schedule,
+        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
+    )
+    .unwrap();
+    let test = dir.join("run.toml");
+    std::fs::write(
+        &test,
+        format!(
+            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
+            schedule.to_str().unwrap()
+        ),
+    )
+    .unwrap();
+    test
+}
+
+/// Arms the loaded test of `bed` (retried until the bed answers, at most 30 s) and starts it.
+pub fn arm_and_start(endpoint: &str, bed: &str) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !ctl(endpoint, bed, &["arm"]).contains("ARMED") {
+        assert!(Instant::now() < deadline, "never armed");
+        std::thread::sleep(Duration::from_millis(300));
+    }
+    assert!(ctl(endpoint, bed, &["start"]).contains("RUNNING"));
+}

@@ -687,15 +687,7 @@ impl LoopCore {
             bed_alive: self.bed_alive,
             measurement_present: measured.is_some(),
             storage_present: self.storage.is_some(),
-            test_time_s: state.test_time_s,
-            target_speed_mps: state.target_speed_mps,
-            vehicle_speed_mps: state.vehicle_speed_mps,
-            gradient_percent: state.gradient_percent,
-            wheel_power_w: state.wheel_power_w,
-            system_work_j: state.system_work_j,
-            steps: state.steps,
-            rejected_messages: state.rejected_messages,
-            ..DaemonView::empty(state.header, state.phase, state.run_id)
+            ..DaemonView::of_state(state)
         }
     }
 
