@@ -235,7 +235,7 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
     let mut out = std::io::BufReader::new(client.stdout.take().unwrap());
     let mut line = String::new();
     std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    assert_eq!(line.trim(), r#"{"subscribed":11}"#, "{line}");
+    assert_eq!(line.trim(), r#"{"subscribed":12}"#, "{line}");
     std::thread::sleep(Duration::from_secs(2));
     let test = test_config(&dir, "short", SCHEDULE, 100.0);
     let result = load_arm_start_wait(bed, &endpoint, &test);
@@ -283,6 +283,7 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
         "driver/pedals",
         "powertrain/telemetry",
         "daemon/state",
+        "daemon/view",
         "daemon/loop",
     ]
     .iter()
