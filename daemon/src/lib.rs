@@ -10,7 +10,8 @@
 //! reads recordings (reports, exports, recovery), [`replay`] re-simulates a recording through
 //! the core, [`rated_power`] runs the rated-power procedure (report ch. 7), [`serve`] is the daemon as a lab service (`ptbd serve`), [`live`] its live view in
 //! Foxglove, [`summary`] is a run's
-//! result, [`integrity`] its manifest, signature and verification.
+//! result, [`integrity`] its manifest, signature and verification, [`monitor`] what `ptbd
+//! monitor` and [`web`] (`ptbd web`) show of every daemon.
 
 pub mod access;
 pub mod catalog;
@@ -20,6 +21,7 @@ pub mod input_file;
 pub mod integrity;
 pub mod link;
 pub mod live;
+pub mod logs;
 pub mod monitor;
 pub mod pretest;
 pub mod procedure;
@@ -31,3 +33,4 @@ pub mod runner;
 pub mod serve;
 pub mod stop;
 pub mod summary;
+pub mod web;

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, scratch, spawn_serve, Proc};
+use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, spawn_serve, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 
@@ -85,15 +85,6 @@ impl Drop for Tmux {
     }
 }
 
-fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(["ctl", "--connect", endpoint, "--bed", bed])
-        .args(args)
-        .output()
-        .unwrap();
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
 fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
     let config = dir.join(format!("serve-{bed}.toml"));
     std::fs::write(
@@ -125,48 +116,37 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
             .spawn()
             .unwrap(),
     );
-    // The monitor connects to the daemon: it sees the daemon's streams and status (the bed's
-    // measurements and telemetry need the router, which routes; peers do not).
+    // The monitor connects to the daemon peer to peer: the daemon's view carries the bed's
+    // measurement and SOC (the bed's own streams would need the router, which routes; peers do
+    // not). Zenoh logs at debug level, all of it to the log file, none on the screen the
+    // monitor draws (stderr is the terminal).
+    let log = dir.join("monitor.log");
     let monitor = format!(
-        "{} monitor --connect {a} --bed mon1 2>{}",
+        "RUST_LOG=debug {} monitor --connect {a} --bed mon1 --log-file {}",
         env!("CARGO_BIN_EXE_ptbd"),
-        dir.join("monitor.log").display()
+        log.display()
     );
     let tmux = Tmux::new(&format!("ptbd-monitor-{}", std::process::id()), &monitor);
     let idle = tmux.wait_for(&["mon1", "IDLE", "daemon alive"], Duration::from_secs(30));
     assert!(idle.contains("ptbd monitor: beds"), "{idle}");
 
-    let schedule = dir.join("run.csv");
-    std::fs::write(
-        &schedule,
-        "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n",
-    )
-    .unwrap();
-    let test = dir.join("run.toml");
-    std::fs::write(
-        &test,
-        format!(
-            "rated_power_kw = 200\nschedule = {:?}\ncertification = false\n",
-            schedule.to_str().unwrap()
-        ),
-    )
-    .unwrap();
+    let test = eighty_second_test(&dir);
     assert!(ctl(&a, "mon1", &["load", test.to_str().unwrap()]).contains("LOADED"));
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while !ctl(&a, "mon1", &["arm"]).contains("ARMED") {
-        assert!(Instant::now() < deadline, "never armed");
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    assert!(ctl(&a, "mon1", &["start"]).contains("RUNNING"));
+    arm_and_start(&a, "mon1");
+    let running = tmux.wait_for(
+        &["RUNNING", "N·m at", "accelerator", "storage SOC  "],
+        Duration::from_secs(60),
+    );
+    assert!(!running.contains("- no measurement"), "{running}");
     let done = tmux.wait_for(&["FINISHED", " of     80 s"], Duration::from_secs(120));
-    // The numbers of the run, from the streams and the status.
+    // The numbers of the run, from the daemon's view and the status.
     for text in [
         "run 1",
         "run at 200 kW",
         "system work",
         "of ref",
-        "accelerator",
-        "set-point      0.00 rad/s",
+        "N·m at",
+        "pedals      - nothing commanded (no run going on)",
         "speed, km/h, last 60 s",
         "alarms, faults and warnings",
         "warning ",
@@ -184,6 +164,20 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
                 .unwrap()
                 .contains("limit measured_torque_nm")),
         "{status}"
+    );
+    // No log line on the screen, at any time it was looked at; Zenoh's lines in the file.
+    for screen in [&idle, &running, &done] {
+        for text in ["DEBUG", "INFO", "WARN", "zenoh::", "zenoh_"] {
+            assert!(
+                !screen.contains(text),
+                "log text `{text}` on the screen:\n{screen}"
+            );
+        }
+    }
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        logged.contains("DEBUG") && logged.contains("zenoh"),
+        "{logged}"
     );
     // Quit with q: the terminal is restored and the process ends.
     tmux.keys("q");

@@ -257,7 +257,7 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
     let mut out = std::io::BufReader::new(client.stdout.take().unwrap());
     let mut line = String::new();
     std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    assert_eq!(line.trim(), r#"{"subscribed":11}"#, "{line}");
+    assert_eq!(line.trim(), r#"{"subscribed":12}"#, "{line}");
     let test = test_config(&dir, "short", SCHEDULE, 100.0);
     let result = load_arm_start_wait(bed, &endpoint, &test);
     assert_eq!(result["valid"], true, "{result}");
@@ -304,6 +304,7 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
         "driver/pedals",
         "powertrain/telemetry",
         "daemon/state",
+        "daemon/view",
         "daemon/loop",
     ]
     .iter()

@@ -158,6 +158,7 @@ impl LabSpec {
                     "dyno/setpoint",
                     "driver/pedals",
                     "daemon/state",
+                    "daemon/view",
                     "daemon/loop",
                 ]))
                 .to_vec(),
