@@ -106,6 +106,7 @@ fn recorder(c: &mut Criterion) {
                     driver: None,
                     run_id: 0,
                     certification: None,
+                    not_for_certification: None,
                     config_sha256: None,
                     schedule_sha256: None,
                 };

@@ -56,7 +56,7 @@ fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_wor
         &config,
         format!(
             "[bed]\nid = \"web1\"\n[zenoh]\nlisten = [{a:?}]\n[run]\nclock = \"lockstep\"\n\
-             data_dir = {:?}\nstate_rate_hz = 20\n",
+             data_dir = {:?}\ntests_dir = \".\"\nstate_rate_hz = 20\n",
             dir.join("data").to_str().unwrap()
         ),
     )

@@ -118,6 +118,7 @@ pub fn run_meta(controller: &Controller, mode: &str, bed: &str) -> RunMeta {
         driver: Some(DriverConfig::default()),
         run_id: ptbd::runner::new_run_id(),
         certification: None,
+        not_for_certification: None,
         config_sha256: None,
         schedule_sha256: None,
     }

@@ -95,6 +95,7 @@ impl TestBed for LinkBed<'_> {
         let mut controller = self.controller.clone();
         let mut meta = RunMeta::new(&controller, self.info, self.config, self.replayed);
         meta.certification = Some(why_not.is_none());
+        meta.not_for_certification = why_not.map(str::to_owned);
         let judge = Judge {
             not_for_certification: why_not.map(str::to_owned),
             ..Judge::of(self.config)

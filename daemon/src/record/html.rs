@@ -428,6 +428,7 @@ mod tests {
                 driver: None,
                 run_id: 0,
                 certification: None,
+                not_for_certification: None,
                 config_sha256: None,
                 schedule_sha256: None,
             },

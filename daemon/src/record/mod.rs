@@ -260,6 +260,10 @@ pub struct RunMeta {
     /// `certification` and, where they ran (`ptbd run`), the pre-test checks. Absent in
     /// recordings made before the pre-test checks existed.
     pub certification: Option<bool>,
+    /// Why not for certification (`certification = false`, or the first failed pre-test
+    /// check), as the summary says it; `None`: for certification, or a recording made before
+    /// the reason was kept.
+    pub not_for_certification: Option<String>,
     /// SHA-256 of `config` (lowercase hex); the recorder sets it from the configuration it
     /// records. Absent in recordings made before manifests existed.
     pub config_sha256: Option<String>,
@@ -291,6 +295,7 @@ impl RunMeta {
             driver: (!replayed_pedals).then(|| config.driver.clone()),
             run_id: info.run_id,
             certification: Some(config.certification),
+            not_for_certification: crate::cycle::not_for_certification(config.certification, &[]),
             config_sha256: None,
             schedule_sha256: None,
         }

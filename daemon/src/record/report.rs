@@ -85,6 +85,10 @@ fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
         driver: json_opt(map, "driver")?,
         run_id: json_opt(map, "run_id")?.unwrap_or(0),
         certification: json_opt(map, "certification")?,
+        not_for_certification: map
+            .get("not_for_certification")
+            .filter(|h| *h != "null")
+            .cloned(),
         config_sha256: map.get("config_sha256").filter(|h| *h != "null").cloned(),
         schedule_sha256: map.get("schedule_sha256").filter(|h| *h != "null").cloned(),
     })
@@ -283,6 +287,12 @@ fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
             c.charge_balance.max_energy_ratio
         });
     s.certification = rec.meta.certification.unwrap_or(true);
+    // The reason as recorded; a recording without one says only what its flag says.
+    s.not_for_certification = rec
+        .meta
+        .not_for_certification
+        .clone()
+        .or_else(|| crate::cycle::not_for_certification(s.certification, &[]));
     s.judge(&Facts {
         failed: failed.map(str::to_owned),
         max_energy_ratio: Some(limit),

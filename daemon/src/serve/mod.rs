@@ -1308,7 +1308,11 @@ impl RunJob {
         let bed = self.serve.bed.id.clone();
         let info = self.info.clone();
         let started = self.first_recorder.take().map(Ok).unwrap_or_else(|| {
-            let meta = RunMeta::new(&self.controller, &info, &self.config, false);
+            let meta = RunMeta {
+                certification: Some(why_not.is_none()),
+                not_for_certification: why_not.clone(),
+                ..RunMeta::new(&self.controller, &info, &self.config, false)
+            };
             let recorder = cycle::recorder(dir, meta, self.controller.schedule().clone())?;
             if let Ok(mut recording) = self.shared.recording.lock() {
                 *recording = recorder.sink();
