@@ -29,27 +29,12 @@ pub struct Judge {
     pub not_for_certification: Option<String>,
 }
 
-/// Why a test of `certification` with `pretest`'s checks is not for certification, naming the
-/// first failed check; `None`: it is.
-pub fn not_for_certification(
-    certification: bool,
-    pretest: &[ptbd_core::pretest::Check],
-) -> Option<String> {
-    if !certification {
-        return Some("certification = false in the test configuration".into());
-    }
-    pretest
-        .iter()
-        .find(|c| !c.passed)
-        .map(|c| format!("the pre-test check `{}` failed: {}", c.name, c.reason))
-}
-
 impl Judge {
     /// The judgement a configuration asks for, before any pre-test check.
     pub fn of(config: &crate::config::RunConfig) -> Self {
         Self {
             max_energy_ratio: config.charge_balance.max_energy_ratio,
-            not_for_certification: not_for_certification(config.certification, &[]),
+            not_for_certification: outcome::not_for_certification(config.certification, &[]),
         }
     }
 }
@@ -171,34 +156,4 @@ pub fn run_cycle(
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
     crate::summary::write_atomic(path, &text)
-}
-
-#[cfg(test)]
-mod tests {
-    use ptbd_core::pretest::Check;
-
-    use super::not_for_certification;
-
-    #[test]
-    fn not_for_certification_names_the_setting_or_the_first_failed_check() {
-        let check = |name: &str, passed| Check {
-            name: name.into(),
-            passed,
-            reason: format!("{name} found"),
-        };
-        let checks = [
-            check("schedule", true),
-            check("bed", false),
-            check("vehicle", false),
-        ];
-        assert_eq!(
-            not_for_certification(false, &checks).as_deref(),
-            Some("certification = false in the test configuration")
-        );
-        assert_eq!(
-            not_for_certification(true, &checks).as_deref(),
-            Some("the pre-test check `bed` failed: bed found")
-        );
-        assert_eq!(not_for_certification(true, &checks[..1]), None);
-    }
 }

@@ -198,7 +198,7 @@ pub fn run_test(
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let status = bed.precondition(&PreconditionCommand::Status);
     let pretest = pretest_checks(&crate::pretest::facts(config, built, Some(status.clone())));
-    let why_not = crate::cycle::not_for_certification(config.certification, &pretest);
+    let why_not = ptbd_core::outcome::not_for_certification(config.certification, &pretest);
     let mut result = TestResult::before_driving(run_id, pretest, why_not);
     let status = match status {
         // A single cycle needs no preconditioning: a bed without the command still drives it
@@ -269,7 +269,7 @@ pub fn bed_unreachable(
         built,
         Some(Err(error.clone())),
     ));
-    let why_not = crate::cycle::not_for_certification(config.certification, &pretest)
+    let why_not = ptbd_core::outcome::not_for_certification(config.certification, &pretest)
         .unwrap_or_else(|| format!("the bed cannot be reached: {error}"));
     let mut result = TestResult::before_driving(run_id, pretest, Some(why_not));
     result

@@ -9,6 +9,8 @@
 //!   run's last transition ([`End::transition`]).
 //! - [`procedure_verdict`], [`ProcedureFacts::end`]: the same for a procedure that is no
 //!   cycle (the rated power).
+//! - [`not_for_certification`]: why a test is not for certification (its setting or the first
+//!   failed pre-test check).
 //! - [`admit`]: what a clock allows a host to run, with the refusal's text ([`Refusal`]).
 //!
 //! The edges gather the facts (the loop's end, the recorder's finish, the configuration) and
@@ -20,6 +22,21 @@ use crate::evaluation::R2Samples;
 use crate::fault::Alert;
 use crate::sequence::ChargeBalance;
 use crate::service::{end_state, RunEnd, RunState, StopCause};
+
+/// Why a test of `certification` with `pretest`'s checks is not for certification, naming the
+/// first failed check; `None`: it is.
+pub fn not_for_certification(
+    certification: bool,
+    pretest: &[crate::pretest::Check],
+) -> Option<String> {
+    if !certification {
+        return Some("certification = false in the test configuration".into());
+    }
+    pretest
+        .iter()
+        .find(|c| !c.passed)
+        .map(|c| format!("the pre-test check `{}` failed: {}", c.name, c.reason))
+}
 
 /// How a run's recording ended.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -399,6 +416,29 @@ mod tests {
         let v = verdict(f);
         assert_eq!(v.valid, v.invalid_reasons.is_empty());
         v.invalid_reasons
+    }
+
+    #[test]
+    fn not_for_certification_names_the_setting_or_the_first_failed_check() {
+        let check = |name: &str, passed| crate::pretest::Check {
+            name: name.into(),
+            passed,
+            reason: format!("{name} found"),
+        };
+        let checks = [
+            check("schedule", true),
+            check("bed", false),
+            check("vehicle", false),
+        ];
+        assert_eq!(
+            not_for_certification(false, &checks).as_deref(),
+            Some("certification = false in the test configuration")
+        );
+        assert_eq!(
+            not_for_certification(true, &checks).as_deref(),
+            Some("the pre-test check `bed` failed: bed found")
+        );
+        assert_eq!(not_for_certification(true, &checks[..1]), None);
     }
 
     #[test]

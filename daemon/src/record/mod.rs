@@ -295,7 +295,10 @@ impl RunMeta {
             driver: (!replayed_pedals).then(|| config.driver.clone()),
             run_id: info.run_id,
             certification: Some(config.certification),
-            not_for_certification: crate::cycle::not_for_certification(config.certification, &[]),
+            not_for_certification: ptbd_core::outcome::not_for_certification(
+                config.certification,
+                &[],
+            ),
             config_sha256: None,
             schedule_sha256: None,
         }

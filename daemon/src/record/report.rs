@@ -292,7 +292,7 @@ fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
         .meta
         .not_for_certification
         .clone()
-        .or_else(|| crate::cycle::not_for_certification(s.certification, &[]));
+        .or_else(|| ptbd_core::outcome::not_for_certification(s.certification, &[]));
     s.judge(&Facts {
         failed: failed.map(str::to_owned),
         max_energy_ratio: Some(limit),

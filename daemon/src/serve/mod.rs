@@ -1077,7 +1077,7 @@ impl RunJob {
         let cycle = self.cycle(
             &self.dir,
             false,
-            cycle::not_for_certification(self.config.certification, &[]),
+            ptbd_core::outcome::not_for_certification(self.config.certification, &[]),
         );
         let summary = cycle.run.summary.as_ref();
         RunOutcome {
