@@ -1121,11 +1121,24 @@ impl Heard {
     }
 
     /// The last set-point and pedals: a category-1 end (IDLE, drive mode OFF) or not.
+    /// Whether the last set-point heard is IDLE and the last pedals OFF (category 1), waiting
+    /// up to 5 s for them: the service's state may reach FAULTED before the last messages
+    /// reach this subscriber.
     fn ended_powered_off(&self) -> bool {
-        let last = self.setpoints().last().map(|(_, s)| s.mode);
-        let pedals = self.pedals.lock().unwrap().last().map(|p| p.drive_mode);
-        last == Some(ptb_protocol::SetpointMode::Idle)
-            && pedals == Some(ptb_protocol::DriveMode::Off)
+        let off = || {
+            let last = self.setpoints().last().map(|(_, s)| s.mode);
+            let pedals = self.pedals.lock().unwrap().last().map(|p| p.drive_mode);
+            last == Some(ptb_protocol::SetpointMode::Idle)
+                && pedals == Some(ptb_protocol::DriveMode::Off)
+        };
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while !off() {
+            if Instant::now() > deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        true
     }
 }
 
