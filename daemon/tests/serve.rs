@@ -1297,9 +1297,10 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
     assert_eq!(summary["stop_category"], 1);
     ok(&ctl(bed, &endpoint, &["reset"]));
 
-    // 3. An E-stop while ARMED: FAULTED, latched, `start` refused, nothing moves.
+    // 3. An E-stop while ARMED: FAULTED, latched, `start` refused, nothing moves. (`arm`
+    // waits for the powered-off shaft to coast to rest: its pre-checks want it below 1 rad/s.)
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-    ok(&ctl(bed, &endpoint, &["arm"]));
+    arm_when_ready(bed, &endpoint);
     let before = heard.setpoints().len();
     estop(&session, bed);
     let status = wait_for(bed, &endpoint, "FAULTED", Duration::from_secs(10));
