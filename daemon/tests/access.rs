@@ -9,6 +9,7 @@
 
 mod common;
 
+use ptb_zenoh::loopback::Role;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -47,8 +48,8 @@ impl Lab {
     fn generate(name: &str, beds: &[&str], flags: &[&str]) -> Self {
         let dir = scratch(name);
         let zenoh = dir.join("zenoh");
-        let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-        let address = endpoint.trim_start_matches("tcp/");
+        // The router listens on a port the OS chooses; the users' files then name that port.
+        let address = "127.0.0.1:0";
         let beds = beds.join(",");
         let mut args = vec![
             "zenoh-config",
@@ -65,6 +66,19 @@ impl Lab {
         ptbd_ok(&args);
         let config = Config::from_file(zenoh.join("router.json5")).unwrap();
         let router = zenoh::open(config).wait().unwrap();
+        let listening = ptb_zenoh::listening_locators(&router);
+        let port = listening[0].rsplit(':').next().unwrap();
+        for file in std::fs::read_dir(&zenoh).unwrap() {
+            let path = file.unwrap().path();
+            if path.extension().is_some_and(|e| e == "json5") {
+                let text = std::fs::read_to_string(&path).unwrap();
+                std::fs::write(
+                    &path,
+                    text.replace("127.0.0.1:0\"", &format!("127.0.0.1:{port}\"")),
+                )
+                .unwrap();
+            }
+        }
         Self {
             dir,
             zenoh,
@@ -392,9 +406,33 @@ fn three_beds_and_three_services_through_one_router_each_run_valid() {
             assert_eq!(reply["ok"], true, "{bed}: {reply}");
         }
     }
+    // What `ptbd monitor` and `ptbd web` show, through the router with the monitor's
+    // credentials: every value of a running bed arrives (the measurement and the SOC the daemon
+    // holds), none is "missing".
+    let (_watch, updates) = ptbd::monitor::watch::start(&monitor, Duration::from_millis(500))
+        .expect("the monitor role may watch");
+    let mut fleet = ptbd::monitor::Fleet::new();
+    let mut shown: BTreeMap<&str, (f64, f64)> = BTreeMap::new();
+    let t0 = Instant::now();
     for bed in beds {
         let deadline = Instant::now() + Duration::from_secs(120);
         let result = loop {
+            for (from, update) in updates.try_iter() {
+                fleet.apply(&from, update, t0.elapsed().as_secs_f64());
+            }
+            for (&b, view) in beds.iter().filter_map(|b| Some((b, fleet.beds.get(*b)?))) {
+                let running = view
+                    .view()
+                    .is_ok_and(|v| v.phase == ptb_protocol::RunPhase::Running);
+                if let (true, Ok((torque_nm, ..)), Ok(soc)) = (
+                    running,
+                    view.measured(t0.elapsed().as_secs_f64()),
+                    view.soc_percent(),
+                ) {
+                    let seen = shown.entry(b).or_insert((0.0, soc));
+                    seen.0 = seen.0.max(torque_nm.abs());
+                }
+            }
             let status = ask(&monitor, &keys::daemon_status(bed), "{}").unwrap();
             if status["state"] == "FINISHED" {
                 break status["last_result"].clone();
@@ -404,6 +442,15 @@ fn three_beds_and_three_services_through_one_router_each_run_valid() {
         };
         assert_eq!(result["valid"], true, "{bed}: {result}");
         assert_eq!(result["completed"], true, "{bed}: {result}");
+    }
+    for bed in beds {
+        let (torque_nm, soc) = shown
+            .get(bed)
+            .unwrap_or_else(|| panic!("{bed}: no running view with a measurement and SOC"));
+        // The hybrid drives 60 km/h uphill: hundreds of N·m at the shaft; its SOC inside the
+        // shipped usable window (soc_min 0.15 .. soc_max 0.85).
+        assert!(*torque_nm > 100.0, "{bed}: {torque_nm} N·m");
+        assert!((15.0..=85.0).contains(soc), "{bed}: SOC {soc} %");
     }
     let seen = seen.lock().unwrap().clone();
     assert_eq!(
@@ -482,9 +529,7 @@ fn with_mtls_a_client_needs_a_certificate_and_its_common_name_names_its_rules() 
 fn measure_the_round_trip_through_the_router_against_peer_to_peer() {
     let lab = Lab::usrpwd("access-round-trip", &["rt1"]);
     let routed = round_trip(&lab.client("rt1-daemon"), &lab.client("rt1-bed"), "rt1");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let listener =
-        ptb_zenoh::open(&ptb_zenoh::ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (listener, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let connector = ptb_zenoh::open(&ptb_zenoh::ZenohConfig::connecting(vec![endpoint])).unwrap();
     let direct = round_trip(&listener, &connector, "rt2");
     eprintln!(

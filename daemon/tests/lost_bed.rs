@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use common::{bed_sim_binary, json, ptbd, scratch};
@@ -12,17 +12,11 @@ use common::{bed_sim_binary, json, ptbd, scratch};
 #[test]
 fn a_killed_lockstep_bed_leaves_an_invalid_summary_and_exit_2() {
     let dir = scratch("lost-bed");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let config = dir.join("run.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[bed]\nid = \"lost\"\ntimeout_ms = 1000\n\
-             [zenoh]\nlisten = [{endpoint:?}]\n"
-        ),
-    )
-    .unwrap();
-    let mut bed = Command::new(bed_sim_binary())
+    // The bed listens on a port the OS chose, and connects to a watcher of the test's (so its
+    // `--connect` is not the default endpoint); the daemon connects to the bed.
+    let (_watcher, watch) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
+    let mut command = Command::new(bed_sim_binary());
+    command
         .args([
             "--config",
             concat!(
@@ -30,14 +24,22 @@ fn a_killed_lockstep_bed_leaves_an_invalid_summary_and_exit_2() {
                 "/../configs/bed-sim/parallel-hybrid.toml"
             ),
         ])
-        .args(["--bed-id", "lost", "--connect", &endpoint])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+        .args(["--bed-id", "lost", "--connect", &watch])
+        .args(["--listen", ptb_zenoh::loopback::ANY_LOOPBACK_PORT]);
+    let (mut bed, endpoint) = common::listening(command);
+    let config = dir.join("run.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[bed]\nid = \"lost\"\ntimeout_ms = 1000\n\
+             [zenoh]\nlisten = []\nconnect = [{endpoint:?}]\n"
+        ),
+    )
+    .unwrap();
     let killer = std::thread::spawn(move || {
         std::thread::sleep(Duration::from_secs(4));
-        bed.kill().unwrap();
-        bed.wait().unwrap();
+        bed.0.kill().unwrap();
+        bed.0.wait().unwrap();
     });
     let out = dir.join("out");
     let o = ptbd(&[

@@ -8,7 +8,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, spawn_serve, Proc};
+use common::{
+    arm_and_start, bed_sim_binary, ctl, eighty_second_test, listening, scratch, serve_command, Proc,
+};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 
@@ -85,26 +87,26 @@ impl Drop for Tmux {
     }
 }
 
-fn serve(dir: &Path, bed: &str, endpoint: &str) -> Proc {
+/// A service for `bed` listening on a port the OS chose; with the endpoint it listens on.
+fn serve(dir: &Path, bed: &str) -> (Proc, String) {
     let config = dir.join(format!("serve-{bed}.toml"));
     std::fs::write(
         &config,
         format!(
-            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\nclock = \"lockstep\"\n\
              data_dir = \"data-{bed}\"\ntests_dir = \".\"\nstate_rate_hz = 20\n\
              # A warning level the run crosses (the hybrid's shaft torque), far below its alarm.\n\
              [limits]\nmeasured_torque_nm = {{ warning = 1000.0, alarm = 30000.0, persistence_ms = 20.0 }}\n"
         ),
     )
     .unwrap();
-    spawn_serve(&config)
+    listening(serve_command(&config))
 }
 
 #[test]
 fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
     let dir = scratch("monitor-tmux");
-    let a = ptb_zenoh::loopback_endpoint().unwrap();
-    let _service = serve(&dir, "mon1", &a);
+    let (_service, a) = serve(&dir, "mon1");
     let _bed = Proc(
         Command::new(bed_sim_binary())
             .args([
@@ -118,8 +120,8 @@ fn the_monitor_shows_a_served_bed_and_its_run_in_a_real_terminal() {
     );
     // The monitor connects to the daemon peer to peer: the daemon's view carries the bed's
     // measurement and SOC (the bed's own streams would need the router, which routes; peers do
-    // not). Zenoh logs at debug level, all of it to the log file, none on the screen the
-    // monitor draws (stderr is the terminal).
+    // not; through a router, daemon/tests/access.rs). Zenoh logs at debug level, all of it to the log
+    // file, none on the screen the monitor draws (stderr is the terminal).
     let log = dir.join("monitor.log");
     let monitor = format!(
         "RUST_LOG=debug {} monitor --connect {a} --bed mon1 --log-file {}",

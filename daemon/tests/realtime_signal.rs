@@ -7,6 +7,7 @@
 
 mod common;
 
+use ptb_zenoh::loopback::Role;
 use std::os::unix::process::CommandExt;
 use std::process::Command;
 use std::sync::{Arc, Mutex};
@@ -23,72 +24,90 @@ const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 /// One real-time process at a time: they measure the machine.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// A real-time bed `bed` listening on a loopback endpoint, and a run configuration for it
-/// that connects to the bed and to `watcher` if given (peers do not route for others).
-fn bed_and_config(
-    out: &std::path::Path,
-    bed: &str,
-    watcher: Option<&str>,
-) -> (
-    bed_sim_node::spawn::EmbeddedBed<bed_sim_node::realtime::RealtimeStats>,
-    std::path::PathBuf,
-) {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let embedded = bed_sim_node::spawn::realtime(
-        &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
-        &ZenohConfig::listening(vec![endpoint.clone()]),
-        bed,
-        &BedOptions {
-            // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
-            // timeout is tested exactly on the Pair harness.
-            setpoint_timeout_s: 0.5,
-            ..BedOptions::default()
-        },
-    )
-    .unwrap();
-    let connect: Vec<String> = std::iter::once(endpoint)
-        .chain(watcher.map(str::to_owned))
-        .collect();
-    let config = out.join("run.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = {bed:?}\n\
-             [zenoh]\nlisten = []\nconnect = {connect:?}\n\
-             # A stall of this VM must not fire the watchdog: the path out is tested here.\n\
-             [realtime]\nmax_measurement_age_ms = 1000\n"
-        ),
-    )
-    .unwrap();
-    (embedded, config)
+/// One real-time run's rig: a real-time bed `bed` in this process, listening on a port the OS
+/// chose; a watcher session (the test's, on a port of its own) that the daemon also connects
+/// to, which sees the set-points the daemon sends and is where a safety gateway's E-stop comes
+/// from (peers do not route for others); and the run configuration that connects to both.
+struct Lab {
+    watcher: zenoh::Session,
+    bed: bed_sim_node::spawn::EmbeddedBed<bed_sim_node::realtime::RealtimeStats>,
+    /// Where the bed listens.
+    bed_endpoint: String,
+    config: std::path::PathBuf,
+    setpoints: Setpoints,
+    _setpoints: zenoh::pubsub::Subscriber<()>,
 }
 
-/// Every set-point the daemon sent, as a watcher saw them.
+/// Every set-point the daemon sent, as the watcher saw them.
 type Setpoints = Arc<Mutex<Vec<ptb_protocol::DynoSetpoint>>>;
 
-/// [`bed_and_config`] for bed `bed`, with a watcher session the daemon connects to and the
-/// set-points it sees; the session and its subscriber watch as long as they are kept.
-fn watched_bed(
-    out: &std::path::Path,
-    bed: &str,
-) -> (
-    bed_sim_node::spawn::EmbeddedBed<bed_sim_node::realtime::RealtimeStats>,
-    std::path::PathBuf,
-    Setpoints,
-    (zenoh::Session, zenoh::pubsub::Subscriber<()>),
-) {
-    let watcher = ptb_zenoh::loopback_endpoint().unwrap();
-    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![watcher.clone()])).unwrap();
-    let (embedded, config) = bed_and_config(out, bed, Some(&watcher));
-    let setpoints = Setpoints::default();
-    let subscriber = {
-        let setpoints = setpoints.clone();
-        ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(&session, bed, move |s| {
-            setpoints.lock().unwrap().extend(s);
-        })
-        .unwrap()
-    };
-    (embedded, config, setpoints, (session, subscriber))
+impl Lab {
+    fn start(out: &std::path::Path, bed: &str) -> Lab {
+        let (watcher, watch_endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
+        let setpoints = Setpoints::default();
+        let subscriber = {
+            let setpoints = setpoints.clone();
+            ptb_zenoh::subscribe::<ptb_protocol::DynoSetpoint>(&watcher, bed, move |s| {
+                setpoints.lock().unwrap().extend(s);
+            })
+            .unwrap()
+        };
+        let embedded = bed_sim_node::spawn::realtime(
+            &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
+            &ZenohConfig::listening(vec![ptb_zenoh::loopback::ANY_LOOPBACK_PORT.into()]),
+            bed,
+            &BedOptions {
+                // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
+                // timeout is tested exactly on the Pair harness.
+                setpoint_timeout_s: 0.5,
+                ..BedOptions::default()
+            },
+        )
+        .unwrap();
+        let bed_endpoint = embedded.listening()[0].clone();
+        let config = out.join("run.toml");
+        std::fs::write(
+            &config,
+            format!(
+                "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = {bed:?}\n\
+                 [zenoh]\nlisten = []\nconnect = [{bed_endpoint:?}, {watch_endpoint:?}]\n\
+                 # A stall of this VM (240 ms seen under a parallel build) must not fire the\n\
+                 # watchdog or the echo-lag alarm: the path out is tested here.\n\
+                 [realtime]\nmax_measurement_age_ms = 1000\n\
+                 [limits]\necho_lag_setpoints = {{ warning = 20.0, alarm = 1000.0, persistence_ms = 0.0 }}\n"
+            ),
+        )
+        .unwrap();
+        Lab {
+            watcher,
+            bed: embedded,
+            bed_endpoint,
+            config,
+            setpoints,
+            _setpoints: subscriber,
+        }
+    }
+
+    /// Waits (60 s at most) until the daemon's set-points reach test time `time_s`: the run
+    /// is into the cycle.
+    fn wait_for_test_time(&self, time_s: f64) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let reached = || {
+            self.setpoints
+                .lock()
+                .unwrap()
+                .last()
+                .is_some_and(|s| s.test_time_s >= time_s)
+        };
+        while !reached() {
+            assert!(
+                Instant::now() < deadline,
+                "no set-point of test time {time_s} s within 60 s (last: {:?})",
+                self.setpoints.lock().unwrap().last()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
 }
 
 /// `ptbd run --clock realtime` of `config` for up to `duration_s`, into `out`.
@@ -120,12 +139,12 @@ fn exit_status(child: &mut std::process::Child) -> std::process::ExitStatus {
 fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-panic");
-    let (bed, config, setpoints, _watcher) = watched_bed(&out, "pan");
-    let o = run_realtime(&config, &out, "60")
+    let lab = Lab::start(&out, "pan");
+    let o = run_realtime(&lab.config, &out, "60")
         .env("PTBD_TEST_PANIC_AT_STEP", "12000")
         .output()
         .unwrap();
-    let bed = bed.finish().unwrap();
+    let bed = lab.bed.finish().unwrap();
     assert_eq!(o.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -133,7 +152,7 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
         "{stderr}"
     );
     // The ramp went out after the panic: SAFE_STOP set-points, falling, down to 0.
-    let sent = setpoints.lock().unwrap().clone();
+    let sent = lab.setpoints.lock().unwrap().clone();
     let stop: Vec<_> = sent
         .iter()
         .filter(|s| s.mode == ptb_protocol::SetpointMode::SafeStop)
@@ -189,14 +208,14 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
 fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-sigterm");
-    let (bed, config) = bed_and_config(&out, "sig", None);
-    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
+    let lab = Lab::start(&out, "sig");
+    let mut child = run_realtime(&lab.config, &out, "120").spawn().unwrap();
     // Into the cycle: the C-WTVC moves from 10 s on.
-    std::thread::sleep(Duration::from_secs(15));
+    lab.wait_for_test_time(15.0);
     // SAFETY: signalling our own child process.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     let status = exit_status(&mut child);
-    let bed = bed.finish().unwrap();
+    let bed = lab.bed.finish().unwrap();
     assert!(status.success(), "{status:?}");
 
     let summary = json(&out.join("summary.json"));
@@ -241,18 +260,16 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-estop");
     // The lab's safety gateway: a session the daemon connects to.
-    let gateway = ptb_zenoh::loopback_endpoint().unwrap();
-    let session = ptb_zenoh::open(&ZenohConfig::listening(vec![gateway.clone()])).unwrap();
-    let (bed, config) = bed_and_config(&out, "est", Some(&gateway));
-    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
-    std::thread::sleep(Duration::from_secs(12));
+    let lab = Lab::start(&out, "est");
+    let mut child = run_realtime(&lab.config, &out, "120").spawn().unwrap();
+    lab.wait_for_test_time(12.0);
     use zenoh::Wait;
-    session
+    lab.watcher
         .put(ptb_protocol::keys::safety_estop("est"), "stop")
         .wait()
         .unwrap();
     let status = exit_status(&mut child);
-    bed.finish().unwrap();
+    lab.bed.finish().unwrap();
     assert!(status.success(), "{status:?}");
     let summary = json(&out.join("summary.json"));
     assert_eq!(summary["valid"], false);
@@ -273,41 +290,21 @@ fn an_estop_sample_stops_a_realtime_process_at_once() {
 fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-kill-daemon");
-    let bed_endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let bed = bed_sim_node::spawn::realtime(
-        &bed_sim::BedConfig::from_toml_str(HYBRID).unwrap(),
-        &ZenohConfig::listening(vec![bed_endpoint.clone()]),
-        "kill",
-        &BedOptions {
-            // A stall of this VM (60-170 ms seen) must not end the run on the bed: its own
-            // timeout is tested exactly on the Pair harness.
-            setpoint_timeout_s: 0.5,
-            ..BedOptions::default()
-        },
-    )
-    .unwrap();
-    // The watcher talks to the bed directly: its measurements, and stray set-points.
-    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![bed_endpoint.clone()])).unwrap();
+    let lab = Lab::start(&out, "kill");
+    // The test talks to the bed directly: its measurements, and stray set-points.
+    let session =
+        &ptb_zenoh::open(&ZenohConfig::connecting(vec![lab.bed_endpoint.clone()])).unwrap();
     type Seen = std::sync::Arc<std::sync::Mutex<Vec<(Instant, ptb_protocol::DynoMeasurement)>>>;
     let seen: Seen = Default::default();
     let _watch = {
         let seen = seen.clone();
-        ptb_zenoh::subscribe::<ptb_protocol::DynoMeasurement>(&session, "kill", move |m| {
+        ptb_zenoh::subscribe::<ptb_protocol::DynoMeasurement>(session, "kill", move |m| {
             seen.lock().unwrap().push((Instant::now(), m.unwrap()));
         })
         .unwrap()
     };
     let latest = || seen.lock().unwrap().last().map(|(_, m)| *m);
-    let config = out.join("run.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "rated_power_kw = 200\nschedule = \"cwtvc\"\n[loop]\nrate_hz = 1000\n[bed]\nid = \"kill\"\n\
-             [zenoh]\nlisten = []\nconnect = [{bed_endpoint:?}]\n[realtime]\nmax_measurement_age_ms = 1000\n"
-        ),
-    )
-    .unwrap();
-    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
+    let mut child = run_realtime(&lab.config, &out, "120").spawn().unwrap();
     // Kill it once the bed follows its run at speed.
     let deadline = Instant::now() + Duration::from_secs(40);
     let run_id = loop {
@@ -320,11 +317,16 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
     child.kill().unwrap();
     child.wait().unwrap();
     let killed = Instant::now();
-    // The bed's own stop: at 20 rad/s² from at most 30 rad/s, still within 3 s; the run ended.
-    std::thread::sleep(Duration::from_secs(3));
-    let after = latest().unwrap();
-    assert_eq!(after.run_id, 0, "the run ended: {after:?}");
-    assert!(after.speed_rad_s.abs() < 0.5, "{after:?}");
+    // The bed's own stop: at 20 rad/s² from at most 30 rad/s, within 3 s; the run ended.
+    let stopped = |m: &ptb_protocol::DynoMeasurement| m.run_id == 0 && m.speed_rad_s.abs() < 0.5;
+    while !latest().is_some_and(|m| stopped(&m)) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(3),
+            "the bed did not stop on its own within 3 s of the kill: {:?}",
+            latest()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let at_kill: Vec<_> = seen
         .lock()
         .unwrap()
@@ -334,7 +336,7 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
         .collect();
     assert!(at_kill[0] > 3.0, "moving when killed: {}", at_kill[0]);
     // Stray set-points: the killed run's (late ones), then a new run's without a daemon's token.
-    let mut stray = ptb_zenoh::publisher::<ptb_protocol::DynoSetpoint>(&session, "kill").unwrap();
+    let mut stray = ptb_zenoh::publisher::<ptb_protocol::DynoSetpoint>(session, "kill").unwrap();
     let strays = Instant::now();
     for (k, run) in (0..1000u64).map(|k| (k, if k < 500 { run_id } else { run_id + 1 })) {
         stray
@@ -358,7 +360,7 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
         .filter(|(t, _)| *t >= strays)
         .map(|(_, m)| *m)
         .collect();
-    let stats = bed.finish().unwrap();
+    let stats = lab.bed.finish().unwrap();
     assert!(during.len() > 500, "{} measurements", during.len());
     assert!(
         during
@@ -395,11 +397,12 @@ const SLACK_STEPS: u64 = 1000;
 fn a_killed_process_loses_at_most_the_chunk_being_filled() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-kill");
-    let (bed, config, setpoints, _watcher) = watched_bed(&out, "kil");
-    let mut child = run_realtime(&config, &out, "120").spawn().unwrap();
-    std::thread::sleep(Duration::from_secs(12));
+    let lab = Lab::start(&out, "kil");
+    let mut child = run_realtime(&lab.config, &out, "120").spawn().unwrap();
+    lab.wait_for_test_time(12.0);
     // The newest set-point the daemon sent: one per step.
-    let sent_before_kill = setpoints
+    let sent_before_kill = lab
+        .setpoints
         .lock()
         .unwrap()
         .iter()
@@ -413,7 +416,7 @@ fn a_killed_process_loses_at_most_the_chunk_being_filled() {
     );
     child.kill().unwrap(); // SIGKILL: no handler, no finalisation
     child.wait().unwrap();
-    bed.finish().unwrap();
+    lab.bed.finish().unwrap();
     assert!(sent_before_kill > 5_000, "{sent_before_kill} set-points");
     assert!(!out.join("summary.json").exists());
 
@@ -455,8 +458,8 @@ const DISK_BYTES: u64 = 1_500_000;
 fn a_disk_that_fills_during_the_run_stops_it_within_a_chunk() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let out = scratch("rt-full");
-    let (bed, config) = bed_and_config(&out, "ful", None);
-    let mut command = run_realtime(&config, &out, "120");
+    let lab = Lab::start(&out, "ful");
+    let mut command = run_realtime(&lab.config, &out, "120");
     // The disk fills at DISK_BYTES: the kernel fails every write past it (EFBIG; its signal
     // ignored, as a full disk's ENOSPC sends none).
     // SAFETY: only async-signal-safe calls between fork and exec.
@@ -474,7 +477,7 @@ fn a_disk_that_fills_during_the_run_stops_it_within_a_chunk() {
         })
     };
     let o = command.output().unwrap();
-    bed.finish().unwrap();
+    lab.bed.finish().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("File too large"), "{stderr}");

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bed_sim_binary, json, ptbd, scratch, spawn_serve, Proc};
+use common::{bed_sim_binary, json, listening, ptbd, scratch, serve_command, Proc};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
 use ptbd::record::report;
@@ -22,25 +22,26 @@ const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 const SCHEDULE: &str =
     "time_s,speed_kmh,gradient_percent\n0,0,0\n3,0,0\n30,60,2\n55,60,0\n75,0,-1\n80,0,0\n";
 
-/// A service for bed `bed` on `endpoint` with `clock`, its data in `dir/data`.
-fn serve(dir: &Path, bed: &str, endpoint: &str, clock: &str) -> Proc {
-    serve_with(dir, bed, endpoint, clock, "")
+/// A service for bed `bed` with `clock`, its data in `dir/data`, listening on a port the OS
+/// chose; with the endpoint it listens on.
+fn serve(dir: &Path, bed: &str, clock: &str) -> (Proc, String) {
+    serve_with(dir, bed, clock, "")
 }
 
 /// [`serve`], with `extra` TOML at the end of its configuration.
-fn serve_with(dir: &Path, bed: &str, endpoint: &str, clock: &str, extra: &str) -> Proc {
+fn serve_with(dir: &Path, bed: &str, clock: &str, extra: &str) -> (Proc, String) {
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
         format!(
-            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = {clock:?}\n\
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\nclock = {clock:?}\n\
              data_dir = \"data\"\ntests_dir = \".\"\nstate_rate_hz = 20\n\
              # A stall of this VM (60-90 ms seen) must not fault a run; a killed bed must.\n\
              [realtime]\nmax_measurement_age_ms = 500\n{extra}"
         ),
     )
     .unwrap();
-    spawn_serve(&config)
+    listening(serve_command(&config))
 }
 
 /// A bed-sim process for `bed`, connecting to `endpoint`.
@@ -48,12 +49,11 @@ fn bed_sim(bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
     bed_sim_of("parallel-hybrid.toml", bed, endpoint, extra)
 }
 
-/// A bed-sim process of the shipped bed configuration `config`.
+/// A bed-sim process of the shipped bed configuration `config`, connecting to `endpoint`.
 fn bed_sim_of(config: &str, bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
     // The bed also connects to a watcher of the test's own, which sees its token (peers do
     // not route another peer's tokens on), and is returned once it does.
-    let watch = ptb_zenoh::loopback_endpoint().unwrap();
-    let watcher = ptb_zenoh::open(&ZenohConfig::listening(vec![watch.clone()])).unwrap();
+    let (watcher, watch) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
     let process = Proc(
         Command::new(bed_sim_binary())
             .args(["--config", &format!("{CONFIGS}/bed-sim/{config}")])
@@ -67,19 +67,6 @@ fn bed_sim_of(config: &str, bed: &str, endpoint: &str, extra: &[&str]) -> Proc {
     ptb_zenoh::liveliness::wait_for(&watcher, &key, Duration::from_secs(20))
         .unwrap_or_else(|e| panic!("bed-sim never came up: {e}"));
     process
-}
-
-/// Waits (20 s at most) until something listens on `endpoint` (`tcp/127.0.0.1:PORT`).
-fn listening(endpoint: &str) {
-    let address = endpoint.trim_start_matches("tcp/");
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(address).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "nothing listens on {endpoint} after 20 s"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// `ptbd ctl` for `bed` at `endpoint`.
@@ -123,6 +110,26 @@ fn wait_for(bed: &str, endpoint: &str, state: &str, timeout: Duration) -> Value 
             }
         }
         assert!(Instant::now() < deadline, "not {state} within {timeout:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Polls `ctl status` until the run of `bed` is RUNNING at test time `time_s` or later (60 s at
+/// most); returns the status.
+fn wait_for_test_time(bed: &str, endpoint: &str, time_s: f64) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let o = ctl(bed, endpoint, &["status"]);
+        if o.status.success() {
+            let s = reply(&o, "status-reply.schema.json");
+            if s["state"] == "RUNNING" && s["test_time_s"].as_f64().is_some_and(|t| t >= time_s) {
+                return s;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "bed `{bed}` not RUNNING at {time_s} s of test time within 60 s"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -231,17 +238,15 @@ fn foxglove_tool(script: &str, args: &[&str]) -> Command {
 #[test]
 fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
     let dir = scratch("serve-foxglove");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv4";
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
         .unwrap()
         .port();
-    let _service = serve_with(
+    let (_service, endpoint) = serve_with(
         &dir,
         bed,
-        &endpoint,
         "lockstep",
         &format!("[foxglove]\nlisten = \"127.0.0.1:{port}\"\n"),
     );
@@ -371,9 +376,8 @@ fn a_foxglove_client_decodes_every_message_of_a_lockstep_run_live() {
 #[test]
 fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
     let dir = scratch("serve-lockstep");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv1";
-    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let (mut service, endpoint) = serve(&dir, bed, "lockstep");
     let status = wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     assert_eq!(status["clock"], "lockstep");
     assert!(status["loaded"].is_null() && status["last_result"].is_null());
@@ -446,8 +450,22 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
     let not_ready = bed_sim(bed, &endpoint, &["--not-ready"]);
     refused(&ctl(bed, &endpoint, &["arm"]), "bed status: NOT_READY");
     drop(not_ready);
-    // The service sees the bed's token go within its liveliness lease.
-    std::thread::sleep(Duration::from_secs(1));
+    // The service sees the bed's token go: `arm` is refused for the token, no longer for the
+    // bed's status.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let o = ctl(bed, &endpoint, &["arm"]);
+        let error = serde_json::from_slice::<Value>(&o.stdout).unwrap()["error"].to_string();
+        if error.contains("bed token") {
+            break;
+        }
+        assert!(error.contains("NOT_READY"), "{error}");
+        assert!(
+            Instant::now() < deadline,
+            "the bed's token still seen after 10 s"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 
     let _bed = bed_sim(bed, &endpoint, &[]);
     let mut results = Vec::new();
@@ -542,9 +560,8 @@ fn a_lockstep_service_runs_two_tests_like_ptbd_run_and_refuses_what_it_must() {
 #[test]
 fn a_lockstep_service_runs_a_cold_soak_hot_sequence_as_one_test() {
     let dir = scratch("serve-sequence");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv7";
-    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let (mut service, endpoint) = serve(&dir, bed, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim_of("parallel-hybrid-truck.toml", bed, &endpoint, &[]);
     let test = test_config(&dir, "seq", SCHEDULE, 100.0);
@@ -638,9 +655,8 @@ fn a_lockstep_service_runs_a_cold_soak_hot_sequence_as_one_test() {
 #[test]
 fn a_lockstep_service_determines_the_rated_power_as_ptbd_rated_power_does() {
     let dir = scratch("serve-rated-power");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv8";
-    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let (mut service, endpoint) = serve(&dir, bed, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim_of("conventional.toml", bed, &endpoint, &[]);
     let test = test_config(&dir, "rp", SCHEDULE, 100.0);
@@ -667,11 +683,19 @@ fn a_lockstep_service_determines_the_rated_power_as_ptbd_rated_power_does() {
     );
     // `ptbd rated-power` against another bed-sim of the same plant gives the same numbers.
     let out = dir.join("cli");
-    let own = ptb_zenoh::loopback_endpoint().unwrap();
+    // That bed listens on a port the OS chose (and connects to a watcher of its own, so its
+    // `--connect` is not the default endpoint); the CLI connects to it.
+    let (_watcher, watch) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
+    let mut bed_command = Command::new(bed_sim_binary());
+    bed_command
+        .args(["--config", &format!("{CONFIGS}/bed-sim/conventional.toml")])
+        .args(["--bed-id", "ignored", "--connect", &watch])
+        .args(["--listen", ptb_zenoh::loopback::ANY_LOOPBACK_PORT]);
+    let (_other, own) = listening(bed_command);
     let cli_config = dir.join("rp-cli.toml");
     let text = std::fs::read_to_string(&test).unwrap().replace(
         "[bed]\n",
-        "[zenoh]\nlisten = [\"OWN\"]\nconnect = []\n[bed]\ntimeout_ms = 10000\n",
+        "[zenoh]\nlisten = []\nconnect = [\"OWN\"]\n[bed]\ntimeout_ms = 10000\n",
     );
     std::fs::write(&cli_config, text.replace("OWN", &own)).unwrap();
     let cli = Command::new(env!("CARGO_BIN_EXE_ptbd"))
@@ -682,8 +706,6 @@ fn a_lockstep_service_determines_the_rated_power_as_ptbd_rated_power_does() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    listening(&own);
-    let _other = bed_sim_of("conventional.toml", "ignored", &own, &[]);
     let o = cli.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cli = json(&out.join("rated_power.json"));
@@ -697,9 +719,8 @@ fn a_lockstep_service_determines_the_rated_power_as_ptbd_rated_power_does() {
 #[test]
 fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
     let dir = scratch("serve-sigterm");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv2";
-    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let (mut service, endpoint) = serve(&dir, bed, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &[]);
     // The whole C-WTVC: far longer than the test waits.
@@ -712,8 +733,7 @@ fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
     ok(&ctl(bed, &endpoint, &["arm"]));
     ok(&ctl(bed, &endpoint, &["start"]));
-    std::thread::sleep(Duration::from_secs(3));
-    let running = wait_for(bed, &endpoint, "RUNNING", Duration::from_secs(5));
+    let running = wait_for_test_time(bed, &endpoint, 3.0);
     let run_id = running["run_id"].as_str().unwrap().to_owned();
     service.signal(libc::SIGTERM);
     assert!(
@@ -752,9 +772,8 @@ fn sigterm_during_a_lockstep_run_stops_it_and_writes_everything() {
 #[test]
 fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     let dir = scratch("serve-killed");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv3";
-    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    let (mut service, endpoint) = serve(&dir, bed, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let rt = ["--clock", "realtime", "--setpoint-timeout-s", "0.5"];
     let mut bed_process = bed_sim(bed, &endpoint, &rt);
@@ -762,7 +781,7 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
     ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
     ok(&ctl(bed, &endpoint, &["arm"]));
     ok(&ctl(bed, &endpoint, &["start"]));
-    std::thread::sleep(Duration::from_secs(4));
+    wait_for_test_time(bed, &endpoint, 4.0);
     bed_process.signal(libc::SIGKILL);
     let killed = Instant::now();
     bed_process.wait(Duration::from_secs(5));
@@ -834,13 +853,10 @@ fn a_killed_bed_faults_a_realtime_run_and_start_waits_for_reset_load_arm() {
 #[test]
 fn json_logs_are_one_object_per_line() {
     let dir = scratch("serve-json-log");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
-        format!(
-            "[bed]\nid = \"js\"\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\ndata_dir = \"data\"\n"
-        ),
+        "[bed]\nid = \"js\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\ndata_dir = \"data\"\n",
     )
     .unwrap();
     let mut service = Proc(
@@ -856,11 +872,21 @@ fn json_logs_are_one_object_per_line() {
             .spawn()
             .unwrap(),
     );
+    // Its log up to the line that says where it listens, then the service at that endpoint.
+    let mut stderr = std::io::BufReader::new(service.0.stderr.take().unwrap());
+    let mut text = String::new();
+    let endpoint = loop {
+        let start = text.len();
+        let read = std::io::BufRead::read_line(&mut stderr, &mut text).unwrap();
+        assert!(read > 0, "the log ended before the `serving` line: {text}");
+        if let Some(port) = common::loopback_port(&text[start..]) {
+            break format!("tcp/127.0.0.1:{port}");
+        }
+    };
     wait_for("js", &endpoint, "IDLE", Duration::from_secs(20));
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
-    let mut text = String::new();
-    std::io::Read::read_to_string(service.0.stderr.as_mut().unwrap(), &mut text).unwrap();
+    std::io::Read::read_to_string(&mut stderr, &mut text).unwrap();
     let lines: Vec<Value> = text
         .lines()
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
@@ -869,9 +895,10 @@ fn json_logs_are_one_object_per_line() {
         lines.iter().any(|l| l["fields"]["message"]
             .as_str()
             .is_some_and(|m| m == "serving")
-            && l["fields"]["listen"]
+            // The port the OS gave its listener, as others reach it.
+            && l["fields"]["listening"]
                 .as_str()
-                .is_some_and(|v| v.contains("tcp/127.0.0.1"))),
+                .is_some_and(|v| v.contains("tcp/127.0.0.1:") && !v.contains(":0\""))),
         "{text}"
     );
     assert!(lines
@@ -881,7 +908,8 @@ fn json_logs_are_one_object_per_line() {
 
 #[test]
 fn no_daemon_exits_3_and_bad_arguments_exit_2() {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    // A session on this host, and no daemon behind it.
+    let (_peer, endpoint) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
     let o = ctl("nobody", &endpoint, &["--reply-timeout-s", "0.5", "status"]);
     assert_eq!(
         o.status.code(),
@@ -981,9 +1009,8 @@ fn check_config_lists_every_error_at_once() {
 #[ignore]
 fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
     let dir = scratch("serve-latency");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv4";
-    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    let (mut service, endpoint) = serve(&dir, bed, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(
         bed,
@@ -1044,9 +1071,8 @@ fn measure_status_latency_and_loop_jitter_with_a_50_hz_poller() {
 #[test]
 fn a_schedule_ending_at_speed_ramps_down_and_finishes() {
     let dir = scratch("serve-at-speed");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv5";
-    let mut service = serve(&dir, bed, &endpoint, "lockstep");
+    let (mut service, endpoint) = serve(&dir, bed, "lockstep");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &[]);
     // 40 s that end at 50 km/h.
@@ -1214,9 +1240,8 @@ fn alarm_codes(status: &Value) -> Vec<String> {
 #[test]
 fn estop_wins_in_every_state_of_a_realtime_service() {
     let dir = scratch("serve-estop");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv6";
-    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    let (mut service, endpoint) = serve(&dir, bed, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
@@ -1346,25 +1371,19 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
 #[test]
 fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
     let dir = scratch("serve-panic");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv7";
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
         format!(
-            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"realtime\"\n\
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\nclock = \"realtime\"\n\
              data_dir = \"data\"\ntests_dir = \".\"\n[realtime]\nmax_measurement_age_ms = 500\n"
         ),
     )
     .unwrap();
-    let mut service = Proc(
-        Command::new(env!("CARGO_BIN_EXE_ptbd"))
-            .args(["serve", "--config", config.to_str().unwrap()])
-            .env("PTBD_TEST_PANIC_AT_STEP", "3000")
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let mut command = serve_command(&config);
+    command.env("PTBD_TEST_PANIC_AT_STEP", "3000");
+    let (mut service, endpoint) = listening(command);
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
@@ -1398,15 +1417,9 @@ fn a_panicked_realtime_run_in_serve_still_writes_its_summary_and_report() {
 #[test]
 fn a_lockstep_service_requires_its_gateway_and_honours_the_estop() {
     let dir = scratch("serve-gateway");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "sv8";
-    let mut service = serve_with(
-        &dir,
-        bed,
-        &endpoint,
-        "lockstep",
-        "[safety]\nrequire_gateway = true\n",
-    );
+    let (mut service, endpoint) =
+        serve_with(&dir, bed, "lockstep", "[safety]\nrequire_gateway = true\n");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(bed, &endpoint, &[]);
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
@@ -1487,8 +1500,7 @@ fn realtime_run_with(
     during: impl FnOnce(&Proc, &zenoh::Session),
 ) -> (Value, Value) {
     let dir = scratch(name);
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let mut service = serve(&dir, bed, &endpoint, "realtime");
+    let (mut service, endpoint) = serve(&dir, bed, "realtime");
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let _bed = bed_sim(
         bed,
@@ -1608,26 +1620,20 @@ fn load_reads_only_bounded_regular_files_inside_its_directories() {
     let dir = scratch("serve-confined");
     let tests = dir.join("tests");
     std::fs::create_dir_all(&tests).unwrap();
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
     let bed = "bd3";
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
         format!(
-            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [{endpoint:?}]\n[run]\nclock = \"lockstep\"\n\
+            "[bed]\nid = {bed:?}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\nclock = \"lockstep\"\n\
              data_dir = \"data\"\ntests_dir = \"tests\"\ncycles_dir = \"{CONFIGS}/cycles\"\n"
         ),
     )
     .unwrap();
     let marker = "ptbd-secret-4711";
-    let _service = Proc(
-        Command::new(env!("CARGO_BIN_EXE_ptbd"))
-            .args(["serve", "--config", config.to_str().unwrap()])
-            .env("PTBD_TEST_MARKER", marker)
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
+    let mut command = serve_command(&config);
+    command.env("PTBD_TEST_MARKER", marker);
+    let (_service, endpoint) = listening(command);
     wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
     let control = ptb_protocol::keys::daemon_control(bed);

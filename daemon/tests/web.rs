@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, spawn_serve, Proc};
+use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 const CHECK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tools/web-check");
@@ -50,18 +50,17 @@ fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_wor
         "tools/web-check needs `npm ci --prefix tools/web-check` (scripts/test runs it)"
     );
     let dir = scratch("web-chromium");
-    let a = ptb_zenoh::loopback_endpoint().unwrap();
     let config = dir.join("serve.toml");
     std::fs::write(
         &config,
         format!(
-            "[bed]\nid = \"web1\"\n[zenoh]\nlisten = [{a:?}]\n[run]\nclock = \"lockstep\"\n\
+            "[bed]\nid = \"web1\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:0\"]\n[run]\nclock = \"lockstep\"\n\
              data_dir = {:?}\ntests_dir = \".\"\nstate_rate_hz = 20\n",
             dir.join("data").to_str().unwrap()
         ),
     )
     .unwrap();
-    let _service = spawn_serve(&config);
+    let (_service, a) = common::listening(common::serve_command(&config));
     let _bed = Proc(
         Command::new(bed_sim_binary())
             .args([

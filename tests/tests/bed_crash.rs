@@ -4,13 +4,13 @@
 //! the crash; the successor serves the next run to its end. Real time: the bed's token
 //! disappears and the daemon's controlled stop follows.
 
+use ptb_zenoh::loopback::Role;
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use ptb_protocol::keys;
-use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::LinkError;
 use ptbd::runner::RunError;
@@ -109,8 +109,7 @@ fn lockstep_run(daemon: &Session, bed_id: &str) -> Result<Summary, RunError> {
 #[test]
 fn a_crashed_lockstep_bed_is_lost_at_its_step_and_its_successor_serves_the_next_run() {
     let dir = scratch("lockstep");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let mut bed = Bed::start(
         &dir,
         "crash",
@@ -164,8 +163,7 @@ fn a_crashed_lockstep_bed_is_lost_at_its_step_and_its_successor_serves_the_next_
 #[test]
 fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     let dir = scratch("realtime");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     // Bed time counts from the bed's start in real time: the crash 4 s after it, no restart.
     let bed = Bed::start(
         &dir,
@@ -230,8 +228,7 @@ fn an_invalid_fault_is_exit_code_2_naming_the_field() {
 #[test]
 fn the_fault_key_is_answered_only_with_allow_faults_and_within_bounds() {
     let dir = scratch("allow-faults");
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let key = bed_sim_node::faults::fault_key("af");
     let crash = r#"{"fault": "crash"}"#;
     let ask = |payload: &str, timeout_s: u64| {

@@ -6,6 +6,7 @@
 //! moves from 6 s on, the faults begin at 8.005 s (the answer to step 800 is the first in the
 //! window: its bed time is 8.01 s).
 
+use ptb_zenoh::loopback::Role;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
@@ -58,8 +59,7 @@ fn lockstep(
 ) -> Outcome {
     let bed = bed_config(&format!("{CONVENTIONAL}\n{faults}"));
     let rated = rated_power_kw(&bed);
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let node =
         bed_sim_node::spawn::lockstep(&bed, &ZenohConfig::connecting(vec![endpoint]), "f").unwrap();
     let wire = Wire::watch(&daemon, "f");

@@ -5,6 +5,7 @@
 //! (measurement max age 500 ms, the bed's set-point timeout 0.5 s); their exact steps are the
 //! lock-step tests' (faults.rs).
 
+use ptb_zenoh::loopback::Role;
 use std::sync::Mutex;
 use std::time::Duration;
 
@@ -33,8 +34,7 @@ struct Outcome {
 /// the run began.
 fn run(faults: &[&str]) -> Outcome {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let bed = bed_sim_node::spawn::realtime(
         &bed_config(CONVENTIONAL),
         &ZenohConfig::connecting(vec![endpoint]),

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use bed_sim::realtime::RealtimeOptions as BedOptions;
 use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
+use ptb_zenoh::loopback::Role;
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::{claim_bed, LinkError};
 use ptbd::runner::RunInfo;
@@ -14,8 +15,7 @@ use ptbd_integration::{bed_config, controller, cwtvc, HYBRID};
 
 #[test]
 fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let first = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (first, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let second = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).unwrap();
     let token = claim_bed(&first, "dup").unwrap();
     let Err(LinkError::Transport(e)) = claim_bed(&second, "dup") else {
@@ -34,8 +34,7 @@ fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {
 
 #[test]
 fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let bed = bed_sim_node::spawn::realtime(
         &bed_config(HYBRID),
         &ZenohConfig::connecting(vec![endpoint]),
@@ -103,8 +102,7 @@ fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
 #[test]
 fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
     use ptb_protocol::{DriveMode, DriverPedals};
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let bed = bed_sim_node::spawn::lockstep(
         &bed_config(HYBRID),
         &ZenohConfig::connecting(vec![endpoint]),
@@ -202,8 +200,7 @@ fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
 fn a_stop_ends_the_wait_for_the_bed_at_once() {
     // No bed on `absent`: the start would wait its whole startup_timeout_s (an hour); a stop
     // while it waits ends it at once, before the loop began.
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint])).unwrap();
+    let (daemon, _endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let options = RealtimeOptions {
         rate_hz: 1000.0,
         duration_s: Some(1.0),

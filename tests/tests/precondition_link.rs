@@ -4,6 +4,7 @@
 //! (`running`, then `done` to the daemon's `status` queries; the soak and warm-up of the
 //! thermal state).
 
+use ptb_zenoh::loopback::Role;
 use std::time::Duration;
 
 use bed_sim::realtime::RealtimeOptions as BedOptions;
@@ -21,8 +22,7 @@ const CYCLER_W: f64 = 50_000.0;
 
 #[test]
 fn a_lockstep_bed_preconditions_in_bed_time_and_the_run_begins_there() {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let config = bed_config(HYBRID);
     let _bed =
         bed_sim_node::spawn::lockstep(&config, &ZenohConfig::connecting(vec![endpoint]), "pre1")
@@ -77,8 +77,7 @@ fn a_lockstep_bed_preconditions_in_bed_time_and_the_run_begins_there() {
 
 #[test]
 fn a_realtime_bed_reports_running_then_done() {
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let options = BedOptions {
         rate_hz: 1000.0,
         ..BedOptions::default()

@@ -4,6 +4,7 @@
 //! bit); timings are reported, not asserted. The reactions themselves are checked exactly on
 //! the Pair harness (tests/pair.rs); this is the end-to-end proof over real sockets.
 
+use ptb_zenoh::loopback::Role;
 use std::sync::atomic::Ordering;
 use std::sync::Mutex;
 use std::time::Duration;
@@ -25,8 +26,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// if given. Returns the summary, the recording and the recording's report.
 fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, Summary) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let bed = bed_sim_node::spawn::realtime(
         &bed_config(HYBRID),
         &ZenohConfig::connecting(vec![endpoint]),

@@ -3,6 +3,7 @@
 //! 1800 s cycle per powertrain (the conventional and the parallel-hybrid bed); determinism
 //! over Zenoh on the first 300 s, run twice; the hybrid's full cycle recorded and replayed.
 
+use ptb_zenoh::loopback::Role;
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::record::{report, Recorder};
@@ -23,8 +24,7 @@ fn run_over_zenoh(
 ) -> Summary {
     let bed = bed_config(bed_toml);
     let rated = rated_power_kw(&bed);
-    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
-    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let (daemon, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let node = bed_sim_node::spawn::lockstep(&bed, &ZenohConfig::connecting(vec![endpoint]), "it")
         .unwrap();
     let mut controller = controller(cwtvc(rated, until_s), rated, 0.01);

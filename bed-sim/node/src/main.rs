@@ -189,6 +189,8 @@ fn run(args: &Args) -> Result<(), String> {
         bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     bed.set_not_ready(args.not_ready);
     let session = ptb_zenoh::open(&zenoh_section(args, &config)?)?;
+    // Where it listens, with the port the OS gave a listener on port 0.
+    let listening = ptb_zenoh::listening_locators(&session);
     let stop = stop_on_signals()?;
     let faults = bed_sim_node::faults::Faults {
         config: config.faults.clone(),
@@ -198,7 +200,7 @@ fn run(args: &Args) -> Result<(), String> {
     match args.clock {
         Clock::Lockstep => {
             eprintln!(
-                "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh",
+                "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh, listening on {listening:?}",
                 args.bed_id,
                 bed.rated_power_w() / 1e3
             );
@@ -219,7 +221,7 @@ fn run(args: &Args) -> Result<(), String> {
         Clock::Realtime => {
             eprintln!(
                 "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh \
-                 (--publish {})",
+                 (--publish {}), listening on {listening:?}",
                 args.bed_id,
                 bed.rated_power_w() / 1e3,
                 options.rate_hz,

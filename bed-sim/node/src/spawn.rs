@@ -17,6 +17,7 @@ use crate::realtime::{serve_realtime, RealtimeStats};
 /// called or the value is dropped.
 pub struct EmbeddedBed<S> {
     stop: Arc<AtomicBool>,
+    listening: Vec<String>,
     thread: Option<JoinHandle<Result<S, String>>>,
 }
 
@@ -33,6 +34,7 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         // A crash fault needs a process of its own: refused here, before the thread starts.
         crate::faults::check(&config.faults, false)?;
         let (config, session) = (config.clone(), ptb_zenoh::open(zenoh)?);
+        let listening = ptb_zenoh::listening_locators(&session);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
             let (stop, bed_id) = (Arc::clone(&stop), bed_id.to_owned());
@@ -43,8 +45,15 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         };
         Ok(Self {
             stop,
+            listening,
             thread: Some(thread),
         })
+    }
+
+    /// The endpoints the bed's session listens on (with the port the OS gave a listener on
+    /// port 0), for others to connect to.
+    pub fn listening(&self) -> &[String] {
+        &self.listening
     }
 
     /// The flag that stops the server (a test sets it to take the bed away mid-run).

@@ -42,9 +42,9 @@ struct Rig {
 impl Rig {
     fn start(bed_id: &'static str, options: RealtimeOptions) -> Rig {
         let serial = SERIAL.lock().unwrap_or_else(PoisonError::into_inner);
-        let endpoint = vec![ptb_zenoh::loopback_endpoint().unwrap()];
-        let bed_session = ptb_zenoh::open(&ZenohConfig::listening(endpoint.clone())).unwrap();
-        let client = ptb_zenoh::open(&ZenohConfig::connecting(endpoint)).unwrap();
+        let (bed_session, endpoint) =
+            ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
+        let client = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).unwrap();
         let received: Received = Arc::default();
         let sink = Arc::clone(&received);
         let measurements = client

@@ -119,9 +119,8 @@ pub struct PingPong {
 /// control loop's timer, each echoed at once from the other session's callback.
 pub fn ping_pong(rate_hz: f64, duration_s: f64, rt_priority: i32) -> Result<PingPong> {
     let e = |e: zenoh::Error| anyhow!("{e}");
-    let endpoint = ptb_zenoh::loopback_endpoint()?;
-    let a =
-        ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).map_err(|e| anyhow!(e))?;
+    let (a, endpoint) =
+        ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).map_err(|e| anyhow!(e))?;
     let b = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).map_err(|e| anyhow!(e))?;
     let pong = ptb_zenoh::raw_publisher(&b, "ptb/bench/pong".into(), Qos::CONTROL).map_err(e)?;
     let _echo = b
@@ -252,14 +251,8 @@ fn loop_phase(
     soak_s: Option<f64>,
 ) -> Result<LoopPhase> {
     let (bed_config, rated_power_kw) = super::demo::embedded_bed()?;
-    let endpoint = ptb_zenoh::loopback_endpoint()?;
-    let config = super::demo::embedded_run_config(
-        rated_power_kw,
-        "default",
-        args.rate_hz,
-        "bench",
-        &endpoint,
-    )?;
+    let config =
+        super::demo::embedded_run_config(rated_power_kw, "default", args.rate_hz, "bench")?;
     let controller = super::run::controller_for(&config)?;
     let options = RealtimeOptions {
         rate_hz: args.rate_hz,
@@ -281,8 +274,8 @@ fn loop_phase(
         ..bed_options(args, publish)?
     };
 
-    let daemon =
-        ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).map_err(|e| anyhow!(e))?;
+    let daemon = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+    let endpoint = ptb_zenoh::loopback::listening_endpoint(&daemon).map_err(|e| anyhow!(e))?;
     let bed = bed_sim_node::spawn::realtime(
         &bed_config,
         &ZenohConfig::connecting(vec![endpoint]),

@@ -39,14 +39,13 @@ pub fn embedded_bed() -> Result<(bed_sim::BedConfig, f64)> {
     Ok((config, (rated_w / 100.0).round() / 10.0))
 }
 
-/// The run configuration of a daemon beside the embedded bed `bed_id`, listening on
-/// `endpoint`; checked.
+/// The run configuration of a daemon beside the embedded bed `bed_id`, listening on a
+/// loopback port the operating system chooses; checked.
 pub fn embedded_run_config(
     rated_power_kw: f64,
     schedule: &str,
     rate_hz: f64,
     bed_id: &str,
-    endpoint: &str,
 ) -> Result<RunConfig> {
     let config = RunConfig {
         schedule: schedule.to_owned(),
@@ -55,7 +54,7 @@ pub fn embedded_run_config(
             id: bed_id.to_owned(),
             ..BedConfig::default()
         },
-        zenoh: ZenohConfig::listening(vec![endpoint.to_owned()]),
+        zenoh: ZenohConfig::listening(vec![ptb_zenoh::loopback::ANY_LOOPBACK_PORT.into()]),
         ..RunConfig::new(rated_power_kw)
     };
     config.validate().map_err(|e| anyhow!("{e}"))?;
@@ -65,18 +64,11 @@ pub fn embedded_run_config(
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
     let (bed_config, rated_power_kw) = embedded_bed()?;
-    let endpoint = ptb_zenoh::loopback_endpoint()?;
-    let config = embedded_run_config(
-        rated_power_kw,
-        &args.schedule,
-        args.rate_hz,
-        "demo",
-        &endpoint,
-    )?;
+    let config = embedded_run_config(rated_power_kw, &args.schedule, args.rate_hz, "demo")?;
     let mut controller = super::run::controller_for(&config)?;
-    println!("ptbd demo: {} on a simulated parallel hybrid ({rated_power_kw:.0} kW), lock-step over Zenoh at {endpoint}", controller.schedule().name());
-
     let daemon = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+    let endpoint = ptb_zenoh::loopback::listening_endpoint(&daemon).map_err(|e| anyhow!(e))?;
+    println!("ptbd demo: {} on a simulated parallel hybrid ({rated_power_kw:.0} kW), lock-step over Zenoh at {endpoint}", controller.schedule().name());
     let bed = bed_sim_node::spawn::lockstep(
         &bed_config,
         &ZenohConfig::connecting(vec![endpoint]),

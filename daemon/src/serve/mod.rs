@@ -392,6 +392,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
         bed = bed_id,
         clock = ?service.config.run.clock,
         listen = ?service.config.zenoh.listen,
+        listening = ?ptb_zenoh::listening_locators(&service.session),
         connect = ?service.config.zenoh.connect,
         zenoh_config = ?service.config.zenoh.config,
         "serving"

@@ -153,6 +153,64 @@ pub fn spawn_serve(config: &Path) -> Proc {
     )
 }
 
+/// `ptbd --log-format json serve --config <config>`, for [`listening`].
+pub fn serve_command(config: &Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_ptbd"));
+    command
+        .args(["--log-format", "json", "serve", "--config"])
+        .arg(config);
+    command
+}
+
+/// Spawns `command`, a process that listens on a port the operating system chose (its
+/// `[zenoh] listen` or `--listen` says `tcp/127.0.0.1:0`) and names the endpoint on a line of
+/// its stderr (`ptbd serve`'s JSON `serving` line, bed-sim's "listening on"); returns it with
+/// that endpoint (20 s at most). The rest of its stderr is discarded.
+pub fn listening(mut command: Command) -> (Proc, String) {
+    let mut child = command.stderr(Stdio::piped()).spawn().unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
+            if let Some(port) = loopback_port(&line) {
+                let _ = tx.send(format!("tcp/127.0.0.1:{port}"));
+            }
+        }
+    });
+    let process = Proc(child);
+    let endpoint = rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("no line naming the endpoint the process listens on within 20 s");
+    (process, endpoint)
+}
+
+/// The first port other than 0 of a `tcp/127.0.0.1:<port>` on a line that reports where a
+/// process listens (the configured `:0` may come first).
+pub fn loopback_port(line: &str) -> Option<u16> {
+    if !line.contains("listening") {
+        return None;
+    }
+    line.split("tcp/127.0.0.1:").skip(1).find_map(|rest| {
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        digits.parse().ok().filter(|&p: &u16| p != 0)
+    })
+}
+
+/// Waits (`timeout` at most) until `session` sees no liveliness token `key`; panics naming it.
+pub fn wait_for_token_gone(session: &zenoh::Session, key: &str, timeout: Duration) {
+    use zenoh::Wait;
+    let deadline = Instant::now() + timeout;
+    // A token alive replies; the query ends without a reply once none is.
+    let alive = || session.liveliness().get(key).wait().unwrap().recv().is_ok();
+    while alive() {
+        assert!(
+            Instant::now() < deadline,
+            "the token `{key}` still alive after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// `ptbd ctl --connect <endpoint> --bed <bed> <args>`, its stdout.
 pub fn ctl(endpoint: &str, bed: &str, args: &[&str]) -> String {
     let o = Command::new(env!("CARGO_BIN_EXE_ptbd"))

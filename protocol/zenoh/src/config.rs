@@ -228,15 +228,6 @@ pub fn open(zenoh: &ZenohConfig) -> Result<Session, String> {
     })
 }
 
-/// `tcp/127.0.0.1:<port>` with a port that was free a moment ago (for demos, benches and
-/// tests that run side by side).
-pub fn loopback_endpoint() -> std::io::Result<String> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    Ok(format!("tcp/127.0.0.1:{port}"))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -249,8 +240,7 @@ mod tests {
             .validate()
             .unwrap_err()
             .contains("at least one endpoint"));
-        let endpoint = loopback_endpoint().unwrap();
-        assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
+        let endpoint = "tcp/127.0.0.1:7447".to_owned();
         assert!(ZenohConfig::connecting(vec![endpoint.clone()])
             .validate()
             .is_ok());

@@ -14,17 +14,30 @@
 mod config;
 mod limits;
 pub mod liveliness;
+pub mod loopback;
 pub mod query;
 mod typed;
 
 pub use config::{
-    is_loopback, loopback_endpoint, open, session_config, unguarded_endpoint, ZenohConfig,
-    PLACEHOLDER_PASSWORD,
+    is_loopback, open, session_config, unguarded_endpoint, ZenohConfig, PLACEHOLDER_PASSWORD,
 };
 pub use limits::{
     MAX_BED_QUERY_BYTES, MAX_CONTROL_REQUEST_BYTES, MAX_MESSAGE_SIZE_BYTES, MAX_TEST_CONFIG_BYTES,
 };
 pub use typed::{decode_sample, publisher, raw_publisher, subscribe, subscribe_any, Publisher};
+
+/// The endpoints `session` listens on, as others reach them (`tcp/127.0.0.1:40123`: the port
+/// the operating system gave a listener on port 0, not the 0).
+pub fn listening_locators(session: &zenoh::Session) -> Vec<String> {
+    use zenoh::Wait;
+    session
+        .info()
+        .locators()
+        .wait()
+        .into_iter()
+        .map(|l| l.to_string())
+        .collect()
+}
 
 /// Wall-clock time for message headers, ns since the UNIX epoch (0 before 1970); never used
 /// in any result.
