@@ -253,8 +253,9 @@ impl RunConfig {
     /// Reads, parses and checks a file; a relative `bed.sim_config` is resolved against the
     /// file's directory.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = crate::input_file::read_regular(path, ptb_zenoh::MAX_TEST_CONFIG_BYTES as u64)
-            .map_err(ConfigError)?;
+        let text =
+            crate::input_file::read_regular(path, ptb_protocol::MAX_TEST_CONFIG_BYTES as u64)
+                .map_err(ConfigError)?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
         config
             .zenoh
@@ -322,7 +323,7 @@ impl RunConfig {
             timeout,
             engine_max_torque,
             realtime,
-            self.zenoh.validate(),
+            ptb_zenoh::validate(&self.zenoh),
             self.rated_power.validate(),
             self.pretest.validate(),
             self.charge_balance.validate(),

@@ -1536,12 +1536,12 @@ fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64
             "16 MiB to {key}: dropped"
         );
     }
-    let over = ptb_zenoh::MAX_CONTROL_REQUEST_BYTES + 1;
+    let over = ptb_protocol::MAX_CONTROL_REQUEST_BYTES + 1;
     assert_eq!(
         query_raw(session, &control_key, &" ".repeat(over)),
         Err(format!(
             "{control_key} refused the query: control request: a query payload of {over} bytes is refused: at most {} bytes",
-            ptb_zenoh::MAX_CONTROL_REQUEST_BYTES
+            ptb_protocol::MAX_CONTROL_REQUEST_BYTES
         ))
     );
     let grown_kb = rss_kb(service).saturating_sub(before);

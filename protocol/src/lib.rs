@@ -31,8 +31,10 @@ mod enums;
 mod error;
 mod flags;
 pub mod keys;
+mod limits;
 mod messages;
 pub mod precondition;
+mod session;
 mod view;
 mod wire;
 
@@ -40,10 +42,14 @@ pub use codec::{decode, encode, encode_into};
 pub use enums::{DriveMode, RunPhase, SetpointMode};
 pub use error::DecodeError;
 pub use flags::{present, status};
+pub use limits::{
+    MAX_BED_QUERY_BYTES, MAX_CONTROL_REQUEST_BYTES, MAX_MESSAGE_SIZE_BYTES, MAX_TEST_CONFIG_BYTES,
+};
 pub use messages::{
     DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message,
     Percentiles, PowertrainTelemetry, Qos, QosPriority, Stamped,
 };
+pub use session::ZenohConfig;
 pub use view::DaemonView;
 
 /// Version of this protocol, carried in every [`Header`] and in the key

@@ -225,7 +225,7 @@ fn an_invalid_fault_is_exit_code_2_naming_the_field() {
 
 /// Issue 21: a `bed-sim` process answers the run-time fault key only when started with
 /// `--allow-faults` (without it no one on the network can ask for a crash); with it, a query
-/// over [`ptb_zenoh::MAX_BED_QUERY_BYTES`] is refused without being read, and the faults it
+/// over [`ptb_protocol::MAX_BED_QUERY_BYTES`] is refused without being read, and the faults it
 /// holds are bounded.
 #[test]
 fn the_fault_key_is_answered_only_with_allow_faults_and_within_bounds() {

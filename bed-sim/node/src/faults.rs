@@ -83,7 +83,7 @@ impl FaultEdge {
 
     /// Declares the queryable of the run-time key if faults may be added at run time
     /// ([`Faults::at_run_time`]; `None`: not declared): each query's payload is one fault as
-    /// JSON (at most [`ptb_zenoh::MAX_BED_QUERY_BYTES`]); the reply is
+    /// JSON (at most [`ptb_protocol::MAX_BED_QUERY_BYTES`]); the reply is
     /// `{"ok": true, "applied": <the fault>, "bed_time_s": …}` or `{"ok": false, "error": "…"}`.
     pub(crate) fn declare(
         self: &Arc<Self>,
@@ -94,13 +94,13 @@ impl FaultEdge {
         }
         let edge = Arc::clone(self);
         ptb_zenoh::query::queryable(session, &fault_key(&self.bed_id), move |query| {
-            let reply = match ptb_zenoh::query::payload_text(&query, ptb_zenoh::MAX_BED_QUERY_BYTES)
-            {
-                Ok(json) => edge.inject(&json),
-                Err(e) => {
-                    serde_json::json!({"ok": false, "error": format!("fault: {e}")}).to_string()
-                }
-            };
+            let reply =
+                match ptb_zenoh::query::payload_text(&query, ptb_protocol::MAX_BED_QUERY_BYTES) {
+                    Ok(json) => edge.inject(&json),
+                    Err(e) => {
+                        serde_json::json!({"ok": false, "error": format!("fault: {e}")}).to_string()
+                    }
+                };
             if let Err(e) = ptb_zenoh::query::reply(&query, &reply) {
                 tracing::warn!(bed_id = edge.bed_id, "cannot reply to a fault query: {e}");
             }

@@ -142,9 +142,7 @@ fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig
     if !args.listen.is_empty() {
         zenoh.listen = args.listen.clone();
     }
-    zenoh
-        .validate()
-        .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    ptb_zenoh::validate(&zenoh).map_err(|e| format!("{}: {e}", args.config.display()))?;
     Ok(zenoh)
 }
 

@@ -12,9 +12,9 @@ use ptb_protocol::precondition::{PreconditionCommand, PreconditionReply, Precond
 use zenoh::query::Query;
 
 /// A query's command, or the reply that refuses it (larger than
-/// [`ptb_zenoh::MAX_BED_QUERY_BYTES`], not JSON, unknown command, bad numbers).
+/// [`ptb_protocol::MAX_BED_QUERY_BYTES`], not JSON, unknown command, bad numbers).
 pub(crate) fn parse(query: &Query) -> Result<PreconditionCommand, PreconditionReply> {
-    let text = ptb_zenoh::query::payload_text(query, ptb_zenoh::MAX_BED_QUERY_BYTES)
+    let text = ptb_zenoh::query::payload_text(query, ptb_protocol::MAX_BED_QUERY_BYTES)
         .map_err(|e| PreconditionReply::refused(format!("precondition query: {e}")))?;
     let command: PreconditionCommand = serde_json::from_str(&text)
         .map_err(|e| PreconditionReply::refused(format!("precondition query: {e}")))?;

@@ -8,7 +8,7 @@
 //! `monitor`. `<bed>-safety` may only put `ptb/v1/<bed>/safety/estop` and declare
 //! `ptb/v1/<bed>/alive/safety`. `sim/fault` (bed-sim's fault injection) is granted only with
 //! `--with-sim-faults`. Every file limits `transport/link/rx/max_message_size` to
-//! [`ptb_zenoh::MAX_MESSAGE_SIZE_BYTES`].
+//! [`ptb_protocol::MAX_MESSAGE_SIZE_BYTES`].
 
 pub mod pki;
 
@@ -264,7 +264,7 @@ impl LabSpec {
             "connect": { "endpoints": connect },
             "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
             "transport": {
-                "link": { "rx": { "max_message_size": ptb_zenoh::MAX_MESSAGE_SIZE_BYTES } },
+                "link": { "rx": { "max_message_size": ptb_protocol::MAX_MESSAGE_SIZE_BYTES } },
             },
         })
     }
@@ -506,7 +506,7 @@ mod tests {
         for v in [lab.router(), lab.client("b-daemon", "p")] {
             assert_eq!(
                 v["transport"]["link"]["rx"]["max_message_size"],
-                ptb_zenoh::MAX_MESSAGE_SIZE_BYTES
+                ptb_protocol::MAX_MESSAGE_SIZE_BYTES
             );
         }
         assert_eq!(

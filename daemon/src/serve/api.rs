@@ -112,7 +112,7 @@ pub struct StatusReply {
     /// Warnings of the current (or last) run, newest last.
     pub warnings: Vec<Alert>,
     /// Queries the service refused before reading them since it started: larger than
-    /// `ptb_zenoh::MAX_CONTROL_REQUEST_BYTES`, or its queue full ("busy").
+    /// `ptb_protocol::MAX_CONTROL_REQUEST_BYTES`, or its queue full ("busy").
     #[serde(default)]
     pub refused_queries: u64,
 }

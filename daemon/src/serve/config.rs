@@ -289,7 +289,7 @@ impl ServeConfig {
                 self.bed.timeout_ms
             ));
         }
-        if let Err(e) = self.zenoh.validate() {
+        if let Err(e) = ptb_zenoh::validate(&self.zenoh) {
             errors.push(e);
         }
         if let (Ok(Some(endpoint)), false) =

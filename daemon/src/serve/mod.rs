@@ -74,7 +74,7 @@ fn keep_newest(list: &mut Vec<Alert>, alert: Alert) {
 const QUERY_QUEUE: usize = 16;
 
 /// A query handed from Zenoh's callback to the service thread: a control request with its
-/// text (at most [`ptb_zenoh::MAX_CONTROL_REQUEST_BYTES`]), or a status query (its payload
+/// text (at most [`ptb_protocol::MAX_CONTROL_REQUEST_BYTES`]), or a status query (its payload
 /// never read).
 enum Request {
     Control(Query, String),
@@ -347,7 +347,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let _control = {
         let (tx, refused) = (tx.clone(), refused.clone());
         ptb_zenoh::query::queryable(&session, &keys::daemon_control(&bed_id), move |q| {
-            match ptb_zenoh::query::payload_text(&q, ptb_zenoh::MAX_CONTROL_REQUEST_BYTES) {
+            match ptb_zenoh::query::payload_text(&q, ptb_protocol::MAX_CONTROL_REQUEST_BYTES) {
                 Ok(text) => refused.hand_on(&tx, Request::Control(q, text)),
                 Err(e) => refused.refuse(&q, &format!("control request: {e}")),
             }
@@ -611,7 +611,7 @@ impl Service {
     fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
         self.machine.check(Command::Load)?;
         let files = self.config.run.confinement()?;
-        let max = ptb_zenoh::MAX_TEST_CONFIG_BYTES;
+        let max = ptb_protocol::MAX_TEST_CONFIG_BYTES;
         let (config, text, source) = match (&request.config, &request.config_toml) {
             (Some(path), None) => {
                 let file = files.confine(path, files.base(), "config")?;

@@ -5,111 +5,21 @@
 //! Either way the session receives no message larger than [`MAX_MESSAGE_SIZE_BYTES`]
 //! (`transport/link/rx/max_message_size`, put over what a file says).
 
-use std::path::{Path, PathBuf};
-
-use serde::{Deserialize, Serialize};
+use ptb_protocol::{ZenohConfig, MAX_MESSAGE_SIZE_BYTES};
 use zenoh::{Config, Session, Wait};
-
-use crate::MAX_MESSAGE_SIZE_BYTES;
 
 /// Where Zenoh's configuration bounds the size of a received message.
 pub const MAX_MESSAGE_SIZE_KEY: &str = "transport/link/rx/max_message_size";
-
-/// The daemon's endpoint when a section names none and no Zenoh file.
-const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
 
 /// The password of the repository's client files (`configs/zenoh/`): a session whose file
 /// still has it is refused (`ptbd zenoh-config` generates the lab's).
 pub const PLACEHOLDER_PASSWORD: &str = "CHANGE-ME";
 
-/// The `[zenoh]` section of a daemon or bed configuration.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, from = "Section")]
-pub struct ZenohConfig {
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (with a Zenoh file: empty keeps the
-    /// file's).
-    pub listen: Vec<String>,
-    /// Endpoints to connect to (with a Zenoh file: empty keeps the file's).
-    pub connect: Vec<String>,
-    /// A Zenoh JSON5 configuration file (`configs/zenoh/`); a relative path is resolved by
-    /// [`ZenohConfig::resolve_against`] (the TOML file's directory).
-    pub config: Option<PathBuf>,
-}
-
-/// The section as written: a missing `listen` is the default only without a Zenoh file.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Section {
-    listen: Option<Vec<String>>,
-    #[serde(default)]
-    connect: Vec<String>,
-    config: Option<PathBuf>,
-}
-
-impl From<Section> for ZenohConfig {
-    fn from(s: Section) -> Self {
-        let listen = match (s.listen, &s.config) {
-            (Some(listen), _) => listen,
-            (None, Some(_)) => Vec::new(),
-            (None, None) => vec![DEFAULT_LISTEN.into()],
-        };
-        Self {
-            listen,
-            connect: s.connect,
-            config: s.config,
-        }
-    }
-}
-
-impl Default for ZenohConfig {
-    /// The daemon's default: listen on `tcp/127.0.0.1:7447`.
-    fn default() -> Self {
-        Self::listening(vec![DEFAULT_LISTEN.into()])
-    }
-}
-
-impl ZenohConfig {
-    /// A session that listens on `listen` and connects nowhere.
-    pub fn listening(listen: Vec<String>) -> Self {
-        Self {
-            listen,
-            connect: Vec::new(),
-            config: None,
-        }
-    }
-
-    /// A session that connects to `connect` and listens nowhere.
-    pub fn connecting(connect: Vec<String>) -> Self {
-        Self {
-            listen: Vec::new(),
-            connect,
-            config: None,
-        }
-    }
-
-    /// The same section with a Zenoh file (its endpoints kept unless the section names some).
-    pub fn with_file(mut self, file: impl Into<PathBuf>) -> Self {
-        self.config = Some(file.into());
-        self
-    }
-
-    /// Resolves a relative Zenoh file against `dir` (the directory of the TOML that names it).
-    pub fn resolve_against(&mut self, dir: &Path) {
-        if let Some(file) = self.config.as_mut().filter(|f| f.is_relative()) {
-            *file = dir.join(&*file);
-        }
-    }
-
-    /// Checks the section; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.listen.is_empty() && self.connect.is_empty() && self.config.is_none() {
-            return Err(
-                "zenoh: give at least one endpoint in `listen` or `connect`, or a `config` file"
-                    .into(),
-            );
-        }
-        session_config(self).map(|_| ())
-    }
+/// Checks a section: what it says by itself ([`ZenohConfig::validate`]), then its Zenoh file and
+/// endpoints as Zenoh reads them ([`session_config`]); the error names the field and the rule.
+pub fn validate(zenoh: &ZenohConfig) -> Result<(), String> {
+    zenoh.validate()?;
+    session_config(zenoh).map(|_| ())
 }
 
 /// The Zenoh configuration of a [`ZenohConfig`]: the file's (or a scouting-free peer's), with
@@ -240,20 +150,18 @@ pub fn loopback_endpoint() -> std::io::Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     #[test]
     fn a_section_needs_an_endpoint_and_valid_ones() {
-        assert!(ZenohConfig::default().validate().is_ok());
+        assert!(validate(&ZenohConfig::default()).is_ok());
         let none = ZenohConfig::listening(vec![]);
-        assert!(none
-            .validate()
+        assert!(validate(&none)
             .unwrap_err()
             .contains("at least one endpoint"));
         let endpoint = loopback_endpoint().unwrap();
         assert!(endpoint.starts_with("tcp/127.0.0.1:"), "{endpoint}");
-        assert!(ZenohConfig::connecting(vec![endpoint.clone()])
-            .validate()
-            .is_ok());
+        assert!(validate(&ZenohConfig::connecting(vec![endpoint.clone()])).is_ok());
         let config = session_config(&ZenohConfig::connecting(vec![endpoint])).unwrap();
         assert_eq!(
             config.get_json(MAX_MESSAGE_SIZE_KEY).unwrap(),
@@ -317,7 +225,7 @@ mod tests {
             MAX_MESSAGE_SIZE_BYTES.to_string()
         );
         let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
-        assert!(missing.validate().unwrap_err().contains("zenoh.config"));
+        assert!(validate(&missing).unwrap_err().contains("zenoh.config"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

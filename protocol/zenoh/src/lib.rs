@@ -6,24 +6,23 @@
 //! with [`subscribe`] (the payload's length is checked before it is copied, then decoded and
 //! validated), declares or watches liveliness tokens with [`liveliness`], and asks or answers
 //! the JSON API of `ptbd serve` with [`query`]. Message headers carry [`header_time_ns`]. What
-//! a session takes from the network is bounded ([`MAX_MESSAGE_SIZE_BYTES`] and the bounds
-//! beside it).
+//! a session takes from the network is bounded ([`ptb_protocol::MAX_MESSAGE_SIZE_BYTES`] and
+//! the bounds beside it).
 
 #![warn(missing_docs)]
 
 mod config;
-mod limits;
 pub mod liveliness;
 pub mod query;
 mod typed;
 
 pub use config::{
-    is_loopback, loopback_endpoint, open, session_config, unguarded_endpoint, ZenohConfig,
+    is_loopback, loopback_endpoint, open, session_config, unguarded_endpoint, validate,
     PLACEHOLDER_PASSWORD,
 };
-pub use limits::{
-    MAX_BED_QUERY_BYTES, MAX_CONTROL_REQUEST_BYTES, MAX_MESSAGE_SIZE_BYTES, MAX_TEST_CONFIG_BYTES,
-};
+/// The `[zenoh]` section [`open`] takes (plain data, in the protocol crate so configurations
+/// parse without Zenoh).
+pub use ptb_protocol::ZenohConfig;
 pub use typed::{decode_sample, publisher, raw_publisher, subscribe, subscribe_any, Publisher};
 
 /// Wall-clock time for message headers, ns since the UNIX epoch (0 before 1970); never used

@@ -1,5 +1,5 @@
 //! The protocol's size bounds: what a process takes from the network at most. Every session
-//! [`crate::open`] opens sets Zenoh's `transport/link/rx/max_message_size` to
+//! `ptb_zenoh::open` opens sets Zenoh's `transport/link/rx/max_message_size` to
 //! [`MAX_MESSAGE_SIZE_BYTES`] (the shipped and generated `configs/zenoh/*.json5` state the same
 //! figure), so a larger message is dropped by the transport — fragment by fragment, before it
 //! is ever whole in memory — and every queryable checks its payload's size against its own
@@ -17,7 +17,7 @@ pub const MAX_TEST_CONFIG_BYTES: usize = 256 * 1024;
 pub const MAX_CONTROL_REQUEST_BYTES: usize = 2 * MAX_TEST_CONFIG_BYTES + 4096;
 
 /// Largest query to a bed (`precondition`, bed-sim's `sim/fault`), bytes: one JSON object of a
-/// few hundred bytes; 4 KiB, as the CDR messages ([`ptb_protocol::MAX_PAYLOAD_BYTES`]).
+/// few hundred bytes; 4 KiB, as the CDR messages ([`crate::MAX_PAYLOAD_BYTES`]).
 pub const MAX_BED_QUERY_BYTES: usize = 4096;
 
 /// The largest message a session receives (`transport/link/rx/max_message_size`), bytes:
