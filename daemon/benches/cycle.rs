@@ -6,9 +6,9 @@
 use bed_sim::config::Physics;
 use bed_sim::{Bed, BedConfig};
 use criterion::{criterion_group, criterion_main, Criterion};
-use ptbd::catalog::{self, Purpose};
 use ptbd::link::inproc::InProcess;
 use ptbd::runner::{self, RunInfo};
+use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::DriverConfig;

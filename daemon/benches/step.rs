@@ -1,7 +1,7 @@
 //! One control step of the pure core: driver + chassis + evaluation with an ideal powertrain.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use ptbd::catalog::{self, Purpose};
+use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{DriverConfig, VehicleModel};

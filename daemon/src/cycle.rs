@@ -31,7 +31,7 @@ pub struct Judge {
 
 impl Judge {
     /// The judgement a configuration asks for, before any pre-test check.
-    pub fn of(config: &crate::config::RunConfig) -> Self {
+    pub fn of(config: &ptbd_config::run::RunConfig) -> Self {
         Self {
             max_energy_ratio: config.charge_balance.max_energy_ratio,
             not_for_certification: outcome::not_for_certification(config.certification, &[]),

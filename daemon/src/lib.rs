@@ -2,8 +2,8 @@
 //! pure core [`ptbd_core`] (vehicle, schedules, chassis, drivers, evaluation, the control step,
 //! the real-time loop's policies).
 //!
-//! Everything here touches files, sockets, threads or the clock: [`catalog`] resolves schedule
-//! names and files, [`config`] parses run configurations, [`link`] reaches the bed (in process
+//! Everything here touches files, sockets, threads or the clock (configurations are parsed by
+//! `ptbd_config`; [`zenoh_checks`] adds what only Zenoh can check of them): [`link`] reaches the bed (in process
 //! with feature `sim`, or over Zenoh in lock-step), [`runner`] drives a lock-step run to its
 //! end, [`realtime`] runs the loop on its own thread against a live bed, [`cycle`] is the one
 //! path of a cycle (recorder, loop, finish, the core's outcome, summary, report), [`record`] writes and
@@ -14,16 +14,12 @@
 //! monitor` and [`web`] (`ptbd web`) show of every daemon.
 
 pub mod access;
-pub mod catalog;
-pub mod config;
 pub mod cycle;
-pub mod input_file;
 pub mod integrity;
 pub mod link;
 pub mod live;
 pub mod logs;
 pub mod monitor;
-pub mod pretest;
 pub mod procedure;
 pub mod rated_power;
 pub mod realtime;
@@ -34,3 +30,4 @@ pub mod serve;
 pub mod stop;
 pub mod summary;
 pub mod web;
+pub mod zenoh_checks;

@@ -19,8 +19,8 @@ use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptbd_core::pretest::{pretest_checks, Check};
 use ptbd_core::sequence::{next_start_soc, weighted_work, Attempt, Cycle, Sequence, Stage};
 
-use crate::config::{Built, RunConfig};
 use crate::summary::Summary;
+use ptbd_config::run::{Built, RunConfig};
 
 /// The combined result's file in the output directory.
 pub const RESULT_FILE: &str = "test.json";
@@ -197,7 +197,11 @@ pub fn run_test(
 ) -> Result<TestResult, String> {
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
     let status = bed.precondition(&PreconditionCommand::Status);
-    let pretest = pretest_checks(&crate::pretest::facts(config, built, Some(status.clone())));
+    let pretest = pretest_checks(&ptbd_config::pretest::facts(
+        config,
+        built,
+        Some(status.clone()),
+    ));
     let why_not = ptbd_core::outcome::not_for_certification(config.certification, &pretest);
     let mut result = TestResult::before_driving(run_id, pretest, why_not);
     let status = match status {
@@ -264,7 +268,7 @@ pub fn bed_unreachable(
     run_id: u64,
     error: String,
 ) -> Result<TestResult, String> {
-    let pretest = pretest_checks(&crate::pretest::facts(
+    let pretest = pretest_checks(&ptbd_config::pretest::facts(
         config,
         built,
         Some(Err(error.clone())),

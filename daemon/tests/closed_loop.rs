@@ -1,7 +1,7 @@
 //! The pure core in closed loop with an ideal powertrain over the whole embedded cycle:
 //! driver quality, the tolerance envelope and the chassis energy balance.
 
-use ptbd::catalog::{self, Purpose};
+use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, DriverConfig, PidParams, ReplayDriver};

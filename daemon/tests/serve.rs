@@ -1164,7 +1164,7 @@ fn arm_when_ready(bed: &str, endpoint: &str) {
 /// The decelerations of the safe stop and of the E-stop at the shaft of `test`'s vehicle,
 /// rad/s² (the shipped defaults through its drivetrain).
 fn stop_decels(test: &Path) -> (f64, f64) {
-    let built = ptbd::config::RunConfig::load(test)
+    let built = ptbd_config::run::RunConfig::load(test)
         .unwrap()
         .build()
         .unwrap();

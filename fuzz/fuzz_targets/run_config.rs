@@ -5,7 +5,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use ptbd::config::RunConfig;
+use ptbd_config::run::RunConfig;
 
 /// Schedule names `catalog::resolve` knows; anything else names a file, which this target does
 /// not read (the schedule targets fuzz the files' contents).

@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use ptbd::serve::config::ServeConfig;
+use ptbd_config::serve::ServeConfig;
 
 fuzz_target!(|data: &[u8]| {
     if let Some(text) = ptbd_fuzz::text(data) {

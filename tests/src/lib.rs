@@ -10,8 +10,8 @@ pub mod pair;
 pub mod runs;
 
 use bed_sim::{Bed, BedConfig};
-use ptbd::catalog::{self, Purpose};
 use ptbd::record::RunMeta;
+use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::DriverConfig;

@@ -4,8 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use ptbd::config::RunConfig;
-use ptbd::serve::config::{ServeConfig, ServeService, STOP_MARGIN_S};
+use ptbd_config::run::RunConfig;
+use ptbd_config::serve::{ServeConfig, ServeService, STOP_MARGIN_S};
 use ptbd_core::realtime::LoopPolicy;
 
 /// Arguments of `ptbd check-config`.
@@ -34,7 +34,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let (kind, checked) = if serve {
         let checked = match toml::from_str::<ServeConfig>(&text) {
             Ok(c) => {
-                let errors = c.errors();
+                let mut errors = c.errors();
+                errors.extend(ptbd::zenoh_checks::service_errors(&c));
                 if errors.is_empty() {
                     Ok(service_limits(&c))
                 } else {
@@ -47,7 +48,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     } else {
         let checked = match toml::from_str::<RunConfig>(&text) {
             Ok(c) => {
-                let errors = c.errors();
+                let mut errors = c.errors();
+                errors.extend(ptbd::zenoh_checks::test_errors(&c));
                 if errors.is_empty() {
                     test_limits(&c).map_err(|e| vec![e])
                 } else {

@@ -3,7 +3,7 @@
 use std::io::Write;
 
 use anyhow::Result;
-use ptbd::catalog::{self, Purpose};
+use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::cycle_work;
 use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::schedule::MINICYCLE_BOUNDARIES_S;

@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 
 use anyhow::{anyhow, Context, Result};
-use ptbd::config::RunConfig;
 use ptbd::link::BedLink;
 use ptbd::rated_power::{self, Progress};
 use ptbd::runner::{self, RunInfo};
+use ptbd_config::run::RunConfig;
 
 use super::run::BedMode;
 
@@ -32,7 +32,7 @@ pub struct Args {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let config = RunConfig::load(&args.config)?;
+    let config = ptbd::zenoh_checks::load_test(&args.config)?;
     ptbd_core::vehicle::GenericVehicle::from_rated_power_kw(args.declared_kw)
         .map_err(|e| anyhow!("--declared-kw: {e}"))?;
     let info = |mode: &str| RunInfo {

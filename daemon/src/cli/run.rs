@@ -6,7 +6,6 @@ use super::session;
 use anyhow::{anyhow, Context, Result};
 use clap::ValueEnum;
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
-use ptbd::config::{Built, Procedure, RunConfig};
 use ptbd::cycle::{self, Judge};
 use ptbd::integrity::Run;
 use ptbd::link::lockstep::ZenohLockstep;
@@ -15,6 +14,7 @@ use ptbd::procedure::{self, TestBed, TestOptions};
 use ptbd::record::RunMeta;
 use ptbd::runner::{self, RunInfo};
 use ptbd::summary::Summary;
+use ptbd_config::run::{Built, Procedure, RunConfig};
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, ReplayDriver};
 use ptbd_core::outcome::{self, Plan};
@@ -171,7 +171,7 @@ pub fn load_bed(path: &std::path::Path) -> Result<bed_sim::Bed> {
 
 /// Runs the command.
 pub fn run(args: &Args) -> Result<()> {
-    let mut config = RunConfig::load(&args.config)?;
+    let mut config = ptbd::zenoh_checks::load_test(&args.config)?;
     outcome::admit(&Plan {
         clock: match args.clock {
             Clock::Lockstep => outcome::Clock::Lockstep,

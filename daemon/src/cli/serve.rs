@@ -3,7 +3,6 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ptbd::serve::config::ServeConfig;
 
 /// Arguments of `ptbd serve`.
 #[derive(clap::Args)]
@@ -15,7 +14,7 @@ pub struct Args {
 
 /// Runs the service until SIGINT or SIGTERM.
 pub fn run(args: &Args) -> Result<()> {
-    let config = ServeConfig::load(&args.config)?;
+    let config = ptbd::zenoh_checks::load_service(&args.config)?;
     let stop = ptbd::runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?;
     ptbd::serve::serve(config, &stop)
 }

@@ -13,10 +13,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::config::RunConfig;
 use crate::link::{BedLink, LinkError};
 use crate::runner::{self, RunInfo};
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
+use ptbd_config::run::RunConfig;
 use ptbd_core::rated_power::{
     determined_kw, Iteration, IterationStep, Next, RatedPowerSettings, TestCondition, TestMonitor,
     TestPlan, TestResult, TestSummary, TABLE_7_1,

@@ -47,9 +47,9 @@ use byteorder::LittleEndian;
 use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
 use crate::live::LiveFeed;
 use crate::runner::RunInfo;
+use ptbd_config::run::RunConfig;
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::{Controller, StepRecord};
 use ptbd_core::driver::DriverConfig;

@@ -282,7 +282,7 @@ fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
     s.add_warnings(&rec.warnings);
     // Judged as the run judged it: the charge balance against the recorded configuration's
     // limit, for certification as decided before the run began.
-    let limit = crate::config::RunConfig::parse(&rec.meta.config, "the recorded configuration")
+    let limit = ptbd_config::run::RunConfig::parse(&rec.meta.config, "the recorded configuration")
         .map_or(DEFAULT_MAX_ENERGY_RATIO, |c| {
             c.charge_balance.max_energy_ratio
         });

@@ -13,7 +13,6 @@
 //! publishes the state at its rate.
 
 pub mod api;
-pub mod config;
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
@@ -36,10 +35,7 @@ use zenoh::query::Query;
 use zenoh::Session;
 
 use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
-use self::config::{ServeClock, ServeConfig};
-use crate::config::{Built, Procedure, RunConfig};
 use crate::cycle;
-use crate::input_file::Confinement;
 use crate::integrity;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
@@ -49,6 +45,9 @@ use crate::record::{Event, RecordSink, Recorder, RunMeta, Transition};
 use crate::runner::{self, new_run_id, RunInfo};
 use crate::stop::StopFlags;
 use crate::summary::Summary;
+use ptbd_config::input_file::Confinement;
+use ptbd_config::run::{Built, Procedure, RunConfig};
+use ptbd_config::serve::{ServeClock, ServeConfig};
 
 /// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
 /// 1 kHz tick with telemetry at 100 Hz; twice that, for margin).
@@ -193,14 +192,14 @@ const IGNORED: [(&str, Option<&str>); 6] = [
 
 /// Confines the files a loaded test names (its schedule, its rated-power result; relative ones
 /// resolved against `base`) to `files`: each is replaced by its canonical path, which is what
-/// the build and the pre-test checks then read ([`crate::input_file::read_regular`]: regular
+/// the build and the pre-test checks then read ([`ptbd_config::input_file::read_regular`]: regular
 /// files of bounded size only).
 fn confine_files(
     files: &Confinement,
     base: Option<&Path>,
     config: &mut RunConfig,
 ) -> Result<(), String> {
-    if crate::catalog::is_file(&config.schedule) {
+    if ptbd_config::catalog::is_file(&config.schedule) {
         let path = files.confine(Path::new(&config.schedule), base, "schedule")?;
         config.schedule = path.display().to_string();
     }
@@ -615,7 +614,7 @@ impl Service {
         let (config, text, source) = match (&request.config, &request.config_toml) {
             (Some(path), None) => {
                 let file = files.confine(path, files.base(), "config")?;
-                let text = crate::input_file::read_regular(&file, max as u64)
+                let text = ptbd_config::input_file::read_regular(&file, max as u64)
                     .map_err(|e| format!("config: {e}"))?;
                 let source = path.display().to_string();
                 let mut config = RunConfig::parse_named_file(&text, &source).map_err(|e| e.0)?;
@@ -772,7 +771,7 @@ impl Service {
                         )
                         .map_err(|e| e.to_string())
                     });
-                    ptbd_core::pretest::pretest_checks(&crate::pretest::facts(
+                    ptbd_core::pretest::pretest_checks(&ptbd_config::pretest::facts(
                         &l.config, &l.built, bed,
                     ))
                 },

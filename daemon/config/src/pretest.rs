@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use ptb_protocol::precondition::BedConditions;
 use ptbd_core::pretest::{PretestFacts, RatedPowerResult, DEFAULT_RATED_POWER_TOLERANCE};
 
-use crate::config::{Built, RunConfig};
+use crate::run::{Built, RunConfig};
 
 /// The `[pretest]` section: what the pre-test checks compare against.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

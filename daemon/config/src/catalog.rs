@@ -17,9 +17,9 @@ use ptbd_core::schedule::{trace, Schedule, ScheduleError};
 use ptbd_core::vehicle::GenericVehicle;
 
 /// The embedded C-WTVC speed trace.
-pub const CWTVC_CSV: &str = include_str!("../../configs/cycles/cwtvc.csv");
+pub const CWTVC_CSV: &str = include_str!("../../../configs/cycles/cwtvc.csv");
 /// The embedded official WHVC part, 931-1800 s.
-pub const WHVC_931_1800_CSV: &str = include_str!("../../configs/cycles/whvc_931_1800.csv");
+pub const WHVC_931_1800_CSV: &str = include_str!("../../../configs/cycles/whvc_931_1800.csv");
 /// Where a lab installs the complete official table.
 pub const WHVC_INSTALL_PATH: &str = "configs/cycles/whvc.csv";
 /// Environment variable that names the official table instead.

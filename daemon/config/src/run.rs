@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use ptb_zenoh::ZenohConfig;
+use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 
 use crate::catalog::{self, Purpose};
@@ -323,7 +323,7 @@ impl RunConfig {
             timeout,
             engine_max_torque,
             realtime,
-            ptb_zenoh::validate(&self.zenoh),
+            self.zenoh.validate(),
             self.rated_power.validate(),
             self.pretest.validate(),
             self.charge_balance.validate(),
@@ -452,8 +452,8 @@ mod tests {
     #[test]
     fn shipped_configs_are_valid() {
         for text in [
-            include_str!("../../configs/daemon/lockstep.toml"),
-            include_str!("../../configs/daemon/conventional.toml"),
+            include_str!("../../../configs/daemon/lockstep.toml"),
+            include_str!("../../../configs/daemon/conventional.toml"),
         ] {
             RunConfig::parse(text, "shipped").unwrap();
         }

@@ -3,15 +3,15 @@
 
 use std::path::{Path, PathBuf};
 
-use ptb_zenoh::ZenohConfig;
+use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
 use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, RunConfig};
 use crate::input_file::Confinement;
 use crate::integrity::IntegrityConfig;
+use crate::run::{ConfigError, RunConfig};
 
 /// The bed a service controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -289,17 +289,8 @@ impl ServeConfig {
                 self.bed.timeout_ms
             ));
         }
-        if let Err(e) = ptb_zenoh::validate(&self.zenoh) {
+        if let Err(e) = self.zenoh.validate() {
             errors.push(e);
-        }
-        if let (Ok(Some(endpoint)), false) =
-            (ptb_zenoh::unguarded_endpoint(&self.zenoh), self.insecure)
-        {
-            errors.push(format!(
-                "zenoh: {endpoint:?} leaves this host, and no access control guards the session: \
-                 name a client file of the lab's router in `[zenoh] config` (`ptbd zenoh-config`, \
-                 docs/deployment.md), or write `insecure = true` to serve anyone who reaches it"
-            ));
         }
         let r = self.run.state_rate_hz;
         if !(r.is_finite() && (1.0..=100.0).contains(&r)) {
