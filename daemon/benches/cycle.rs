@@ -7,7 +7,7 @@ use bed_sim::config::Physics;
 use bed_sim::{Bed, BedConfig};
 use criterion::{criterion_group, criterion_main, Criterion};
 use ptbd::link::inproc::InProcess;
-use ptbd::runner::{self, RunInfo};
+use ptbd::runner;
 use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
@@ -15,6 +15,7 @@ use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::Tolerance;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_core::vehicle::GenericVehicle;
+use ptbd_record::RunInfo;
 
 const BEDS: [(&str, &str); 2] = [
     (

@@ -47,8 +47,8 @@ fn step(c: &mut Criterion) {
 
 /// Recorder throughput: 100 000 step records through the queue into a finished MCAP file.
 fn recorder(c: &mut Criterion) {
-    use ptbd::record::{Event, Recorder, RunMeta, StepRow};
     use ptbd_core::realtime::stats::TickTiming;
+    use ptbd_record::{Event, Recorder, RunMeta, StepRow};
     let (mut ctl, model, drivetrain) = controller();
     let schedule = ctl.schedule().clone();
     let rows: Vec<StepRow> = (0..100_000)
@@ -82,7 +82,7 @@ fn recorder(c: &mut Criterion) {
         gear: 4,
         shifting: false,
     };
-    let send = |sink: &ptbd::record::RecordSink, event: Event| {
+    let send = |sink: &ptbd_record::RecordSink, event: Event| {
         // As fast as the writer takes them (a real-time producer would drop instead).
         while !sink.try_send(event.clone()) {
             std::thread::yield_now();

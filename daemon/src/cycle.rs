@@ -10,9 +10,10 @@ use std::path::Path;
 use ptbd_core::outcome::{self, End, Facts};
 use ptbd_core::schedule::Schedule;
 
-use crate::record::{report, RecordSink, Recorder, RunMeta};
 use crate::runner::RunError;
-use crate::summary::{RecordingInfo, Summary};
+use ptbd_record::{RecordSink, Recorder, RunMeta};
+use ptbd_report::report;
+use ptbd_report::summary::{RecordingInfo, Summary};
 
 /// The recording's file in a cycle's directory.
 pub const RECORDING: &str = "recording.mcap";
@@ -155,5 +156,5 @@ pub fn run_cycle(
 /// Writes `value` as pretty JSON to `path`, atomically.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    crate::summary::write_atomic(path, &text)
+    ptbd_report::summary::write_atomic(path, &text)
 }

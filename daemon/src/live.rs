@@ -1,7 +1,7 @@
 //! Edge: the live view of `ptbd serve` (`[foxglove] listen`): the official Foxglove SDK's
 //! WebSocket server, so a lab engineer plots a run live in Foxglove with no tool of ours.
 //!
-//! It publishes the recording's topics with the recording's schemas ([`record::Topic`]) and,
+//! It publishes the recording's topics with the recording's schemas ([`ptbd_record::Topic`]) and,
 //! beside them, the bed's set-points, measurements and pedals (the protocol's IDL, CDR):
 //! - the protocol's messages on their Zenoh keys (set-point, measurement, pedals, telemetry,
 //!   state, view, loop statistics) come from Zenoh subscriptions of the service's session, validated
@@ -29,7 +29,7 @@ use ptb_protocol::{
 use zenoh::pubsub::Subscriber;
 use zenoh::Session;
 
-use crate::record::{Event, Topic, TopicSchema};
+use ptbd_record::{Event, Tap, Topic, TopicSchema};
 
 /// Messages the server keeps per client before it drops the oldest (about 1.5 s of a 1 kHz
 /// run's six per-tick topics).
@@ -53,10 +53,10 @@ pub struct LiveFeed {
     dropped: Arc<AtomicU64>,
 }
 
-impl LiveFeed {
+impl Tap for LiveFeed {
     /// Offers `event` if its topic is one the feed carries (not one the live view has from
     /// Zenoh); a full queue drops it.
-    pub fn offer(&self, event: &Event) {
+    fn offer(&self, event: &Event) {
         let fed = matches!(
             event,
             Event::Step(_)
@@ -69,7 +69,9 @@ impl LiveFeed {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
+}
 
+impl LiveFeed {
     /// Records dropped because the feed was full.
     pub fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)

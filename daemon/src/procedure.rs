@@ -19,8 +19,8 @@ use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptbd_core::pretest::{pretest_checks, Check};
 use ptbd_core::sequence::{next_start_soc, weighted_work, Attempt, Cycle, Sequence, Stage};
 
-use crate::summary::Summary;
 use ptbd_config::run::{Built, RunConfig};
+use ptbd_report::summary::Summary;
 
 /// The combined result's file in the output directory.
 pub const RESULT_FILE: &str = "test.json";
@@ -286,7 +286,7 @@ pub fn bed_unreachable(
 /// Writes `out/test.json`.
 fn write_result(out: &Path, result: &TestResult) -> Result<(), String> {
     std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
-    crate::summary::write_atomic(
+    ptbd_report::summary::write_atomic(
         &out.join(RESULT_FILE),
         &(serde_json::to_string_pretty(result).map_err(|e| e.to_string())? + "\n"),
     )

@@ -36,10 +36,11 @@ use ptbd_rt::{monotonic_ns, setup_current_thread, Newest, PeriodTimer, Read};
 use zenoh::Session;
 
 use crate::link::LinkError;
-use crate::record::{Event, RecordSink, StepRow};
-use crate::runner::{summarize, RunInfo};
+use crate::runner::summarize;
 use crate::stop::StopFlags;
-use crate::summary::Summary;
+use ptbd_record::RunInfo;
+use ptbd_record::{Event, RecordSink, StepRow};
+use ptbd_report::summary::Summary;
 
 /// The storage of the newest telemetry for the loop's limits, lock-free: each value on its
 /// own, so a tick may pair values of two consecutive samples (10 ms apart), harmless for limits

@@ -6,9 +6,7 @@ use std::sync::{Arc, OnceLock};
 use std::time::Instant;
 
 use crate::link::{BedLink, LinkError};
-use crate::record::{Event, RecordSink, StepRow};
 use crate::stop::StopFlags;
-use crate::summary::{SpeedR2Rule, Summary};
 use ptb_protocol::Stamped;
 use ptb_zenoh::header_time_ns;
 use ptbd_core::controller::Controller;
@@ -16,8 +14,8 @@ use ptbd_core::fault::Fault;
 use ptbd_core::outcome::Facts;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
-use ptbd_core::reference::ReferenceWhtc;
-use ptbd_core::units::{j_to_kwh, mps_to_kmh};
+use ptbd_record::{Event, RecordSink, RunInfo, StepRow};
+use ptbd_report::summary::{summarize_state, RunState, Summary};
 
 /// The flag SIGINT and SIGTERM set.
 fn interrupt_flag() -> &'static Arc<AtomicBool> {
@@ -33,19 +31,6 @@ pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
         signal_hook::flag::register(signal, Arc::clone(interrupt_flag()))?;
     }
     Ok(Arc::clone(interrupt_flag()))
-}
-
-/// Which bed transport ran, for the summary.
-#[derive(Debug, Clone)]
-pub struct RunInfo {
-    /// `lockstep` or `inproc`.
-    pub mode: String,
-    /// Bed id.
-    pub bed: String,
-    /// Control rate, Hz.
-    pub rate_hz: f64,
-    /// The run's id ([`new_run_id`]; 0: none).
-    pub run_id: u64,
 }
 
 /// A new run id: the wall-clock time in ms since the UNIX epoch (unique per bed, increasing).
@@ -213,92 +198,4 @@ pub(crate) fn summarize(
         dt_s: c.dt_s(),
     };
     summarize_state(&run, info, first, last, rejected_messages, wall_time_s)
-}
-
-/// What a summary is computed from: the live controller, or a recording replayed.
-pub(crate) struct RunState<'a> {
-    pub schedule: &'a ptbd_core::schedule::Schedule,
-    pub rated_power_kw: f64,
-    pub evaluation: &'a ptbd_core::evaluation::Evaluation,
-    pub pedal_activity: &'a ptbd_core::driver::PedalActivity,
-    pub steps: u64,
-    pub dt_s: f64,
-}
-
-/// The summary of a run state.
-pub(crate) fn summarize_state(
-    c: &RunState<'_>,
-    info: &RunInfo,
-    first: Option<ptb_protocol::PowertrainTelemetry>,
-    last: Option<ptb_protocol::PowertrainTelemetry>,
-    rejected_messages: u64,
-    wall_time_s: f64,
-) -> Summary {
-    let e = c.evaluation;
-    let s = c.schedule;
-    let fit = e.speed_regression();
-    // The reference over the part of the schedule driven (a real-time run may stop early).
-    let start_s = s.start_time_s().ceil() as usize;
-    let end_s =
-        (s.end_time_s().floor() as usize).min(start_s + (c.steps as f64 * c.dt_s).round() as usize);
-    let reference_j = ReferenceWhtc::embedded().positive_work_j(c.rated_power_kw, start_s, end_s);
-    let storage = |t: &Option<ptb_protocol::PowertrainTelemetry>| {
-        t.filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
-    };
-    let (storage_first, storage_last) = (storage(&first), storage(&last));
-    let violations = e.violations();
-    let duration_s = c.steps as f64 * c.dt_s;
-    let mut summary = Summary {
-        schedule: s.name().to_owned(),
-        rated_power_kw: c.rated_power_kw,
-        duration_s,
-        schedule_duration_s: s.duration_s(),
-        interrupted_at_s: None,
-        system_work_kwh: j_to_kwh(e.system_work_j()),
-        wheel_hub_positive_work_kwh: j_to_kwh(e.wheel_hub_positive_j()),
-        wheel_hub_negative_work_kwh: j_to_kwh(e.wheel_hub_negative_j()),
-        reference_work_kwh: j_to_kwh(reference_j),
-        work_ratio: e.system_work_j() / reference_j,
-        speed_r2: fit.map_or(0.0, |f| f.r2),
-        speed_r2_not_excused: e.speed_regression_not_excused().map_or(0.0, |f| f.r2),
-        speed_r2_rule: SpeedR2Rule::of(e.tolerance()),
-        speed_slope: fit.map_or(0.0, |f| f.slope),
-        speed_intercept_kmh: fit.map_or(0.0, |f| mps_to_kmh(f.intercept)),
-        max_speed_deviation_kmh: mps_to_kmh(e.max_deviation_mps()),
-        max_speed_deviation_not_excused_kmh: mps_to_kmh(e.max_deviation_not_excused_mps()),
-        tolerance_violations: violations.len(),
-        violations,
-        excused_s: e.excused_s(),
-        steps: c.steps,
-        rate_hz: info.rate_hz,
-        mode: info.mode.clone(),
-        bed: info.bed.clone(),
-        storage_soc_start: storage_first.map(|t| t.storage_soc),
-        storage_soc_end: storage_last.map(|t| t.storage_soc),
-        storage_energy_change_kwh: storage_first
-            .zip(storage_last)
-            .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
-        charge_balance: None,
-        pedal_activity: c.pedal_activity.clone(),
-        rejected_messages,
-        clamped_setpoints: 0,
-        limit_warnings: 0,
-        // Decided below.
-        completed: false,
-        valid: false,
-        invalid_reasons: Vec::new(),
-        wall_time_s,
-        real_time_factor: duration_s / wall_time_s.max(1e-9),
-        loop_stats: None,
-        fault: None,
-        estop: None,
-        warnings: Vec::new(),
-        stop_category: None,
-        run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
-        certification: true,
-        not_for_certification: None,
-        recording: None,
-    };
-    summary.judge(&summary.facts());
-    summary
 }

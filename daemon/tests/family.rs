@@ -41,7 +41,7 @@ fn num(v: &Value, key: &str) -> f64 {
 /// The samples of the recording within `margin_s` of a shifting sample: counted here by a
 /// nearest-neighbour search over the shift times, independently of `ptbd_core::comparison`.
 fn samples_near_shifts(recording: &Path, margin_s: f64) -> u64 {
-    let rec = ptbd::record::report::read(&std::fs::read(recording).unwrap()).unwrap();
+    let rec = ptbd_record::reader::read(&std::fs::read(recording).unwrap()).unwrap();
     let shifts: Vec<f64> = rec
         .telemetry
         .iter()

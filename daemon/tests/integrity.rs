@@ -123,7 +123,7 @@ fn a_run_verifies_and_each_tampering_is_caught() {
     let config = manifest["config"].as_str().unwrap();
     assert_eq!(
         manifest["config_sha256"],
-        ptbd::integrity::sha256_hex(config.as_bytes())
+        ptbd_record::sha256_hex(config.as_bytes())
     );
     assert!(
         config.contains("signing_key"),
@@ -131,7 +131,7 @@ fn a_run_verifies_and_each_tampering_is_caught() {
     );
     // The recording's metadata holds the same hashes.
     let rec =
-        ptbd::record::report::read(&std::fs::read(run.join("recording.mcap")).unwrap()).unwrap();
+        ptbd_record::reader::read(&std::fs::read(run.join("recording.mcap")).unwrap()).unwrap();
     assert_eq!(
         rec.meta.config_sha256.as_deref(),
         manifest["config_sha256"].as_str()

@@ -8,10 +8,10 @@ mod common;
 use common::{json, ptbd, ptbd_ok, scratch};
 use ptbd::link::inproc::InProcess;
 use ptbd::rated_power::{self, Progress};
-use ptbd::runner::RunInfo;
 use ptbd_config::run::RunConfig;
 use ptbd_core::rated_power::TABLE_7_1;
 use ptbd_core::vehicle::GenericVehicle;
+use ptbd_record::RunInfo;
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 

@@ -16,7 +16,7 @@ use bed_sim::realtime::RealtimeOptions as BedOptions;
 use common::{json, ptbd, scratch};
 use ptb_protocol::RunPhase;
 use ptb_zenoh::ZenohConfig;
-use ptbd::record::report;
+use ptbd_record::reader;
 
 const HYBRID: &str = include_str!("../../configs/bed-sim/parallel-hybrid.toml");
 
@@ -173,7 +173,7 @@ fn a_panic_of_the_loop_still_sends_the_controlled_stop() {
     );
     assert!(bed.safe_stops >= 1, "the bed obeyed them: {bed:?}");
     // The recording was finalised and holds the steps before the panic.
-    let rec = report::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();
+    let rec = reader::read(&std::fs::read(out.join("recording.mcap")).unwrap()).unwrap();
     assert_eq!(rec.steps.len(), 12_000);
     // The summary is written from the recording: the 12 s driven, invalid, and why.
     let summary = json(&out.join("summary.json"));
@@ -213,7 +213,7 @@ fn sigterm_ramps_down_finalises_the_recording_and_writes_the_summary() {
 
     // The recording is finalised: readable as it is, with the stop in its states.
     let recording = out.join("recording.mcap");
-    let rec = report::read(&std::fs::read(&recording).unwrap()).unwrap();
+    let rec = reader::read(&std::fs::read(&recording).unwrap()).unwrap();
     assert_eq!(rec.steps.len() as u64, steps);
     assert!(rec.states.iter().any(|s| s.phase == RunPhase::Stopping));
     assert_eq!(rec.states.last().unwrap().phase, RunPhase::Stopped);
@@ -374,10 +374,10 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
 
 /// `ptbd recover` of `out/recording.mcap` into `out/recovered.mcap`: the parts it skipped and
 /// the recording recovered, whose steps are asserted to be 0, 1, 2, … .
-fn recovered(out: &std::path::Path) -> (Vec<String>, report::Recording) {
+fn recovered(out: &std::path::Path) -> (Vec<String>, reader::Recording) {
     let fixed = out.join("recovered.mcap");
     let (skipped, _) = common::recover(&out.join("recording.mcap"), &fixed);
-    let rec = report::read(&std::fs::read(&fixed).unwrap()).unwrap();
+    let rec = reader::read(&std::fs::read(&fixed).unwrap()).unwrap();
     assert!(rec
         .steps
         .iter()

@@ -277,7 +277,7 @@ fn recover_skips_damaged_chunks_and_keeps_the_rest() {
     assert_eq!(sequences(&fixed), survivors);
 
     // The report of the copy: the steps of the two chunks missing, and marked recovered.
-    let rec = ptbd::record::report::read(&std::fs::read(&fixed).unwrap()).unwrap();
+    let rec = ptbd_record::reader::read(&std::fs::read(&fixed).unwrap()).unwrap();
     let steps: Vec<u64> = rec.steps.iter().map(|r| r.step).collect();
     let first_gap = steps.windows(2).position(|w| w[1] != w[0] + 1).unwrap();
     let report = report_of(&fixed, &out);

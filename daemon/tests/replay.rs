@@ -8,8 +8,8 @@ mod common;
 use std::process::Output;
 
 use common::{json, ptbd, scratch};
-use ptbd::record::report;
-use ptbd::record::{Event, Recorder};
+use ptbd_record::reader;
+use ptbd_record::{Event, Recorder};
 
 /// 80 s: launch, accelerate through the gears to 60 km/h uphill, cruise, brake to a stop.
 const SCHEDULE: &str =
@@ -45,7 +45,7 @@ fn a_recording_replays_identically_and_an_altered_torque_is_found_at_its_step() 
     assert_eq!(verdict["steps"], 8000);
 
     // The same recording with the measured torque of step 4321 changed by 50 N·m.
-    let mut rec = report::read(&std::fs::read(&recording).unwrap()).unwrap();
+    let mut rec = reader::read(&std::fs::read(&recording).unwrap()).unwrap();
     rec.steps[4321].shaft_torque_nm += 50.0;
     let altered = out.join("altered.mcap");
     let recorder = Recorder::start(&altered, rec.meta.clone(), rec.schedule.clone());

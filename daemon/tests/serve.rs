@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use common::{bed_sim_binary, json, ptbd, scratch, spawn_serve, Proc};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
-use ptbd::record::report;
+use ptbd_record::reader;
 use serde_json::Value;
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
@@ -148,7 +148,7 @@ fn test_config(dir: &Path, name: &str, schedule: &str, rate_hz: f64) -> PathBuf 
 
 /// The service's transitions recorded in a run's recording, as `(from, to, cause)`.
 fn transitions(run_dir: &Path) -> Vec<(String, String, String)> {
-    let rec = report::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
+    let rec = reader::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
     rec.transitions
         .into_iter()
         .map(|t| (t.from, t.to, t.cause))

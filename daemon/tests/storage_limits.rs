@@ -68,7 +68,7 @@ fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
     // A warning first, recorded with its time, then the alarm; the run is incomplete and invalid.
     assert!(summary["limit_warnings"].as_u64().unwrap() >= 1);
     let bytes = std::fs::read(out.join("recording.mcap")).unwrap();
-    let rec = ptbd::record::report::read(&bytes).unwrap();
+    let rec = ptbd_record::reader::read(&bytes).unwrap();
     let warning = rec
         .warnings
         .iter()

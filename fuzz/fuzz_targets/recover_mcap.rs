@@ -1,11 +1,11 @@
-//! `ptbd recover` on a damaged recording: the bytes as the input file, `record::recover` into
+//! `ptbd recover` on a damaged recording: the bytes as the input file, `ptbd_record::recover` into
 //! a second file. Whatever the input, a recovery that succeeds writes a complete MCAP file: it
 //! reads to its end with every check on (end magic included), and recovering it again gives
 //! the same messages.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use ptbd::record::recover;
+use ptbd_record::recover;
 
 /// The messages of a complete MCAP file (topic, log time, data), read with every check on.
 fn messages(bytes: &[u8]) -> Vec<(String, u64, Vec<u8>)> {

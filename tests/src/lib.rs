@@ -10,7 +10,6 @@ pub mod pair;
 pub mod runs;
 
 use bed_sim::{Bed, BedConfig};
-use ptbd::record::RunMeta;
 use ptbd_config::catalog::{self, Purpose};
 use ptbd_core::chassis::Drivetrain;
 use ptbd_core::controller::Controller;
@@ -18,6 +17,7 @@ use ptbd_core::driver::DriverConfig;
 use ptbd_core::evaluation::Tolerance;
 use ptbd_core::schedule::Schedule;
 use ptbd_core::vehicle::GenericVehicle;
+use ptbd_record::RunMeta;
 
 /// The shipped conventional bed.
 pub const CONVENTIONAL: &str = include_str!("../../configs/bed-sim/conventional.toml");
@@ -82,8 +82,8 @@ pub fn run_lockstep(
     link: &mut dyn ptbd::link::BedLink,
     mode: &str,
     bed: &str,
-) -> ptbd::summary::Summary {
-    let info = ptbd::runner::RunInfo {
+) -> ptbd_report::summary::Summary {
+    let info = ptbd_record::RunInfo {
         mode: mode.into(),
         bed: bed.into(),
         rate_hz: 1.0 / controller.dt_s(),

@@ -5,10 +5,11 @@ use std::sync::{Arc, Mutex};
 
 use ptb_protocol::DynoMeasurement;
 use ptbd::link::BedLink;
-use ptbd::runner::{self, RunError, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::runner::{self, RunError};
 use ptbd_core::controller::Controller;
 use ptbd_core::realtime::RealtimeOptions;
+use ptbd_record::RunInfo;
+use ptbd_report::summary::Summary;
 use zenoh::pubsub::Subscriber;
 use zenoh::Session;
 

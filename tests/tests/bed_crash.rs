@@ -14,9 +14,9 @@ use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::LinkError;
 use ptbd::runner::RunError;
-use ptbd::summary::Summary;
 use ptbd_integration::runs::{realtime_run, virtual_run};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL};
+use ptbd_report::summary::Summary;
 use zenoh::Session;
 
 /// The `bed-sim` binary beside this test's (`cargo test --workspace` builds it).

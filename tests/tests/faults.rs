@@ -15,9 +15,9 @@ use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::LinkError;
 use ptbd::runner::RunError;
-use ptbd::summary::Summary;
 use ptbd_integration::runs::{virtual_run, Wire};
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL};
+use ptbd_report::summary::Summary;
 use zenoh::Session;
 
 /// What a lock-step run with faults did.

@@ -11,10 +11,10 @@ use std::time::Duration;
 use bed_sim::realtime::RealtimeOptions as BedOptions;
 use ptb_protocol::DynoMeasurement;
 use ptb_zenoh::ZenohConfig;
-use ptbd::summary::Summary;
 use ptbd_core::schedule::Schedule;
 use ptbd_integration::runs::{realtime_run, Wire};
 use ptbd_integration::{bed_config, controller, CONVENTIONAL};
+use ptbd_report::summary::Summary;
 
 /// One real-time test at a time: they measure the machine.
 static SERIAL: Mutex<()> = Mutex::new(());

@@ -18,11 +18,12 @@ use ptb_protocol::{
 };
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
-use ptbd::record::{Event, RecordSink, Recorder, StepRow, Transition};
-use ptbd::runner::{self, RunInfo};
+use ptbd::runner;
 use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::TickTiming;
 use ptbd_integration::{bed_config, controller as cwtvc_controller, cwtvc, run_meta, HYBRID};
+use ptbd_record::RunInfo;
+use ptbd_record::{Event, RecordSink, Recorder, StepRow, Transition};
 use serde_json::Value;
 
 const BED: &str = "fox";

@@ -8,9 +8,9 @@ use bed_sim::realtime::RealtimeOptions as BedOptions;
 use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::{claim_bed, LinkError};
-use ptbd::runner::RunInfo;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{bed_config, controller, cwtvc, HYBRID};
+use ptbd_record::RunInfo;
 
 #[test]
 fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {

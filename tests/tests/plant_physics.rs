@@ -4,10 +4,11 @@
 
 use bed_sim::config::Physics;
 use ptbd::link::inproc::InProcess;
-use ptbd::runner::{self, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::runner;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{bed_config, controller, cwtvc, rated_power_kw, CONVENTIONAL, HYBRID};
+use ptbd_record::RunInfo;
+use ptbd_report::summary::Summary;
 
 /// Largest relative difference accepted (issue #14: 0.1 %).
 const TOLERANCE: f64 = 1e-3;

@@ -13,12 +13,12 @@ use bed_sim::Bed;
 use ptb_protocol::{DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
 use ptbd::link::inproc::InProcess;
 use ptbd::link::{BedLink, LinkError};
-use ptbd::summary::Summary;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{
     bed_config, controller, cwtvc, rated_power_kw, run_lockstep, CONVENTIONAL, HYBRID, HYBRID_BUS,
     HYBRID_TRUCK, SERIAL_BUS,
 };
+use ptbd_report::summary::Summary;
 
 /// The in-process bed with the integrals of its telemetry over the run.
 struct Metered {

@@ -10,13 +10,14 @@ use std::time::Duration;
 
 use bed_sim::realtime::RealtimeOptions as BedOptions;
 use ptb_zenoh::ZenohConfig;
-use ptbd::record::report::{self, Recording};
-use ptbd::record::Recorder;
-use ptbd::replay::{replay, Verdict};
-use ptbd::runner::RunInfo;
-use ptbd::summary::Summary;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{bed_config, controller, cwtvc, run_meta, HYBRID};
+use ptbd_record::reader::{self, Recording};
+use ptbd_record::Recorder;
+use ptbd_record::RunInfo;
+use ptbd_report::replay::{replay, Verdict};
+use ptbd_report::report;
+use ptbd_report::summary::Summary;
 
 /// One real-time test at a time: they measure the machine.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -80,7 +81,7 @@ fn run(duration_s: f64, bed_lifetime: Option<Duration>) -> (Summary, Recording, 
     let (records, dropped) = recorder.finish().unwrap();
     assert_eq!(dropped, 0, "the recorder keeps up at 1 kHz");
     assert!(records >= summary.steps);
-    let recording = report::read(&std::fs::read(&path).unwrap()).unwrap();
+    let recording = reader::read(&std::fs::read(&path).unwrap()).unwrap();
     let report = report::summarize(&recording);
     let _ = std::fs::remove_file(&path);
     drop(bed);
@@ -117,8 +118,8 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
         .iter()
         .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
     assert!(recording.fault.is_none());
-    let html = ptbd::record::html::report_html(&recording, &report::report(&recording, None, 1.0))
-        .unwrap();
+    let html =
+        ptbd_report::html::report_html(&recording, &report::report(&recording, None, 1.0)).unwrap();
     assert!(html.contains("Loop period jitter") && html.contains("Round trip set-point"));
     // Exports carry the timing topic too: one CSV row per tick, and an MDF4 group.
     let dir = std::env::temp_dir().join(format!("ptbd-rt-export-{}", std::process::id()));
@@ -129,7 +130,7 @@ fn twenty_seconds_in_real_time_hold_the_tolerance() {
     assert!(
         timing.starts_with("tick,time_ns,jitter_ns,compute_ns,measurement_age_ns,rtt_ns,missed")
     );
-    ptbd::record::mdf4::export(&recording, &dir).unwrap();
+    ptbd_report::mdf4::export(&recording, &dir).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     assert!((report.system_work_kwh - s.system_work_kwh).abs() <= 1e-6 * s.system_work_kwh);
     assert_eq!(report.tolerance_violations, s.tolerance_violations);

@@ -5,14 +5,15 @@
 
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd::record::{report, Recorder};
-use ptbd::replay::{replay, Verdict};
-use ptbd::runner::{self, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::runner;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{
     bed_config, controller, cwtvc, rated_power_kw, run_meta, CONVENTIONAL, HYBRID,
 };
+use ptbd_record::RunInfo;
+use ptbd_record::{reader, Recorder};
+use ptbd_report::replay::{replay, Verdict};
+use ptbd_report::summary::Summary;
 
 /// Runs the C-WTVC (up to `until_s`) at 100 Hz against a lock-step bed-sim on its own session;
 /// records it to `record` if given.
@@ -103,7 +104,7 @@ fn hybrid_bed_over_zenoh_is_a_valid_test_and_its_recording_replays_identically()
         s.storage_energy_change_kwh.is_some(),
         "hybrid reports its storage"
     );
-    let recording = report::read(&std::fs::read(&path).unwrap()).unwrap();
+    let recording = reader::read(&std::fs::read(&path).unwrap()).unwrap();
     let _ = std::fs::remove_file(&path);
     assert_eq!(
         replay(&recording),

@@ -19,11 +19,11 @@ use bed_sim::realtime::{Publish, RealtimeOptions as BedOptions};
 use bed_sim_node::realtime::RealtimeStats;
 use ptb_protocol::Qos;
 use ptb_zenoh::ZenohConfig;
-use ptbd::record::{ChunkPolicy, Finished, Recorder, RunMeta};
-use ptbd::runner::RunInfo;
-use ptbd::summary::{RecordingInfo, Summary};
 use ptbd_core::realtime::stats::{LatencyHistogram, Percentiles};
 use ptbd_core::realtime::RealtimeOptions;
+use ptbd_record::RunInfo;
+use ptbd_record::{ChunkPolicy, Finished, Recorder, RunMeta};
+use ptbd_report::summary::{RecordingInfo, Summary};
 use ptbd_rt::{monotonic_ns, setup_current_thread, PeriodTimer};
 use zenoh::Wait;
 
@@ -527,7 +527,7 @@ pub fn run(args: &Args) -> Result<()> {
 }
 
 /// Writes `out/summary.json` and prints the summary.
-fn write_summary(summary: &ptbd::summary::Summary, out: &std::path::Path) -> Result<()> {
+fn write_summary(summary: &ptbd_report::summary::Summary, out: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let path = out.join(ptbd::cycle::SUMMARY);

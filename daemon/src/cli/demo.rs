@@ -7,9 +7,9 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Result};
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd::record::RunMeta;
-use ptbd::runner::RunInfo;
 use ptbd_config::run::{BedConfig, LoopConfig, RunConfig};
+use ptbd_record::RunInfo;
+use ptbd_record::RunMeta;
 
 /// The embedded simulated bed.
 const BED_CONFIG: &str = include_str!("../../../configs/bed-sim/parallel-hybrid.toml");

@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{anyhow, Context, Result};
-use ptbd::record::family::{family, write, Input};
 use ptbd_core::family::FamilyConfig;
+use ptbd_report::family::{family, write, Input};
 
 /// Arguments of `ptbd family` (writes family.json and family.html).
 #[derive(clap::Args)]

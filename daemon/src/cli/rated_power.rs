@@ -7,8 +7,9 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Context, Result};
 use ptbd::link::BedLink;
 use ptbd::rated_power::{self, Progress};
-use ptbd::runner::{self, RunInfo};
+use ptbd::runner;
 use ptbd_config::run::RunConfig;
+use ptbd_record::RunInfo;
 
 use super::run::BedMode;
 
@@ -105,7 +106,7 @@ fn execute(config: &RunConfig, args: &Args, link: &mut dyn BedLink, info: &RunIn
         ),
     }
     })?;
-    rated_power::write(&outcome, config, info, &args.out).map_err(|e| anyhow!(e))?;
+    ptbd_report::rated_power::write(&outcome, config, info, &args.out).map_err(|e| anyhow!(e))?;
     super::seal(
         &args.out,
         &ptbd::integrity::Run {

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use ptbd::replay::{replay, Verdict};
+use ptbd_report::replay::{replay, Verdict};
 
 /// Arguments of `ptbd replay`.
 #[derive(clap::Args)]
@@ -46,7 +46,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if let Some(out) = &args.out {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let path = out.join("replay.json");
-        ptbd::summary::write_atomic(&path, &(serde_json::to_string_pretty(&json)? + "\n"))
+        ptbd_report::summary::write_atomic(&path, &(serde_json::to_string_pretty(&json)? + "\n"))
             .map_err(anyhow::Error::msg)?;
     }
     Ok(code)

@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{anyhow, bail, Context, Result};
-use ptbd::record::{self, report};
+use ptbd_record::reader;
+use ptbd_report::report;
 
 /// Arguments of `ptbd report` (writes report.json and a self-contained report.html).
 #[derive(clap::Args)]
@@ -60,7 +61,9 @@ pub fn export(args: &ExportArgs) -> Result<()> {
     let recording = read_recording(&args.recording)?;
     let files = match args.format {
         Format::Csv => report::export_csv(&recording, &args.out).map_err(|e| anyhow!(e))?,
-        Format::Mdf4 => vec![record::mdf4::export(&recording, &args.out).map_err(|e| anyhow!(e))?],
+        Format::Mdf4 => {
+            vec![ptbd_report::mdf4::export(&recording, &args.out).map_err(|e| anyhow!(e))?]
+        }
     };
     for f in files {
         println!("wrote {}", f.display());
@@ -69,9 +72,9 @@ pub fn export(args: &ExportArgs) -> Result<()> {
 }
 
 /// Reads and decodes a recording; the error names the file.
-pub fn read_recording(path: &std::path::Path) -> Result<report::Recording> {
+pub fn read_recording(path: &std::path::Path) -> Result<reader::Recording> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    report::read(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))
+    reader::read(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
 /// Runs `ptbd report`.
@@ -108,7 +111,7 @@ pub fn run(args: &Args) -> Result<()> {
 
 /// Runs `ptbd recover`: each part skipped on stderr, what was recovered on stdout.
 pub fn recover(args: &RecoverArgs) -> Result<()> {
-    let recovery = record::recover(&args.recording, &args.out).map_err(|e| anyhow!(e))?;
+    let recovery = ptbd_record::recover(&args.recording, &args.out).map_err(|e| anyhow!(e))?;
     for skipped in &recovery.skipped {
         eprintln!("skipped {skipped}");
     }

@@ -11,14 +11,15 @@ use ptbd::integrity::Run;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::BedLink;
 use ptbd::procedure::{self, TestBed, TestOptions};
-use ptbd::record::RunMeta;
-use ptbd::runner::{self, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::runner;
 use ptbd_config::run::{Built, Procedure, RunConfig};
 use ptbd_core::controller::Controller;
 use ptbd_core::driver::{Driver, ReplayDriver};
 use ptbd_core::outcome::{self, Plan};
 use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
+use ptbd_record::RunInfo;
+use ptbd_record::RunMeta;
+use ptbd_report::summary::Summary;
 
 /// How the bed is reached.
 #[derive(Clone, Copy, ValueEnum)]

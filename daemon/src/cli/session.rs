@@ -6,11 +6,12 @@ use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use ptbd::cycle::{self, CycleEnd, Judge};
 use ptbd::link::BedLink;
-use ptbd::record::RunMeta;
-use ptbd::runner::{self, RunInfo};
-use ptbd::summary::Summary;
+use ptbd::runner;
 use ptbd_core::controller::Controller;
 use ptbd_core::realtime::RealtimeOptions;
+use ptbd_record::RunInfo;
+use ptbd_record::RunMeta;
+use ptbd_report::summary::Summary;
 
 /// Runs to the end with a progress bar on stderr, records the run to `out/recording.mcap`,
 /// writes `out/summary.json` (and with `report` the report), prints the summary.

@@ -29,11 +29,11 @@ pub const SIGNATURE: &str = "manifest.sig";
 pub const RUN_FILES: [&str; 7] = [
     crate::cycle::RECORDING,
     crate::cycle::SUMMARY,
-    crate::record::report::REPORT_JSON,
-    crate::record::report::REPORT_HTML,
+    ptbd_report::report::REPORT_JSON,
+    ptbd_report::report::REPORT_HTML,
     crate::procedure::RESULT_FILE,
-    crate::rated_power::RESULT_JSON,
-    crate::rated_power::RESULT_HTML,
+    ptbd_report::rated_power::RESULT_JSON,
+    ptbd_report::rated_power::RESULT_HTML,
 ];
 
 /// The software that produced a result.
@@ -88,7 +88,7 @@ pub struct Manifest {
     pub config: String,
     /// SHA-256 of `config`.
     pub config_sha256: String,
-    /// SHA-256 of the schedule as recorded (`schedule.csv`, [`crate::record::schedule_sha256`]);
+    /// SHA-256 of the schedule as recorded (`schedule.csv`, [`ptbd_record::schedule_sha256`]);
     /// none for the rated-power procedure, whose tests have no schedule.
     pub schedule_sha256: Option<String>,
     /// Every file the run wrote, in order of path.
@@ -106,11 +106,6 @@ pub struct Run<'a> {
     pub run_id: u64,
     /// The schedule driven (none: the rated-power procedure).
     pub schedule: Option<&'a ptbd_core::schedule::Schedule>,
-}
-
-/// SHA-256 of `bytes`, lowercase hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
 }
 
 /// SHA-256 (lowercase hex) and size of the file at `path`, read in blocks.
@@ -200,9 +195,9 @@ impl Manifest {
             host: host_name(),
             bed: run.bed.to_owned(),
             run_id: run.run_id.to_string(),
-            config_sha256: sha256_hex(config.as_bytes()),
+            config_sha256: ptbd_record::sha256_hex(config.as_bytes()),
             config,
-            schedule_sha256: run.schedule.map(crate::record::schedule_sha256),
+            schedule_sha256: run.schedule.map(ptbd_record::schedule_sha256),
             files,
         })
     }
@@ -220,9 +215,12 @@ pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf
     let signature = dir.join(SIGNATURE);
     // An old signature never stands beside a new manifest.
     let _ = std::fs::remove_file(&signature);
-    crate::summary::write_atomic(&path, &text)?;
+    ptbd_report::summary::write_atomic(&path, &text)?;
     if let Some(key) = key {
-        crate::summary::write_atomic(&signature, &(signing::sign(&key, text.as_bytes()) + "\n"))?;
+        ptbd_report::summary::write_atomic(
+            &signature,
+            &(signing::sign(&key, text.as_bytes()) + "\n"),
+        )?;
     }
     Ok(path)
 }

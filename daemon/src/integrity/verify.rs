@@ -9,9 +9,10 @@ use std::path::{Path, PathBuf};
 use ed25519_dalek::VerifyingKey;
 use serde_json::Value;
 
-use super::{hash_file, is_inside, sha256_hex, signing, Manifest, MANIFEST, SIGNATURE};
+use super::{hash_file, is_inside, signing, Manifest, MANIFEST, SIGNATURE};
 use crate::cycle::{RECORDING, SUMMARY};
-use crate::record::report;
+use ptbd_record::sha256_hex;
+use ptbd_report::report;
 
 /// Why a directory did not verify.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -139,8 +140,8 @@ fn check_file(dir: &Path, path: &str, size_bytes: u64, sha256: &str) -> Result<(
 fn check_recording(dir: &Path, path: &str, manifest: &Manifest) -> Result<(), Failure> {
     let file = dir.join(path);
     let bytes = std::fs::read(&file).or_else(|e| mismatch(format!("{path}: {e}")))?;
-    let rec =
-        report::read(&bytes).or_else(|e| mismatch(format!("{path}: not a recording: {e}")))?;
+    let rec = ptbd_record::reader::read(&bytes)
+        .or_else(|e| mismatch(format!("{path}: not a recording: {e}")))?;
     if rec.meta.config_sha256.as_deref() != Some(manifest.config_sha256.as_str()) {
         return mismatch(format!(
             "{path}: its configuration's SHA-256 {} is not the manifest's {}",

@@ -41,13 +41,14 @@ use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
 use crate::rated_power;
-use crate::record::{Event, RecordSink, Recorder, RunMeta, Transition};
-use crate::runner::{self, new_run_id, RunInfo};
+use crate::runner::{self, new_run_id};
 use crate::stop::StopFlags;
-use crate::summary::Summary;
 use ptbd_config::input_file::Confinement;
 use ptbd_config::run::{Built, Procedure, RunConfig};
 use ptbd_config::serve::{ServeClock, ServeConfig};
+use ptbd_record::RunInfo;
+use ptbd_record::{Event, RecordSink, Recorder, RunMeta, Tap, Transition};
+use ptbd_report::summary::Summary;
 
 /// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
 /// 1 kHz tick with telemetry at 100 Hz; twice that, for margin).
@@ -169,6 +170,19 @@ impl RunShared {
         }
         if let Some(sink) = self.recording.lock().ok().as_ref().and_then(|s| s.as_ref()) {
             sink.send(event);
+        }
+    }
+}
+
+/// The service's own view of its run: each fault, warning and daemon state the loop records
+/// (the service hears its run from the run itself, never through its own broadcasts); a full
+/// queue drops it here (it is recorded anyway), the loop never waits.
+struct RunEvents(SyncSender<Event>);
+
+impl Tap for RunEvents {
+    fn offer(&self, event: &Event) {
+        if matches!(event, Event::Warning(_) | Event::Fault(_) | Event::State(_)) {
+            let _ = self.0.try_send(event.clone());
         }
     }
 }
@@ -1205,7 +1219,7 @@ impl RunJob {
         let write_error = procedure
             .as_ref()
             .ok()
-            .and_then(|o| rated_power::write(o, &config, &self.info, &self.dir).err());
+            .and_then(|o| ptbd_report::rated_power::write(o, &config, &self.info, &self.dir).err());
         let mut facts = ProcedureFacts {
             error: procedure.as_ref().err().cloned(),
             stop_requested: self.stop.any(),
@@ -1235,7 +1249,7 @@ impl RunJob {
         if let Some(kw) = determined {
             tracing::info!(run_id = self.info.run_id, "rated power {kw:.2} kW");
         }
-        let summary = rated_power::ProcedureSummary {
+        let summary = ptbd_report::rated_power::ProcedureSummary {
             procedure: "rated_power".into(),
             run_id: self.info.run_id.to_string(),
             declared_kw,
@@ -1245,7 +1259,7 @@ impl RunJob {
             valid: verdict.valid,
             invalid_reasons: verdict.invalid_reasons,
             recording: match finished {
-                Some(Ok((records, dropped))) => Some(crate::summary::RecordingInfo {
+                Some(Ok((records, dropped))) => Some(ptbd_report::summary::RecordingInfo {
                     path: self.dir.join(cycle::RECORDING).display().to_string(),
                     records,
                     dropped,
@@ -1352,8 +1366,11 @@ impl RunJob {
             |sink| {
                 // The loop's records are offered to the live view too (never waited for).
                 let sink = sink.map(|s| {
-                    s.with_live(self.shared.live.clone())
-                        .with_tap(Some(self.shared.events.clone()))
+                    let s = match self.shared.live.clone() {
+                        Some(live) => s.with_tap(Arc::new(live)),
+                        None => s,
+                    };
+                    s.with_tap(Arc::new(RunEvents(self.shared.events.clone())))
                 });
                 match self.clock {
                     ServeClock::Realtime => crate::realtime::run(
@@ -1389,7 +1406,7 @@ impl RunJob {
         &self,
         info: &RunInfo,
         options: &ptbd_core::realtime::RealtimeOptions,
-        sink: Option<crate::record::RecordSink>,
+        sink: Option<ptbd_record::RecordSink>,
     ) -> Result<Summary, runner::RunError> {
         let bed = &self.serve.bed;
         let timeout = Duration::from_millis(bed.timeout_ms);

@@ -71,7 +71,7 @@ impl LatencyHistogram {
 }
 
 /// The timing of one tick of the loop, as the loop measured it and the recording keeps it
-/// (schema `ptbd::Timing`, field order = `ptbd::record::TIMING_IDL`).
+/// (schema `ptbd::Timing`, field order = `ptbd_record::TIMING_IDL`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct TickTiming {
     /// Tick number from 0 (safe-stop ticks included).

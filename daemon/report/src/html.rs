@@ -5,9 +5,10 @@ use std::fmt::Write;
 
 use plotters::prelude::*;
 
-use super::report::{Recording, Report};
+use crate::report::Report;
 use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::units::{j_to_kwh, mps_to_kmh};
+use ptbd_record::reader::Recording;
 
 /// Points per plotted curve at most (the recording is thinned evenly for drawing only).
 const MAX_POINTS: usize = 4000;
@@ -160,7 +161,7 @@ fn loop_plots(rec: &Recording) -> Result<Vec<String>, String> {
 /// The report page for a recording and its recomputed summary.
 pub fn report_html(rec: &Recording, report: &Report) -> Result<String, String> {
     let summary = &report.summary;
-    let series = |f: fn(&super::StepRow) -> f64| {
+    let series = |f: fn(&ptbd_record::StepRow) -> f64| {
         thin(&rec.steps)
             .map(|r| (r.time_s, f(r)))
             .collect::<Vec<_>>()
@@ -407,9 +408,9 @@ pub(crate) fn escape(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::record::{RunMeta, StepRow};
     use ptbd_core::evaluation::Tolerance;
     use ptbd_core::schedule::Schedule;
+    use ptbd_record::{RunMeta, StepRow};
 
     /// A crafted recording: markup in its version, an absurd last time.
     fn crafted() -> Recording {
@@ -454,7 +455,7 @@ mod tests {
     #[test]
     fn a_crafted_recording_injects_no_markup_and_bounds_the_plots() {
         let rec = crafted();
-        let report = super::super::report::report(&rec, None, 1.0);
+        let report = crate::report::report(&rec, None, 1.0);
         // With the range unbounded this would build 10^18 points.
         let html = report_html(&rec, &report).unwrap();
         assert!(!html.contains("<script>"), "the version is escaped");

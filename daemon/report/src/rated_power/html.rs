@@ -7,7 +7,7 @@ use std::fmt::Write;
 use plotters::style::{RGBColor, BLACK, BLUE, RED};
 
 use super::{Outcome, RatedPowerFile};
-use crate::record::html::{escape, svg, Line};
+use crate::html::{escape, svg, Line};
 
 fn cell(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".into(), |v| format!("{v:.digits$}"))

@@ -1,4 +1,5 @@
-//! The results of a run as `summary.json` and as text for a person.
+//! The results of a run as `summary.json` and as text for a person, and how they are computed
+//! from a run's state ([`summarize_state`]: the live controller's, or a recording's).
 
 use std::fmt;
 
@@ -10,7 +11,10 @@ use ptbd_core::fault::Alert;
 use ptbd_core::outcome::{Facts, Verdict};
 use ptbd_core::realtime::stats::LoopSummary;
 use ptbd_core::realtime::{LoopEnd, MAX_WARNINGS};
+use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::sequence::ChargeBalance;
+use ptbd_core::units::{j_to_kwh, mps_to_kmh};
+use ptbd_record::RunInfo;
 
 /// Everything `summary.json` holds. `wall_time_s`, `real_time_factor` and `loop` depend on
 /// the machine; all others are deterministic for a lock-step or in-process run.
@@ -408,6 +412,100 @@ impl fmt::Display for Summary {
             )
         }
     }
+}
+
+/// What a summary is computed from: the live controller, or a recording replayed.
+pub struct RunState<'a> {
+    /// The schedule driven.
+    pub schedule: &'a ptbd_core::schedule::Schedule,
+    /// Rated power, kW.
+    pub rated_power_kw: f64,
+    /// The speed evaluation so far.
+    pub evaluation: &'a ptbd_core::evaluation::Evaluation,
+    /// The pedals' activity so far.
+    pub pedal_activity: &'a ptbd_core::driver::PedalActivity,
+    /// Steps done.
+    pub steps: u64,
+    /// Control step, s.
+    pub dt_s: f64,
+}
+
+/// The summary of a run state.
+pub fn summarize_state(
+    c: &RunState<'_>,
+    info: &RunInfo,
+    first: Option<ptb_protocol::PowertrainTelemetry>,
+    last: Option<ptb_protocol::PowertrainTelemetry>,
+    rejected_messages: u64,
+    wall_time_s: f64,
+) -> Summary {
+    let e = c.evaluation;
+    let s = c.schedule;
+    let fit = e.speed_regression();
+    // The reference over the part of the schedule driven (a real-time run may stop early).
+    let start_s = s.start_time_s().ceil() as usize;
+    let end_s =
+        (s.end_time_s().floor() as usize).min(start_s + (c.steps as f64 * c.dt_s).round() as usize);
+    let reference_j = ReferenceWhtc::embedded().positive_work_j(c.rated_power_kw, start_s, end_s);
+    let storage = |t: &Option<ptb_protocol::PowertrainTelemetry>| {
+        t.filter(|t| t.present & ptb_protocol::present::STORAGE != 0)
+    };
+    let (storage_first, storage_last) = (storage(&first), storage(&last));
+    let violations = e.violations();
+    let duration_s = c.steps as f64 * c.dt_s;
+    let mut summary = Summary {
+        schedule: s.name().to_owned(),
+        rated_power_kw: c.rated_power_kw,
+        duration_s,
+        schedule_duration_s: s.duration_s(),
+        interrupted_at_s: None,
+        system_work_kwh: j_to_kwh(e.system_work_j()),
+        wheel_hub_positive_work_kwh: j_to_kwh(e.wheel_hub_positive_j()),
+        wheel_hub_negative_work_kwh: j_to_kwh(e.wheel_hub_negative_j()),
+        reference_work_kwh: j_to_kwh(reference_j),
+        work_ratio: e.system_work_j() / reference_j,
+        speed_r2: fit.map_or(0.0, |f| f.r2),
+        speed_r2_not_excused: e.speed_regression_not_excused().map_or(0.0, |f| f.r2),
+        speed_r2_rule: SpeedR2Rule::of(e.tolerance()),
+        speed_slope: fit.map_or(0.0, |f| f.slope),
+        speed_intercept_kmh: fit.map_or(0.0, |f| mps_to_kmh(f.intercept)),
+        max_speed_deviation_kmh: mps_to_kmh(e.max_deviation_mps()),
+        max_speed_deviation_not_excused_kmh: mps_to_kmh(e.max_deviation_not_excused_mps()),
+        tolerance_violations: violations.len(),
+        violations,
+        excused_s: e.excused_s(),
+        steps: c.steps,
+        rate_hz: info.rate_hz,
+        mode: info.mode.clone(),
+        bed: info.bed.clone(),
+        storage_soc_start: storage_first.map(|t| t.storage_soc),
+        storage_soc_end: storage_last.map(|t| t.storage_soc),
+        storage_energy_change_kwh: storage_first
+            .zip(storage_last)
+            .map(|(a, b)| j_to_kwh(b.storage_energy_j - a.storage_energy_j)),
+        charge_balance: None,
+        pedal_activity: c.pedal_activity.clone(),
+        rejected_messages,
+        clamped_setpoints: 0,
+        limit_warnings: 0,
+        // Decided below.
+        completed: false,
+        valid: false,
+        invalid_reasons: Vec::new(),
+        wall_time_s,
+        real_time_factor: duration_s / wall_time_s.max(1e-9),
+        loop_stats: None,
+        fault: None,
+        estop: None,
+        warnings: Vec::new(),
+        stop_category: None,
+        run_id: (info.run_id != 0).then(|| info.run_id.to_string()),
+        certification: true,
+        not_for_certification: None,
+        recording: None,
+    };
+    summary.judge(&summary.facts());
+    summary
 }
 
 #[cfg(test)]

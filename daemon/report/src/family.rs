@@ -22,11 +22,12 @@ use plotters::prelude::*;
 use ptb_protocol::PowertrainTelemetry;
 use serde::Serialize;
 
-use super::report::{summarize, Recording};
+use crate::report::summarize;
 use crate::summary::write_atomic;
 use ptbd_core::comparison::component_work;
 use ptbd_core::family::{check, DutyCycle, FamilyConfig, FamilyResult, Point};
 use ptbd_core::units::j_to_kwh;
+use ptbd_record::reader::Recording;
 
 /// Points per series on the scatter plot at most (thinned evenly, for drawing only).
 const MAX_POINTS: usize = 5000;
@@ -279,7 +280,7 @@ fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, String
 
 /// The self-contained page: verdict, criteria, both runs, the scatter plot.
 fn page(report: &FamilyReport, points: &[Point]) -> Result<String, String> {
-    use super::html::escape;
+    use crate::html::escape;
     let r = &report.result;
     let limit = |v: Option<f64>| v.map_or("–".to_owned(), |v| format!("{v:.4}"));
     let mut html = String::new();

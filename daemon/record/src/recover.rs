@@ -9,7 +9,7 @@
 //! skipped is returned with its offset, size, reason and, when the message indexes following a
 //! chunk survived, the number of messages they list. The copy carries the metadata record
 //! [`RECOVERY_METADATA`] saying so, and a report of it is never VALID
-//! (`report::summarize`).
+//! (`ptbd_report::report::summarize`).
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;

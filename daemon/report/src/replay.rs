@@ -8,9 +8,9 @@
 use ptbd_core::controller::Controller;
 use ptbd_core::vehicle::GenericVehicle;
 
-use crate::record::mdf4::step_fields;
-use crate::record::report::Recording;
-use crate::record::StepRow;
+use crate::mdf4::step_fields;
+use ptbd_record::reader::Recording;
+use ptbd_record::StepRow;
 
 /// The first difference between the replay and the recording.
 #[derive(Debug, Clone, PartialEq)]

@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 use falcon_mdf::Mf4Writer;
 use ptb_protocol::PowertrainTelemetry;
 
-use super::report::Recording;
-use super::StepRow;
 use ptbd_core::realtime::stats::TickTiming;
+use ptbd_record::reader::Recording;
+use ptbd_record::StepRow;
 
 /// Name of the file [`export`] writes.
 const FILE_NAME: &str = "recording.mf4";
