@@ -1,6 +1,6 @@
 //! `rated_power.html`: the result table and, per test of the last iteration, the raw 100 Hz
 //! `P_sys_raw`, the 5 Hz means with their ±σ band (the spread the COV divides by the mean), and
-//! the candidate; drawn like the run report (`record::html`, plotters SVG, no scripts).
+//! the candidate; drawn like the run report (`crate::html`, plotters SVG, no scripts).
 
 use std::fmt::Write;
 
