@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 
+use crate::bed;
 use crate::catalog::{self, Purpose};
 use crate::integrity::IntegrityConfig;
 use crate::pretest::PretestConfig;
@@ -141,7 +142,7 @@ impl Default for BedConfig {
     fn default() -> Self {
         Self {
             id: "bed1".into(),
-            timeout_ms: 2000,
+            timeout_ms: bed::DEFAULT_TIMEOUT_MS,
             sim_config: "../bed-sim/parallel-hybrid.toml".into(),
             engine_max_torque_nm: None,
         }
@@ -292,14 +293,6 @@ impl RunConfig {
             DriverConfig::LookAhead(p) => p.validate(),
             DriverConfig::Pid(p) => p.validate(),
         };
-        let timeout = if (1..=60_000).contains(&self.bed.timeout_ms) {
-            Ok(())
-        } else {
-            Err(format!(
-                "bed.timeout_ms = {} must be in 1-60000",
-                self.bed.timeout_ms
-            ))
-        };
         let engine_max_torque = match self.bed.engine_max_torque_nm {
             Some(t) if !(t.is_finite() && t > 0.0) => Err(format!(
                 "bed.engine_max_torque_nm = {t} must be a positive torque, N·m"
@@ -319,8 +312,8 @@ impl RunConfig {
             self.drivetrain.validate(),
             self.tolerance.validate(),
             driver,
-            ptb_protocol::keys::validate_bed_id(&self.bed.id).map_err(|e| format!("bed.id: {e}")),
-            timeout,
+            bed::check_id(&self.bed.id),
+            bed::check_timeout_ms(self.bed.timeout_ms),
             engine_max_torque,
             realtime,
             self.zenoh.validate(),

@@ -9,6 +9,7 @@ use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
 use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
+use crate::bed;
 use crate::input_file::Confinement;
 use crate::integrity::IntegrityConfig;
 use crate::run::{ConfigError, RunConfig};
@@ -25,7 +26,7 @@ pub struct ServeBed {
 }
 
 fn default_timeout_ms() -> u64 {
-    2000
+    bed::DEFAULT_TIMEOUT_MS
 }
 
 /// Which clock drives the service's runs.
@@ -280,14 +281,11 @@ impl ServeConfig {
     /// Every rule the configuration breaks.
     pub fn errors(&self) -> Vec<String> {
         let mut errors = Vec::new();
-        if let Err(e) = ptb_protocol::keys::validate_bed_id(&self.bed.id) {
-            errors.push(format!("bed.id: {e}"));
-        }
-        if !(1..=60_000).contains(&self.bed.timeout_ms) {
-            errors.push(format!(
-                "bed.timeout_ms = {} must be in 1-60000",
-                self.bed.timeout_ms
-            ));
+        for rule in [
+            bed::check_id(&self.bed.id),
+            bed::check_timeout_ms(self.bed.timeout_ms),
+        ] {
+            errors.extend(rule.err());
         }
         if let Err(e) = self.zenoh.validate() {
             errors.push(e);
