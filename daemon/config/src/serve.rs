@@ -374,9 +374,53 @@ impl ServeConfig {
     }
 }
 
+/// The fields of a loaded test the service replaces with its own (`section`, `field`; `None`:
+/// the whole section): its bed, its Zenoh session, its real-time loop, its signing key. Each
+/// names a field of [`RunConfig`] (tested).
+pub const IGNORED_TEST_FIELDS: [(&str, Option<&str>); 6] = [
+    ("bed", Some("id")),
+    ("bed", Some("sim_config")),
+    ("bed", Some("timeout_ms")),
+    ("zenoh", None),
+    ("realtime", None),
+    ("integrity", None),
+];
+
+/// The fields of `text` (a test's TOML) that the service ignores ([`IGNORED_TEST_FIELDS`]), as
+/// `section.field`.
+pub fn ignored_test_fields(text: &str) -> Vec<String> {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Vec::new();
+    };
+    IGNORED_TEST_FIELDS
+        .iter()
+        .filter(|(section, field)| match (table.get(*section), field) {
+            (Some(toml::Value::Table(t)), Some(f)) => t.contains_key(*f),
+            (Some(_), None) => true,
+            _ => false,
+        })
+        .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_ignored_test_fields_are_fields_of_a_test_configuration() {
+        let mut test = RunConfig::new(200.0);
+        test.integrity.signing_key = Some("key.pem".into());
+        let text = test.to_toml();
+        let mut all: Vec<String> = IGNORED_TEST_FIELDS
+            .iter()
+            .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
+            .collect();
+        let mut found = ignored_test_fields(&text);
+        all.sort();
+        found.sort();
+        assert_eq!(found, all, "{text}");
+    }
 
     #[test]
     fn the_shipped_service_configs_are_valid() {

@@ -194,16 +194,6 @@ struct ActiveRun {
     thread: JoinHandle<RunOutcome>,
 }
 
-/// Which fields of a loaded test file the service replaces with its own.
-const IGNORED: [(&str, Option<&str>); 6] = [
-    ("bed", Some("id")),
-    ("bed", Some("sim_config")),
-    ("bed", Some("timeout_ms")),
-    ("zenoh", None),
-    ("realtime", None),
-    ("integrity", None),
-];
-
 /// Confines the files a loaded test names (its schedule, its rated-power result; relative ones
 /// resolved against `base`) to `files`: each is replaced by its canonical path, which is what
 /// the build and the pre-test checks then read ([`ptbd_config::input_file::read_regular`]: regular
@@ -221,22 +211,6 @@ fn confine_files(
         *result = files.confine(result, base, "pretest.rated_power_result")?;
     }
     Ok(())
-}
-
-/// The fields of `text` (TOML) that the service ignores, as `section.field`.
-fn ignored_fields(text: &str) -> Vec<String> {
-    let Ok(table) = text.parse::<toml::Table>() else {
-        return Vec::new();
-    };
-    IGNORED
-        .iter()
-        .filter(|(section, field)| match (table.get(*section), field) {
-            (Some(toml::Value::Table(t)), Some(f)) => t.contains_key(*f),
-            (Some(_), None) => true,
-            _ => false,
-        })
-        .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
-        .collect()
 }
 
 /// Free space of the file system holding `dir`, bytes.
@@ -671,7 +645,7 @@ impl Service {
             balance_soc: false,
         })
         .map_err(|r| format!("{source}: {r}"))?;
-        let ignored = ignored_fields(&text);
+        let ignored = ptbd_config::serve::ignored_test_fields(&text);
         let from = self.machine.state();
         self.machine.apply(Command::Load)?;
         self.run_id = new_run_id();
