@@ -10,9 +10,10 @@ use std::path::Path;
 use ptbd_core::outcome::{self, End, Facts};
 use ptbd_core::schedule::Schedule;
 
-use crate::record::{report, RecordSink, Recorder, RunMeta};
 use crate::runner::RunError;
-use crate::summary::{RecordingInfo, Summary};
+use ptbd_record::{RecordSink, Recorder, RunMeta};
+use ptbd_report::report;
+use ptbd_report::summary::{RecordingInfo, Summary};
 
 /// The recording's file in a cycle's directory.
 pub const RECORDING: &str = "recording.mcap";
@@ -31,7 +32,7 @@ pub struct Judge {
 
 impl Judge {
     /// The judgement a configuration asks for, before any pre-test check.
-    pub fn of(config: &crate::config::RunConfig) -> Self {
+    pub fn of(config: &ptbd_config::run::RunConfig) -> Self {
         Self {
             max_energy_ratio: config.charge_balance.max_energy_ratio,
             not_for_certification: outcome::not_for_certification(config.certification, &[]),
@@ -155,5 +156,5 @@ pub fn run_cycle(
 /// Writes `value` as pretty JSON to `path`, atomically.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    crate::summary::write_atomic(path, &text)
+    ptbd_report::summary::write_atomic(path, &text)
 }

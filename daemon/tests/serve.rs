@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use common::{bed_sim_binary, json, listening, ptbd, scratch, serve_command, Proc};
 use ptb_protocol::{DaemonState, RunPhase};
 use ptb_zenoh::ZenohConfig;
-use ptbd::record::report;
+use ptbd_record::reader;
 use serde_json::Value;
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
@@ -155,7 +155,7 @@ fn test_config(dir: &Path, name: &str, schedule: &str, rate_hz: f64) -> PathBuf 
 
 /// The service's transitions recorded in a run's recording, as `(from, to, cause)`.
 fn transitions(run_dir: &Path) -> Vec<(String, String, String)> {
-    let rec = report::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
+    let rec = reader::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
     rec.transitions
         .into_iter()
         .map(|t| (t.from, t.to, t.cause))
@@ -1190,7 +1190,7 @@ fn arm_when_ready(bed: &str, endpoint: &str) {
 /// The decelerations of the safe stop and of the E-stop at the shaft of `test`'s vehicle,
 /// rad/s² (the shipped defaults through its drivetrain).
 fn stop_decels(test: &Path) -> (f64, f64) {
-    let built = ptbd::config::RunConfig::load(test)
+    let built = ptbd_config::run::RunConfig::load(test)
         .unwrap()
         .build()
         .unwrap();
@@ -1548,12 +1548,12 @@ fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64
             "16 MiB to {key}: dropped"
         );
     }
-    let over = ptb_zenoh::MAX_CONTROL_REQUEST_BYTES + 1;
+    let over = ptb_protocol::MAX_CONTROL_REQUEST_BYTES + 1;
     assert_eq!(
         query_raw(session, &control_key, &" ".repeat(over)),
         Err(format!(
             "{control_key} refused the query: control request: a query payload of {over} bytes is refused: at most {} bytes",
-            ptb_zenoh::MAX_CONTROL_REQUEST_BYTES
+            ptb_protocol::MAX_CONTROL_REQUEST_BYTES
         ))
     );
     let grown_kb = rss_kb(service).saturating_sub(before);

@@ -13,7 +13,6 @@
 //! publishes the state at its rate.
 
 pub mod api;
-pub mod config;
 
 use std::cell::Cell;
 use std::path::{Path, PathBuf};
@@ -36,19 +35,20 @@ use zenoh::query::Query;
 use zenoh::Session;
 
 use self::api::{ControlReply, ControlRequest, LastResult, Loaded, StatusReply};
-use self::config::{ServeClock, ServeConfig};
-use crate::config::{Built, Procedure, RunConfig};
 use crate::cycle;
-use crate::input_file::Confinement;
 use crate::integrity;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::{Live, LiveFeed};
 use crate::procedure::{self, TestBed, TestOptions};
 use crate::rated_power;
-use crate::record::{Event, RecordSink, Recorder, RunMeta, Transition};
-use crate::runner::{self, new_run_id, RunInfo};
+use crate::runner::{self, new_run_id};
 use crate::stop::StopFlags;
-use crate::summary::Summary;
+use ptbd_config::input_file::Confinement;
+use ptbd_config::run::{Built, Procedure, RunConfig};
+use ptbd_config::serve::{ServeClock, ServeConfig};
+use ptbd_record::RunInfo;
+use ptbd_record::{Event, RecordSink, Recorder, RunMeta, Tap, Transition};
+use ptbd_report::summary::Summary;
 
 /// Recording size budgeted per control step when arming, bytes (measured: about 185 B per
 /// 1 kHz tick with telemetry at 100 Hz; twice that, for margin).
@@ -74,7 +74,7 @@ fn keep_newest(list: &mut Vec<Alert>, alert: Alert) {
 const QUERY_QUEUE: usize = 16;
 
 /// A query handed from Zenoh's callback to the service thread: a control request with its
-/// text (at most [`ptb_zenoh::MAX_CONTROL_REQUEST_BYTES`]), or a status query (its payload
+/// text (at most [`ptb_protocol::MAX_CONTROL_REQUEST_BYTES`]), or a status query (its payload
 /// never read).
 enum Request {
     Control(Query, String),
@@ -174,6 +174,19 @@ impl RunShared {
     }
 }
 
+/// The service's own view of its run: each fault, warning and daemon state the loop records
+/// (the service hears its run from the run itself, never through its own broadcasts); a full
+/// queue drops it here (it is recorded anyway), the loop never waits.
+struct RunEvents(SyncSender<Event>);
+
+impl Tap for RunEvents {
+    fn offer(&self, event: &Event) {
+        if matches!(event, Event::Warning(_) | Event::Fault(_) | Event::State(_)) {
+            let _ = self.0.try_send(event.clone());
+        }
+    }
+}
+
 /// The run in progress.
 struct ActiveRun {
     stop: Arc<StopFlags>,
@@ -181,26 +194,16 @@ struct ActiveRun {
     thread: JoinHandle<RunOutcome>,
 }
 
-/// Which fields of a loaded test file the service replaces with its own.
-const IGNORED: [(&str, Option<&str>); 6] = [
-    ("bed", Some("id")),
-    ("bed", Some("sim_config")),
-    ("bed", Some("timeout_ms")),
-    ("zenoh", None),
-    ("realtime", None),
-    ("integrity", None),
-];
-
 /// Confines the files a loaded test names (its schedule, its rated-power result; relative ones
 /// resolved against `base`) to `files`: each is replaced by its canonical path, which is what
-/// the build and the pre-test checks then read ([`crate::input_file::read_regular`]: regular
+/// the build and the pre-test checks then read ([`ptbd_config::input_file::read_regular`]: regular
 /// files of bounded size only).
 fn confine_files(
     files: &Confinement,
     base: Option<&Path>,
     config: &mut RunConfig,
 ) -> Result<(), String> {
-    if crate::catalog::is_file(&config.schedule) {
+    if ptbd_config::catalog::is_file(&config.schedule) {
         let path = files.confine(Path::new(&config.schedule), base, "schedule")?;
         config.schedule = path.display().to_string();
     }
@@ -208,22 +211,6 @@ fn confine_files(
         *result = files.confine(result, base, "pretest.rated_power_result")?;
     }
     Ok(())
-}
-
-/// The fields of `text` (TOML) that the service ignores, as `section.field`.
-fn ignored_fields(text: &str) -> Vec<String> {
-    let Ok(table) = text.parse::<toml::Table>() else {
-        return Vec::new();
-    };
-    IGNORED
-        .iter()
-        .filter(|(section, field)| match (table.get(*section), field) {
-            (Some(toml::Value::Table(t)), Some(f)) => t.contains_key(*f),
-            (Some(_), None) => true,
-            _ => false,
-        })
-        .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
-        .collect()
 }
 
 /// Free space of the file system holding `dir`, bytes.
@@ -347,7 +334,7 @@ pub fn serve(config: ServeConfig, stop: &AtomicBool) -> anyhow::Result<()> {
     let _control = {
         let (tx, refused) = (tx.clone(), refused.clone());
         ptb_zenoh::query::queryable(&session, &keys::daemon_control(&bed_id), move |q| {
-            match ptb_zenoh::query::payload_text(&q, ptb_zenoh::MAX_CONTROL_REQUEST_BYTES) {
+            match ptb_zenoh::query::payload_text(&q, ptb_protocol::MAX_CONTROL_REQUEST_BYTES) {
                 Ok(text) => refused.hand_on(&tx, Request::Control(q, text)),
                 Err(e) => refused.refuse(&q, &format!("control request: {e}")),
             }
@@ -612,11 +599,11 @@ impl Service {
     fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
         self.machine.check(Command::Load)?;
         let files = self.config.run.confinement()?;
-        let max = ptb_zenoh::MAX_TEST_CONFIG_BYTES;
+        let max = ptb_protocol::MAX_TEST_CONFIG_BYTES;
         let (config, text, source) = match (&request.config, &request.config_toml) {
             (Some(path), None) => {
                 let file = files.confine(path, files.base(), "config")?;
-                let text = crate::input_file::read_regular(&file, max as u64)
+                let text = ptbd_config::input_file::read_regular(&file, max as u64)
                     .map_err(|e| format!("config: {e}"))?;
                 let source = path.display().to_string();
                 let mut config = RunConfig::parse_named_file(&text, &source).map_err(|e| e.0)?;
@@ -659,7 +646,7 @@ impl Service {
             balance_soc: false,
         })
         .map_err(|r| format!("{source}: {r}"))?;
-        let ignored = ignored_fields(&text);
+        let ignored = ptbd_config::serve::ignored_test_fields(&text);
         let from = self.machine.state();
         self.machine.apply(Command::Load)?;
         self.run_id = new_run_id();
@@ -773,7 +760,7 @@ impl Service {
                         )
                         .map_err(|e| e.to_string())
                     });
-                    ptbd_core::pretest::pretest_checks(&crate::pretest::facts(
+                    ptbd_core::pretest::pretest_checks(&ptbd_config::pretest::facts(
                         &l.config, &l.built, bed,
                     ))
                 },
@@ -1207,7 +1194,7 @@ impl RunJob {
         let write_error = procedure
             .as_ref()
             .ok()
-            .and_then(|o| rated_power::write(o, &config, &self.info, &self.dir).err());
+            .and_then(|o| ptbd_report::rated_power::write(o, &config, &self.info, &self.dir).err());
         let mut facts = ProcedureFacts {
             error: procedure.as_ref().err().cloned(),
             stop_requested: self.stop.any(),
@@ -1237,7 +1224,7 @@ impl RunJob {
         if let Some(kw) = determined {
             tracing::info!(run_id = self.info.run_id, "rated power {kw:.2} kW");
         }
-        let summary = rated_power::ProcedureSummary {
+        let summary = ptbd_report::rated_power::ProcedureSummary {
             procedure: "rated_power".into(),
             run_id: self.info.run_id.to_string(),
             declared_kw,
@@ -1247,7 +1234,7 @@ impl RunJob {
             valid: verdict.valid,
             invalid_reasons: verdict.invalid_reasons,
             recording: match finished {
-                Some(Ok((records, dropped))) => Some(crate::summary::RecordingInfo {
+                Some(Ok((records, dropped))) => Some(ptbd_report::summary::RecordingInfo {
                     path: self.dir.join(cycle::RECORDING).display().to_string(),
                     records,
                     dropped,
@@ -1354,8 +1341,11 @@ impl RunJob {
             |sink| {
                 // The loop's records are offered to the live view too (never waited for).
                 let sink = sink.map(|s| {
-                    s.with_live(self.shared.live.clone())
-                        .with_tap(Some(self.shared.events.clone()))
+                    let s = match self.shared.live.clone() {
+                        Some(live) => s.with_tap(Arc::new(live)),
+                        None => s,
+                    };
+                    s.with_tap(Arc::new(RunEvents(self.shared.events.clone())))
                 });
                 match self.clock {
                     ServeClock::Realtime => crate::realtime::run(
@@ -1391,7 +1381,7 @@ impl RunJob {
         &self,
         info: &RunInfo,
         options: &ptbd_core::realtime::RealtimeOptions,
-        sink: Option<crate::record::RecordSink>,
+        sink: Option<ptbd_record::RecordSink>,
     ) -> Result<Summary, runner::RunError> {
         let bed = &self.serve.bed;
         let timeout = Duration::from_millis(bed.timeout_ms);

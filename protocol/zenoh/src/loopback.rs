@@ -5,7 +5,8 @@
 
 use zenoh::{Session, Wait};
 
-use crate::config::{session_config, ZenohConfig};
+use crate::config::session_config;
+use crate::ZenohConfig;
 
 /// The endpoint that has the operating system choose a free loopback port.
 pub const ANY_LOOPBACK_PORT: &str = "tcp/127.0.0.1:0";

@@ -3,15 +3,16 @@
 
 use std::path::{Path, PathBuf};
 
-use ptb_zenoh::ZenohConfig;
+use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
 use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, RunConfig};
+use crate::bed;
 use crate::input_file::Confinement;
 use crate::integrity::IntegrityConfig;
+use crate::run::{ConfigError, RunConfig};
 
 /// The bed a service controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -25,7 +26,7 @@ pub struct ServeBed {
 }
 
 fn default_timeout_ms() -> u64 {
-    2000
+    bed::DEFAULT_TIMEOUT_MS
 }
 
 /// Which clock drives the service's runs.
@@ -280,26 +281,14 @@ impl ServeConfig {
     /// Every rule the configuration breaks.
     pub fn errors(&self) -> Vec<String> {
         let mut errors = Vec::new();
-        if let Err(e) = ptb_protocol::keys::validate_bed_id(&self.bed.id) {
-            errors.push(format!("bed.id: {e}"));
-        }
-        if !(1..=60_000).contains(&self.bed.timeout_ms) {
-            errors.push(format!(
-                "bed.timeout_ms = {} must be in 1-60000",
-                self.bed.timeout_ms
-            ));
+        for rule in [
+            bed::check_id(&self.bed.id),
+            bed::check_timeout_ms(self.bed.timeout_ms),
+        ] {
+            errors.extend(rule.err());
         }
         if let Err(e) = self.zenoh.validate() {
             errors.push(e);
-        }
-        if let (Ok(Some(endpoint)), false) =
-            (ptb_zenoh::unguarded_endpoint(&self.zenoh), self.insecure)
-        {
-            errors.push(format!(
-                "zenoh: {endpoint:?} leaves this host, and no access control guards the session: \
-                 name a client file of the lab's router in `[zenoh] config` (`ptbd zenoh-config`, \
-                 docs/deployment.md), or write `insecure = true` to serve anyone who reaches it"
-            ));
         }
         let r = self.run.state_rate_hz;
         if !(r.is_finite() && (1.0..=100.0).contains(&r)) {
@@ -385,9 +374,53 @@ impl ServeConfig {
     }
 }
 
+/// The fields of a loaded test the service replaces with its own (`section`, `field`; `None`:
+/// the whole section): its bed, its Zenoh session, its real-time loop, its signing key. Each
+/// names a field of [`RunConfig`] (tested).
+pub const IGNORED_TEST_FIELDS: [(&str, Option<&str>); 6] = [
+    ("bed", Some("id")),
+    ("bed", Some("sim_config")),
+    ("bed", Some("timeout_ms")),
+    ("zenoh", None),
+    ("realtime", None),
+    ("integrity", None),
+];
+
+/// The fields of `text` (a test's TOML) that the service ignores ([`IGNORED_TEST_FIELDS`]), as
+/// `section.field`.
+pub fn ignored_test_fields(text: &str) -> Vec<String> {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Vec::new();
+    };
+    IGNORED_TEST_FIELDS
+        .iter()
+        .filter(|(section, field)| match (table.get(*section), field) {
+            (Some(toml::Value::Table(t)), Some(f)) => t.contains_key(*f),
+            (Some(_), None) => true,
+            _ => false,
+        })
+        .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_ignored_test_fields_are_fields_of_a_test_configuration() {
+        let mut test = RunConfig::new(200.0);
+        test.integrity.signing_key = Some("key.pem".into());
+        let text = test.to_toml();
+        let mut all: Vec<String> = IGNORED_TEST_FIELDS
+            .iter()
+            .map(|(section, field)| field.map_or(section.to_string(), |f| format!("{section}.{f}")))
+            .collect();
+        let mut found = ignored_test_fields(&text);
+        all.sort();
+        found.sort();
+        assert_eq!(found, all, "{text}");
+    }
 
     #[test]
     fn the_shipped_service_configs_are_valid() {

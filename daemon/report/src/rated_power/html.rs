@@ -1,13 +1,13 @@
 //! `rated_power.html`: the result table and, per test of the last iteration, the raw 100 Hz
 //! `P_sys_raw`, the 5 Hz means with their ±σ band (the spread the COV divides by the mean), and
-//! the candidate; drawn like the run report (`record::html`, plotters SVG, no scripts).
+//! the candidate; drawn like the run report (`crate::html`, plotters SVG, no scripts).
 
 use std::fmt::Write;
 
 use plotters::style::{RGBColor, BLACK, BLUE, RED};
 
 use super::{Outcome, RatedPowerFile};
-use crate::record::html::{escape, svg, Line};
+use crate::html::{escape, svg, Line};
 
 fn cell(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".into(), |v| format!("{v:.digits$}"))
