@@ -487,7 +487,7 @@ pub struct Emission {
 
 /// A fault that began or ended.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Transition {
+pub struct FaultTransition {
     /// The fault.
     pub fault: Fault,
     /// True: it began; false: it ended.
@@ -562,13 +562,13 @@ impl Injector {
     }
 
     /// The faults that began or ended by bed time `t_s` since the last call (for the log).
-    pub fn transitions(&mut self, t_s: f64) -> Vec<Transition> {
+    pub fn transitions(&mut self, t_s: f64) -> Vec<FaultTransition> {
         let mut out = Vec::new();
         for (fault, was) in &mut self.faults {
             let now = fault.active(t_s);
             if now != *was {
                 *was = now;
-                out.push(Transition {
+                out.push(FaultTransition {
                     fault: fault.clone(),
                     began: now,
                 });

@@ -9,10 +9,10 @@
 //!   powertrain in neutral ([`Mode::Waiting`]);
 //! - a fresh `SPEED` set-point is followed: its speed extrapolated by its acceleration over its
 //!   age, with the pedals if they are fresh (else released, neutral);
-//! - a set-point older than [`RealtimeOptions::setpoint_timeout_s`], a `SAFE_STOP` set-point,
+//! - a set-point older than [`BedOptions::setpoint_timeout_s`], a `SAFE_STOP` set-point,
 //!   or the loss of the daemon's liveliness token (once seen alive) starts a safe stop: pedals
 //!   released, neutral, the speed set-point ramps from the current dyno speed to standstill at
-//!   [`RealtimeOptions::safe_stop_decel_rad_s2`] one period at a time (bed time, never
+//!   [`BedOptions::safe_stop_decel_rad_s2`] one period at a time (bed time, never
 //!   compressed: the bed steps its physics by exactly one period per tick), then holds 0;
 //! - run binding ([`Binding`]): the bed follows one daemon run at a time. The first set-point
 //!   of a run (a `run_id` other than 0) binds the bed to it; set-points and pedals of another
@@ -78,7 +78,7 @@ impl fmt::Display for Publish {
 
 /// Settings of the real-time bed.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RealtimeOptions {
+pub struct BedOptions {
     /// Loop (and measurement) rate, Hz; the bed advances by exactly `1 / rate_hz` per period.
     pub rate_hz: f64,
     /// Telemetry rate, Hz (at most `rate_hz`; published every `round(rate_hz /
@@ -100,7 +100,7 @@ pub struct RealtimeOptions {
     pub publish: Publish,
 }
 
-impl Default for RealtimeOptions {
+impl Default for BedOptions {
     fn default() -> Self {
         Self {
             rate_hz: 1000.0,
@@ -115,7 +115,7 @@ impl Default for RealtimeOptions {
     }
 }
 
-impl RealtimeOptions {
+impl BedOptions {
     /// Checks every field; the error names the field, its value and the rule.
     pub fn validate(&self) -> Result<(), String> {
         if !(self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz)) {
@@ -354,7 +354,7 @@ pub struct BedTick {
 /// The real-time bed: a [`Bed`] and its policy, stepped once per period.
 pub struct BedLoop {
     bed: Bed,
-    options: RealtimeOptions,
+    options: BedOptions,
     mode: Mode,
     ramp_rad_s: f64,
     applied_sequence: u64,
@@ -386,7 +386,7 @@ const RELEASED: BedInput = BedInput {
 
 impl BedLoop {
     /// The bed at standstill, waiting for set-points.
-    pub fn new(bed: Bed, options: RealtimeOptions) -> Result<Self, String> {
+    pub fn new(bed: Bed, options: BedOptions) -> Result<Self, String> {
         options.validate()?;
         Ok(Self {
             bed,
@@ -407,7 +407,7 @@ impl BedLoop {
     }
 
     /// The settings.
-    pub fn options(&self) -> &RealtimeOptions {
+    pub fn options(&self) -> &BedOptions {
         &self.options
     }
 
@@ -596,29 +596,29 @@ mod tests {
 
     #[test]
     fn defaults_are_valid_and_errors_name_the_field() {
-        assert_eq!(RealtimeOptions::default().validate(), Ok(()));
+        assert_eq!(BedOptions::default().validate(), Ok(()));
         let bad = [
-            RealtimeOptions {
+            BedOptions {
                 rate_hz: 0.0,
                 ..Default::default()
             },
-            RealtimeOptions {
+            BedOptions {
                 telemetry_rate_hz: 2000.0,
                 ..Default::default()
             },
-            RealtimeOptions {
+            BedOptions {
                 setpoint_timeout_s: f64::NAN,
                 ..Default::default()
             },
-            RealtimeOptions {
+            BedOptions {
                 safe_stop_decel_rad_s2: -1.0,
                 ..Default::default()
             },
-            RealtimeOptions {
+            BedOptions {
                 rt_priority: 100,
                 ..Default::default()
             },
-            RealtimeOptions {
+            BedOptions {
                 spin_us: 2000,
                 ..Default::default()
             },

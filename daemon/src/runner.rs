@@ -15,7 +15,7 @@ use ptbd_core::outcome::Facts;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::{LoopCore, LoopPolicy, RealtimeOptions, TickInput, TickOutput};
 use ptbd_record::{Event, RecordSink, RunInfo, StepRow};
-use ptbd_report::summary::{summarize_state, RunState, Summary};
+use ptbd_report::summary::{summarize_state, Summary, SummaryInputs};
 
 /// The flag SIGINT and SIGTERM set.
 fn interrupt_flag() -> &'static Arc<AtomicBool> {
@@ -189,7 +189,7 @@ pub(crate) fn summarize(
     rejected_messages: u64,
     wall_time_s: f64,
 ) -> Summary {
-    let run = RunState {
+    let run = SummaryInputs {
         schedule: c.schedule(),
         rated_power_kw: c.vehicle().rated_power_kw,
         evaluation: c.evaluation(),

@@ -13,7 +13,7 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use bed_sim::realtime::RealtimeOptions as BedOptions;
+use bed_sim::realtime::BedOptions;
 use common::{json, ptbd, scratch};
 use ptb_protocol::RunPhase;
 use ptb_zenoh::ZenohConfig;

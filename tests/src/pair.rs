@@ -19,7 +19,7 @@ use std::collections::BinaryHeap;
 
 use crate::clock::{MockClock, MockHandle};
 use bed_sim::realtime::{
-    accept, Admission, BedLoop, BedTick, BedTickInput, Binding, DaemonToken, OfRun, RealtimeOptions,
+    accept, Admission, BedLoop, BedOptions, BedTick, BedTickInput, Binding, DaemonToken, OfRun,
 };
 use bed_sim::{Bed, BedConfig};
 use ptb_protocol::{
@@ -240,7 +240,7 @@ impl Pair {
         controller: Controller,
         options: &LoopOptions,
         bed: &BedConfig,
-        bed_options: &RealtimeOptions,
+        bed_options: &BedOptions,
         bed_phase_ns: u64,
         latency_ns: u64,
     ) -> Self {

@@ -9,7 +9,7 @@ use ptb_zenoh::loopback::Role;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use bed_sim::realtime::RealtimeOptions as BedOptions;
+use bed_sim::realtime::BedOptions;
 use ptb_protocol::DynoMeasurement;
 use ptb_zenoh::ZenohConfig;
 use ptbd_core::schedule::Schedule;

@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use bed_sim::realtime::RealtimeOptions as BedOptions;
+use bed_sim::realtime::BedOptions;
 use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
 use ptb_zenoh::loopback::Role;
 use ptb_zenoh::ZenohConfig;

@@ -10,7 +10,7 @@
 //! at 1.25 + k ms, and the echo arrives at 1.45 + k ms, seen at tick k + 1: a round trip of
 //! 0.9 ms and a measurement age of 0.1 ms at every tick.
 
-use bed_sim::realtime::{Mode, RealtimeOptions as BedOptions, StopReason};
+use bed_sim::realtime::{BedOptions, Mode, StopReason};
 use ptb_protocol::{DriveMode, DynoSetpoint, RunPhase, SetpointMode};
 use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stop::StopCategory;

@@ -7,7 +7,7 @@
 use ptb_zenoh::loopback::Role;
 use std::time::Duration;
 
-use bed_sim::realtime::RealtimeOptions as BedOptions;
+use bed_sim::realtime::BedOptions;
 use ptb_protocol::keys;
 use ptb_protocol::precondition::{PreconditionCommand, PreconditionReply};
 use ptb_zenoh::ZenohConfig;

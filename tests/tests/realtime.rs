@@ -9,7 +9,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use bed_sim::realtime::RealtimeOptions as BedOptions;
+use bed_sim::realtime::BedOptions;
 use ptb_zenoh::ZenohConfig;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::{bed_config, controller, cwtvc, run_meta, HYBRID};

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use bed_sim::realtime::{Publish, RealtimeOptions};
+use bed_sim::realtime::{BedOptions, Publish};
 use clap::{Parser, ValueEnum};
 use ptb_zenoh::ZenohConfig;
 
@@ -22,7 +22,7 @@ fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
 
 /// How the bed keeps time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Clock {
+enum ClockArg {
     /// Virtual time: advance by each set-point's `hold_s`, answer each set-point once.
     Lockstep,
     /// Real time: the bed's own loop at `--rate-hz`, following the newest set-point.
@@ -48,9 +48,9 @@ struct Args {
     listen: Vec<String>,
     /// Lock-step (virtual time) or real time.
     #[arg(long, value_enum, default_value = "lockstep")]
-    clock: Clock,
+    clock: ClockArg,
     /// Real time: loop and measurement rate, Hz.
-    #[arg(long, default_value_t = RealtimeOptions::default().rate_hz)]
+    #[arg(long, default_value_t = BedOptions::default().rate_hz)]
     rate_hz: f64,
     /// Real time: SCHED_FIFO priority of the loop thread (1-99; 0 = normal scheduling).
     #[arg(long, default_value_t = 0)]
@@ -68,10 +68,10 @@ struct Args {
     not_ready: bool,
     /// Real time: a set-point older than this starts the bed's own safe stop (which ends the
     /// run), s.
-    #[arg(long, default_value_t = RealtimeOptions::default().setpoint_timeout_s)]
+    #[arg(long, default_value_t = BedOptions::default().setpoint_timeout_s)]
     setpoint_timeout_s: f64,
     /// Real time: deceleration of the bed's own safe-stop ramp, rad/s².
-    #[arg(long, default_value_t = RealtimeOptions::default().safe_stop_decel_rad_s2)]
+    #[arg(long, default_value_t = BedOptions::default().safe_stop_decel_rad_s2)]
     safe_stop_decel_rad_s2: f64,
     /// Answer `ptb/v1/<bed>/sim/fault`: faults (a crash too) may be added at run time by
     /// anyone on the network who may query the key. Off: only the configuration's `[faults]`.
@@ -148,16 +148,16 @@ fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig
 
 fn run(args: &Args) -> Result<(), String> {
     ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(|e| format!("--bed-id: {e}"))?;
-    let options = RealtimeOptions {
+    let options = BedOptions {
         rate_hz: args.rate_hz,
         rt_priority: args.rt_priority,
         cpu: args.cpu,
         publish: args.publish,
         setpoint_timeout_s: args.setpoint_timeout_s,
         safe_stop_decel_rad_s2: args.safe_stop_decel_rad_s2,
-        ..RealtimeOptions::default()
+        ..BedOptions::default()
     };
-    if args.clock == Clock::Realtime {
+    if args.clock == ClockArg::Realtime {
         // The error names the field; the flag is its name with dashes (`publish` is valid once
         // parsed).
         options.validate().map_err(|e| {
@@ -196,7 +196,7 @@ fn run(args: &Args) -> Result<(), String> {
         at_run_time: args.allow_faults,
     };
     match args.clock {
-        Clock::Lockstep => {
+        ClockArg::Lockstep => {
             eprintln!(
                 "bed-sim: bed `{}` ({:.0} kW) serving lock-step on Zenoh, listening on {listening:?}",
                 args.bed_id,
@@ -216,7 +216,7 @@ fn run(args: &Args) -> Result<(), String> {
                 stats.runs, stats.steps, stats.probes, stats.rejected, stats.faulted
             );
         }
-        Clock::Realtime => {
+        ClockArg::Realtime => {
             eprintln!(
                 "bed-sim: bed `{}` ({:.0} kW) serving in real time at {} Hz on Zenoh \
                  (--publish {}), listening on {listening:?}",

@@ -25,7 +25,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use bed_sim::realtime::{
-    accept, Admission, BedLoop, BedTickInput, Binding, DaemonToken, OfRun, Publish, RealtimeOptions,
+    accept, Admission, BedLoop, BedOptions, BedTickInput, Binding, DaemonToken, OfRun, Publish,
 };
 use bed_sim::Bed;
 use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, Stamped};
@@ -259,7 +259,7 @@ pub fn serve_realtime(
     session: &Session,
     bed_id: &str,
     bed: Bed,
-    options: &RealtimeOptions,
+    options: &BedOptions,
     faults: &Faults,
     stop: &AtomicBool,
 ) -> Result<RealtimeStats, String> {

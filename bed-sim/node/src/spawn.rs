@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use bed_sim::realtime::RealtimeOptions;
+use bed_sim::realtime::BedOptions;
 use bed_sim::{Bed, BedConfig};
 use ptb_zenoh::ZenohConfig;
 
@@ -108,7 +108,7 @@ pub fn realtime(
     config: &BedConfig,
     zenoh: &ZenohConfig,
     bed_id: &str,
-    options: &RealtimeOptions,
+    options: &BedOptions,
 ) -> Result<EmbeddedBed<RealtimeStats>, String> {
     options.validate()?;
     let options = options.clone();

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use bed_sim::realtime::{Publish, RealtimeOptions, MIN_RATE_HZ};
+use bed_sim::realtime::{BedOptions, Publish, MIN_RATE_HZ};
 use bed_sim_node::faults::Faults;
 use bed_sim_node::realtime::{serve_realtime, RealtimeStats};
 use ptb_protocol::{decode, keys, status, DynoMeasurement, DynoSetpoint, Header};
@@ -40,7 +40,7 @@ struct Rig {
 }
 
 impl Rig {
-    fn start(bed_id: &'static str, options: RealtimeOptions) -> Rig {
+    fn start(bed_id: &'static str, options: BedOptions) -> Rig {
         let serial = SERIAL.lock().unwrap_or_else(PoisonError::into_inner);
         let (bed_session, endpoint) =
             ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
@@ -124,10 +124,10 @@ fn profile(target: f64, ramp_s: f64, t: f64) -> (f64, f64) {
 
 /// Options whose set-point timeout a stall of this VM (60-170 ms seen) does not reach, where
 /// the timeout is not what a test checks.
-fn stall_tolerant() -> RealtimeOptions {
-    RealtimeOptions {
+fn stall_tolerant() -> BedOptions {
+    BedOptions {
         setpoint_timeout_s: 0.5,
-        ..RealtimeOptions::default()
+        ..BedOptions::default()
     }
 }
 
@@ -172,7 +172,7 @@ fn publish(
 
 #[test]
 fn without_setpoints_the_bed_holds_still_at_its_own_rate() {
-    let rig = Rig::start("rt_idle", RealtimeOptions::default());
+    let rig = Rig::start("rt_idle", BedOptions::default());
     // Malformed payloads are counted and do not count as set-points.
     for junk in [&b"junk"[..], &[0u8; 61][..], &[0u8; 5000][..]] {
         rig.client
@@ -308,7 +308,7 @@ fn setpoints_of_another_run_are_refused_while_the_bed_is_bound() {
 /// only a new run moves it again.
 #[test]
 fn after_its_own_safe_stop_the_bed_does_not_resume_the_run_but_takes_a_new_one() {
-    let rig = Rig::start("rt_no_resume", RealtimeOptions::default());
+    let rig = Rig::start("rt_no_resume", BedOptions::default());
     let mut publisher = rig.setpoint_publisher();
     let first = publish(&mut publisher, RUN, 1, 0.5, (20.0, 0.2), |_| {});
     thread::sleep(Duration::from_millis(300));
@@ -345,7 +345,7 @@ fn after_its_own_safe_stop_the_bed_does_not_resume_the_run_but_takes_a_new_one()
 #[test]
 fn in_setpoint_mode_every_setpoint_gets_a_measurement_echoing_it() {
     const SETPOINTS: u64 = 200;
-    let options = RealtimeOptions {
+    let options = BedOptions {
         rate_hz: MIN_RATE_HZ,
         telemetry_rate_hz: MIN_RATE_HZ,
         publish: Publish::Setpoint,

@@ -44,7 +44,7 @@ pub struct RunConfig {
     pub tolerance: Tolerance,
     /// The bed.
     #[serde(default)]
-    pub bed: BedConfig,
+    pub bed: RunBed,
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,
@@ -124,7 +124,7 @@ impl Default for LoopConfig {
 /// Which bed and how to reach it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct BedConfig {
+pub struct RunBed {
     /// Bed id in the key expressions (`ptb/v1/<id>/...`).
     pub id: String,
     /// How long to wait for the bed's answer in lock-step, ms.
@@ -138,7 +138,7 @@ pub struct BedConfig {
     pub engine_max_torque_nm: Option<f64>,
 }
 
-impl Default for BedConfig {
+impl Default for RunBed {
     fn default() -> Self {
         Self {
             id: "bed1".into(),
@@ -149,7 +149,7 @@ impl Default for BedConfig {
     }
 }
 
-impl BedConfig {
+impl RunBed {
     /// How long to wait for the bed's answer in lock-step.
     pub fn timeout(&self) -> std::time::Duration {
         std::time::Duration::from_millis(self.timeout_ms)
@@ -172,7 +172,7 @@ impl RunConfig {
             drivetrain: Drivetrain::default(),
             driver: DriverConfig::default(),
             tolerance: Tolerance::default(),
-            bed: BedConfig::default(),
+            bed: RunBed::default(),
             zenoh: ZenohConfig::default(),
             realtime: RealtimeOptions::default(),
             limits: Limits::default(),

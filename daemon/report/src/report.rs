@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::summary::{summarize_state, RunState, Summary};
+use crate::summary::{summarize_state, Summary, SummaryInputs};
 use ptbd_core::comparison::{
     compare, component_work, Comparison, ComponentWork, MIN_ENGINE_WORK_RATIO,
 };
@@ -58,7 +58,7 @@ fn summarize_judged(rec: &Recording, failed: Option<&str>) -> Summary {
             row.dt_s,
         );
     }
-    let state = RunState {
+    let state = SummaryInputs {
         schedule: &rec.schedule,
         rated_power_kw: rec.meta.rated_power_kw,
         evaluation: &evaluation,

@@ -415,7 +415,7 @@ impl fmt::Display for Summary {
 }
 
 /// What a summary is computed from: the live controller, or a recording replayed.
-pub struct RunState<'a> {
+pub struct SummaryInputs<'a> {
     /// The schedule driven.
     pub schedule: &'a ptbd_core::schedule::Schedule,
     /// Rated power, kW.
@@ -432,7 +432,7 @@ pub struct RunState<'a> {
 
 /// The summary of a run state.
 pub fn summarize_state(
-    c: &RunState<'_>,
+    c: &SummaryInputs<'_>,
     info: &RunInfo,
     first: Option<ptb_protocol::PowertrainTelemetry>,
     last: Option<ptb_protocol::PowertrainTelemetry>,

@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{anyhow, Context, Result};
-use bed_sim::realtime::{Publish, RealtimeOptions as BedOptions};
+use bed_sim::realtime::{BedOptions, Publish};
 use bed_sim_node::realtime::RealtimeStats;
 use ptb_protocol::Qos;
 use ptb_zenoh::ZenohConfig;

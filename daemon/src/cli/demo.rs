@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Result};
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd_config::run::{BedConfig, LoopConfig, RunConfig};
+use ptbd_config::run::{LoopConfig, RunBed, RunConfig};
 use ptbd_record::RunInfo;
 use ptbd_record::RunMeta;
 
@@ -50,9 +50,9 @@ pub fn embedded_run_config(
     let config = RunConfig {
         schedule: schedule.to_owned(),
         control_loop: LoopConfig { rate_hz },
-        bed: BedConfig {
+        bed: RunBed {
             id: bed_id.to_owned(),
-            ..BedConfig::default()
+            ..RunBed::default()
         },
         zenoh: ZenohConfig::listening(vec![ptb_zenoh::loopback::ANY_LOOPBACK_PORT.into()]),
         ..RunConfig::new(rated_power_kw)

@@ -32,7 +32,7 @@ pub enum BedMode {
 
 /// Which clock drives the run.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum Clock {
+pub enum ClockArg {
     /// Virtual time: each step waits for the bed's answer.
     Lockstep,
     /// Wall clock: the loop runs at its rate on its own thread against a live bed.
@@ -50,7 +50,7 @@ pub struct Args {
     bed: BedMode,
     /// Which clock drives the run.
     #[arg(long, value_enum, default_value = "lockstep")]
-    clock: Clock,
+    clock: ClockArg,
     /// Control rate, Hz (overrides `loop.rate_hz`).
     #[arg(long)]
     rate_hz: Option<f64>,
@@ -175,8 +175,8 @@ pub fn run(args: &Args) -> Result<()> {
     let mut config = ptbd::zenoh_checks::load_test(&args.config)?;
     outcome::admit(&Plan {
         clock: match args.clock {
-            Clock::Lockstep => outcome::Clock::Lockstep,
-            Clock::Realtime => outcome::Clock::Realtime,
+            ClockArg::Lockstep => outcome::Clock::Lockstep,
+            ClockArg::Realtime => outcome::Clock::Realtime,
         },
         cycles_only: true,
         rated_power: config.procedure == Procedure::RatedPower,
@@ -209,7 +209,7 @@ pub fn run(args: &Args) -> Result<()> {
         rate_hz: config.control_loop.rate_hz,
         run_id,
     };
-    if args.clock == Clock::Realtime {
+    if args.clock == ClockArg::Realtime {
         return run_realtime(&config, built.controller, &info("realtime"), args);
     }
     match args.bed {

@@ -103,13 +103,13 @@ struct CycleEnd {
 
 /// The bed of a `[sequence]` test in `ptbd serve`: each cycle through [`RunJob::cycle`], the
 /// preconditioning commands and the soak over the bed's queryable (lock-step: in bed time).
-struct ServeBed<'a> {
+struct JobBed<'a> {
     job: &'a RunJob,
     /// How each cycle driven so far ended.
     cycles: Vec<CycleEnd>,
 }
 
-impl TestBed for ServeBed<'_> {
+impl TestBed for JobBed<'_> {
     fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, String> {
         let bed = &self.job.serve.bed;
         crate::link::precondition_over_zenoh(
@@ -200,7 +200,7 @@ impl RunJob {
             controller: self.controller.clone(),
             official: self.official,
         };
-        let mut bed = ServeBed {
+        let mut bed = JobBed {
             job: self,
             cycles: Vec::new(),
         };
