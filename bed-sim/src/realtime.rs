@@ -115,54 +115,75 @@ impl Default for BedOptions {
     }
 }
 
+/// A [`BedOptions`] field outside its rule: `<field> = <value>: <rule>`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} = {value}: {rule}")]
+pub struct InvalidOption {
+    /// The field's name (`rate_hz`); a command line's flag is it with dashes.
+    pub field: &'static str,
+    /// The value given.
+    pub value: String,
+    /// The rule it breaks.
+    pub rule: String,
+}
+
 impl BedOptions {
     /// Checks every field; the error names the field, its value and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), InvalidOption> {
         if !(self.rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&self.rate_hz)) {
-            return Err(format!(
-                "rate_hz = {}: must be in {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz",
-                self.rate_hz
-            ));
+            return Err(InvalidOption {
+                field: "rate_hz",
+                value: self.rate_hz.to_string(),
+                rule: format!("must be in {MIN_RATE_HZ}..={MAX_RATE_HZ} Hz"),
+            });
         }
         if !(self.telemetry_rate_hz.is_finite()
             && self.telemetry_rate_hz > 0.0
             && self.telemetry_rate_hz <= self.rate_hz)
         {
-            return Err(format!(
-                "telemetry_rate_hz = {}: must be > 0 and at most rate_hz ({} Hz)",
-                self.telemetry_rate_hz, self.rate_hz
-            ));
+            return Err(InvalidOption {
+                field: "telemetry_rate_hz",
+                value: self.telemetry_rate_hz.to_string(),
+                rule: format!("must be > 0 and at most rate_hz ({} Hz)", self.rate_hz),
+            });
         }
         if !(self.setpoint_timeout_s.is_finite()
             && self.setpoint_timeout_s > 0.0
             && self.setpoint_timeout_s <= 10.0)
         {
-            return Err(format!(
-                "setpoint_timeout_s = {}: must be > 0 and at most 10 s",
-                self.setpoint_timeout_s
-            ));
+            return Err(InvalidOption {
+                field: "setpoint_timeout_s",
+                value: self.setpoint_timeout_s.to_string(),
+                rule: "must be > 0 and at most 10 s".into(),
+            });
         }
         if !(self.safe_stop_decel_rad_s2.is_finite()
             && self.safe_stop_decel_rad_s2 > 0.0
             && self.safe_stop_decel_rad_s2 <= 1000.0)
         {
-            return Err(format!(
-                "safe_stop_decel_rad_s2 = {}: must be > 0 and at most 1000 rad/s²",
-                self.safe_stop_decel_rad_s2
-            ));
+            return Err(InvalidOption {
+                field: "safe_stop_decel_rad_s2",
+                value: self.safe_stop_decel_rad_s2.to_string(),
+                rule: "must be > 0 and at most 1000 rad/s²".into(),
+            });
         }
         if !(0..=99).contains(&self.rt_priority) {
-            return Err(format!(
-                "rt_priority = {}: must be 0 (normal scheduling) or a SCHED_FIFO priority 1-99",
-                self.rt_priority
-            ));
+            return Err(InvalidOption {
+                field: "rt_priority",
+                value: self.rt_priority.to_string(),
+                rule: "must be 0 (normal scheduling) or a SCHED_FIFO priority 1-99".into(),
+            });
         }
         let period_us = 1e6 / self.rate_hz;
         if self.spin_us as f64 > period_us {
-            return Err(format!(
-                "spin_us = {}: must be at most the period ({period_us} µs at rate_hz {})",
-                self.spin_us, self.rate_hz
-            ));
+            return Err(InvalidOption {
+                field: "spin_us",
+                value: self.spin_us.to_string(),
+                rule: format!(
+                    "must be at most the period ({period_us} µs at rate_hz {})",
+                    self.rate_hz
+                ),
+            });
         }
         Ok(())
     }
@@ -387,7 +408,7 @@ const RELEASED: BedInput = BedInput {
 impl BedLoop {
     /// The bed at standstill, waiting for set-points.
     pub fn new(bed: Bed, options: BedOptions) -> Result<Self, String> {
-        options.validate()?;
+        options.validate().map_err(|e| e.to_string())?;
         Ok(Self {
             bed,
             options,
@@ -633,7 +654,8 @@ mod tests {
         ];
         for (options, field) in bad.iter().zip(fields) {
             let e = options.validate().unwrap_err();
-            assert!(e.starts_with(&format!("{field} = ")), "{e}");
+            assert_eq!(e.field, field, "{e}");
+            assert!(e.to_string().starts_with(&format!("{field} = ")), "{e}");
         }
     }
 

@@ -160,10 +160,9 @@ fn run(args: &Args) -> Result<(), String> {
     if args.clock == ClockArg::Realtime {
         // The error names the field; the flag is its name with dashes (`publish` is valid once
         // parsed).
-        options.validate().map_err(|e| {
-            let field = e.split(" = ").next().unwrap_or_default();
-            format!("--{}: {e}", field.replace('_', "-"))
-        })?;
+        options
+            .validate()
+            .map_err(|e| format!("--{}: {e}", e.field.replace('_', "-")))?;
     }
     let text = std::fs::read_to_string(&args.config)
         .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;

@@ -110,7 +110,7 @@ pub fn realtime(
     bed_id: &str,
     options: &BedOptions,
 ) -> Result<EmbeddedBed<RealtimeStats>, String> {
-    options.validate()?;
+    options.validate().map_err(|e| e.to_string())?;
     let options = options.clone();
     EmbeddedBed::spawn(
         config,
