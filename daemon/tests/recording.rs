@@ -301,7 +301,15 @@ fn sigint_finalises_the_recording_and_marks_the_run_interrupted() {
         .args(run_args(&out))
         .spawn()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(700));
+    // The run is on once its recording exists (the signals are handled from before that).
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while !out.join("recording.mcap").exists() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no recording.mcap within 20 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
     // SAFETY: signalling our own child process.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
     let status = child.wait_with_output().unwrap().status;

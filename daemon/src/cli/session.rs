@@ -26,11 +26,12 @@ pub fn execute(
     judge: Judge,
     report: bool,
 ) -> Result<Summary> {
-    let recorder =
-        cycle::recorder(out, meta, controller.schedule().clone()).map_err(anyhow::Error::msg)?;
+    // The signals are handled before the recording exists: a SIGINT from then on is a stop.
     let stop = ptbd::stop::StopFlags::with_signal(
         runner::stop_on_signals().context("cannot handle SIGINT/SIGTERM")?,
     );
+    let recorder =
+        cycle::recorder(out, meta, controller.schedule().clone()).map_err(anyhow::Error::msg)?;
     let total = controller.total_steps();
     let bar = ProgressBar::new(total);
     bar.set_style(
