@@ -46,15 +46,5 @@ pub fn load_service(path: &Path) -> Result<ServeConfig, ConfigError> {
 
 /// `errors`, one per line, each named by the file `path`; `Ok` when there are none.
 fn named(path: &Path, errors: Vec<String>) -> Result<(), ConfigError> {
-    if errors.is_empty() {
-        return Ok(());
-    }
-    let source = path.display();
-    Err(ConfigError(
-        errors
-            .iter()
-            .map(|e| format!("{source}: {e}"))
-            .collect::<Vec<_>>()
-            .join("\n"),
-    ))
+    ConfigError::of_all(path.display(), &errors).map_or(Ok(()), Err)
 }

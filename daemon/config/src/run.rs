@@ -161,6 +161,22 @@ impl RunBed {
 #[error("{0}")]
 pub struct ConfigError(pub String);
 
+impl ConfigError {
+    /// Every one of `errors` found in `source` (a file or its name), one per line; `None`
+    /// when there is none.
+    pub fn of_all(source: impl std::fmt::Display, errors: &[String]) -> Option<Self> {
+        (!errors.is_empty()).then(|| {
+            Self(
+                errors
+                    .iter()
+                    .map(|e| format!("{source}: {e}"))
+                    .collect::<Vec<_>>()
+                    .join("\n"),
+            )
+        })
+    }
+}
+
 impl RunConfig {
     /// A configuration with every default and the given rated power (check it with
     /// [`Self::validate`] after setting fields).

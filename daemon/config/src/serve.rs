@@ -233,17 +233,9 @@ impl ServeConfig {
     pub fn parse(text: &str, source: &str) -> Result<Self, ConfigError> {
         let config: Self =
             toml::from_str(text).map_err(|e| ConfigError(format!("{source}: {e}")))?;
-        let errors = config.errors();
-        if errors.is_empty() {
-            Ok(config)
-        } else {
-            Err(ConfigError(
-                errors
-                    .iter()
-                    .map(|e| format!("{source}: {e}"))
-                    .collect::<Vec<_>>()
-                    .join("\n"),
-            ))
+        match ConfigError::of_all(source, &config.errors()) {
+            None => Ok(config),
+            Some(e) => Err(e),
         }
     }
 
