@@ -1494,10 +1494,10 @@ fn query_raw(session: &zenoh::Session, key: &str, payload: &str) -> Result<Optio
 /// A real-time run of 35 s at 1 kHz in a service of its own; `during` runs 5 s into it with the
 /// service process and a session of a client. Returns the run's `last_result` and the
 /// summary's loop statistics.
-fn realtime_run_with(
+fn realtime_run_with<K>(
     name: &str,
     bed: &str,
-    during: impl FnOnce(&Proc, &zenoh::Session),
+    during: impl FnOnce(&Proc, &zenoh::Session, &str) -> K,
 ) -> (Value, Value) {
     let dir = scratch(name);
     let (mut service, endpoint) = serve(&dir, bed, "realtime");
@@ -1522,7 +1522,8 @@ fn realtime_run_with(
         std::thread::sleep(Duration::from_millis(100));
     }
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
-    during(&service, &session);
+    // What `during` returns is kept to the end of the run (monitors attached, say).
+    let _kept = during(&service, &session, &endpoint);
     let status = wait_for(bed, &endpoint, "FINISHED", Duration::from_secs(60));
     let result = status["last_result"].clone();
     let run_dir = PathBuf::from(result["directory"].as_str().unwrap());
@@ -1576,7 +1577,7 @@ fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64
 fn oversized_queries_during_a_realtime_run_change_nothing() {
     let bed = "bd1";
     let mut grown_kb = 0;
-    let (result, stats) = realtime_run_with("serve-bounded", bed, |service, session| {
+    let (result, stats) = realtime_run_with("serve-bounded", bed, |service, session, _| {
         grown_kb = oversized_queries(service, session, bed);
     });
     assert!(grown_kb < 10_000, "RSS grew by {grown_kb} kB");
@@ -1584,6 +1585,40 @@ fn oversized_queries_during_a_realtime_run_change_nothing() {
     assert_eq!(result["valid"], true, "{result}");
     assert_eq!(result["completed"], true, "{result}");
     assert!(stats["steps"].as_u64().unwrap() >= 35_000, "{stats}");
+}
+
+/// What monitors cost the loop (issue 24): missed deadlines with 0 and with 5 monitors.
+#[test]
+#[ignore = "a measurement for the closing note: cargo test -p ptbd --test serve -- --ignored --nocapture"]
+fn measure_missed_deadlines_with_0_and_5_monitors() {
+    // Three pairs side by side: 0 monitors, then 5 (each as `ptbd monitor` and `ptbd web`
+    // watch: the daemon's view and loop statistics, a status query every 500 ms), from their
+    // own sessions attached from 5 s of test time to the end of the run.
+    let bed = "bd5";
+    for pair in 0..3 {
+        for monitors in [0, 5] {
+            let (result, stats) = realtime_run_with("serve-monitors", bed, |_, _, endpoint| {
+                (0..monitors)
+                    .map(|_| {
+                        let session =
+                            ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.into()]))
+                                .unwrap();
+                        let watch =
+                            ptbd::monitor::watch::start(&session, Duration::from_millis(500))
+                                .unwrap();
+                        (session, watch)
+                    })
+                    .collect::<Vec<_>>()
+            });
+            println!(
+                "pair {pair}, {monitors} monitors: valid {}, {} missed of {} steps, jitter p99 {} µs",
+                result["valid"],
+                stats["missed_deadlines"],
+                stats["steps"],
+                stats["jitter_us"]["p99"],
+            );
+        }
+    }
 }
 
 /// The figures behind the test above: missed deadlines and the RSS change with and without
@@ -1595,7 +1630,7 @@ fn measure_missed_deadlines_with_and_without_oversized_queries() {
     for queries in [false, true] {
         let mut grown_kb = 0;
         let (result, stats) =
-            realtime_run_with("serve-bounded-measure", bed, |service, session| {
+            realtime_run_with("serve-bounded-measure", bed, |service, session, _| {
                 if queries {
                     grown_kb = oversized_queries(service, session, bed);
                 }
