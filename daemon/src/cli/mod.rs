@@ -27,6 +27,18 @@ use anyhow::{anyhow, Result};
 use ptbd::integrity::{self, Run};
 use ptbd_core::vehicle::GenericVehicle;
 
+/// The daemon's Zenoh session for bed `bed_id`, and a log line of where it listens (the port
+/// the OS gave a listener on port 0 included), for whoever connects to it.
+pub fn open_daemon_session(zenoh: &ptb_zenoh::ZenohConfig, bed_id: &str) -> Result<zenoh::Session> {
+    let session = ptb_zenoh::open(zenoh).map_err(|e| anyhow!(e))?;
+    tracing::info!(
+        bed = bed_id,
+        listening = ?ptb_zenoh::listening_locators(&session),
+        "zenoh session open"
+    );
+    Ok(session)
+}
+
 /// Writes the run directory's manifest (signed with `run.config`'s `[integrity] signing_key`)
 /// and says where.
 pub fn seal(dir: &Path, run: &Run) -> Result<()> {

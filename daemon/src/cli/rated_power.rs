@@ -48,7 +48,7 @@ pub fn run(args: &Args) -> Result<()> {
             execute(&config, args, link.as_mut(), &info("inproc"))
         }
         BedMode::Lockstep => {
-            let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+            let session = super::open_daemon_session(&config.zenoh, &config.bed.id)?;
             let _claim = ptbd::link::claim_bed(&session, &config.bed.id)?;
             let mut link = ptbd::link::lockstep::ZenohLockstep::connect(
                 &session,

@@ -215,7 +215,7 @@ pub fn run(args: &Args) -> Result<()> {
     match args.bed {
         BedMode::Inproc => run_inproc(&config, &built, &info("inproc"), args),
         BedMode::Lockstep => {
-            let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+            let session = super::open_daemon_session(&config.zenoh, &config.bed.id)?;
             let _claim = ptbd::link::claim_bed(&session, &config.bed.id)?;
             let info = info("lockstep");
             let mut link = ZenohLockstep::connect(&session, &config.bed.id, config.bed.timeout())
@@ -261,7 +261,7 @@ fn run_realtime(
         ..config.loop_options()
     };
     options.validate().map_err(|e| anyhow!(e))?;
-    let session = ptb_zenoh::open(&config.zenoh).map_err(|e| anyhow!(e))?;
+    let session = super::open_daemon_session(&config.zenoh, &config.bed.id)?;
     let _claim = ptbd::link::claim_bed(&session, &config.bed.id)?;
     eprintln!(
         "real-time run at {} Hz; waiting for bed `{}`",

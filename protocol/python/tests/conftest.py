@@ -1,11 +1,13 @@
 """Fixtures: the repository, the `ptbd` and `bed-sim` binaries that `cargo test --workspace`
-built (or $PTBD_BIN / $BED_SIM_BIN), scratch directories and free loopback endpoints."""
+built (or $PTBD_BIN / $BED_SIM_BIN), scratch directories, and processes that listen on a
+loopback port the operating system chose and say which (`Processes.listening`)."""
 
 from __future__ import annotations
 
 import os
-import socket
+import re
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -31,11 +33,8 @@ def bed_sim() -> Path:
     return binary("BED_SIM_BIN", "bed-sim")
 
 
-@pytest.fixture
-def endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+#: Listen here: the operating system chooses the port.
+ANY_LOOPBACK_PORT = "tcp/127.0.0.1:0"
 
 
 class Processes:
@@ -49,6 +48,26 @@ class Processes:
         child = subprocess.Popen([str(a) for a in args], **kwargs)
         self.children.append(child)
         return child
+
+    def listening(self, *args, timeout_s: float = 20.0) -> tuple[subprocess.Popen, str]:
+        """Starts a process that listens on ANY_LOOPBACK_PORT and names the endpoint it got on
+        a log line with "listening" (`ptbd`'s, `bed-sim`'s); returns it and that endpoint. The
+        rest of its stderr is read and dropped, so the pipe never fills."""
+        child = self.start(*args, stderr=subprocess.PIPE, text=True)
+        found: list[str] = []
+        ready = threading.Event()
+
+        def read() -> None:
+            for line in child.stderr:
+                if not ready.is_set() and "listening" in line:
+                    ports = [p for p in re.findall(r"tcp/127\.0\.0\.1:(\d+)", line) if p != "0"]
+                    if ports:
+                        found.append(f"tcp/127.0.0.1:{ports[0]}")
+                        ready.set()
+
+        threading.Thread(target=read, daemon=True).start()
+        assert ready.wait(timeout_s), f"{args[0]} named no endpoint it listens on within {timeout_s} s"
+        return child, found[0]
 
     def close(self) -> None:
         for child in self.children:

@@ -4,10 +4,9 @@ whole run (a valid test)."""
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
-from conftest import REPO, SHORT_SCHEDULE
+from conftest import ANY_LOOPBACK_PORT, REPO, SHORT_SCHEDULE
 
 from ptb_client.example_bed import Bed, Plant
 from ptb_client.messages import DriveMode, SetpointMode, decode, encode
@@ -64,22 +63,22 @@ def test_power_limit():
     assert plant.demanded_torque_nm(1.0, False) == 0.0
 
 
-def test_ptbd_run_drives_the_example_bed_through_a_whole_run(tmp_path, ptbd, endpoint, processes):
+def test_ptbd_run_drives_the_example_bed_through_a_whole_run(tmp_path, ptbd, processes):
     bed = "pyb"
     schedule = tmp_path / "short.csv"
     schedule.write_text(SHORT_SCHEDULE)
     config = tmp_path / "run.toml"
+    # The daemon listens on a port the OS chose and waits up to 20 s for the bed's token.
     config.write_text(
         f'rated_power_kw = 200\nschedule = "{schedule}"\ncertification = false\n'
-        f'[bed]\nid = "{bed}"\ntimeout_ms = 5000\n[zenoh]\nlisten = ["{endpoint}"]\n'
+        f'[bed]\nid = "{bed}"\ntimeout_ms = 20000\n[zenoh]\nlisten = ["{ANY_LOOPBACK_PORT}"]\n'
+    )
+    out = tmp_path / "out"
+    run, endpoint = processes.listening(
+        ptbd, "run", "--config", config, "--bed", "lockstep", "--out", out
     )
     processes.start(sys.executable, "-m", "ptb_client.example_bed", "--bed", bed, "--connect", endpoint)
-    out = tmp_path / "out"
-    run = subprocess.run(
-        [str(ptbd), "run", "--config", str(config), "--bed", "lockstep", "--out", str(out)],
-        capture_output=True, text=True, timeout=600,
-    )
-    assert run.returncode == 0, run.stderr
+    assert run.wait(timeout=600) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["valid"] is True, summary
     assert summary["steps"] == 8000  # 80 s at 100 Hz

@@ -6,20 +6,20 @@ from __future__ import annotations
 import threading
 import time
 
-from conftest import REPO, SHORT_SCHEDULE
+from conftest import ANY_LOOPBACK_PORT, REPO, SHORT_SCHEDULE
 
 from ptb_client import Client
 from ptb_client.messages import RunPhase
 
 
-def test_a_lockstep_run_commanded_and_watched_from_python(tmp_path, ptbd, bed_sim, endpoint, processes):
+def test_a_lockstep_run_commanded_and_watched_from_python(tmp_path, ptbd, bed_sim, processes):
     bed = "py1"
     serve = tmp_path / "serve.toml"
     serve.write_text(
-        f'[bed]\nid = "{bed}"\n[zenoh]\nlisten = ["{endpoint}"]\n'
+        f'[bed]\nid = "{bed}"\n[zenoh]\nlisten = ["{ANY_LOOPBACK_PORT}"]\n'
         '[run]\nclock = "lockstep"\ndata_dir = "data"\ntests_dir = "."\nstate_rate_hz = 20\n'
     )
-    processes.start(ptbd, "serve", "--config", serve)
+    _, endpoint = processes.listening(ptbd, "--log-format", "json", "serve", "--config", serve)
     with Client(connect=[endpoint]) as client:
         deadline = time.monotonic() + 30
         while True:
