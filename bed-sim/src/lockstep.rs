@@ -415,9 +415,12 @@ impl LockstepBed {
         before_step(&mut self.bed, begun.as_ref());
         let out = self.bed.step(&input, sp.hold_s);
         let answer = Answer {
-            telemetry: out
-                .telemetry
-                .message(sequence, self.bed.time_s(), now.publish_time_ns),
+            telemetry: out.telemetry.message(
+                sequence,
+                self.bed.time_s(),
+                now.publish_time_ns,
+                sp.run_id,
+            ),
             measurement: measurement(&self.bed, sequence, sp.run_id, now.publish_time_ns),
         };
         self.last = Some(answer);

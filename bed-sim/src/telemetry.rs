@@ -43,12 +43,14 @@ impl Telemetry {
 }
 
 impl Telemetry {
-    /// The protocol's telemetry message for this telemetry.
+    /// The protocol's telemetry message for this telemetry, of the daemon run `run_id` the
+    /// bed follows (0: none).
     pub fn message(
         &self,
         sequence: u64,
         bed_time_s: f64,
         publish_time_ns: u64,
+        run_id: u64,
     ) -> ptb_protocol::PowertrainTelemetry {
         ptb_protocol::PowertrainTelemetry {
             header: ptb_protocol::Header::new(sequence, publish_time_ns),
@@ -64,6 +66,7 @@ impl Telemetry {
             emachine_torque_nm: self.emachine_torque_nm,
             gear: self.gear,
             shifting: self.shifting,
+            run_id,
         }
     }
 }

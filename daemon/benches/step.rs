@@ -81,6 +81,7 @@ fn recorder(c: &mut Criterion) {
         emachine_torque_nm: 100.0,
         gear: 4,
         shifting: false,
+        run_id: 0,
     };
     let send = |sink: &ptbd::record::RecordSink, event: Event| {
         // As fast as the writer takes them (a real-time producer would drop instead).

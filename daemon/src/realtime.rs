@@ -31,6 +31,7 @@ use ptbd_core::controller::Controller;
 use ptbd_core::fault::Fault;
 use ptbd_core::realtime::limits::Storage;
 use ptbd_core::realtime::stop::StopAfterPanic;
+use ptbd_core::realtime::stream::{TelemetryFilter, Verdict};
 use ptbd_core::realtime::{LoopCore, LoopEnd, LoopPolicy, RealtimeOptions, TickInput};
 use ptbd_rt::{monotonic_ns, setup_current_thread, Newest, PeriodTimer, Read};
 use zenoh::Session;
@@ -74,17 +75,48 @@ impl StorageCell {
 }
 
 /// Shared between the Zenoh callbacks and the loop thread; never locked by the loop.
-#[derive(Default)]
 struct Inbox {
     /// The newest telemetry's storage, for the limits.
     storage: StorageCell,
     measurement: Newest<Stamped<DynoMeasurement>, 10>,
-    /// First and newest telemetry, for the summary (read by the main thread only).
-    telemetry: Mutex<(Option<PowertrainTelemetry>, Option<PowertrainTelemetry>)>,
+    /// The telemetry of the run taken (first and newest, for the summary; read by the main
+    /// thread only once the loop is over).
+    telemetry: Mutex<TelemetryFilter>,
     bed_alive: AtomicBool,
     rejected: AtomicU64,
     /// Any sample on the bed's E-stop key.
     estop: AtomicBool,
+}
+
+impl Inbox {
+    /// The inbox of run `run_id`: telemetry of another run is refused.
+    fn new(run_id: u64) -> Self {
+        Self {
+            storage: StorageCell::default(),
+            measurement: Newest::default(),
+            telemetry: Mutex::new(TelemetryFilter::new(run_id)),
+            bed_alive: AtomicBool::new(false),
+            rejected: AtomicU64::new(0),
+            estop: AtomicBool::new(false),
+        }
+    }
+
+    /// Telemetry received: taken (the limits' storage, the summary, the recording) if the
+    /// core's filter takes it, else counted as rejected.
+    fn telemetry(&self, t: PowertrainTelemetry, record: Option<&RecordSink>) {
+        let taken = self
+            .telemetry
+            .lock()
+            .is_ok_and(|mut filter| filter.take(&t) == Verdict::Taken);
+        if !taken {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        self.storage.put(&t);
+        if let Some(sink) = record {
+            sink.send(Event::Telemetry(t));
+        }
+    }
 }
 
 /// The loop's publishers and the recording.
@@ -142,7 +174,7 @@ pub fn run(
         run_id: info.run_id,
         ..LoopPolicy::new(options, &controller).map_err(LinkError::Transport)?
     };
-    let inbox = Arc::new(Inbox::default());
+    let inbox = Arc::new(Inbox::new(info.run_id));
     let _measurements = {
         let inbox = inbox.clone();
         ptb_zenoh::subscribe::<DynoMeasurement>(session, bed_id, move |m| match m {
@@ -160,16 +192,7 @@ pub fn run(
         let inbox = inbox.clone();
         let record = record.clone();
         ptb_zenoh::subscribe::<PowertrainTelemetry>(session, bed_id, move |m| match m {
-            Ok(t) => {
-                inbox.storage.put(&t);
-                if let Ok(mut held) = inbox.telemetry.lock() {
-                    held.0.get_or_insert(t);
-                    held.1 = Some(t);
-                }
-                if let Some(sink) = &record {
-                    sink.send(Event::Telemetry(t));
-                }
-            }
+            Ok(t) => inbox.telemetry(t, record.as_ref()),
             Err(_) => {
                 inbox.rejected.fetch_add(1, Ordering::Relaxed);
             }
@@ -264,7 +287,10 @@ pub fn run(
     };
     let wall_time_s = (monotonic_ns() - started_ns) as f64 / 1e9;
     tracing::info!("real-time loop: {setup}");
-    let (first_telemetry, last_telemetry) = inbox.telemetry.lock().map_or((None, None), |t| *t);
+    let (first_telemetry, last_telemetry) = inbox
+        .telemetry
+        .lock()
+        .map_or((None, None), |t| (t.first(), t.newest()));
     let mut summary = summarize(
         &end.controller,
         info,

@@ -218,6 +218,9 @@ pub struct PowertrainTelemetry {
     pub gear: i8,
     /// True while a gear shift is in progress.
     pub shifting: bool,
+    /// The daemon run the bed is bound to (as in [`DynoMeasurement::run_id`]; 0: none). A
+    /// daemon refuses telemetry of another run.
+    pub run_id: u64,
 }
 
 /// The daemon's run state, published for monitoring and recording.

@@ -116,26 +116,30 @@ fn telemetry() -> impl Strategy<Value = PowertrainTelemetry> {
         (fraction(), finite(), finite(), finite()),
         (finite(), finite(), finite(), finite()),
         (any::<i8>(), any::<bool>()),
+        any::<u64>(),
     )
-        .prop_map(|(header, t, bits, storage, machines, (gear, shifting))| {
-            let on = |flag: u32, v: f64| if bits & flag != 0 { v } else { 0.0 };
-            let has_gear = bits & present::GEAR != 0;
-            PowertrainTelemetry {
-                header,
-                bed_time_s: t,
-                present: bits,
-                storage_soc: on(present::STORAGE, storage.0),
-                storage_voltage_v: on(present::STORAGE, storage.1),
-                storage_current_a: on(present::STORAGE, storage.2),
-                storage_energy_j: on(present::STORAGE, storage.3),
-                engine_speed_rad_s: on(present::ENGINE, machines.0),
-                engine_torque_nm: on(present::ENGINE, machines.1),
-                emachine_speed_rad_s: on(present::EMACHINE, machines.2),
-                emachine_torque_nm: on(present::EMACHINE, machines.3),
-                gear: if has_gear { gear } else { 0 },
-                shifting: has_gear && shifting,
-            }
-        })
+        .prop_map(
+            |(header, t, bits, storage, machines, (gear, shifting), run_id)| {
+                let on = |flag: u32, v: f64| if bits & flag != 0 { v } else { 0.0 };
+                let has_gear = bits & present::GEAR != 0;
+                PowertrainTelemetry {
+                    header,
+                    bed_time_s: t,
+                    present: bits,
+                    storage_soc: on(present::STORAGE, storage.0),
+                    storage_voltage_v: on(present::STORAGE, storage.1),
+                    storage_current_a: on(present::STORAGE, storage.2),
+                    storage_energy_j: on(present::STORAGE, storage.3),
+                    engine_speed_rad_s: on(present::ENGINE, machines.0),
+                    engine_torque_nm: on(present::ENGINE, machines.1),
+                    emachine_speed_rad_s: on(present::EMACHINE, machines.2),
+                    emachine_torque_nm: on(present::EMACHINE, machines.3),
+                    gear: if has_gear { gear } else { 0 },
+                    shifting: has_gear && shifting,
+                    run_id,
+                }
+            },
+        )
 }
 
 fn state() -> impl Strategy<Value = DaemonState> {
@@ -308,7 +312,7 @@ proptest! {
 
     #[test]
     fn valid_telemetry_round_trips(msg in telemetry()) {
-        round_trips(msg, 110)?;
+        round_trips(msg, 124)?;
     }
 
     #[test]

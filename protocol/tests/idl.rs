@@ -194,7 +194,7 @@ fn idl_offset_comments_are_right() {
             assert_eq!(len, offset, "body length of {name}");
         }
     }
-    assert_eq!(checked, 3 + 7 + 7 + 6 + 13 + 12 + 4 + 10 + 22);
+    assert_eq!(checked, 3 + 7 + 7 + 6 + 14 + 12 + 4 + 10 + 22);
     let messages = [
         "DynoSetpoint",
         "DynoMeasurement",
@@ -208,7 +208,7 @@ fn idl_offset_comments_are_right() {
         .iter()
         .map(|name| body_len_comment(IDL, name).expect("body length comment"))
         .collect();
-    assert_eq!(sizes, [72, 72, 64, 106, 112, 192, 171]);
+    assert_eq!(sizes, [72, 72, 64, 120, 112, 192, 171]);
     assert_eq!(body_len_comment(IDL, "Percentiles"), None, "not a message");
 }
 
@@ -626,6 +626,7 @@ mod samples {
             emachine_torque_nm: 0.0,
             gear: 0,
             shifting: false,
+            run_id: 0,
         }
     }
 

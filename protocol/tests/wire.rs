@@ -3,7 +3,7 @@
 use std::fmt::Debug;
 
 use ptb_protocol::{
-    decode, encode, encode_into, present, status, DaemonState, DecodeError, DriveMode,
+    decode, encode, encode_into, present, status, DaemonState, DaemonView, DecodeError, DriveMode,
     DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message, Percentiles,
     PowertrainTelemetry, RunPhase, SetpointMode, MAX_PAYLOAD_BYTES,
 };
@@ -58,6 +58,7 @@ fn telemetry() -> PowertrainTelemetry {
         emachine_torque_nm: -200.0,
         gear: -1,
         shifting: true,
+        run_id: 1_765_787_000_123,
     }
 }
 
@@ -138,7 +139,7 @@ fn every_message_round_trips_with_its_fixed_size() {
     round_trip(&setpoint(), 76);
     round_trip(&measurement(), 76);
     round_trip(&pedals(), 68);
-    round_trip(&telemetry(), 110);
+    round_trip(&telemetry(), 124);
     round_trip(&state(), 116);
     round_trip(&loop_statistics(), 196);
     for mode in [
@@ -192,7 +193,7 @@ fn every_message_round_trips_with_its_fixed_size() {
         shifting: false,
         ..telemetry()
     };
-    round_trip(&no_groups, 110);
+    round_trip(&no_groups, 124);
     // No samples yet; equal percentiles; the extremes of the rate.
     let empty = LoopStatistics {
         header: Header::new(0, 0),
@@ -466,6 +467,7 @@ fn hand_telemetry(m: &PowertrainTelemetry, big_endian: bool) -> Vec<u8> {
         .f64(m.emachine_torque_nm)
         .i8(m.gear)
         .u8(m.shifting.into())
+        .u64(m.run_id)
         .payload()
 }
 
@@ -917,8 +919,8 @@ fn truncated_payloads_are_rejected() {
     }
     let bytes = encode(&telemetry());
     assert_eq!(
-        decode::<PowertrainTelemetry>(&bytes[..109]),
-        Err(DecodeError::Truncated { len: 109 })
+        decode::<PowertrainTelemetry>(&bytes[..123]),
+        Err(DecodeError::Truncated { len: 123 })
     );
     let bytes = encode(&loop_statistics());
     for len in 0..bytes.len() {
@@ -952,23 +954,24 @@ fn oversized_payloads_are_rejected_unparsed() {
 
 #[test]
 fn trailing_bytes_beyond_padding_are_rejected() {
-    // A 106-byte body may be padded to 108, no further.
-    let mut bytes = encode(&telemetry());
-    for extra in 1..=2 {
-        bytes.push(0);
-        assert_eq!(
-            decode::<PowertrainTelemetry>(&bytes),
-            Ok(telemetry()),
-            "{extra}"
-        );
-    }
+    // A 171-byte body (the view's) may be padded to 172, no further.
+    let view = DaemonView::empty(Header::new(1, 2), RunPhase::Running, 3);
+    let mut bytes = encode(&view);
+    bytes.push(0);
+    assert_eq!(decode::<DaemonView>(&bytes), Ok(view));
     bytes.push(0);
     assert_eq!(
-        decode::<PowertrainTelemetry>(&bytes),
-        Err(DecodeError::TrailingBytes { extra: 3 })
+        decode::<DaemonView>(&bytes),
+        Err(DecodeError::TrailingBytes { extra: 2 })
     );
     // A body of a multiple of 4 bytes (every other message) is already aligned: nothing may
     // follow.
+    let mut bytes = encode(&telemetry());
+    bytes.push(0);
+    assert_eq!(
+        decode::<PowertrainTelemetry>(&bytes),
+        Err(DecodeError::TrailingBytes { extra: 1 })
+    );
     let mut bytes = encode(&setpoint());
     bytes.push(0);
     assert_eq!(

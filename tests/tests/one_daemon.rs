@@ -239,3 +239,130 @@ fn a_stop_ends_the_wait_for_the_bed_at_once() {
         "stopped while waiting for bed `absent` to be alive and measuring: no set-point was sent"
     );
 }
+
+#[test]
+fn telemetry_of_another_run_is_refused_and_counted_and_never_reaches_the_charge_balance() {
+    use ptb_protocol::{present, DynoMeasurement, PowertrainTelemetry};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemon = ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap();
+    let other = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let bed = bed_sim_node::spawn::realtime(
+        &bed_config(HYBRID),
+        &ZenohConfig::connecting(vec![endpoint]),
+        "soc",
+        &BedOptions {
+            setpoint_timeout_s: 0.5,
+            ..BedOptions::default()
+        },
+    )
+    .unwrap();
+    let run_id = ptbd::runner::new_run_id();
+    let foreign_run = run_id + 1;
+    // What the real bed publishes (any telemetry not of the foreign run), and when it follows
+    // the run, as the daemon's session hears it.
+    let real = Arc::new(Mutex::new(Vec::<PowertrainTelemetry>::new()));
+    let _real = {
+        let real = real.clone();
+        ptb_zenoh::subscribe::<PowertrainTelemetry>(&daemon, "soc", move |t| match t {
+            Ok(t) if t.run_id != foreign_run => real.lock().unwrap().push(t),
+            _ => {}
+        })
+        .unwrap()
+    };
+    let following = Arc::new(AtomicBool::new(false));
+    let _following = {
+        let following = following.clone();
+        ptb_zenoh::subscribe::<DynoMeasurement>(&daemon, "soc", move |m| {
+            if m.is_ok_and(|m| m.run_id == run_id) {
+                following.store(true, Ordering::Relaxed);
+            }
+        })
+        .unwrap()
+    };
+    // Once the bed follows the run, a second publisher (a session of its own) sends 50
+    // telemetry messages of another run, ahead of the bed's in sequence and time, with an
+    // empty storage.
+    const FOREIGN: u64 = 50;
+    let foreign = {
+        let (following, session) = (following.clone(), other.clone());
+        std::thread::spawn(move || {
+            let deadline = std::time::Instant::now() + Duration::from_secs(10);
+            while !following.load(Ordering::Relaxed) {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "the bed did not follow the run within 10 s"
+                );
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let mut telemetry =
+                ptb_zenoh::publisher::<PowertrainTelemetry>(&session, "soc").unwrap();
+            for i in 0..FOREIGN {
+                let t = PowertrainTelemetry {
+                    header: Header::new(1_000_000 + i, ptb_zenoh::header_time_ns()),
+                    bed_time_s: 1e6 + i as f64,
+                    present: present::STORAGE,
+                    storage_soc: 0.01,
+                    storage_voltage_v: 400.0,
+                    storage_current_a: 0.0,
+                    storage_energy_j: -3.6e9,
+                    engine_speed_rad_s: 0.0,
+                    engine_torque_nm: 0.0,
+                    emachine_speed_rad_s: 0.0,
+                    emachine_torque_nm: 0.0,
+                    gear: 0,
+                    shifting: false,
+                    run_id: foreign_run,
+                };
+                telemetry.put(&t).unwrap();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        })
+    };
+    let options = RealtimeOptions {
+        rate_hz: 1000.0,
+        duration_s: Some(3.0),
+        max_measurement_age_ms: 500.0,
+        startup_timeout_s: 10.0,
+        ..RealtimeOptions::default()
+    };
+    let info = RunInfo {
+        mode: "realtime".into(),
+        bed: "soc".into(),
+        rate_hz: 1000.0,
+        run_id,
+    };
+    let controller = controller(cwtvc(200.0, None), 200.0, 0.001);
+    let _claim = claim_bed(&daemon, "soc").unwrap();
+    let stop = Arc::new(ptbd::stop::StopFlags::default());
+    let summary =
+        ptbd::realtime::run(controller, &daemon, "soc", &options, &info, stop, None).unwrap();
+    foreign.join().unwrap();
+    drop(bed);
+    // Every foreign message was sent during the run: refused and counted, nothing else was.
+    assert_eq!(summary.rejected_messages, FOREIGN, "{summary}");
+    assert!(summary.fault.is_none(), "{summary}");
+    // The SOC at both ends and the energy change are those of two of the real bed's messages.
+    let real = real.lock().unwrap();
+    let of_real = |soc: f64| {
+        real.iter()
+            .find(|t| t.storage_soc == soc)
+            .copied()
+            .unwrap_or_else(|| panic!("SOC {soc} is not one the real bed published"))
+    };
+    let (start, end) = (
+        of_real(summary.storage_soc_start.unwrap()),
+        of_real(summary.storage_soc_end.unwrap()),
+    );
+    assert!(
+        start.storage_soc > 0.1 && end.storage_soc > 0.1,
+        "{summary}"
+    );
+    let change_kwh = (end.storage_energy_j - start.storage_energy_j) / 3.6e6;
+    assert!(
+        (summary.storage_energy_change_kwh.unwrap() - change_kwh).abs() < 1e-12,
+        "{summary}"
+    );
+    assert!(change_kwh.abs() < 1.0, "{change_kwh} kWh in 3 s");
+}

@@ -401,6 +401,7 @@ pub fn serve_realtime(
                 telemetry_sequence,
                 t.bed_time_s,
                 ptb_zenoh::header_time_ns(),
+                binding.run(),
             );
             shared.outputs.telemetry(&message, &mut telemetry_buf);
         }

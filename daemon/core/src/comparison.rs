@@ -341,6 +341,7 @@ mod tests {
                     emachine_torque_nm,
                     gear: 3,
                     shifting: shifting(t),
+                    run_id: 0,
                 }
             })
             .collect()

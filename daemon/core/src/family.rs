@@ -318,6 +318,7 @@ mod tests {
                     emachine_torque_nm: 0.0,
                     gear: 3,
                     shifting: shifting(t),
+                    run_id: 0,
                 }
             })
             .collect()

@@ -48,7 +48,11 @@ impl BedLink for InProcess {
     ) -> Result<DynoMeasurement, LinkError> {
         let out = self.bed.step(&bed_input(pedals, setpoint), setpoint.hold_s);
         let sequence = setpoint.header.sequence_number;
-        self.telemetry = Some(out.telemetry.message(sequence, self.bed.time_s(), 0));
+        self.telemetry =
+            Some(
+                out.telemetry
+                    .message(sequence, self.bed.time_s(), 0, setpoint.run_id),
+            );
         self.unread = self.telemetry;
         Ok(DynoMeasurement {
             header: ptb_protocol::Header::new(sequence, 0),

@@ -13,6 +13,7 @@ use ptb_protocol::{
     keys, DriverPedals, DynoMeasurement, DynoSetpoint, Header, PowertrainTelemetry,
 };
 use ptb_zenoh::{decode_sample, Publisher};
+use ptbd_core::realtime::stream::{TelemetryFilter, Verdict};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
@@ -34,7 +35,8 @@ pub struct ZenohLockstep {
     /// A ring: a reader that falls behind loses the oldest telemetry, never stalls the
     /// session's reception of measurements as a full FIFO would.
     telemetry: Subscriber<RingChannelHandler<Sample>>,
-    latest_telemetry: Option<PowertrainTelemetry>,
+    /// The telemetry taken, of the run of the set-points last sent.
+    telemetry_filter: TelemetryFilter,
     /// Telemetry received and not yet drained, oldest first.
     unread: VecDeque<PowertrainTelemetry>,
     last_step: u64,
@@ -103,7 +105,7 @@ impl ZenohLockstep {
             pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
             measurements,
             telemetry,
-            latest_telemetry: None,
+            telemetry_filter: TelemetryFilter::new(own_run),
             unread: VecDeque::new(),
             last_step: 0,
             timeout,
@@ -154,19 +156,22 @@ impl ZenohLockstep {
     }
 
     fn take_telemetry(&mut self, sample: &Sample) {
-        match decode_sample::<PowertrainTelemetry>(sample) {
+        let Ok(t) = decode_sample::<PowertrainTelemetry>(sample) else {
+            self.rejected += 1;
+            return;
+        };
+        match self.telemetry_filter.take(&t) {
+            Verdict::Taken => self.unread.push_back(t),
             // A repeated step's telemetry (after a resend) is the one already taken.
-            Ok(t)
-                if self
-                    .latest_telemetry
-                    .is_none_or(|l| t.header.sequence_number > l.header.sequence_number) =>
-            {
-                self.latest_telemetry = Some(t);
-                self.unread.push_back(t);
-            }
-            Ok(_) => {}
-            Err(_) => self.rejected += 1,
+            Verdict::Duplicate | Verdict::Reordered => {}
+            // Telemetry of another run: counted, never used.
+            Verdict::ForeignRun | Verdict::LeftRun(_) => self.rejected += 1,
         }
+    }
+
+    /// The newest telemetry taken.
+    fn latest_telemetry(&self) -> Option<PowertrainTelemetry> {
+        self.telemetry_filter.newest()
     }
 }
 
@@ -177,6 +182,10 @@ impl BedLink for ZenohLockstep {
         setpoint: &DynoSetpoint,
     ) -> Result<DynoMeasurement, LinkError> {
         let step = setpoint.header.sequence_number;
+        // The telemetry taken from now on is of the set-point's run (a new run, a new count).
+        if self.telemetry_filter.run_id() != setpoint.run_id {
+            self.telemetry_filter = TelemetryFilter::new(setpoint.run_id);
+        }
         let deadline = Instant::now() + self.timeout;
         loop {
             self.pedals.put(pedals).map_err(transport)?;
@@ -218,7 +227,7 @@ impl BedLink for ZenohLockstep {
     fn telemetry(&mut self) -> Option<PowertrainTelemetry> {
         let deadline = Instant::now() + self.timeout;
         while self
-            .latest_telemetry
+            .latest_telemetry()
             .is_none_or(|t| t.header.sequence_number < self.last_step)
         {
             match self.telemetry.recv_deadline(deadline) {
@@ -226,7 +235,7 @@ impl BedLink for ZenohLockstep {
                 _ => break,
             }
         }
-        self.latest_telemetry
+        self.latest_telemetry()
             .filter(|t| t.header.sequence_number == self.last_step)
     }
 

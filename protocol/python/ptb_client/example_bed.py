@@ -167,7 +167,7 @@ class Bed:
         return self.last
 
     def telemetry(self, measurement: Dict[str, Any]) -> Dict[str, Any]:
-        """The telemetry of the step ``measurement`` answers: no signals present."""
+        """The telemetry of the step ``measurement`` answers, of its run: no signals present."""
         value: Dict[str, Any] = {
             name: 0.0
             for name in (
@@ -181,6 +181,7 @@ class Bed:
             present=0,
             gear=0,
             shifting=False,
+            run_id=measurement["run_id"],
         )
         return value
 

@@ -37,9 +37,10 @@ def test_the_lockstep_logic():
     assert m["setpoint_sequence"] == 0 and m["run_id"] == 7 and m["bed_time_s"] == 0.01
     # Full accelerator at 10 rad/s: 5000 N·m demanded (200 kW / 10 rad/s is more), lag 0.05 s.
     assert abs(m["shaft_torque_nm"] - 5000 * (1 - 2.718281828459045 ** (-0.2))) < 1e-6
-    # Its telemetry: the step's sequence, no signals.
+    # Its telemetry: the step's sequence and run, no signals.
     t = decode("PowertrainTelemetry", encode("PowertrainTelemetry", bed.telemetry(m)))
     assert t["header"]["sequence_number"] == 0 and t["present"] == 0 and t["bed_time_s"] == 0.01
+    assert t["run_id"] == 7
     # A repeated set-point (its pedals are there) is the same answer; the plant does not advance.
     again = bed.on_setpoint(setpoint(0), 0.01)
     assert again == m and bed.stats.repeated == 1

@@ -19,7 +19,7 @@ def test_payload_sizes_are_the_documented_ones():
         "DynoSetpoint": 76,
         "DynoMeasurement": 76,
         "DriverPedals": 68,
-        "PowertrainTelemetry": 110,
+        "PowertrainTelemetry": 124,
         "DaemonState": 116,
         "LoopStatistics": 196,
         "DaemonView": 175,

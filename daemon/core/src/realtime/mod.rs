@@ -42,6 +42,7 @@
 pub mod limits;
 pub mod stats;
 pub mod stop;
+pub mod stream;
 pub mod watchdog;
 
 use ptb_protocol::{
@@ -53,6 +54,7 @@ use serde::{Deserialize, Serialize};
 use self::limits::{LimitState, Limits, LimitsInForce, Measured, Storage, VehicleAccelerations};
 use self::stats::{LoopStats, TickTiming};
 use self::stop::{stop_command, ControlledStop, StopCategory, StopDemand, StopStep};
+use self::stream::{StreamCheck, Verdict};
 use self::watchdog::Watchdog;
 use crate::controller::{Command, Controller, StepRecord};
 use crate::fault::{Alert, Fault};
@@ -495,8 +497,8 @@ pub struct LoopCore {
     /// The bed's token and storage at the last tick, for the view.
     bed_alive: bool,
     storage: Option<Storage>,
-    /// The bed has echoed this run's id: it is bound to the run.
-    bound: bool,
+    /// The run and order of the measurements.
+    measurements: StreamCheck,
     /// The run id of a measurement after the bed had been bound (it left the run).
     left_run: Option<u64>,
 }
@@ -552,7 +554,7 @@ impl LoopCore {
             commanded: None,
             bed_alive: false,
             storage: None,
-            bound: false,
+            measurements: StreamCheck::new(policy.run_id),
             left_run: None,
         }
     }
@@ -594,30 +596,19 @@ impl LoopCore {
     ) -> Option<Stamped<DynoMeasurement>> {
         let candidate = newest.filter(|c| self.seen_ns != Some(c.received_ns))?;
         self.seen_ns = Some(candidate.received_ns);
-        let (own, theirs) = (self.policy.run_id, candidate.msg.run_id);
-        if own != 0 && theirs != own {
-            if self.bound {
-                // Bound once, the bed answers for another run (0: it ended ours on its own).
+        let m = &candidate.msg;
+        match self
+            .measurements
+            .check(m.run_id, m.header.sequence_number, m.bed_time_s)
+        {
+            Verdict::Taken => {}
+            // Bound once, the bed answers for another run (0: it ended ours on its own).
+            Verdict::LeftRun(theirs) => {
                 self.left_run.get_or_insert(theirs);
-            } else if theirs != 0 {
-                self.refused.foreign_run += 1;
-            }
-            if self.bound || theirs != 0 {
                 return None;
             }
-        }
-        self.bound |= own != 0 && theirs == own;
-        if let Some(held) = self.held {
-            let (seq, held_seq) = (
-                candidate.msg.header.sequence_number,
-                held.msg.header.sequence_number,
-            );
-            if seq == held_seq {
-                self.refused.duplicate += 1;
-                return None;
-            }
-            if seq < held_seq || candidate.msg.bed_time_s < held.msg.bed_time_s {
-                self.refused.reordered += 1;
+            refused => {
+                self.refused.count(refused);
                 return None;
             }
         }
