@@ -39,6 +39,14 @@ pub fn daemon_liveliness(bed_id: &str) -> String {
     format!("{PREFIX}/{bed_id}/alive/daemon")
 }
 
+/// Where daemons claim bed `bed_id` before they declare [`daemon_liveliness`]:
+/// `ptb/v1/<bed_id>/claim/daemon`; each claim is a liveliness token below it, named by the
+/// claiming session (`ptb/v1/<bed_id>/claim/daemon/<zid>`), so that of two daemons claiming at
+/// once exactly one wins (docs/protocol.md, section 3).
+pub fn daemon_claims(bed_id: &str) -> String {
+    format!("{PREFIX}/{bed_id}/claim/daemon")
+}
+
 /// The daemon's control queryable (`ptbd serve`): `ptb/v1/<bed_id>/daemon/control`; JSON
 /// queries and replies (docs/protocol.md, section 8).
 pub fn daemon_control(bed_id: &str) -> String {
@@ -114,6 +122,7 @@ mod tests {
         assert_eq!(key::<LoopStatistics>("bed1"), "ptb/v1/bed1/daemon/loop");
         assert_eq!(bed_liveliness("bed1"), "ptb/v1/bed1/alive/bed");
         assert_eq!(daemon_liveliness("bed1"), "ptb/v1/bed1/alive/daemon");
+        assert_eq!(daemon_claims("bed1"), "ptb/v1/bed1/claim/daemon");
         assert_eq!(daemon_control("bed1"), "ptb/v1/bed1/daemon/control");
         assert_eq!(daemon_status("bed1"), "ptb/v1/bed1/daemon/status");
         assert_eq!(safety_estop("bed1"), "ptb/v1/bed1/safety/estop");

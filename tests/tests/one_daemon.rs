@@ -21,15 +21,57 @@ fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {
     let Err(LinkError::Transport(e)) = claim_bed(&second, "dup") else {
         panic!("the second claim was not refused");
     };
-    assert!(
-        e.contains("`ptb/v1/dup/alive/daemon` is alive already"),
-        "{e}"
+    assert_eq!(
+        e,
+        "bed `dup`: the liveliness token `ptb/v1/dup/alive/daemon` is alive already: another \
+         process holds this role (a second daemon?)"
     );
     // Another bed is free, and so is this one once the first daemon is gone.
     let _other = claim_bed(&second, "other").unwrap();
     drop(token);
     std::thread::sleep(Duration::from_millis(300));
     let _claimed = claim_bed(&second, "dup").unwrap();
+}
+
+#[test]
+fn of_two_daemons_claiming_a_bed_at_the_same_instant_exactly_one_wins() {
+    use std::sync::{Arc, Barrier};
+    // Two daemons' sessions, the second connected to the first (peer to peer).
+    let endpoint = ptb_zenoh::loopback_endpoint().unwrap();
+    let daemons = [
+        ptb_zenoh::open(&ZenohConfig::listening(vec![endpoint.clone()])).unwrap(),
+        ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).unwrap(),
+    ];
+    for round in 0..20 {
+        let bed = format!("race{round}");
+        let barrier = Arc::new(Barrier::new(2));
+        let claims: Vec<_> = daemons
+            .iter()
+            .map(|session| {
+                let (session, bed, barrier) = (session.clone(), bed.clone(), barrier.clone());
+                std::thread::spawn(move || {
+                    barrier.wait();
+                    claim_bed(&session, &bed)
+                })
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|claim| claim.join().unwrap())
+            .collect();
+        let (won, lost): (Vec<_>, Vec<_>) = claims.into_iter().partition(Result::is_ok);
+        assert_eq!((won.len(), lost.len()), (1, 1), "round {round}");
+        let Some(Err(LinkError::Transport(e))) = lost.into_iter().next() else {
+            unreachable!("partitioned");
+        };
+        let held = format!(
+            "bed `{bed}`: the liveliness token `ptb/v1/{bed}/alive/daemon` is alive already"
+        );
+        let outclaimed = format!("bed `{bed}`: another process claims `ptb/v1/{bed}/alive/daemon` at the same time (its claim `ptb/v1/{bed}/claim/daemon/");
+        assert!(
+            e.starts_with(&held) || e.starts_with(&outclaimed),
+            "round {round}: {e}"
+        );
+    }
 }
 
 #[test]

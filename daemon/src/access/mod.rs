@@ -4,7 +4,8 @@
 //! per user and for the router ([`pki`]).
 //!
 //! Users: for each bed `<bed>-daemon`, `<bed>-bed` and `<bed>-safety`, whose rules name only
-//! their own bed's keys (no wildcard for the bed id), plus the lab-wide `operator` and
+//! their own bed's keys (no wildcard for the bed id; a daemon declares and watches the claims
+//! `ptb/v1/<bed>/claim/daemon/*` of its own bed only), plus the lab-wide `operator` and
 //! `monitor`. `<bed>-safety` may only put `ptb/v1/<bed>/safety/estop` and declare
 //! `ptb/v1/<bed>/alive/safety`. `sim/fault` (bed-sim's fault injection) is granted only with
 //! `--with-sim-faults`. Every file limits `transport/link/rx/max_message_size` to
@@ -153,6 +154,8 @@ impl LabSpec {
         for bed in &self.beds {
             let k = |s: &[&str]| keys(bed, s);
             let fault: &[&str] = if self.sim_faults { &["sim/fault"] } else { &[] };
+            // The daemon's claims on its bed (`ptb/v1/<bed>/claim/daemon/<zid>`).
+            let claims = format!("{}/*", ptb_protocol::keys::daemon_claims(bed));
             let daemon = [
                 publish(&k(&[
                     "dyno/setpoint",
@@ -177,9 +180,14 @@ impl LabSpec {
                         &["reply"],
                         &k(&["precondition"]),
                     ),
-                    token(ptb_protocol::keys::daemon_liveliness(bed)),
+                    rule(
+                        "token",
+                        "ingress",
+                        &["liveliness_token"],
+                        &[ptb_protocol::keys::daemon_liveliness(bed), claims.clone()],
+                    ),
                 ],
-                watch(&k(&["alive/*"])).to_vec(),
+                watch(&[k(&["alive/*"]), vec![claims]].concat()).to_vec(),
             ]
             .concat();
             let bed_rules = [

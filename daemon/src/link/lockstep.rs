@@ -115,7 +115,7 @@ impl ZenohLockstep {
             _estop,
         };
         ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)
-            .map_err(LinkError::Transport)?;
+            .map_err(transport)?;
         link.refuse_a_taken_bed(own_run)?;
         Ok(link)
     }

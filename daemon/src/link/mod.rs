@@ -21,15 +21,24 @@ use ptb_protocol::precondition::{
     BedConditions, PreconditionCommand, PreconditionReply, PreconditionState,
 };
 use ptb_protocol::{keys, DriverPedals, DynoMeasurement, DynoSetpoint, PowertrainTelemetry};
-use zenoh::liveliness::LivelinessToken;
+use ptb_zenoh::liveliness::SoleToken;
 use zenoh::Session;
+
+/// How long a claim on a bed watches for another daemon's token or claim.
+const CLAIM_WINDOW: Duration = Duration::from_millis(500);
 
 /// The daemon's claim on bed `bed_id`: its liveliness token, held for as long as the daemon
 /// drives the bed (the bed stops on its own when it goes). One daemon per bed: refused when
-/// another daemon's token is alive.
-pub fn claim_bed(session: &Session, bed_id: &str) -> Result<LivelinessToken, LinkError> {
-    ptb_zenoh::liveliness::declare_sole(session, &keys::daemon_liveliness(bed_id))
-        .map_err(|e| LinkError::Transport(format!("bed `{bed_id}`: {e} (a second daemon?)")))
+/// another daemon's token is alive, and of two daemons claiming at once only one wins
+/// ([`ptb_zenoh::liveliness::claim_sole`]).
+pub fn claim_bed(session: &Session, bed_id: &str) -> Result<SoleToken, LinkError> {
+    ptb_zenoh::liveliness::claim_sole(
+        session,
+        &keys::daemon_liveliness(bed_id),
+        &keys::daemon_claims(bed_id),
+        CLAIM_WINDOW,
+    )
+    .map_err(|e| LinkError::Transport(format!("bed `{bed_id}`: {e} (a second daemon?)")))
 }
 
 /// How long a preconditioning command may take on a bed that answers `running` (a real bed's
