@@ -795,3 +795,43 @@ fn the_shipped_configs_are_the_generators_output_for_bed1_with_placeholders() {
         );
     }
 }
+
+/// The bed claim as a lab makes it: two sessions with the bed's daemon credential, clients of
+/// the lab's router (not peers of each other), claim the bed at the same instant; exactly one
+/// wins, every time.
+#[test]
+fn of_two_daemons_claiming_a_bed_through_the_router_at_once_exactly_one_wins() {
+    let beds: Vec<String> = (0..8).map(|i| format!("race{i}")).collect();
+    let lab = Lab::usrpwd(
+        "access-claim-race",
+        &beds.iter().map(String::as_str).collect::<Vec<_>>(),
+    );
+    for bed in &beds {
+        let user = format!("{bed}-daemon");
+        let sessions = [lab.client(&user), lab.client(&user)];
+        let barrier = Arc::new(std::sync::Barrier::new(2));
+        let claims: Vec<_> = sessions
+            .iter()
+            .map(|session| {
+                let (session, bed, barrier) = (session.clone(), bed.clone(), barrier.clone());
+                std::thread::spawn(move || {
+                    barrier.wait();
+                    ptbd::link::claim_bed(&session, &bed)
+                })
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|claim| claim.join().unwrap())
+            .collect();
+        let won = claims.iter().filter(|c| c.is_ok()).count();
+        let refused: Vec<String> = claims
+            .iter()
+            .filter_map(|c| c.as_ref().err().map(|e| e.to_string()))
+            .collect();
+        assert_eq!(won, 1, "{bed}: {won} claims won; refused: {refused:?}");
+        assert!(
+            refused[0].contains(&format!("ptb/v1/{bed}/alive/daemon")),
+            "{bed}: {refused:?}"
+        );
+    }
+}
