@@ -1587,37 +1587,119 @@ fn oversized_queries_during_a_realtime_run_change_nothing() {
     assert!(stats["steps"].as_u64().unwrap() >= 35_000, "{stats}");
 }
 
-/// What monitors cost the loop (issue 24): missed deadlines with 0 and with 5 monitors.
+/// What monitors cost the loop (issue 24): missed deadlines with nothing attached, with 5
+/// monitors, and with `ptbd web` serving 5 browsers.
 #[test]
 #[ignore = "a measurement for the closing note: cargo test -p ptbd --test serve -- --ignored --nocapture"]
 fn measure_missed_deadlines_with_0_and_5_monitors() {
-    // Three pairs side by side: 0 monitors, then 5 (each as `ptbd monitor` and `ptbd web`
-    // watch: the daemon's view and loop statistics, a status query every 500 ms), from their
-    // own sessions attached from 5 s of test time to the end of the run.
+    // Rounds side by side, each attached from 5 s of test time to the end of the run: nothing;
+    // 5 sessions that watch as `ptbd monitor` does (the daemon's view and loop statistics, a
+    // status query every 500 ms); a `ptbd web` process with 5 clients reading its event stream.
     let bed = "bd5";
-    for pair in 0..3 {
-        for monitors in [0, 5] {
+    for round in 0..3 {
+        for attached in ["nothing", "5 monitors", "ptbd web + 5 browsers"] {
             let (result, stats) = realtime_run_with("serve-monitors", bed, |_, _, endpoint| {
-                (0..monitors)
-                    .map(|_| {
-                        let session =
-                            ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.into()]))
+                let kept: Box<dyn std::any::Any> = match attached {
+                    "5 monitors" => Box::new(
+                        (0..5)
+                            .map(|_| {
+                                let session =
+                                    ptb_zenoh::open(&ZenohConfig::connecting(
+                                        vec![endpoint.into()],
+                                    ))
+                                    .unwrap();
+                                let watch = ptbd::monitor::watch::start(
+                                    &session,
+                                    Duration::from_millis(500),
+                                )
                                 .unwrap();
-                        let watch =
-                            ptbd::monitor::watch::start(&session, Duration::from_millis(500))
-                                .unwrap();
-                        (session, watch)
-                    })
-                    .collect::<Vec<_>>()
+                                (session, watch)
+                            })
+                            .collect::<Vec<_>>(),
+                    ),
+                    "ptbd web + 5 browsers" => Box::new(WebClients::start(endpoint, 5)),
+                    _ => Box::new(()),
+                };
+                kept
             });
             println!(
-                "pair {pair}, {monitors} monitors: valid {}, {} missed of {} steps, jitter p99 {} µs",
+                "round {round}, {attached}: valid {}, {} missed of {} steps, jitter p99 {} µs",
                 result["valid"],
                 stats["missed_deadlines"],
                 stats["steps"],
                 stats["jitter_us"]["p99"],
             );
         }
+    }
+}
+
+/// A `ptbd web` process and clients reading its event stream; when dropped it prints the
+/// server's RSS and CPU time and the bytes each client read.
+struct WebClients {
+    web: Proc,
+    started: Instant,
+    readers: Vec<std::thread::JoinHandle<u64>>,
+}
+
+impl WebClients {
+    fn start(endpoint: &str, clients: usize) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+            .args(["web", "--connect", endpoint, "--listen", "127.0.0.1:0"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        std::io::BufRead::read_line(
+            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+            &mut line,
+        )
+        .unwrap();
+        let address = line
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix("http://"))
+            .unwrap_or_else(|| panic!("no URL in `{line}`"))
+            .trim_end_matches('/')
+            .to_owned();
+        let readers = (0..clients)
+            .map(|_| {
+                let address = address.clone();
+                std::thread::spawn(move || {
+                    use std::io::{Read, Write};
+                    let mut stream = std::net::TcpStream::connect(&address).unwrap();
+                    write!(stream, "GET /events HTTP/1.1\r\nHost: {address}\r\n\r\n").unwrap();
+                    let (mut buffer, mut total) = ([0u8; 4096], 0u64);
+                    while let Ok(n @ 1..) = stream.read(&mut buffer) {
+                        total += n as u64;
+                    }
+                    total
+                })
+            })
+            .collect();
+        Self {
+            web: Proc(child),
+            started: Instant::now(),
+            readers,
+        }
+    }
+}
+
+impl Drop for WebClients {
+    fn drop(&mut self) {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.web.0.id())).unwrap();
+        let fields: Vec<&str> = stat.rsplit(") ").next().unwrap().split(' ').collect();
+        // utime and stime (fields 14 and 15 of /proc/<pid>/stat), in clock ticks of 10 ms.
+        let cpu_s =
+            (fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap()) / 100.0;
+        let wall_s = self.started.elapsed().as_secs_f64();
+        println!(
+            "ptbd web: RSS {} kB, CPU {cpu_s:.2} s in {wall_s:.1} s ({:.1} %)",
+            rss_kb(&self.web),
+            100.0 * cpu_s / wall_s
+        );
+        let _ = self.web.0.kill();
+        let read: Vec<u64> = self.readers.drain(..).map(|r| r.join().unwrap()).collect();
+        println!("ptbd web: bytes read by each client {read:?}");
     }
 }
 
