@@ -29,7 +29,11 @@ pub fn service_errors(config: &ServeConfig) -> Vec<String> {
 }
 
 fn section_errors(zenoh: &ptb_protocol::ZenohConfig) -> Vec<String> {
-    ptb_zenoh::validate(zenoh).err().into_iter().collect()
+    ptb_zenoh::validate(zenoh)
+        .err()
+        .into_iter()
+        .map(|e| e.to_string())
+        .collect()
 }
 
 /// [`RunConfig::load`], then [`test_errors`]; every error names the file.

@@ -110,7 +110,7 @@ impl Lab {
         path
     }
 
-    fn open(file: PathBuf) -> Result<Session, String> {
+    fn open(file: PathBuf) -> Result<Session, ptb_zenoh::SessionError> {
         ptb_zenoh::open(&ptb_zenoh::ZenohConfig::connecting(vec![]).with_file(file))
     }
 

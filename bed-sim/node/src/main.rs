@@ -185,7 +185,7 @@ fn run(args: &Args) -> Result<(), String> {
     let mut bed =
         bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
     bed.set_not_ready(args.not_ready);
-    let session = ptb_zenoh::open(&zenoh_section(args, &config)?)?;
+    let session = ptb_zenoh::open(&zenoh_section(args, &config)?).map_err(|e| e.to_string())?;
     // Where it listens, with the port the OS gave a listener on port 0.
     let listening = ptb_zenoh::listening_locators(&session);
     let stop = stop_on_signals()?;

@@ -33,7 +33,8 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         Bed::new(config).map_err(|e| e.to_string())?;
         // A crash fault needs a process of its own: refused here, before the thread starts.
         crate::faults::check(&config.faults, false)?;
-        let (config, session) = (config.clone(), ptb_zenoh::open(zenoh)?);
+        let session = ptb_zenoh::open(zenoh).map_err(|e| e.to_string())?;
+        let config = config.clone();
         let listening = ptb_zenoh::listening_locators(&session);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {

@@ -15,16 +15,36 @@ pub const MAX_MESSAGE_SIZE_KEY: &str = "transport/link/rx/max_message_size";
 /// still has it is refused (`ptbd zenoh-config` generates the lab's).
 pub const PLACEHOLDER_PASSWORD: &str = "CHANGE-ME";
 
+/// Why a Zenoh session could not be configured or opened.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SessionError {
+    /// The `[zenoh]` section or its Zenoh file breaks a rule; the message names the field (or
+    /// the file) and the rule.
+    #[error("{0}")]
+    Config(String),
+    /// Zenoh could not open a session with a valid configuration (an endpoint taken, say).
+    #[error("{0}")]
+    Open(String),
+    /// The session listens on no TCP endpoint, so none can be read back.
+    #[error("the Zenoh session listens on no TCP endpoint")]
+    NoTcpListener,
+}
+
 /// Checks a section: what it says by itself ([`ZenohConfig::validate`]), then its Zenoh file and
 /// endpoints as Zenoh reads them ([`session_config`]); the error names the field and the rule.
-pub fn validate(zenoh: &ZenohConfig) -> Result<(), String> {
-    zenoh.validate()?;
+pub fn validate(zenoh: &ZenohConfig) -> Result<(), SessionError> {
+    zenoh.validate().map_err(SessionError::Config)?;
     session_config(zenoh).map(|_| ())
 }
 
 /// The Zenoh configuration of a [`ZenohConfig`]: the file's (or a scouting-free peer's), with
 /// the section's endpoints and [`MAX_MESSAGE_SIZE_BYTES`] over it.
-pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, String> {
+pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, SessionError> {
+    configure(zenoh).map_err(SessionError::Config)
+}
+
+/// [`session_config`], its error the rule broken.
+fn configure(zenoh: &ZenohConfig) -> Result<Config, String> {
     let mut config = match &zenoh.config {
         Some(file) => {
             let config = Config::from_file(file)
@@ -92,7 +112,7 @@ pub fn is_loopback(endpoint: &str) -> bool {
 /// there is one. Access-controlled: a Zenoh file in client mode with credentials (a user or a
 /// client certificate), i.e. a client of the lab's router, whose ACL decides. Otherwise every
 /// listen and connect endpoint of the session must be loopback.
-pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, String> {
+pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, SessionError> {
     let config = session_config(zenoh)?;
     let get = |key: &str| config.get_json(key).unwrap_or_default();
     let credentials = get("transport/auth/usrpwd/user") != "null"
@@ -122,10 +142,10 @@ pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, String>
 }
 
 /// Opens a session with [`session_config`].
-pub fn open(zenoh: &ZenohConfig) -> Result<Session, String> {
+pub fn open(zenoh: &ZenohConfig) -> Result<Session, SessionError> {
     let config = session_config(zenoh)?;
     zenoh::open(config).wait().map_err(|e| {
-        format!(
+        SessionError::Open(format!(
             "cannot open the Zenoh session (listen {:?}, connect {:?}{}): {e}",
             zenoh.listen,
             zenoh.connect,
@@ -134,7 +154,7 @@ pub fn open(zenoh: &ZenohConfig) -> Result<Session, String> {
                 .as_ref()
                 .map(|f| format!(", config {}", f.display()))
                 .unwrap_or_default()
-        )
+        ))
     })
 }
 
@@ -149,6 +169,7 @@ mod tests {
         let none = ZenohConfig::listening(vec![]);
         assert!(validate(&none)
             .unwrap_err()
+            .to_string()
             .contains("at least one endpoint"));
         let endpoint = "tcp/127.0.0.1:7447".to_owned();
         assert!(validate(&ZenohConfig::connecting(vec![endpoint.clone()])).is_ok());
@@ -215,7 +236,10 @@ mod tests {
             MAX_MESSAGE_SIZE_BYTES.to_string()
         );
         let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
-        assert!(validate(&missing).unwrap_err().contains("zenoh.config"));
+        assert!(matches!(
+            validate(&missing),
+            Err(SessionError::Config(e)) if e.contains("zenoh.config")
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -233,7 +257,7 @@ mod tests {
         };
         std::fs::write(&file, client(PLACEHOLDER_PASSWORD)).unwrap();
         let section = ZenohConfig::connecting(vec![]).with_file(&file);
-        let e = session_config(&section).unwrap_err();
+        let e = session_config(&section).unwrap_err().to_string();
         assert!(
             e.contains("bed1-bed.json5") && e.contains("placeholder"),
             "{e}"

@@ -18,7 +18,8 @@ pub mod query;
 mod typed;
 
 pub use config::{
-    is_loopback, open, session_config, unguarded_endpoint, validate, PLACEHOLDER_PASSWORD,
+    is_loopback, open, session_config, unguarded_endpoint, validate, SessionError,
+    PLACEHOLDER_PASSWORD,
 };
 /// The `[zenoh]` section [`open`] takes (plain data, in the protocol crate so configurations
 /// parse without Zenoh).

@@ -5,7 +5,7 @@
 
 use zenoh::{Session, Wait};
 
-use crate::config::session_config;
+use crate::config::{session_config, SessionError};
 use crate::ZenohConfig;
 
 /// The endpoint that has the operating system choose a free loopback port.
@@ -22,24 +22,26 @@ pub enum Role {
 
 /// Opens a session listening on a free loopback port; returns it with the endpoint others
 /// connect to (`tcp/127.0.0.1:<port>`).
-pub fn open(role: Role) -> Result<(Session, String), String> {
+pub fn open(role: Role) -> Result<(Session, String), SessionError> {
     let mut config = session_config(&ZenohConfig::listening(vec![ANY_LOOPBACK_PORT.into()]))?;
     if role == Role::Router {
         config
             .insert_json5("mode", "\"router\"")
-            .map_err(|e| format!("zenoh mode = \"router\": {e}"))?;
+            .map_err(|e| SessionError::Config(format!("zenoh mode = \"router\": {e}")))?;
     }
-    let session = zenoh::open(config).wait().map_err(|e| e.to_string())?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| SessionError::Open(e.to_string()))?;
     let endpoint = listening_endpoint(&session)?;
     Ok((session, endpoint))
 }
 
 /// The TCP endpoint `session` listens on, with the port the operating system gave it.
-pub fn listening_endpoint(session: &Session) -> Result<String, String> {
+pub fn listening_endpoint(session: &Session) -> Result<String, SessionError> {
     crate::listening_locators(session)
         .into_iter()
         .find(|l| l.starts_with("tcp/"))
-        .ok_or_else(|| "the Zenoh session listens on no TCP endpoint".into())
+        .ok_or(SessionError::NoTcpListener)
 }
 
 #[cfg(test)]
