@@ -1643,22 +1643,9 @@ struct WebClients {
 
 impl WebClients {
     fn start(endpoint: &str, clients: usize) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-            .args(["web", "--connect", endpoint, "--listen", "127.0.0.1:0"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        std::io::BufRead::read_line(
-            &mut std::io::BufReader::new(child.stdout.take().unwrap()),
-            &mut line,
-        )
-        .unwrap();
-        let address = line
-            .split_whitespace()
-            .find_map(|w| w.strip_prefix("http://"))
-            .unwrap_or_else(|| panic!("no URL in `{line}`"))
+        let (web, url) = common::web(endpoint);
+        let address = url
+            .trim_start_matches("http://")
             .trim_end_matches('/')
             .to_owned();
         let readers = (0..clients)
@@ -1677,7 +1664,7 @@ impl WebClients {
             })
             .collect();
         Self {
-            web: Proc(child),
+            web,
             started: Instant::now(),
             readers,
         }

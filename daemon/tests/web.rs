@@ -7,35 +7,14 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, Proc};
+use common::{arm_and_start, bed_sim_binary, ctl, eighty_second_test, scratch, web, Proc};
 
 const CONFIGS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs");
 const CHECK: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../tools/web-check");
-
-/// `ptbd web` on a port of the OS's choosing; its URL from the line it prints.
-fn web(endpoint: &str) -> (Proc, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
-        .args(["web", "--connect", endpoint, "--listen", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let url = line
-        .split_whitespace()
-        .find(|w| w.starts_with("http://"))
-        .unwrap_or_else(|| panic!("no URL in `{line}`"))
-        .to_owned();
-    (Proc(child), url)
-}
 
 #[test]
 fn the_page_shows_a_lockstep_run_going_running_then_finished_with_its_system_work() {

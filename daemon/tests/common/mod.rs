@@ -251,3 +251,25 @@ pub fn arm_and_start(endpoint: &str, bed: &str) {
     }
     assert!(ctl(endpoint, bed, &["start"]).contains("RUNNING"));
 }
+
+/// `ptbd web` on a port of the OS's choosing; its URL from the line it prints.
+pub fn web(endpoint: &str) -> (Proc, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ptbd"))
+        .args(["web", "--connect", endpoint, "--listen", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(child.stdout.take().unwrap()),
+        &mut line,
+    )
+    .unwrap();
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://"))
+        .unwrap_or_else(|| panic!("no URL in `{line}`"))
+        .to_owned();
+    (Proc(child), url)
+}
