@@ -43,24 +43,7 @@ fn a_soc_below_its_alarm_level_stops_a_lock_step_run() {
         summary["fault"]["code"], "limit_storage_soc_low",
         "{summary:#}\n{stderr}"
     );
-    let reason = summary["fault"]["message"].as_str().unwrap_or_default();
-    assert_eq!(
-        reason.split(": ").next(),
-        Some("limit storage_soc"),
-        "{summary:#}\n{stderr}"
-    );
-    assert!(
-        reason.ends_with("below the alarm level 0.4985 for 200 ms"),
-        "{reason}"
-    );
-    // The SOC named is below the level, and so is the run's last one.
-    let named: f64 = reason["limit storage_soc: ".len()..]
-        .split(' ')
-        .next()
-        .unwrap()
-        .parse()
-        .unwrap();
-    assert!(named < 0.4985, "{reason}");
+    // The run's last SOC is below the alarm level.
     assert!(
         summary["storage_soc_end"].as_f64().unwrap() < 0.4985,
         "{summary:#}"

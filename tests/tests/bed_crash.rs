@@ -185,10 +185,7 @@ fn a_crashed_realtime_bed_is_a_lost_token_and_a_controlled_stop() {
     // token, usually before the echo lag (200 set-points) or the age limit (500 ms) sees the
     // measurements stop.
     assert!(
-        w.message == "the bed's liveliness token disappeared"
-            || w.message
-                .starts_with("limit echo_lag_setpoints: 201 set-points above")
-            || w.message.starts_with("newest measurement is "),
+        ["bed_token_lost", "limit_echo_lag", "stale_measurement"].contains(&w.code.as_str()),
         "{w:?}"
     );
     assert!(w.time_s < 4.0, "before the bed's 4 s: {w:?}");

@@ -122,11 +122,11 @@ fn same_results_as_baseline(s: &Summary) {
     assert!(s.fault.is_none());
 }
 
-/// The run was stopped by the daemon at `step` for `reason`, ramped down to standstill.
-fn stopped(o: &Outcome, step: u64, reason: &str) {
+/// The run was stopped by the daemon at `step` for the fault `code`, ramped down to standstill.
+fn stopped(o: &Outcome, step: u64, code: &str) {
     let s = o.summary();
     let w = s.fault.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
-    assert_eq!((w.step, w.message.as_str()), (step, reason));
+    assert_eq!((w.step, w.code.as_str()), (step, code), "{w:?}");
     assert!(!s.valid && !s.completed);
     assert!(
         o.final_speed_rad_s().abs() < 0.5,
@@ -243,27 +243,19 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
     assert_eq!(s.limit_warnings, 1, "one warning for the spike");
     let o = with_fault("fault = \"torque_spike\"\ntorque_nm = 40000\nduration_s = 0.05");
     // Above 30 000 N·m from the answer to step 800 on: held 20 ms, the alarm at step 802.
-    let w = o.summary().fault.clone().expect("a stop");
-    assert_eq!(w.step, 802);
+    // The torque measured while it was held: above 30 000 N·m, below the spike on the torque
+    // before it.
+    let held: Vec<f64> = o
+        .seen
+        .iter()
+        .filter(|m| (8.005..8.025).contains(&m.bed_time_s))
+        .map(|m| m.shaft_torque_nm)
+        .collect();
     assert!(
-        w.message.starts_with("limit measured_torque_nm: "),
-        "{}",
-        w.message
+        !held.is_empty() && held.iter().all(|t| (30_000.0..41_600.0).contains(t)),
+        "{held:?}"
     );
-    // The value held at the alarm: above 30 000 N·m, below the spike on the torque before it.
-    let held: f64 = w.message["limit measured_torque_nm: ".len()..]
-        .split(' ')
-        .next()
-        .and_then(|v| v.parse().ok())
-        .expect("a value");
-    assert!((30_000.0..41_600.0).contains(&held), "{held}");
-    assert!(
-        w.message
-            .ends_with("N·m above the alarm level 30000 N·m for 20 ms"),
-        "{}",
-        w.message
-    );
-    stopped(&o, 802, &w.message);
+    stopped(&o, 802, "limit_measured_torque");
 }
 
 #[test]
@@ -308,7 +300,7 @@ fn garbage_and_wrong_versions_are_refused_and_counted() {
 fn fault_flags_stop_the_run_and_not_ready_does_not_during_a_run() {
     for flag in ["DYNO_FAULT", "TORQUE_OVERRANGE", "SPEED_OVERRANGE"] {
         let o = with_fault(&format!("fault = \"status\"\nflags = [\"{flag}\"]"));
-        stopped(&o, 800, &format!("the bed reports {flag}"));
+        stopped(&o, 800, &format!("bed_{}", flag.to_lowercase()));
     }
     // NOT_READY refuses `arm` (daemon/tests/serve.rs); during a run it is no alarm.
     let o = with_fault("fault = \"status\"\nflags = [\"NOT_READY\"]");
@@ -331,7 +323,7 @@ fn a_saturated_dyno_is_a_dyno_fault() {
     let w = o.summary().fault.clone().expect("a stop");
     // More than the fault delay after the saturation began (the error must build up first).
     assert!((901..1000).contains(&w.step), "{w:?}");
-    stopped(&o, w.step, "the bed reports DYNO_FAULT");
+    stopped(&o, w.step, "bed_dyno_fault");
     let b = &baseline().0;
     assert!(o.summary().max_speed_deviation_kmh > b.max_speed_deviation_kmh);
 }
@@ -387,5 +379,5 @@ fn a_fault_through_the_key_is_applied_and_replied() {
         *reply.lock().unwrap(),
         r#"{"applied":{"at_s":8.005,"fault":"status","flags":["SPEED_OVERRANGE"]},"bed_time_s":0.0,"ok":true}"#
     );
-    stopped(&o, 800, "the bed reports SPEED_OVERRANGE");
+    stopped(&o, 800, "bed_speed_overrange");
 }

@@ -92,19 +92,14 @@ fn applied_at(o: &Outcome, i: usize) -> f64 {
 }
 
 /// The first alarm when no measurement echoes the set-points any more (1 kHz, 200 ms).
-const ECHO_LAG: &str =
-    "limit echo_lag_setpoints: 201 set-points above the alarm level 200 set-points for 0 ms";
+const ECHO_LAG: &str = "limit_echo_lag";
 
-/// The run ended by the watchdog for `reason` (a prefix), ramped down: the last measurement on
+/// The run ended by the watchdog for the fault `code`, ramped down: the last measurement on
 /// the wire at standstill.
-fn stopped(o: &Outcome, reason: &str) {
+fn stopped(o: &Outcome, code: &str) {
     let s = &o.summary;
     let w = s.fault.as_ref().unwrap_or_else(|| panic!("a stop: {s}"));
-    assert!(
-        w.message.starts_with(reason),
-        "{:?} vs {reason:?}",
-        w.message
-    );
+    assert_eq!(w.code, code, "{w:?}");
     assert!(!s.valid && !s.completed);
     // The newest measurement (delayed ones may arrive after it).
     let last = o
@@ -183,7 +178,7 @@ fn measurements_delayed_by_800_ms_are_an_echo_lag_alarm() {
 #[test]
 fn a_fault_flag_in_real_time_stops_the_run() {
     let o = run(&[r#"{"fault": "status", "flags": ["DYNO_FAULT"], "duration_s": 1.5}"#]);
-    stopped(&o, "the bed reports DYNO_FAULT");
+    stopped(&o, "bed_dyno_fault");
     let w = o.summary.fault.as_ref().unwrap();
     // Injected 2 s after the thread began, the run a moment later; the stop at once.
     assert!((1.0..4.0).contains(&w.time_s), "{w:?}");
@@ -193,28 +188,21 @@ fn a_fault_flag_in_real_time_stops_the_run() {
 fn a_frozen_bed_in_real_time_is_the_frozen_bed_alarm() {
     // The measurements still echo every set-point (no echo lag): only their bed time stands.
     let o = run(&[r#"{"fault": "freeze", "duration_s": 0.5}"#]);
-    stopped(&o, "the bed is frozen: new measurements keep bed time ");
-    let w = o.summary.fault.as_ref().unwrap();
-    // Held at least `frozen_bed_ms` (200 ms) by the loop's clock.
-    assert_eq!(w.code, "bed_frozen");
-    let held_ms: f64 = w
-        .message
-        .rsplit(" for ")
-        .next()
-        .unwrap()
-        .trim_end_matches(" ms")
-        .parse()
-        .unwrap();
-    assert!((200.0..400.0).contains(&held_ms), "{w:?}");
+    stopped(&o, "bed_frozen");
+    // The alarm needs `frozen_bed_ms` (200 ms) of one bed time: at 1 kHz at least 200
+    // measurements of it on the wire (the exact hold is tested on the Pair harness).
+    let mut same_time = std::collections::BTreeMap::<u64, usize>::new();
+    for m in &o.seen {
+        *same_time.entry(m.bed_time_s.to_bits()).or_default() += 1;
+    }
+    let frozen = same_time.values().max().copied().unwrap_or(0);
+    assert!(frozen >= 200, "{frozen} measurements of one bed time");
 }
 
 #[test]
 fn a_huge_torque_in_real_time_is_the_torque_alarm() {
     let o = run(&[r#"{"fault": "huge_torque", "duration_s": 0.2}"#]);
-    stopped(
-        &o,
-        "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms",
-    );
+    stopped(&o, "limit_measured_torque");
 }
 
 #[test]

@@ -66,7 +66,7 @@ fn a_dyno_fault_in_lockstep_ramps_down_value_by_value() {
     };
     let summary = run_lockstep(&mut controller, &mut link, "inproc", "f");
     let w = summary.fault.as_ref().expect("the fault stops the run");
-    assert_eq!(w.message, "the bed reports DYNO_FAULT");
+    assert_eq!(w.code, "bed_dyno_fault", "{w:?}");
     // The answer to step 7000 came with the flag; the next tick saw it, before completing that
     // step: 7000 steps (0-6999) done.
     assert_eq!(w.step, 7000);

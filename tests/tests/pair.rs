@@ -134,7 +134,7 @@ fn a_killed_bed_stops_the_run_when_its_token_goes() {
     let w = end.fault.expect("the watchdog fired");
     // The token is gone 1 ms after the kill, at 70.001 s; the next tick is 70.00155 s, tick
     // 70001, before whose step 70 000 steps are complete.
-    assert!(w.message.contains("liveliness"), "{}", w.message);
+    assert_eq!(w.code, "bed_token_lost", "{w:?}");
     assert_eq!(w.step, 70_000);
     assert_eq!(w.time_s, 70.0);
     assert_eq!(end.state.phase, RunPhase::Faulted);
@@ -151,7 +151,7 @@ fn a_hung_bed_fires_the_watchdog_on_the_age_and_the_ramp_follows_time_sample_by_
     let w = end.fault.as_ref().expect("the watchdog fired");
     // The last measurement (bed tick 69.99925 s) arrived at 69.99945 s: older than 50 ms
     // first at the tick at 70.04955 s, tick 70 049.
-    assert!(w.message.contains("ms old"), "{}", w.message);
+    assert_eq!(w.code, "stale_measurement", "{w:?}");
     assert_eq!(w.step, 70_048);
     let t0 = TICK0_NS + 70_049 * MS;
     // The ramp begins at the shaft speed last measured, within a few rad/s of the set-point.
@@ -267,7 +267,7 @@ fn a_stall_while_running_ends_the_run_on_the_bed_which_never_resumes_it() {
     // The daemon's first tick after the stall (tick 70 000, after 69 999 steps) sees the bed's
     // measurement of no run: a fault at once.
     let w = end.fault.expect("the daemon stopped");
-    assert!(w.message.contains("the bed left run"), "{}", w.message);
+    assert_eq!(w.code, "bed_left_run", "{w:?}");
     assert_eq!(w.step, 69_999);
     assert_eq!(end.state.phase, RunPhase::Faulted);
 }
@@ -306,7 +306,7 @@ fn a_frozen_measurement_stream_is_refused_until_the_watchdog_fires() {
     let end = p.run_to_end(100 * S).clone();
     let w = end.fault.expect("the watchdog fired");
     // Fresh until the bed tick at 69.99925 s, arrived 69.99945 s: as for a hung bed.
-    assert!(w.message.contains("ms old"), "{}", w.message);
+    assert_eq!(w.code, "stale_measurement", "{w:?}");
     assert_eq!(w.step, 70_048);
     // One copy per millisecond was refused as a duplicate until then (and after).
     assert!(end.refused.duplicate >= 49, "{:?}", end.refused);
@@ -509,6 +509,7 @@ fn a_failing_recording_is_a_fault_at_once() {
     p.recording_fails_at_ns = Some(70 * S);
     let end = p.run_to_end(100 * S).clone();
     let w = end.fault.expect("the recording's fault");
+    assert_eq!(w.code, "recording_failed");
     assert_eq!(
         w.message,
         "the recording failed (nothing more reaches its file)"
@@ -523,6 +524,7 @@ fn a_bed_whose_time_stands_still_under_new_measurements_is_frozen() {
     // From 60 s new measurements keep arriving (new sequence numbers), their bed time stuck.
     let (end, w) = tampered_from_60_s(|m| m.bed_time_s = 60.0);
     // Bed time 60 s first held at the tick at 60.00055 s; 200 ms later: tick 60 200.
+    assert_eq!(w.code, "bed_frozen");
     assert_eq!(
         w.message,
         "the bed is frozen: new measurements keep bed time 60 s for 200 ms"
@@ -571,6 +573,7 @@ fn a_run_that_ends_at_speed_ramps_down_first() {
 fn a_bed_that_leaves_the_run_is_a_fault_at_once() {
     // From 60 s the bed's measurements say it follows no run (it ended ours on its own).
     let (end, w) = tampered_from_60_s(|m| m.run_id = 0);
+    assert_eq!(w.code, "bed_left_run");
     assert_eq!(
         w.message,
         format!("the bed left run {RUN_ID} (its measurements say run 0): it stopped on its own")
@@ -589,7 +592,7 @@ fn measurements_of_a_bed_bound_to_another_run_are_refused_until_the_watchdog_fir
     p.bed_tamper = Some((0, |m| m.run_id = RUN_ID + 1));
     let end = p.run_to_end(40 * S).clone();
     let w = end.fault.expect("the watchdog fired");
-    assert!(w.message.contains("ms old"), "{}", w.message);
+    assert_eq!(w.code, "stale_measurement", "{w:?}");
     // Before a first measurement the age counts from the first tick: 50 ms, 51 ticks.
     assert_eq!(w.step, 50);
     assert!(end.refused.foreign_run >= 50, "{:?}", end.refused);

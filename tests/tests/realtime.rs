@@ -170,9 +170,8 @@ fn lost_bed_stops_safely_and_invalidates_the_test() {
         .iter()
         .any(|m| m.phase == ptb_protocol::RunPhase::Stopping));
     assert!(
-        w.message.contains("liveliness") || w.message.contains("old"),
-        "{}",
-        w.message
+        ["bed_token_lost", "stale_measurement"].contains(&w.code.as_str()),
+        "{w:?}"
     );
     assert!(w.time_s > 1.0 && w.time_s < 10.0, "fired at {} s", w.time_s);
     assert!(!s.valid);
