@@ -1059,6 +1059,84 @@ mod tests {
         assert!(e.starts_with("limits.estop_decel_mps2 = 5 m/s²"), "{e}");
     }
 
+    /// After a panic of the loop ([`stop::StopAfterPanic`]): from the set-point last
+    /// published, at the safe stop's deceleration, or at the E-stop's from the tick one is
+    /// pending (from the start, or 1 s into the ramp, on from the set-point last sent); every
+    /// way it ends in category 1 (IDLE, drive mode OFF) with the run's id and ever newer
+    /// sequence numbers.
+    #[test]
+    fn the_stop_after_a_panic_ramps_from_the_last_setpoint_and_takes_a_pending_estop() {
+        const MS: u64 = 1_000_000;
+        let policy = LoopPolicy::new(&RealtimeOptions::default(), &controller()).unwrap();
+        let (slow, fast) = (policy.decel_rad_s2, policy.estop_decel_rad_s2);
+        assert!(fast > slow);
+        let last = DynoSetpoint {
+            header: Header::new(41, 0),
+            test_time_s: 30.0,
+            speed_rad_s: 50.0,
+            acceleration_rad_s2: 0.0,
+            hold_s: 0.0,
+            mode: SetpointMode::Speed,
+            run_id: 7,
+        };
+        for estop_at in [None, Some(0), Some(1000)] {
+            let mut after = stop::StopAfterPanic::new(last, &policy, estop_at == Some(0), 0);
+            let mut sent = Vec::new();
+            for tick in 0..20_000u64 {
+                let estop = estop_at.is_some_and(|at| tick >= at);
+                match after.tick(tick * MS, 0, estop) {
+                    Some(out) => sent.push((tick, out)),
+                    None => break,
+                }
+            }
+            let what = format!("E-stop from tick {estop_at:?}");
+            let mut previous = last.speed_rad_s;
+            for (tick, (pedals, s)) in &sent {
+                assert_eq!((s.run_id, pedals.run_id), (7, 7), "{what}");
+                assert_eq!(s.header.sequence_number, 42 + tick, "{what}");
+                if s.mode != SetpointMode::SafeStop {
+                    continue;
+                }
+                let decel = if estop_at.is_some_and(|at| *tick >= at) {
+                    fast
+                } else {
+                    slow
+                };
+                assert!(
+                    s.speed_rad_s <= previous && previous - s.speed_rad_s <= decel * 1e-3 + 1e-9,
+                    "{what}: tick {tick}: {previous} -> {}",
+                    s.speed_rad_s
+                );
+                if s.speed_rad_s > 0.0 {
+                    assert_eq!(s.acceleration_rad_s2, -decel, "{what}: tick {tick}");
+                }
+                assert_eq!(pedals.drive_mode, DriveMode::Ready, "{what}");
+                previous = s.speed_rad_s;
+            }
+            let (_, (pedals, end)) = sent.last().expect("set-points");
+            assert_eq!(
+                (end.mode, end.speed_rad_s, pedals.drive_mode),
+                (SetpointMode::Idle, 0.0, DriveMode::Off),
+                "{what}: category 1"
+            );
+            // At rest after the ramp at its deceleration, then held `stop_hold_s`.
+            let at_rest = sent
+                .iter()
+                .find(|(_, (_, s))| s.speed_rad_s == 0.0)
+                .map(|(t, _)| *t)
+                .unwrap();
+            let expected_ms = match estop_at {
+                None => 50.0 / slow * 1e3,
+                Some(0) => 50.0 / fast * 1e3,
+                Some(at) => at as f64 + (50.0 - slow * at as f64 * 1e-3) / fast * 1e3,
+            };
+            assert!(
+                (at_rest as f64 - expected_ms).abs() <= 2.0,
+                "{what}: at rest at tick {at_rest}, expected {expected_ms:.1}"
+            );
+        }
+    }
+
     #[test]
     fn the_first_setpoint_ramps_from_the_measured_shaft_speed() {
         let c = controller();
