@@ -1146,6 +1146,18 @@ impl Heard {
         }
     }
 
+    /// `load`, `arm` (once the bed is ready) and `start` of `test` (the cruise), then waits
+    /// until its set-points reach 14 s of test time (at 50 km/h); returns how many set-points
+    /// came before its start.
+    fn start_cruise(&self, bed: &str, endpoint: &str, test: &Path) -> usize {
+        ok(&ctl(bed, endpoint, &["load", test.to_str().unwrap()]));
+        arm_when_ready(bed, endpoint);
+        let from = self.setpoints().len();
+        ok(&ctl(bed, endpoint, &["start"]));
+        self.wait_for_test_time(from, 14.0, Duration::from_secs(40));
+        from
+    }
+
     /// The last set-point and pedals: a category-1 end (IDLE, drive mode OFF) or not.
     /// Whether the last set-point heard is IDLE and the last pedals OFF (category 1), waiting
     /// up to 5 s for them: the service's state may reach FAULTED before the last messages
@@ -1166,6 +1178,16 @@ impl Heard {
         }
         true
     }
+}
+
+/// A real-time service for `bed` with its data in a fresh scratch directory `name`, IDLE, and
+/// a real-time bed-sim connected to it: the service, its endpoint, the bed and the directory.
+fn realtime_service_and_bed(name: &str, bed: &str) -> (Proc, String, Proc, PathBuf) {
+    let dir = scratch(name);
+    let (service, endpoint) = serve(&dir, bed, "realtime");
+    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
+    let bed_sim = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    (service, endpoint, bed_sim, dir)
 }
 
 /// The E-stop's sample on `bed`'s key.
@@ -1239,25 +1261,15 @@ fn alarm_codes(status: &Value) -> Vec<String> {
 /// ramps at the E-stop's deceleration and ends with IDLE and drive mode OFF.
 #[test]
 fn estop_wins_in_every_state_of_a_realtime_service() {
-    let dir = scratch("serve-estop");
     let bed = "sv6";
-    let (mut service, endpoint) = serve(&dir, bed, "realtime");
-    wait_for(bed, &endpoint, "IDLE", Duration::from_secs(20));
-    let _bed = bed_sim(bed, &endpoint, &["--clock", "realtime"]);
+    let (mut service, endpoint, _bed, dir) = realtime_service_and_bed("serve-estop", bed);
     let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
     let (heard, _subs) = Heard::listen(&session, bed);
     let test = test_config(&dir, "cruise", CRUISE, 1000.0);
     let (slow, fast) = stop_decels(&test);
-    let start = |heard: &Heard| {
-        ok(&ctl(bed, &endpoint, &["load", test.to_str().unwrap()]));
-        arm_when_ready(bed, &endpoint);
-        let from = heard.setpoints().len();
-        ok(&ctl(bed, &endpoint, &["start"]));
-        heard.wait_for_test_time(from, 14.0, Duration::from_secs(40));
-    };
 
     // 1. A forged DaemonState (STOPPING) on the bed's key: the service does not follow it.
-    start(&heard);
+    heard.start_cruise(bed, &endpoint, &test);
     let mut forged = ptb_zenoh::publisher::<DaemonState>(&session, bed).unwrap();
     for i in 0..20 {
         let header = ptb_protocol::Header::new(1_000_000 + i, 0);
@@ -1344,7 +1356,7 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
     assert_eq!(status["estop_latched"], false);
 
     // 4. `abort` at cruise: the E-stop's ramp, then IDLE with drive mode OFF; STOPPED.
-    start(&heard);
+    heard.start_cruise(bed, &endpoint, &test);
     let before = heard.setpoints().len();
     assert_eq!(ok(&ctl(bed, &endpoint, &["abort"]))["state"], "STOPPING");
     wait_for(bed, &endpoint, "STOPPED", Duration::from_secs(30));
@@ -1362,6 +1374,115 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
         (zero.0 - first.0).as_secs_f64(),
         (off.0 - first.0).as_secs_f64()
     );
+    service.signal(libc::SIGTERM);
+    assert!(service.wait(Duration::from_secs(20)).success());
+}
+
+/// How fast each stop reacts, measured (not asserted beyond its category): a real-time service
+/// and bed at 50 km/h cruise, once for each of `stop`, `abort`, an E-stop, and an E-stop 1 s
+/// into a `stop`. On the wire (this test's subscriber): from the request to the first set-point
+/// of its ramp, to standstill (the first zero set-point) and to the stop's end. From the run's
+/// recording: the request's test time (the transition to STOPPING, or the E-stop's fault
+/// event) to the last tick the loop recorded.
+#[test]
+#[ignore = "a measurement: cargo test -p ptbd --test serve -- --ignored --nocapture measure_stop"]
+fn measure_stop_reaction_times_by_category() {
+    let bed = "sv9";
+    let (mut service, endpoint, _bed, dir) = realtime_service_and_bed("serve-reaction", bed);
+    let session = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint.clone()])).unwrap();
+    let (heard, _subs) = Heard::listen(&session, bed);
+    let test = test_config(&dir, "cruise", CRUISE, 1000.0);
+    let (slow, fast) = stop_decels(&test);
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    for case in ["stop", "abort", "estop", "stop, then the E-stop 1 s later"] {
+        let from = heard.start_cruise(bed, &endpoint, &test);
+        let asked = Instant::now();
+        let (decel, estop_at) = match case {
+            "estop" => {
+                estop(&session, bed);
+                (fast, Some(asked))
+            }
+            "abort" => {
+                ok(&ctl(bed, &endpoint, &["abort"]));
+                (fast, None)
+            }
+            _ => {
+                ok(&ctl(bed, &endpoint, &["stop"]));
+                if case == "stop" {
+                    (slow, None)
+                } else {
+                    std::thread::sleep(Duration::from_secs(1));
+                    let at = Instant::now();
+                    estop(&session, bed);
+                    (fast, Some(at))
+                }
+            }
+        };
+        let status = loop {
+            let s = reply(
+                &ctl(bed, &endpoint, &["status"]),
+                "status-reply.schema.json",
+            );
+            if s["state"] == "STOPPED" || s["state"] == "FAULTED" {
+                break s;
+            }
+            assert!(asked.elapsed() < Duration::from_secs(40), "{case}: no end");
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        let powered_off = heard.ended_powered_off();
+        let sent: Vec<_> = heard.setpoints()[from..]
+            .iter()
+            .filter(|(t, _)| *t >= asked)
+            .cloned()
+            .collect();
+        let ramp = sent
+            .iter()
+            .find(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop)
+            .expect("a ramp");
+        let switched = sent
+            .iter()
+            .find(|(_, s)| (s.acceleration_rad_s2 + decel).abs() < 1e-9)
+            .expect("its deceleration");
+        let zero = sent
+            .iter()
+            .find(|(_, s)| s.mode == ptb_protocol::SetpointMode::SafeStop && s.speed_rad_s == 0.0)
+            .expect("standstill");
+        let end = sent.last().unwrap();
+        let run_dir = PathBuf::from(status["last_result"]["directory"].as_str().unwrap());
+        let rec = reader::read(&std::fs::read(run_dir.join("recording.mcap")).unwrap()).unwrap();
+        let requested_s = match &rec.fault {
+            Some(f) if estop_at.is_some() => f.time_s,
+            _ => rec
+                .transitions
+                .iter()
+                .find(|t| t.to == "STOPPING")
+                .map(|t| t.test_time_s)
+                .expect("the stop's transition"),
+        };
+        let last_tick_s = rec.timing.last().unwrap().time_ns as f64 * 1e-9;
+        let category = last_summary(&status)["stop_category"].clone();
+        println!(
+            "{case}: from {:.2} rad/s at {decel:.1} rad/s²; category {category} (powered off: \
+             {powered_off}). Wire: request -> first SAFE_STOP {:.1} ms, -> its deceleration \
+             {:.1} ms ({} set-points before it), -> standstill {:.0} ms, -> the end {:.0} ms. \
+             Recording: request at {requested_s:.3} s, last tick {last_tick_s:.3} s ({:.3} s)",
+            ramp.1.speed_rad_s,
+            ms(asked, ramp.0),
+            ms(estop_at.unwrap_or(asked), switched.0),
+            sent.iter()
+                .filter(|(t, _)| *t >= estop_at.unwrap_or(asked) && *t < switched.0)
+                .count(),
+            ms(asked, zero.0),
+            ms(asked, end.0),
+            last_tick_s - requested_s,
+        );
+        assert_eq!(
+            category,
+            if decel == fast { 1 } else { 2 },
+            "{case}: category"
+        );
+        ok(&ctl(bed, &endpoint, &["reset"]));
+    }
     service.signal(libc::SIGTERM);
     assert!(service.wait(Duration::from_secs(20)).success());
 }
