@@ -314,9 +314,11 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
         assert!(Instant::now() < deadline, "no run at speed: {:?}", latest());
         std::thread::sleep(Duration::from_millis(20));
     };
+    // The instant of the kill, not of its reaping: on a loaded machine `wait` may return
+    // after the bed's own stop has already begun (or ended).
+    let killed = Instant::now();
     child.kill().unwrap();
     child.wait().unwrap();
-    let killed = Instant::now();
     // The bed's own stop: at 20 rad/s² from at most 30 rad/s, within 3 s; the run ended.
     let stopped = |m: &ptb_protocol::DynoMeasurement| m.run_id == 0 && m.speed_rad_s.abs() < 0.5;
     while !latest().is_some_and(|m| stopped(&m)) {
@@ -334,7 +336,10 @@ fn a_killed_daemon_leaves_the_bed_stopped_and_stray_setpoints_do_not_move_it() {
         .filter(|(t, _)| *t >= killed)
         .map(|(_, m)| m.speed_rad_s)
         .collect();
-    assert!(at_kill[0] > 3.0, "moving when killed: {}", at_kill[0]);
+    assert!(
+        at_kill.first().is_some_and(|v| *v > 3.0),
+        "moving when killed: {at_kill:?}"
+    );
     // Stray set-points: the killed run's (late ones), then a new run's without a daemon's token.
     let mut stray = ptb_zenoh::publisher::<ptb_protocol::DynoSetpoint>(session, "kill").unwrap();
     let strays = Instant::now();
