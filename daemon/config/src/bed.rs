@@ -1,19 +1,136 @@
-//! What a test's `[bed]` and a service's share: the bed's id in the key expressions
-//! (`ptb/v1/<id>/...`) and how long a lock-step bed may take to answer a step, with their rules.
+//! A `[bed]` table, a test's and a service's alike ([`BedConfig`]): the bed's id in the key
+//! expressions (`ptb/v1/<id>/...`), how long a lock-step bed may take to answer a step, and
+//! what only a test describes (its simulated bed, its engine's declared torque), with their
+//! rules.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
 
 /// How long a lock-step bed may take to answer a step unless configured, ms.
 pub const DEFAULT_TIMEOUT_MS: u64 = 2000;
 
-/// Checks `bed.id`; the error names the field and the rule.
-pub fn check_id(id: &str) -> Result<(), String> {
-    ptb_protocol::keys::validate_bed_id(id).map_err(|e| format!("bed.id: {e}"))
+/// The fields of a `[bed]` that describe a test's bed, not a service's: a service's
+/// configuration refuses them ([`service_table_errors`]).
+pub const TEST_ONLY_FIELDS: [&str; 2] = ["sim_config", "engine_max_torque_nm"];
+
+/// Which bed and how to reach it: the `[bed]` of a test's configuration and of a service's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BedConfig {
+    /// Bed id in the key expressions (`ptb/v1/<id>/...`); required in a service's.
+    pub id: String,
+    /// How long a lock-step bed may take to answer a step, ms.
+    pub timeout_ms: u64,
+    /// A test's only: the bed-sim configuration for in-process runs and `ptbd demo` (relative
+    /// to the configuration file).
+    pub sim_config: PathBuf,
+    /// A test's only: the declared maximum torque of the engine of the powertrain on the bed,
+    /// N·m (its full-load curve's peak). Recorded with the configuration; `ptbd family`
+    /// normalises the engine torque by it (report ch. 8). None: not declared.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub engine_max_torque_nm: Option<f64>,
 }
 
-/// Checks `bed.timeout_ms`; the error names the field and the rule.
-pub fn check_timeout_ms(timeout_ms: u64) -> Result<(), String> {
-    if (1..=60_000).contains(&timeout_ms) {
-        Ok(())
-    } else {
-        Err(format!("bed.timeout_ms = {timeout_ms} must be in 1-60000"))
+impl Default for BedConfig {
+    fn default() -> Self {
+        Self {
+            id: "bed1".into(),
+            timeout_ms: DEFAULT_TIMEOUT_MS,
+            sim_config: "../bed-sim/parallel-hybrid.toml".into(),
+            engine_max_torque_nm: None,
+        }
+    }
+}
+
+impl BedConfig {
+    /// How long to wait for the bed's answer in lock-step.
+    pub fn timeout(&self) -> Duration {
+        Duration::from_millis(self.timeout_ms)
+    }
+
+    /// Every rule of the table it breaks; each names the field and the rule.
+    pub fn errors(&self) -> Vec<String> {
+        let mut errors = Vec::new();
+        if let Err(e) = ptb_protocol::keys::validate_bed_id(&self.id) {
+            errors.push(format!("bed.id: {e}"));
+        }
+        if !(1..=60_000).contains(&self.timeout_ms) {
+            errors.push(format!(
+                "bed.timeout_ms = {} must be in 1-60000",
+                self.timeout_ms
+            ));
+        }
+        if let Some(t) = self.engine_max_torque_nm {
+            if !(t.is_finite() && t > 0.0) {
+                errors.push(format!(
+                    "bed.engine_max_torque_nm = {t} must be a positive torque, N·m"
+                ));
+            }
+        }
+        errors
+    }
+}
+
+/// The rules of a service's `[bed]` as written (`file`: the parsed configuration): the bed's
+/// id named, no field of a test's bed ([`TEST_ONLY_FIELDS`]).
+pub fn service_table_errors(file: &toml::Table) -> Vec<String> {
+    let Some(toml::Value::Table(bed)) = file.get("bed") else {
+        return Vec::new();
+    };
+    let mut errors = Vec::new();
+    if !bed.contains_key("id") {
+        errors.push("bed.id: a service names the bed it serves".to_owned());
+    }
+    for field in TEST_ONLY_FIELDS
+        .into_iter()
+        .filter(|f| bed.contains_key(*f))
+    {
+        errors.push(format!(
+            "bed.{field}: describes a test's bed; a service's [bed] takes only id and timeout_ms"
+        ));
+    }
+    errors
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_service_names_its_bed_and_nothing_of_a_test() {
+        let table = |text: &str| text.parse::<toml::Table>().unwrap();
+        assert!(service_table_errors(&table("[bed]\nid = \"b\"\ntimeout_ms = 5")).is_empty());
+        assert_eq!(
+            service_table_errors(&table(
+                "[bed]\nsim_config = \"x.toml\"\nengine_max_torque_nm = 900"
+            )),
+            [
+                "bed.id: a service names the bed it serves",
+                "bed.sim_config: describes a test's bed; a service's [bed] takes only id and timeout_ms",
+                "bed.engine_max_torque_nm: describes a test's bed; a service's [bed] takes only id and timeout_ms",
+            ]
+        );
+    }
+
+    #[test]
+    fn each_rule_names_its_field() {
+        let bed = BedConfig {
+            id: "a/b".into(),
+            timeout_ms: 0,
+            engine_max_torque_nm: Some(-1.0),
+            ..BedConfig::default()
+        };
+        let errors = bed.errors();
+        assert_eq!(errors.len(), 3, "{errors:?}");
+        for (e, field) in
+            errors
+                .iter()
+                .zip(["bed.id", "bed.timeout_ms", "bed.engine_max_torque_nm"])
+        {
+            assert!(e.starts_with(field), "{e}");
+        }
+        assert!(BedConfig::default().errors().is_empty());
     }
 }

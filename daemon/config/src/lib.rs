@@ -2,8 +2,8 @@
 //! the fuzz targets parse them as `ptbd` does).
 //!
 //! [`run`] is a test's configuration (`ptbd run`, a `load` of `ptbd serve`), [`serve`] a
-//! service's (`ptbd serve`); both check their `[bed]` by the same rules ([`bed`]) and take the
-//! same `[zenoh]` section
+//! service's (`ptbd serve`); both take the same `[bed]` ([`bed::BedConfig`], one set of rules;
+//! a service refuses the fields that describe a test's bed), the same `[zenoh]` section
 //! ([`ptb_protocol::ZenohConfig`]), `[limits]` ([`ptbd_core::realtime::limits::Limits`]) and
 //! `[integrity]` ([`integrity`]). [`catalog`] resolves schedule names and files, [`pretest`]
 //! is the `[pretest]` section and the facts its checks look at, [`input_file`] reads the files

@@ -1,14 +1,14 @@
 //! Edge: the run configuration (`configs/daemon/*.toml`), parsed into plain structs and
 //! checked field by field. Every error names the field and the rule.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 
-use crate::bed;
+use crate::bed::BedConfig;
 use crate::catalog::{self, Purpose};
 use crate::integrity::IntegrityConfig;
 use crate::pretest::PretestConfig;
@@ -44,7 +44,7 @@ pub struct RunConfig {
     pub tolerance: Tolerance,
     /// The bed.
     #[serde(default)]
-    pub bed: RunBed,
+    pub bed: BedConfig,
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,
@@ -121,41 +121,6 @@ impl Default for LoopConfig {
     }
 }
 
-/// Which bed and how to reach it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RunBed {
-    /// Bed id in the key expressions (`ptb/v1/<id>/...`).
-    pub id: String,
-    /// How long to wait for the bed's answer in lock-step, ms.
-    pub timeout_ms: u64,
-    /// bed-sim configuration for in-process runs and `ptbd demo` (relative to the config file).
-    pub sim_config: PathBuf,
-    /// The declared maximum torque of the engine of the powertrain on the bed, N·m (its
-    /// full-load curve's peak). Recorded with the configuration; `ptbd family` normalises
-    /// the engine torque by it (report ch. 8). None: not declared.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub engine_max_torque_nm: Option<f64>,
-}
-
-impl Default for RunBed {
-    fn default() -> Self {
-        Self {
-            id: "bed1".into(),
-            timeout_ms: bed::DEFAULT_TIMEOUT_MS,
-            sim_config: "../bed-sim/parallel-hybrid.toml".into(),
-            engine_max_torque_nm: None,
-        }
-    }
-}
-
-impl RunBed {
-    /// How long to wait for the bed's answer in lock-step.
-    pub fn timeout(&self) -> std::time::Duration {
-        std::time::Duration::from_millis(self.timeout_ms)
-    }
-}
-
 /// A configuration problem: what is wrong, where.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]
@@ -188,7 +153,7 @@ impl RunConfig {
             drivetrain: Drivetrain::default(),
             driver: DriverConfig::default(),
             tolerance: Tolerance::default(),
-            bed: RunBed::default(),
+            bed: BedConfig::default(),
             zenoh: ZenohConfig::default(),
             realtime: RealtimeOptions::default(),
             limits: Limits::default(),
@@ -309,18 +274,12 @@ impl RunConfig {
             DriverConfig::LookAhead(p) => p.validate(),
             DriverConfig::Pid(p) => p.validate(),
         };
-        let engine_max_torque = match self.bed.engine_max_torque_nm {
-            Some(t) if !(t.is_finite() && t > 0.0) => Err(format!(
-                "bed.engine_max_torque_nm = {t} must be a positive torque, N·m"
-            )),
-            _ => Ok(()),
-        };
         let realtime = RealtimeOptions {
             rate_hz: if rate.is_ok() { r } else { 1000.0 },
             ..self.loop_options()
         }
         .validate();
-        [
+        let first = [
             GenericVehicle::from_rated_power_kw(self.rated_power_kw)
                 .map(|_| ())
                 .map_err(|e| format!("rated_power_kw: {e}")),
@@ -328,9 +287,8 @@ impl RunConfig {
             self.drivetrain.validate(),
             self.tolerance.validate(),
             driver,
-            bed::check_id(&self.bed.id),
-            bed::check_timeout_ms(self.bed.timeout_ms),
-            engine_max_torque,
+        ];
+        let rest = [
             realtime,
             self.zenoh.validate(),
             self.rated_power.validate(),
@@ -342,10 +300,11 @@ impl RunConfig {
             } else {
                 Ok(())
             },
-        ]
-        .into_iter()
-        .filter_map(Result::err)
-        .collect()
+        ];
+        let mut errors: Vec<String> = first.into_iter().filter_map(Result::err).collect();
+        errors.extend(self.bed.errors());
+        errors.extend(rest.into_iter().filter_map(Result::err));
+        errors
     }
 
     /// Loop step, s.

@@ -9,25 +9,10 @@ use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
 use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::bed;
+use crate::bed::{self, BedConfig};
 use crate::input_file::Confinement;
 use crate::integrity::IntegrityConfig;
 use crate::run::{ConfigError, RunConfig};
-
-/// The bed a service controls.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ServeBed {
-    /// Bed id in the key expressions (`ptb/v1/<id>/...`).
-    pub id: String,
-    /// How long a lock-step bed may take to answer a step, ms.
-    #[serde(default = "default_timeout_ms")]
-    pub timeout_ms: u64,
-}
-
-fn default_timeout_ms() -> u64 {
-    bed::DEFAULT_TIMEOUT_MS
-}
 
 /// Which clock drives the service's runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -183,7 +168,7 @@ impl ServeService {
 #[serde(deny_unknown_fields)]
 pub struct ServeConfig {
     /// The bed.
-    pub bed: ServeBed,
+    pub bed: BedConfig,
     /// The Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,
@@ -233,7 +218,13 @@ impl ServeConfig {
     pub fn parse(text: &str, source: &str) -> Result<Self, ConfigError> {
         let config: Self =
             toml::from_str(text).map_err(|e| ConfigError(format!("{source}: {e}")))?;
-        match ConfigError::of_all(source, &config.errors()) {
+        // The table as written: what only a test's [bed] says, and the id a service must name.
+        let mut errors = text
+            .parse::<toml::Table>()
+            .map(|file| bed::service_table_errors(&file))
+            .unwrap_or_default();
+        errors.extend(config.errors());
+        match ConfigError::of_all(source, &errors) {
             None => Ok(config),
             Some(e) => Err(e),
         }
@@ -272,13 +263,7 @@ impl ServeConfig {
 
     /// Every rule the configuration breaks.
     pub fn errors(&self) -> Vec<String> {
-        let mut errors = Vec::new();
-        for rule in [
-            bed::check_id(&self.bed.id),
-            bed::check_timeout_ms(self.bed.timeout_ms),
-        ] {
-            errors.extend(rule.err());
-        }
+        let mut errors = self.bed.errors();
         if let Err(e) = self.zenoh.validate() {
             errors.push(e);
         }
@@ -447,6 +432,17 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.0.contains("clock"), "{e}");
+        // A test's [bed] in a service's file: its fields named, and the missing id.
+        let e = ServeConfig::parse(
+            "[bed]\nsim_config = \"x.toml\"\n[run]\ndata_dir = \"x\"\n",
+            "s",
+        )
+        .unwrap_err()
+        .0;
+        assert!(
+            e.contains("bed.id: ") && e.contains("bed.sim_config: "),
+            "{e}"
+        );
     }
 
     #[test]
