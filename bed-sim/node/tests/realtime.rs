@@ -273,7 +273,7 @@ fn setpoints_of_another_run_are_refused_while_the_bed_is_bound() {
     let mut second = rig.setpoint_publisher();
     let mut steady_since = None;
     let mut foreign_sent = 0u64;
-    publish(&mut publisher, RUN, 1, 1.0, (target, ramp_s), |seq| {
+    let own_sent = publish(&mut publisher, RUN, 1, 1.0, (target, ramp_s), |seq| {
         if seq > 100 {
             let sp = DynoSetpoint {
                 header: Header::new(seq + 5, 0),
@@ -297,9 +297,18 @@ fn setpoints_of_another_run_are_refused_while_the_bed_is_bound() {
     println!("steady mean {mean:.3} rad/s, {foreign_sent} foreign sent; {stats:?}");
     assert!((mean - target).abs() < 1.0, "steady mean {mean}");
     assert!(steady.iter().all(|m| m.run_id == RUN));
-    // Every foreign set-point that arrived was refused (Zenoh may drop a few under load).
-    assert!(stats.other_run <= foreign_sent, "{stats:?}");
-    assert!(stats.other_run >= foreign_sent * 9 / 10, "{stats:?}");
+    // Every foreign set-point that arrived was refused. Under load Zenoh drops (or the bed
+    // finds stale) some of both publishers' set-points alike (one session, one rate; measured
+    // beside a build: 81 % of the bound run's accepted, 79 % of the foreign refused): the
+    // share refused is at least 0.9 of the share accepted.
+    let (own_sent, foreign_sent) = ((own_sent - 1) as f64, foreign_sent as f64);
+    let accepted_share = stats.setpoints_received as f64 / own_sent;
+    let refused_share = stats.other_run as f64 / foreign_sent;
+    assert!(stats.other_run as f64 <= foreign_sent, "{stats:?}");
+    assert!(
+        refused_share >= 0.9 * accepted_share,
+        "{refused_share:.3} of {foreign_sent} foreign refused, {accepted_share:.3} of {own_sent} accepted: {stats:?}"
+    );
     assert_eq!(stats.rejected, stats.other_run, "{stats:?}");
 }
 
