@@ -1382,8 +1382,8 @@ fn estop_wins_in_every_state_of_a_realtime_service() {
 /// and bed at 50 km/h cruise, once for each of `stop`, `abort`, an E-stop, and an E-stop 1 s
 /// into a `stop`. On the wire (this test's subscriber): from the request to the first set-point
 /// of its ramp, to standstill (the first zero set-point) and to the stop's end. From the run's
-/// recording: the request's test time (the transition to STOPPING, or the E-stop's fault
-/// event) to the last tick the loop recorded.
+/// recording: the test time the stop began (the transition to STOPPING, or the E-stop's fault
+/// event), and the loop's ticks from it to the stop's end (test time stands still in a stop).
 #[test]
 #[ignore = "a measurement: cargo test -p ptbd --test serve -- --ignored --nocapture measure_stop"]
 fn measure_stop_reaction_times_by_category() {
@@ -1394,6 +1394,13 @@ fn measure_stop_reaction_times_by_category() {
     let test = test_config(&dir, "cruise", CRUISE, 1000.0);
     let (slow, fast) = stop_decels(&test);
     let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    // From this test's session, so that a `ptbd ctl` process's start is not in the figures.
+    let control = ptb_protocol::keys::daemon_control(bed);
+    let command = |name: &str| {
+        let reply = query_raw(&session, &control, &format!(r#"{{"command": "{name}"}}"#));
+        let reply: Value = serde_json::from_str(&reply.unwrap().expect("a reply")).unwrap();
+        assert_eq!(reply["ok"], true, "{reply}");
+    };
     for case in ["stop", "abort", "estop", "stop, then the E-stop 1 s later"] {
         let from = heard.start_cruise(bed, &endpoint, &test);
         let asked = Instant::now();
@@ -1403,11 +1410,11 @@ fn measure_stop_reaction_times_by_category() {
                 (fast, Some(asked))
             }
             "abort" => {
-                ok(&ctl(bed, &endpoint, &["abort"]));
+                command("abort");
                 (fast, None)
             }
             _ => {
-                ok(&ctl(bed, &endpoint, &["stop"]));
+                command("stop");
                 if case == "stop" {
                     (slow, None)
                 } else {
@@ -1459,13 +1466,21 @@ fn measure_stop_reaction_times_by_category() {
                 .map(|t| t.test_time_s)
                 .expect("the stop's transition"),
         };
-        let last_tick_s = rec.timing.last().unwrap().time_ns as f64 * 1e-9;
+        // Test time stands still during a stop; the loop's ticks go on (one per period).
+        let requested_ns = (requested_s * 1e9).round() as u64;
+        let at_request = rec
+            .timing
+            .iter()
+            .find(|t| t.time_ns >= requested_ns)
+            .expect("the request's tick");
+        let stop_ticks = rec.timing.last().unwrap().tick - at_request.tick;
         let category = last_summary(&status)["stop_category"].clone();
         println!(
             "{case}: from {:.2} rad/s at {decel:.1} rad/s²; category {category} (powered off: \
              {powered_off}). Wire: request -> first SAFE_STOP {:.1} ms, -> its deceleration \
              {:.1} ms ({} set-points before it), -> standstill {:.0} ms, -> the end {:.0} ms. \
-             Recording: request at {requested_s:.3} s, last tick {last_tick_s:.3} s ({:.3} s)",
+             Recording: the stop began at {requested_s:.3} s of test time, then {stop_ticks} \
+             ticks (ms) to its end",
             ramp.1.speed_rad_s,
             ms(asked, ramp.0),
             ms(estop_at.unwrap_or(asked), switched.0),
@@ -1474,7 +1489,6 @@ fn measure_stop_reaction_times_by_category() {
                 .count(),
             ms(asked, zero.0),
             ms(asked, end.0),
-            last_tick_s - requested_s,
         );
         assert_eq!(
             category,
