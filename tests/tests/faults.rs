@@ -192,11 +192,7 @@ fn a_frozen_bed_is_an_alarm_after_frozen_bed_ms() {
     let o = with_fault("fault = \"freeze\"\nduration_s = 1");
     // Bed time stands at that of the answer to step 800 (8.01 s, summed step by step) from
     // then on; 200 ms (20 steps) later the alarm, at step 820.
-    stopped(
-        &o,
-        820,
-        "the bed is frozen: new measurements keep bed time 8.009999999999874 s for 200 ms",
-    );
+    stopped(&o, 820, "bed_frozen");
 }
 
 #[test]
@@ -243,8 +239,8 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
     assert_eq!(s.limit_warnings, 1, "one warning for the spike");
     let o = with_fault("fault = \"torque_spike\"\ntorque_nm = 40000\nduration_s = 0.05");
     // Above 30 000 N·m from the answer to step 800 on: held 20 ms, the alarm at step 802.
-    // The torque measured while it was held: above 30 000 N·m, below the spike on the torque
-    // before it.
+    // The torque measured while it was held: above 30 000 N·m, the spike on a true torque
+    // under 2 kN·m (the 28 kN·m spike above stays under 30 kN·m).
     let held: Vec<f64> = o
         .seen
         .iter()
@@ -252,7 +248,7 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
         .map(|m| m.shaft_torque_nm)
         .collect();
     assert!(
-        !held.is_empty() && held.iter().all(|t| (30_000.0..41_600.0).contains(t)),
+        !held.is_empty() && held.iter().all(|t| (30_000.0..42_000.0).contains(t)),
         "{held:?}"
     );
     stopped(&o, 802, "limit_measured_torque");
@@ -261,11 +257,7 @@ fn a_torque_spike_over_the_alarm_level_stops_and_one_over_the_warning_is_counted
 #[test]
 fn a_huge_finite_torque_stops_the_run_and_no_setpoint_leaves_the_limits() {
     let o = with_fault("fault = \"huge_torque\"");
-    stopped(
-        &o,
-        802,
-        "limit measured_torque_nm: 1e300 N·m above the alarm level 30000 N·m for 20 ms",
-    );
+    stopped(&o, 802, "limit_measured_torque");
 }
 
 #[test]

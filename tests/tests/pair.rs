@@ -13,7 +13,7 @@
 use bed_sim::realtime::{BedOptions, Mode, StopReason};
 use ptb_protocol::{DriveMode, DynoSetpoint, RunPhase, SetpointMode};
 use ptbd_core::fault::Alert;
-use ptbd_core::realtime::stop::StopCategory;
+use ptbd_core::realtime::stop::{StopCategory, POWER_OFF_TICKS};
 use ptbd_core::realtime::LoopEnd;
 use ptbd_core::realtime::RealtimeOptions;
 use ptbd_integration::pair::{Pair, Tamper, RUN_ID};
@@ -611,21 +611,29 @@ fn stop_category_1_powers_off_after_the_configured_hold() {
     p.bed_tamper = Some((70 * S, |m| m.status |= ptb_protocol::status::DYNO_FAULT));
     let end = p.run_to_end(100 * S).clone();
     assert_eq!(end.state.phase, RunPhase::Faulted);
-    // The ramp to zero, zero held for 2 s, then exactly one IDLE set-point with drive mode OFF.
-    let (last_at, last) = *p.sent.last().unwrap();
+    // The ramp to zero, zero held for 2 s, then IDLE set-points with drive mode OFF at
+    // POWER_OFF_TICKS ticks in a row.
+    let (_, last) = *p.sent.last().unwrap();
     assert_eq!(last.mode, SetpointMode::Idle);
     assert_eq!(last.speed_rad_s, 0.0);
     let (_, pedals) = *p.pedals_sent.last().unwrap();
     assert_eq!(pedals.drive_mode, DriveMode::Off);
     assert_eq!((pedals.accelerator, pedals.brake), (0.0, 0.0));
-    let idle = p.sent.iter().filter(|(_, s)| s.mode == SetpointMode::Idle);
-    assert_eq!(idle.count(), 1);
+    let idle: Vec<_> = p
+        .sent
+        .iter()
+        .filter(|(_, s)| s.mode == SetpointMode::Idle)
+        .collect();
+    assert_eq!(idle.len(), POWER_OFF_TICKS as usize);
+    assert!(idle
+        .windows(2)
+        .all(|w| w[1].1.header.sequence_number == w[0].1.header.sequence_number + 1));
     let first_zero = sent(&p, SetpointMode::SafeStop)
         .iter()
         .find(|(_, s)| s.speed_rad_s == 0.0)
         .map(|(t, _)| *t)
         .unwrap();
-    let held_s = (last_at - first_zero) as f64 * 1e-9;
+    let held_s = (idle[0].0 - first_zero) as f64 * 1e-9;
     assert!((2.0..2.002).contains(&held_s), "zero held {held_s} s");
     // The bed obeys: unpowered at standstill.
     let (_, after) = p.bed_ticks.last().unwrap();
@@ -684,8 +692,8 @@ fn assert_ramp_from(p: &Pair, t_ns: u64, decel: f64, from_rad_s: Option<f64>, wh
     }
 }
 
-/// The stop ended in `category`: 1 with one IDLE set-point and drive mode OFF last; 2 at zero
-/// in SAFE_STOP with drive READY, never IDLE.
+/// The stop ended in `category`: 1 with POWER_OFF_TICKS IDLE set-points and drive mode OFF
+/// last; 2 at zero in SAFE_STOP with drive READY, never IDLE.
 fn assert_ends_in_category(p: &Pair, category: u8) {
     let (_, last) = *p.sent.last().unwrap();
     let (_, pedals) = *p.pedals_sent.last().unwrap();
@@ -699,7 +707,7 @@ fn assert_ends_in_category(p: &Pair, category: u8) {
     if category == 1 {
         assert_eq!(
             (last.mode, pedals.drive_mode, idle),
-            (SetpointMode::Idle, DriveMode::Off, 1)
+            (SetpointMode::Idle, DriveMode::Off, POWER_OFF_TICKS as usize)
         );
     } else {
         assert_eq!(

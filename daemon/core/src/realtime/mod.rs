@@ -25,7 +25,9 @@
 //!    for step `k` goes out. **Controlled stop** ([`stop::ControlledStop`]): pedals zero with
 //!    drive mode READY, set-point `SAFE_STOP` on the ramp from the measured shaft speed
 //!    (within a step of the set-point last sent), zero held for [`LoopPolicy::stop_hold_s`],
-//!    then, in category 1, one `IDLE` set-point with drive mode OFF; then the loop ends.
+//!    then, in category 1, `IDLE` set-points with drive mode OFF ([`stop::POWER_OFF_TICKS`]
+//!    ticks in a row, so that one lost on a congested link does not leave the power on); then
+//!    the loop ends.
 //! 5. Loop statistics every second, the daemon state at its rate.
 //!
 //! The end of the run (of the schedule, or of a configured duration) is the end at rest, or,
@@ -93,7 +95,7 @@ pub struct RealtimeOptions {
     /// How long the set-point stays at zero after a stop's ramp, s (0.1-60).
     pub stop_hold_s: f64,
     /// The stop category after the hold (IEC 60204-1): 2 keeps power on (drive mode READY,
-    /// the dyno holding 0), 1 removes it (one `IDLE` set-point, drive mode OFF).
+    /// the dyno holding 0), 1 removes it (`IDLE` set-points, drive mode OFF).
     pub stop_category: u8,
     /// The limits (`[limits]` of the configuration, set where the options are built).
     #[serde(skip)]
@@ -926,7 +928,8 @@ impl LoopCore {
                         out.done = true;
                         return out;
                     }
-                    // The power-off is the last command: nothing else goes out with it.
+                    // The power-off is the last command: nothing else goes out with it (it goes
+                    // out POWER_OFF_TICKS times, then the stop is done).
                     StopStep::PowerOff => return out,
                     StopStep::Ramp { .. } => {}
                 }

@@ -8,7 +8,7 @@
 //! | what asks | deceleration | end |
 //! |---|---|---|
 //! | `stop`, a signal | `safe_stop_decel_mps2` | category 2: speed 0 held, `SAFE_STOP`, drive READY |
-//! | `abort` | the E-stop's | category 1: after the hold one `IDLE` set-point, drive OFF |
+//! | `abort` | the E-stop's | category 1: after the hold `IDLE` set-points, drive OFF |
 //! | software E-stop, the safety gateway lost | the E-stop's | category 1 |
 //! | a fault, the end of a run at speed | `safe_stop_decel_mps2` | `realtime.stop_category` |
 //! | a panic of the loop | the safe stop's (the E-stop's if one is pending) | category 1 |
@@ -73,11 +73,17 @@ pub enum StopStep {
         /// Acceleration, rad/s².
         acceleration_rad_s2: f64,
     },
-    /// Category 1 at its end: one `IDLE` set-point at 0 with drive mode OFF.
+    /// Category 1 at its end: an `IDLE` set-point at 0 with drive mode OFF, at
+    /// [`POWER_OFF_TICKS`] ticks in a row.
     PowerOff,
     /// The stop is complete: nothing more goes out.
     Done,
 }
+
+/// How many ticks in a row category 1's end goes out (`IDLE` at 0, drive mode OFF), each with
+/// a newer sequence number: control messages are dropped rather than delayed on a congested
+/// link, so one lost message must not leave the powertrain powered.
+pub const POWER_OFF_TICKS: u32 = 10;
 
 /// A controlled stop in progress.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -88,7 +94,8 @@ pub struct ControlledStop {
     category: StopCategory,
     /// How long zero is held before the end, s.
     hold_s: f64,
-    powered_off: bool,
+    /// Power-off commands sent so far (category 1).
+    power_offs: u32,
 }
 
 impl ControlledStop {
@@ -103,7 +110,7 @@ impl ControlledStop {
             since_ns: now_ns,
             category: demand.category,
             hold_s,
-            powered_off: false,
+            power_offs: 0,
         }
     }
 
@@ -144,8 +151,8 @@ impl ControlledStop {
         let speed_rad_s = self.ramp.speed_rad_s(elapsed_s);
         let ramp_s = self.ramp.start_speed_rad_s.max(0.0) / self.ramp.decel_rad_s2;
         if speed_rad_s <= 0.0 && sent_zero && elapsed_s > ramp_s + self.hold_s {
-            if self.category == StopCategory::One && !self.powered_off {
-                self.powered_off = true;
+            if self.category == StopCategory::One && self.power_offs < POWER_OFF_TICKS {
+                self.power_offs += 1;
                 return StopStep::PowerOff;
             }
             return StopStep::Done;
@@ -341,11 +348,14 @@ mod tests {
             panic!("on the ramp");
         };
         assert!((speed_rad_s - 6.0).abs() < 1e-12, "{speed_rad_s}");
-        // 0.25 s of the faster ramp, 0.5 s held, then the power off once, then done.
+        // 0.25 s of the faster ramp, 0.5 s held, then the power off at POWER_OFF_TICKS ticks
+        // in a row, then done.
         let steps = drive(&mut s, 1000 * MS, 3000 * MS);
         let off = steps.iter().position(|s| *s == StopStep::PowerOff).unwrap();
         assert_eq!(off, 751);
-        assert_eq!(steps[off + 1], StopStep::Done);
+        let n = POWER_OFF_TICKS as usize;
+        assert!(steps[off..off + n].iter().all(|s| *s == StopStep::PowerOff));
+        assert_eq!(steps[off + n], StopStep::Done);
         // The slower one never comes back.
         assert!(!s.escalate(demand(10.0, StopCategory::Two), 5.0, 3000 * MS));
         assert_eq!(s.decel_rad_s2(), 40.0);
