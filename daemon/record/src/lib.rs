@@ -31,8 +31,9 @@ pub mod reader;
 pub mod recover;
 mod writer;
 
-pub use recover::{recover, Recovery, Skipped};
-pub use writer::{ChunkPolicy, Finished, RecordSink, Recorder, Tap};
+pub use reader::ReadError;
+pub use recover::{recover, RecoverError, Recovery, Skipped};
+pub use writer::{ChunkPolicy, Finished, RecordSink, Recorder, Tap, WriterError};
 
 use byteorder::LittleEndian;
 use ptb_protocol::{keys, DaemonState, LoopStatistics, Message, PowertrainTelemetry};
@@ -431,7 +432,7 @@ impl Topic {
 
 impl Event {
     /// The event's topic, its time (test time, s) and its message, as recorded.
-    pub fn encode(&self) -> Result<(Topic, f64, Vec<u8>), String> {
+    pub fn encode(&self) -> Result<(Topic, f64, Vec<u8>), EncodeError> {
         Ok(match self {
             Event::Step(row) => (Topic::Step, row.time_s, cdr(row)),
             Event::Telemetry(t) => (Topic::Telemetry, t.bed_time_s, ptb_protocol::encode(t)),
@@ -464,8 +465,14 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
 
-fn json<T: Serialize>(value: &T) -> Result<Vec<u8>, String> {
-    serde_json::to_vec(value).map_err(|e| e.to_string())
+/// An event that cannot be encoded as recorded: its JSON serialisation failed (a fault, a
+/// warning or a transition; the CDR and protocol records cannot fail).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct EncodeError(#[from] serde_json::Error);
+
+fn json<T: Serialize>(value: &T) -> Result<Vec<u8>, EncodeError> {
+    Ok(serde_json::to_vec(value)?)
 }
 
 fn cdr<T: Serialize>(value: &T) -> Vec<u8> {
@@ -475,8 +482,9 @@ fn cdr<T: Serialize>(value: &T) -> Vec<u8> {
     out
 }
 
-/// An error of the `mcap` crate, with the I/O error behind it (`No space left on device`).
-fn mcap_err(e: mcap::McapError) -> String {
+/// The text of an error of the `mcap` crate, with the I/O error behind it (`No space left on
+/// device`).
+fn mcap_text(e: &mcap::McapError) -> String {
     match e {
         mcap::McapError::Io(io) => format!("I/O error: {io}"),
         e => e.to_string(),

@@ -12,7 +12,53 @@ use crate::{Recovery, RunMeta, StepRow, Transition, FAULT_SCHEMA_NAMES, WARNING_
 use ptbd_core::fault::Alert;
 use ptbd_core::realtime::stats::TickTiming;
 use ptbd_core::schedule::trace::Table;
-use ptbd_core::schedule::Schedule;
+use ptbd_core::schedule::{Schedule, ScheduleError};
+
+/// Why a recording could not be decoded ([`read`]): it is no MCAP file or no ptbd recording,
+/// its metadata or schedule is missing or malformed, or a record does not decode.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The MCAP file itself does not read.
+    #[error("{0}")]
+    Mcap(#[from] mcap::McapError),
+    /// The file has no `ptbd.run` metadata record.
+    #[error("not a ptbd recording: no `ptbd.run` metadata")]
+    NotARecording,
+    /// The run's metadata lacks a key.
+    #[error("recording metadata lacks `{key}`")]
+    MissingMeta { key: String },
+    /// A numeric metadata value does not parse.
+    #[error("metadata `{key}` is not a number")]
+    NotANumber { key: String },
+    /// A metadata value holding JSON does not parse.
+    #[error("metadata `{key}`: {source}")]
+    MetaJson {
+        key: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A recovery metadata record lacks its `recovery` key.
+    #[error("metadata `{RECOVERY_METADATA}` lacks `recovery`")]
+    RecoveryWithoutKey,
+    /// The file has no `schedule.csv` attachment.
+    #[error("the recording has no schedule.csv attachment")]
+    NoSchedule,
+    /// The attached schedule is not a valid schedule.
+    #[error(transparent)]
+    Schedule(#[from] ScheduleError),
+    /// A CDR record is shorter than its encapsulation header.
+    #[error("a message shorter than its encapsulation header")]
+    ShortMessage,
+    /// A CDR record (step, timing) does not decode.
+    #[error("{0}")]
+    Cdr(#[from] cdr_encoding::Error),
+    /// A JSON record (fault, warning, transition) does not decode.
+    #[error("{0}")]
+    Json(#[source] serde_json::Error),
+    /// A protocol message does not decode.
+    #[error(transparent)]
+    Protocol(#[from] ptb_protocol::DecodeError),
+}
 
 /// Everything a recording holds, decoded.
 #[derive(Debug, Clone)]
@@ -44,23 +90,27 @@ pub struct Recording {
     pub schedule_sha256: String,
 }
 
-fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
+fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, ReadError> {
     let get = |k: &str| {
         map.get(k)
-            .ok_or_else(|| format!("recording metadata lacks `{k}`"))
+            .ok_or_else(|| ReadError::MissingMeta { key: k.to_owned() })
     };
-    let num = |k: &str| -> Result<f64, String> {
+    let num = |k: &str| -> Result<f64, ReadError> {
         get(k)?
             .parse()
-            .map_err(|_| format!("metadata `{k}` is not a number"))
+            .map_err(|_| ReadError::NotANumber { key: k.to_owned() })
     };
     Ok(RunMeta {
         schedule: get("schedule")?.clone(),
         rate_hz: num("rate_hz")?,
         rated_power_kw: num("rated_power_kw")?,
         dt_s: num("dt_s")?,
-        tolerance: serde_json::from_str(get("tolerance")?)
-            .map_err(|e| format!("metadata `tolerance`: {e}"))?,
+        tolerance: serde_json::from_str(get("tolerance")?).map_err(|source| {
+            ReadError::MetaJson {
+                key: "tolerance".to_owned(),
+                source,
+            }
+        })?,
         bed: get("bed")?.clone(),
         mode: get("mode")?.clone(),
         version: get("version")?.clone(),
@@ -82,37 +132,36 @@ fn parse_meta(map: &BTreeMap<String, String>) -> Result<RunMeta, String> {
 fn json_opt<T: serde::de::DeserializeOwned>(
     map: &BTreeMap<String, String>,
     key: &str,
-) -> Result<Option<T>, String> {
+) -> Result<Option<T>, ReadError> {
     map.get(key).map_or(Ok(None), |text| {
-        serde_json::from_str(text).map_err(|e| format!("metadata `{key}`: {e}"))
+        serde_json::from_str(text).map_err(|source| ReadError::MetaJson {
+            key: key.to_owned(),
+            source,
+        })
     })
 }
 
-fn parse_schedule(csv: &str, name: &str) -> Result<Schedule, String> {
-    let table = Table::parse(csv, "schedule.csv").map_err(|e| e.0)?;
-    let col = |c: &str| table.required(c).map_err(|e| e.0);
+fn parse_schedule(csv: &str, name: &str) -> Result<Schedule, ScheduleError> {
+    let table = Table::parse(csv, "schedule.csv")?;
+    let col = |c: &str| table.required(c);
     Schedule::new(
         name,
         col("time_s")?,
         col("speed_mps")?,
         col("gradient_percent")?,
     )
-    .map_err(|e| e.0)
 }
 
 /// Decodes a recording from its bytes.
-pub fn read(bytes: &[u8]) -> Result<Recording, String> {
-    let e = |e: mcap::McapError| e.to_string();
+pub fn read(bytes: &[u8]) -> Result<Recording, ReadError> {
     let (mut meta, mut schedule_csv, mut recoveries) = (None, None, Vec::new());
-    for record in mcap::read::LinearReader::new(bytes).map_err(e)? {
-        match record.map_err(e)? {
+    for record in mcap::read::LinearReader::new(bytes)? {
+        match record? {
             mcap::records::Record::Metadata(m) if m.name == "ptbd.run" => {
                 meta = Some(parse_meta(&m.metadata)?)
             }
-            mcap::records::Record::Metadata(m) if m.name == RECOVERY_METADATA => recoveries.push(
-                json_opt(&m.metadata, "recovery")?
-                    .ok_or_else(|| format!("metadata `{RECOVERY_METADATA}` lacks `recovery`"))?,
-            ),
+            mcap::records::Record::Metadata(m) if m.name == RECOVERY_METADATA => recoveries
+                .push(json_opt(&m.metadata, "recovery")?.ok_or(ReadError::RecoveryWithoutKey)?),
             mcap::records::Record::Attachment { header, data, .. }
                 if header.name == "schedule.csv" =>
             {
@@ -124,9 +173,8 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
             _ => {}
         }
     }
-    let meta = meta.ok_or("not a ptbd recording: no `ptbd.run` metadata")?;
-    let (schedule_csv, schedule_sha256) =
-        schedule_csv.ok_or("the recording has no schedule.csv attachment")?;
+    let meta = meta.ok_or(ReadError::NotARecording)?;
+    let (schedule_csv, schedule_sha256) = schedule_csv.ok_or(ReadError::NoSchedule)?;
     let schedule = parse_schedule(&schedule_csv, "recorded schedule")?;
     let mut rec = Recording {
         meta,
@@ -143,22 +191,22 @@ pub fn read(bytes: &[u8]) -> Result<Recording, String> {
         schedule_sha256,
     };
     for message in messages(bytes, false) {
-        let message = message.map_err(e)?;
+        let message = message?;
         let data = &message.data[..];
         match message.channel.schema.as_ref().map(|s| s.name.as_str()) {
             Some("ptbd::Step") => rec.steps.push(own_cdr(data)?),
             Some("ptbd::Timing") => rec.timing.push(own_cdr(data)?),
             // The first fault is the run's; an E-stop during its stop follows it.
             Some(name) if FAULT_SCHEMA_NAMES.contains(&name) => {
-                let fault = serde_json::from_slice(data).map_err(|e| e.to_string())?;
+                let fault = serde_json::from_slice(data).map_err(ReadError::Json)?;
                 rec.fault.get_or_insert(fault);
             }
             Some(name) if WARNING_SCHEMA_NAMES.contains(&name) => rec
                 .warnings
-                .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),
+                .push(serde_json::from_slice(data).map_err(ReadError::Json)?),
             Some("ptbd.Transition") => rec
                 .transitions
-                .push(serde_json::from_slice(data).map_err(|e| e.to_string())?),
+                .push(serde_json::from_slice(data).map_err(ReadError::Json)?),
             Some(PowertrainTelemetry::TYPE_NAME) => rec.telemetry.push(protocol(data)?),
             Some(DaemonState::TYPE_NAME) => rec.states.push(protocol(data)?),
             Some(LoopStatistics::TYPE_NAME) => rec.loop_statistics.push(protocol(data)?),
@@ -183,18 +231,14 @@ pub fn messages(
 }
 
 /// Decodes one of ptbd's own CDR records (after the 4-byte encapsulation header).
-fn own_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
-    let body = data
-        .get(4..)
-        .ok_or("a message shorter than its encapsulation header")?;
-    Ok(cdr_encoding::from_bytes::<T, LittleEndian>(body)
-        .map_err(|e| e.to_string())?
-        .0)
+fn own_cdr<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, ReadError> {
+    let body = data.get(4..).ok_or(ReadError::ShortMessage)?;
+    Ok(cdr_encoding::from_bytes::<T, LittleEndian>(body)?.0)
 }
 
 /// Decodes a protocol message (checked like any received message).
-fn protocol<M: Message>(data: &[u8]) -> Result<M, String> {
-    ptb_protocol::decode::<M>(data).map_err(|e| e.to_string())
+fn protocol<M: Message>(data: &[u8]) -> Result<M, ReadError> {
+    Ok(ptb_protocol::decode::<M>(data)?)
 }
 
 #[cfg(test)]
@@ -234,6 +278,22 @@ mod tests {
         file.extend(record(0x02, &[0; 20])); // footer: no summary
         file.extend_from_slice(mcap::MAGIC);
         file
+    }
+
+    #[test]
+    fn an_mcap_file_without_the_run_metadata_is_not_a_recording() {
+        let mut w = mcap::WriteOptions::new()
+            .create(std::io::Cursor::new(Vec::new()))
+            .unwrap();
+        w.finish().unwrap();
+        let file = w.into_inner().into_inner();
+        assert!(matches!(read(&file), Err(ReadError::NotARecording)));
+        assert!(matches!(read(b"not mcap"), Err(ReadError::Mcap(_))));
+        let meta = BTreeMap::from([("schedule".to_owned(), "s".to_owned())]);
+        assert!(
+            matches!(parse_meta(&meta), Err(ReadError::MissingMeta { key }) if key == "rate_hz")
+        );
+        assert!(matches!(own_cdr::<u8>(&[0]), Err(ReadError::ShortMessage)));
     }
 
     #[test]

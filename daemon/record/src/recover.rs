@@ -14,13 +14,56 @@
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mcap::records::{op, Channel, MessageHeader, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::{Deserialize, Serialize};
 
-use super::mcap_err;
+use super::mcap_text;
+
+/// Why [`recover`] could not make a copy: the input cannot be read or is no MCAP file, the
+/// output is the input, or the copy cannot be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecoverError {
+    /// The damaged recording could not be read.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The output is the input file itself (by any path or link): refused, nothing written.
+    #[error(
+        "--out {} is the recording being recovered ({}): write the copy to another file",
+        output.display(),
+        input.display()
+    )]
+    SameFile { input: PathBuf, output: PathBuf },
+    /// The input does not begin with the MCAP magic.
+    #[error("{} is not an MCAP file (it does not begin with the MCAP magic)", path.display())]
+    NotMcap { path: PathBuf },
+    /// The copy could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    Create {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Writing the copy failed in the MCAP writer.
+    #[error("{}", mcap_text(.0))]
+    Mcap(#[from] mcap::McapError),
+    /// What was recovered could not be serialised for the copy's metadata.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// Writing out the copy's last buffered bytes failed.
+    #[error("cannot write {}: {source}", path.display())]
+    Flush {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
 
 /// Name of the metadata record that marks a recovered recording (key `recovery`: a
 /// [`Recovery`] as JSON).
@@ -283,7 +326,7 @@ struct Salvage<W: Write + std::io::Seek> {
 impl<W: Write + std::io::Seek> Salvage<W> {
     /// Copies one record of the input (or takes its schema or channel); `Err`: the copy
     /// cannot be written.
-    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<Step, String> {
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<Step, RecoverError> {
         if opcode == op::CHUNK {
             return match decode_chunk(body) {
                 Ok(records) => {
@@ -302,19 +345,17 @@ impl<W: Write + std::io::Seek> Salvage<W> {
             Ok(Record::MessageIndex(index)) => Ok(Step::Index(index.records.len() as u64)),
             Ok(Record::DataEnd(_)) => Ok(Step::End),
             Ok(Record::Metadata(m)) => {
-                self.w.write_metadata(&m).map_err(mcap_err)?;
+                self.w.write_metadata(&m)?;
                 Ok(Step::Next)
             }
             Ok(Record::Attachment { header, data, .. }) => {
-                self.w
-                    .attach(&mcap::Attachment {
-                        log_time: header.log_time,
-                        create_time: header.create_time,
-                        name: header.name,
-                        media_type: header.media_type,
-                        data,
-                    })
-                    .map_err(mcap_err)?;
+                self.w.attach(&mcap::Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })?;
                 Ok(Step::Next)
             }
             Ok(r) => {
@@ -326,7 +367,7 @@ impl<W: Write + std::io::Seek> Salvage<W> {
 
     /// A schema, channel or message (outside a chunk or out of one); anything else is index
     /// or header data the copy makes anew.
-    fn take(&mut self, record: Record<'static>) -> Result<(), String> {
+    fn take(&mut self, record: Record<'static>) -> Result<(), RecoverError> {
         match record {
             Record::Schema { header, data } => {
                 self.schemas
@@ -341,7 +382,7 @@ impl<W: Write + std::io::Seek> Salvage<W> {
         Ok(())
     }
 
-    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), String> {
+    fn message(&mut self, header: &MessageHeader, data: &[u8]) -> Result<(), RecoverError> {
         let id = match self.ids.get(&header.channel_id) {
             Some(&id) => id,
             None => {
@@ -354,31 +395,27 @@ impl<W: Write + std::io::Seek> Salvage<W> {
             self.recovery.orphaned_messages += 1;
             return Ok(());
         };
-        self.w
-            .write_to_known_channel(
-                &MessageHeader {
-                    channel_id,
-                    ..*header
-                },
-                data,
-            )
-            .map_err(mcap_err)?;
+        self.w.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                ..*header
+            },
+            data,
+        )?;
         self.recovery.messages += 1;
         Ok(())
     }
 
     /// The copy's id of input channel `id`, added with its schema; `None` when either was
     /// not read.
-    fn add_channel(&mut self, id: u16) -> Result<Option<u16>, String> {
+    fn add_channel(&mut self, id: u16) -> Result<Option<u16>, RecoverError> {
         let Some(channel) = self.channels.get(&id) else {
             return Ok(None);
         };
         let schema_id = match channel.schema_id {
             0 => 0,
             s => match self.schemas.get(&s) {
-                Some((name, encoding, data)) => {
-                    self.w.add_schema(name, encoding, data).map_err(mcap_err)?
-                }
+                Some((name, encoding, data)) => self.w.add_schema(name, encoding, data)?,
                 None => return Ok(None),
             },
         };
@@ -390,11 +427,11 @@ impl<W: Write + std::io::Seek> Salvage<W> {
                 &channel.metadata,
             )
             .map(Some)
-            .map_err(mcap_err)
+            .map_err(RecoverError::Mcap)
     }
 
     /// Walks the input from after its magic to the end of its data section.
-    fn walk(&mut self, bytes: &[u8]) -> Result<(), String> {
+    fn walk(&mut self, bytes: &[u8]) -> Result<(), RecoverError> {
         let mut pos = mcap::MAGIC.len();
         let mut budget = RESCAN_EXTRA_BYTES
             .saturating_add(RESCAN_BUDGET_PER_BYTE.saturating_mul(bytes.len() as u64));
@@ -453,34 +490,35 @@ impl<W: Write + std::io::Seek> Salvage<W> {
 /// readable copy to `output`, marked as recovered (metadata [`RECOVERY_METADATA`]); returns
 /// what was copied and what was skipped. An `output` that is `input` (the same file, by any
 /// path or link) is refused before anything is written: the damaged file is the evidence.
-pub fn recover(input: &Path, output: &Path) -> Result<Recovery, String> {
+pub fn recover(input: &Path, output: &Path) -> Result<Recovery, RecoverError> {
     use std::os::unix::fs::MetadataExt;
-    let bytes =
-        std::fs::read(input).map_err(|e| format!("cannot read {}: {e}", input.display()))?;
+    let bytes = std::fs::read(input).map_err(|source| RecoverError::Read {
+        path: input.to_path_buf(),
+        source,
+    })?;
     let same =
         |a: &std::fs::Metadata, b: &std::fs::Metadata| a.dev() == b.dev() && a.ino() == b.ino();
     if let (Ok(i), Ok(o)) = (std::fs::metadata(input), std::fs::metadata(output)) {
         if same(&i, &o) {
-            return Err(format!(
-                "--out {} is the recording being recovered ({}): write the copy to another file",
-                output.display(),
-                input.display()
-            ));
+            return Err(RecoverError::SameFile {
+                input: input.to_path_buf(),
+                output: output.to_path_buf(),
+            });
         }
     }
     if !bytes.starts_with(mcap::MAGIC) {
-        return Err(format!(
-            "{} is not an MCAP file (it does not begin with the MCAP magic)",
-            input.display()
-        ));
+        return Err(RecoverError::NotMcap {
+            path: input.to_path_buf(),
+        });
     }
-    let file =
-        File::create(output).map_err(|e| format!("cannot create {}: {e}", output.display()))?;
+    let file = File::create(output).map_err(|source| RecoverError::Create {
+        path: output.to_path_buf(),
+        source,
+    })?;
     let w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .profile("ptbd")
-        .create(BufWriter::new(file))
-        .map_err(mcap_err)?;
+        .create(BufWriter::new(file))?;
     let mut copy = Salvage {
         w,
         schemas: HashMap::new(),
@@ -495,17 +533,19 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, String> {
         .flatten()
         .and_then(|s| s.stats)
         .map(|s| s.message_count);
-    let json = serde_json::to_string(&recovery).map_err(|e| e.to_string())?;
+    let json = serde_json::to_string(&recovery)?;
     let mut w = copy.w;
     w.write_metadata(&mcap::records::Metadata {
         name: RECOVERY_METADATA.into(),
         metadata: BTreeMap::from([("recovery".to_owned(), json)]),
-    })
-    .map_err(mcap_err)?;
-    w.finish().map_err(mcap_err)?;
+    })?;
+    w.finish()?;
     w.into_inner()
         .flush()
-        .map_err(|e| format!("cannot write {}: {e}", output.display()))?;
+        .map_err(|source| RecoverError::Flush {
+            path: output.to_path_buf(),
+            source,
+        })?;
     Ok(recovery)
 }
 
@@ -536,6 +576,28 @@ mod tests {
         let (opcode, _, end) = frame(&file, at).unwrap();
         assert_eq!((opcode, budget), (op::CHUNK, u64::MAX));
         file[at..end].to_vec()
+    }
+
+    #[test]
+    fn the_damaged_file_itself_or_a_file_that_is_no_mcap_is_refused() {
+        let dir = std::env::temp_dir().join(format!("ptbd-recover-refused-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let input = dir.join("damaged.mcap");
+        std::fs::write(&input, b"not an MCAP file").unwrap();
+        let out = dir.join("copy.mcap");
+        assert!(matches!(
+            recover(&input, &input),
+            Err(RecoverError::SameFile { .. })
+        ));
+        assert!(matches!(
+            recover(&input, &out),
+            Err(RecoverError::NotMcap { path }) if path == input
+        ));
+        assert!(matches!(
+            recover(&dir.join("missing.mcap"), &out),
+            Err(RecoverError::Read { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

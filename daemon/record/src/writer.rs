@@ -13,7 +13,52 @@ use std::time::{Duration, Instant};
 use ptbd_core::realtime::stats::LatencyHistogram;
 use ptbd_core::schedule::Schedule;
 
-use crate::{mcap_err, schedule_csv, sha256_hex, Event, RunMeta, Topic};
+use crate::{mcap_text, schedule_csv, sha256_hex, EncodeError, Event, RunMeta, Topic};
+
+/// Why a recording could not be written, found by the writer thread (creating, writing or
+/// syncing the file) or when its recorder is finished.
+#[derive(Debug, thiserror::Error)]
+pub enum WriterError {
+    /// The file could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    Create {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file's handle could not be duplicated (for syncing it while the writer holds it).
+    #[error("cannot open {} twice: {source}", path.display())]
+    Reopen {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed (a full disk among its I/O errors).
+    #[error("{}", mcap_text(.0))]
+    Mcap(#[from] mcap::McapError),
+    /// Syncing a chunk or the file's end to the disk failed.
+    #[error("cannot sync the recording to the disk: {0}")]
+    Sync(#[source] std::io::Error),
+    /// Writing out the file's last buffered bytes failed.
+    #[error("cannot write {}: {source}", path.display())]
+    Flush {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The run's metadata could not be serialised.
+    #[error("{0}")]
+    Metadata(#[source] serde_json::Error),
+    /// A record could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] EncodeError),
+    /// The writer thread panicked.
+    #[error("recorder thread panicked")]
+    Panicked,
+    /// The writer thread could not be started.
+    #[error("could not start the recorder for {}", path.display())]
+    NotStarted { path: PathBuf },
+}
 
 /// What hears each record as it is queued (the live view of `ptbd serve`, the service's own
 /// view of its run): offered, never waited for, so an implementation drops rather than waits.
@@ -79,7 +124,7 @@ impl RecordSink {
 /// The writer thread of one recording.
 pub struct Recorder {
     sink: Option<RecordSink>,
-    thread: Option<JoinHandle<Result<Written, String>>>,
+    thread: Option<JoinHandle<Result<Written, WriterError>>>,
     dropped: Arc<AtomicU64>,
     path: PathBuf,
 }
@@ -148,19 +193,17 @@ impl Chunks {
     fn end<W: std::io::Write + std::io::Seek>(
         &mut self,
         w: &mut mcap::Writer<W>,
-    ) -> Result<(), String> {
-        w.flush().map_err(mcap_err)?;
+    ) -> Result<(), WriterError> {
+        w.flush()?;
         self.opened = None;
         self.bytes = 0;
         self.sync()
     }
 
-    fn sync(&mut self) -> Result<(), String> {
+    fn sync(&mut self) -> Result<(), WriterError> {
         if self.policy.sync {
             let t0 = Instant::now();
-            self.file
-                .sync_data()
-                .map_err(|e| format!("cannot sync the recording to the disk: {e}"))?;
+            self.file.sync_data().map_err(WriterError::Sync)?;
             self.syncs.record_ns(t0.elapsed().as_nanos() as u64);
         }
         Ok(())
@@ -179,13 +222,17 @@ fn write_all(
     schedule: &Schedule,
     policy: ChunkPolicy,
     rx: Receiver<Event>,
-) -> Result<Written, String> {
-    let file = File::create(path).map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+) -> Result<Written, WriterError> {
+    let file = File::create(path).map_err(|source| WriterError::Create {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let mut chunks = Chunks {
         policy,
-        file: file
-            .try_clone()
-            .map_err(|e| format!("cannot open {} twice: {e}", path.display()))?,
+        file: file.try_clone().map_err(|source| WriterError::Reopen {
+            path: path.to_path_buf(),
+            source,
+        })?,
         opened: None,
         bytes: 0,
         syncs: LatencyHistogram::default(),
@@ -194,7 +241,7 @@ fn write_all(
         .compression(Some(mcap::Compression::Zstd))
         .chunk_size(None)
         .profile("ptbd");
-    let mut w = options.create(BufWriter::new(file)).map_err(mcap_err)?;
+    let mut w = options.create(BufWriter::new(file))?;
     let csv = schedule_csv(schedule);
     // The hashes of what is recorded, decided here from it.
     let meta = RunMeta {
@@ -202,7 +249,7 @@ fn write_all(
         schedule_sha256: Some(sha256_hex(csv.as_bytes())),
         ..meta.clone()
     };
-    let json = serde_json::to_value(&meta).map_err(|e| e.to_string())?;
+    let json = serde_json::to_value(&meta).map_err(WriterError::Metadata)?;
     let metadata: BTreeMap<String, String> = json
         .as_object()
         .into_iter()
@@ -217,26 +264,20 @@ fn write_all(
     w.write_metadata(&mcap::records::Metadata {
         name: "ptbd.run".into(),
         metadata,
-    })
-    .map_err(mcap_err)?;
+    })?;
     w.attach(&mcap::Attachment {
         log_time: 0,
         create_time: 0,
         name: "schedule.csv".into(),
         media_type: "text/csv".into(),
         data: csv.into_bytes().into(),
-    })
-    .map_err(mcap_err)?;
+    })?;
     let none = BTreeMap::new();
     let mut channels = BTreeMap::new();
     for topic in Topic::ALL {
         let t = topic.schema(&meta.bed);
-        let id = w
-            .add_schema(t.schema_name, t.schema_encoding, t.schema.as_bytes())
-            .map_err(mcap_err)?;
-        let channel = w
-            .add_channel(id, &t.topic, t.message_encoding, &none)
-            .map_err(mcap_err)?;
+        let id = w.add_schema(t.schema_name, t.schema_encoding, t.schema.as_bytes())?;
+        let channel = w.add_channel(id, &t.topic, t.message_encoding, &none)?;
         channels.insert(topic, channel);
     }
     // The schemas and channels in a chunk of their own, on the disk before the first record:
@@ -265,17 +306,20 @@ fn write_all(
             log_time,
             publish_time: log_time,
         };
-        w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+        w.write_to_known_channel(&header, &data)?;
         count += 1;
         if chunks.add(data.len()) {
             chunks.end(&mut w)?;
         }
     }
-    w.finish().map_err(mcap_err)?;
+    w.finish()?;
     // The mcap writer leaves its buffer to be flushed on drop, where an error would be lost.
     w.into_inner()
         .flush()
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        .map_err(|source| WriterError::Flush {
+            path: path.to_path_buf(),
+            source,
+        })?;
     chunks.sync()?;
     Ok(Written {
         records: count,
@@ -310,8 +354,8 @@ impl Drop for FailOnPanic {
 /// panics. `None`: the thread did not start.
 fn spawn_writer(
     failed: Arc<AtomicBool>,
-    write: impl FnOnce() -> Result<Written, String> + Send + 'static,
-) -> Option<JoinHandle<Result<Written, String>>> {
+    write: impl FnOnce() -> Result<Written, WriterError> + Send + 'static,
+) -> Option<JoinHandle<Result<Written, WriterError>>> {
     std::thread::Builder::new()
         .name("ptbd-recorder".into())
         .spawn(move || {
@@ -363,22 +407,19 @@ impl Recorder {
 
     /// Closes the queue, waits for the writer and finalises the file; returns (records
     /// written, records dropped).
-    pub fn finish(self) -> Result<(u64, u64), String> {
+    pub fn finish(self) -> Result<(u64, u64), WriterError> {
         self.finish_measured().map(|f| (f.records, f.dropped))
     }
 
     /// [`Self::finish`], with the time each sync took.
-    pub fn finish_measured(mut self) -> Result<Finished, String> {
+    pub fn finish_measured(mut self) -> Result<Finished, WriterError> {
         self.sink = None;
         let written = match self.thread.take() {
-            Some(t) => t
-                .join()
-                .map_err(|_| "recorder thread panicked".to_owned())??,
+            Some(t) => t.join().map_err(|_| WriterError::Panicked)??,
             None => {
-                return Err(format!(
-                    "could not start the recorder for {}",
-                    self.path.display()
-                ))
+                return Err(WriterError::NotStarted {
+                    path: self.path.clone(),
+                })
             }
         };
         Ok(Finished {
@@ -410,5 +451,24 @@ mod tests {
             std::thread::sleep(Duration::from_millis(1));
         }
         assert!(thread.join().is_err());
+    }
+
+    #[test]
+    fn a_writer_that_panicked_or_never_started_finishes_with_its_error() {
+        let recorder = |thread| Recorder {
+            sink: None,
+            thread,
+            dropped: Arc::new(AtomicU64::new(0)),
+            path: PathBuf::from("run.mcap"),
+        };
+        let panics = spawn_writer(Arc::new(AtomicBool::new(false)), || panic!("a bug"));
+        assert!(matches!(
+            recorder(panics).finish(),
+            Err(WriterError::Panicked)
+        ));
+        assert!(matches!(
+            recorder(None).finish(),
+            Err(WriterError::NotStarted { path }) if path == Path::new("run.mcap")
+        ));
     }
 }

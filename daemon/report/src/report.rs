@@ -27,7 +27,10 @@ pub const REPORT_HTML: &str = "report.html";
 /// from what its finalised recording holds: never valid, the failure its first reason.
 pub fn summary_of_failed_run(recording: &Path, error: &str) -> Result<Summary, String> {
     let bytes = std::fs::read(recording).map_err(|e| e.to_string())?;
-    Ok(summarize_judged(&read(&bytes)?, Some(error)))
+    Ok(summarize_judged(
+        &read(&bytes).map_err(|e| e.to_string())?,
+        Some(error),
+    ))
 }
 
 /// Recomputes the run's results from the recording.
@@ -212,7 +215,7 @@ impl std::fmt::Display for ReferenceComparison {
 pub fn write_for_file(path: &Path, dir: &Path) -> Result<(), String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     write(
-        &read(&bytes)?,
+        &read(&bytes).map_err(|e| e.to_string())?,
         None,
         ptbd_core::comparison::DEFAULT_SHIFT_MARGIN_S,
         dir,
