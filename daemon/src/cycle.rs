@@ -156,5 +156,5 @@ pub fn run_cycle(
 /// Writes `value` as pretty JSON to `path`, atomically.
 pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
     let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    ptbd_report::summary::write_atomic(path, &text)
+    ptbd_report::summary::write_atomic(path, &text).map_err(|e| e.to_string())
 }

@@ -290,6 +290,7 @@ fn write_result(out: &Path, result: &TestResult) -> Result<(), String> {
         &out.join(RESULT_FILE),
         &(serde_json::to_string_pretty(result).map_err(|e| e.to_string())? + "\n"),
     )
+    .map_err(|e| e.to_string())
 }
 
 /// Drives one cycle into `dir` and adds it to `result`; its summary.

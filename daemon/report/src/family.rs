@@ -24,8 +24,42 @@ use serde::Serialize;
 
 use crate::report::summarize;
 use crate::summary::write_atomic;
+use crate::{PlotError, ReportError};
+
+/// Why the family check of two recordings was refused: an engine's maximum torque is not
+/// known (its recorded configuration does not parse or does not declare it), or the check
+/// itself refused the duty cycles.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckError {
+    /// The configuration recorded in a recording does not parse.
+    #[error("{}: the recorded configuration: {source}", path.display())]
+    RecordedConfig {
+        /// The recording.
+        path: PathBuf,
+        /// The parse error.
+        #[source]
+        source: toml::de::Error,
+    },
+    /// Neither the recording's configuration nor the command line gives an engine's maximum
+    /// torque.
+    #[error(
+        "{}: the engine's maximum torque is unknown: its run configuration declares no \
+         `bed.engine_max_torque_nm`; declare it there (the peak of the engine's \
+         full-load curve, N·m) or give --{who}-max-torque-nm",
+        path.display()
+    )]
+    UnknownMaxTorque {
+        /// The recording.
+        path: PathBuf,
+        /// Which side: `parent` or `member` (the command line's option).
+        who: &'static str,
+    },
+    /// The check refused the duty cycles.
+    #[error(transparent)]
+    Family(#[from] FamilyError),
+}
 use ptbd_core::comparison::component_work;
-use ptbd_core::family::{check, DutyCycle, FamilyConfig, FamilyResult, Point};
+use ptbd_core::family::{check, DutyCycle, FamilyConfig, FamilyError, FamilyResult, Point};
 use ptbd_core::units::j_to_kwh;
 use ptbd_record::reader::Recording;
 
@@ -80,29 +114,29 @@ pub struct FamilyReport {
 }
 
 /// The engine's maximum torque of `input` and where it came from.
-fn max_torque(input: &Input<'_>, who: &str) -> Result<(f64, String), String> {
+fn max_torque(input: &Input<'_>, who: &'static str) -> Result<(f64, String), CheckError> {
     if let Some(t) = input.max_torque_override_nm {
         return Ok((t, format!("--{who}-max-torque-nm")));
     }
-    let config: toml::Table = input
-        .recording
-        .meta
-        .config
-        .parse()
-        .map_err(|e| format!("{}: the recorded configuration: {e}", input.path.display()))?;
+    let config: toml::Table =
+        input
+            .recording
+            .meta
+            .config
+            .parse()
+            .map_err(|source| CheckError::RecordedConfig {
+                path: input.path.to_path_buf(),
+                source,
+            })?;
     let declared = config
         .get("bed")
         .and_then(|bed| bed.get("engine_max_torque_nm"))
         .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
     declared
         .map(|t| (t, "bed.engine_max_torque_nm".to_owned()))
-        .ok_or_else(|| {
-            format!(
-                "{}: the engine's maximum torque is unknown: its run configuration declares no \
-                 `bed.engine_max_torque_nm`; declare it there (the peak of the engine's \
-                 full-load curve, N·m) or give --{who}-max-torque-nm",
-                input.path.display()
-            )
+        .ok_or_else(|| CheckError::UnknownMaxTorque {
+            path: input.path.to_path_buf(),
+            who,
         })
 }
 
@@ -150,7 +184,7 @@ pub fn family(
     parent: &Input<'_>,
     member: &Input<'_>,
     config: &FamilyConfig,
-) -> Result<(FamilyReport, Vec<Point>), String> {
+) -> Result<(FamilyReport, Vec<Point>), CheckError> {
     let (parent_max, parent_source) = max_torque(parent, "parent")?;
     let (member_max, member_source) = max_torque(member, "member")?;
     let (parent_telemetry, member_telemetry) = (
@@ -167,8 +201,7 @@ pub fn family(
             max_torque_nm: member_max,
         },
         config,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     Ok((
         FamilyReport {
             parent: side(parent, parent_max, parent_source),
@@ -184,10 +217,10 @@ pub fn write(
     report: &FamilyReport,
     points: &[Point],
     out: &Path,
-) -> Result<(PathBuf, PathBuf), String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+) -> Result<(PathBuf, PathBuf), ReportError> {
+    std::fs::create_dir_all(out).map_err(ReportError::create_dir(out))?;
     let json_path = out.join("family.json");
-    let json = serde_json::to_string_pretty(report).map_err(|e| e.to_string())? + "\n";
+    let json = serde_json::to_string_pretty(report)? + "\n";
     write_atomic(&json_path, &json)?;
     let html_path = out.join("family.html");
     write_atomic(&html_path, &page(report, points)?)?;
@@ -201,8 +234,7 @@ fn thin<'a>(items: impl ExactSizeIterator<Item = &'a Point>) -> impl Iterator<It
 }
 
 /// The scatter plot: member over parent normalised torque, the regression line, the 1:1 line.
-fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, String> {
-    let e = |e: DrawingAreaErrorKind<_>| e.to_string();
+fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, PlotError> {
     let (used, excluded): (Vec<&Point>, Vec<&Point>) = points.iter().partition(|p| !p.excluded);
     let (mut lo, mut hi) = (0.0f64, 1.0f64);
     for p in points {
@@ -215,7 +247,7 @@ fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, String
     let mut out = String::new();
     {
         let root = SVGBackend::with_string(&mut out, (760, 760)).into_drawing_area();
-        root.fill(&WHITE).map_err(e)?;
+        root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
                 "Engine torque, member over parent (each / its maximum torque)",
@@ -224,43 +256,37 @@ fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, String
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(range.clone(), range.clone())
-            .map_err(e)?;
+            .build_cartesian_2d(range.clone(), range.clone())?;
         chart
             .configure_mesh()
             .x_desc("parent torque / parent maximum torque")
             .y_desc("member torque / member maximum torque")
-            .draw()
-            .map_err(e)?;
+            .draw()?;
         let grey = RGBColor(190, 190, 190);
         chart
             .draw_series(
                 thin(excluded.into_iter())
                     .map(|p| Circle::new((p.parent, p.member), 2, grey.filled())),
-            )
-            .map_err(e)?
+            )?
             .label(format!("excluded: gear shifts ± {} s", r.shift_margin_s))
             .legend(move |(x, y)| Circle::new((x + 10, y), 3, grey.filled()));
         let blue = RGBColor(30, 90, 200).mix(0.5);
         chart
             .draw_series(
                 thin(used.into_iter()).map(|p| Circle::new((p.parent, p.member), 2, blue.filled())),
-            )
-            .map_err(e)?
+            )?
             .label(format!("in the regression ({} points)", r.points))
             .legend(move |(x, y)| Circle::new((x + 10, y), 3, blue.filled()));
         let ends = [range.start, range.end];
         chart
-            .draw_series(LineSeries::new(ends.map(|x| (x, x)), BLACK.stroke_width(1)))
-            .map_err(e)?
+            .draw_series(LineSeries::new(ends.map(|x| (x, x)), BLACK.stroke_width(1)))?
             .label("1:1")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
         chart
             .draw_series(LineSeries::new(
                 ends.map(|x| (x, r.intercept + r.slope * x)),
                 RED.stroke_width(2),
-            ))
-            .map_err(e)?
+            ))?
             .label(format!(
                 "regression: y = {:.4}·x {:+.4}, R² {:.4}",
                 r.slope, r.intercept, r.r2
@@ -271,15 +297,14 @@ fn scatter_svg(report: &FamilyReport, points: &[Point]) -> Result<String, String
             .position(SeriesLabelPosition::UpperLeft)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
-            .draw()
-            .map_err(e)?;
-        root.present().map_err(e)?;
+            .draw()?;
+        root.present()?;
     }
     Ok(out)
 }
 
 /// The self-contained page: verdict, criteria, both runs, the scatter plot.
-fn page(report: &FamilyReport, points: &[Point]) -> Result<String, String> {
+fn page(report: &FamilyReport, points: &[Point]) -> Result<String, PlotError> {
     use crate::html::escape;
     let r = &report.result;
     let limit = |v: Option<f64>| v.map_or("–".to_owned(), |v| format!("{v:.4}"));
@@ -344,4 +369,31 @@ fn page(report: &FamilyReport, points: &[Point]) -> Result<String, String> {
         scatter_svg(report, points)?
     );
     Ok(html)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_engine_maximum_torque_neither_recorded_nor_given_refuses_the_check() {
+        fn input(recording: &Recording) -> Input<'_> {
+            Input {
+                path: Path::new("member.mcap"),
+                recording,
+                max_torque_override_nm: None,
+            }
+        }
+        let mut rec = crate::html::tests::crafted();
+        let path = Path::new("member.mcap");
+        assert!(matches!(
+            max_torque(&input(&rec), "member"),
+            Err(CheckError::UnknownMaxTorque { who: "member", .. })
+        ));
+        rec.meta.config = "bed = [".into();
+        assert!(matches!(
+            max_torque(&input(&rec), "parent"),
+            Err(CheckError::RecordedConfig { path: p, .. }) if p == path
+        ));
+    }
 }

@@ -6,6 +6,7 @@ use std::fmt::Write;
 use plotters::prelude::*;
 
 use crate::report::Report;
+use crate::PlotError;
 use ptbd_core::reference::ReferenceWhtc;
 use ptbd_core::units::{j_to_kwh, mps_to_kmh};
 use ptbd_record::reader::Recording;
@@ -26,11 +27,11 @@ fn thin<T>(items: &[T]) -> impl Iterator<Item = &T> {
 }
 
 /// One SVG plot of `lines` over test time (also drawn by the rated-power page).
-pub(crate) fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, String> {
+pub(crate) fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, PlotError> {
     let mut out = String::new();
     {
         let root = SVGBackend::with_string(&mut out, (1000, 320)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        root.fill(&WHITE)?;
         let all = lines.iter().flat_map(|l| l.points.iter());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in all {
@@ -48,22 +49,19 @@ pub(crate) fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, 
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-            .map_err(|e| e.to_string())?;
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
         chart
             .configure_mesh()
             .x_desc("test time, s")
             .y_desc(y_label)
-            .draw()
-            .map_err(|e| e.to_string())?;
+            .draw()?;
         for l in lines {
             let color = l.color;
             chart
                 .draw_series(LineSeries::new(
                     l.points.iter().copied(),
                     color.stroke_width(1),
-                ))
-                .map_err(|e| e.to_string())?
+                ))?
                 .label(l.label)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
         }
@@ -71,9 +69,8 @@ pub(crate) fn svg(title: &str, y_label: &str, lines: &[Line]) -> Result<String, 
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .draw()
-            .map_err(|e| e.to_string())?;
-        root.present().map_err(|e| e.to_string())?;
+            .draw()?;
+        root.present()?;
     }
     Ok(out)
 }
@@ -83,7 +80,7 @@ const BINS: usize = 60;
 
 /// A histogram of `values_us` (log count axis): `BINS` equal bins up to the 99.9th
 /// percentile, the last bin also holding everything above it.
-fn histogram_svg(title: &str, x_label: &str, values_us: &[f64]) -> Result<String, String> {
+fn histogram_svg(title: &str, x_label: &str, values_us: &[f64]) -> Result<String, PlotError> {
     let mut sorted = values_us.to_vec();
     sorted.sort_by(f64::total_cmp);
     let p999 = sorted
@@ -100,39 +97,35 @@ fn histogram_svg(title: &str, x_label: &str, values_us: &[f64]) -> Result<String
     let mut out = String::new();
     {
         let root = SVGBackend::with_string(&mut out, (1000, 320)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        root.fill(&WHITE)?;
         let mut chart = ChartBuilder::on(&root)
             .caption(title, ("sans-serif", 18))
             .margin(10)
             .x_label_area_size(35)
             .y_label_area_size(60)
-            .build_cartesian_2d(0.0..top_us, (0.5..(peak as f64 * 2.0)).log_scale())
-            .map_err(|e| e.to_string())?;
+            .build_cartesian_2d(0.0..top_us, (0.5..(peak as f64 * 2.0)).log_scale())?;
         chart
             .configure_mesh()
             .x_desc(x_label)
             .y_desc("ticks")
-            .draw()
-            .map_err(|e| e.to_string())?;
-        chart
-            .draw_series(
-                counts
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &c)| c > 0)
-                    .map(|(i, &c)| {
-                        let x0 = i as f64 * width_us;
-                        Rectangle::new([(x0, 0.5), (x0 + width_us, c as f64)], BLUE.filled())
-                    }),
-            )
-            .map_err(|e| e.to_string())?;
-        root.present().map_err(|e| e.to_string())?;
+            .draw()?;
+        chart.draw_series(
+            counts
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| c > 0)
+                .map(|(i, &c)| {
+                    let x0 = i as f64 * width_us;
+                    Rectangle::new([(x0, 0.5), (x0 + width_us, c as f64)], BLUE.filled())
+                }),
+        )?;
+        root.present()?;
     }
     Ok(out)
 }
 
 /// The real-time loop's histograms, when the recording has its timing.
-fn loop_plots(rec: &Recording) -> Result<Vec<String>, String> {
+fn loop_plots(rec: &Recording) -> Result<Vec<String>, PlotError> {
     if rec.timing.is_empty() {
         return Ok(Vec::new());
     }
@@ -159,7 +152,7 @@ fn loop_plots(rec: &Recording) -> Result<Vec<String>, String> {
 }
 
 /// The report page for a recording and its recomputed summary.
-pub fn report_html(rec: &Recording, report: &Report) -> Result<String, String> {
+pub fn report_html(rec: &Recording, report: &Report) -> Result<String, PlotError> {
     let summary = &report.summary;
     let series = |f: fn(&ptbd_record::StepRow) -> f64| {
         thin(&rec.steps)
@@ -406,14 +399,14 @@ pub(crate) fn escape(s: &str) -> String {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use ptbd_core::evaluation::Tolerance;
     use ptbd_core::schedule::Schedule;
     use ptbd_record::{RunMeta, StepRow};
 
     /// A crafted recording: markup in its version, an absurd last time.
-    fn crafted() -> Recording {
+    pub(crate) fn crafted() -> Recording {
         Recording {
             meta: RunMeta {
                 schedule: "s".into(),

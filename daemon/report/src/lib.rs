@@ -8,6 +8,7 @@
 //! [`rated_power`] is the rated-power procedure's result file and page; [`replay`]
 //! re-simulates a recording through `ptbd_core`.
 
+mod error;
 pub mod family;
 pub mod html;
 pub mod mdf4;
@@ -15,3 +16,5 @@ pub mod rated_power;
 pub mod replay;
 pub mod report;
 pub mod summary;
+
+pub use error::{PlotError, ReportError, WriteError};

@@ -24,6 +24,47 @@ use ptbd_core::realtime::stats::TickTiming;
 use ptbd_record::reader::Recording;
 use ptbd_record::StepRow;
 
+/// Why [`export`] could not write the MDF 4 file: a channel group (or a channel of it) was
+/// refused by the writer or has no unit rule, or the file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The MDF 4 writer refused a topic's group or one of its channels.
+    #[error("MDF4 group `{group}`: {source}")]
+    Group {
+        /// The topic.
+        group: &'static str,
+        /// The writer's error.
+        #[source]
+        source: falcon_mdf::Mf4Error,
+    },
+    /// A channel's name has no unit rule ([`unit`]).
+    #[error("MDF4 group `{group}`: no unit rule for channel `{channel}`")]
+    NoUnit {
+        /// The topic.
+        group: &'static str,
+        /// The channel.
+        channel: &'static str,
+    },
+    /// The output directory could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    CreateDir {
+        /// The directory.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file could not be written.
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The writer's error.
+        #[source]
+        source: falcon_mdf::Mf4Error,
+    },
+}
+
 /// Name of the file [`export`] writes.
 const FILE_NAME: &str = "recording.mf4";
 
@@ -111,19 +152,20 @@ struct Topic<R: 'static> {
 
 impl<R> Topic<R> {
     /// Adds the group of `rows` to `writer`; no group for a topic without rows.
-    fn add_to(&self, writer: &mut Mf4Writer, rows: &[R]) -> Result<(), String> {
+    fn add_to(&self, writer: &mut Mf4Writer, rows: &[R]) -> Result<(), ExportError> {
         if rows.is_empty() {
             return Ok(());
         }
-        let err = |e: falcon_mdf::Mf4Error| format!("MDF4 group `{}`: {e}", self.name);
+        let err = |source| ExportError::Group {
+            group: self.name,
+            source,
+        };
         let times: Vec<f64> = rows.iter().map(self.time_s).collect();
         let group = writer.add_group(&times).map_err(err)?;
         for channel in self.channels {
-            let unit = unit(channel.name).ok_or_else(|| {
-                format!(
-                    "MDF4 group `{}`: no unit rule for channel `{}`",
-                    self.name, channel.name
-                )
+            let unit = unit(channel.name).ok_or(ExportError::NoUnit {
+                group: self.name,
+                channel: channel.name,
             })?;
             let values: Vec<f64> = rows.iter().map(channel.value).collect();
             group
@@ -210,22 +252,56 @@ const TIMING: Topic<TickTiming> = Topic {
 
 /// Writes `recording.mf4` into `dir` (created if needed): the step group, then the telemetry
 /// group when the recording has telemetry, then the timing group of a real-time run. Returns the file written.
-pub fn export(rec: &Recording, dir: &Path) -> Result<PathBuf, String> {
+pub fn export(rec: &Recording, dir: &Path) -> Result<PathBuf, ExportError> {
     let mut writer = Mf4Writer::with_start_time_ns(START_TIME_NS);
     STEP.add_to(&mut writer, &rec.steps)?;
     TELEMETRY.add_to(&mut writer, &rec.telemetry)?;
     TIMING.add_to(&mut writer, &rec.timing)?;
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|source| ExportError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let path = dir.join(FILE_NAME);
     writer
         .write_to_file(&path)
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        .map_err(|source| ExportError::Write {
+            path: path.clone(),
+            source,
+        })?;
     Ok(path)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_channel_without_a_unit_rule_and_an_unwritable_directory_are_refused() {
+        const NAMELESS: Topic<StepRow> = Topic {
+            name: "step",
+            time_s: |r| r.time_s,
+            channels: &[Channel {
+                name: "mystery",
+                value: |r| r.time_s,
+            }],
+        };
+        let rec = crate::html::tests::crafted();
+        let mut writer = Mf4Writer::with_start_time_ns(START_TIME_NS);
+        assert!(matches!(
+            NAMELESS.add_to(&mut writer, &rec.steps),
+            Err(ExportError::NoUnit {
+                group: "step",
+                channel: "mystery"
+            })
+        ));
+        let file = std::env::temp_dir().join(format!("ptbd-mdf4-file-{}", std::process::id()));
+        std::fs::write(&file, "").unwrap();
+        assert!(matches!(
+            export(&rec, &file.join("out")),
+            Err(ExportError::CreateDir { .. })
+        ));
+        std::fs::remove_file(&file).unwrap();
+    }
 
     #[test]
     fn every_channel_has_a_unit() {

@@ -6,11 +6,46 @@
 //! controller change checked against real recordings) or the recording was altered.
 
 use ptbd_core::controller::Controller;
-use ptbd_core::vehicle::GenericVehicle;
+use ptbd_core::vehicle::{GenericVehicle, RatedPowerError};
 
 use crate::mdf4::step_fields;
 use ptbd_record::reader::Recording;
 use ptbd_record::StepRow;
+
+/// Why the recording cannot be replayed: its metadata lacks what rebuilds the controller
+/// (recordings older than `ptbd replay`, runs on recorded pedals), the controller cannot be
+/// built from it, or records were dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReplayError {
+    /// The metadata has no drivetrain.
+    #[error("metadata has no `drivetrain`: {OLD}")]
+    NoDrivetrain,
+    /// The metadata has no driver.
+    #[error(
+        "metadata has no `driver`: the run replayed recorded pedals (--replay-pedals), or {OLD}"
+    )]
+    NoDriver,
+    /// The recorded rated power is out of range.
+    #[error(transparent)]
+    RatedPower(#[from] RatedPowerError),
+    /// The controller cannot be built from the recorded metadata.
+    #[error("{0}")]
+    Controller(String),
+    /// A step is missing from the recording (records were dropped).
+    #[error(
+        "the recording lacks step {expected} (next recorded: {next}); a recording with \
+         dropped records cannot be replayed"
+    )]
+    MissingStep {
+        /// The step expected.
+        expected: u64,
+        /// The next step recorded instead.
+        next: u64,
+    },
+}
+
+/// Why a recording lacks what a replay needs, when it is old.
+const OLD: &str = "the recording was made before `ptbd replay` existed";
 
 /// The first difference between the replay and the recording.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,19 +83,11 @@ pub enum Verdict {
 }
 
 /// Replays `recording`. An error (the recording cannot be replayed) says why.
-pub fn replay(recording: &Recording) -> Result<Verdict, String> {
+pub fn replay(recording: &Recording) -> Result<Verdict, ReplayError> {
     let meta = &recording.meta;
-    let old = "the recording was made before `ptbd replay` existed";
-    let drivetrain = meta
-        .drivetrain
-        .ok_or_else(|| format!("metadata has no `drivetrain`: {old}"))?;
-    let driver = meta.driver.clone().ok_or_else(|| {
-        format!(
-            "metadata has no `driver`: the run replayed recorded pedals (--replay-pedals), or {old}"
-        )
-    })?;
-    let vehicle =
-        GenericVehicle::from_rated_power_kw(meta.rated_power_kw).map_err(|e| e.to_string())?;
+    let drivetrain = meta.drivetrain.ok_or(ReplayError::NoDrivetrain)?;
+    let driver = meta.driver.clone().ok_or(ReplayError::NoDriver)?;
+    let vehicle = GenericVehicle::from_rated_power_kw(meta.rated_power_kw)?;
     let mut controller = Controller::new(
         recording.schedule.clone(),
         vehicle,
@@ -68,14 +95,14 @@ pub fn replay(recording: &Recording) -> Result<Verdict, String> {
         &driver,
         meta.tolerance,
         meta.dt_s,
-    )?;
+    )
+    .map_err(ReplayError::Controller)?;
     for (expected, recorded) in recording.steps.iter().enumerate() {
         if recorded.step != expected as u64 {
-            return Err(format!(
-                "the recording lacks step {expected} (next recorded: {}); a recording with \
-                 dropped records cannot be replayed",
-                recorded.step
-            ));
+            return Err(ReplayError::MissingStep {
+                expected: expected as u64,
+                next: recorded.step,
+            });
         }
         let replayed = StepRow::new(&controller.advance(recorded.shaft_torque_nm), meta.dt_s);
         let differs = step_fields(recorded)
@@ -93,4 +120,17 @@ pub fn replay(recording: &Recording) -> Result<Verdict, String> {
     Ok(Verdict::Identical {
         steps: recording.steps.len() as u64,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recording_without_drivetrain_or_driver_cannot_be_replayed() {
+        let mut rec = crate::html::tests::crafted();
+        assert!(matches!(replay(&rec), Err(ReplayError::NoDrivetrain)));
+        rec.meta.drivetrain = Some(ptbd_core::chassis::Drivetrain::default());
+        assert!(matches!(replay(&rec), Err(ReplayError::NoDriver)));
+    }
 }

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use crate::summary::{summarize_state, Summary, SummaryInputs};
+use crate::ReportError;
 use ptbd_core::comparison::{
     compare, component_work, Comparison, ComponentWork, MIN_ENGINE_WORK_RATIO,
 };
@@ -25,12 +26,9 @@ pub const REPORT_HTML: &str = "report.html";
 
 /// The summary of a run that failed after it began (its loop panicked, its session was lost),
 /// from what its finalised recording holds: never valid, the failure its first reason.
-pub fn summary_of_failed_run(recording: &Path, error: &str) -> Result<Summary, String> {
-    let bytes = std::fs::read(recording).map_err(|e| e.to_string())?;
-    Ok(summarize_judged(
-        &read(&bytes).map_err(|e| e.to_string())?,
-        Some(error),
-    ))
+pub fn summary_of_failed_run(recording: &Path, error: &str) -> Result<Summary, ReportError> {
+    let bytes = std::fs::read(recording).map_err(ReportError::Unreadable)?;
+    Ok(summarize_judged(&read(&bytes)?, Some(error)))
 }
 
 /// Recomputes the run's results from the recording.
@@ -212,10 +210,13 @@ impl std::fmt::Display for ReferenceComparison {
 }
 
 /// Reads the recording at `path` and writes its report (no reference run) into `dir`.
-pub fn write_for_file(path: &Path, dir: &Path) -> Result<(), String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+pub fn write_for_file(path: &Path, dir: &Path) -> Result<(), ReportError> {
+    let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
     write(
-        &read(&bytes).map_err(|e| e.to_string())?,
+        &read(&bytes)?,
         None,
         ptbd_core::comparison::DEFAULT_SHIFT_MARGIN_S,
         dir,
@@ -230,14 +231,13 @@ pub fn write(
     reference: Option<(&str, &Recording)>,
     shift_margin_s: f64,
     out: &Path,
-) -> Result<(Report, PathBuf), String> {
+) -> Result<(Report, PathBuf), ReportError> {
     let report = report(recording, reference, shift_margin_s);
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(ReportError::create_dir(out))?;
     let path = out.join(REPORT_JSON);
-    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())? + "\n";
+    let json = serde_json::to_string_pretty(&report)? + "\n";
     crate::summary::write_atomic(&path, &json)?;
-    let html =
-        crate::html::report_html(recording, &report).map_err(|e| format!("report.html: {e}"))?;
+    let html = crate::html::report_html(recording, &report).map_err(ReportError::ReportPage)?;
     crate::summary::write_atomic(&out.join(REPORT_HTML), &html)?;
     Ok((report, path))
 }

@@ -187,7 +187,7 @@ pub struct RecordingInfo {
 /// old file or the new one, never half of one, and once this returns the new one is on the
 /// disk. Every result file goes through it (summary.json, report.json and .html, test.json,
 /// rated_power.*, family.*).
-pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
+pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), crate::WriteError> {
     use std::io::Write;
     let mut name = path.file_name().unwrap_or_default().to_os_string();
     name.push(".tmp");
@@ -203,9 +203,12 @@ pub fn write_atomic(path: &std::path::Path, text: &str) -> Result<(), String> {
         })
         .and_then(|()| std::fs::rename(&tmp, path))
         .and_then(|()| std::fs::File::open(dir)?.sync_all());
-    written.map_err(|e| {
+    written.map_err(|source| {
         let _ = std::fs::remove_file(&tmp);
-        format!("cannot write {}: {e}", path.display())
+        crate::WriteError {
+            path: path.to_path_buf(),
+            source,
+        }
     })
 }
 
@@ -529,9 +532,12 @@ mod tests {
         let missing = dir.join("nope/summary.json");
         let e = write_atomic(&missing, "x").unwrap_err();
         assert!(
-            e.starts_with(&format!("cannot write {}: ", missing.display())),
+            e.to_string()
+                .starts_with(&format!("cannot write {}: ", missing.display())),
             "{e}"
         );
+        assert_eq!(e.path, missing);
+        assert_eq!(e.source.kind(), std::io::ErrorKind::NotFound);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -215,12 +215,13 @@ pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf
     let signature = dir.join(SIGNATURE);
     // An old signature never stands beside a new manifest.
     let _ = std::fs::remove_file(&signature);
-    ptbd_report::summary::write_atomic(&path, &text)?;
+    ptbd_report::summary::write_atomic(&path, &text).map_err(|e| e.to_string())?;
     if let Some(key) = key {
         ptbd_report::summary::write_atomic(
             &signature,
             &(signing::sign(&key, text.as_bytes()) + "\n"),
-        )?;
+        )
+        .map_err(|e| e.to_string())?;
     }
     Ok(path)
 }

@@ -303,7 +303,8 @@ impl RunJob {
         let write_error = procedure
             .as_ref()
             .ok()
-            .and_then(|o| ptbd_report::rated_power::write(o, &config, &self.info, &self.dir).err());
+            .and_then(|o| ptbd_report::rated_power::write(o, &config, &self.info, &self.dir).err())
+            .map(|e| e.to_string());
         let mut facts = ProcedureFacts {
             error: procedure.as_ref().err().cloned(),
             stop_requested: self.stop.any(),

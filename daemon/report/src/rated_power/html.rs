@@ -8,13 +8,14 @@ use plotters::style::{RGBColor, BLACK, BLUE, RED};
 
 use super::{Outcome, RatedPowerFile};
 use crate::html::{escape, svg, Line};
+use crate::PlotError;
 
 fn cell(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "–".into(), |v| format!("{v:.digits$}"))
 }
 
 /// The page of an outcome and its file's numbers.
-pub fn page(outcome: &Outcome, file: &RatedPowerFile) -> Result<String, String> {
+pub fn page(outcome: &Outcome, file: &RatedPowerFile) -> Result<String, PlotError> {
     let mut html = String::new();
     let _ = write!(
         html,

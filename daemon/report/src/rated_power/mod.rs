@@ -153,11 +153,11 @@ pub fn write(
     config: &RunConfig,
     info: &RunInfo,
     out: &Path,
-) -> Result<(), String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+) -> Result<(), crate::ReportError> {
+    std::fs::create_dir_all(out).map_err(crate::ReportError::create_dir(out))?;
     let file = RatedPowerFile::new(outcome, &config.rated_power, info);
-    let json = serde_json::to_string_pretty(&file).map_err(|e| e.to_string())? + "\n";
+    let json = serde_json::to_string_pretty(&file)? + "\n";
     crate::summary::write_atomic(&out.join(RESULT_JSON), &json)?;
     let page = html::page(outcome, &file)?;
-    crate::summary::write_atomic(&out.join(RESULT_HTML), &page)
+    Ok(crate::summary::write_atomic(&out.join(RESULT_HTML), &page)?)
 }
