@@ -12,6 +12,86 @@ use std::io::Read;
 use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 
+/// Why [`read_regular`] refused or failed to read a file; each names the path and the rule.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// Opening, inspecting or reading the file failed.
+    #[error("cannot read {}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The path is a directory, FIFO, device or socket.
+    #[error("{} is {kind}: only a regular file is read", path.display())]
+    NotRegular {
+        /// The file.
+        path: PathBuf,
+        /// What it is (`a FIFO`, `a directory`, …).
+        kind: &'static str,
+    },
+    /// The file is larger than the bound (or grew past it while read).
+    #[error("{} has {len} bytes: at most {max_bytes} bytes are read", path.display())]
+    TooLarge {
+        /// The file.
+        path: PathBuf,
+        /// Its length, bytes (at least what was read).
+        len: u64,
+        /// The bound.
+        max_bytes: u64,
+    },
+    /// The file is not UTF-8 text.
+    #[error("{} is not UTF-8 text (invalid byte at offset {offset})", path.display())]
+    NotUtf8 {
+        /// The file.
+        path: PathBuf,
+        /// Offset of the first invalid byte.
+        offset: usize,
+    },
+}
+
+/// Why a path or a directory of a [`Confinement`] was refused; each names the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfineError {
+    /// A configured directory does not resolve to a directory.
+    #[error("{field} = {:?} is not a directory", dir.display())]
+    NotADirectory {
+        /// The field naming it.
+        field: &'static str,
+        /// The directory as configured.
+        dir: PathBuf,
+    },
+    /// The path does not resolve (it does not exist, a component is no directory, …).
+    #[error("{field} = {:?}: {source}", path.display())]
+    Unresolved {
+        /// The field of the request.
+        field: String,
+        /// The path as given.
+        path: PathBuf,
+        /// Why it does not resolve.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The path resolves outside every directory of the confinement.
+    #[error(
+        "{field} = {:?} resolves to {}: outside the directories a test may name, {allowed}",
+        path.display(),
+        resolved.display()
+    )]
+    Outside {
+        /// The field of the request.
+        field: String,
+        /// The path as given.
+        path: PathBuf,
+        /// Where it resolves.
+        resolved: PathBuf,
+        /// The directories allowed, as `field (directory)`, or `none configured`.
+        allowed: String,
+    },
+}
+
 /// What a file is, for a refusal.
 fn kind(t: std::fs::FileType) -> &'static str {
     if t.is_dir() {
@@ -32,27 +112,27 @@ fn kind(t: std::fs::FileType) -> &'static str {
 /// Reads the regular file `path` as UTF-8 text of at most `max_bytes`; anything else (a
 /// directory, FIFO, device or socket, a larger file, a file that grows past the bound while it
 /// is read, invalid UTF-8) is an error naming the path and the rule.
-pub fn read_regular(path: &Path, max_bytes: u64) -> Result<String, String> {
+pub fn read_regular(path: &Path, max_bytes: u64) -> Result<String, ReadError> {
+    let io = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let file: File = OpenOptions::new()
         .read(true)
         .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY)
         .open(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let meta = file
-        .metadata()
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        .map_err(io)?;
+    let meta = file.metadata().map_err(io)?;
     if !meta.file_type().is_file() {
-        return Err(format!(
-            "{} is {}: only a regular file is read",
-            path.display(),
-            kind(meta.file_type())
-        ));
+        return Err(ReadError::NotRegular {
+            path: path.to_path_buf(),
+            kind: kind(meta.file_type()),
+        });
     }
-    let too_large = |len: u64| {
-        format!(
-            "{} has {len} bytes: at most {max_bytes} bytes are read",
-            path.display()
-        )
+    let too_large = |len: u64| ReadError::TooLarge {
+        path: path.to_path_buf(),
+        len,
+        max_bytes,
     };
     if meta.len() > max_bytes {
         return Err(too_large(meta.len()));
@@ -60,16 +140,13 @@ pub fn read_regular(path: &Path, max_bytes: u64) -> Result<String, String> {
     let mut bytes = Vec::new();
     file.take(max_bytes + 1)
         .read_to_end(&mut bytes)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        .map_err(io)?;
     if bytes.len() as u64 > max_bytes {
         return Err(too_large(bytes.len() as u64));
     }
-    String::from_utf8(bytes).map_err(|e| {
-        format!(
-            "{} is not UTF-8 text (invalid byte at offset {})",
-            path.display(),
-            e.utf8_error().valid_up_to()
-        )
+    String::from_utf8(bytes).map_err(|e| ReadError::NotUtf8 {
+        path: path.to_path_buf(),
+        offset: e.utf8_error().valid_up_to(),
     })
 }
 
@@ -86,7 +163,7 @@ pub struct Confinement {
 impl Confinement {
     /// The confinement to the existing directories of `roots` (`(directory, field)`); an error
     /// names the field of a directory that cannot be resolved.
-    pub fn new(roots: &[(&Path, &'static str)]) -> Result<Self, String> {
+    pub fn new(roots: &[(&Path, &'static str)]) -> Result<Self, ConfineError> {
         let roots = roots
             .iter()
             .map(|(dir, field)| {
@@ -94,7 +171,10 @@ impl Confinement {
                     .ok()
                     .filter(|d| d.is_dir())
                     .map(|d| (d, *field))
-                    .ok_or_else(|| format!("{field} = {:?} is not a directory", dir.display()))
+                    .ok_or_else(|| ConfineError::NotADirectory {
+                        field,
+                        dir: dir.to_path_buf(),
+                    })
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { roots })
@@ -112,13 +192,17 @@ impl Confinement {
         path: &Path,
         base: Option<&Path>,
         field: &str,
-    ) -> Result<PathBuf, String> {
+    ) -> Result<PathBuf, ConfineError> {
         let joined = match base {
             Some(base) if path.is_relative() => base.join(path),
             _ => path.to_path_buf(),
         };
-        let canonical = std::fs::canonicalize(&joined)
-            .map_err(|e| format!("{field} = {:?}: {e}", path.display()))?;
+        let canonical =
+            std::fs::canonicalize(&joined).map_err(|source| ConfineError::Unresolved {
+                field: field.to_owned(),
+                path: path.to_path_buf(),
+                source,
+            })?;
         if self
             .roots
             .iter()
@@ -131,16 +215,16 @@ impl Confinement {
             .iter()
             .map(|(root, name)| format!("{name} ({})", root.display()))
             .collect();
-        Err(format!(
-            "{field} = {:?} resolves to {}: outside the directories a test may name, {}",
-            path.display(),
-            canonical.display(),
-            if allowed.is_empty() {
+        Err(ConfineError::Outside {
+            field: field.to_owned(),
+            path: path.to_path_buf(),
+            resolved: canonical,
+            allowed: if allowed.is_empty() {
                 "none configured".to_owned()
             } else {
                 allowed.join(" and ")
-            }
-        ))
+            },
+        })
     }
 }
 
@@ -161,26 +245,41 @@ mod tests {
         let file = dir.join("a.toml");
         std::fs::write(&file, "rated_power_kw = 200\n").unwrap();
         assert_eq!(read_regular(&file, 21).unwrap(), "rated_power_kw = 200\n");
+        assert!(matches!(
+            read_regular(&file, 20),
+            Err(ReadError::TooLarge {
+                len: 21,
+                max_bytes: 20,
+                ..
+            })
+        ));
         assert_eq!(
-            read_regular(&file, 20).unwrap_err(),
+            read_regular(&file, 20).unwrap_err().to_string(),
             format!("{} has 21 bytes: at most 20 bytes are read", file.display())
         );
         let fifo = dir.join("fifo");
         let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
         assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
         assert_eq!(
-            read_regular(&fifo, 1000).unwrap_err(),
+            read_regular(&fifo, 1000).unwrap_err().to_string(),
             format!("{} is a FIFO: only a regular file is read", fifo.display())
         );
         assert!(read_regular(Path::new("/dev/zero"), 1000)
             .unwrap_err()
+            .to_string()
             .ends_with("is a character device: only a regular file is read"));
         assert!(read_regular(&dir, 1000)
             .unwrap_err()
+            .to_string()
             .ends_with("is a directory: only a regular file is read"));
         std::fs::write(&file, b"ok\xff").unwrap();
+        assert!(matches!(
+            read_regular(&file, 1000),
+            Err(ReadError::NotUtf8 { offset: 2, .. })
+        ));
         assert!(read_regular(&file, 1000)
             .unwrap_err()
+            .to_string()
             .ends_with("is not UTF-8 text (invalid byte at offset 2)"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
@@ -206,8 +305,9 @@ mod tests {
             ("../outside.toml", dir.join("outside.toml")),
         ] {
             let e = c.confine(Path::new(path), base, "config").unwrap_err();
+            assert!(matches!(&e, ConfineError::Outside { field, .. } if field == "config"));
             assert_eq!(
-                e,
+                e.to_string(),
                 format!(
                     "config = {path:?} resolves to {}: outside the directories a test may name, \
                      run.tests_dir ({})",
@@ -219,9 +319,12 @@ mod tests {
         assert!(c
             .confine(Path::new("/proc/self/environ"), base, "schedule")
             .unwrap_err()
+            .to_string()
             .starts_with("schedule = \"/proc/self/environ\" resolves to /proc/"));
         assert_eq!(
-            Confinement::new(&[(&dir.join("nope"), "run.cycles_dir")]).unwrap_err(),
+            Confinement::new(&[(&dir.join("nope"), "run.cycles_dir")])
+                .unwrap_err()
+                .to_string(),
             format!(
                 "run.cycles_dir = {:?} is not a directory",
                 dir.join("nope").display()

@@ -18,8 +18,9 @@ use ptbd_core::evaluation::Tolerance;
 use ptbd_core::rated_power::RatedPowerSettings;
 use ptbd_core::realtime::limits::Limits;
 use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::schedule::ScheduleError;
 use ptbd_core::sequence::{ChargeBalanceConfig, SequenceConfig};
-use ptbd_core::vehicle::GenericVehicle;
+use ptbd_core::vehicle::{GenericVehicle, RatedPowerError};
 
 /// A configured run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -156,6 +157,28 @@ impl RunBed {
     }
 }
 
+/// Why a test's controller could not be built ([`RunConfig::build`]).
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// The schedule does not resolve (an unknown name, a file that does not read or parse).
+    #[error("schedule: {0}")]
+    Schedule(#[source] ScheduleError),
+    /// The rated power is outside the generic vehicle's range.
+    #[error("rated_power_kw: {0}")]
+    RatedPower(#[source] RatedPowerError),
+    /// The controller refused its parameters.
+    #[error("{0}")]
+    Controller(String),
+}
+
+/// The first rule a test's configuration breaks ([`RunConfig::validate`]), naming the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{rule}")]
+pub struct Invalid {
+    /// The field and the rule it breaks.
+    pub rule: String,
+}
+
 /// A configuration problem: what is wrong, where.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]
@@ -212,11 +235,11 @@ impl RunConfig {
     }
 
     /// Resolves the schedule and builds the controller (schedule files are read here).
-    pub fn build(&self) -> Result<Built, String> {
+    pub fn build(&self) -> Result<Built, BuildError> {
         let resolved = catalog::resolve(&self.schedule, self.rated_power_kw, Purpose::Drive)
-            .map_err(|e| format!("schedule: {e}"))?;
+            .map_err(BuildError::Schedule)?;
         let vehicle = GenericVehicle::from_rated_power_kw(self.rated_power_kw)
-            .map_err(|e| format!("rated_power_kw: {e}"))?;
+            .map_err(BuildError::RatedPower)?;
         let controller = Controller::new(
             resolved.schedule,
             vehicle,
@@ -224,7 +247,8 @@ impl RunConfig {
             &self.driver,
             self.tolerance,
             self.dt_s(),
-        )?;
+        )
+        .map_err(BuildError::Controller)?;
         Ok(Built {
             controller,
             official: resolved.official,
@@ -272,7 +296,7 @@ impl RunConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text =
             crate::input_file::read_regular(path, ptb_protocol::MAX_TEST_CONFIG_BYTES as u64)
-                .map_err(ConfigError)?;
+                .map_err(|e| ConfigError(e.to_string()))?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
         config
             .zenoh
@@ -293,8 +317,11 @@ impl RunConfig {
     }
 
     /// Checks every field against its rule.
-    pub fn validate(&self) -> Result<(), String> {
-        self.errors().into_iter().next().map_or(Ok(()), Err)
+    pub fn validate(&self) -> Result<(), Invalid> {
+        self.errors()
+            .into_iter()
+            .next()
+            .map_or(Ok(()), |rule| Err(Invalid { rule }))
     }
 
     /// Every rule the configuration breaks (the first of each section), in file order.
@@ -328,13 +355,13 @@ impl RunConfig {
             self.drivetrain.validate(),
             self.tolerance.validate(),
             driver,
-            bed::check_id(&self.bed.id),
-            bed::check_timeout_ms(self.bed.timeout_ms),
+            bed::check_id(&self.bed.id).map_err(|e| e.to_string()),
+            bed::check_timeout_ms(self.bed.timeout_ms).map_err(|e| e.to_string()),
             engine_max_torque,
             realtime,
             self.zenoh.validate(),
             self.rated_power.validate(),
-            self.pretest.validate(),
+            self.pretest.validate().map_err(|e| e.to_string()),
             self.charge_balance.validate(),
             self.sequence.map_or(Ok(()), |s| s.validate()),
             if self.procedure == Procedure::RatedPower && self.sequence.is_some() {
@@ -365,6 +392,15 @@ mod tests {
         assert_eq!(c.control_loop.rate_hz, 100.0);
         assert_eq!(c.bed.id, "bed1");
         assert_eq!(c.driver, DriverConfig::default());
+    }
+
+    #[test]
+    fn a_schedule_that_does_not_resolve_and_a_broken_rule_are_typed() {
+        let mut c = RunConfig::new(200.0);
+        c.schedule = "no-such-schedule".into();
+        assert!(matches!(c.build(), Err(BuildError::Schedule(_))));
+        c.control_loop.rate_hz = 50.0;
+        assert!(matches!(c.validate(), Err(Invalid { .. })));
     }
 
     #[test]

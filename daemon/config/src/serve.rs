@@ -10,7 +10,7 @@ use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::bed;
-use crate::input_file::Confinement;
+use crate::input_file::{ConfineError, Confinement};
 use crate::integrity::IntegrityConfig;
 use crate::run::{ConfigError, RunConfig};
 
@@ -66,7 +66,7 @@ pub struct ServeRun {
 impl ServeRun {
     /// The directories a `load` may name files in ([`Confinement`]); the error names the field
     /// of one that is no directory.
-    pub fn confinement(&self) -> Result<Confinement, String> {
+    pub fn confinement(&self) -> Result<Confinement, ConfineError> {
         let mut roots: Vec<(&Path, &'static str)> = Vec::new();
         if let Some(dir) = &self.tests_dir {
             roots.push((dir, "run.tests_dir"));
@@ -95,14 +95,19 @@ pub struct ServeFoxglove {
     pub listen: String,
 }
 
+/// `foxglove.listen` that is not an IP address and a port ([`ServeFoxglove::address`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("foxglove.listen = {listen:?} must be an IP address and a port, e.g. \"127.0.0.1:8765\"")]
+pub struct ListenError {
+    /// The value configured.
+    pub listen: String,
+}
+
 impl ServeFoxglove {
     /// The address to listen on, or the rule `listen` breaks.
-    pub fn address(&self) -> Result<std::net::SocketAddr, String> {
-        self.listen.parse().map_err(|_| {
-            format!(
-                "foxglove.listen = {:?} must be an IP address and a port, e.g. \"127.0.0.1:8765\"",
-                self.listen
-            )
+    pub fn address(&self) -> Result<std::net::SocketAddr, ListenError> {
+        self.listen.parse().map_err(|_| ListenError {
+            listen: self.listen.clone(),
         })
     }
 }
@@ -148,6 +153,44 @@ pub const STOP_MARGIN_S: f64 = 10.0;
 /// a service refused by it could run no such test.
 pub const SPEED_LIMITER_MPS: f64 = 25.0;
 
+/// A controlled stop that could outlast the service manager's `stop_timeout_s`
+/// ([`ServeService::check_stop`]): the numbers it was judged by.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "the controlled stop from limits.setpoint_speed_max_rad_s = {speed_max_rad_s} rad/s at \
+     realtime.safe_stop_decel_mps2 = {decel_mps2} m/s² ({decel_rad_s2:.2} rad/s² {conversion}), then \
+     realtime.stop_hold_s = {hold_s} s and {STOP_MARGIN_S} s to end the run, takes {stop_s:.1} s: \
+     longer than service.stop_timeout_s = {stop_timeout_s} s (TimeoutStopSec of the systemd unit), \
+     the service manager would kill ptbd during the stop"
+)]
+pub struct StopTooLong {
+    /// `limits.setpoint_speed_max_rad_s`.
+    pub speed_max_rad_s: f64,
+    /// `realtime.safe_stop_decel_mps2`.
+    pub decel_mps2: f64,
+    /// That deceleration at the shaft, rad/s².
+    pub decel_rad_s2: f64,
+    /// Which conversion to the shaft was used.
+    pub conversion: String,
+    /// `realtime.stop_hold_s`.
+    pub hold_s: f64,
+    /// The stop's length, with [`STOP_MARGIN_S`], s.
+    pub stop_s: f64,
+    /// `service.stop_timeout_s`.
+    pub stop_timeout_s: f64,
+}
+
+/// Why a loaded test is refused on this service ([`ServeConfig::check_test`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TestRefused {
+    /// Its limits in force for its vehicle break a rule (the dyno's rating, the stop ramps).
+    #[error("{0}")]
+    Limits(String),
+    /// Its controlled stop could outlast the service manager's stop timeout.
+    #[error(transparent)]
+    Stop(#[from] StopTooLong),
+}
+
 impl ServeService {
     /// Refuses `options` if its controlled stop (the ramp from `limits.setpoint_speed_max_rad_s`
     /// at the slowest deceleration, `realtime.safe_stop_decel_mps2`, through
@@ -158,23 +201,20 @@ impl ServeService {
         options: &RealtimeOptions,
         shaft_per_vehicle_rad_per_m: f64,
         conversion: &str,
-    ) -> Result<(), String> {
+    ) -> Result<(), StopTooLong> {
         let stop_s = options.longest_stop_s(shaft_per_vehicle_rad_per_m) + STOP_MARGIN_S;
         if stop_s <= self.stop_timeout_s {
             return Ok(());
         }
-        Err(format!(
-            "the controlled stop from limits.setpoint_speed_max_rad_s = {} rad/s at \
-             realtime.safe_stop_decel_mps2 = {} m/s² ({:.2} rad/s² {conversion}), then \
-             realtime.stop_hold_s = {} s and {STOP_MARGIN_S} s to end the run, takes {stop_s:.1} s: \
-             longer than service.stop_timeout_s = {} s (TimeoutStopSec of the systemd unit), \
-             the service manager would kill ptbd during the stop",
-            options.limits.setpoint_speed_max_rad_s,
-            options.safe_stop_decel_mps2,
-            options.safe_stop_decel_mps2 * shaft_per_vehicle_rad_per_m,
-            options.stop_hold_s,
-            self.stop_timeout_s
-        ))
+        Err(StopTooLong {
+            speed_max_rad_s: options.limits.setpoint_speed_max_rad_s,
+            decel_mps2: options.safe_stop_decel_mps2,
+            decel_rad_s2: options.safe_stop_decel_mps2 * shaft_per_vehicle_rad_per_m,
+            conversion: conversion.to_owned(),
+            hold_s: options.stop_hold_s,
+            stop_s,
+            stop_timeout_s: self.stop_timeout_s,
+        })
     }
 }
 
@@ -277,7 +317,7 @@ impl ServeConfig {
             bed::check_id(&self.bed.id),
             bed::check_timeout_ms(self.bed.timeout_ms),
         ] {
-            errors.extend(rule.err());
+            errors.extend(rule.err().map(|e| e.to_string()));
         }
         if let Err(e) = self.zenoh.validate() {
             errors.push(e);
@@ -287,7 +327,7 @@ impl ServeConfig {
             errors.push(format!("run.state_rate_hz = {r} must be in 1-100 Hz"));
         }
         if let Some(Err(e)) = self.foxglove.as_ref().map(ServeFoxglove::address) {
-            errors.push(e);
+            errors.push(e.to_string());
         }
         if self.run.data_dir.as_os_str().is_empty() {
             errors.push("run.data_dir must name a directory".into());
@@ -328,7 +368,7 @@ impl ServeConfig {
             self.limits.setpoint_speed_max_rad_s / SPEED_LIMITER_MPS,
             "at the shaft of a vehicle at its 90 km/h limiter at that speed",
         ) {
-            errors.push(e);
+            errors.push(e.to_string());
         }
         errors
     }
@@ -355,14 +395,14 @@ impl ServeConfig {
     /// Refuses `test` on this service with the reason: its limits in force for its vehicle
     /// (the acceleration limit within the dyno's rating, the stop ramps within it) and its
     /// controlled stop within the service manager's stop timeout.
-    pub fn check_test(&self, test: &RunConfig, controller: &Controller) -> Result<(), String> {
+    pub fn check_test(&self, test: &RunConfig, controller: &Controller) -> Result<(), TestRefused> {
         let options = self.test_options(test);
-        LoopPolicy::new(&options, controller)?;
-        self.service.check_stop(
+        LoopPolicy::new(&options, controller).map_err(TestRefused::Limits)?;
+        Ok(self.service.check_stop(
             &options,
             controller.chassis().drivetrain().shaft_per_vehicle(),
             "through the test's drivetrain",
-        )
+        )?)
     }
 }
 
@@ -515,6 +555,11 @@ mod tests {
         };
         let e = test("").unwrap_err();
         assert!(
+            matches!(&e, TestRefused::Stop(s) if s.conversion == "through the test's drivetrain"),
+            "{e:?}"
+        );
+        let e = e.to_string();
+        assert!(
             e.contains("(4.00 rad/s² through the test's drivetrain)") && e.contains("takes 85.5 s"),
             "{e}"
         );
@@ -548,7 +593,8 @@ mod tests {
         let built = test.build().unwrap();
         let unrated = ServeConfig::parse(base, "s").unwrap();
         let e = unrated.check_test(&test, &built.controller).unwrap_err();
-        assert!(e.contains("and none is declared"), "{e}");
+        assert!(matches!(&e, TestRefused::Limits(_)), "{e:?}");
+        assert!(e.to_string().contains("and none is declared"), "{e}");
         let rated = ServeConfig::parse(
             &format!("{base}[dyno]\nacceleration_max_rad_s2 = 150\n"),
             "s",
@@ -570,6 +616,15 @@ mod tests {
         .foxglove
         .unwrap();
         assert_eq!(live.address().unwrap().port(), 8765);
+        let host = ServeFoxglove {
+            listen: "localhost:8765".into(),
+        };
+        assert_eq!(
+            host.address(),
+            Err(ListenError {
+                listen: "localhost:8765".into()
+            })
+        );
         for listen in ["localhost:8765", "127.0.0.1", "127.0.0.1:70000", ""] {
             let e = ServeConfig::parse(
                 &format!("{base}[foxglove]\nlisten = {listen:?}\n"),

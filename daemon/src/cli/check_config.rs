@@ -104,13 +104,17 @@ fn service_limits(c: &ServeConfig) -> Vec<String> {
 /// they come from, or the first rule they break: the stop ramps within the acceleration limit,
 /// the controlled stop within the shipped unit's stop timeout.
 fn test_limits(c: &RunConfig) -> Result<Vec<String>, String> {
-    let built = c.build()?;
+    let built = c.build().map_err(|e| e.to_string())?;
     let options = c.loop_options();
-    LoopPolicy::new(&options, &built.controller)?;
-    let in_force = options.limits_in_force(&built.controller)?;
+    LoopPolicy::new(&options, &built.controller).map_err(|e| e.to_string())?;
+    let in_force = options
+        .limits_in_force(&built.controller)
+        .map_err(|e| e.to_string())?;
     let per_vehicle = built.controller.chassis().drivetrain().shaft_per_vehicle();
     let service = ServeService::default();
-    service.check_stop(&options, per_vehicle, "through the drivetrain")?;
+    service
+        .check_stop(&options, per_vehicle, "through the drivetrain")
+        .map_err(|e| e.to_string())?;
     Ok(vec![
         format!(
             "limits.setpoint_speed_max_rad_s = {} rad/s",

@@ -48,7 +48,7 @@ use self::run_job::{RunJob, RunOutcome, RunShared};
 use crate::live::{Live, LiveFeed};
 use crate::runner::new_run_id;
 use crate::stop::StopFlags;
-use ptbd_config::input_file::Confinement;
+use ptbd_config::input_file::{ConfineError, Confinement};
 use ptbd_config::run::{Built, Procedure, RunConfig};
 use ptbd_config::serve::{ServeClock, ServeConfig};
 use ptbd_record::RunInfo;
@@ -96,7 +96,7 @@ fn confine_files(
     files: &Confinement,
     base: Option<&Path>,
     config: &mut RunConfig,
-) -> Result<(), String> {
+) -> Result<(), ConfineError> {
     if ptbd_config::catalog::is_file(&config.schedule) {
         let path = files.confine(Path::new(&config.schedule), base, "schedule")?;
         config.schedule = path.display().to_string();
@@ -442,11 +442,13 @@ impl Service {
 
     fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
         self.machine.check(Command::Load)?;
-        let files = self.config.run.confinement()?;
+        let files = self.config.run.confinement().map_err(|e| e.to_string())?;
         let max = ptb_protocol::MAX_TEST_CONFIG_BYTES;
         let (config, text, source) = match (&request.config, &request.config_toml) {
             (Some(path), None) => {
-                let file = files.confine(path, files.base(), "config")?;
+                let file = files
+                    .confine(path, files.base(), "config")
+                    .map_err(|e| e.to_string())?;
                 let text = ptbd_config::input_file::read_regular(&file, max as u64)
                     .map_err(|e| format!("config: {e}"))?;
                 let source = path.display().to_string();
