@@ -173,7 +173,7 @@ pub fn run(
 ) -> Result<Summary, LinkError> {
     let policy = LoopPolicy {
         run_id: info.run_id,
-        ..LoopPolicy::new(options, &controller).map_err(LinkError::Transport)?
+        ..LoopPolicy::new(options, &controller).map_err(|e| LinkError::Transport(e.to_string()))?
     };
     let inbox = Arc::new(Inbox::new(info.run_id));
     let _measurements = {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use ptb_protocol::ZenohConfig;
-use ptbd_core::controller::Controller;
+use ptbd_core::controller::{Controller, ControllerError};
 
 use crate::bed;
 use crate::catalog::{self, Purpose};
@@ -167,8 +167,8 @@ pub enum BuildError {
     #[error("rated_power_kw: {0}")]
     RatedPower(#[source] RatedPowerError),
     /// The controller refused its parameters.
-    #[error("{0}")]
-    Controller(String),
+    #[error(transparent)]
+    Controller(#[from] ControllerError),
 }
 
 /// The first rule a test's configuration breaks ([`RunConfig::validate`]), naming the field.
@@ -335,7 +335,8 @@ impl RunConfig {
         let driver = match &self.driver {
             DriverConfig::LookAhead(p) => p.validate(),
             DriverConfig::Pid(p) => p.validate(),
-        };
+        }
+        .map_err(|e| e.to_string());
         let engine_max_torque = match self.bed.engine_max_torque_nm {
             Some(t) if !(t.is_finite() && t > 0.0) => Err(format!(
                 "bed.engine_max_torque_nm = {t} must be a positive torque, N·m"
@@ -346,24 +347,26 @@ impl RunConfig {
             rate_hz: if rate.is_ok() { r } else { 1000.0 },
             ..self.loop_options()
         }
-        .validate();
+        .validate()
+        .map_err(|e| e.to_string());
+        let text = |e: ptbd_core::Invalid| e.to_string();
         [
             GenericVehicle::from_rated_power_kw(self.rated_power_kw)
                 .map(|_| ())
                 .map_err(|e| format!("rated_power_kw: {e}")),
             rate,
-            self.drivetrain.validate(),
-            self.tolerance.validate(),
+            self.drivetrain.validate().map_err(text),
+            self.tolerance.validate().map_err(text),
             driver,
             bed::check_id(&self.bed.id).map_err(|e| e.to_string()),
             bed::check_timeout_ms(self.bed.timeout_ms).map_err(|e| e.to_string()),
             engine_max_torque,
             realtime,
             self.zenoh.validate(),
-            self.rated_power.validate(),
+            self.rated_power.validate().map_err(text),
             self.pretest.validate().map_err(|e| e.to_string()),
-            self.charge_balance.validate(),
-            self.sequence.map_or(Ok(()), |s| s.validate()),
+            self.charge_balance.validate().map_err(text),
+            self.sequence.map_or(Ok(()), |s| s.validate()).map_err(text),
             if self.procedure == Procedure::RatedPower && self.sequence.is_some() {
                 Err("procedure = \"rated_power\" is no cycle: it takes no [sequence]".to_owned())
             } else {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::Controller;
 use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
-use ptbd_core::realtime::{LoopPolicy, RealtimeOptions};
+use ptbd_core::realtime::{LoopPolicy, PolicyError, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::bed;
@@ -184,8 +184,8 @@ pub struct StopTooLong {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TestRefused {
     /// Its limits in force for its vehicle break a rule (the dyno's rating, the stop ramps).
-    #[error("{0}")]
-    Limits(String),
+    #[error(transparent)]
+    Limits(#[from] PolicyError),
     /// Its controlled stop could outlast the service manager's stop timeout.
     #[error(transparent)]
     Stop(#[from] StopTooLong),
@@ -338,7 +338,7 @@ impl ServeConfig {
             ..self.loop_options()
         };
         if let Err(e) = options.validate() {
-            errors.push(e);
+            errors.push(e.to_string());
         }
         let rating = options.dyno_acceleration_max_rad_s2;
         if let Some(r) = rating {
@@ -397,7 +397,7 @@ impl ServeConfig {
     /// controlled stop within the service manager's stop timeout.
     pub fn check_test(&self, test: &RunConfig, controller: &Controller) -> Result<(), TestRefused> {
         let options = self.test_options(test);
-        LoopPolicy::new(&options, controller).map_err(TestRefused::Limits)?;
+        LoopPolicy::new(&options, controller)?;
         Ok(self.service.check_stop(
             &options,
             controller.chassis().drivetrain().shaft_per_vehicle(),
@@ -593,7 +593,13 @@ mod tests {
         let built = test.build().unwrap();
         let unrated = ServeConfig::parse(base, "s").unwrap();
         let e = unrated.check_test(&test, &built.controller).unwrap_err();
-        assert!(matches!(&e, TestRefused::Limits(_)), "{e:?}");
+        assert!(
+            matches!(
+                &e,
+                TestRefused::Limits(PolicyError::Acceleration(a)) if a.rating_rad_s2.is_none()
+            ),
+            "{e:?}"
+        );
         assert!(e.to_string().contains("and none is declared"), "{e}");
         let rated = ServeConfig::parse(
             &format!("{base}[dyno]\nacceleration_max_rad_s2 = 150\n"),

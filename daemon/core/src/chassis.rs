@@ -13,6 +13,7 @@
 //! ends the step at zero speed (no roll-back through zero), with the same energy identity.
 
 use crate::vehicle::GenericVehicle;
+use crate::Invalid;
 
 /// Where the dyno is connected: what is hardware on the bed and what is simulated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
@@ -83,28 +84,32 @@ impl Drivetrain {
     }
 
     /// Checks the parameters; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         let positive = |v: f64, name: &str| {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(format!(
-                    "drivetrain.{name} = {v} must be a finite number > 0"
+                Err(Invalid::new(
+                    format!("drivetrain.{name}"),
+                    v,
+                    "must be a finite number > 0",
                 ))
             }
         };
         positive(self.final_drive_ratio, "final_drive_ratio")?;
         // A heavy-duty tyre: 0.3-0.7 m; the bounds leave room for any wheel a lab meets.
         if !(0.1..=2.0).contains(&self.tyre_radius_m) {
-            return Err(format!(
-                "drivetrain.tyre_radius_m = {} must be in 0.1-2 m",
-                self.tyre_radius_m
+            return Err(Invalid::new(
+                "drivetrain.tyre_radius_m",
+                self.tyre_radius_m,
+                "must be in 0.1-2 m",
             ));
         }
         if !(0.5..=50.0).contains(&self.final_drive_ratio) {
-            return Err(format!(
-                "drivetrain.final_drive_ratio = {} must be in 0.5-50",
-                self.final_drive_ratio
+            return Err(Invalid::new(
+                "drivetrain.final_drive_ratio",
+                self.final_drive_ratio,
+                "must be in 0.5-50",
             ));
         }
         positive(
@@ -112,15 +117,17 @@ impl Drivetrain {
             "max_brake_deceleration_mps2",
         )?;
         if !(self.final_drive_efficiency > 0.5 && self.final_drive_efficiency <= 1.0) {
-            return Err(format!(
-                "drivetrain.final_drive_efficiency = {} must be in (0.5, 1]",
-                self.final_drive_efficiency
+            return Err(Invalid::new(
+                "drivetrain.final_drive_efficiency",
+                self.final_drive_efficiency,
+                "must be in (0.5, 1]",
             ));
         }
         if !(self.hardware_inertia_kgm2.is_finite() && self.hardware_inertia_kgm2 >= 0.0) {
-            return Err(format!(
-                "drivetrain.hardware_inertia_kgm2 = {} must be >= 0",
-                self.hardware_inertia_kgm2
+            return Err(Invalid::new(
+                "drivetrain.hardware_inertia_kgm2",
+                self.hardware_inertia_kgm2,
+                "must be >= 0",
             ));
         }
         Ok(())
@@ -188,14 +195,17 @@ pub struct Chassis {
 
 impl Chassis {
     /// A vehicle at rest. Fails when the hardware inertia exceeds the simulated rotational mass.
-    pub fn new(vehicle: GenericVehicle, drivetrain: Drivetrain) -> Result<Self, String> {
+    pub fn new(vehicle: GenericVehicle, drivetrain: Drivetrain) -> Result<Self, Invalid> {
         drivetrain.validate()?;
         let rotational_kg = vehicle.curb_mass_kg * vehicle.rotational_mass_factor;
         if drivetrain.hardware_mass_kg() > rotational_kg {
-            return Err(format!(
-                "drivetrain.hardware_inertia_kgm2 = {} is {:.0} kg at the wheels, more than the generic rotational mass {rotational_kg:.0} kg",
+            return Err(Invalid::new(
+                "drivetrain.hardware_inertia_kgm2",
                 drivetrain.hardware_inertia_kgm2,
-                drivetrain.hardware_mass_kg()
+                format!(
+                    "is {:.0} kg at the wheels, more than the generic rotational mass {rotational_kg:.0} kg",
+                    drivetrain.hardware_mass_kg()
+                ),
             ));
         }
         // eq. 7: test mass plus 7 % of curb mass, less what the hardware really spins.
@@ -440,6 +450,7 @@ mod tests {
         };
         assert!(Chassis::new(vehicle(), too_much)
             .unwrap_err()
+            .to_string()
             .contains("hardware_inertia_kgm2"));
     }
 

@@ -17,6 +17,7 @@ use crate::evaluation::{EnvelopeState, Evaluation, Tolerance};
 use crate::reference::REFERENCE_EFFICIENCY;
 use crate::schedule::{Schedule, Target};
 use crate::vehicle::GenericVehicle;
+use crate::Invalid;
 
 /// Speed below which the driver's model takes the propulsion force as constant, m/s.
 const CORNER_SPEED_MPS: f64 = 5.0;
@@ -70,6 +71,21 @@ pub struct Controller {
     last_acceleration_mps2: f64,
 }
 
+/// Why a controller could not be built ([`Controller::new`]): its step is out of range, or a
+/// parameter (tolerance, drivetrain, driver) breaks its rule.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControllerError {
+    /// The loop step is not in (0, 0.1] s.
+    #[error("loop step {dt_s} s must be in (0, 0.1] s")]
+    Step {
+        /// The step, s.
+        dt_s: f64,
+    },
+    /// A parameter breaks its rule.
+    #[error(transparent)]
+    Invalid(#[from] Invalid),
+}
+
 impl Controller {
     /// A controller at the start of `schedule` with a fixed step `dt_s`.
     pub fn new(
@@ -79,9 +95,9 @@ impl Controller {
         driver: &DriverConfig,
         tolerance: Tolerance,
         dt_s: f64,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ControllerError> {
         if !(dt_s.is_finite() && dt_s > 0.0 && dt_s <= 0.1) {
-            return Err(format!("loop step {dt_s} s must be in (0, 0.1] s"));
+            return Err(ControllerError::Step { dt_s });
         }
         tolerance.validate()?;
         let chassis = Chassis::new(vehicle, drivetrain)?;

@@ -139,26 +139,34 @@ impl Default for Tolerance {
 
 impl Tolerance {
     /// Checks the parameters; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::Invalid> {
+        use crate::Invalid;
         if !(self.speed_kmh.is_finite() && self.speed_kmh > 0.0) {
-            return Err(format!(
-                "tolerance.speed_kmh = {} must be > 0",
-                self.speed_kmh
+            return Err(Invalid::new(
+                "tolerance.speed_kmh",
+                self.speed_kmh,
+                "must be > 0",
             ));
         }
         if !(self.time_s.is_finite() && self.time_s >= 0.0) {
-            return Err(format!("tolerance.time_s = {} must be >= 0", self.time_s));
+            return Err(Invalid::new(
+                "tolerance.time_s",
+                self.time_s,
+                "must be >= 0",
+            ));
         }
         if !(0.0..=1.0).contains(&self.full_accelerator) {
-            return Err(format!(
-                "tolerance.full_accelerator = {} must be in 0..1",
-                self.full_accelerator
+            return Err(Invalid::new(
+                "tolerance.full_accelerator",
+                self.full_accelerator,
+                "must be in 0..1",
             ));
         }
         if !(0.0..=1.0).contains(&self.min_speed_r2) {
-            return Err(format!(
-                "tolerance.min_speed_r2 = {} must be in 0..1 (0: not judged)",
-                self.min_speed_r2
+            return Err(Invalid::new(
+                "tolerance.min_speed_r2",
+                self.min_speed_r2,
+                "must be in 0..1 (0: not judged)",
             ));
         }
         Ok(())

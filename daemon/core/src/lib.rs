@@ -42,6 +42,7 @@ pub mod evaluation;
 pub mod family;
 pub mod fault;
 pub mod ideal;
+mod invalid;
 pub mod outcome;
 pub mod pretest;
 pub mod rated_power;
@@ -52,3 +53,5 @@ pub mod sequence;
 pub mod service;
 pub mod units;
 pub mod vehicle;
+
+pub use invalid::Invalid;

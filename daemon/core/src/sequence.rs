@@ -14,6 +14,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::Invalid;
+
 /// Weight of the cold-start cycle (gtr No. 4, weighted WHTC result: 0.14 cold, 0.86 hot).
 pub const COLD_WEIGHT: f64 = 0.14;
 /// Weight of the hot-start cycle (gtr No. 4, weighted WHTC result).
@@ -51,18 +53,22 @@ impl Default for SequenceConfig {
 
 impl SequenceConfig {
     /// Checks every field against its rule (errors name `sequence.<field>`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         for (name, value) in [("soak_s", self.soak_s), ("cold_soak_s", self.cold_soak_s)] {
             if !(0.0..=MAX_SOAK_S).contains(&value) {
-                return Err(format!(
-                    "sequence.{name} = {value} must be in 0-{MAX_SOAK_S} s"
+                return Err(Invalid::new(
+                    format!("sequence.{name}"),
+                    value,
+                    format!("must be in 0-{MAX_SOAK_S} s"),
                 ));
             }
         }
         let t = self.max_cold_coolant_degc;
         if !(-40.0..=100.0).contains(&t) {
-            return Err(format!(
-                "sequence.max_cold_coolant_degc = {t} must be in -40-100 °C"
+            return Err(Invalid::new(
+                "sequence.max_cold_coolant_degc",
+                t,
+                "must be in -40-100 °C",
             ));
         }
         Ok(())
@@ -197,23 +203,28 @@ impl Default for ChargeBalanceConfig {
 
 impl ChargeBalanceConfig {
     /// Checks every field against its rule (errors name `charge_balance.<field>`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         let r = self.max_energy_ratio;
         if !(r > 0.0 && r <= 0.5) {
-            return Err(format!(
-                "charge_balance.max_energy_ratio = {r} must be > 0 and at most 0.5"
+            return Err(Invalid::new(
+                "charge_balance.max_energy_ratio",
+                r,
+                "must be > 0 and at most 0.5",
             ));
         }
         if !(1..=20).contains(&self.max_attempts) {
-            return Err(format!(
-                "charge_balance.max_attempts = {} must be in 1-20",
-                self.max_attempts
+            return Err(Invalid::new(
+                "charge_balance.max_attempts",
+                self.max_attempts,
+                "must be in 1-20",
             ));
         }
         let p = self.cycler_power_w;
         if !(p > 0.0 && p <= 1e6) {
-            return Err(format!(
-                "charge_balance.cycler_power_w = {p} must be > 0 and at most 1000000 W"
+            return Err(Invalid::new(
+                "charge_balance.cycler_power_w",
+                p,
+                "must be > 0 and at most 1000000 W",
             ));
         }
         Ok(())
@@ -336,12 +347,16 @@ mod tests {
             soak_s: -1.0,
             ..SequenceConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("sequence.soak_s = -1"));
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("sequence.soak_s = -1"));
         let bad = SequenceConfig {
             cold_soak_s: f64::NAN,
             ..SequenceConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("sequence.cold_soak_s"));
+        assert_eq!(bad.validate().unwrap_err().field, "sequence.cold_soak_s");
         assert!(SequenceConfig::default().validate().is_ok());
     }
 

@@ -180,6 +180,52 @@ impl Default for RunMachine {
 /// The refusal of `arm` and `start` while the E-stop is latched.
 pub const ESTOP_LATCHED: &str = "the E-stop is latched: `reset` first";
 
+/// Why the run state machine refuses a command ([`RunMachine::check`], `apply`, `arm`): the
+/// rule it breaks in the present state.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Refused {
+    /// `arm` or `start` while the E-stop is latched.
+    #[error("{}: {ESTOP_LATCHED}", command.name())]
+    EstopLatched {
+        /// The command refused.
+        command: Command,
+    },
+    /// The command needs another state.
+    #[error("{} needs {what}; the state is {}", command.name(), state.name())]
+    Needs {
+        /// The command refused.
+        command: Command,
+        /// What it needs (`a LOADED test`).
+        what: &'static str,
+        /// The present state.
+        state: RunState,
+    },
+    /// `load` after a fault.
+    #[error("load after a fault needs `reset` first")]
+    LoadAfterFault,
+    /// `load` in a state that does not allow it.
+    #[error("load is allowed in IDLE, LOADED, FINISHED or STOPPED, not {}", .0.name())]
+    LoadNotAllowed(RunState),
+    /// `arm` while armed.
+    #[error("already ARMED")]
+    AlreadyArmed,
+    /// `start` after a fault.
+    #[error("start after a fault needs `reset`, `load` and `arm` first")]
+    StartAfterFault,
+    /// `stop` while stopping.
+    #[error("a stop is already in progress")]
+    StopInProgress,
+    /// `reset` in a state that does not allow it.
+    #[error("reset is allowed in FINISHED, STOPPED or FAULTED, not {}", .0.name())]
+    ResetNotAllowed(RunState),
+    /// `arm` with pre-checks that failed, each named.
+    #[error("pre-checks failed: {}", failed.join("; "))]
+    PreChecks {
+        /// The pre-checks that failed.
+        failed: Vec<String>,
+    },
+}
+
 impl RunMachine {
     /// The state now.
     pub fn state(&self) -> RunState {
@@ -204,60 +250,48 @@ impl RunMachine {
     }
 
     /// Whether `command` is allowed now; the error is the rule that refuses it.
-    pub fn check(&self, command: Command) -> Result<RunState, String> {
+    pub fn check(&self, command: Command) -> Result<RunState, Refused> {
         use RunState::*;
         let s = self.state;
         if self.estop_latched {
             match (command, s) {
                 (Command::Arm | Command::Start, _) => {
-                    return Err(format!("{}: {ESTOP_LATCHED}", command.name()))
+                    return Err(Refused::EstopLatched { command })
                 }
                 (Command::Reset, Idle | Loaded) => return Ok(Idle),
                 _ => {}
             }
         }
-        let needs = |what: &str| {
-            Err(format!(
-                "{} needs {what}; the state is {}",
-                command.name(),
-                s.name()
-            ))
+        let needs = |what: &'static str| {
+            Err(Refused::Needs {
+                command,
+                what,
+                state: s,
+            })
         };
         let next = match (command, s) {
             (Command::Load, Idle | Loaded | Finished | Stopped) => Loaded,
-            (Command::Load, Faulted) => return Err("load after a fault needs `reset` first".into()),
-            (Command::Load, _) => {
-                return Err(format!(
-                    "load is allowed in IDLE, LOADED, FINISHED or STOPPED, not {}",
-                    s.name()
-                ))
-            }
+            (Command::Load, Faulted) => return Err(Refused::LoadAfterFault),
+            (Command::Load, _) => return Err(Refused::LoadNotAllowed(s)),
             (Command::Arm, Loaded) => Armed,
-            (Command::Arm, Armed) => return Err("already ARMED".into()),
+            (Command::Arm, Armed) => return Err(Refused::AlreadyArmed),
             (Command::Arm, _) => return needs("a LOADED test"),
             (Command::Start, Armed) => Running,
-            (Command::Start, Faulted) => {
-                return Err("start after a fault needs `reset`, `load` and `arm` first".into())
-            }
+            (Command::Start, Faulted) => return Err(Refused::StartAfterFault),
             (Command::Start, _) => return needs("an ARMED test"),
             (Command::Stop, Running) => Stopping,
-            (Command::Stop, Stopping) => return Err("a stop is already in progress".into()),
+            (Command::Stop, Stopping) => return Err(Refused::StopInProgress),
             (Command::Stop, _) => return needs("a RUNNING test"),
             (Command::Abort, Running | Stopping) => Stopping,
             (Command::Abort, _) => return needs("a test in motion (RUNNING or STOPPING)"),
             (Command::Reset, Finished | Stopped | Faulted) => Idle,
-            (Command::Reset, _) => {
-                return Err(format!(
-                    "reset is allowed in FINISHED, STOPPED or FAULTED, not {}",
-                    s.name()
-                ))
-            }
+            (Command::Reset, _) => return Err(Refused::ResetNotAllowed(s)),
         };
         Ok(next)
     }
 
     /// Applies `command` (anything but [`Command::Arm`], which goes through [`Self::arm`]).
-    pub fn apply(&mut self, command: Command) -> Result<RunState, String> {
+    pub fn apply(&mut self, command: Command) -> Result<RunState, Refused> {
         if command == Command::Arm {
             return self.arm(&[]);
         }
@@ -278,10 +312,12 @@ impl RunMachine {
 
     /// Arms the loaded test if every pre-check passed; `failed` names each one that did not
     /// (the refusal lists them all).
-    pub fn arm(&mut self, failed: &[String]) -> Result<RunState, String> {
+    pub fn arm(&mut self, failed: &[String]) -> Result<RunState, Refused> {
         let next = self.check(Command::Arm)?;
         if !failed.is_empty() {
-            return Err(format!("pre-checks failed: {}", failed.join("; ")));
+            return Err(Refused::PreChecks {
+                failed: failed.to_vec(),
+            });
         }
         self.state = next;
         Ok(next)
@@ -533,7 +569,7 @@ mod tests {
                     }
                     (Err(words), Err(rule)) => {
                         assert!(
-                            rule.contains(words),
+                            rule.to_string().contains(words),
                             "{} in {}: `{rule}`",
                             command.name(),
                             state.name()
@@ -559,8 +595,19 @@ mod tests {
         ];
         let e = m.arm(&failed).unwrap_err();
         assert!(
-            e.contains("bed token: not alive; shaft speed: 3.2 rad/s"),
+            e.to_string()
+                .contains("bed token: not alive; shaft speed: 3.2 rad/s"),
             "{e}"
+        );
+        assert!(matches!(&e, Refused::PreChecks { failed: f } if f[..] == failed[..]));
+        m.apply(Stop).unwrap_err();
+        assert_eq!(
+            m.apply(Stop),
+            Err(Refused::Needs {
+                command: Stop,
+                what: "a RUNNING test",
+                state: Loaded
+            })
         );
         assert_eq!(m.state(), Loaded);
         assert_eq!(m.arm(&[]), Ok(Armed));
@@ -609,7 +656,7 @@ mod tests {
         m.apply(Load).unwrap();
         m.arm(&[]).unwrap();
         assert_eq!(m.fault(), Faulted);
-        assert!(m.apply(Start).unwrap_err().contains("reset"));
+        assert_eq!(m.apply(Start), Err(Refused::StartAfterFault));
         // Outside a run a fault changes nothing.
         let mut m = RunMachine::default();
         assert_eq!(m.fault(), Idle);
@@ -716,9 +763,10 @@ mod tests {
             };
             assert_eq!(after, expected, "{state:?}");
             for c in [Command::Arm, Command::Start] {
+                assert_eq!(m.check(c), Err(Refused::EstopLatched { command: c }));
                 assert_eq!(
-                    m.check(c),
-                    Err(format!("{}: {ESTOP_LATCHED}", c.name())),
+                    m.check(c).unwrap_err().to_string(),
+                    format!("{}: {ESTOP_LATCHED}", c.name()),
                     "{state:?}"
                 );
             }
@@ -730,7 +778,7 @@ mod tests {
             assert_eq!(m.apply(Command::Reset), Ok(RunState::Idle), "{state:?}");
             assert!(!m.estop_latched());
             assert_eq!(
-                m.check(Command::Arm).unwrap_err(),
+                m.check(Command::Arm).unwrap_err().to_string(),
                 "arm needs a LOADED test; the state is IDLE"
             );
         }

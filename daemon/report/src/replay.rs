@@ -5,7 +5,7 @@
 //! lock-step, in process, real time — replays identically unless the code changed (a
 //! controller change checked against real recordings) or the recording was altered.
 
-use ptbd_core::controller::Controller;
+use ptbd_core::controller::{Controller, ControllerError};
 use ptbd_core::vehicle::{GenericVehicle, RatedPowerError};
 
 use crate::mdf4::step_fields;
@@ -29,8 +29,8 @@ pub enum ReplayError {
     #[error(transparent)]
     RatedPower(#[from] RatedPowerError),
     /// The controller cannot be built from the recorded metadata.
-    #[error("{0}")]
-    Controller(String),
+    #[error(transparent)]
+    Controller(#[from] ControllerError),
     /// A step is missing from the recording (records were dropped).
     #[error(
         "the recording lacks step {expected} (next recorded: {next}); a recording with \
@@ -95,8 +95,7 @@ pub fn replay(recording: &Recording) -> Result<Verdict, ReplayError> {
         &driver,
         meta.tolerance,
         meta.dt_s,
-    )
-    .map_err(ReplayError::Controller)?;
+    )?;
     for (expected, recorded) in recording.steps.iter().enumerate() {
         if recorded.step != expected as u64 {
             return Err(ReplayError::MissingStep {

@@ -123,7 +123,8 @@ pub fn run_test(
         error,
     };
     let preconditioning = precondition(link, settings).map_err(link_error)?;
-    let plan = TestPlan::new(condition, settings).map_err(RatedPowerError::Config)?;
+    let plan =
+        TestPlan::new(condition, settings).map_err(|e| RatedPowerError::Config(e.to_string()))?;
     let dt_s = config.dt_s();
     let mut controller = plan
         .controller(
@@ -133,7 +134,7 @@ pub fn run_test(
             config.tolerance,
             dt_s,
         )
-        .map_err(RatedPowerError::Config)?;
+        .map_err(|e| RatedPowerError::Config(e.to_string()))?;
     let mut monitor = TestMonitor::new(&plan, settings);
     let stop = StopFlags::default();
     let summary = runner::run(

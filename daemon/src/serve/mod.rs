@@ -441,7 +441,9 @@ impl Service {
     }
 
     fn load(&mut self, request: &ControlRequest) -> Result<Vec<String>, String> {
-        self.machine.check(Command::Load)?;
+        self.machine
+            .check(Command::Load)
+            .map_err(|e| e.to_string())?;
         let files = self.config.run.confinement().map_err(|e| e.to_string())?;
         let max = ptb_protocol::MAX_TEST_CONFIG_BYTES;
         let (config, text, source) = match (&request.config, &request.config_toml) {
@@ -494,7 +496,9 @@ impl Service {
         .map_err(|r| format!("{source}: {r}"))?;
         let ignored = ptbd_config::serve::ignored_test_fields(&text);
         let from = self.machine.state();
-        self.machine.apply(Command::Load)?;
+        self.machine
+            .apply(Command::Load)
+            .map_err(|e| e.to_string())?;
         self.run_id = new_run_id();
         self.loaded = Some(LoadedTest {
             config,
@@ -512,12 +516,16 @@ impl Service {
         match command {
             Command::Load => unreachable!("load is handled with its request"),
             Command::Arm => {
-                self.machine.check(Command::Arm)?;
+                self.machine
+                    .check(Command::Arm)
+                    .map_err(|e| e.to_string())?;
                 let failed = failed_arm_checks(&self.arm_facts());
-                self.machine.arm(&failed)?;
+                self.machine.arm(&failed).map_err(|e| e.to_string())?;
             }
             Command::Start => {
-                self.machine.check(Command::Start)?;
+                self.machine
+                    .check(Command::Start)
+                    .map_err(|e| e.to_string())?;
                 if self.shutting_down {
                     return Err("the service is shutting down (SIGINT/SIGTERM): no new run".into());
                 }
@@ -527,10 +535,12 @@ impl Service {
                     return Err(format!("start checks failed: {}", failed.join("; ")));
                 }
                 self.active = Some(self.start_run()?);
-                self.machine.apply(Command::Start)?;
+                self.machine
+                    .apply(Command::Start)
+                    .map_err(|e| e.to_string())?;
             }
             Command::Stop | Command::Abort => {
-                self.machine.apply(command)?;
+                self.machine.apply(command).map_err(|e| e.to_string())?;
                 if let Some(active) = &self.active {
                     if command == Command::Abort {
                         active.stop.abort();
@@ -540,7 +550,9 @@ impl Service {
                 }
             }
             Command::Reset => {
-                self.machine.apply(Command::Reset)?;
+                self.machine
+                    .apply(Command::Reset)
+                    .map_err(|e| e.to_string())?;
                 self.loaded = None;
             }
         }

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::schedule::Schedule;
 use crate::units::kmh_to_mps;
+use crate::Invalid;
 
 use super::{check_non_negative, check_positive, pedals_for_force, rate_limit};
 use super::{DriverInput, DriverInternals, FullLoadHold, Pedals, VehicleModel};
@@ -79,7 +80,7 @@ impl Default for LookAheadParams {
 
 impl LookAheadParams {
     /// Checks every parameter; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check_positive("driver.look_ahead_s", self.look_ahead_s)?;
         check_non_negative("driver.kp_per_s", self.kp_per_s)?;
         check_non_negative("driver.ki_per_s2", self.ki_per_s2)?;
@@ -90,9 +91,10 @@ impl LookAheadParams {
         check_positive("driver.cruise_range_kmh", self.cruise_range_kmh)?;
         check_positive("driver.cruise_error_kmh", self.cruise_error_kmh)?;
         if !(0.0..=1.0).contains(&self.cruise_gain) {
-            return Err(format!(
-                "driver.cruise_gain = {} must be in 0..1",
-                self.cruise_gain
+            return Err(Invalid::new(
+                "driver.cruise_gain",
+                self.cruise_gain,
+                "must be in 0..1",
             ));
         }
         Ok(())

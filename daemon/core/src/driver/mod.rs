@@ -28,6 +28,7 @@ pub use replay::ReplayDriver;
 use crate::evaluation::Tolerance;
 use crate::schedule::Schedule;
 use crate::vehicle::GenericVehicle;
+use crate::Invalid;
 
 /// Pedal positions, each 0..1.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -87,19 +88,19 @@ impl VehicleModel {
     }
 }
 
-fn check_positive(name: &str, v: f64) -> Result<(), String> {
+fn check_positive(name: &str, v: f64) -> Result<(), Invalid> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(format!("{name} = {v} must be a finite number > 0"))
+        Err(Invalid::new(name, v, "must be a finite number > 0"))
     }
 }
 
-fn check_non_negative(name: &str, v: f64) -> Result<(), String> {
+fn check_non_negative(name: &str, v: f64) -> Result<(), Invalid> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(format!("{name} = {v} must be a finite number >= 0"))
+        Err(Invalid::new(name, v, "must be a finite number >= 0"))
     }
 }
 
@@ -173,7 +174,7 @@ impl Driver {
         config: &DriverConfig,
         model: VehicleModel,
         tolerance: Tolerance,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, Invalid> {
         let hold = FullLoadHold::new(tolerance);
         Ok(match config {
             DriverConfig::LookAhead(p) => {
@@ -283,13 +284,14 @@ mod tests {
         }
         .validate()
         .unwrap_err();
-        assert!(e.contains("driver.look_ahead_s"), "{e}");
+        assert_eq!(e.field, "driver.look_ahead_s");
+        assert!(e.to_string().contains("driver.look_ahead_s"), "{e}");
         let e = PidParams {
             kd: -1.0,
             ..Default::default()
         }
         .validate()
         .unwrap_err();
-        assert!(e.contains("driver.kd"), "{e}");
+        assert!(e.to_string().contains("driver.kd"), "{e}");
     }
 }

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{check_non_negative, check_positive, pedals_for_force};
 use super::{DriverInput, DriverInternals, FullLoadHold, Pedals, VehicleModel};
+use crate::Invalid;
 
 /// Parameters of the plain PID driver.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -30,7 +31,7 @@ impl Default for PidParams {
 
 impl PidParams {
     /// Checks every parameter; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check_positive("driver.kp_per_s", self.kp_per_s)?;
         check_non_negative("driver.ki_per_s2", self.ki_per_s2)?;
         check_non_negative("driver.kd", self.kd)

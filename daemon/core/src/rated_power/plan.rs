@@ -23,10 +23,10 @@ use serde::Serialize;
 use super::evaluation::{PowerBlock, PowerTrace, RAW_RATE_HZ, SAMPLES_PER_BLOCK};
 use super::settings::RatedPowerSettings;
 use crate::chassis::Drivetrain;
-use crate::controller::{Controller, StepRecord};
+use crate::controller::{Controller, ControllerError, StepRecord};
 use crate::driver::{Driver, DriverConfig, FullLoadDriver};
 use crate::evaluation::Tolerance;
-use crate::schedule::Schedule;
+use crate::schedule::{Schedule, ScheduleError};
 use crate::units::{kmh_to_mps, mps_to_kmh};
 use crate::vehicle::GenericVehicle;
 
@@ -79,7 +79,10 @@ pub struct TestPlan {
 
 impl TestPlan {
     /// The plan of `condition` with `settings` (see the module doc).
-    pub fn new(condition: TestCondition, settings: &RatedPowerSettings) -> Result<Self, String> {
+    pub fn new(
+        condition: TestCondition,
+        settings: &RatedPowerSettings,
+    ) -> Result<Self, ScheduleError> {
         let v0 = kmh_to_mps(condition.initial_speed_kmh);
         let g = condition.gradient_percent;
         let mut knots: Vec<(f64, f64, f64)> = Vec::new();
@@ -107,8 +110,7 @@ impl TestPlan {
             knots.iter().map(|k| k.0).collect(),
             knots.iter().map(|k| k.1).collect(),
             knots.iter().map(|k| k.2).collect(),
-        )
-        .map_err(|e| e.0)?;
+        )?;
         Ok(Self {
             condition,
             schedule,
@@ -125,7 +127,7 @@ impl TestPlan {
         driver: &DriverConfig,
         tolerance: Tolerance,
         dt_s: f64,
-    ) -> Result<Controller, String> {
+    ) -> Result<Controller, ControllerError> {
         let mut controller = Controller::new(
             self.schedule.clone(),
             vehicle,

@@ -73,19 +73,25 @@ pub const MIN_USABLE_SOC_SHARE: f64 = 0.9;
 
 impl RatedPowerSettings {
     /// Checks every field; the error names it (`rated_power.<field>`) and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::Invalid> {
+        use crate::Invalid;
         let range = |name: &str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && (lo..=hi).contains(&v) {
                 Ok(())
             } else {
-                Err(format!("rated_power.{name} = {v} must be in {lo}-{hi}"))
+                Err(Invalid::new(
+                    format!("rated_power.{name}"),
+                    v,
+                    format!("must be in {lo}-{hi}"),
+                ))
             }
         };
         range("tolerance_percent", self.tolerance_percent, 0.01, 20.0)?;
         if !(1..=20).contains(&self.max_iterations) {
-            return Err(format!(
-                "rated_power.max_iterations = {} must be in 1-20",
-                self.max_iterations
+            return Err(Invalid::new(
+                "rated_power.max_iterations",
+                self.max_iterations,
+                "must be in 1-20",
             ));
         }
         range(
@@ -105,16 +111,21 @@ impl RatedPowerSettings {
         range("soc_power_kw", self.soc_power_kw, 0.1, 10_000.0)?;
         if let Some([low, high]) = self.usable_soc {
             if !(low.is_finite() && high.is_finite() && 0.0 <= low && low < high && high <= 1.0) {
-                return Err(format!(
-                    "rated_power.usable_soc = [{low}, {high}] must be 0 <= min < max <= 1"
+                return Err(Invalid::new(
+                    "rated_power.usable_soc",
+                    format!("[{low}, {high}]"),
+                    "must be 0 <= min < max <= 1",
                 ));
             }
             let floor = low + MIN_USABLE_SOC_SHARE * (high - low);
             if !(self.soc_target > floor && self.soc_target <= high) {
-                return Err(format!(
-                    "rated_power.soc_target = {} must be above 90 % of the usable window \
-                     [{low}, {high}] (> {floor:.4}) and at most its top",
-                    self.soc_target
+                return Err(Invalid::new(
+                    "rated_power.soc_target",
+                    self.soc_target,
+                    format!(
+                        "must be above 90 % of the usable window \
+                         [{low}, {high}] (> {floor:.4}) and at most its top"
+                    ),
                 ));
             }
         }
@@ -177,7 +188,8 @@ mod tests {
         ];
         for (settings, field) in bad {
             let e = settings.validate().unwrap_err();
-            assert!(e.starts_with(field), "{e}");
+            assert_eq!(e.field, field);
+            assert!(e.to_string().starts_with(field), "{e}");
         }
         RatedPowerSettings {
             soc_target: 0.79,

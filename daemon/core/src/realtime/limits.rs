@@ -22,6 +22,33 @@ use serde::{Deserialize, Serialize};
 use crate::chassis::Drivetrain;
 use crate::driver::VehicleModel;
 use crate::fault::{BedFlag, Crossing, Fault, Limit, Warning};
+use crate::Invalid;
+
+/// A configured set-point acceleration limit above the one derived from the vehicle, beyond
+/// the dyno's rating or without one ([`Limits::in_force`]).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error(
+    "limits.setpoint_acceleration_max_rad_s2 = {configured_rad_s2} rad/s² is above the limit derived \
+     from the vehicle ({derived_rad_s2:.1} rad/s²): a configuration may loosen it only up \
+     to the dyno's rating, {}",
+    rating_text(*.rating_rad_s2)
+)]
+pub struct AccelerationLimitError {
+    /// The configured limit, rad/s².
+    pub configured_rad_s2: f64,
+    /// The limit derived from the vehicle, rad/s².
+    pub derived_rad_s2: f64,
+    /// The dyno's rating, if declared, rad/s².
+    pub rating_rad_s2: Option<f64>,
+}
+
+fn rating_text(rating: Option<f64>) -> String {
+    rating.map_or(
+        "and none is declared (dyno.acceleration_max_rad_s2 of the service configuration)"
+            .to_owned(),
+        |r| format!("dyno.acceleration_max_rad_s2 = {r} rad/s²"),
+    )
+}
 
 /// A high limit: a warning level, an alarm (shutdown) level, and how long a value must stay
 /// above a level before it counts.
@@ -38,29 +65,40 @@ pub struct Level {
 }
 
 impl Level {
-    fn validate(&self, name: &str, max: f64, unit: &str) -> Result<(), String> {
+    fn validate(&self, name: &str, max: f64, unit: &str) -> Result<(), Invalid> {
         let Level {
             warning,
             alarm,
             persistence_ms,
         } = *self;
         if !(warning.is_finite() && warning > 0.0 && alarm.is_finite() && alarm <= max) {
-            return Err(format!(
-                "limits.{name}: warning = {warning} and alarm = {alarm} must be > 0 and at most {max} {unit}"
+            return Err(Invalid::of_field(
+                format!("limits.{name}"),
+                format!(
+                    "warning = {warning} and alarm = {alarm} must be > 0 and at most {max} {unit}"
+                ),
             ));
         }
         if warning > alarm {
-            return Err(format!(
-                "limits.{name}: warning = {warning} must not exceed alarm = {alarm} {unit}"
+            return Err(Invalid::of_field(
+                format!("limits.{name}"),
+                format!("warning = {warning} must not exceed alarm = {alarm} {unit}"),
             ));
         }
         if !(0.0..=10_000.0).contains(&persistence_ms) {
-            return Err(format!(
-                "limits.{name}.persistence_ms = {persistence_ms} must be in 0-10000 ms"
-            ));
+            return Err(persistence(name, persistence_ms));
         }
         Ok(())
     }
+}
+
+/// `limits.<name>.persistence_ms` outside 0-10000 ms.
+fn persistence(name: &str, persistence_ms: f64) -> Invalid {
+    Invalid::new(
+        format!("limits.{name}.persistence_ms"),
+        persistence_ms,
+        "must be in 0-10000 ms",
+    )
 }
 
 /// A band: low and high warning and alarm levels (as a test bed's alarm table: low shutdown,
@@ -83,7 +121,7 @@ pub struct Band {
 }
 
 impl Band {
-    fn validate(&self, name: &str, (min, max): (f64, f64), unit: &str) -> Result<(), String> {
+    fn validate(&self, name: &str, (min, max): (f64, f64), unit: &str) -> Result<(), Invalid> {
         let levels = [
             self.low_alarm,
             self.low_warning,
@@ -94,21 +132,22 @@ impl Band {
             .iter()
             .all(|v| v.is_finite() && (min..=max).contains(v))
         {
-            return Err(format!(
-                "limits.{name}: every level must be in {min}-{max} {unit}"
+            return Err(Invalid::of_field(
+                format!("limits.{name}"),
+                format!("every level must be in {min}-{max} {unit}"),
             ));
         }
         if !levels.windows(2).all(|w| w[0] <= w[1]) {
-            return Err(format!(
-                "limits.{name}: levels must be ordered low_alarm <= low_warning <= high_warning \
-                 <= high_alarm ({unit})"
+            return Err(Invalid::of_field(
+                format!("limits.{name}"),
+                format!(
+                    "levels must be ordered low_alarm <= low_warning <= high_warning \
+                     <= high_alarm ({unit})"
+                ),
             ));
         }
         if !(0.0..=10_000.0).contains(&self.persistence_ms) {
-            return Err(format!(
-                "limits.{name}.persistence_ms = {} must be in 0-10000 ms",
-                self.persistence_ms
-            ));
+            return Err(persistence(name, self.persistence_ms));
         }
         Ok(())
     }
@@ -280,13 +319,15 @@ impl Limits {
     }
 
     /// Checks every limit; the error names it, its unit and its range.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         let within = |name: &str, v: f64, max: f64, unit: &str| {
             if v.is_finite() && v > 0.0 && v <= max {
                 Ok(())
             } else {
-                Err(format!(
-                    "limits.{name} = {v} must be > 0 and at most {max} {unit}"
+                Err(Invalid::new(
+                    format!("limits.{name}"),
+                    v,
+                    format!("must be > 0 and at most {max} {unit}"),
                 ))
             }
         };
@@ -306,9 +347,10 @@ impl Limits {
         }
         within("estop_decel_mps2", self.estop_decel_mps2, 20.0, "m/s²")?;
         if !(10.0..=10_000.0).contains(&self.frozen_bed_ms) {
-            return Err(format!(
-                "limits.frozen_bed_ms = {} must be in 10-10000 ms",
-                self.frozen_bed_ms
+            return Err(Invalid::new(
+                "limits.frozen_bed_ms",
+                self.frozen_bed_ms,
+                "must be in 10-10000 ms",
             ));
         }
         self.echo_lag_setpoints
@@ -454,7 +496,7 @@ impl Limits {
         &self,
         vehicle: &VehicleAccelerations,
         dyno_rating_rad_s2: Option<f64>,
-    ) -> Result<LimitsInForce, String> {
+    ) -> Result<LimitsInForce, AccelerationLimitError> {
         let derived = vehicle.setpoint_limit_rad_s2();
         let (value, source) = match (self.setpoint_acceleration_max_rad_s2, dyno_rating_rad_s2) {
             (None, Some(rating)) if rating < derived => (rating, AccelerationSource::DynoRating),
@@ -462,16 +504,11 @@ impl Limits {
             (Some(a), _) if a <= derived => (a, AccelerationSource::Configured),
             (Some(a), Some(rating)) if a <= rating => (a, AccelerationSource::Configured),
             (Some(a), rating) => {
-                return Err(format!(
-                    "limits.setpoint_acceleration_max_rad_s2 = {a} rad/s² is above the limit derived \
-                     from the vehicle ({derived:.1} rad/s²): a configuration may loosen it only up \
-                     to the dyno's rating, {}",
-                    rating.map_or(
-                        "and none is declared (dyno.acceleration_max_rad_s2 of the service configuration)"
-                            .to_owned(),
-                        |r| format!("dyno.acceleration_max_rad_s2 = {r} rad/s²")
-                    )
-                ))
+                return Err(AccelerationLimitError {
+                    configured_rad_s2: a,
+                    derived_rad_s2: derived,
+                    rating_rad_s2: rating,
+                })
             }
         };
         Ok(LimitsInForce {
@@ -845,11 +882,12 @@ mod tests {
         assert!(limits
             .validate()
             .unwrap_err()
+            .to_string()
             .starts_with("limits.storage_soc: levels must be ordered"));
         let mut limits = Limits::default();
         limits.storage_voltage_v.high_alarm = 5000.0;
         assert_eq!(
-            limits.validate().unwrap_err(),
+            limits.validate().unwrap_err().to_string(),
             "limits.storage_voltage_v: every level must be in 0-2000 V"
         );
         let mut narrow = Limits::default();
@@ -960,14 +998,18 @@ mod tests {
         let loose = configured(100.0).in_force(&v, Some(150.0)).unwrap();
         assert_eq!(loose.limits.setpoint_acceleration_rad_s2(), 100.0);
         assert_eq!(
-            configured(200.0).in_force(&v, Some(150.0)).unwrap_err(),
+            configured(200.0)
+                .in_force(&v, Some(150.0))
+                .unwrap_err()
+                .to_string(),
             "limits.setpoint_acceleration_max_rad_s2 = 200 rad/s² is above the limit derived from \
              the vehicle (60.9 rad/s²): a configuration may loosen it only up to the dyno's \
              rating, dyno.acceleration_max_rad_s2 = 150 rad/s²"
         );
         let e = configured(100.0).in_force(&v, None).unwrap_err();
+        assert_eq!(e.rating_rad_s2, None);
         assert!(
-            e.ends_with(
+            e.to_string().ends_with(
                 "and none is declared (dyno.acceleration_max_rad_s2 of the service configuration)"
             ),
             "{e}"
@@ -1188,7 +1230,7 @@ mod tests {
         assert_eq!(Limits::default().validate(), Ok(()));
         for (limits, words) in cases {
             let e = limits.validate().unwrap_err();
-            assert!(e.starts_with(words), "{e}");
+            assert!(e.to_string().starts_with(words), "{e}");
         }
     }
 }

@@ -51,13 +51,17 @@ use ptb_protocol::{
 };
 use serde::{Deserialize, Serialize};
 
-use self::limits::{LimitState, Limits, LimitsInForce, Measured, Storage, VehicleAccelerations};
+use self::limits::{
+    AccelerationLimitError, LimitState, Limits, LimitsInForce, Measured, Storage,
+    VehicleAccelerations,
+};
 use self::stats::{LoopStats, TickTiming};
 use self::stop::{stop_command, ControlledStop, StopCategory, StopDemand, StopStep};
 use self::stream::{StreamCheck, Verdict};
 use self::watchdog::Watchdog;
 use crate::controller::{Command, Controller, StepRecord};
 use crate::fault::{Alert, Fault};
+use crate::Invalid;
 
 /// Warnings a run keeps for its summary (all are counted).
 pub const MAX_WARNINGS: usize = 100;
@@ -125,23 +129,64 @@ impl Default for RealtimeOptions {
     }
 }
 
+/// A real-time setting that breaks its rule ([`RealtimeOptions::validate`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OptionsError {
+    /// The loop rate is outside 100-10000 Hz.
+    #[error("loop rate {0} Hz must be in 100-10000")]
+    Rate(f64),
+    /// The run's duration is not positive.
+    #[error("duration_s must be > 0")]
+    Duration,
+    /// A `[realtime]` or `[limits]` field breaks its rule.
+    #[error(transparent)]
+    Invalid(#[from] Invalid),
+}
+
+/// Why the loop's policy could not be made ([`LoopPolicy::new`]): its options break a rule,
+/// its acceleration limit cannot be had, or a stop ramp is faster than that limit.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PolicyError {
+    /// A setting breaks its rule.
+    #[error(transparent)]
+    Options(#[from] OptionsError),
+    /// The configured set-point acceleration limit loosens the derived one beyond the dyno's
+    /// rating.
+    #[error(transparent)]
+    Acceleration(#[from] AccelerationLimitError),
+    /// A stop ramp (safe stop or E-stop) is faster at the dyno than the acceleration limit.
+    #[error(
+        "{field} = {decel_mps2} m/s² is {decel_rad_s2} rad/s² at the dyno, above \
+         limits.setpoint_acceleration_max_rad_s2 = {limit_rad_s2}: the ramp could not keep it"
+    )]
+    Ramp {
+        /// `realtime.safe_stop_decel_mps2` or `limits.estop_decel_mps2`.
+        field: &'static str,
+        /// Its value, m/s².
+        decel_mps2: f64,
+        /// That at the dyno, rad/s².
+        decel_rad_s2: f64,
+        /// The acceleration limit in force, rad/s².
+        limit_rad_s2: f64,
+    },
+    /// `realtime.stop_category` names no stop category.
+    #[error("realtime.stop_category must be 1 or 2")]
+    StopCategory(u8),
+}
+
 impl RealtimeOptions {
     /// Checks every setting; the error names it and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), OptionsError> {
         if !(100.0..=10_000.0).contains(&self.rate_hz) {
-            return Err(format!(
-                "loop rate {} Hz must be in 100-10000",
-                self.rate_hz
-            ));
+            return Err(OptionsError::Rate(self.rate_hz));
         }
         if self.duration_s.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
-            return Err("duration_s must be > 0".into());
+            return Err(OptionsError::Duration);
         }
         if !(0..=99).contains(&self.rt_priority) {
-            return Err(format!(
-                "realtime.rt_priority = {} must be in 0-99",
-                self.rt_priority
-            ));
+            return Err(
+                Invalid::new("realtime.rt_priority", self.rt_priority, "must be in 0-99").into(),
+            );
         }
         // Upper bounds: the watchdog cannot be switched off by a huge age, a start-up wait
         // cannot overflow the clock, a ramp stays a ramp.
@@ -164,24 +209,31 @@ impl RealtimeOptions {
         ];
         for (name, v, max, unit) in bounded {
             if !(v.is_finite() && v > 0.0 && v <= max) {
-                return Err(format!(
-                    "realtime.{name} = {v} must be > 0 and at most {max} {unit}"
-                ));
+                return Err(Invalid::new(
+                    format!("realtime.{name}"),
+                    v,
+                    format!("must be > 0 and at most {max} {unit}"),
+                )
+                .into());
             }
         }
         if self.stop_hold_s < 0.1 {
-            return Err(format!(
-                "realtime.stop_hold_s = {} must be at least 0.1 s",
-                self.stop_hold_s
-            ));
+            return Err(Invalid::new(
+                "realtime.stop_hold_s",
+                self.stop_hold_s,
+                "must be at least 0.1 s",
+            )
+            .into());
         }
         if !matches!(self.stop_category, 1 | 2) {
-            return Err(format!(
-                "realtime.stop_category = {} must be 1 (power off after the stop) or 2 (power kept on)",
-                self.stop_category
-            ));
+            return Err(Invalid::new(
+                "realtime.stop_category",
+                self.stop_category,
+                "must be 1 (power off after the stop) or 2 (power kept on)",
+            )
+            .into());
         }
-        self.limits.validate()
+        Ok(self.limits.validate()?)
     }
 
     /// The longest the controlled stop takes, s: the ramp from `limits.setpoint_speed_max_rad_s`
@@ -196,7 +248,10 @@ impl RealtimeOptions {
     /// The limits in force for `controller`'s vehicle: the set-point acceleration limit
     /// derived from it (with the loop's fastest stop ramp) unless configured, within the
     /// dyno's rating ([`Limits::in_force`]).
-    pub fn limits_in_force(&self, controller: &Controller) -> Result<LimitsInForce, String> {
+    pub fn limits_in_force(
+        &self,
+        controller: &Controller,
+    ) -> Result<LimitsInForce, AccelerationLimitError> {
         let chassis = controller.chassis();
         let vehicle = VehicleAccelerations::of(
             &Controller::vehicle_model(controller.vehicle(), chassis),
@@ -240,7 +295,7 @@ pub struct LoopPolicy {
 
 impl LoopPolicy {
     /// The policy of `options` for `controller`'s schedule and step.
-    pub fn new(options: &RealtimeOptions, controller: &Controller) -> Result<Self, String> {
+    pub fn new(options: &RealtimeOptions, controller: &Controller) -> Result<Self, PolicyError> {
         options.validate()?;
         let dt_s = controller.dt_s();
         let per_vehicle = controller.chassis().drivetrain().shaft_per_vehicle();
@@ -254,11 +309,12 @@ impl LoopPolicy {
             ("limits.estop_decel_mps2", options.limits.estop_decel_mps2),
         ] {
             if decel_mps2 * per_vehicle > a_max {
-                return Err(format!(
-                    "{name} = {decel_mps2} m/s² is {} rad/s² at the dyno, above \
-                     limits.setpoint_acceleration_max_rad_s2 = {a_max}: the ramp could not keep it",
-                    decel_mps2 * per_vehicle
-                ));
+                return Err(PolicyError::Ramp {
+                    field: name,
+                    decel_mps2,
+                    decel_rad_s2: decel_mps2 * per_vehicle,
+                    limit_rad_s2: a_max,
+                });
             }
         }
         Ok(Self {
@@ -280,7 +336,7 @@ impl LoopPolicy {
             limits,
             stop_hold_s: options.stop_hold_s,
             fault_category: StopCategory::from_number(options.stop_category)
-                .ok_or_else(|| "realtime.stop_category must be 1 or 2".to_owned())?,
+                .ok_or(PolicyError::StopCategory(options.stop_category))?,
             state_every: ((options.rate_hz / options.state_rate_hz).round() as u64).max(1),
             stats_every: (options.rate_hz.round() as u64).max(1),
             run_id: 0,
@@ -1030,6 +1086,49 @@ mod tests {
     }
 
     #[test]
+    fn a_bad_step_rate_or_field_is_its_own_error() {
+        let schedule = Schedule::new("s", vec![0.0, 10.0], vec![0.0, 5.0], vec![0.0, 0.0]).unwrap();
+        let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+        let build = |dt_s, tolerance| {
+            Controller::new(
+                schedule.clone(),
+                vehicle,
+                Drivetrain::default(),
+                &DriverConfig::default(),
+                tolerance,
+                dt_s,
+            )
+        };
+        assert!(matches!(
+            build(0.5, Tolerance::default()),
+            Err(crate::controller::ControllerError::Step { dt_s }) if dt_s == 0.5
+        ));
+        let loose = Tolerance {
+            speed_kmh: 0.0,
+            ..Tolerance::default()
+        };
+        assert!(matches!(
+            build(0.01, loose),
+            Err(crate::controller::ControllerError::Invalid(Invalid { field, .. }))
+                if field == "tolerance.speed_kmh"
+        ));
+        let slow = RealtimeOptions {
+            rate_hz: 10.0,
+            ..RealtimeOptions::default()
+        };
+        assert_eq!(slow.validate(), Err(OptionsError::Rate(10.0)));
+        let endless = RealtimeOptions {
+            duration_s: Some(0.0),
+            ..RealtimeOptions::default()
+        };
+        assert_eq!(endless.validate(), Err(OptionsError::Duration));
+        assert!(matches!(
+            LoopPolicy::new(&slow, &controller()),
+            Err(PolicyError::Options(OptionsError::Rate(_)))
+        ));
+    }
+
+    #[test]
     fn a_ramp_steeper_than_the_acceleration_limit_is_refused() {
         let c = controller();
         assert!(LoopPolicy::new(&RealtimeOptions::default(), &c).is_ok());
@@ -1046,6 +1145,14 @@ mod tests {
             &c,
         )
         .unwrap_err();
+        assert!(matches!(
+            e,
+            PolicyError::Ramp {
+                field: "realtime.safe_stop_decel_mps2",
+                ..
+            }
+        ));
+        let e = e.to_string();
         assert!(e.starts_with("realtime.safe_stop_decel_mps2 = 2 m/s² is 14 rad/s² at the dyno, above limits.setpoint_acceleration_max_rad_s2 = 10"), "{e}");
         // The E-stop's 5 m/s² (35 rad/s²) against a 20 rad/s² limit.
         let e = LoopPolicy::new(
@@ -1055,7 +1162,8 @@ mod tests {
             }),
             &c,
         )
-        .unwrap_err();
+        .unwrap_err()
+        .to_string();
         assert!(e.starts_with("limits.estop_decel_mps2 = 5 m/s²"), "{e}");
     }
 
