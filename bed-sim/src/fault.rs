@@ -513,6 +513,11 @@ pub struct Injector {
     applied: u64,
 }
 
+/// A fault added at run time while [`MAX_FAULTS`] are held already ([`Injector::add`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("{MAX_FAULTS} faults are held already (configured and added): no more")]
+pub struct TooManyFaults;
+
 impl Injector {
     /// The faults of `config`, for a run from bed time 0.
     ///
@@ -541,11 +546,9 @@ impl Injector {
     }
 
     /// Adds a fault (given at run time); refused when [`MAX_FAULTS`] are held already.
-    pub fn add(&mut self, fault: Fault) -> Result<(), String> {
+    pub fn add(&mut self, fault: Fault) -> Result<(), TooManyFaults> {
         if self.faults.len() >= MAX_FAULTS {
-            return Err(format!(
-                "{MAX_FAULTS} faults are held already (configured and added): no more"
-            ));
+            return Err(TooManyFaults);
         }
         self.faults.push((fault, false));
         Ok(())
@@ -935,8 +938,9 @@ mod tests {
         let mut i = injector(&"[[inject]]\nfault = \"loss\"\n".repeat(MAX_FAULTS - 1), 1);
         let fault = || Fault::from_json(r#"{"fault": "duplicate"}"#, 0.0).unwrap();
         i.add(fault()).unwrap();
+        assert_eq!(i.add(fault()), Err(TooManyFaults));
         assert_eq!(
-            i.add(fault()).unwrap_err(),
+            i.add(fault()).unwrap_err().to_string(),
             "16 faults are held already (configured and added): no more"
         );
         let config: FaultsConfig =

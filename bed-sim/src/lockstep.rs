@@ -352,7 +352,7 @@ impl LockstepBed {
                 procedure::state(self.bed.precondition_status()),
                 conditions,
             ),
-            Err(error) => PreconditionReply::refused(error),
+            Err(error) => PreconditionReply::refused(error.to_string()),
         }
     }
 

@@ -55,11 +55,31 @@ pub const STANDSTILL: BedInput = BedInput {
     drive: false,
 };
 
+/// Why a preconditioning command was not carried out ([`carry_out`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProcedureError {
+    /// The command's numbers break their rule.
+    #[error("{0}")]
+    Command(String),
+    /// The bed cannot carry it out (no storage, no thermal state, not at standstill, …).
+    #[error(transparent)]
+    Refused(#[from] PreconditionError),
+    /// The command was still running after [`MAX_PRECONDITION_S`] of bed time.
+    #[error("not done after {MAX_PRECONDITION_S} s of bed time (SOC {soc:?})")]
+    NotDone {
+        /// The storage's SOC then, if it has one.
+        soc: Option<f64>,
+    },
+}
+
 /// Carries out `command` to its end in bed time, as a lock-step bed does: lets the dyno bring
 /// a shaft that still turns to rest (at most [`SETTLE_MAX_S`]), starts the command and, while
 /// it runs (a SOC precondition), steps the bed at standstill; at most [`MAX_PRECONDITION_S`].
-pub fn carry_out(bed: &mut Bed, command: &PreconditionCommand) -> Result<BedConditions, String> {
-    command.validate()?;
+pub fn carry_out(
+    bed: &mut Bed,
+    command: &PreconditionCommand,
+) -> Result<BedConditions, ProcedureError> {
+    command.validate().map_err(ProcedureError::Command)?;
     if *command != PreconditionCommand::Status {
         let settle_from_s = bed.time_s();
         let turning = |bed: &Bed| {
@@ -72,15 +92,13 @@ pub fn carry_out(bed: &mut Bed, command: &PreconditionCommand) -> Result<BedCond
         while turning(bed) && bed.time_s() - settle_from_s < SETTLE_MAX_S {
             bed.step(&STANDSTILL, SETTLE_STEP_S);
         }
-        bed.precondition(*command)
-            .map_err(|e: PreconditionError| e.to_string())?;
+        bed.precondition(*command)?;
         let start_s = bed.time_s();
         while bed.precondition_status() == PreconditionStatus::Running {
             if bed.time_s() - start_s > MAX_PRECONDITION_S {
-                return Err(format!(
-                    "not done after {MAX_PRECONDITION_S} s of bed time (SOC {:?})",
-                    conditions(bed).storage_soc
-                ));
+                return Err(ProcedureError::NotDone {
+                    soc: conditions(bed).storage_soc,
+                });
             }
             bed.step(&STANDSTILL, STEP_S);
         }
@@ -151,13 +169,15 @@ mod tests {
             power_w: 1e4,
         };
         let e = carry_out(&mut conventional, &soc).unwrap_err();
-        assert!(e.contains("no storage"), "{e}");
+        assert!(matches!(e, ProcedureError::Refused(_)), "{e:?}");
+        assert!(e.to_string().contains("no storage"), "{e}");
         let e = carry_out(
             &mut conventional,
             &PreconditionCommand::Soak { duration_s: -1.0 },
         )
         .unwrap_err();
-        assert!(e.contains("soak.duration_s"), "{e}");
+        assert!(matches!(e, ProcedureError::Command(_)), "{e:?}");
+        assert!(e.to_string().contains("soak.duration_s"), "{e}");
         let status = carry_out(&mut conventional, &PreconditionCommand::Status).unwrap();
         assert_eq!(status.storage_soc, None);
         assert_eq!(status.bed_time_s, 0.0);

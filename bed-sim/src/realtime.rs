@@ -54,15 +54,25 @@ pub enum Publish {
     Setpoint,
 }
 
+/// A `publish` that names neither way ([`Publish::from_str`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("publish = {value:?}: must be `clock` or `setpoint`")]
+pub struct UnknownPublish {
+    /// The value given.
+    pub value: String,
+}
+
 impl FromStr for Publish {
-    type Err = String;
+    type Err = UnknownPublish;
 
     /// `clock` or `setpoint`; the error names the field, the value and the rule.
-    fn from_str(s: &str) -> Result<Self, String> {
+    fn from_str(s: &str) -> Result<Self, UnknownPublish> {
         match s {
             "clock" => Ok(Self::Clock),
             "setpoint" => Ok(Self::Setpoint),
-            _ => Err(format!("publish = {s:?}: must be `clock` or `setpoint`")),
+            _ => Err(UnknownPublish {
+                value: s.to_owned(),
+            }),
         }
     }
 }
@@ -407,8 +417,8 @@ const RELEASED: BedInput = BedInput {
 
 impl BedLoop {
     /// The bed at standstill, waiting for set-points.
-    pub fn new(bed: Bed, options: BedOptions) -> Result<Self, String> {
-        options.validate().map_err(|e| e.to_string())?;
+    pub fn new(bed: Bed, options: BedOptions) -> Result<Self, InvalidOption> {
+        options.validate()?;
         Ok(Self {
             bed,
             options,
@@ -666,7 +676,8 @@ mod tests {
         }
         for bad in ["", "Clock", "set-point", "both"] {
             let e = bad.parse::<Publish>().unwrap_err();
-            assert!(e.starts_with("publish = "), "{e}");
+            assert_eq!(e.value, bad);
+            assert!(e.to_string().starts_with("publish = "), "{e}");
         }
     }
 

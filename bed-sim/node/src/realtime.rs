@@ -263,7 +263,7 @@ pub fn serve_realtime(
     faults: &Faults,
     stop: &AtomicBool,
 ) -> Result<RealtimeStats, String> {
-    let mut core = BedLoop::new(bed, options.clone())?;
+    let mut core = BedLoop::new(bed, options.clone()).map_err(|e| e.to_string())?;
     let faults = Arc::new(FaultEdge::new(faults, bed_id)?);
     let z = |e: zenoh::Error| e.to_string();
     let stale_ns = options.stale_ns();
