@@ -3,7 +3,9 @@
 //! conditions a reply carries. Used by the lock-step and real-time servers of bed-sim and by a
 //! daemon that links the bed in process.
 
-use ptb_protocol::precondition::{BedConditions, PreconditionCommand, PreconditionState};
+use ptb_protocol::precondition::{
+    BedConditions, CommandError, PreconditionCommand, PreconditionState,
+};
 
 use crate::{Bed, BedInput, PreconditionError, PreconditionStatus, Telemetry};
 
@@ -59,8 +61,8 @@ pub const STANDSTILL: BedInput = BedInput {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ProcedureError {
     /// The command's numbers break their rule.
-    #[error("{0}")]
-    Command(String),
+    #[error(transparent)]
+    Command(#[from] CommandError),
     /// The bed cannot carry it out (no storage, no thermal state, not at standstill, …).
     #[error(transparent)]
     Refused(#[from] PreconditionError),
@@ -79,7 +81,7 @@ pub fn carry_out(
     bed: &mut Bed,
     command: &PreconditionCommand,
 ) -> Result<BedConditions, ProcedureError> {
-    command.validate().map_err(ProcedureError::Command)?;
+    command.validate()?;
     if *command != PreconditionCommand::Status {
         let settle_from_s = bed.time_s();
         let turning = |bed: &Bed| {

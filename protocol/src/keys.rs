@@ -72,27 +72,53 @@ pub fn safety_estop(bed_id: &str) -> String {
     format!("{PREFIX}/{bed_id}/safety/estop")
 }
 
+/// A bed id that cannot be used in a key expression ([`validate_bed_id`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BedIdError {
+    /// The id is empty.
+    #[error("bed id must not be empty")]
+    Empty,
+    /// The id is longer than [`MAX_BED_ID_LEN`] characters.
+    #[error("bed id is {chars} characters long; at most {MAX_BED_ID_LEN} are allowed")]
+    TooLong {
+        /// Its length, characters.
+        chars: usize,
+    },
+    /// The id holds a character other than an ASCII letter, a digit, `_` or `-`.
+    #[error(
+        "bed id {id:?} contains {character:?} at position {position}; \
+         only ASCII letters, digits, '_' and '-' are allowed"
+    )]
+    Character {
+        /// The id.
+        id: String,
+        /// The first character not allowed.
+        character: char,
+        /// Its position, characters from 0.
+        position: usize,
+    },
+}
+
 /// Checks a bed id: non-empty, at most 64 characters, only ASCII letters,
 /// digits, `_` and `-`. The error says what is wrong and where.
-pub fn validate_bed_id(bed_id: &str) -> Result<(), String> {
+pub fn validate_bed_id(bed_id: &str) -> Result<(), BedIdError> {
     if bed_id.is_empty() {
-        return Err("bed id must not be empty".to_owned());
+        return Err(BedIdError::Empty);
     }
     let chars = bed_id.chars().count();
     if chars > MAX_BED_ID_LEN {
-        return Err(format!(
-            "bed id is {chars} characters long; at most {MAX_BED_ID_LEN} are allowed"
-        ));
+        return Err(BedIdError::TooLong { chars });
     }
     match bed_id
         .chars()
         .enumerate()
         .find(|(_, c)| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-'))
     {
-        Some((position, c)) => Err(format!(
-            "bed id {bed_id:?} contains {c:?} at position {position}; \
-             only ASCII letters, digits, '_' and '-' are allowed"
-        )),
+        Some((position, character)) => Err(BedIdError::Character {
+            id: bed_id.to_owned(),
+            character,
+            position,
+        }),
         None => Ok(()),
     }
 }
@@ -132,19 +158,27 @@ mod tests {
     fn bed_ids_are_checked() {
         assert_eq!(validate_bed_id("Bed_01-a"), Ok(()));
         assert_eq!(validate_bed_id(&"a".repeat(64)), Ok(()));
+        assert_eq!(validate_bed_id(""), Err(BedIdError::Empty));
         assert_eq!(
-            validate_bed_id(""),
-            Err("bed id must not be empty".to_owned())
+            validate_bed_id("").unwrap_err().to_string(),
+            "bed id must not be empty"
         );
         assert_eq!(
-            validate_bed_id(&"a".repeat(65)),
-            Err("bed id is 65 characters long; at most 64 are allowed".to_owned())
+            validate_bed_id(&"a".repeat(65)).unwrap_err().to_string(),
+            "bed id is 65 characters long; at most 64 are allowed"
         );
-        assert_eq!(
+        assert!(matches!(
             validate_bed_id("bed/1"),
-            Err("bed id \"bed/1\" contains '/' at position 3; \
-                 only ASCII letters, digits, '_' and '-' are allowed"
-                .to_owned())
+            Err(BedIdError::Character {
+                character: '/',
+                position: 3,
+                ..
+            })
+        ));
+        assert_eq!(
+            validate_bed_id("bed/1").unwrap_err().to_string(),
+            "bed id \"bed/1\" contains '/' at position 3; \
+             only ASCII letters, digits, '_' and '-' are allowed"
         );
         for bad in ["bed*", "bed 1", "bed$", "bé", "**", "a?b", "a#b"] {
             assert!(validate_bed_id(bad).is_err(), "{bad}");

@@ -49,7 +49,7 @@ pub use messages::{
     DaemonState, DriverPedals, DynoMeasurement, DynoSetpoint, Header, LoopStatistics, Message,
     Percentiles, PowertrainTelemetry, Qos, QosPriority, Stamped,
 };
-pub use session::ZenohConfig;
+pub use session::{NoEndpoint, ZenohConfig};
 pub use view::DaemonView;
 
 /// Version of this protocol, carried in every [`Header`] and in the key

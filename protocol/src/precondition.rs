@@ -36,22 +36,51 @@ pub enum PreconditionCommand {
     Status,
 }
 
+/// A preconditioning command whose numbers break their rule
+/// ([`PreconditionCommand::validate`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    /// `soc.target` outside [0, 1].
+    #[error("soc.target must be within [0, 1], got {0}")]
+    SocTarget(f64),
+    /// `soc.power_w` not finite and positive.
+    #[error("soc.power_w must be finite and > 0, got {0}")]
+    SocPower(f64),
+    /// `soak.duration_s` not finite and non-negative.
+    #[error("soak.duration_s must be finite and >= 0, got {0}")]
+    SoakDuration(f64),
+}
+
+/// Why a preconditioning reply carries no result ([`PreconditionReply::into_result`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReplyError {
+    /// The bed accepted but said neither its state nor its conditions.
+    #[error("the bed's reply lacks `state` or `conditions`")]
+    Incomplete,
+    /// The bed refused, with its reason (or without one).
+    #[error("{}", reason.as_deref().unwrap_or("refused without a reason"))]
+    Refused {
+        /// The bed's reason, if it gave one.
+        reason: Option<String>,
+    },
+}
+
 impl PreconditionCommand {
     /// Checks the command's numbers; the error names the field and the rule.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), CommandError> {
         match *self {
             Self::Soc { target, power_w } => {
                 if !(0.0..=1.0).contains(&target) {
-                    return Err(format!("soc.target must be within [0, 1], got {target}"));
+                    return Err(CommandError::SocTarget(target));
                 }
                 if !(power_w.is_finite() && power_w > 0.0) {
-                    return Err(format!("soc.power_w must be finite and > 0, got {power_w}"));
+                    return Err(CommandError::SocPower(power_w));
                 }
                 Ok(())
             }
-            Self::Soak { duration_s } if !(duration_s.is_finite() && duration_s >= 0.0) => Err(
-                format!("soak.duration_s must be finite and >= 0, got {duration_s}"),
-            ),
+            Self::Soak { duration_s } if !(duration_s.is_finite() && duration_s >= 0.0) => {
+                Err(CommandError::SoakDuration(duration_s))
+            }
             Self::WarmUp | Self::Soak { .. } | Self::Status => Ok(()),
         }
     }
@@ -123,13 +152,46 @@ impl PreconditionReply {
 
     /// The state and conditions of an accepted command, or the bed's reason (also for a reply
     /// that says neither).
-    pub fn into_result(self) -> Result<(PreconditionState, BedConditions), String> {
+    pub fn into_result(self) -> Result<(PreconditionState, BedConditions), ReplyError> {
         match (self.ok, self.state, self.conditions) {
             (true, Some(state), Some(conditions)) => Ok((state, conditions)),
-            (true, ..) => Err("the bed's reply lacks `state` or `conditions`".to_owned()),
-            (false, ..) => Err(self
-                .error
-                .unwrap_or_else(|| "refused without a reason".to_owned())),
+            (true, ..) => Err(ReplyError::Incomplete),
+            (false, ..) => Err(ReplyError::Refused { reason: self.error }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_command_and_a_reply_without_result_say_why() {
+        let soc = PreconditionCommand::Soc {
+            target: 1.5,
+            power_w: 1000.0,
+        };
+        assert_eq!(soc.validate(), Err(CommandError::SocTarget(1.5)));
+        assert_eq!(
+            soc.validate().unwrap_err().to_string(),
+            "soc.target must be within [0, 1], got 1.5"
+        );
+        let soak = PreconditionCommand::Soak { duration_s: -1.0 };
+        assert_eq!(soak.validate(), Err(CommandError::SoakDuration(-1.0)));
+        let refused = PreconditionReply::refused("no storage");
+        assert_eq!(
+            refused.into_result(),
+            Err(ReplyError::Refused {
+                reason: Some("no storage".into())
+            })
+        );
+        let silent = PreconditionReply {
+            error: None,
+            ..PreconditionReply::refused("")
+        };
+        assert_eq!(
+            silent.into_result().unwrap_err().to_string(),
+            "refused without a reason"
+        );
     }
 }

@@ -55,6 +55,11 @@ impl Default for ZenohConfig {
     }
 }
 
+/// A `[zenoh]` section with neither an endpoint nor a Zenoh file ([`ZenohConfig::validate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("zenoh: give at least one endpoint in `listen` or `connect`, or a `config` file")]
+pub struct NoEndpoint;
+
 impl ZenohConfig {
     /// A session that listens on `listen` and connects nowhere.
     pub fn listening(listen: Vec<String>) -> Self {
@@ -89,13 +94,25 @@ impl ZenohConfig {
 
     /// Checks what the section says by itself (the error names the field and the rule); its
     /// Zenoh file and endpoints are checked where sessions are opened (`ptb_zenoh::validate`).
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), NoEndpoint> {
         if self.listen.is_empty() && self.connect.is_empty() && self.config.is_none() {
-            return Err(
-                "zenoh: give at least one endpoint in `listen` or `connect`, or a `config` file"
-                    .into(),
-            );
+            return Err(NoEndpoint);
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_section_without_endpoint_or_file_is_refused() {
+        let none = ZenohConfig {
+            listen: Vec::new(),
+            connect: Vec::new(),
+            config: None,
+        };
+        assert_eq!(none.validate(), Err(NoEndpoint));
     }
 }

@@ -18,7 +18,9 @@ pub(crate) fn parse(query: &Query) -> Result<PreconditionCommand, PreconditionRe
         .map_err(|e| PreconditionReply::refused(format!("precondition query: {e}")))?;
     let command: PreconditionCommand = serde_json::from_str(&text)
         .map_err(|e| PreconditionReply::refused(format!("precondition query: {e}")))?;
-    command.validate().map_err(PreconditionReply::refused)?;
+    command
+        .validate()
+        .map_err(|e| PreconditionReply::refused(e.to_string()))?;
     Ok(command)
 }
 

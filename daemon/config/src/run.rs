@@ -362,7 +362,7 @@ impl RunConfig {
             bed::check_timeout_ms(self.bed.timeout_ms).map_err(|e| e.to_string()),
             engine_max_torque,
             realtime,
-            self.zenoh.validate(),
+            self.zenoh.validate().map_err(|e| e.to_string()),
             self.rated_power.validate().map_err(text),
             self.pretest.validate().map_err(|e| e.to_string()),
             self.charge_balance.validate().map_err(text),

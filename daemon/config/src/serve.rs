@@ -320,7 +320,7 @@ impl ServeConfig {
             errors.extend(rule.err().map(|e| e.to_string()));
         }
         if let Err(e) = self.zenoh.validate() {
-            errors.push(e);
+            errors.push(e.to_string());
         }
         let r = self.run.state_rate_hz;
         if !(r.is_finite() && (1.0..=100.0).contains(&r)) {

@@ -59,7 +59,9 @@ pub fn precondition_over_zenoh(
     reply_timeout: Duration,
     done_timeout: Duration,
 ) -> Result<BedConditions, LinkError> {
-    command.validate().map_err(LinkError::Refused)?;
+    command
+        .validate()
+        .map_err(|e| LinkError::Refused(e.to_string()))?;
     let key = keys::bed_precondition(bed_id);
     let ask =
         |command: &PreconditionCommand| -> Result<(PreconditionState, BedConditions), LinkError> {

@@ -33,7 +33,9 @@ pub enum SessionError {
 /// Checks a section: what it says by itself ([`ZenohConfig::validate`]), then its Zenoh file and
 /// endpoints as Zenoh reads them ([`session_config`]); the error names the field and the rule.
 pub fn validate(zenoh: &ZenohConfig) -> Result<(), SessionError> {
-    zenoh.validate().map_err(SessionError::Config)?;
+    zenoh
+        .validate()
+        .map_err(|e| SessionError::Config(e.to_string()))?;
     session_config(zenoh).map(|_| ())
 }
 
