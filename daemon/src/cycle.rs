@@ -57,8 +57,11 @@ pub struct CycleEnd {
 
 /// Creates `dir` and starts its recording (an old summary never stands beside a new
 /// recording).
-pub fn recorder(dir: &Path, meta: RunMeta, schedule: Schedule) -> Result<Recorder, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+pub fn recorder(dir: &Path, meta: RunMeta, schedule: Schedule) -> Result<Recorder, CycleFileError> {
+    std::fs::create_dir_all(dir).map_err(|source| CycleFileError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let _ = std::fs::remove_file(dir.join(SUMMARY));
     Ok(Recorder::start(&dir.join(RECORDING), meta, schedule))
 }
@@ -89,7 +92,9 @@ pub fn run_cycle(
     };
     ended(&end, summary.as_ref());
     let finished = recorder.finish();
-    let mut errors: Vec<String> = failed.iter().cloned().collect();
+    // Each error, and whether the judge sees it as a fact of the run (then a summary's reasons
+    // name it already).
+    let mut errors: Vec<(String, bool)> = failed.iter().map(|e| (e.clone(), true)).collect();
     let summary = match (summary, &finished) {
         (Some(s), _) => Some(s),
         // A run that failed after it began (its loop panicked): its summary from what the
@@ -97,7 +102,7 @@ pub fn run_cycle(
         (None, Ok(_)) => {
             let error = failed.clone().unwrap_or_default();
             report::summary_of_failed_run(&path, &error)
-                .map_err(|r| errors.push(format!("its recording: {r}")))
+                .map_err(|r| errors.push((format!("its recording: {r}"), false)))
                 .ok()
         }
         (None, Err(_)) => None,
@@ -105,7 +110,7 @@ pub fn run_cycle(
     let recording = match &finished {
         Ok((_, dropped)) => outcome::Recording::Written { dropped: *dropped },
         Err(e) => {
-            errors.push(format!("recording: {e}"));
+            errors.push((format!("recording: {e}"), true));
             outcome::Recording::Failed(e.to_string())
         }
     };
@@ -129,32 +134,66 @@ pub fn run_cycle(
     });
     if let Some(s) = &summary {
         if let Err(e) = write_json(&dir.join(SUMMARY), s) {
-            errors.push(e);
+            errors.push((e.to_string(), false));
         }
     }
     if report {
         if let Err(e) = report::write_for_file(&path, dir) {
-            errors.push(format!("report: {e}"));
+            errors.push((format!("report: {e}"), false));
         }
     }
-    let mut reasons = summary
-        .as_ref()
-        .map_or_else(Vec::new, |s| s.invalid_reasons.clone());
-    for e in &errors {
-        if !reasons.iter().any(|r| r.ends_with(e.as_str())) {
-            reasons.push(e.clone());
-        }
-    }
+    // A judged summary names the run's failure and the recording's among its reasons; what
+    // came after the judgement (writing the summary, the report) is added.
+    let reasons = match &summary {
+        Some(s) => s
+            .invalid_reasons
+            .iter()
+            .cloned()
+            .chain(
+                errors
+                    .iter()
+                    .filter(|(_, judged)| !judged)
+                    .map(|(e, _)| e.clone()),
+            )
+            .collect(),
+        None => errors.iter().map(|(e, _)| e.clone()).collect(),
+    };
     CycleEnd {
         end,
         summary,
         reasons,
-        error: (!errors.is_empty()).then(|| errors.join("; ")),
+        error: (!errors.is_empty()).then(|| {
+            errors
+                .iter()
+                .map(|(e, _)| e.as_str())
+                .collect::<Vec<_>>()
+                .join("; ")
+        }),
     }
 }
 
 /// Writes `value` as pretty JSON to `path`, atomically.
-pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), String> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| e.to_string())? + "\n";
-    ptbd_report::summary::write_atomic(path, &text).map_err(|e| e.to_string())
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), CycleFileError> {
+    let text = serde_json::to_string_pretty(value)? + "\n";
+    Ok(ptbd_report::summary::write_atomic(path, &text)?)
+}
+
+/// Why a cycle's own files could not be made: its directory, its `summary.json`.
+#[derive(Debug, thiserror::Error)]
+pub enum CycleFileError {
+    /// The run directory could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    CreateDir {
+        /// The directory.
+        path: std::path::PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The value could not be serialised.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// The file could not be written.
+    #[error(transparent)]
+    Write(#[from] ptbd_report::WriteError),
 }

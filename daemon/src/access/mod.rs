@@ -434,7 +434,7 @@ pub fn generate(spec: &LabSpec, out: &Path) -> Result<Vec<PathBuf>, String> {
     let mut written = Vec::new();
     for (name, text, mode) in files {
         let path = out.join(name);
-        write_new(&path, &text, mode)?;
+        write_new(&path, &text, mode).map_err(|e| e.to_string())?;
         written.push(path);
     }
     if spec.tls && !spec.placeholders {

@@ -41,7 +41,7 @@ pub fn generate(out: &Path, router: &str, users: &[String]) -> Result<Vec<PathBu
     let mut written = Vec::new();
     let mut write = |name: String, text: String, mode: u32| -> Result<(), String> {
         let path = out.join(name);
-        write_new(&path, &text, mode)?;
+        write_new(&path, &text, mode).map_err(|e| e.to_string())?;
         written.push(path);
         Ok(())
     };

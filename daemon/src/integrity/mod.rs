@@ -174,22 +174,47 @@ pub fn run_files(dir: &Path) -> Vec<String> {
     files
 }
 
+/// Why a run could not be sealed ([`seal`]): its signing key does not load, a file of the run
+/// cannot be hashed, or the manifest or its signature cannot be written.
+#[derive(Debug, thiserror::Error)]
+pub enum SealError {
+    /// The configured signing key does not load.
+    #[error("integrity.signing_key: {0}")]
+    SigningKey(#[source] signing::SigningError),
+    /// A file of the run could not be read to hash it.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The manifest could not be serialised.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// The manifest or its signature could not be written.
+    #[error(transparent)]
+    Write(#[from] ptbd_report::WriteError),
+}
+
 impl Manifest {
     /// The manifest of `run` in `dir`, every file of [`run_files`] hashed.
-    pub fn of(dir: &Path, run: &Run) -> Result<Self, String> {
+    pub fn of(dir: &Path, run: &Run) -> Result<Self, SealError> {
         let config = run.config.to_toml();
         let files = run_files(dir)
             .into_iter()
             .map(|path| {
-                let (sha256, size_bytes) = hash_file(&dir.join(&path))
-                    .map_err(|e| format!("cannot read {}: {e}", dir.join(&path).display()))?;
+                let file = dir.join(&path);
+                let (sha256, size_bytes) =
+                    hash_file(&file).map_err(|source| SealError::Read { path: file, source })?;
                 Ok(FileEntry {
                     path,
                     size_bytes,
                     sha256,
                 })
             })
-            .collect::<Result<_, String>>()?;
+            .collect::<Result<_, SealError>>()?;
         Ok(Self {
             software: Software::this(),
             host: host_name(),
@@ -205,23 +230,50 @@ impl Manifest {
 
 /// Writes `dir/manifest.json` for `run` (atomically) and, with `signing_key`, its signature
 /// `dir/manifest.sig`; the last thing a run writes. Returns the manifest's path.
-pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf, String> {
+pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf, SealError> {
     let key = signing_key
-        .map(|k| signing::load_signing_key(k).map_err(|e| format!("integrity.signing_key: {e}")))
+        .map(|k| signing::load_signing_key(k).map_err(SealError::SigningKey))
         .transpose()?;
     let manifest = Manifest::of(dir, run)?;
-    let text = serde_json::to_string_pretty(&manifest).map_err(|e| e.to_string())? + "\n";
+    let text = serde_json::to_string_pretty(&manifest)? + "\n";
     let path = dir.join(MANIFEST);
     let signature = dir.join(SIGNATURE);
     // An old signature never stands beside a new manifest.
     let _ = std::fs::remove_file(&signature);
-    ptbd_report::summary::write_atomic(&path, &text).map_err(|e| e.to_string())?;
+    ptbd_report::summary::write_atomic(&path, &text)?;
     if let Some(key) = key {
         ptbd_report::summary::write_atomic(
             &signature,
             &(signing::sign(&key, text.as_bytes()) + "\n"),
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
     }
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_signing_key_that_does_not_load_stops_the_seal_before_anything_is_written() {
+        let dir = std::env::temp_dir().join(format!("ptbd-seal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = RunConfig::new(200.0);
+        let run = Run {
+            config: &config,
+            bed: "bed1",
+            run_id: 1,
+            schedule: None,
+        };
+        let e = seal(&dir, &run, Some(&dir.join("missing.pem"))).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                SealError::SigningKey(signing::SigningError::Read { .. })
+            ),
+            "{e:?}"
+        );
+        assert!(!dir.join(MANIFEST).exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -354,7 +354,7 @@ impl RunJob {
         };
         let mut reasons = summary.invalid_reasons.clone();
         if let Err(e) = cycle::write_json(&self.dir.join(cycle::SUMMARY), &summary) {
-            reasons.push(e);
+            reasons.push(e.to_string());
         }
         RunOutcome {
             end: end.run_end(),
@@ -411,7 +411,8 @@ impl RunJob {
                 not_for_certification: why_not.clone(),
                 ..RunMeta::new(&self.controller, &info, &self.config, false)
             };
-            let recorder = cycle::recorder(dir, meta, self.controller.schedule().clone())?;
+            let recorder = cycle::recorder(dir, meta, self.controller.schedule().clone())
+                .map_err(|e| e.to_string())?;
             if let Ok(mut recording) = self.shared.recording.lock() {
                 *recording = recorder.sink();
             }
