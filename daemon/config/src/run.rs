@@ -6,7 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use ptb_protocol::ZenohConfig;
-use ptbd_core::controller::Controller;
+use ptbd_core::controller::{Controller, ControllerError};
 
 use crate::bed::BedConfig;
 use crate::catalog::{self, Purpose};
@@ -18,8 +18,9 @@ use ptbd_core::evaluation::Tolerance;
 use ptbd_core::rated_power::RatedPowerSettings;
 use ptbd_core::realtime::limits::Limits;
 use ptbd_core::realtime::RealtimeOptions;
+use ptbd_core::schedule::ScheduleError;
 use ptbd_core::sequence::{ChargeBalanceConfig, SequenceConfig};
-use ptbd_core::vehicle::GenericVehicle;
+use ptbd_core::vehicle::{GenericVehicle, RatedPowerError};
 
 /// A configured run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -121,6 +122,28 @@ impl Default for LoopConfig {
     }
 }
 
+/// Why a test's controller could not be built ([`RunConfig::build`]).
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    /// The schedule does not resolve (an unknown name, a file that does not read or parse).
+    #[error("schedule: {0}")]
+    Schedule(#[source] ScheduleError),
+    /// The rated power is outside the generic vehicle's range.
+    #[error("rated_power_kw: {0}")]
+    RatedPower(#[source] RatedPowerError),
+    /// The controller refused its parameters.
+    #[error(transparent)]
+    Controller(#[from] ControllerError),
+}
+
+/// The first rule a test's configuration breaks ([`RunConfig::validate`]), naming the field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{rule}")]
+pub struct Invalid {
+    /// The field and the rule it breaks.
+    pub rule: String,
+}
+
 /// A configuration problem: what is wrong, where.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]
@@ -177,11 +200,11 @@ impl RunConfig {
     }
 
     /// Resolves the schedule and builds the controller (schedule files are read here).
-    pub fn build(&self) -> Result<Built, String> {
+    pub fn build(&self) -> Result<Built, BuildError> {
         let resolved = catalog::resolve(&self.schedule, self.rated_power_kw, Purpose::Drive)
-            .map_err(|e| format!("schedule: {e}"))?;
+            .map_err(BuildError::Schedule)?;
         let vehicle = GenericVehicle::from_rated_power_kw(self.rated_power_kw)
-            .map_err(|e| format!("rated_power_kw: {e}"))?;
+            .map_err(BuildError::RatedPower)?;
         let controller = Controller::new(
             resolved.schedule,
             vehicle,
@@ -189,7 +212,8 @@ impl RunConfig {
             &self.driver,
             self.tolerance,
             self.dt_s(),
-        )?;
+        )
+        .map_err(BuildError::Controller)?;
         Ok(Built {
             controller,
             official: resolved.official,
@@ -237,7 +261,7 @@ impl RunConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let text =
             crate::input_file::read_regular(path, ptb_protocol::MAX_TEST_CONFIG_BYTES as u64)
-                .map_err(ConfigError)?;
+                .map_err(|e| ConfigError(e.to_string()))?;
         let mut config = Self::parse(&text, &path.display().to_string())?;
         config
             .zenoh
@@ -258,8 +282,11 @@ impl RunConfig {
     }
 
     /// Checks every field against its rule.
-    pub fn validate(&self) -> Result<(), String> {
-        self.errors().into_iter().next().map_or(Ok(()), Err)
+    pub fn validate(&self) -> Result<(), Invalid> {
+        self.errors()
+            .into_iter()
+            .next()
+            .map_or(Ok(()), |rule| Err(Invalid { rule }))
     }
 
     /// Every rule the configuration breaks (the first of each section), in file order.
@@ -273,28 +300,31 @@ impl RunConfig {
         let driver = match &self.driver {
             DriverConfig::LookAhead(p) => p.validate(),
             DriverConfig::Pid(p) => p.validate(),
-        };
+        }
+        .map_err(|e| e.to_string());
         let realtime = RealtimeOptions {
             rate_hz: if rate.is_ok() { r } else { 1000.0 },
             ..self.loop_options()
         }
-        .validate();
+        .validate()
+        .map_err(|e| e.to_string());
+        let text = |e: ptbd_core::Invalid| e.to_string();
         let first = [
             GenericVehicle::from_rated_power_kw(self.rated_power_kw)
                 .map(|_| ())
                 .map_err(|e| format!("rated_power_kw: {e}")),
             rate,
-            self.drivetrain.validate(),
-            self.tolerance.validate(),
+            self.drivetrain.validate().map_err(text),
+            self.tolerance.validate().map_err(text),
             driver,
         ];
         let rest = [
             realtime,
-            self.zenoh.validate(),
-            self.rated_power.validate(),
-            self.pretest.validate(),
-            self.charge_balance.validate(),
-            self.sequence.map_or(Ok(()), |s| s.validate()),
+            self.zenoh.validate().map_err(|e| e.to_string()),
+            self.rated_power.validate().map_err(text),
+            self.pretest.validate().map_err(|e| e.to_string()),
+            self.charge_balance.validate().map_err(text),
+            self.sequence.map_or(Ok(()), |s| s.validate()).map_err(text),
             if self.procedure == Procedure::RatedPower && self.sequence.is_some() {
                 Err("procedure = \"rated_power\" is no cycle: it takes no [sequence]".to_owned())
             } else {
@@ -302,7 +332,7 @@ impl RunConfig {
             },
         ];
         let mut errors: Vec<String> = first.into_iter().filter_map(Result::err).collect();
-        errors.extend(self.bed.errors());
+        errors.extend(self.bed.errors().iter().map(|e| e.to_string()));
         errors.extend(rest.into_iter().filter_map(Result::err));
         errors
     }
@@ -324,6 +354,15 @@ mod tests {
         assert_eq!(c.control_loop.rate_hz, 100.0);
         assert_eq!(c.bed.id, "bed1");
         assert_eq!(c.driver, DriverConfig::default());
+    }
+
+    #[test]
+    fn a_schedule_that_does_not_resolve_and_a_broken_rule_are_typed() {
+        let mut c = RunConfig::new(200.0);
+        c.schedule = "no-such-schedule".into();
+        assert!(matches!(c.build(), Err(BuildError::Schedule(_))));
+        c.control_loop.rate_hz = 50.0;
+        assert!(matches!(c.validate(), Err(Invalid { .. })));
     }
 
     #[test]
