@@ -1622,7 +1622,11 @@ fn rss_kb(process: &Proc) -> u64 {
 
 /// What a query to `key` with `payload` got within 3 s: `Ok(Some(reply))`, `Ok(None)` for no
 /// reply at all, `Err` for an error reply.
-fn query_raw(session: &zenoh::Session, key: &str, payload: &str) -> Result<Option<String>, String> {
+fn query_raw(
+    session: &zenoh::Session,
+    key: &str,
+    payload: &str,
+) -> Result<Option<String>, ptb_zenoh::query::AskError> {
     ptb_zenoh::query::ask(session, key, payload, Duration::from_secs(3))
 }
 
@@ -1678,20 +1682,25 @@ fn oversized_queries(service: &Proc, session: &zenoh::Session, bed: &str) -> u64
     let control_key = ptb_protocol::keys::daemon_control(bed);
     let before = rss_kb(service);
     for key in [&status_key, &control_key] {
-        assert_eq!(
-            query_raw(session, key, &" ".repeat(16 << 20)),
-            Ok(None),
+        assert!(
+            matches!(query_raw(session, key, &" ".repeat(16 << 20)), Ok(None)),
             "16 MiB to {key}: dropped"
         );
     }
     let over = ptb_protocol::MAX_CONTROL_REQUEST_BYTES + 1;
-    assert_eq!(
-        query_raw(session, &control_key, &" ".repeat(over)),
-        Err(format!(
-            "{control_key} refused the query: control request: a query payload of {over} bytes is refused: at most {} bytes",
-            ptb_protocol::MAX_CONTROL_REQUEST_BYTES
-        ))
-    );
+    match query_raw(session, &control_key, &" ".repeat(over)) {
+        Err(ptb_zenoh::query::AskError::Refused { key, reason }) => {
+            assert_eq!(key, control_key);
+            assert_eq!(
+                reason,
+                format!(
+                    "control request: a query payload of {over} bytes is refused: at most {} bytes",
+                    ptb_protocol::MAX_CONTROL_REQUEST_BYTES
+                )
+            );
+        }
+        other => panic!("{other:?}"),
+    }
     let grown_kb = rss_kb(service).saturating_sub(before);
     let status: Value = serde_json::from_str(
         &ptb_zenoh::query::ask(session, &status_key, "", Duration::from_secs(3))

@@ -68,7 +68,7 @@ pub fn precondition_over_zenoh(
             let query =
                 serde_json::to_string(command).map_err(|e| LinkError::Transport(e.to_string()))?;
             let text = ptb_zenoh::query::ask(session, &key, &query, reply_timeout)
-                .map_err(LinkError::Transport)?
+                .map_err(|e| LinkError::Transport(e.to_string()))?
                 .ok_or_else(|| {
                     LinkError::Transport(format!(
                     "bed `{bed_id}` did not answer the precondition query on `{key}` within {} s",

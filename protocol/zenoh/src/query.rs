@@ -70,21 +70,38 @@ pub fn reply_err(query: &Query, text: &str) -> zenoh::Result<()> {
     query.reply_err(text).wait()
 }
 
+/// Why [`ask`] has no reply to give.
+#[derive(Debug, thiserror::Error)]
+pub enum AskError {
+    /// The query could not be sent (the session is closed, the key is not valid).
+    #[error("{0}")]
+    Send(#[source] zenoh::Error),
+    /// The queryable answered with an error reply ([`reply_err`]: a refused payload, a busy
+    /// service).
+    #[error("{key} refused the query: {reason}")]
+    Refused {
+        /// The key asked.
+        key: String,
+        /// The queryable's reason.
+        reason: String,
+    },
+}
+
 /// Sends `payload` to the queryable `key` and returns the first reply's text; `None` when no
-/// queryable answered within `timeout`; an error reply ([`reply_err`]) is an error naming the
-/// key.
+/// queryable answered within `timeout`; an error reply ([`reply_err`]) is
+/// [`AskError::Refused`], naming the key.
 pub fn ask(
     session: &Session,
     key: &str,
     payload: &str,
     timeout: Duration,
-) -> Result<Option<String>, String> {
+) -> Result<Option<String>, AskError> {
     let replies = session
         .get(key.to_owned())
         .payload(payload)
         .timeout(timeout)
         .wait()
-        .map_err(|e| e.to_string())?;
+        .map_err(AskError::Send)?;
     if let Ok(reply) = replies.recv() {
         return match reply.result() {
             Ok(sample) => Ok(Some(
@@ -96,9 +113,51 @@ pub fn ask(
                 if text == ZENOH_TIMEOUT {
                     return Ok(None);
                 }
-                Err(format!("{key} refused the query: {text}"))
+                Err(AskError::Refused {
+                    key: key.to_owned(),
+                    reason: text,
+                })
             }
         };
     }
     Ok(None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loopback::{self, Role};
+    use crate::ZenohConfig;
+
+    /// An error reply is `Refused` with the key and the queryable's reason; no queryable at all
+    /// is `None`.
+    #[test]
+    fn an_error_reply_is_refused_with_its_reason() {
+        let (server, endpoint) = loopback::open(Role::Peer).unwrap();
+        let client = crate::open(&ZenohConfig::connecting(vec![endpoint])).unwrap();
+        let _queryable = queryable(&server, "ptb/v1/t/ask", |q| {
+            reply_err(&q, "busy").unwrap();
+        })
+        .unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        let refused = loop {
+            match ask(&client, "ptb/v1/t/ask", "{}", Duration::from_secs(1)) {
+                Ok(None) if std::time::Instant::now() < deadline => continue,
+                other => break other,
+            }
+        };
+        match refused {
+            Err(e @ AskError::Refused { .. }) => {
+                assert!(
+                    matches!(&e, AskError::Refused { key, reason } if key == "ptb/v1/t/ask" && reason == "busy")
+                );
+                assert_eq!(e.to_string(), "ptb/v1/t/ask refused the query: busy");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            ask(&client, "ptb/v1/t/nobody", "{}", Duration::from_millis(200)),
+            Ok(None)
+        ));
+    }
 }
