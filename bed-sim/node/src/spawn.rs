@@ -5,13 +5,40 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use bed_sim::realtime::BedOptions;
-use bed_sim::{Bed, BedConfig};
+use bed_sim::realtime::{BedOptions, InvalidOption};
+use bed_sim::{Bed, BedConfig, ConfigError};
 use ptb_zenoh::ZenohConfig;
 
 use crate::faults::Faults;
 use crate::lockstep::{serve_lockstep, NodeStats};
 use crate::realtime::{serve_realtime, RealtimeStats};
+
+/// Why an embedded bed did not start or did not end well.
+#[derive(Debug, thiserror::Error)]
+pub enum EmbeddedBedError {
+    /// The bed's configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A real-time option is invalid.
+    #[error(transparent)]
+    Option(#[from] InvalidOption),
+    /// A fault the embedded bed cannot inject (a crash needs a process of its own) or an
+    /// invalid `[faults]` table.
+    #[error("{0}")]
+    Faults(String),
+    /// The bed's Zenoh session did not open.
+    #[error(transparent)]
+    Session(#[from] ptb_zenoh::SessionError),
+    /// The bed's thread did not start.
+    #[error("cannot start the bed thread: {0}")]
+    Thread(#[source] std::io::Error),
+    /// The server ended with an error (its Zenoh declarations, its loop).
+    #[error("{0}")]
+    Server(String),
+    /// The bed's thread panicked.
+    #[error("the bed thread panicked")]
+    Panicked,
+}
 
 /// A bed-sim server running on a thread of its own; it stops when [`EmbeddedBed::finish`] is
 /// called or the value is dropped.
@@ -29,11 +56,11 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         serve: impl FnOnce(&zenoh::Session, &str, &BedConfig, &AtomicBool) -> Result<S, String>
             + Send
             + 'static,
-    ) -> Result<Self, String> {
-        Bed::new(config).map_err(|e| e.to_string())?;
+    ) -> Result<Self, EmbeddedBedError> {
+        Bed::new(config)?;
         // A crash fault needs a process of its own: refused here, before the thread starts.
-        crate::faults::check(&config.faults, false)?;
-        let session = ptb_zenoh::open(zenoh).map_err(|e| e.to_string())?;
+        crate::faults::check(&config.faults, false).map_err(EmbeddedBedError::Faults)?;
+        let session = ptb_zenoh::open(zenoh)?;
         let config = config.clone();
         let listening = ptb_zenoh::listening_locators(&session);
         let stop = Arc::new(AtomicBool::new(false));
@@ -42,7 +69,7 @@ impl<S: Send + 'static> EmbeddedBed<S> {
             std::thread::Builder::new()
                 .name(format!("bed-sim {bed_id}"))
                 .spawn(move || serve(&session, &bed_id, &config, &stop))
-                .map_err(|e| format!("cannot start the bed thread: {e}"))?
+                .map_err(EmbeddedBedError::Thread)?
         };
         Ok(Self {
             stop,
@@ -63,19 +90,14 @@ impl<S: Send + 'static> EmbeddedBed<S> {
     }
 
     /// Stops the server and returns what it did.
-    pub fn finish(mut self) -> Result<S, String> {
-        self.join()
-            .unwrap_or_else(|| Err("the bed was already stopped".into()))
-    }
-
-    fn join(&mut self) -> Option<Result<S, String>> {
+    pub fn finish(mut self) -> Result<S, EmbeddedBedError> {
         self.stop.store(true, Ordering::Relaxed);
-        let thread = self.thread.take()?;
-        Some(
-            thread
-                .join()
-                .unwrap_or_else(|_| Err("the bed thread panicked".into())),
-        )
+        // Only `finish` (which takes the bed) and `drop` take the thread.
+        let thread = self.thread.take().expect("the bed's thread until finish");
+        thread
+            .join()
+            .map_err(|_| EmbeddedBedError::Panicked)?
+            .map_err(EmbeddedBedError::Server)
     }
 }
 
@@ -93,7 +115,7 @@ pub fn lockstep(
     config: &BedConfig,
     zenoh: &ZenohConfig,
     bed_id: &str,
-) -> Result<EmbeddedBed<NodeStats>, String> {
+) -> Result<EmbeddedBed<NodeStats>, EmbeddedBedError> {
     EmbeddedBed::spawn(config, zenoh, bed_id, |session, bed_id, config, stop| {
         let faults = Faults {
             config: config.faults.clone(),
@@ -110,8 +132,8 @@ pub fn realtime(
     zenoh: &ZenohConfig,
     bed_id: &str,
     options: &BedOptions,
-) -> Result<EmbeddedBed<RealtimeStats>, String> {
-    options.validate().map_err(|e| e.to_string())?;
+) -> Result<EmbeddedBed<RealtimeStats>, EmbeddedBedError> {
+    options.validate()?;
     let options = options.clone();
     EmbeddedBed::spawn(
         config,
@@ -127,4 +149,35 @@ pub fn realtime(
             serve_realtime(session, bed_id, bed, &options, &faults, stop)
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What the embedded bed refuses before its thread starts, by variant.
+    #[test]
+    fn an_invalid_bed_or_option_is_refused_before_the_thread_starts() {
+        let zenoh = ZenohConfig::listening(vec![ptb_zenoh::loopback::ANY_LOOPBACK_PORT.into()]);
+        let shipped = BedConfig::from_toml_str(include_str!(
+            "../../../configs/bed-sim/parallel-hybrid.toml"
+        ))
+        .unwrap();
+        let options = BedOptions {
+            rate_hz: 0.0,
+            ..BedOptions::default()
+        };
+        assert!(matches!(
+            realtime(&shipped, &zenoh, "b", &options),
+            Err(EmbeddedBedError::Option(_))
+        ));
+        let config = BedConfig {
+            physics_rate_hz: 0.0,
+            ..shipped
+        };
+        assert!(matches!(
+            lockstep(&config, &zenoh, "b"),
+            Err(EmbeddedBedError::Config(_))
+        ));
+    }
 }
