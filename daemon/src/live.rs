@@ -87,7 +87,36 @@ pub struct Live {
     _subscribers: Vec<Subscriber<()>>,
 }
 
-fn channel(context: &Arc<Context>, t: &TopicSchema) -> Result<Arc<RawChannel>, String> {
+/// Why the live view did not start ([`Live::start`]).
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// A Foxglove channel could not be made.
+    #[error("foxglove channel {topic}: {source}")]
+    Channel {
+        /// The channel's topic.
+        topic: String,
+        /// Foxglove's reason.
+        #[source]
+        source: foxglove::FoxgloveError,
+    },
+    /// A topic's subscription was refused.
+    #[error("zenoh: {0}")]
+    Subscribe(#[source] zenoh::Error),
+    /// The live view's thread did not start.
+    #[error("cannot start the live view's thread: {0}")]
+    Thread(#[source] std::io::Error),
+    /// The WebSocket server did not start on `foxglove.listen`.
+    #[error("foxglove.listen = \"{listen}\": cannot serve: {source}")]
+    Serve {
+        /// The address asked for.
+        listen: SocketAddr,
+        /// Foxglove's reason.
+        #[source]
+        source: foxglove::FoxgloveError,
+    },
+}
+
+fn channel(context: &Arc<Context>, t: &TopicSchema) -> Result<Arc<RawChannel>, LiveError> {
     ChannelBuilder::new(&t.topic)
         .context(context)
         .schema(Schema::new(
@@ -97,7 +126,10 @@ fn channel(context: &Arc<Context>, t: &TopicSchema) -> Result<Arc<RawChannel>, S
         ))
         .message_encoding(t.message_encoding)
         .build_raw()
-        .map_err(|e| format!("foxglove channel {}: {e}", t.topic))
+        .map_err(|source| LiveError::Channel {
+            topic: t.topic.clone(),
+            source,
+        })
 }
 
 /// Logs every valid `M` of `bed` on its channel, as the recording encodes it.
@@ -105,14 +137,14 @@ fn relay<M: Message>(
     context: &Arc<Context>,
     session: &Session,
     bed: &str,
-) -> Result<Subscriber<()>, String> {
+) -> Result<Subscriber<()>, LiveError> {
     let channel = channel(context, &TopicSchema::protocol::<M>(bed))?;
     ptb_zenoh::subscribe::<M>(session, bed, move |m| {
         if let Ok(m) = m {
             channel.log(&ptb_protocol::encode(&m));
         }
     })
-    .map_err(|e| format!("zenoh: {e}"))
+    .map_err(LiveError::Subscribe)
 }
 
 /// The live thread: every fed record encoded as the recording does, then logged.
@@ -131,7 +163,7 @@ fn log_fed(rx: Receiver<Event>, channels: BTreeMap<Topic, Arc<RawChannel>>) {
 
 impl Live {
     /// Starts the server on `listen` with the topics of bed `bed`, fed by `session`.
-    pub fn start(listen: SocketAddr, session: &Session, bed: &str) -> Result<Self, String> {
+    pub fn start(listen: SocketAddr, session: &Session, bed: &str) -> Result<Self, LiveError> {
         let context = Context::new();
         let mut channels = BTreeMap::new();
         for topic in FED {
@@ -150,14 +182,14 @@ impl Live {
         std::thread::Builder::new()
             .name("ptbd-live".into())
             .spawn(move || log_fed(rx, channels))
-            .map_err(|e| format!("cannot start the live view's thread: {e}"))?;
+            .map_err(LiveError::Thread)?;
         let server = WebSocketServer::new()
             .name(format!("ptbd {bed}"))
             .bind(listen.ip().to_string(), listen.port())
             .context(&context)
             .message_backlog_size(BACKLOG)
             .start_blocking()
-            .map_err(|e| format!("foxglove.listen = \"{listen}\": cannot serve: {e}"))?;
+            .map_err(|source| LiveError::Serve { listen, source })?;
         tracing::info!(
             "live view: Foxglove WebSocket on ws://{}:{}",
             listen.ip(),
@@ -194,6 +226,7 @@ impl Drop for Live {
 
 #[cfg(test)]
 mod tests {
+    use super::{Live, LiveError};
     use ptb_protocol::{DaemonView, Message};
 
     /// The default Foxglove layout (`configs/foxglove/ptbd-view.json`) reads the daemon's view
@@ -223,5 +256,19 @@ mod tests {
         }
         assert_eq!(paths, 7);
         assert_eq!(DaemonView::KEY_SUFFIX, "daemon/view");
+    }
+
+    /// An address another listener holds is `Serve`, naming it.
+    #[test]
+    fn a_taken_address_is_refused_naming_it() {
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let at = taken.local_addr().unwrap();
+        let (session, _) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
+        let result = Live::start(at, &session, "b");
+        assert!(
+            matches!(&result, Err(LiveError::Serve { listen, .. }) if *listen == at),
+            "{:?}",
+            result.err()
+        );
     }
 }

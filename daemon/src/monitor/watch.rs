@@ -44,12 +44,32 @@ fn bed_of(key: &str) -> String {
     key.split('/').nth(2).unwrap_or_default().to_owned()
 }
 
+/// Why watching could not start ([`start`]).
+#[derive(Debug, thiserror::Error)]
+pub enum WatchError {
+    /// A subscription to every bed's messages of one key was refused.
+    #[error("cannot subscribe to {key}: {source}")]
+    Subscribe {
+        /// The key's suffix (`daemon/view`).
+        key: &'static str,
+        /// Zenoh's reason.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// The daemons' liveliness tokens could not be watched.
+    #[error("cannot watch the daemons' tokens: {0}")]
+    Tokens(#[source] zenoh::Error),
+    /// The status poller's thread did not start.
+    #[error("cannot start the status poller: {0}")]
+    Thread(#[source] std::io::Error),
+}
+
 /// Every bed's `M`, as an update.
 fn stream<M: Message + 'static>(
     session: &Session,
     tx: &Sender,
     wrap: fn(M) -> Update,
-) -> Result<zenoh::pubsub::Subscriber<()>, String> {
+) -> Result<zenoh::pubsub::Subscriber<()>, WatchError> {
     let tx = tx.clone();
     session
         .declare_subscriber(keys::key::<M>("*"))
@@ -59,7 +79,10 @@ fn stream<M: Message + 'static>(
             }
         })
         .wait()
-        .map_err(|e| format!("cannot subscribe to {}: {e}", M::KEY_SUFFIX))
+        .map_err(|source| WatchError::Subscribe {
+            key: M::KEY_SUFFIX,
+            source,
+        })
 }
 
 /// Starts watching every daemon `session` reaches; each service's status is asked every
@@ -67,7 +90,7 @@ fn stream<M: Message + 'static>(
 pub fn start(
     session: &Session,
     status_interval: Duration,
-) -> Result<(Watch, Receiver<(String, Update)>), String> {
+) -> Result<(Watch, Receiver<(String, Update)>), WatchError> {
     let (tx, rx) = mpsc::sync_channel(QUEUE);
     let streams = vec![
         stream::<DaemonView>(session, &tx, Update::View)?,
@@ -87,7 +110,7 @@ pub fn start(
                 let _ = tx.try_send((bed, Update::Alive(alive)));
             })
             .wait()
-            .map_err(|e| format!("cannot watch the daemons' tokens: {e}"))?
+            .map_err(WatchError::Tokens)?
     };
     let quit = Arc::new(AtomicBool::new(false));
     let poller = {
@@ -95,7 +118,7 @@ pub fn start(
         std::thread::Builder::new()
             .name("monitor-status".into())
             .spawn(move || poll_status(&session, &beds, &tx, &quit, status_interval))
-            .map_err(|e| format!("cannot start the status poller: {e}"))?
+            .map_err(WatchError::Thread)?
     };
     Ok((
         Watch {
@@ -128,5 +151,26 @@ fn poll_status(
             }
         }
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A closed session refuses the first subscription: `Subscribe`, naming its key.
+    #[test]
+    fn a_closed_session_is_a_refused_subscription() {
+        let (session, _) = ptb_zenoh::loopback::open(ptb_zenoh::loopback::Role::Peer).unwrap();
+        session.close().wait().unwrap();
+        match start(&session, Duration::from_secs(1)) {
+            Err(e @ WatchError::Subscribe { .. }) => {
+                assert!(
+                    matches!(e, WatchError::Subscribe { key, .. } if key == DaemonView::KEY_SUFFIX)
+                );
+            }
+            Err(other) => panic!("{other}"),
+            Ok(_) => panic!("watching on a closed session"),
+        }
     }
 }

@@ -121,6 +121,26 @@ async fn report(State(shared): State<Shared>, Path(bed): Path<String>) -> Respon
     }
 }
 
+/// Why the page is not served ([`serve`]).
+#[derive(Debug, thiserror::Error)]
+pub enum WebError {
+    /// The page's model thread did not start.
+    #[error("cannot start the page's model: {0}")]
+    Thread(#[source] std::io::Error),
+    /// `--listen` could not be bound (or read back).
+    #[error("--listen {listen}: {source}")]
+    Listen {
+        /// The address asked for.
+        listen: SocketAddr,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The server stopped with an error.
+    #[error("web server: {0}")]
+    Serve(#[source] std::io::Error),
+}
+
 /// Serves the page on `listen` from what `rx` brings, for as long as the runtime runs it;
 /// `ready` gets the address it listens on. Call on a tokio runtime; the model runs on a thread
 /// of its own.
@@ -128,7 +148,7 @@ pub async fn serve(
     listen: SocketAddr,
     rx: Receiver<(String, Update)>,
     ready: impl FnOnce(SocketAddr),
-) -> Result<(), String> {
+) -> Result<(), WebError> {
     let (tx, snapshots) = tokio::sync::watch::channel::<Arc<str>>(Arc::from("{\"beds\":[]}"));
     let reports: Arc<Mutex<BTreeMap<String, PathBuf>>> = Arc::default();
     {
@@ -136,7 +156,7 @@ pub async fn serve(
         std::thread::Builder::new()
             .name("ptbd-web-model".into())
             .spawn(move || model(rx, tx, reports))
-            .map_err(|e| format!("cannot start the page's model: {e}"))?;
+            .map_err(WebError::Thread)?;
     }
     let app = Router::new()
         .route("/", get(page))
@@ -144,14 +164,31 @@ pub async fn serve(
         .route("/events", get(events))
         .route("/report/{bed}", get(report))
         .with_state(Shared { snapshots, reports });
-    let listener = tokio::net::TcpListener::bind(listen)
-        .await
-        .map_err(|e| format!("--listen {listen}: {e}"))?;
-    let local = listener
-        .local_addr()
-        .map_err(|e| format!("--listen {listen}: {e}"))?;
+    let bound = |source| WebError::Listen { listen, source };
+    let listener = tokio::net::TcpListener::bind(listen).await.map_err(bound)?;
+    let local = listener.local_addr().map_err(bound)?;
     ready(local);
-    axum::serve(listener, app)
-        .await
-        .map_err(|e| format!("web server: {e}"))
+    axum::serve(listener, app).await.map_err(WebError::Serve)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An address another listener holds is `Listen`, naming it.
+    #[test]
+    fn a_taken_address_is_a_listen_error() {
+        let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let at = taken.local_addr().unwrap();
+        let (_tx, rx) = std::sync::mpsc::sync_channel(1);
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_io()
+            .build()
+            .unwrap();
+        let result = runtime.block_on(serve(at, rx, |_| panic!("not ready: the port is taken")));
+        assert!(
+            matches!(&result, Err(WebError::Listen { listen, .. }) if *listen == at),
+            "{result:?}"
+        );
+    }
 }
