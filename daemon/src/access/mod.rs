@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
-use crate::integrity::signing::write_new;
+use crate::integrity::signing::{write_new, SigningError};
 
 /// The router's password dictionary in the output directory.
 pub const PASSWORDS_FILE: &str = "passwords.txt";
@@ -401,23 +401,55 @@ impl LabSpec {
     }
 }
 
+/// Why the lab's files were not written ([`generate`]).
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    /// A name of `--beds` is not a bed id.
+    #[error("--beds: {0}")]
+    BedId(#[source] ptb_protocol::keys::BedIdError),
+    /// `--beds` names no bed.
+    #[error("--beds: name at least one bed")]
+    NoBed,
+    /// The output directory could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    CreateDir {
+        /// The directory.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The operating system gave no random numbers for a password.
+    #[error("no random numbers from the OS: {0}")]
+    Random(#[source] getrandom::Error),
+    /// A file could not be written (or already exists: credentials are never replaced).
+    #[error(transparent)]
+    Write(#[from] SigningError),
+    /// A certificate could not be made.
+    #[error("cannot make a certificate: {0}")]
+    Certificate(#[from] rcgen::Error),
+}
+
 /// A password of [`PASSWORD_BYTES`] random bytes from the OS, hex.
-pub fn random_password() -> Result<String, String> {
+fn random_password() -> Result<String, GenerateError> {
     let mut bytes = [0u8; PASSWORD_BYTES];
-    getrandom::getrandom(&mut bytes).map_err(|e| format!("no random numbers from the OS: {e}"))?;
+    getrandom::getrandom(&mut bytes).map_err(GenerateError::Random)?;
     Ok(hex::encode(bytes))
 }
 
 /// Writes the lab's files into `out` (which must not hold any of them: credentials are never
 /// replaced); returns the paths written.
-pub fn generate(spec: &LabSpec, out: &Path) -> Result<Vec<PathBuf>, String> {
+pub fn generate(spec: &LabSpec, out: &Path) -> Result<Vec<PathBuf>, GenerateError> {
     for bed in &spec.beds {
-        ptb_protocol::keys::validate_bed_id(bed).map_err(|e| format!("--beds: {e}"))?;
+        ptb_protocol::keys::validate_bed_id(bed).map_err(GenerateError::BedId)?;
     }
     if spec.beds.is_empty() {
-        return Err("--beds: name at least one bed".into());
+        return Err(GenerateError::NoBed);
     }
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    std::fs::create_dir_all(out).map_err(|source| GenerateError::CreateDir {
+        path: out.to_path_buf(),
+        source,
+    })?;
     let mut failure = None;
     let files = spec.files(|_| {
         if spec.placeholders {
@@ -434,7 +466,7 @@ pub fn generate(spec: &LabSpec, out: &Path) -> Result<Vec<PathBuf>, String> {
     let mut written = Vec::new();
     for (name, text, mode) in files {
         let path = out.join(name);
-        write_new(&path, &text, mode).map_err(|e| e.to_string())?;
+        write_new(&path, &text, mode)?;
         written.push(path);
     }
     if spec.tls && !spec.placeholders {
@@ -521,5 +553,27 @@ mod tests {
             lab.client("monitor", "p")["connect"]["endpoints"][0],
             "tls/ptb-router.lab:7447"
         );
+    }
+
+    /// What `generate` refuses, by variant: no bed, a bad bed id, a file already there.
+    #[test]
+    fn generate_refuses_no_bed_a_bad_id_and_an_existing_file() {
+        let out = std::env::temp_dir().join(format!("ptbd-access-refusals-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        assert!(matches!(
+            generate(&spec(&[]), &out),
+            Err(GenerateError::NoBed)
+        ));
+        assert!(matches!(
+            generate(&spec(&["a/b"]), &out),
+            Err(GenerateError::BedId(_))
+        ));
+        assert!(generate(&spec(&["bed1"]), &out).is_ok());
+        let again = generate(&spec(&["bed1"]), &out);
+        assert!(
+            matches!(again, Err(GenerateError::Write(SigningError::Write { .. }))),
+            "{again:?}"
+        );
+        std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, IsCa, Issuer, KeyPair};
 
+use super::GenerateError;
 use crate::integrity::signing::write_new;
 
 /// The CA's certificate (every client's and the router's `root_ca_certificate`).
@@ -25,23 +26,19 @@ pub fn key_file(name: &str) -> String {
     format!("{name}-key.pem")
 }
 
-fn err(e: rcgen::Error) -> String {
-    format!("cannot make a certificate: {e}")
-}
-
 /// Writes the CA, the router's certificate (for the host of `router`, `host:port`) and one per
 /// user of `users` into `out`; returns the paths written.
-pub fn generate(out: &Path, router: &str, users: &[String]) -> Result<Vec<PathBuf>, String> {
-    let ca_key = KeyPair::generate().map_err(err)?;
-    let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(err)?;
+pub fn generate(out: &Path, router: &str, users: &[String]) -> Result<Vec<PathBuf>, GenerateError> {
+    let ca_key = KeyPair::generate()?;
+    let mut ca = CertificateParams::new(Vec::<String>::new())?;
     ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
     ca.distinguished_name
         .push(DnType::CommonName, "ptbd lab CA");
-    let ca_cert = ca.self_signed(&ca_key).map_err(err)?;
+    let ca_cert = ca.self_signed(&ca_key)?;
     let mut written = Vec::new();
-    let mut write = |name: String, text: String, mode: u32| -> Result<(), String> {
+    let mut write = |name: String, text: String, mode: u32| -> Result<(), GenerateError> {
         let path = out.join(name);
-        write_new(&path, &text, mode).map_err(|e| e.to_string())?;
+        write_new(&path, &text, mode)?;
         written.push(path);
         Ok(())
     };
@@ -53,10 +50,10 @@ pub fn generate(out: &Path, router: &str, users: &[String]) -> Result<Vec<PathBu
     let subjects = std::iter::once((ROUTER, vec![host.to_owned()]))
         .chain(users.iter().map(|u| (u.as_str(), Vec::new())));
     for (name, alt_names) in subjects {
-        let key = KeyPair::generate().map_err(err)?;
-        let mut params = CertificateParams::new(alt_names).map_err(err)?;
+        let key = KeyPair::generate()?;
+        let mut params = CertificateParams::new(alt_names)?;
         params.distinguished_name.push(DnType::CommonName, name);
-        let cert = params.signed_by(&key, &issuer).map_err(err)?;
+        let cert = params.signed_by(&key, &issuer)?;
         write(cert_file(name), cert.pem(), 0o644)?;
         write(key_file(name), key.serialize_pem(), 0o600)?;
     }
