@@ -63,6 +63,15 @@ pub enum ExportError {
         #[source]
         source: falcon_mdf::Mf4Error,
     },
+    /// A CSV file of `ptbd export --format csv` could not be written ([`crate::report::export_csv`]).
+    #[error("{source}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// The CSV writer's error.
+        #[source]
+        source: csv::Error,
+    },
 }
 
 /// Name of the file [`export`] writes.
@@ -301,6 +310,21 @@ mod tests {
             Err(ExportError::CreateDir { .. })
         ));
         std::fs::remove_file(&file).unwrap();
+    }
+
+    #[test]
+    fn a_csv_file_that_cannot_be_written_is_named() {
+        let rec = crate::html::tests::crafted();
+        let dir = std::env::temp_dir().join(format!("ptbd-csv-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // A directory where the step table's file would go.
+        std::fs::create_dir_all(dir.join("step.csv")).unwrap();
+        let e = crate::report::export_csv(&rec, &dir);
+        assert!(
+            matches!(&e, Err(ExportError::Csv { path, .. }) if *path == dir.join("step.csv")),
+            "{e:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

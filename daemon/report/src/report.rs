@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::mdf4::ExportError;
 use crate::summary::{summarize_state, Summary, SummaryInputs};
 use crate::ReportError;
 use ptbd_core::comparison::{
@@ -244,66 +245,74 @@ pub fn write(
 
 /// Writes one CSV per topic into `dir`: `step.csv` (every field of `ptbd::Step`, units in the
 /// column names) and, when present, `telemetry.csv`. Returns the files written.
-pub fn export_csv(
-    rec: &Recording,
-    dir: &std::path::Path,
-) -> Result<Vec<std::path::PathBuf>, String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
-    let err = |e: csv::Error| e.to_string();
+pub fn export_csv(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>, ExportError> {
+    std::fs::create_dir_all(dir).map_err(|source| ExportError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let steps = dir.join("step.csv");
-    let mut w = csv::Writer::from_path(&steps).map_err(err)?;
-    for row in &rec.steps {
-        w.serialize(row).map_err(err)?;
-    }
-    w.flush().map_err(|e| e.to_string())?;
+    write_csv(&steps, |w| {
+        rec.steps.iter().try_for_each(|row| w.serialize(row))
+    })?;
     let mut files = vec![steps];
     if !rec.timing.is_empty() {
         let path = dir.join("timing.csv");
-        let mut w = csv::Writer::from_path(&path).map_err(err)?;
-        for t in &rec.timing {
-            w.serialize(t).map_err(err)?;
-        }
-        w.flush().map_err(|e| e.to_string())?;
+        write_csv(&path, |w| {
+            rec.timing.iter().try_for_each(|t| w.serialize(t))
+        })?;
         files.push(path);
     }
     if !rec.telemetry.is_empty() {
         let path = dir.join("telemetry.csv");
-        let mut w = csv::Writer::from_path(&path).map_err(err)?;
-        w.write_record([
-            "bed_time_s",
-            "present",
-            "storage_soc",
-            "storage_voltage_v",
-            "storage_current_a",
-            "storage_energy_j",
-            "engine_speed_rad_s",
-            "engine_torque_nm",
-            "emachine_speed_rad_s",
-            "emachine_torque_nm",
-            "gear",
-            "shifting",
-        ])
-        .map_err(err)?;
-        for t in &rec.telemetry {
-            let f = |v: f64| format!("{v:?}");
+        write_csv(&path, |w| {
             w.write_record([
-                f(t.bed_time_s),
-                t.present.to_string(),
-                f(t.storage_soc),
-                f(t.storage_voltage_v),
-                f(t.storage_current_a),
-                f(t.storage_energy_j),
-                f(t.engine_speed_rad_s),
-                f(t.engine_torque_nm),
-                f(t.emachine_speed_rad_s),
-                f(t.emachine_torque_nm),
-                t.gear.to_string(),
-                u8::from(t.shifting).to_string(),
-            ])
-            .map_err(err)?;
-        }
-        w.flush().map_err(|e| e.to_string())?;
+                "bed_time_s",
+                "present",
+                "storage_soc",
+                "storage_voltage_v",
+                "storage_current_a",
+                "storage_energy_j",
+                "engine_speed_rad_s",
+                "engine_torque_nm",
+                "emachine_speed_rad_s",
+                "emachine_torque_nm",
+                "gear",
+                "shifting",
+            ])?;
+            for t in &rec.telemetry {
+                let f = |v: f64| format!("{v:?}");
+                w.write_record([
+                    f(t.bed_time_s),
+                    t.present.to_string(),
+                    f(t.storage_soc),
+                    f(t.storage_voltage_v),
+                    f(t.storage_current_a),
+                    f(t.storage_energy_j),
+                    f(t.engine_speed_rad_s),
+                    f(t.engine_torque_nm),
+                    f(t.emachine_speed_rad_s),
+                    f(t.emachine_torque_nm),
+                    t.gear.to_string(),
+                    u8::from(t.shifting).to_string(),
+                ])?;
+            }
+            Ok(())
+        })?;
         files.push(path);
     }
     Ok(files)
+}
+
+/// Writes `path` as CSV with what `rows` writes, flushed; a failure names the file.
+fn write_csv(
+    path: &Path,
+    rows: impl FnOnce(&mut csv::Writer<std::fs::File>) -> csv::Result<()>,
+) -> Result<(), ExportError> {
+    let csv = |source| ExportError::Csv {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut w = csv::Writer::from_path(path).map_err(csv)?;
+    rows(&mut w).map_err(csv)?;
+    w.flush().map_err(|e| csv(e.into()))
 }
