@@ -153,6 +153,7 @@ mod tests {
                 );
                 assert_eq!(e.to_string(), "ptb/v1/t/ask refused the query: busy");
             }
+            Ok(None) => panic!("no reply from the queryable on ptb/v1/t/ask within 10 s"),
             other => panic!("{other:?}"),
         }
         assert!(matches!(
