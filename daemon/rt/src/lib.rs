@@ -26,5 +26,5 @@ mod words;
 pub use clock::monotonic_ns;
 pub use hand_off::{HandOff, Turn};
 pub use seqlock::{Newest, Read, Words};
-pub use thread::{setup_current_thread, RtSetup};
+pub use thread::{setup_current_thread, RtError, RtSetup};
 pub use timer::{PeriodTimer, Tick};
