@@ -12,8 +12,8 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use bed_sim::fault::{Emission, Fault, FaultKind, FaultsConfig, Injector, Payload};
-use bed_sim::Bed;
+use bed_sim::fault::{Emission, Fault, FaultKind, FaultsConfig, Injector, Payload, TooManyFaults};
+use bed_sim::{Bed, ConfigError};
 use ptb_protocol::{keys, DynoMeasurement};
 use ptbd_rt::monotonic_ns;
 use zenoh::query::Queryable;
@@ -39,6 +39,41 @@ pub struct Faults {
     pub at_run_time: bool,
 }
 
+/// A crash fault where no process can crash: only the `bed-sim` binary has a [`Crash`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "is `crash`, which only the bed-sim process can do (an embedded bed cannot crash its host)"
+)]
+pub struct CrashRefused;
+
+/// Why the faults of a `[faults]` table cannot be injected.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FaultsError {
+    /// An invalid fault, naming its field and the rule it breaks.
+    #[error(transparent)]
+    Invalid(#[from] ConfigError),
+    /// A crash fault, which this bed cannot do ([`CrashRefused`]).
+    #[error("faults.inject[{index}].fault {CrashRefused}")]
+    Crash {
+        /// The fault's index in `faults.inject`.
+        index: usize,
+    },
+}
+
+/// Why a fault given at run time was refused (the reply's `error`).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+enum InjectError {
+    /// Not a valid fault, naming its field as `fault.<field>`.
+    #[error(transparent)]
+    Invalid(#[from] ConfigError),
+    /// A crash fault, which this bed cannot do ([`CrashRefused`]).
+    #[error("fault.fault {CrashRefused}")]
+    Crash,
+    /// The bed holds as many faults as it can.
+    #[error("fault: {0}")]
+    Full(#[from] TooManyFaults),
+}
+
 /// The run-time fault key of bed `bed_id`: `ptb/v1/<bed_id>/sim/fault` (simulator only).
 pub fn fault_key(bed_id: &str) -> String {
     format!("{}/{bed_id}/sim/fault", keys::PREFIX)
@@ -61,8 +96,8 @@ impl FaultEdge {
     ///
     /// # Errors
     /// An invalid fault (naming its field), or a crash fault without a [`Crash`].
-    pub(crate) fn new(faults: &Faults, bed_id: &str) -> Result<Self, String> {
-        let injector = Injector::new(&faults.config).map_err(|e| e.to_string())?;
+    pub(crate) fn new(faults: &Faults, bed_id: &str) -> Result<Self, FaultsError> {
+        let injector = Injector::new(&faults.config)?;
         let edge = Self {
             injector: Mutex::new(injector),
             queue: Mutex::new(Vec::new()),
@@ -85,10 +120,13 @@ impl FaultEdge {
     /// ([`Faults::at_run_time`]; `None`: not declared): each query's payload is one fault as
     /// JSON (at most [`ptb_protocol::MAX_BED_QUERY_BYTES`]); the reply is
     /// `{"ok": true, "applied": <the fault>, "bed_time_s": …}` or `{"ok": false, "error": "…"}`.
+    ///
+    /// # Errors
+    /// The queryable's declaration fails (a closed session, say).
     pub(crate) fn declare(
         self: &Arc<Self>,
         session: &Session,
-    ) -> Result<Option<Queryable<()>>, String> {
+    ) -> zenoh::Result<Option<Queryable<()>>> {
         if !self.at_run_time {
             return Ok(None);
         }
@@ -106,26 +144,12 @@ impl FaultEdge {
             }
         })
         .map(Some)
-        .map_err(|e| e.to_string())
     }
 
     /// Adds the fault of a query's JSON; the reply's JSON.
     pub(crate) fn inject(&self, json: &str) -> String {
         let now_s = f64::from_bits(self.bed_time.load(Ordering::Relaxed));
-        let result = Fault::from_json(json, now_s)
-            .map_err(|e| e.to_string())
-            .and_then(|fault| {
-                can_crash(&fault, self.crash.is_some())
-                    .map(|()| fault)
-                    .map_err(|e| format!("fault.fault {e}"))
-            })
-            .and_then(|fault| {
-                self.injector()
-                    .add(fault.clone())
-                    .map(|()| fault)
-                    .map_err(|e| format!("fault: {e}"))
-            });
-        match result {
+        match self.add(json, now_s) {
             Ok(fault) => {
                 tracing::warn!(
                     bed_id = self.bed_id,
@@ -142,9 +166,17 @@ impl FaultEdge {
             }
             Err(error) => {
                 tracing::warn!(bed_id = self.bed_id, "fault refused: {error}");
-                serde_json::json!({"ok": false, "error": error}).to_string()
+                serde_json::json!({"ok": false, "error": error.to_string()}).to_string()
             }
         }
+    }
+
+    /// Adds the fault of `json`, at bed time `now_s` unless it gives its `at_s`.
+    fn add(&self, json: &str, now_s: f64) -> Result<Fault, InjectError> {
+        let fault = Fault::from_json(json, now_s)?;
+        can_crash(&fault, self.crash.is_some()).map_err(|CrashRefused| InjectError::Crash)?;
+        self.injector().add(fault.clone())?;
+        Ok(fault)
     }
 
     /// A new run (lock-step): every fault from bed time 0 again.
@@ -247,21 +279,18 @@ impl FaultEdge {
 ///
 /// # Errors
 /// An invalid fault, or a crash fault an embedded bed cannot inject, naming its field.
-pub(crate) fn check(config: &FaultsConfig, crash: bool) -> Result<Vec<Fault>, String> {
-    let faults = config.faults().map_err(|e| e.to_string())?;
-    for (i, fault) in faults.iter().enumerate() {
-        can_crash(fault, crash).map_err(|e| format!("faults.inject[{i}].fault {e}"))?;
+pub(crate) fn check(config: &FaultsConfig, crash: bool) -> Result<Vec<Fault>, FaultsError> {
+    let faults = config.faults()?;
+    for (index, fault) in faults.iter().enumerate() {
+        can_crash(fault, crash).map_err(|CrashRefused| FaultsError::Crash { index })?;
     }
     Ok(faults)
 }
 
-fn can_crash(fault: &Fault, crash: bool) -> Result<(), String> {
+/// Whether `fault` can be injected where a crash is possible only if `crash`.
+fn can_crash(fault: &Fault, crash: bool) -> Result<(), CrashRefused> {
     if matches!(fault.kind, FaultKind::Crash { .. }) && !crash {
-        return Err(
-            "is `crash`, which only the bed-sim process can do (an embedded bed cannot \
-                    crash its host)"
-                .into(),
-        );
+        return Err(CrashRefused);
     }
     Ok(())
 }
@@ -270,5 +299,74 @@ fn send(payload: &Payload, outputs: &BedOutputs, buf: &mut Vec<u8>) {
     match payload {
         Payload::Message(m) => outputs.measurement(m, buf),
         Payload::Bytes(bytes) => outputs.measurement_bytes(bytes),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `[faults]` table of `inject` (TOML).
+    fn config(inject: &str) -> FaultsConfig {
+        toml::from_str(inject).unwrap()
+    }
+
+    /// A crash in the `[faults]` table of a bed that cannot crash is refused by its index; an
+    /// invalid fault by its field and rule.
+    #[test]
+    fn a_crash_without_a_process_and_an_invalid_fault_are_refused_by_variant() {
+        let crashing = config(
+            "[[inject]]\nfault = \"freeze\"\nat_s = 1\n[[inject]]\nfault = \"crash\"\nat_s = 2\n",
+        );
+        let refused = check(&crashing, false).unwrap_err();
+        assert!(matches!(refused, FaultsError::Crash { index: 1 }));
+        assert_eq!(
+            refused.to_string(),
+            "faults.inject[1].fault is `crash`, which only the bed-sim process can do (an \
+             embedded bed cannot crash its host)"
+        );
+        assert_eq!(check(&crashing, true).unwrap().len(), 2);
+        let faults = Faults {
+            config: crashing,
+            ..Faults::default()
+        };
+        assert!(matches!(
+            FaultEdge::new(&faults, "b"),
+            Err(FaultsError::Crash { index: 1 })
+        ));
+        let invalid = config("[[inject]]\nfault = \"loss\"\nfraction = 2\n");
+        let refused = check(&invalid, true).unwrap_err();
+        assert!(
+            matches!(&refused, FaultsError::Invalid(e) if e.field() == "faults.inject[0].fraction")
+        );
+        assert_eq!(
+            refused.to_string(),
+            invalid.faults().unwrap_err().to_string()
+        );
+    }
+
+    /// A fault given at run time is refused by variant: a crash the bed cannot do, an invalid
+    /// fault, one more than the bed holds; the reply's `error` is the message.
+    #[test]
+    fn a_fault_at_run_time_is_refused_by_variant() {
+        let edge = FaultEdge::new(&Faults::default(), "b").unwrap();
+        let crash = r#"{"fault": "crash"}"#;
+        assert!(matches!(edge.add(crash, 0.0), Err(InjectError::Crash)));
+        let reply: serde_json::Value = serde_json::from_str(&edge.inject(crash)).unwrap();
+        assert_eq!(
+            reply["error"],
+            "fault.fault is `crash`, which only the bed-sim process can do (an embedded bed \
+             cannot crash its host)"
+        );
+        assert!(matches!(
+            edge.add(r#"{"fault": "loss", "fraction": 2}"#, 0.0),
+            Err(InjectError::Invalid(e)) if e.field() == "fault.fraction"
+        ));
+        for _ in 0..bed_sim::fault::MAX_FAULTS {
+            edge.add(r#"{"fault": "freeze"}"#, 0.0).unwrap();
+        }
+        let full = edge.add(r#"{"fault": "freeze"}"#, 0.0).unwrap_err();
+        assert!(matches!(full, InjectError::Full(TooManyFaults)));
+        assert_eq!(full.to_string(), format!("fault: {TooManyFaults}"));
     }
 }

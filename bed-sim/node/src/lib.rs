@@ -9,14 +9,18 @@
 //! - `precondition`: the preconditioning queryable `ptb/v1/<bed>/precondition` of both
 //!   servers (lock-step: carried out in bed time before the reply; real time: handed to the loop).
 //! - [`spawn`]: either server on a thread of its own, for demos, benches and tests.
+//! - [`error`]: why a server did not serve ([`ServeError`]).
 //!
 //! The binary `bed-sim` runs one of them as a process.
 
 #![warn(missing_docs)]
 
+pub mod error;
 pub mod faults;
 pub mod lockstep;
 mod outputs;
 mod precondition;
 pub mod realtime;
 pub mod spawn;
+
+pub use error::ServeError;

@@ -25,6 +25,7 @@ use ptb_protocol::{DecodeError, DriverPedals, DynoSetpoint};
 use zenoh::query::Query;
 use zenoh::Session;
 
+use crate::error::ServeError;
 use crate::faults::{FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 use crate::precondition;
@@ -75,6 +76,10 @@ enum Incoming {
 /// it reports NOT_READY (a bed a daemon must refuse to arm on). The faults of
 /// `config.faults` and those of the run-time key are injected (see [`crate::faults`]); `crash`
 /// ends the process at a crash fault (none: a crash fault is refused).
+///
+/// # Errors
+/// An invalid configuration or fault (naming the field), a crash fault without a crash, or a
+/// Zenoh declaration that fails.
 pub fn serve_lockstep(
     session: &Session,
     bed_id: &str,
@@ -82,11 +87,10 @@ pub fn serve_lockstep(
     not_ready: bool,
     faults: &Faults,
     stop: &AtomicBool,
-) -> Result<NodeStats, String> {
+) -> Result<NodeStats, ServeError> {
     let faults = Arc::new(FaultEdge::new(faults, bed_id)?);
-    let _fault_key = faults.declare(session)?;
-    let mut bed = LockstepBed::new(config, not_ready).map_err(|e| e.to_string())?;
-    let z = |e: zenoh::Error| e.to_string();
+    let _fault_key = faults.declare(session).map_err(ServeError::Declare)?;
+    let mut bed = LockstepBed::new(config, not_ready)?;
     let (tx, rx) = mpsc::channel();
     let tx2 = tx.clone();
     let tx3 = tx.clone();
@@ -97,16 +101,16 @@ pub fn serve_lockstep(
             let _ = tx3.send(Incoming::Precondition(query));
         },
     )
-    .map_err(z)?;
+    .map_err(ServeError::Declare)?;
     let _setpoints = ptb_zenoh::subscribe::<DynoSetpoint>(session, bed_id, move |m| {
         let _ = tx.send(Incoming::Setpoint(m));
     })
-    .map_err(z)?;
+    .map_err(ServeError::Declare)?;
     let _pedals = ptb_zenoh::subscribe::<DriverPedals>(session, bed_id, move |m| {
         let _ = tx2.send(Incoming::Pedals(m));
     })
-    .map_err(z)?;
-    let outputs = BedOutputs::declare(session, bed_id)?;
+    .map_err(ServeError::Declare)?;
+    let outputs = BedOutputs::declare(session, bed_id).map_err(ServeError::Declare)?;
     let mut buf = Vec::with_capacity(256);
 
     while !stop.load(Ordering::Relaxed) {

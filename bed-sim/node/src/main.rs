@@ -208,7 +208,8 @@ fn run(args: &Args) -> Result<(), String> {
                 args.not_ready,
                 &faults,
                 &stop,
-            )?;
+            )
+            .map_err(|e| e.to_string())?;
             eprintln!(
                 "bed-sim: {} runs, {} steps, {} probes, {} messages rejected, {} measurements \
                  faulted",
@@ -231,7 +232,8 @@ fn run(args: &Args) -> Result<(), String> {
                 &options,
                 &faults,
                 &stop,
-            )?;
+            )
+            .map_err(|e| e.to_string())?;
             eprintln!(
                 "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
                  rejected, {} safe stops, {} measurements faulted",

@@ -21,13 +21,14 @@ pub(crate) struct BedOutputs {
 
 impl BedOutputs {
     /// Declares the publishers and the token of bed `bed_id`.
-    pub(crate) fn declare(session: &Session, bed_id: &str) -> Result<Self, String> {
-        let z = |e: zenoh::Error| e.to_string();
+    ///
+    /// # Errors
+    /// A declaration fails (a closed session, say).
+    pub(crate) fn declare(session: &Session, bed_id: &str) -> zenoh::Result<Self> {
         Ok(Self {
-            measurement: ptb_zenoh::publisher(session, bed_id).map_err(z)?,
-            telemetry: ptb_zenoh::publisher(session, bed_id).map_err(z)?,
-            _token: ptb_zenoh::liveliness::declare(session, &keys::bed_liveliness(bed_id))
-                .map_err(z)?,
+            measurement: ptb_zenoh::publisher(session, bed_id)?,
+            telemetry: ptb_zenoh::publisher(session, bed_id)?,
+            _token: ptb_zenoh::liveliness::declare(session, &keys::bed_liveliness(bed_id))?,
             bed_id: bed_id.to_owned(),
             failed: AtomicBool::new(false),
         })

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 
 use bed_sim::procedure;
-use bed_sim::Bed;
+use bed_sim::{Bed, PreconditionError};
 use ptb_protocol::precondition::{PreconditionCommand, PreconditionReply, PreconditionState};
 use zenoh::query::Query;
 
@@ -108,7 +108,7 @@ impl Conditioner {
             None => return,
         };
         *report = match started {
-            Some(Err(error)) => Some(PreconditionReply::refused(error)),
+            Some(Err(error)) => Some(PreconditionReply::refused(error.to_string())),
             // A command waits (its `running` stays), or a refusal stays the answer until the
             // next command.
             None if self.has_pending.load(Ordering::Acquire)
@@ -125,10 +125,9 @@ impl Conditioner {
 }
 
 /// Starts `command` on `bed` (`status`: nothing to start).
-fn start(bed: &mut Bed, command: &PreconditionCommand) -> Result<(), String> {
-    bed.precondition(*command).map_err(|e| {
+fn start(bed: &mut Bed, command: &PreconditionCommand) -> Result<(), PreconditionError> {
+    bed.precondition(*command).inspect_err(|e| {
         tracing::warn!(?command, "precondition refused: {e}");
-        e.to_string()
     })
 }
 

@@ -34,6 +34,7 @@ use ptbd_rt::{
 };
 use zenoh::Session;
 
+use crate::error::ServeError;
 use crate::faults::{FaultEdge, Faults};
 use crate::outputs::BedOutputs;
 use crate::precondition::Conditioner;
@@ -253,8 +254,9 @@ impl Shared {
 /// [`setup_current_thread`]).
 ///
 /// # Errors
-/// Invalid options (naming the field) or a Zenoh declaration that fails. Failed publications
-/// are logged once and do not stop the loop: the dyno must keep control without the network.
+/// Invalid options or faults (naming the field), a crash fault without a crash, or a Zenoh
+/// declaration that fails. Failed publications are logged once and do not stop the loop: the
+/// dyno must keep control without the network.
 pub fn serve_realtime(
     session: &Session,
     bed_id: &str,
@@ -262,10 +264,9 @@ pub fn serve_realtime(
     options: &BedOptions,
     faults: &Faults,
     stop: &AtomicBool,
-) -> Result<RealtimeStats, String> {
-    let mut core = BedLoop::new(bed, options.clone()).map_err(|e| e.to_string())?;
+) -> Result<RealtimeStats, ServeError> {
+    let mut core = BedLoop::new(bed, options.clone())?;
     let faults = Arc::new(FaultEdge::new(faults, bed_id)?);
-    let z = |e: zenoh::Error| e.to_string();
     let stale_ns = options.stale_ns();
     let shared = Arc::new(Shared {
         setpoint: Newest::default(),
@@ -276,7 +277,7 @@ pub fn serve_realtime(
         ended_run: AtomicU64::new(0),
         setpoints_received: AtomicU64::new(0),
         daemon: AtomicU8::new(DAEMON_UNSEEN),
-        outputs: BedOutputs::declare(session, bed_id)?,
+        outputs: BedOutputs::declare(session, bed_id).map_err(ServeError::Declare)?,
         faults,
         conditioner: Conditioner::default(),
         snapshot: Newest::default(),
@@ -284,13 +285,16 @@ pub fn serve_realtime(
         measurements: AtomicU64::new(0),
     });
 
-    let _fault_key = shared.faults.declare(session)?;
+    let _fault_key = shared
+        .faults
+        .declare(session)
+        .map_err(ServeError::Declare)?;
     let sh = Arc::clone(&shared);
     let _precondition =
         ptb_zenoh::query::queryable(session, &keys::bed_precondition(bed_id), move |query| {
             sh.conditioner.on_query(&query)
         })
-        .map_err(z)?;
+        .map_err(ServeError::Declare)?;
     let sh = Arc::clone(&shared);
     let answer = options.publish == Publish::Setpoint;
     let setpoints = ptb_zenoh::subscribe::<DynoSetpoint>(session, bed_id, move |m| {
@@ -301,12 +305,12 @@ pub fn serve_realtime(
             }
         }
     })
-    .map_err(z)?;
+    .map_err(ServeError::Declare)?;
     let sh = Arc::clone(&shared);
     let _pedals = ptb_zenoh::subscribe::<DriverPedals>(session, bed_id, move |m| {
         sh.offer(&sh.pedals, m, stale_ns);
     })
-    .map_err(z)?;
+    .map_err(ServeError::Declare)?;
     let sh = Arc::clone(&shared);
     let _daemon =
         ptb_zenoh::liveliness::watch(session, &keys::daemon_liveliness(bed_id), move |alive| {
@@ -322,7 +326,7 @@ pub fn serve_realtime(
                 );
             }
         })
-        .map_err(z)?;
+        .map_err(ServeError::Declare)?;
     let rt = setup_current_thread(options.rt_priority, options.cpu);
     tracing::info!(bed_id, rate_hz = options.rate_hz, "real-time loop: {rt}");
 

@@ -9,7 +9,8 @@ use bed_sim::realtime::{BedOptions, InvalidOption};
 use bed_sim::{Bed, BedConfig, ConfigError};
 use ptb_zenoh::ZenohConfig;
 
-use crate::faults::Faults;
+use crate::error::ServeError;
+use crate::faults::{Faults, FaultsError};
 use crate::lockstep::{serve_lockstep, NodeStats};
 use crate::realtime::{serve_realtime, RealtimeStats};
 
@@ -24,8 +25,8 @@ pub enum EmbeddedBedError {
     Option(#[from] InvalidOption),
     /// A fault the embedded bed cannot inject (a crash needs a process of its own) or an
     /// invalid `[faults]` table.
-    #[error("{0}")]
-    Faults(String),
+    #[error(transparent)]
+    Faults(#[from] FaultsError),
     /// The bed's Zenoh session did not open.
     #[error(transparent)]
     Session(#[from] ptb_zenoh::SessionError),
@@ -33,8 +34,8 @@ pub enum EmbeddedBedError {
     #[error("cannot start the bed thread: {0}")]
     Thread(#[source] std::io::Error),
     /// The server ended with an error (its Zenoh declarations, its loop).
-    #[error("{0}")]
-    Server(String),
+    #[error(transparent)]
+    Server(#[from] ServeError),
     /// The bed's thread panicked.
     #[error("the bed thread panicked")]
     Panicked,
@@ -45,7 +46,7 @@ pub enum EmbeddedBedError {
 pub struct EmbeddedBed<S> {
     stop: Arc<AtomicBool>,
     listening: Vec<String>,
-    thread: Option<JoinHandle<Result<S, String>>>,
+    thread: Option<JoinHandle<Result<S, ServeError>>>,
 }
 
 impl<S: Send + 'static> EmbeddedBed<S> {
@@ -53,13 +54,13 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         config: &BedConfig,
         zenoh: &ZenohConfig,
         bed_id: &str,
-        serve: impl FnOnce(&zenoh::Session, &str, &BedConfig, &AtomicBool) -> Result<S, String>
+        serve: impl FnOnce(&zenoh::Session, &str, &BedConfig, &AtomicBool) -> Result<S, ServeError>
             + Send
             + 'static,
     ) -> Result<Self, EmbeddedBedError> {
         Bed::new(config)?;
         // A crash fault needs a process of its own: refused here, before the thread starts.
-        crate::faults::check(&config.faults, false).map_err(EmbeddedBedError::Faults)?;
+        crate::faults::check(&config.faults, false)?;
         let session = ptb_zenoh::open(zenoh)?;
         let config = config.clone();
         let listening = ptb_zenoh::listening_locators(&session);
@@ -97,7 +98,7 @@ impl<S: Send + 'static> EmbeddedBed<S> {
         thread
             .join()
             .map_err(|_| EmbeddedBedError::Panicked)?
-            .map_err(EmbeddedBedError::Server)
+            .map_err(EmbeddedBedError::from)
     }
 }
 
@@ -140,7 +141,7 @@ pub fn realtime(
         zenoh,
         bed_id,
         move |session, bed_id, config, stop| {
-            let bed = Bed::new(config).map_err(|e| e.to_string())?;
+            let bed = Bed::new(config)?;
             let faults = Faults {
                 config: config.faults.clone(),
                 crash: None,
@@ -170,6 +171,12 @@ mod tests {
         assert!(matches!(
             realtime(&shipped, &zenoh, "b", &options),
             Err(EmbeddedBedError::Option(_))
+        ));
+        let mut crashing = shipped.clone();
+        crashing.faults = toml::from_str("[[inject]]\nfault = \"crash\"\nat_s = 1\n").unwrap();
+        assert!(matches!(
+            lockstep(&crashing, &zenoh, "b"),
+            Err(EmbeddedBedError::Faults(FaultsError::Crash { index: 0 }))
         ));
         let config = BedConfig {
             physics_rate_hz: 0.0,

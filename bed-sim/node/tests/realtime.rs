@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use bed_sim::realtime::{BedOptions, Publish, MIN_RATE_HZ};
 use bed_sim_node::faults::Faults;
 use bed_sim_node::realtime::{serve_realtime, RealtimeStats};
+use bed_sim_node::ServeError;
 use ptb_protocol::{decode, keys, status, DynoMeasurement, DynoSetpoint, Header};
 use ptb_protocol::{Message, SetpointMode};
 use ptb_zenoh::{Publisher, ZenohConfig};
@@ -34,7 +35,7 @@ struct Rig {
     bed_id: &'static str,
     client: Session,
     stop: Arc<AtomicBool>,
-    node: JoinHandle<Result<RealtimeStats, String>>,
+    node: JoinHandle<Result<RealtimeStats, ServeError>>,
     received: Received,
     _measurements: zenoh::pubsub::Subscriber<()>,
 }
