@@ -5,17 +5,89 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
-use bed_sim::realtime::{BedOptions, Publish};
+use bed_sim::realtime::{BedOptions, InvalidOption, Publish};
+use bed_sim::ConfigError;
+use bed_sim_node::ServeError;
 use clap::{Parser, ValueEnum};
-use ptb_zenoh::ZenohConfig;
+use ptb_protocol::keys::BedIdError;
+use ptb_zenoh::{SessionError, ZenohConfig};
+
+/// Why the process did not serve (exit code 2); the message names the flag or the file, and
+/// the field and rule.
+#[derive(Debug, thiserror::Error)]
+enum RunError {
+    /// `--bed-id` is no valid bed id.
+    #[error("--bed-id: {0}")]
+    BedId(#[source] BedIdError),
+    /// A real-time option is invalid; `flag` is its field's name with dashes.
+    #[error("--{flag}: {source}")]
+    Option {
+        /// The flag, without its leading dashes.
+        flag: String,
+        /// The option's rule broken.
+        source: InvalidOption,
+    },
+    /// The configuration file cannot be read.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        /// The configuration file.
+        path: PathBuf,
+        /// Why it cannot be read.
+        source: std::io::Error,
+    },
+    /// The configuration is invalid (naming the field and the rule).
+    #[error("{}: {source}", path.display())]
+    Config {
+        /// The configuration file.
+        path: PathBuf,
+        /// The field and the rule it breaks.
+        source: ConfigError,
+    },
+    /// `--restart-delay-s` is negative or not finite.
+    #[error("--restart-delay-s: must be a finite number >= 0, got {delay_s}")]
+    RestartDelay {
+        /// The delay given, s.
+        delay_s: f64,
+    },
+    /// The configuration's `[zenoh]` section is not a Zenoh section.
+    #[error("{}: [zenoh]: {source}", path.display())]
+    ZenohSection {
+        /// The configuration file.
+        path: PathBuf,
+        /// Why the section does not parse.
+        source: toml::de::Error,
+    },
+    /// The Zenoh section (with the command line's endpoints) breaks a rule.
+    #[error("{}: {source}", path.display())]
+    Zenoh {
+        /// The configuration file.
+        path: PathBuf,
+        /// The field and the rule it breaks.
+        source: SessionError,
+    },
+    /// The Zenoh session did not open.
+    #[error(transparent)]
+    Session(SessionError),
+    /// A signal's handler cannot be installed.
+    #[error("cannot handle signal {signal}: {source}")]
+    Signal {
+        /// The signal's number.
+        signal: i32,
+        /// Why its handler cannot be installed.
+        source: std::io::Error,
+    },
+    /// The server did not serve.
+    #[error(transparent)]
+    Serve(#[from] ServeError),
+}
 
 /// A flag that SIGINT and SIGTERM set: the serving loop stops and the process prints its
 /// statistics.
-fn stop_on_signals() -> Result<Arc<AtomicBool>, String> {
+fn stop_on_signals() -> Result<Arc<AtomicBool>, RunError> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop))
-            .map_err(|e| format!("cannot handle signal {signal}: {e}"))?;
+            .map_err(|source| RunError::Signal { signal, source })?;
     }
     Ok(stop)
 }
@@ -125,12 +197,16 @@ fn crash(restart_after_s: Option<f64>) -> ! {
 
 /// The session: the configuration's `[zenoh]` section (a relative Zenoh file resolved against
 /// the configuration's directory), with the endpoints given on the command line over it.
-fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig, String> {
+fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig, RunError> {
     let mut zenoh = match config.zenoh.clone() {
         Some(table) => {
-            let mut zenoh: ZenohConfig = toml::Value::Table(table)
-                .try_into()
-                .map_err(|e| format!("{}: [zenoh]: {e}", args.config.display()))?;
+            let mut zenoh: ZenohConfig =
+                toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|source| RunError::ZenohSection {
+                        path: args.config.clone(),
+                        source,
+                    })?;
             zenoh.resolve_against(args.config.parent().unwrap_or(Path::new(".")));
             zenoh
         }
@@ -142,12 +218,15 @@ fn zenoh_section(args: &Args, config: &bed_sim::BedConfig) -> Result<ZenohConfig
     if !args.listen.is_empty() {
         zenoh.listen = args.listen.clone();
     }
-    ptb_zenoh::validate(&zenoh).map_err(|e| format!("{}: {e}", args.config.display()))?;
+    ptb_zenoh::validate(&zenoh).map_err(|source| RunError::Zenoh {
+        path: args.config.clone(),
+        source,
+    })?;
     Ok(zenoh)
 }
 
-fn run(args: &Args) -> Result<(), String> {
-    ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(|e| format!("--bed-id: {e}"))?;
+fn run(args: &Args) -> Result<(), RunError> {
+    ptb_protocol::keys::validate_bed_id(&args.bed_id).map_err(RunError::BedId)?;
     let options = BedOptions {
         rate_hz: args.rate_hz,
         rt_priority: args.rt_priority,
@@ -160,19 +239,23 @@ fn run(args: &Args) -> Result<(), String> {
     if args.clock == ClockArg::Realtime {
         // The error names the field; the flag is its name with dashes (`publish` is valid once
         // parsed).
-        options
-            .validate()
-            .map_err(|e| format!("--{}: {e}", e.field.replace('_', "-")))?;
+        options.validate().map_err(|source| RunError::Option {
+            flag: source.field.replace('_', "-"),
+            source,
+        })?;
     }
-    let text = std::fs::read_to_string(&args.config)
-        .map_err(|e| format!("cannot read {}: {e}", args.config.display()))?;
-    let mut config = bed_sim::BedConfig::from_toml_str(&text)
-        .map_err(|e| format!("{}: {e}", args.config.display()))?;
+    let invalid = |source| RunError::Config {
+        path: args.config.clone(),
+        source,
+    };
+    let text = std::fs::read_to_string(&args.config).map_err(|source| RunError::Read {
+        path: args.config.clone(),
+        source,
+    })?;
+    let mut config = bed_sim::BedConfig::from_toml_str(&text).map_err(invalid)?;
     if let Some(delay_s) = args.restart_delay_s {
         if !(delay_s.is_finite() && delay_s >= 0.0) {
-            return Err(format!(
-                "--restart-delay-s: must be a finite number >= 0, got {delay_s}"
-            ));
+            return Err(RunError::RestartDelay { delay_s });
         }
         // The successor of a crashed bed: not the same crash again.
         config
@@ -182,10 +265,9 @@ fn run(args: &Args) -> Result<(), String> {
         eprintln!("bed-sim: restarting after a crash in {delay_s} s");
         std::thread::sleep(std::time::Duration::from_secs_f64(delay_s));
     }
-    let mut bed =
-        bed_sim::Bed::new(&config).map_err(|e| format!("{}: {e}", args.config.display()))?;
+    let mut bed = bed_sim::Bed::new(&config).map_err(invalid)?;
     bed.set_not_ready(args.not_ready);
-    let session = ptb_zenoh::open(&zenoh_section(args, &config)?).map_err(|e| e.to_string())?;
+    let session = ptb_zenoh::open(&zenoh_section(args, &config)?).map_err(RunError::Session)?;
     // Where it listens, with the port the OS gave a listener on port 0.
     let listening = ptb_zenoh::listening_locators(&session);
     let stop = stop_on_signals()?;
@@ -208,8 +290,7 @@ fn run(args: &Args) -> Result<(), String> {
                 args.not_ready,
                 &faults,
                 &stop,
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             eprintln!(
                 "bed-sim: {} runs, {} steps, {} probes, {} messages rejected, {} measurements \
                  faulted",
@@ -232,8 +313,7 @@ fn run(args: &Args) -> Result<(), String> {
                 &options,
                 &faults,
                 &stop,
-            )
-            .map_err(|e| e.to_string())?;
+            )?;
             eprintln!(
                 "bed-sim: {} steps, {} measurements, {} set-points received, {} messages \
                  rejected, {} safe stops, {} measurements faulted",
@@ -262,5 +342,60 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HYBRID: &str = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/bed-sim/parallel-hybrid.toml"
+    );
+
+    /// `run` of the command line `args` (after `bed-sim`).
+    fn run_with(args: &[&str]) -> Result<(), RunError> {
+        run(&Args::try_parse_from(std::iter::once("bed-sim").chain(args.iter().copied())).unwrap())
+    }
+
+    /// What the command line and the configuration break is refused by variant, before any
+    /// session opens; the message names the flag or the file.
+    #[test]
+    fn a_bad_command_line_or_configuration_is_refused_by_variant() {
+        assert!(matches!(
+            run_with(&["--config", HYBRID, "--bed-id", "a/b"]),
+            Err(RunError::BedId(_))
+        ));
+        let e =
+            run_with(&["--config", HYBRID, "--clock", "realtime", "--rate-hz", "0"]).unwrap_err();
+        assert!(matches!(&e, RunError::Option { flag, .. } if flag == "rate-hz"));
+        assert!(
+            e.to_string()
+                .starts_with("--rate-hz: rate_hz = 0: must be in"),
+            "{e}"
+        );
+        let e = run_with(&["--config", HYBRID, "--restart-delay-s=-1"]).unwrap_err();
+        assert!(matches!(e, RunError::RestartDelay { delay_s } if delay_s == -1.0));
+        assert_eq!(
+            e.to_string(),
+            "--restart-delay-s: must be a finite number >= 0, got -1"
+        );
+
+        let missing = concat!(env!("CARGO_MANIFEST_DIR"), "/missing.toml");
+        let e = run_with(&["--config", missing]).unwrap_err();
+        assert!(matches!(&e, RunError::Read { path, .. } if path.to_str() == Some(missing)));
+        assert!(
+            e.to_string()
+                .starts_with(&format!("cannot read {missing}: ")),
+            "{e}"
+        );
+        // The crate's manifest: TOML, but no bed's configuration.
+        let manifest = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml");
+        let e = run_with(&["--config", manifest]).unwrap_err();
+        assert!(matches!(e, RunError::Config { .. }), "{e}");
+        assert!(e.to_string().starts_with(&format!("{manifest}: ")), "{e}");
+        let e = run_with(&["--config", HYBRID, "--connect", "nonsense"]).unwrap_err();
+        assert!(matches!(e, RunError::Zenoh { .. }), "{e}");
     }
 }
