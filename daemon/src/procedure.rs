@@ -11,7 +11,7 @@
 //! link, `ptbd serve` through its run (both in lock-step, where a soak passes in bed time: a
 //! real-time bed never resumes a run it stopped, so a sequence's hot cycle could not go on).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
@@ -22,22 +22,109 @@ use ptbd_core::sequence::{next_start_soc, weighted_work, Attempt, Cycle, Sequenc
 use ptbd_config::run::{Built, RunConfig};
 use ptbd_report::summary::Summary;
 
+use crate::link::LinkError;
+
 /// The combined result's file in the output directory.
 pub const RESULT_FILE: &str = "test.json";
 
 /// What a test needs of its bed.
 pub trait TestBed {
     /// Carries out a preconditioning command; the bed's conditions when done.
-    fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, String>;
+    fn precondition(
+        &mut self,
+        command: &PreconditionCommand,
+    ) -> Result<BedConditions, TestBedError>;
     /// Drives one cycle, recorded and evaluated in `dir` (its summary written there, saying
     /// whether the run is for `certification`).
     fn run_cycle(
         &mut self,
         dir: &Path,
         not_for_certification: Option<&str>,
-    ) -> Result<Summary, String>;
+    ) -> Result<Summary, TestBedError>;
     /// Soaks the bed for `duration_s` (engine off, standing); `false`: interrupted by a stop.
-    fn soak(&mut self, duration_s: f64) -> Result<bool, String>;
+    fn soak(&mut self, duration_s: f64) -> Result<bool, TestBedError>;
+}
+
+/// Why a [`TestBed`] could not do what the test asked of it.
+#[derive(Debug, thiserror::Error)]
+pub enum TestBedError {
+    /// The link failed or the bed refused (a preconditioning command, a soak, a step).
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// `ptbd run`: the cycle's session failed (the link, the recording, the evaluation), with
+    /// its causes.
+    #[error("{0:#}")]
+    Session(anyhow::Error),
+    /// `ptbd serve`: the cycle ended without a summary, for the run's reasons.
+    #[error("{}", .reasons.join("; "))]
+    NoSummary {
+        /// Why, in the order the run gave them.
+        reasons: Vec<String>,
+    },
+}
+
+/// Why a test could not be driven to its end, or its result not written.
+#[derive(Debug, thiserror::Error)]
+pub enum TestError {
+    /// The output directory could not be created.
+    #[error("cannot create {}: {source}", path.display())]
+    CreateDir {
+        /// The directory.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The bed did not answer the status request a test of several cycles starts with.
+    #[error("the bed does not answer a status request: {0}")]
+    Status(#[source] TestBedError),
+    /// The soak before the cold cycle failed.
+    #[error("cold soak: {0}")]
+    ColdSoak(#[source] TestBedError),
+    /// The soak between the cycles failed.
+    #[error("soak: {0}")]
+    Soak(#[source] TestBedError),
+    /// The bed did not answer the status request before the hot cycle.
+    #[error("hot start: {0}")]
+    HotStart(#[source] TestBedError),
+    /// A cycle of the sequence could not be driven.
+    #[error("{cycle} cycle: {source}")]
+    Cycle {
+        /// `cold` or `hot`.
+        cycle: &'static str,
+        /// What failed.
+        source: TestBedError,
+    },
+    /// The single cycle or an attempt of `--balance-soc` could not be driven, or the cycler's
+    /// command failed.
+    #[error(transparent)]
+    Bed(TestBedError),
+    /// `--balance-soc` on a bed that reports no storage SOC.
+    #[error("--balance-soc: the bed reports no storage SOC")]
+    NoStorageSoc,
+    /// `--balance-soc`: an attempt's summary has no storage change (no end SOC or no charge
+    /// balance).
+    #[error("{attempt}: the cycle reported no storage change")]
+    NoStorageChange {
+        /// `attempt-<n>`.
+        attempt: String,
+    },
+    /// The result could not be serialised.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// `test.json` could not be written.
+    #[error(transparent)]
+    Write(#[from] ptbd_report::WriteError),
+}
+
+impl TestError {
+    /// [`TestError::CreateDir`] of `path`, for `map_err`.
+    fn create_dir(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
+        move |source| Self::CreateDir {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
 }
 
 /// One cycle of the test.
@@ -194,13 +281,13 @@ pub fn run_test(
     out: &Path,
     run_id: u64,
     options: TestOptions,
-) -> Result<TestResult, String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+) -> Result<TestResult, TestError> {
+    std::fs::create_dir_all(out).map_err(TestError::create_dir(out))?;
     let status = bed.precondition(&PreconditionCommand::Status);
     let pretest = pretest_checks(&ptbd_config::pretest::facts(
         config,
         built,
-        Some(status.clone()),
+        Some(status.as_ref().cloned().map_err(ToString::to_string)),
     ));
     let why_not = ptbd_core::outcome::not_for_certification(config.certification, &pretest);
     let mut result = TestResult::before_driving(run_id, pretest, why_not);
@@ -216,17 +303,17 @@ pub fn run_test(
         other => other,
     };
     let driven = match status {
-        Err(e) => Err(format!("the bed does not answer a status request: {e}")),
+        Err(e) => Err(TestError::Status(e)),
         Ok(start) => match (&config.sequence, options.balance_soc) {
             (Some(_), _) => drive_sequence(config, bed, out, start, &mut result),
             (None, true) => drive_balanced(config, bed, out, start, &mut result),
-            (None, false) => drive_cycle(bed, out, "cycle", out, start, &mut result).map(|s| {
-                result.completed = s.completed;
-            }),
+            (None, false) => drive_cycle(bed, out, "cycle", out, start, &mut result)
+                .map(|s| result.completed = s.completed)
+                .map_err(TestError::Bed),
         },
     };
     if let Err(e) = &driven {
-        result.invalid_reasons.push(e.clone());
+        result.invalid_reasons.push(e.to_string());
     }
     // With --balance-soc the last attempt is the test; otherwise every cycle.
     let judged = if options.balance_soc {
@@ -266,12 +353,12 @@ pub fn bed_unreachable(
     built: &Built,
     out: &Path,
     run_id: u64,
-    error: String,
-) -> Result<TestResult, String> {
+    error: &LinkError,
+) -> Result<TestResult, TestError> {
     let pretest = pretest_checks(&ptbd_config::pretest::facts(
         config,
         built,
-        Some(Err(error.clone())),
+        Some(Err(error.to_string())),
     ));
     let why_not = ptbd_core::outcome::not_for_certification(config.certification, &pretest)
         .unwrap_or_else(|| format!("the bed cannot be reached: {error}"));
@@ -284,13 +371,13 @@ pub fn bed_unreachable(
 }
 
 /// Writes `out/test.json`.
-fn write_result(out: &Path, result: &TestResult) -> Result<(), String> {
-    std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+fn write_result(out: &Path, result: &TestResult) -> Result<(), TestError> {
+    std::fs::create_dir_all(out).map_err(TestError::create_dir(out))?;
     ptbd_report::summary::write_atomic(
         &out.join(RESULT_FILE),
-        &(serde_json::to_string_pretty(result).map_err(|e| e.to_string())? + "\n"),
-    )
-    .map_err(|e| e.to_string())
+        &(serde_json::to_string_pretty(result)? + "\n"),
+    )?;
+    Ok(())
 }
 
 /// Drives one cycle into `dir` and adds it to `result`; its summary.
@@ -301,7 +388,7 @@ fn drive_cycle(
     dir: &Path,
     start: BedConditions,
     result: &mut TestResult,
-) -> Result<Summary, String> {
+) -> Result<Summary, TestBedError> {
     let summary = bed.run_cycle(dir, result.not_for_certification.as_deref())?;
     result.cycles.push(CycleResult {
         name: name.to_owned(),
@@ -327,7 +414,7 @@ fn drive_sequence(
     out: &Path,
     mut start: BedConditions,
     result: &mut TestResult,
-) -> Result<(), String> {
+) -> Result<(), TestError> {
     let plan = config.sequence.unwrap_or_default();
     let mut sequence = Sequence::new(plan);
     let mut sr = SequenceResult {
@@ -351,18 +438,18 @@ fn drive_sequence(
                         start = c;
                         true
                     }
-                    Err(e) => break Err(format!("cold soak: {e}")),
+                    Err(e) => break Err(TestError::ColdSoak(e)),
                 }
             }
             Stage::HotSoak { duration_s } => match bed.soak(duration_s) {
                 Ok(done) => done,
-                Err(e) => break Err(format!("soak: {e}")),
+                Err(e) => break Err(TestError::Soak(e)),
             },
             Stage::Cycle(cycle) => {
                 if cycle == Cycle::Hot {
                     start = match bed.precondition(&PreconditionCommand::Status) {
                         Ok(c) => c,
-                        Err(e) => break Err(format!("hot start: {e}")),
+                        Err(e) => break Err(TestError::HotStart(e)),
                     };
                 } else {
                     sr.cold_start = cold_start_check(&start, plan.max_cold_coolant_degc);
@@ -375,7 +462,12 @@ fn drive_sequence(
                 let dir = out.join(cycle.name());
                 let summary = match drive_cycle(bed, out, cycle.name(), &dir, start, result) {
                     Ok(s) => s,
-                    Err(e) => break Err(format!("{} cycle: {e}", cycle.name())),
+                    Err(source) => {
+                        break Err(TestError::Cycle {
+                            cycle: cycle.name(),
+                            source,
+                        })
+                    }
                 };
                 let work = Some(summary.system_work_kwh);
                 match cycle {
@@ -426,19 +518,18 @@ fn drive_balanced(
     out: &Path,
     mut start: BedConditions,
     result: &mut TestResult,
-) -> Result<(), String> {
+) -> Result<(), TestError> {
     let balance = &config.charge_balance;
     let range = config.pretest.soc_range().unwrap_or((0.0, 1.0));
     let mut completed = false;
     for n in 1..=balance.max_attempts {
-        let start_soc = start
-            .storage_soc
-            .ok_or("--balance-soc: the bed reports no storage SOC")?;
+        let start_soc = start.storage_soc.ok_or(TestError::NoStorageSoc)?;
         let name = format!("attempt-{n}");
-        let summary = drive_cycle(bed, out, &name, &out.join(&name), start, result)?;
+        let summary = drive_cycle(bed, out, &name, &out.join(&name), start, result)
+            .map_err(TestError::Bed)?;
         let (Some(end_soc), Some(charge)) = (summary.storage_soc_end, summary.charge_balance)
         else {
-            return Err(format!("{name}: the cycle reported no storage change"));
+            return Err(TestError::NoStorageChange { attempt: name });
         };
         result.soc_attempts.push(Attempt {
             start_soc,
@@ -450,10 +541,12 @@ fn drive_balanced(
             break;
         }
         let target = next_start_soc(&result.soc_attempts, range).unwrap_or(end_soc);
-        start = bed.precondition(&PreconditionCommand::Soc {
-            target,
-            power_w: balance.cycler_power_w,
-        })?;
+        start = bed
+            .precondition(&PreconditionCommand::Soc {
+                target,
+                power_w: balance.cycler_power_w,
+            })
+            .map_err(TestError::Bed)?;
     }
     result.completed = completed;
     if !result.soc_attempts.last().is_some_and(|a| a.balance.passed) {

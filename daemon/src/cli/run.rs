@@ -10,7 +10,7 @@ use ptbd::cycle::{self, Judge};
 use ptbd::integrity::Run;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::BedLink;
-use ptbd::procedure::{self, TestBed, TestOptions};
+use ptbd::procedure::{self, TestBed, TestBedError, TestOptions};
 use ptbd::runner;
 use ptbd_config::run::{Built, Procedure, RunConfig};
 use ptbd_core::controller::Controller;
@@ -88,11 +88,14 @@ struct LinkBed<'a> {
 }
 
 impl TestBed for LinkBed<'_> {
-    fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, String> {
-        self.link.precondition(command).map_err(|e| e.to_string())
+    fn precondition(
+        &mut self,
+        command: &PreconditionCommand,
+    ) -> Result<BedConditions, TestBedError> {
+        Ok(self.link.precondition(command)?)
     }
 
-    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, String> {
+    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, TestBedError> {
         let mut controller = self.controller.clone();
         let mut meta = RunMeta::new(&controller, self.info, self.config, self.replayed);
         meta.certification = Some(why_not.is_none());
@@ -112,10 +115,10 @@ impl TestBed for LinkBed<'_> {
             judge,
             dir != self.out,
         )
-        .map_err(|e| format!("{e:#}"))
+        .map_err(TestBedError::Session)
     }
 
-    fn soak(&mut self, duration_s: f64) -> Result<bool, String> {
+    fn soak(&mut self, duration_s: f64) -> Result<bool, TestBedError> {
         self.precondition(&PreconditionCommand::Soak { duration_s })
             .map(|_| true)
     }
@@ -221,13 +224,7 @@ pub fn run(args: &Args) -> Result<()> {
             let mut link = ZenohLockstep::connect(&session, &config.bed.id, config.bed.timeout())
                 .inspect_err(|e| {
                 // The pre-test checks still say what failed, in `test.json`.
-                let _ = procedure::bed_unreachable(
-                    &config,
-                    &built,
-                    &args.out,
-                    info.run_id,
-                    e.to_string(),
-                );
+                let _ = procedure::bed_unreachable(&config, &built, &args.out, info.run_id, e);
             })?;
             run_test(&config, &built, &mut link, &info, args)
         }

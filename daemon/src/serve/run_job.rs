@@ -21,7 +21,7 @@ use crate::cycle;
 use crate::integrity;
 use crate::link::lockstep::ZenohLockstep;
 use crate::live::LiveFeed;
-use crate::procedure::{self, TestBed, TestOptions};
+use crate::procedure::{self, TestBed, TestBedError, TestOptions};
 use crate::rated_power;
 use crate::runner;
 use crate::stop::StopFlags;
@@ -110,30 +110,32 @@ struct JobBed<'a> {
 }
 
 impl TestBed for JobBed<'_> {
-    fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, String> {
+    fn precondition(
+        &mut self,
+        command: &PreconditionCommand,
+    ) -> Result<BedConditions, TestBedError> {
         let bed = &self.job.serve.bed;
-        crate::link::precondition_over_zenoh(
+        Ok(crate::link::precondition_over_zenoh(
             &self.job.session,
             &bed.id,
             command,
             crate::link::lockstep::PRECONDITION_REPLY.max(Duration::from_millis(bed.timeout_ms)),
             crate::link::PRECONDITION_DONE_TIMEOUT,
-        )
-        .map_err(|e| e.to_string())
+        )?)
     }
 
-    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, String> {
+    fn run_cycle(&mut self, dir: &Path, why_not: Option<&str>) -> Result<Summary, TestBedError> {
         // The first cycle (cold) is followed by the hot one.
         let cycle = self
             .job
             .cycle(dir, self.cycles.is_empty(), why_not.map(str::to_owned));
         let summary = cycle.run.summary.clone();
-        let reasons = cycle.run.reasons.join("; ");
+        let reasons = cycle.run.reasons.clone();
         self.cycles.push(cycle);
-        summary.ok_or(reasons)
+        summary.ok_or(TestBedError::NoSummary { reasons })
     }
 
-    fn soak(&mut self, duration_s: f64) -> Result<bool, String> {
+    fn soak(&mut self, duration_s: f64) -> Result<bool, TestBedError> {
         if self.job.stop.any() {
             return Ok(false);
         }
@@ -223,7 +225,7 @@ impl RunJob {
             // silent): the vehicle stands after the last cycle's controlled stop.
             _ => {
                 let why = match &test {
-                    Err(e) => vec![e.clone()],
+                    Err(e) => vec![e.to_string()],
                     Ok(t) => t.invalid_reasons.clone(),
                 };
                 let end = if self.stop.any() {
