@@ -1,4 +1,4 @@
-//! A `[bed]` table, a test's and a service's alike ([`BedConfig`]): the bed's id in the key
+//! A `[bed]` table, a test's and a service's alike ([`BedSection`]): the bed's id in the key
 //! expressions (`ptb/v1/<id>/...`), how long a lock-step bed may take to answer a step, and
 //! what only a test describes (its simulated bed, its engine's declared torque), with their
 //! rules.
@@ -16,7 +16,7 @@ pub const DEFAULT_TIMEOUT_MS: u64 = 2000;
 /// configuration refuses them ([`service_table_errors`]).
 pub const TEST_ONLY_FIELDS: [&str; 2] = ["sim_config", "engine_max_torque_nm"];
 
-/// A `[bed]` field that breaks its rule ([`BedConfig::errors`], [`service_table_errors`]).
+/// A `[bed]` field that breaks its rule ([`BedSection::errors`], [`service_table_errors`]).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BedError {
     /// `bed.id` is not a valid bed id in the key expressions.
@@ -39,7 +39,7 @@ pub enum BedError {
 /// Which bed and how to reach it: the `[bed]` of a test's configuration and of a service's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
-pub struct BedConfig {
+pub struct BedSection {
     /// Bed id in the key expressions (`ptb/v1/<id>/...`); required in a service's.
     pub id: String,
     /// How long a lock-step bed may take to answer a step, ms.
@@ -54,7 +54,7 @@ pub struct BedConfig {
     pub engine_max_torque_nm: Option<f64>,
 }
 
-impl Default for BedConfig {
+impl Default for BedSection {
     fn default() -> Self {
         Self {
             id: "bed1".into(),
@@ -65,7 +65,7 @@ impl Default for BedConfig {
     }
 }
 
-impl BedConfig {
+impl BedSection {
     /// How long to wait for the bed's answer in lock-step.
     pub fn timeout(&self) -> Duration {
         Duration::from_millis(self.timeout_ms)
@@ -135,11 +135,11 @@ mod tests {
 
     #[test]
     fn each_rule_names_its_field() {
-        let bed = BedConfig {
+        let bed = BedSection {
             id: "a/b".into(),
             timeout_ms: 0,
             engine_max_torque_nm: Some(-1.0),
-            ..BedConfig::default()
+            ..BedSection::default()
         };
         let errors = bed.errors();
         assert!(
@@ -160,6 +160,6 @@ mod tests {
         {
             assert!(e.to_string().starts_with(field), "{e}");
         }
-        assert!(BedConfig::default().errors().is_empty());
+        assert!(BedSection::default().errors().is_empty());
     }
 }

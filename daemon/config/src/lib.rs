@@ -2,7 +2,7 @@
 //! the fuzz targets parse them as `ptbd` does).
 //!
 //! [`run`] is a test's configuration (`ptbd run`, a `load` of `ptbd serve`), [`serve`] a
-//! service's (`ptbd serve`); both take the same `[bed]` ([`bed::BedConfig`], one set of rules;
+//! service's (`ptbd serve`); both take the same `[bed]` ([`bed::BedSection`], one set of rules;
 //! a service refuses the fields that describe a test's bed), the same `[zenoh]` section
 //! ([`ptb_protocol::ZenohConfig`]), `[limits]` ([`ptbd_core::realtime::limits::Limits`]) and
 //! `[integrity]` ([`integrity`]). [`catalog`] resolves schedule names and files, [`pretest`]

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use ptb_protocol::ZenohConfig;
 use ptbd_core::controller::{Controller, ControllerError};
 
-use crate::bed::BedConfig;
+use crate::bed::BedSection;
 use crate::catalog::{self, Purpose};
 use crate::integrity::IntegrityConfig;
 use crate::pretest::PretestConfig;
@@ -45,7 +45,7 @@ pub struct RunConfig {
     pub tolerance: Tolerance,
     /// The bed.
     #[serde(default)]
-    pub bed: BedConfig,
+    pub bed: BedSection,
     /// Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,
@@ -176,7 +176,7 @@ impl RunConfig {
             drivetrain: Drivetrain::default(),
             driver: DriverConfig::default(),
             tolerance: Tolerance::default(),
-            bed: BedConfig::default(),
+            bed: BedSection::default(),
             zenoh: ZenohConfig::default(),
             realtime: RealtimeOptions::default(),
             limits: Limits::default(),

@@ -9,7 +9,7 @@ use ptbd_core::realtime::limits::{Limits, SETPOINT_ACCELERATION_CEILING_RAD_S2};
 use ptbd_core::realtime::{LoopPolicy, PolicyError, RealtimeOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::bed::{self, BedConfig};
+use crate::bed::{self, BedSection};
 use crate::input_file::{ConfineError, Confinement};
 use crate::integrity::IntegrityConfig;
 use crate::run::{ConfigError, RunConfig};
@@ -208,7 +208,7 @@ impl ServeService {
 #[serde(deny_unknown_fields)]
 pub struct ServeConfig {
     /// The bed.
-    pub bed: BedConfig,
+    pub bed: BedSection,
     /// The Zenoh session.
     #[serde(default)]
     pub zenoh: ZenohConfig,

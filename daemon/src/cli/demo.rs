@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{anyhow, Result};
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
-use ptbd_config::bed::BedConfig;
+use ptbd_config::bed::BedSection;
 use ptbd_config::run::{LoopConfig, RunConfig};
 use ptbd_record::RunInfo;
 use ptbd_record::RunMeta;
@@ -51,9 +51,9 @@ pub fn embedded_run_config(
     let config = RunConfig {
         schedule: schedule.to_owned(),
         control_loop: LoopConfig { rate_hz },
-        bed: BedConfig {
+        bed: BedSection {
             id: bed_id.to_owned(),
-            ..BedConfig::default()
+            ..BedSection::default()
         },
         zenoh: ZenohConfig::listening(vec![ptb_zenoh::loopback::ANY_LOOPBACK_PORT.into()]),
         ..RunConfig::new(rated_power_kw)
