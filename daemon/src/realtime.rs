@@ -153,10 +153,6 @@ impl Outbox {
     }
 }
 
-fn transport(e: impl std::fmt::Display) -> LinkError {
-    LinkError::Transport(e.to_string())
-}
-
 /// Runs `controller` in real time against whatever bed answers on `bed_id`; `stop`'s
 /// requests (and an E-stop on the bed's key) go to the core at every tick: the controlled
 /// stop as it decides (a stop while the start waits for the bed: at once
@@ -173,7 +169,7 @@ pub fn run(
 ) -> Result<Summary, LinkError> {
     let policy = LoopPolicy {
         run_id: info.run_id,
-        ..LoopPolicy::new(options, &controller).map_err(|e| LinkError::Transport(e.to_string()))?
+        ..LoopPolicy::new(options, &controller)?
     };
     let inbox = Arc::new(Inbox::new(info.run_id));
     let _measurements = {
@@ -187,7 +183,7 @@ pub fn run(
                 inbox.rejected.fetch_add(1, Ordering::Relaxed);
             }
         })
-        .map_err(transport)?
+        .map_err(LinkError::zenoh(bed_id))?
     };
     let _telemetry = {
         let inbox = inbox.clone();
@@ -198,28 +194,28 @@ pub fn run(
                 inbox.rejected.fetch_add(1, Ordering::Relaxed);
             }
         })
-        .map_err(transport)?
+        .map_err(LinkError::zenoh(bed_id))?
     };
     let _bed_token = {
         let inbox = inbox.clone();
         ptb_zenoh::liveliness::watch(session, &keys::bed_liveliness(bed_id), move |alive| {
             inbox.bed_alive.store(alive, Ordering::Relaxed)
         })
-        .map_err(transport)?
+        .map_err(LinkError::zenoh(bed_id))?
     };
     let _estop = {
         let inbox = inbox.clone();
         ptb_zenoh::subscribe_any(session, &keys::safety_estop(bed_id), move || {
             inbox.estop.store(true, Ordering::Relaxed)
         })
-        .map_err(transport)?
+        .map_err(LinkError::zenoh(bed_id))?
     };
     let mut outbox = Outbox {
-        setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
-        pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
-        state: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
-        view: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
-        loop_stats: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+        setpoint: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
+        pedals: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
+        state: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
+        view: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
+        loop_stats: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
         record: record.clone(),
         last_setpoint: None,
     };
@@ -238,22 +234,21 @@ pub fn run(
     {
         // A stop or a signal ends the wait at once: the loop never began, nothing was sent.
         if stop.any() {
-            return Err(LinkError::Stopped(format!(
-                "stopped while waiting for bed `{bed_id}` to be alive and measuring: no set-point was sent"
-            )));
+            return Err(LinkError::Stopped {
+                bed: bed_id.to_owned(),
+            });
         }
         if monotonic_ns() > deadline {
-            return Err(LinkError::Transport(
-                match bound_elsewhere(inbox.measurement.load()) {
-                    Some(other) => format!(
-                        "bed `{bed_id}` follows run {other} of another daemon: refused (one daemon per bed)"
-                    ),
-                    None => format!(
-                        "bed `{bed_id}` is not alive and measuring after {} s (is it running in real time on the configured endpoints?)",
-                        options.startup_timeout_s
-                    ),
+            return Err(match bound_elsewhere(inbox.measurement.load()) {
+                Some(run) => LinkError::OtherRun {
+                    bed: bed_id.to_owned(),
+                    run,
                 },
-            ));
+                None => LinkError::NotMeasuring {
+                    bed: bed_id.to_owned(),
+                    timeout_s: options.startup_timeout_s,
+                },
+            });
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -276,15 +271,15 @@ pub fn run(
                     Ok(end) => Ok((end, setup)),
                     Err(_) => {
                         stop_after_panic(&mut outbox, &policy, &inbox, &stop);
-                        Err(LinkError::Transport(
-                            "the real-time loop panicked; the controlled stop (category 1) was sent from the last set-point".into(),
-                        ))
+                        Err(LinkError::LoopPanicked)
                     }
                 }
             })
-            .map_err(transport)?
+            .map_err(|e| LinkError::Spawn {
+                reason: e.to_string(),
+            })?
             .join()
-            .map_err(|_| LinkError::Transport("the real-time loop's thread failed".into()))??
+            .map_err(|_| LinkError::LoopThread)??
     };
     let wall_time_s = (monotonic_ns() - started_ns) as f64 / 1e9;
     tracing::info!("real-time loop: {setup}");

@@ -60,8 +60,7 @@ pub fn run(
     };
     let policy = LoopPolicy {
         run_id: info.run_id,
-        ..LoopPolicy::new(&options, controller)
-            .map_err(|e| RunError::from(LinkError::Transport(e.to_string())))?
+        ..LoopPolicy::new(&options, controller).map_err(LinkError::from)?
     };
     let period_ns = policy.period_ns;
     let mut core = LoopCore::new(controller.clone(), policy);

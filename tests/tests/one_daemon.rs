@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use bed_sim::realtime::BedOptions;
 use ptb_protocol::{DynoSetpoint, Header, SetpointMode};
+use ptb_zenoh::liveliness::LivelinessError;
 use ptb_zenoh::loopback::Role;
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::{claim_bed, LinkError};
@@ -18,13 +19,22 @@ fn a_second_daemon_on_a_bed_is_refused_while_the_first_ones_token_lives() {
     let (first, endpoint) = ptb_zenoh::loopback::open(Role::Peer).unwrap();
     let second = ptb_zenoh::open(&ZenohConfig::connecting(vec![endpoint])).unwrap();
     let token = claim_bed(&first, "dup").unwrap();
-    let Err(LinkError::Transport(e)) = claim_bed(&second, "dup") else {
+    let Err(e) = claim_bed(&second, "dup") else {
         panic!("the second claim was not refused");
     };
     assert_eq!(
         e,
-        "bed `dup`: the liveliness token `ptb/v1/dup/alive/daemon` is alive already: another \
-         process holds this role (a second daemon?)"
+        LinkError::Claim {
+            bed: "dup".into(),
+            source: LivelinessError::Held {
+                key: "ptb/v1/dup/alive/daemon".into()
+            },
+        }
+    );
+    assert_eq!(
+        e.to_string(),
+        "transport: bed `dup`: the liveliness token `ptb/v1/dup/alive/daemon` is alive already: \
+         another process holds this role (a second daemon?)"
     );
     // Another bed is free, and so is this one once the first daemon is gone.
     let _other = claim_bed(&second, "other").unwrap();
@@ -60,16 +70,24 @@ fn of_two_daemons_claiming_a_bed_at_the_same_instant_exactly_one_wins() {
             .collect();
         let (won, lost): (Vec<_>, Vec<_>) = claims.into_iter().partition(Result::is_ok);
         assert_eq!((won.len(), lost.len()), (1, 1), "round {round}");
-        let Some(Err(LinkError::Transport(e))) = lost.into_iter().next() else {
+        let Some(Err(LinkError::Claim {
+            bed: claimed,
+            source,
+        })) = lost.into_iter().next()
+        else {
             unreachable!("partitioned");
         };
-        let held = format!(
-            "bed `{bed}`: the liveliness token `ptb/v1/{bed}/alive/daemon` is alive already"
-        );
-        let outclaimed = format!("bed `{bed}`: another process claims `ptb/v1/{bed}/alive/daemon` at the same time (its claim `ptb/v1/{bed}/claim/daemon/");
+        assert_eq!(claimed, bed, "round {round}");
+        let key = format!("ptb/v1/{bed}/alive/daemon");
+        let claims = format!("ptb/v1/{bed}/claim/daemon/");
         assert!(
-            e.starts_with(&held) || e.starts_with(&outclaimed),
-            "round {round}: {e}"
+            match &source {
+                LivelinessError::Held { key: held } => *held == key,
+                LivelinessError::Outclaimed { key: role, rival } =>
+                    *role == key && rival.starts_with(&claims),
+                _ => false,
+            },
+            "round {round}: {source:?}"
         );
     }
 }
@@ -128,13 +146,20 @@ fn a_daemon_does_not_start_on_a_bed_that_follows_another_run() {
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     publisher.join().unwrap();
     let stats = bed.finish().unwrap();
-    let Err(LinkError::Transport(e)) = result else {
+    let Err(e) = result else {
         panic!("the run started on a taken bed");
     };
     assert_eq!(
         e,
+        LinkError::OtherRun {
+            bed: "taken".into(),
+            run: other_run,
+        }
+    );
+    assert_eq!(
+        e.to_string(),
         format!(
-            "bed `taken` follows run {other_run} of another daemon: refused (one daemon per bed)"
+            "transport: bed `taken` follows run {other_run} of another daemon: refused (one daemon per bed)"
         )
     );
     // Not one of its set-points reached the dyno.
@@ -220,13 +245,20 @@ fn a_lock_step_daemon_does_not_start_on_a_bed_in_another_run() {
     answered(answers.load(std::sync::atomic::Ordering::Relaxed) + 50);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     other.join().unwrap();
-    let Err(LinkError::Transport(e)) = refused else {
+    let Err(e) = refused else {
         panic!("the lock-step link connected to a bed in another run");
     };
     assert_eq!(
         e,
+        LinkError::OtherRun {
+            bed: "busy".into(),
+            run: other_run,
+        }
+    );
+    assert_eq!(
+        e.to_string(),
         format!(
-            "bed `busy` follows run {other_run} of another daemon: refused (one daemon per bed)"
+            "transport: bed `busy` follows run {other_run} of another daemon: refused (one daemon per bed)"
         )
     );
     // Once that run is over (no step for 200 ms), the bed is free.
@@ -270,11 +302,17 @@ fn a_stop_ends_the_wait_for_the_bed_at_once() {
         .recv_timeout(Duration::from_secs(5))
         .expect("the wait ends within 5 s of the stop, not after its 3600 s");
     run.join().unwrap();
-    let Err(LinkError::Stopped(e)) = result else {
+    let Err(e) = result else {
         panic!("not stopped: {result:?}");
     };
     assert_eq!(
         e,
+        LinkError::Stopped {
+            bed: "absent".into()
+        }
+    );
+    assert_eq!(
+        e.to_string(),
         "stopped while waiting for bed `absent` to be alive and measuring: no set-point was sent"
     );
 }

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use bed_sim::realtime::BedOptions;
 use ptb_protocol::keys;
-use ptb_protocol::precondition::{PreconditionCommand, PreconditionReply};
+use ptb_protocol::precondition::{PreconditionCommand, PreconditionReply, ReplyError};
 use ptb_zenoh::ZenohConfig;
 use ptbd::link::lockstep::ZenohLockstep;
 use ptbd::link::{precondition_over_zenoh, BedLink, LinkError};
@@ -52,7 +52,13 @@ fn a_lockstep_bed_preconditions_in_bed_time_and_the_run_begins_there() {
 
     // The parallel hybrid has no thermal engine state: warm-up is refused with the reason.
     match link.precondition(&PreconditionCommand::WarmUp) {
-        Err(LinkError::Refused(reason)) => assert!(reason.contains("thermal state"), "{reason}"),
+        Err(LinkError::Refused {
+            bed,
+            command: PreconditionCommand::WarmUp,
+            reason: ReplyError::Refused {
+                reason: Some(reason),
+            },
+        }) if bed == "pre1" => assert!(reason.contains("thermal state"), "{reason}"),
         other => panic!("warm-up on an engine without a thermal state: {other:?}"),
     }
 
@@ -133,7 +139,14 @@ fn a_realtime_bed_reports_running_then_done() {
         target: 0.99,
         power_w: 1e4,
     }) {
-        Err(LinkError::Refused(reason)) => assert!(reason.contains("window"), "{reason}"),
+        // The loop refuses it in its reply to the `status` query that follows the command.
+        Err(LinkError::Refused {
+            bed,
+            command: PreconditionCommand::Status,
+            reason: ReplyError::Refused {
+                reason: Some(reason),
+            },
+        }) if bed == "pre2" => assert!(reason.contains("window"), "{reason}"),
         other => panic!("a target outside the window: {other:?}"),
     }
     let text = ptb_zenoh::query::ask(

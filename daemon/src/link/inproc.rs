@@ -81,7 +81,6 @@ impl BedLink for InProcess {
 
     /// Carried out to its end in the bed's virtual time (a SOC precondition steps the bed).
     fn precondition(&mut self, command: &PreconditionCommand) -> Result<BedConditions, LinkError> {
-        bed_sim::procedure::carry_out(&mut self.bed, command)
-            .map_err(|e| LinkError::Refused(e.to_string()))
+        Ok(bed_sim::procedure::carry_out(&mut self.bed, command)?)
     }
 }

@@ -21,10 +21,6 @@ use zenoh::{Session, Wait};
 
 use super::{BedLink, LinkError};
 
-fn transport(e: impl std::fmt::Display) -> LinkError {
-    LinkError::Transport(e.to_string())
-}
-
 /// The daemon's side of a lock-step run over Zenoh.
 pub struct ZenohLockstep {
     session: Session,
@@ -84,25 +80,25 @@ impl ZenohLockstep {
         let measurements = session
             .declare_subscriber(keys::key::<DynoMeasurement>(bed_id))
             .wait()
-            .map_err(transport)?;
+            .map_err(LinkError::zenoh(bed_id))?;
         let telemetry = session
             .declare_subscriber(keys::key::<PowertrainTelemetry>(bed_id))
             .with(RingChannel::new(TELEMETRY_RING))
             .wait()
-            .map_err(transport)?;
+            .map_err(LinkError::zenoh(bed_id))?;
         let estop = Arc::new(AtomicBool::new(false));
         let _estop = {
             let estop = estop.clone();
             ptb_zenoh::subscribe_any(session, &keys::safety_estop(bed_id), move || {
                 estop.store(true, Ordering::Relaxed)
             })
-            .map_err(transport)?
+            .map_err(LinkError::zenoh(bed_id))?
         };
         let mut link = Self {
             session: session.clone(),
             bed_id: bed_id.to_owned(),
-            setpoint: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
-            pedals: ptb_zenoh::publisher(session, bed_id).map_err(transport)?,
+            setpoint: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
+            pedals: ptb_zenoh::publisher(session, bed_id).map_err(LinkError::zenoh(bed_id))?,
             measurements,
             telemetry,
             telemetry_filter: TelemetryFilter::new(own_run),
@@ -114,8 +110,7 @@ impl ZenohLockstep {
             estop,
             _estop,
         };
-        ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)
-            .map_err(transport)?;
+        ptb_zenoh::liveliness::wait_for(session, &keys::bed_liveliness(bed_id), timeout)?;
         link.refuse_a_taken_bed(own_run)?;
         Ok(link)
     }
@@ -125,12 +120,14 @@ impl ZenohLockstep {
     /// not answer within [`PROBE_WAIT`] is taken as free (its first step will tell).
     fn refuse_a_taken_bed(&mut self, own_run: u64) -> Result<(), LinkError> {
         let probe = DynoSetpoint::probe(Header::new(PROBE_SEQUENCE, 0));
-        self.setpoint.put(&probe).map_err(transport)?;
+        self.setpoint
+            .put(&probe)
+            .map_err(LinkError::zenoh(&self.bed_id))?;
         let deadline = Instant::now() + PROBE_WAIT;
         while let Some(sample) = self
             .measurements
             .recv_deadline(deadline)
-            .map_err(transport)?
+            .map_err(LinkError::zenoh(&self.bed_id))?
         {
             match decode_sample::<DynoMeasurement>(&sample) {
                 Ok(m)
@@ -138,10 +135,10 @@ impl ZenohLockstep {
                         && m.run_id != 0
                         && m.run_id != own_run =>
                 {
-                    return Err(LinkError::Transport(format!(
-                        "bed `{}` follows run {} of another daemon: refused (one daemon per bed)",
-                        self.bed_id, m.run_id
-                    )));
+                    return Err(LinkError::OtherRun {
+                        bed: self.bed_id.clone(),
+                        run: m.run_id,
+                    });
                 }
                 Ok(m) if m.setpoint_sequence == PROBE_SEQUENCE => return Ok(()),
                 _ => {}
@@ -188,8 +185,12 @@ impl BedLink for ZenohLockstep {
         }
         let deadline = Instant::now() + self.timeout;
         loop {
-            self.pedals.put(pedals).map_err(transport)?;
-            self.setpoint.put(setpoint).map_err(transport)?;
+            self.pedals
+                .put(pedals)
+                .map_err(LinkError::zenoh(&self.bed_id))?;
+            self.setpoint
+                .put(setpoint)
+                .map_err(LinkError::zenoh(&self.bed_id))?;
             // Control traffic may be dropped under congestion (CongestionControl::Drop): after a
             // quiet interval the same step is published again; the bed answers a repeated step
             // from its cache without simulating it twice.
@@ -197,7 +198,7 @@ impl BedLink for ZenohLockstep {
             while let Some(sample) = self
                 .measurements
                 .recv_deadline(resend_at)
-                .map_err(transport)?
+                .map_err(LinkError::zenoh(&self.bed_id))?
             {
                 match decode_sample::<DynoMeasurement>(&sample) {
                     Ok(m) if m.setpoint_sequence == step => {

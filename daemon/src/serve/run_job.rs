@@ -500,11 +500,10 @@ impl RunJob {
         let timeout = Duration::from_millis(bed.timeout_ms);
         // A sequence's hot cycle continues the run the bed followed a moment ago.
         let mut link = ZenohLockstep::connect_for(&self.session, &bed.id, timeout, info.run_id)?;
-        let transport = |e: zenoh::Error| crate::link::LinkError::Transport(e.to_string());
-        let mut states: Publisher<DaemonState> =
-            ptb_zenoh::publisher(&self.session, &bed.id).map_err(transport)?;
-        let mut views: Publisher<DaemonView> =
-            ptb_zenoh::publisher(&self.session, &bed.id).map_err(transport)?;
+        let mut states: Publisher<DaemonState> = ptb_zenoh::publisher(&self.session, &bed.id)
+            .map_err(crate::link::LinkError::zenoh(&bed.id))?;
+        let mut views: Publisher<DaemonView> = ptb_zenoh::publisher(&self.session, &bed.id)
+            .map_err(crate::link::LinkError::zenoh(&bed.id))?;
         let every = Duration::from_secs_f64(1.0 / self.serve.run.state_rate_hz);
         let mut next = Instant::now();
         let mut controller = self.controller.clone();
