@@ -248,3 +248,54 @@ fn bad_rated_power_settings_exit_2_naming_the_field() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--declared-kw: rated power 5 kW"));
 }
+
+#[test]
+fn settings_that_make_no_test_fail_with_the_test_and_the_rule() {
+    use ptbd::rated_power::RatedPowerError;
+    use ptbd_core::controller::ControllerError;
+    let config = RunConfig::parse(&shipped("daemon/conventional.toml"), "conventional").unwrap();
+    let vehicle = GenericVehicle::from_rated_power_kw(200.0).unwrap();
+    let mut link = InProcess::new(bed(&shipped("bed-sim/conventional.toml")));
+    let signal = ptbd::stop::StopFlags::default();
+    let test = |config: &RunConfig, link: &mut InProcess| {
+        rated_power::run_test(config, vehicle, TABLE_7_1[3], link, &info(), &signal)
+    };
+
+    // Test 4 (30 km/h) without approach acceleration: the way to its speed takes forever.
+    let mut stalled = config.clone();
+    stalled.rated_power.approach_acceleration_mps2 = 0.0;
+    let e = test(&stalled, &mut link).unwrap_err();
+    assert!(
+        matches!(e, RatedPowerError::Plan { number: 4, .. }),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("must be finite"), "{e}");
+
+    // A loop at 5 Hz: a step of 0.2 s, longer than the controller takes.
+    let mut slow = config.clone();
+    slow.control_loop.rate_hz = 5.0;
+    let e = test(&slow, &mut link).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            RatedPowerError::Controller {
+                number: 4,
+                source: ControllerError::Step { .. }
+            }
+        ),
+        "{e:?}"
+    );
+
+    // A declared power the generic vehicle is not defined for.
+    let e = rated_power::run_iteration(&config, 1.0, &mut link, &info(), &signal, |_, _| {})
+        .unwrap_err();
+    assert!(
+        matches!(e, RatedPowerError::DeclaredPower(ref p) if p.0 == 1.0),
+        "{e:?}"
+    );
+    assert!(
+        e.to_string()
+            .starts_with("declared rated power: rated power 1 kW is outside"),
+        "{e}"
+    );
+}

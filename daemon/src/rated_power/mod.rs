@@ -12,10 +12,12 @@ use crate::link::{BedLink, LinkError};
 use crate::runner;
 use ptb_protocol::precondition::{BedConditions, PreconditionCommand};
 use ptbd_config::run::RunConfig;
+use ptbd_core::controller::ControllerError;
 use ptbd_core::rated_power::{
     determined_kw, Iteration, IterationStep, Next, RatedPowerSettings, TestCondition, TestMonitor,
     TestPlan, TestResult, TestSummary, TABLE_7_1,
 };
+use ptbd_core::schedule::ScheduleError;
 use ptbd_core::vehicle::GenericVehicle;
 use ptbd_record::RunInfo;
 use ptbd_report::rated_power::{IterationRun, Outcome, Preconditioning, TestRun};
@@ -43,9 +45,25 @@ pub enum Progress<'a> {
 /// Why the procedure did not complete.
 #[derive(Debug, thiserror::Error)]
 pub enum RatedPowerError {
-    /// The configuration cannot build a test.
-    #[error("{0}")]
-    Config(String),
+    /// The settings make no schedule for a test.
+    #[error("{source}")]
+    Plan {
+        /// Test number of Table 7.1.
+        number: usize,
+        /// Why the test's schedule is invalid.
+        source: ScheduleError,
+    },
+    /// The configuration makes no controller for a test (its loop step, its driver).
+    #[error("{source}")]
+    Controller {
+        /// Test number of Table 7.1.
+        number: usize,
+        /// Why the controller could not be made.
+        source: ControllerError,
+    },
+    /// The declared rated power has no generic vehicle.
+    #[error("declared rated power: {0}")]
+    DeclaredPower(#[source] ptbd_core::vehicle::RatedPowerError),
     /// The bed or the link failed.
     #[error("test {number} ({speed_kmh} km/h, {gradient_percent} %): {error}")]
     Link {
@@ -123,8 +141,8 @@ pub fn run_test(
         error,
     };
     let preconditioning = precondition(link, settings).map_err(link_error)?;
-    let plan =
-        TestPlan::new(condition, settings).map_err(|e| RatedPowerError::Config(e.to_string()))?;
+    let plan = TestPlan::new(condition, settings)
+        .map_err(|source| RatedPowerError::Plan { number, source })?;
     let dt_s = config.dt_s();
     let mut controller = plan
         .controller(
@@ -134,7 +152,7 @@ pub fn run_test(
             config.tolerance,
             dt_s,
         )
-        .map_err(|e| RatedPowerError::Config(e.to_string()))?;
+        .map_err(|source| RatedPowerError::Controller { number, source })?;
     let mut monitor = TestMonitor::new(&plan, settings);
     let stop = StopFlags::default();
     let summary = runner::run(
@@ -177,8 +195,8 @@ pub fn run_iteration(
     signal: &StopFlags,
     mut on_test: impl FnMut(usize, &TestSummary),
 ) -> Result<IterationRun, RatedPowerError> {
-    let vehicle = GenericVehicle::from_rated_power_kw(declared_kw)
-        .map_err(|e| RatedPowerError::Config(format!("declared rated power: {e}")))?;
+    let vehicle =
+        GenericVehicle::from_rated_power_kw(declared_kw).map_err(RatedPowerError::DeclaredPower)?;
     let mut tests = Vec::with_capacity(TABLE_7_1.len());
     for (index, condition) in TABLE_7_1.iter().enumerate() {
         let test_info = RunInfo {

@@ -5,7 +5,9 @@
 //! Either way the session receives no message larger than [`MAX_MESSAGE_SIZE_BYTES`]
 //! (`transport/link/rx/max_message_size`, put over what a file says).
 
-use ptb_protocol::{ZenohConfig, MAX_MESSAGE_SIZE_BYTES};
+use std::path::PathBuf;
+
+use ptb_protocol::{NoEndpoint, ZenohConfig, MAX_MESSAGE_SIZE_BYTES};
 use zenoh::{Config, Session, Wait};
 
 /// Where Zenoh's configuration bounds the size of a received message.
@@ -18,46 +20,88 @@ pub const PLACEHOLDER_PASSWORD: &str = "CHANGE-ME";
 /// Why a Zenoh session could not be configured or opened.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum SessionError {
-    /// The `[zenoh]` section or its Zenoh file breaks a rule; the message names the field (or
-    /// the file) and the rule.
-    #[error("{0}")]
-    Config(String),
+    /// The `[zenoh]` section names neither an endpoint nor a Zenoh file.
+    #[error(transparent)]
+    NoEndpoint(#[from] NoEndpoint),
+    /// The section's Zenoh file cannot be read as a Zenoh configuration.
+    #[error("zenoh.config = {:?}: {reason}", .file.display().to_string())]
+    File {
+        /// The Zenoh file.
+        file: PathBuf,
+        /// Zenoh's reason.
+        reason: String,
+    },
+    /// The section's Zenoh file still has the repository's placeholder password.
+    #[error("zenoh.config = {:?}: its password is the placeholder {PLACEHOLDER_PASSWORD:?}:                      generate the lab's credentials with `ptbd zenoh-config` (docs/deployment.md)", .file.display().to_string())]
+    PlaceholderPassword {
+        /// The Zenoh file.
+        file: PathBuf,
+    },
+    /// Zenoh refused a value of the configuration (an endpoint it cannot parse, say).
+    #[error("zenoh {key} = {value}: {reason}")]
+    Value {
+        /// The configuration's key.
+        key: String,
+        /// The value, as JSON5.
+        value: String,
+        /// Zenoh's reason.
+        reason: String,
+    },
     /// Zenoh could not open a session with a valid configuration (an endpoint taken, say).
-    #[error("{0}")]
-    Open(String),
+    #[error("cannot open the Zenoh session (listen {listen:?}, connect {connect:?}{}): {reason}", .file.as_ref().map(|f| format!(", config {}", f.display())).unwrap_or_default())]
+    Open {
+        /// The section's listen endpoints.
+        listen: Vec<String>,
+        /// The section's connect endpoints.
+        connect: Vec<String>,
+        /// The section's Zenoh file, if it has one.
+        file: Option<PathBuf>,
+        /// Zenoh's reason.
+        reason: String,
+    },
+    /// Zenoh could not open a loopback session ([`crate::loopback::open`]).
+    #[error("{reason}")]
+    OpenLoopback {
+        /// Zenoh's reason.
+        reason: String,
+    },
     /// The session listens on no TCP endpoint, so none can be read back.
     #[error("the Zenoh session listens on no TCP endpoint")]
     NoTcpListener,
 }
 
+impl SessionError {
+    /// Zenoh's refusal of `value` at `key`, for `map_err`.
+    pub(crate) fn value<E: std::fmt::Display>(key: &str, value: &str) -> impl Fn(E) -> Self {
+        let (key, value) = (key.to_owned(), value.to_owned());
+        move |e| Self::Value {
+            key: key.clone(),
+            value: value.clone(),
+            reason: e.to_string(),
+        }
+    }
+}
+
 /// Checks a section: what it says by itself ([`ZenohConfig::validate`]), then its Zenoh file and
 /// endpoints as Zenoh reads them ([`session_config`]); the error names the field and the rule.
 pub fn validate(zenoh: &ZenohConfig) -> Result<(), SessionError> {
-    zenoh
-        .validate()
-        .map_err(|e| SessionError::Config(e.to_string()))?;
+    zenoh.validate()?;
     session_config(zenoh).map(|_| ())
 }
 
 /// The Zenoh configuration of a [`ZenohConfig`]: the file's (or a scouting-free peer's), with
 /// the section's endpoints and [`MAX_MESSAGE_SIZE_BYTES`] over it.
 pub fn session_config(zenoh: &ZenohConfig) -> Result<Config, SessionError> {
-    configure(zenoh).map_err(SessionError::Config)
-}
-
-/// [`session_config`], its error the rule broken.
-fn configure(zenoh: &ZenohConfig) -> Result<Config, String> {
     let mut config = match &zenoh.config {
         Some(file) => {
-            let config = Config::from_file(file)
-                .map_err(|e| format!("zenoh.config = {:?}: {e}", file.display().to_string()))?;
+            let config = Config::from_file(file).map_err(|e| SessionError::File {
+                file: file.clone(),
+                reason: e.to_string(),
+            })?;
             if config.get_json("transport/auth/usrpwd/password").ok()
                 == Some(format!("{PLACEHOLDER_PASSWORD:?}"))
             {
-                return Err(format!(
-                    "zenoh.config = {:?}: its password is the placeholder {PLACEHOLDER_PASSWORD:?}:                      generate the lab's credentials with `ptbd zenoh-config` (docs/deployment.md)",
-                    file.display().to_string()
-                ));
+                return Err(SessionError::PlaceholderPassword { file: file.clone() });
             }
             config
         }
@@ -69,7 +113,7 @@ fn configure(zenoh: &ZenohConfig) -> Result<Config, String> {
             ] {
                 config
                     .insert_json5(key, value)
-                    .map_err(|e| format!("zenoh {key} = {value}: {e}"))?;
+                    .map_err(SessionError::value(key, value))?;
             }
             config
         }
@@ -77,7 +121,7 @@ fn configure(zenoh: &ZenohConfig) -> Result<Config, String> {
     let max = MAX_MESSAGE_SIZE_BYTES.to_string();
     config
         .insert_json5(MAX_MESSAGE_SIZE_KEY, &max)
-        .map_err(|e| format!("zenoh {MAX_MESSAGE_SIZE_KEY} = {max}: {e}"))?;
+        .map_err(SessionError::value(MAX_MESSAGE_SIZE_KEY, &max))?;
     let list = |v: &[String]| {
         let quoted: Vec<String> = v.iter().map(|s| format!("{s:?}")).collect();
         format!("[{}]", quoted.join(","))
@@ -92,7 +136,7 @@ fn configure(zenoh: &ZenohConfig) -> Result<Config, String> {
         let value = list(endpoints);
         config
             .insert_json5(key, &value)
-            .map_err(|e| format!("zenoh {key} = {value}: {e}"))?;
+            .map_err(SessionError::value(key, &value))?;
     }
     Ok(config)
 }
@@ -146,17 +190,11 @@ pub fn unguarded_endpoint(zenoh: &ZenohConfig) -> Result<Option<String>, Session
 /// Opens a session with [`session_config`].
 pub fn open(zenoh: &ZenohConfig) -> Result<Session, SessionError> {
     let config = session_config(zenoh)?;
-    zenoh::open(config).wait().map_err(|e| {
-        SessionError::Open(format!(
-            "cannot open the Zenoh session (listen {:?}, connect {:?}{}): {e}",
-            zenoh.listen,
-            zenoh.connect,
-            zenoh
-                .config
-                .as_ref()
-                .map(|f| format!(", config {}", f.display()))
-                .unwrap_or_default()
-        ))
+    zenoh::open(config).wait().map_err(|e| SessionError::Open {
+        listen: zenoh.listen.clone(),
+        connect: zenoh.connect.clone(),
+        file: zenoh.config.clone(),
+        reason: e.to_string(),
     })
 }
 
@@ -169,10 +207,21 @@ mod tests {
     fn a_section_needs_an_endpoint_and_valid_ones() {
         assert!(validate(&ZenohConfig::default()).is_ok());
         let none = ZenohConfig::listening(vec![]);
-        assert!(validate(&none)
-            .unwrap_err()
-            .to_string()
-            .contains("at least one endpoint"));
+        let e = validate(&none).unwrap_err();
+        assert!(matches!(e, SessionError::NoEndpoint(_)), "{e:?}");
+        assert!(e.to_string().contains("at least one endpoint"));
+        let bad = ZenohConfig::listening(vec!["not an endpoint".into()]);
+        let e = validate(&bad).unwrap_err();
+        assert!(
+            matches!(&e, SessionError::Value { key, value, .. }
+                if key == "listen/endpoints" && value == r#"["not an endpoint"]"#),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with(r#"zenoh listen/endpoints = ["not an endpoint"]: "#),
+            "{e}"
+        );
         let endpoint = "tcp/127.0.0.1:7447".to_owned();
         assert!(validate(&ZenohConfig::connecting(vec![endpoint.clone()])).is_ok());
         let config = session_config(&ZenohConfig::connecting(vec![endpoint])).unwrap();
@@ -238,10 +287,18 @@ mod tests {
             MAX_MESSAGE_SIZE_BYTES.to_string()
         );
         let missing = ZenohConfig::default().with_file(dir.join("nope.json5"));
-        assert!(matches!(
-            validate(&missing),
-            Err(SessionError::Config(e)) if e.contains("zenoh.config")
-        ));
+        let e = validate(&missing).unwrap_err();
+        assert!(
+            matches!(&e, SessionError::File { file, .. } if *file == dir.join("nope.json5")),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string().starts_with(&format!(
+                "zenoh.config = {:?}: ",
+                dir.join("nope.json5").display().to_string()
+            )),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
@@ -259,10 +316,15 @@ mod tests {
         };
         std::fs::write(&file, client(PLACEHOLDER_PASSWORD)).unwrap();
         let section = ZenohConfig::connecting(vec![]).with_file(&file);
-        let e = session_config(&section).unwrap_err().to_string();
-        assert!(
-            e.contains("bed1-bed.json5") && e.contains("placeholder"),
-            "{e}"
+        let e = session_config(&section).unwrap_err();
+        assert_eq!(e, SessionError::PlaceholderPassword { file: file.clone() });
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "zenoh.config = {:?}: its password is the placeholder \"CHANGE-ME\":                      \
+                 generate the lab's credentials with `ptbd zenoh-config` (docs/deployment.md)",
+                file.display().to_string()
+            )
         );
         std::fs::write(&file, client("0123456789abcdef0123456789abcdef")).unwrap();
         assert!(session_config(&section).is_ok());
@@ -270,6 +332,26 @@ mod tests {
         std::fs::write(&file, client("x").replace("127.0.0.1", "10.1.2.3")).unwrap();
         assert_eq!(unguarded_endpoint(&section), Ok(None));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_endpoint_taken_fails_to_open_naming_the_section() {
+        let (_first, endpoint) = crate::loopback::open(crate::loopback::Role::Peer).unwrap();
+        let taken = ZenohConfig::listening(vec![endpoint.clone()]);
+        let Err(e) = open(&taken) else {
+            panic!("a second session listened on {endpoint}");
+        };
+        assert!(
+            matches!(&e, SessionError::Open { listen, connect, file: None, .. }
+                if *listen == [endpoint.clone()] && connect.is_empty()),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string().starts_with(&format!(
+                "cannot open the Zenoh session (listen [{endpoint:?}], connect []): "
+            )),
+            "{e}"
+        );
     }
 
     #[test]

@@ -27,11 +27,13 @@ pub fn open(role: Role) -> Result<(Session, String), SessionError> {
     if role == Role::Router {
         config
             .insert_json5("mode", "\"router\"")
-            .map_err(|e| SessionError::Config(format!("zenoh mode = \"router\": {e}")))?;
+            .map_err(SessionError::value("mode", "\"router\""))?;
     }
     let session = zenoh::open(config)
         .wait()
-        .map_err(|e| SessionError::Open(e.to_string()))?;
+        .map_err(|e| SessionError::OpenLoopback {
+            reason: e.to_string(),
+        })?;
     let endpoint = listening_endpoint(&session)?;
     Ok((session, endpoint))
 }
