@@ -75,8 +75,7 @@ fn from_official(
 }
 
 fn with_minicycle(trace: &Schedule, rated_power_kw: f64) -> Result<Resolved, ScheduleError> {
-    let vehicle = GenericVehicle::from_rated_power_kw(rated_power_kw)
-        .map_err(|e| ScheduleError::new(e.to_string()))?;
+    let vehicle = GenericVehicle::from_rated_power_kw(rated_power_kw)?;
     let solved = minicycle::apply(
         trace,
         &vehicle,
@@ -104,8 +103,9 @@ pub fn is_file(spec: &str) -> bool {
 }
 
 fn read(path: &Path) -> Result<String, ScheduleError> {
-    crate::input_file::read_regular(path, MAX_SCHEDULE_BYTES)
-        .map_err(|e| ScheduleError::new(format!("schedule file: {e}")))
+    crate::input_file::read_regular(path, MAX_SCHEDULE_BYTES).map_err(|e| ScheduleError::File {
+        reason: e.to_string(),
+    })
 }
 
 /// Resolves a schedule name or file (see the module doc).
@@ -121,12 +121,9 @@ pub fn resolve(
         },
         "cwtvc" => with_minicycle(&trace::parse(CWTVC_CSV, "C-WTVC")?, rated_power_kw),
         "whvc" => {
-            let path = installed_whvc().ok_or_else(|| {
-                ScheduleError::new(format!(
-                    "the official WHVC table is not installed: put it at {WHVC_INSTALL_PATH} or name it with {WHVC_ENV} \
-                     (columns time_s,speed_kmh,a0,a1,a2; published in {})",
-                    ptbd_core::schedule::official::OFFICIAL_SOURCE
-                ))
+            let path = installed_whvc().ok_or(ScheduleError::WhvcNotInstalled {
+                install_path: WHVC_INSTALL_PATH,
+                env: WHVC_ENV,
             })?;
             from_official(
                 &read(&path)?,
@@ -137,9 +134,7 @@ pub fn resolve(
         }
         "whvc-931-1800" => {
             if purpose == Purpose::Drive {
-                return Err(ScheduleError::new(
-                    "whvc-931-1800 is only part of the WHVC (seconds 931-1800) and cannot be driven as a test; use it with `ptbd cycle`",
-                ));
+                return Err(ScheduleError::PartOfWhvc);
             }
             from_official(
                 WHVC_931_1800_CSV,
@@ -171,5 +166,24 @@ pub fn resolve(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_and_files_that_give_no_schedule_say_why() {
+        let e = resolve("whvc-931-1800", 200.0, Purpose::Drive).unwrap_err();
+        assert_eq!(e, ScheduleError::PartOfWhvc);
+        assert!(e.to_string().contains("use it with `ptbd cycle`"), "{e}");
+        let e = resolve("cwtvc", 1.0, Purpose::Drive).unwrap_err();
+        assert!(matches!(e, ScheduleError::RatedPower(_)), "{e:?}");
+        let missing =
+            std::env::temp_dir().join(format!("ptbd-no-schedule-{}.csv", std::process::id()));
+        let e = resolve(&missing.display().to_string(), 200.0, Purpose::Drive).unwrap_err();
+        assert!(matches!(e, ScheduleError::File { .. }), "{e:?}");
+        assert!(e.to_string().starts_with("schedule file: "), "{e}");
     }
 }

@@ -35,23 +35,25 @@ impl ReferenceWhtc {
         let mut last: Option<(f64, f64)> = None;
         for (i, (&t, &p)) in time_s.iter().zip(&power).enumerate() {
             if t.fract() != 0.0 || t < 1.0 {
-                return Err(ScheduleError::new(format!(
-                    "{source} line {}: time_s = {t} must be a whole second >= 1",
-                    table.line(i)
-                )));
+                return Err(ScheduleError::ReferenceSecond {
+                    file: source.to_owned(),
+                    line: table.line(i),
+                    t,
+                });
             }
             let expected = last.map_or(1.0, |(lt, _)| lt + 1.0);
             if t < expected {
-                return Err(ScheduleError::new(format!(
-                    "{source} line {}: time_s = {t} does not increase",
-                    table.line(i)
-                )));
+                return Err(ScheduleError::ReferenceOrder {
+                    file: source.to_owned(),
+                    line: table.line(i),
+                    t,
+                });
             }
             if t > expected {
                 let Some((lt, lp)) = last else {
-                    return Err(ScheduleError::new(format!(
-                        "{source}: the table must start at t = 1 s"
-                    )));
+                    return Err(ScheduleError::ReferenceStart {
+                        file: source.to_owned(),
+                    });
                 };
                 for k in 1..(t - lt) as usize {
                     let f = k as f64 / (t - lt);

@@ -20,17 +20,19 @@ impl ReplayDriver {
         let brake = table.required("brake")?;
         for i in 0..time_s.len() {
             if i > 0 && time_s[i] <= time_s[i - 1] {
-                return Err(ScheduleError::new(format!(
-                    "{source} line {}: time_s does not increase",
-                    table.line(i)
-                )));
+                return Err(ScheduleError::PedalTimeOrder {
+                    file: source.to_owned(),
+                    line: table.line(i),
+                });
             }
             for (name, v) in [("accelerator", acc[i]), ("brake", brake[i])] {
                 if !(0.0..=1.0).contains(&v) {
-                    return Err(ScheduleError::new(format!(
-                        "{source} line {}: {name} = {v} is outside 0..1",
-                        table.line(i)
-                    )));
+                    return Err(ScheduleError::Pedal {
+                        file: source.to_owned(),
+                        line: table.line(i),
+                        pedal: name,
+                        value: v,
+                    });
                 }
             }
         }
@@ -89,6 +91,15 @@ mod tests {
             }
         );
         let e = ReplayDriver::parse("time_s,accelerator,brake\n0,1.2,0\n", "r").unwrap_err();
-        assert!(e.0.contains("accelerator = 1.2 is outside 0..1"), "{e}");
+        assert_eq!(
+            e,
+            ScheduleError::Pedal {
+                file: "r".into(),
+                line: 2,
+                pedal: "accelerator",
+                value: 1.2
+            }
+        );
+        assert_eq!(e.to_string(), "r line 2: accelerator = 1.2 is outside 0..1");
     }
 }

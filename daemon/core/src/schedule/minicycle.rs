@@ -195,22 +195,20 @@ pub fn apply(
     let start_s = trace.start_time_s().ceil() as usize;
     let end_s = trace.end_time_s().floor() as usize;
     if end_s > reference.end_s() {
-        return Err(ScheduleError::new(format!(
-            "the trace ends at {end_s} s, after the reference WHTC ({} s): the Minicycle method needs reference work for every second",
-            reference.end_s()
-        )));
+        return Err(ScheduleError::BeyondReference {
+            end_s,
+            reference_end_s: reference.end_s(),
+        });
     }
     if !(0.0..=30.0).contains(&options.max_gradient_percent) || options.min_section_s == 0 {
-        return Err(ScheduleError::new(
-            "minicycle options: max_gradient_percent must be in 0-30 and min_section_s >= 1",
-        ));
+        return Err(ScheduleError::MinicycleOptions);
     }
     let speed_mps: Vec<f64> = (start_s..=end_s)
         .map(|t| trace.target(t as f64).speed_mps)
         .collect();
     let n = speed_mps.len();
     if n < 2 {
-        return Err(ScheduleError::new("the trace is shorter than one second"));
+        return Err(ScheduleError::TooShort);
     }
     // A second is in a deceleration section when the interval that starts there is driven with
     // zero or negative flat-road propulsion power (report 5.2).

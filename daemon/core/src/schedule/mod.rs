@@ -34,16 +34,283 @@ pub struct Target {
     pub gradient_percent: f64,
 }
 
-/// A problem with a schedule's data; the message names the line or second and the rule.
+/// A problem with a schedule's data (its points, its CSV table, the official WHVC table, the
+/// reference WHTC, a pedal trace, the Minicycle method) or with its name; the message names the
+/// file, line or second and the rule.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct ScheduleError(pub String);
-
-impl ScheduleError {
-    /// A problem described by `msg`.
-    pub fn new(msg: impl Into<String>) -> Self {
-        Self(msg.into())
-    }
+pub enum ScheduleError {
+    /// Fewer than two points.
+    #[error("a schedule needs at least two points")]
+    TooFewPoints,
+    /// The time, speed and gradient columns differ in length.
+    #[error("time, speed and gradient columns differ in length")]
+    Lengths,
+    /// A point's time is not finite or negative.
+    #[error("time {t} s at point {point} must be finite and >= 0")]
+    Time {
+        /// The point, from 0.
+        point: usize,
+        /// Its time, s.
+        t: f64,
+    },
+    /// A point's time does not follow the previous one's.
+    #[error("time must increase: {t} s at point {point} follows {previous} s")]
+    TimeOrder {
+        /// The point, from 0.
+        point: usize,
+        /// Its time, s.
+        t: f64,
+        /// The previous point's time, s.
+        previous: f64,
+    },
+    /// A point's speed is not finite or negative.
+    #[error("speed {speed_mps} m/s at t = {t} s must be finite and >= 0")]
+    Speed {
+        /// The point's time, s.
+        t: f64,
+        /// Its speed, m/s.
+        speed_mps: f64,
+    },
+    /// A point's gradient is not finite.
+    #[error("gradient at t = {t} s must be finite")]
+    Gradient {
+        /// The point's time, s.
+        t: f64,
+    },
+    /// The CSV header line does not read.
+    #[error("{file}: cannot read the header line: {reason}")]
+    Header {
+        /// The table's name.
+        file: String,
+        /// The CSV reader's error.
+        reason: String,
+    },
+    /// A CSV record does not read.
+    #[error("{file}: {reason}")]
+    Csv {
+        /// The table's name.
+        file: String,
+        /// The CSV reader's error.
+        reason: String,
+    },
+    /// The table has a header and no row.
+    #[error("{file}: no data rows")]
+    NoRows {
+        /// The table's name.
+        file: String,
+    },
+    /// A column the table needs is not in its header.
+    #[error("{file}: missing column `{column}` (the header has: {header})")]
+    MissingColumn {
+        /// The table's name.
+        file: String,
+        /// The column.
+        column: String,
+        /// The header's columns, comma-separated.
+        header: String,
+    },
+    /// A cell that must have a number is empty.
+    #[error("{file} line {line}: `{column}` is empty")]
+    EmptyCell {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The column.
+        column: String,
+    },
+    /// A cell is not a finite number.
+    #[error("{file} line {line}: `{column}` = `{cell}` is not a finite number")]
+    NotANumber {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The column.
+        column: String,
+        /// The cell's text.
+        cell: String,
+    },
+    /// A trace's time is negative.
+    #[error("{file} line {line}: time_s = {t} is negative")]
+    NegativeTime {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The time, s.
+        t: f64,
+    },
+    /// A trace's time does not follow the previous row's.
+    #[error("{file} line {line}: time_s = {t} does not increase (previous {previous})")]
+    TraceTimeOrder {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The time, s.
+        t: f64,
+        /// The previous row's time, s.
+        previous: f64,
+    },
+    /// A trace's or the official table's speed is negative.
+    #[error("{file} line {line}: speed_kmh = {speed_kmh} is negative")]
+    NegativeSpeed {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The speed, km/h.
+        speed_kmh: f64,
+    },
+    /// The official table ends after a day.
+    #[error("{file} line {line}: time_s = {first} with {rows} rows ends after {max_s} s", max_s = official::MAX_TABLE_S)]
+    TableTooLong {
+        /// The table's name.
+        file: String,
+        /// The first row's line.
+        line: usize,
+        /// The first row's time, s.
+        first: f64,
+        /// The rows.
+        rows: usize,
+    },
+    /// The official table's first second is not whole or negative.
+    #[error("{file} line {line}: time_s = {first} must be a whole second >= 0")]
+    FirstSecond {
+        /// The table's name.
+        file: String,
+        /// The first row's line.
+        line: usize,
+        /// The first row's time, s.
+        first: f64,
+    },
+    /// The official table skips or repeats a second.
+    #[error(
+        "{file} line {line}: time_s = {t}, expected {want} (the table has one row per second)"
+    )]
+    NotConsecutive {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The row's time, s.
+        t: f64,
+        /// The second expected, s.
+        want: f64,
+    },
+    /// The official table's first row has no gradient coefficients.
+    #[error("{file} line {line}: the first row must carry the gradient coefficients a0, a1, a2")]
+    FirstCoefficients {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+    },
+    /// A row of the official table has some of the coefficients, not all.
+    #[error("{file} line {line}: a0, a1, a2 must be given together or all left blank")]
+    PartialCoefficients {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+    },
+    /// The official table lacks seconds of the WHVC.
+    #[error("{file}: not a complete WHVC table: it has seconds {first_s}-{last_s} and lacks seconds {missing}. A complete table has \
+             speed and gradient coefficients for every second up to {end_s} s; the official table is \
+             published in {source_doc}. Install it as configs/cycles/whvc.csv (columns time_s,speed_kmh,a0,a1,a2).",
+             end_s = official::WHVC_END_S, source_doc = official::OFFICIAL_SOURCE)]
+    IncompleteWhvc {
+        /// The table's name.
+        file: String,
+        /// Its first second.
+        first_s: u32,
+        /// Its last second.
+        last_s: u32,
+        /// The ranges of seconds it lacks (`0-9 and 1701-1800`).
+        missing: String,
+    },
+    /// The reference WHTC's time is not a whole second from 1.
+    #[error("{file} line {line}: time_s = {t} must be a whole second >= 1")]
+    ReferenceSecond {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The time, s.
+        t: f64,
+    },
+    /// The reference WHTC's time does not increase.
+    #[error("{file} line {line}: time_s = {t} does not increase")]
+    ReferenceOrder {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// The time, s.
+        t: f64,
+    },
+    /// The reference WHTC does not begin at 1 s.
+    #[error("{file}: the table must start at t = 1 s")]
+    ReferenceStart {
+        /// The table's name.
+        file: String,
+    },
+    /// A pedal trace's time does not increase.
+    #[error("{file} line {line}: time_s does not increase")]
+    PedalTimeOrder {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+    },
+    /// A pedal is outside 0..1.
+    #[error("{file} line {line}: {pedal} = {value} is outside 0..1")]
+    Pedal {
+        /// The table's name.
+        file: String,
+        /// The line.
+        line: usize,
+        /// `accelerator` or `brake`.
+        pedal: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// The trace ends after the reference WHTC (the Minicycle method).
+    #[error("the trace ends at {end_s} s, after the reference WHTC ({reference_end_s} s): the Minicycle method needs reference work for every second")]
+    BeyondReference {
+        /// The trace's last whole second.
+        end_s: usize,
+        /// The reference's last second.
+        reference_end_s: usize,
+    },
+    /// The Minicycle options break their rule.
+    #[error("minicycle options: max_gradient_percent must be in 0-30 and min_section_s >= 1")]
+    MinicycleOptions,
+    /// The trace is shorter than one second (the Minicycle method).
+    #[error("the trace is shorter than one second")]
+    TooShort,
+    /// The rated power has no generic vehicle (the Minicycle method's gradients).
+    #[error(transparent)]
+    RatedPower(#[from] crate::vehicle::RatedPowerError),
+    /// The schedule file could not be read (its reader's message).
+    #[error("schedule file: {reason}")]
+    File {
+        /// Why it could not be read.
+        reason: String,
+    },
+    /// `whvc` is named and the official table is not installed.
+    #[error("the official WHVC table is not installed: put it at {install_path} or name it with {env} \
+             (columns time_s,speed_kmh,a0,a1,a2; published in {source_doc})", source_doc = official::OFFICIAL_SOURCE)]
+    WhvcNotInstalled {
+        /// Where the table is looked for.
+        install_path: &'static str,
+        /// The environment variable that names it.
+        env: &'static str,
+    },
+    /// `whvc-931-1800` is named for a test.
+    #[error("whvc-931-1800 is only part of the WHVC (seconds 931-1800) and cannot be driven as a test; use it with `ptbd cycle`")]
+    PartOfWhvc,
 }
 
 /// Target speed and gradient over test time, linearly interpolated between knots.
@@ -65,35 +332,30 @@ impl Schedule {
         gradient_percent: Vec<f64>,
     ) -> Result<Self, ScheduleError> {
         if time_s.len() < 2 {
-            return Err(ScheduleError::new("a schedule needs at least two points"));
+            return Err(ScheduleError::TooFewPoints);
         }
         if speed_mps.len() != time_s.len() || gradient_percent.len() != time_s.len() {
-            return Err(ScheduleError::new(
-                "time, speed and gradient columns differ in length",
-            ));
+            return Err(ScheduleError::Lengths);
         }
         for (i, &t) in time_s.iter().enumerate() {
             if !t.is_finite() || t < 0.0 {
-                return Err(ScheduleError::new(format!(
-                    "time {t} s at point {i} must be finite and >= 0"
-                )));
+                return Err(ScheduleError::Time { point: i, t });
             }
             if i > 0 && t <= time_s[i - 1] {
-                return Err(ScheduleError::new(format!(
-                    "time must increase: {t} s at point {i} follows {} s",
-                    time_s[i - 1]
-                )));
+                return Err(ScheduleError::TimeOrder {
+                    point: i,
+                    t,
+                    previous: time_s[i - 1],
+                });
             }
             if !speed_mps[i].is_finite() || speed_mps[i] < 0.0 {
-                return Err(ScheduleError::new(format!(
-                    "speed {} m/s at t = {t} s must be finite and >= 0",
-                    speed_mps[i]
-                )));
+                return Err(ScheduleError::Speed {
+                    t,
+                    speed_mps: speed_mps[i],
+                });
             }
             if !gradient_percent[i].is_finite() {
-                return Err(ScheduleError::new(format!(
-                    "gradient at t = {t} s must be finite"
-                )));
+                return Err(ScheduleError::Gradient { t });
             }
         }
         Ok(Self {
@@ -341,12 +603,52 @@ mod tests {
     #[test]
     fn refuses_bad_knots() {
         let e = Schedule::new("t", vec![0.0, 0.0], vec![0.0, 1.0], vec![0.0, 0.0]).unwrap_err();
-        assert!(e.0.contains("time must increase"), "{e}");
+        assert_eq!(
+            e,
+            ScheduleError::TimeOrder {
+                point: 1,
+                t: 0.0,
+                previous: 0.0
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "time must increase: 0 s at point 1 follows 0 s"
+        );
         let e = Schedule::new("t", vec![0.0, 1.0], vec![0.0, -1.0], vec![0.0, 0.0]).unwrap_err();
-        assert!(e.0.contains(">= 0"), "{e}");
+        assert_eq!(
+            e,
+            ScheduleError::Speed {
+                t: 1.0,
+                speed_mps: -1.0
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "speed -1 m/s at t = 1 s must be finite and >= 0"
+        );
         let e =
             Schedule::new("t", vec![0.0, 1.0], vec![0.0, f64::NAN], vec![0.0, 0.0]).unwrap_err();
-        assert!(e.0.contains("finite"), "{e}");
+        assert!(
+            matches!(e, ScheduleError::Speed { t, .. } if t == 1.0),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("finite"), "{e}");
+        let e = Schedule::new("t", vec![0.0], vec![0.0], vec![0.0]).unwrap_err();
+        assert_eq!(e, ScheduleError::TooFewPoints);
+        let e = Schedule::new("t", vec![0.0, 1.0], vec![0.0], vec![0.0, 0.0]).unwrap_err();
+        assert_eq!(e, ScheduleError::Lengths);
+        let e = Schedule::new("t", vec![-1.0, 1.0], vec![0.0, 0.0], vec![0.0, 0.0]).unwrap_err();
+        assert_eq!(e, ScheduleError::Time { point: 0, t: -1.0 });
+        let e = Schedule::new(
+            "t",
+            vec![0.0, 1.0],
+            vec![0.0, 0.0],
+            vec![0.0, f64::INFINITY],
+        )
+        .unwrap_err();
+        assert_eq!(e, ScheduleError::Gradient { t: 1.0 });
+        assert_eq!(e.to_string(), "gradient at t = 1 s must be finite");
     }
 
     proptest! {

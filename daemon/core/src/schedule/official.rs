@@ -42,7 +42,7 @@ pub struct OfficialTable {
 }
 
 /// Latest second an official table may cover (a day).
-const MAX_TABLE_S: f64 = 86_400.0;
+pub(crate) const MAX_TABLE_S: f64 = 86_400.0;
 
 impl OfficialTable {
     /// Parses the table. Seconds must be whole and consecutive; the first row must carry
@@ -57,38 +57,44 @@ impl OfficialTable {
             table.column("a2", true)?,
         ];
         let Some(&first) = time_s.first() else {
-            return Err(ScheduleError::new(format!("{source}: no data rows")));
+            return Err(ScheduleError::NoRows {
+                file: source.to_owned(),
+            });
         };
         // A WHVC lasts 1800 s; a day bounds any table so that no second count overflows.
         let last = first + (time_s.len() - 1) as f64;
         if last > MAX_TABLE_S {
-            return Err(ScheduleError::new(format!(
-                "{source} line {}: time_s = {first} with {} rows ends after {MAX_TABLE_S} s",
-                table.line(0),
-                time_s.len()
-            )));
+            return Err(ScheduleError::TableTooLong {
+                file: source.to_owned(),
+                line: table.line(0),
+                first,
+                rows: time_s.len(),
+            });
         }
         if first < 0.0 || first.fract() != 0.0 {
-            return Err(ScheduleError::new(format!(
-                "{source} line {}: time_s = {first} must be a whole second >= 0",
-                table.line(0)
-            )));
+            return Err(ScheduleError::FirstSecond {
+                file: source.to_owned(),
+                line: table.line(0),
+                first,
+            });
         }
         let mut coefficients: Vec<Coefficients> = Vec::with_capacity(time_s.len());
         for (i, &t) in time_s.iter().enumerate() {
             let want = first + i as f64;
             if t != want {
-                return Err(ScheduleError::new(format!(
-                    "{source} line {}: time_s = {t}, expected {want} (the table has one row per second)",
-                    table.line(i)
-                )));
+                return Err(ScheduleError::NotConsecutive {
+                    file: source.to_owned(),
+                    line: table.line(i),
+                    t,
+                    want,
+                });
             }
             if speed_kmh[i] < 0.0 {
-                return Err(ScheduleError::new(format!(
-                    "{source} line {}: speed_kmh = {} is negative",
-                    table.line(i),
-                    speed_kmh[i]
-                )));
+                return Err(ScheduleError::NegativeSpeed {
+                    file: source.to_owned(),
+                    line: table.line(i),
+                    speed_kmh: speed_kmh[i],
+                });
             }
             let cell = |c: usize| cols[c][i];
             let held = coefficients.last().copied();
@@ -96,16 +102,16 @@ impl OfficialTable {
                 (Some(a0), Some(a1), Some(a2), _) => Coefficients { a0, a1, a2 },
                 (None, None, None, Some(prev)) => prev,
                 (None, None, None, None) => {
-                    return Err(ScheduleError::new(format!(
-                        "{source} line {}: the first row must carry the gradient coefficients a0, a1, a2",
-                        table.line(i)
-                    )))
+                    return Err(ScheduleError::FirstCoefficients {
+                        file: source.to_owned(),
+                        line: table.line(i),
+                    })
                 }
                 _ => {
-                    return Err(ScheduleError::new(format!(
-                        "{source} line {}: a0, a1, a2 must be given together or all left blank",
-                        table.line(i)
-                    )))
+                    return Err(ScheduleError::PartialCoefficients {
+                        file: source.to_owned(),
+                        line: table.line(i),
+                    })
                 }
             };
             coefficients.push(row);
@@ -144,15 +150,12 @@ impl OfficialTable {
             if self.last_s() < WHVC_END_S {
                 missing.push(format!("{}-{WHVC_END_S}", self.last_s() + 1));
             }
-            return Err(ScheduleError::new(format!(
-                "{}: not a complete WHVC table: it has seconds {}-{} and lacks seconds {}. A complete table has \
-                 speed and gradient coefficients for every second up to {WHVC_END_S} s; the official table is \
-                 published in {OFFICIAL_SOURCE}. Install it as configs/cycles/whvc.csv (columns time_s,speed_kmh,a0,a1,a2).",
-                self.source,
-                self.first_s,
-                self.last_s(),
-                missing.join(" and ")
-            )));
+            return Err(ScheduleError::IncompleteWhvc {
+                file: self.source.clone(),
+                first_s: self.first_s,
+                last_s: self.last_s(),
+                missing: missing.join(" and "),
+            });
         }
         self.schedule(rated_power_kw)
     }
@@ -215,8 +218,19 @@ mod tests {
     fn partial_table_is_refused_as_complete_whvc() {
         let t = OfficialTable::parse(PART, "whvc_931_1800.csv").unwrap();
         let e = t.complete_schedule(200.0).unwrap_err();
-        assert!(e.0.contains("lacks seconds 0-930"), "{e}");
-        assert!(e.0.contains("ECE/TRANS/180/Add.4/Amend.3"), "{e}");
+        assert!(
+            matches!(&e, ScheduleError::IncompleteWhvc { first_s: 931, last_s: 1800, missing, .. }
+                if missing == "0-930"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "whvc_931_1800.csv: not a complete WHVC table: it has seconds 931-1800 and lacks seconds 0-930. \
+             A complete table has speed and gradient coefficients for every second up to 1800 s; the \
+             official table is published in UNECE ECE/TRANS/180/Add.4/Amend.3 (gtr No. 4, Annex 1(b), \
+             WHVC with road gradients). Install it as configs/cycles/whvc.csv (columns \
+             time_s,speed_kmh,a0,a1,a2)."
+        );
     }
 
     #[test]
@@ -250,7 +264,14 @@ mod tests {
             ("time_s,speed_kmh,a0,a1,a2\n", "no data rows"),
         ] {
             let e = OfficialTable::parse(text, "t.csv").unwrap_err();
-            assert!(e.0.contains(words), "{text:?}: {e}");
+            assert!(
+                matches!(
+                    e,
+                    ScheduleError::TableTooLong { .. } | ScheduleError::NoRows { .. }
+                ),
+                "{e:?}"
+            );
+            assert!(e.to_string().contains(words), "{text:?}: {e}");
         }
     }
 
@@ -274,7 +295,18 @@ mod tests {
         ];
         for (text, want) in cases {
             let e = OfficialTable::parse(text, "t.csv").unwrap_err();
-            assert!(e.0.contains(want), "got `{e}`, want `{want}`");
+            assert!(
+                matches!(
+                    e,
+                    ScheduleError::FirstCoefficients { line: 2, .. }
+                        | ScheduleError::NotConsecutive { line: 3, .. }
+                        | ScheduleError::PartialCoefficients { line: 3, .. }
+                        | ScheduleError::MissingColumn { .. }
+                        | ScheduleError::FirstSecond { line: 2, .. }
+                ),
+                "{e:?}"
+            );
+            assert!(e.to_string().contains(want), "got `{e}`, want `{want}`");
         }
     }
 }

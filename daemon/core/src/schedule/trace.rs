@@ -20,18 +20,26 @@ impl Table {
             .from_reader(text.as_bytes());
         let headers = reader
             .headers()
-            .map_err(|e| ScheduleError::new(format!("{source}: cannot read the header line: {e}")))?
+            .map_err(|e| ScheduleError::Header {
+                file: source.to_owned(),
+                reason: e.to_string(),
+            })?
             .iter()
             .map(str::to_owned)
             .collect();
         let mut rows = Vec::new();
         for record in reader.records() {
-            let record = record.map_err(|e| ScheduleError::new(format!("{source}: {e}")))?;
+            let record = record.map_err(|e| ScheduleError::Csv {
+                file: source.to_owned(),
+                reason: e.to_string(),
+            })?;
             let line = record.position().map_or(0, |p| p.line() as usize);
             rows.push((line, record));
         }
         if rows.is_empty() {
-            return Err(ScheduleError::new(format!("{source}: no data rows")));
+            return Err(ScheduleError::NoRows {
+                file: source.to_owned(),
+            });
         }
         Ok(Self {
             headers,
@@ -49,12 +57,10 @@ impl Table {
         self.headers
             .iter()
             .position(|h| h == column)
-            .ok_or_else(|| {
-                ScheduleError::new(format!(
-                    "{}: missing column `{column}` (the header has: {})",
-                    self.source,
-                    self.headers.join(",")
-                ))
+            .ok_or_else(|| ScheduleError::MissingColumn {
+                file: self.source.clone(),
+                column: column.to_owned(),
+                header: self.headers.join(","),
             })
     }
 
@@ -69,18 +75,21 @@ impl Table {
                     return if blank_ok {
                         Ok(None)
                     } else {
-                        Err(ScheduleError::new(format!(
-                            "{} line {line}: `{column}` is empty",
-                            self.source
-                        )))
+                        Err(ScheduleError::EmptyCell {
+                            file: self.source.clone(),
+                            line: *line,
+                            column: column.to_owned(),
+                        })
                     };
                 }
                 match cell.parse::<f64>() {
                     Ok(v) if v.is_finite() => Ok(Some(v)),
-                    _ => Err(ScheduleError::new(format!(
-                        "{} line {line}: `{column}` = `{cell}` is not a finite number",
-                        self.source
-                    ))),
+                    _ => Err(ScheduleError::NotANumber {
+                        file: self.source.clone(),
+                        line: *line,
+                        column: column.to_owned(),
+                        cell: cell.to_owned(),
+                    }),
                 }
             })
             .collect()
@@ -110,24 +119,26 @@ pub fn parse(text: &str, name: &str) -> Result<Schedule, ScheduleError> {
     };
     for (i, &t) in time_s.iter().enumerate() {
         if t < 0.0 {
-            return Err(ScheduleError::new(format!(
-                "{name} line {}: time_s = {t} is negative",
-                table.line(i)
-            )));
+            return Err(ScheduleError::NegativeTime {
+                file: name.to_owned(),
+                line: table.line(i),
+                t,
+            });
         }
         if i > 0 && t <= time_s[i - 1] {
-            return Err(ScheduleError::new(format!(
-                "{name} line {}: time_s = {t} does not increase (previous {})",
-                table.line(i),
-                time_s[i - 1]
-            )));
+            return Err(ScheduleError::TraceTimeOrder {
+                file: name.to_owned(),
+                line: table.line(i),
+                t,
+                previous: time_s[i - 1],
+            });
         }
         if speed_kmh[i] < 0.0 {
-            return Err(ScheduleError::new(format!(
-                "{name} line {}: speed_kmh = {} is negative",
-                table.line(i),
-                speed_kmh[i]
-            )));
+            return Err(ScheduleError::NegativeSpeed {
+                file: name.to_owned(),
+                line: table.line(i),
+                speed_kmh: speed_kmh[i],
+            });
         }
     }
     Schedule::new(
@@ -154,30 +165,57 @@ mod tests {
 
     #[test]
     fn errors_name_the_line_and_rule() {
-        let cases = [
-            ("time_s,speed\n0,0\n1,1\n", "missing column `speed_kmh`"),
+        type Case = (&'static str, &'static str, fn(&ScheduleError) -> bool);
+        let cases: [Case; 8] = [
+            (
+                "time_s,speed\n0,0\n1,1\n",
+                "missing column `speed_kmh`",
+                |e| {
+                    matches!(e, ScheduleError::MissingColumn { column, header, .. }
+                    if column == "speed_kmh" && header == "time_s,speed")
+                },
+            ),
             (
                 "time_s,speed_kmh\n0,0\n1,NaN\n",
                 "line 3: `speed_kmh` = `NaN` is not a finite number",
+                |e| matches!(e, ScheduleError::NotANumber { line: 3, cell, .. } if cell == "NaN"),
             ),
             (
                 "time_s,speed_kmh\n-1,0\n1,1\n",
                 "line 2: time_s = -1 is negative",
+                |e| matches!(e, ScheduleError::NegativeTime { line: 2, .. }),
             ),
             (
                 "time_s,speed_kmh\n0,0\n2,1\n1,1\n",
                 "line 4: time_s = 1 does not increase",
+                |e| matches!(e, ScheduleError::TraceTimeOrder { line: 4, previous, .. } if *previous == 2.0),
             ),
             (
                 "time_s,speed_kmh\n0,0\n1,-3\n",
                 "speed_kmh = -3 is negative",
+                |e| matches!(e, ScheduleError::NegativeSpeed { line: 3, .. }),
             ),
-            ("time_s,speed_kmh\n0,0\n1,\n", "`speed_kmh` is empty"),
-            ("time_s,speed_kmh\n", "no data rows"),
+            ("time_s,speed_kmh\n0,0\n1,\n", "`speed_kmh` is empty", |e| {
+                matches!(e, ScheduleError::EmptyCell { line: 3, .. })
+            }),
+            (
+                "time_s,speed_kmh\n",
+                "no data rows",
+                |e| matches!(e, ScheduleError::NoRows { file } if file == "f.csv"),
+            ),
+            (
+                "time_s,speed_kmh\n0,0\n1,1,7\n",
+                "f.csv: ",
+                |e| matches!(e, ScheduleError::Csv { file, .. } if file == "f.csv"),
+            ),
         ];
-        for (text, want) in cases {
+        for (text, want, is) in cases {
             let e = parse(text, "f.csv").unwrap_err();
-            assert!(e.0.contains(want), "{text:?}: got `{e}`, want `{want}`");
+            assert!(is(&e), "{text:?}: got {e:?}");
+            assert!(
+                e.to_string().contains(want),
+                "{text:?}: got `{e}`, want `{want}`"
+            );
         }
     }
 }
