@@ -12,6 +12,7 @@ use ptbd_core::schedule::Schedule;
 
 use crate::runner::RunError;
 use ptbd_record::{RecordSink, Recorder, RunMeta};
+use ptbd_report::file::FileError;
 use ptbd_report::report;
 use ptbd_report::summary::{RecordingInfo, Summary};
 
@@ -57,11 +58,8 @@ pub struct CycleEnd {
 
 /// Creates `dir` and starts its recording (an old summary never stands beside a new
 /// recording).
-pub fn recorder(dir: &Path, meta: RunMeta, schedule: Schedule) -> Result<Recorder, CycleFileError> {
-    std::fs::create_dir_all(dir).map_err(|source| CycleFileError::CreateDir {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+pub fn recorder(dir: &Path, meta: RunMeta, schedule: Schedule) -> Result<Recorder, FileError> {
+    ptbd_report::file::create_dir(dir)?;
     let _ = std::fs::remove_file(dir.join(SUMMARY));
     Ok(Recorder::start(&dir.join(RECORDING), meta, schedule))
 }
@@ -133,7 +131,7 @@ pub fn run_cycle(
         s
     });
     if let Some(s) = &summary {
-        if let Err(e) = write_json(&dir.join(SUMMARY), s) {
+        if let Err(e) = ptbd_report::file::write_json(&dir.join(SUMMARY), s) {
             errors.push((e.to_string(), false));
         }
     }
@@ -172,28 +170,40 @@ pub fn run_cycle(
     }
 }
 
-/// Writes `value` as pretty JSON to `path`, atomically.
-pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), CycleFileError> {
-    let text = serde_json::to_string_pretty(value)? + "\n";
-    Ok(ptbd_report::summary::write_atomic(path, &text)?)
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ptbd_config::run::RunConfig;
+    use ptbd_record::RunInfo;
 
-/// Why a cycle's own files could not be made: its directory, its `summary.json`.
-#[derive(Debug, thiserror::Error)]
-pub enum CycleFileError {
-    /// The run directory could not be created.
-    #[error("cannot create {}: {source}", path.display())]
-    CreateDir {
-        /// The directory.
-        path: std::path::PathBuf,
-        /// What failed.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The value could not be serialised.
-    #[error("{0}")]
-    Json(#[from] serde_json::Error),
-    /// The file could not be written.
-    #[error(transparent)]
-    Write(#[from] ptbd_report::WriteError),
+    #[test]
+    fn a_run_directory_under_a_regular_file_is_not_created() {
+        let base = std::env::temp_dir().join(format!("ptbd-cycle-dir-{}", std::process::id()));
+        std::fs::create_dir_all(&base).unwrap();
+        let plain = base.join("plain");
+        std::fs::write(&plain, "x").unwrap();
+        let config = RunConfig::new(200.0);
+        let controller = config.build().unwrap().controller;
+        let info = RunInfo {
+            mode: "inproc".into(),
+            bed: "bed1".into(),
+            rate_hz: 100.0,
+            run_id: 1,
+        };
+        let meta = RunMeta::new(&controller, &info, &config, false);
+        let dir = plain.join("run");
+        let Err(e) = recorder(&dir, meta, controller.schedule().clone()) else {
+            panic!("a directory under a regular file was created");
+        };
+        assert!(
+            matches!(&e, FileError::CreateDir { path, .. } if *path == dir),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with(&format!("cannot create {}: ", dir.display())),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 }

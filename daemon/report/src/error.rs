@@ -3,6 +3,8 @@
 
 use std::path::PathBuf;
 
+use crate::file::FileError;
+
 /// A result file that could not be written atomically ([`crate::summary::write_atomic`]):
 /// creating, writing or syncing its temporary file, renaming it or syncing the directory
 /// failed.
@@ -37,49 +39,19 @@ pub enum ReportError {
     /// The recording of a run that failed could not be read.
     #[error("{0}")]
     Unreadable(#[source] std::io::Error),
-    /// The recording named on the command line could not be read.
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        /// The recording.
-        path: PathBuf,
-        /// What failed.
-        #[source]
-        source: std::io::Error,
-    },
     /// The recording does not decode.
     #[error(transparent)]
     Recording(#[from] ptbd_record::ReadError),
-    /// The output directory could not be created.
-    #[error("cannot create {}: {source}", path.display())]
-    CreateDir {
-        /// The directory.
-        path: PathBuf,
-        /// What failed.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A result could not be serialised to JSON.
-    #[error("{0}")]
-    Json(#[from] serde_json::Error),
-    /// A result file could not be written.
+    /// The recording named on the command line could not be read, the output directory not
+    /// created, a result not serialised or its file not written.
     #[error(transparent)]
-    Write(#[from] WriteError),
+    File(#[from] FileError),
     /// A plot of the rated-power or family page could not be drawn.
     #[error(transparent)]
     Plot(#[from] PlotError),
     /// A plot of `report.html` could not be drawn.
     #[error("report.html: {0}")]
     ReportPage(#[source] PlotError),
-}
-
-impl ReportError {
-    /// [`ReportError::CreateDir`] of `path`, for `map_err`.
-    pub(crate) fn create_dir(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
-        move |source| Self::CreateDir {
-            path: path.to_path_buf(),
-            source,
-        }
-    }
 }
 
 #[cfg(test)]
@@ -93,7 +65,7 @@ mod tests {
         let missing = dir.join("missing.mcap");
         assert!(matches!(
             crate::report::write_for_file(&missing, &dir),
-            Err(ReportError::Read { path, .. }) if path == missing
+            Err(ReportError::File(FileError::Read { path, .. })) if path == missing
         ));
         assert!(matches!(
             crate::report::summary_of_failed_run(&missing, "lost"),

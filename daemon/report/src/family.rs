@@ -23,7 +23,6 @@ use ptb_protocol::PowertrainTelemetry;
 use serde::Serialize;
 
 use crate::report::summarize;
-use crate::summary::write_atomic;
 use crate::{PlotError, ReportError};
 
 /// Why the family check of two recordings was refused: an engine's maximum torque is not
@@ -218,12 +217,11 @@ pub fn write(
     points: &[Point],
     out: &Path,
 ) -> Result<(PathBuf, PathBuf), ReportError> {
-    std::fs::create_dir_all(out).map_err(ReportError::create_dir(out))?;
+    crate::file::create_dir(out)?;
     let json_path = out.join("family.json");
-    let json = serde_json::to_string_pretty(report)? + "\n";
-    write_atomic(&json_path, &json)?;
+    crate::file::write_json(&json_path, report)?;
     let html_path = out.join("family.html");
-    write_atomic(&html_path, &page(report, points)?)?;
+    crate::file::write(&html_path, &page(report, points)?)?;
     Ok((json_path, html_path))
 }
 

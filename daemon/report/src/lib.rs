@@ -10,6 +10,7 @@
 
 mod error;
 pub mod family;
+pub mod file;
 pub mod html;
 pub mod mdf4;
 pub mod rated_power;

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+use crate::file::{self, FileError};
 use crate::mdf4::ExportError;
 use crate::summary::{summarize_state, Summary, SummaryInputs};
 use crate::ReportError;
@@ -212,10 +213,7 @@ impl std::fmt::Display for ReferenceComparison {
 
 /// Reads the recording at `path` and writes its report (no reference run) into `dir`.
 pub fn write_for_file(path: &Path, dir: &Path) -> Result<(), ReportError> {
-    let bytes = std::fs::read(path).map_err(|source| ReportError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = std::fs::read(path).map_err(FileError::read(path))?;
     write(
         &read(&bytes)?,
         None,
@@ -234,12 +232,11 @@ pub fn write(
     out: &Path,
 ) -> Result<(Report, PathBuf), ReportError> {
     let report = report(recording, reference, shift_margin_s);
-    std::fs::create_dir_all(out).map_err(ReportError::create_dir(out))?;
+    file::create_dir(out)?;
     let path = out.join(REPORT_JSON);
-    let json = serde_json::to_string_pretty(&report)? + "\n";
-    crate::summary::write_atomic(&path, &json)?;
+    file::write_json(&path, &report)?;
     let html = crate::html::report_html(recording, &report).map_err(ReportError::ReportPage)?;
-    crate::summary::write_atomic(&out.join(REPORT_HTML), &html)?;
+    file::write(&out.join(REPORT_HTML), &html)?;
     Ok((report, path))
 }
 

@@ -524,7 +524,7 @@ fn write_summary(summary: &ptbd_report::summary::Summary, out: &std::path::Path)
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create output directory {}", out.display()))?;
     let path = out.join(ptbd::cycle::SUMMARY);
-    ptbd::cycle::write_json(&path, summary).map_err(anyhow::Error::msg)?;
+    ptbd_report::file::write_json(&path, summary).map_err(anyhow::Error::msg)?;
     println!("{summary}");
     println!("summary written to {}", path.display());
     Ok(())

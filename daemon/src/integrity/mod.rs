@@ -17,6 +17,7 @@ use sha2::{Digest, Sha256};
 
 use crate::procedure::TestResult;
 use ptbd_config::run::RunConfig;
+use ptbd_report::file::FileError;
 
 /// The manifest's file in a run directory.
 pub const MANIFEST: &str = "manifest.json";
@@ -181,21 +182,10 @@ pub enum SealError {
     /// The configured signing key does not load.
     #[error("integrity.signing_key: {0}")]
     SigningKey(#[source] signing::SigningError),
-    /// A file of the run could not be read to hash it.
-    #[error("cannot read {}: {source}", path.display())]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// What failed.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The manifest could not be serialised.
-    #[error("{0}")]
-    Json(#[from] serde_json::Error),
-    /// The manifest or its signature could not be written.
+    /// A file of the run could not be read to hash it, or the manifest or its signature not
+    /// serialised or written.
     #[error(transparent)]
-    Write(#[from] ptbd_report::WriteError),
+    File(#[from] FileError),
 }
 
 impl Manifest {
@@ -206,8 +196,7 @@ impl Manifest {
             .into_iter()
             .map(|path| {
                 let file = dir.join(&path);
-                let (sha256, size_bytes) =
-                    hash_file(&file).map_err(|source| SealError::Read { path: file, source })?;
+                let (sha256, size_bytes) = hash_file(&file).map_err(FileError::read(&file))?;
                 Ok(FileEntry {
                     path,
                     size_bytes,
@@ -235,17 +224,14 @@ pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf
         .map(|k| signing::load_signing_key(k).map_err(SealError::SigningKey))
         .transpose()?;
     let manifest = Manifest::of(dir, run)?;
-    let text = serde_json::to_string_pretty(&manifest)? + "\n";
     let path = dir.join(MANIFEST);
+    let text = ptbd_report::file::json_text(&path, &manifest)?;
     let signature = dir.join(SIGNATURE);
     // An old signature never stands beside a new manifest.
     let _ = std::fs::remove_file(&signature);
-    ptbd_report::summary::write_atomic(&path, &text)?;
+    ptbd_report::file::write(&path, &text)?;
     if let Some(key) = key {
-        ptbd_report::summary::write_atomic(
-            &signature,
-            &(signing::sign(&key, text.as_bytes()) + "\n"),
-        )?;
+        ptbd_report::file::write(&signature, &(signing::sign(&key, text.as_bytes()) + "\n"))?;
     }
     Ok(path)
 }
@@ -254,17 +240,22 @@ pub fn seal(dir: &Path, run: &Run, signing_key: Option<&Path>) -> Result<PathBuf
 mod tests {
     use super::*;
 
+    /// Run 1 of bed `bed1` with `config`, no schedule.
+    fn run_of(config: &RunConfig) -> Run<'_> {
+        Run {
+            config,
+            bed: "bed1",
+            run_id: 1,
+            schedule: None,
+        }
+    }
+
     #[test]
     fn a_signing_key_that_does_not_load_stops_the_seal_before_anything_is_written() {
         let dir = std::env::temp_dir().join(format!("ptbd-seal-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let config = RunConfig::new(200.0);
-        let run = Run {
-            config: &config,
-            bed: "bed1",
-            run_id: 1,
-            schedule: None,
-        };
+        let run = run_of(&config);
         let e = seal(&dir, &run, Some(&dir.join("missing.pem"))).unwrap_err();
         assert!(
             matches!(
@@ -275,5 +266,22 @@ mod tests {
         );
         assert!(!dir.join(MANIFEST).exists());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_directory_that_is_gone_fails_the_seal_naming_the_manifest() {
+        let dir = std::env::temp_dir().join(format!("ptbd-seal-gone-{}", std::process::id()));
+        let config = RunConfig::new(200.0);
+        let run = run_of(&config);
+        let e = seal(&dir, &run, None).unwrap_err();
+        assert!(
+            matches!(&e, SealError::File(FileError::Write(w)) if w.path == dir.join(MANIFEST)),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with(&format!("cannot write {}: ", dir.join(MANIFEST).display())),
+            "{e}"
+        );
     }
 }

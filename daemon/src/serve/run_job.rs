@@ -355,7 +355,7 @@ impl RunJob {
             },
         };
         let mut reasons = summary.invalid_reasons.clone();
-        if let Err(e) = cycle::write_json(&self.dir.join(cycle::SUMMARY), &summary) {
+        if let Err(e) = ptbd_report::file::write_json(&self.dir.join(cycle::SUMMARY), &summary) {
             reasons.push(e.to_string());
         }
         RunOutcome {

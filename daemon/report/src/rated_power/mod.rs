@@ -154,10 +154,9 @@ pub fn write(
     info: &RunInfo,
     out: &Path,
 ) -> Result<(), crate::ReportError> {
-    std::fs::create_dir_all(out).map_err(crate::ReportError::create_dir(out))?;
+    crate::file::create_dir(out)?;
     let file = RatedPowerFile::new(outcome, &config.rated_power, info);
-    let json = serde_json::to_string_pretty(&file)? + "\n";
-    crate::summary::write_atomic(&out.join(RESULT_JSON), &json)?;
+    crate::file::write_json(&out.join(RESULT_JSON), &file)?;
     let page = html::page(outcome, &file)?;
-    Ok(crate::summary::write_atomic(&out.join(RESULT_HTML), &page)?)
+    Ok(crate::file::write(&out.join(RESULT_HTML), &page)?)
 }
