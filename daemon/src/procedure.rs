@@ -11,7 +11,7 @@
 //! link, `ptbd serve` through its run (both in lock-step, where a soak passes in bed time: a
 //! real-time bed never resumes a run it stopped, so a sequence's hot cycle could not go on).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -20,6 +20,7 @@ use ptbd_core::pretest::{pretest_checks, Check};
 use ptbd_core::sequence::{next_start_soc, weighted_work, Attempt, Cycle, Sequence, Stage};
 
 use ptbd_config::run::{Built, RunConfig};
+use ptbd_report::file::{self, FileError};
 use ptbd_report::summary::Summary;
 
 use crate::link::LinkError;
@@ -66,15 +67,9 @@ pub enum TestBedError {
 /// Why a test could not be driven to its end, or its result not written.
 #[derive(Debug, thiserror::Error)]
 pub enum TestError {
-    /// The output directory could not be created.
-    #[error("cannot create {}: {source}", path.display())]
-    CreateDir {
-        /// The directory.
-        path: PathBuf,
-        /// What failed.
-        #[source]
-        source: std::io::Error,
-    },
+    /// The output directory could not be created, or `test.json` not written.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// The bed did not answer the status request a test of several cycles starts with.
     #[error("the bed does not answer a status request: {0}")]
     Status(#[source] TestBedError),
@@ -109,22 +104,6 @@ pub enum TestError {
         /// `attempt-<n>`.
         attempt: String,
     },
-    /// The result could not be serialised.
-    #[error("{0}")]
-    Json(#[from] serde_json::Error),
-    /// `test.json` could not be written.
-    #[error(transparent)]
-    Write(#[from] ptbd_report::WriteError),
-}
-
-impl TestError {
-    /// [`TestError::CreateDir`] of `path`, for `map_err`.
-    fn create_dir(path: &Path) -> impl FnOnce(std::io::Error) -> Self + '_ {
-        move |source| Self::CreateDir {
-            path: path.to_path_buf(),
-            source,
-        }
-    }
 }
 
 /// One cycle of the test.
@@ -282,7 +261,7 @@ pub fn run_test(
     run_id: u64,
     options: TestOptions,
 ) -> Result<TestResult, TestError> {
-    std::fs::create_dir_all(out).map_err(TestError::create_dir(out))?;
+    file::create_dir(out)?;
     let status = bed.precondition(&PreconditionCommand::Status);
     let pretest = pretest_checks(&ptbd_config::pretest::facts(
         config,
@@ -371,13 +350,9 @@ pub fn bed_unreachable(
 }
 
 /// Writes `out/test.json`.
-fn write_result(out: &Path, result: &TestResult) -> Result<(), TestError> {
-    std::fs::create_dir_all(out).map_err(TestError::create_dir(out))?;
-    ptbd_report::summary::write_atomic(
-        &out.join(RESULT_FILE),
-        &(serde_json::to_string_pretty(result)? + "\n"),
-    )?;
-    Ok(())
+fn write_result(out: &Path, result: &TestResult) -> Result<(), FileError> {
+    file::create_dir(out)?;
+    file::write_json(&out.join(RESULT_FILE), result)
 }
 
 /// Drives one cycle into `dir` and adds it to `result`; its summary.

@@ -15,6 +15,7 @@ use ptbd::link::BedLink;
 use ptbd::procedure::{run_test, TestBed, TestBedError, TestError, TestOptions, TestResult};
 use ptbd_config::run::RunConfig;
 use ptbd_integration::{bed_config, CONVENTIONAL, HYBRID};
+use ptbd_report::file::FileError;
 use ptbd_report::summary::Summary;
 
 /// A test's bed on `link` whose failures all come before the first cycle.
@@ -156,4 +157,25 @@ fn a_bed_gone_before_the_status_request_fails_the_sequence_with_status() {
     assert!(!check.passed);
     assert_eq!(check.reason, format!("no answer: {lost}"));
     let _ = std::fs::remove_dir_all(out);
+}
+
+#[test]
+fn an_output_directory_that_cannot_be_made_fails_naming_it() {
+    let plain = out("plain-file");
+    std::fs::write(&plain, "not a directory").unwrap();
+    let under = plain.join("test");
+    let bed = bed_sim::Bed::new(&bed_config(CONVENTIONAL)).unwrap();
+    let mut bed = BeforeAnyCycle(InProcess::new(bed));
+    let config = config("");
+    let built = config.build().unwrap();
+    let error = run_test(&config, &built, &mut bed, &under, 7, TestOptions::default())
+        .expect_err("no directory under a regular file");
+    assert!(
+        matches!(&error, TestError::File(FileError::CreateDir { path, .. }) if *path == under),
+        "{error:?}"
+    );
+    assert!(error
+        .to_string()
+        .starts_with(&format!("cannot create {}: ", under.display())));
+    let _ = std::fs::remove_file(plain);
 }
