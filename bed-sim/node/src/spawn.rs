@@ -5,37 +5,29 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use bed_sim::realtime::{BedOptions, InvalidOption};
-use bed_sim::{Bed, BedConfig, ConfigError};
+use bed_sim::realtime::BedOptions;
+use bed_sim::{Bed, BedConfig};
 use ptb_zenoh::ZenohConfig;
 
 use crate::error::ServeError;
-use crate::faults::{Faults, FaultsError};
+use crate::faults::Faults;
 use crate::lockstep::{serve_lockstep, NodeStats};
 use crate::realtime::{serve_realtime, RealtimeStats};
 
 /// Why an embedded bed did not start or did not end well.
 #[derive(Debug, thiserror::Error)]
 pub enum EmbeddedBedError {
-    /// The bed's configuration is invalid.
+    /// The bed cannot serve: its configuration, a real-time option or a fault is invalid
+    /// (refused before its thread starts; a crash needs a process of its own), or the server
+    /// ended with an error (its Zenoh declarations, its loop).
     #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// A real-time option is invalid.
-    #[error(transparent)]
-    Option(#[from] InvalidOption),
-    /// A fault the embedded bed cannot inject (a crash needs a process of its own) or an
-    /// invalid `[faults]` table.
-    #[error(transparent)]
-    Faults(#[from] FaultsError),
+    Serve(#[from] ServeError),
     /// The bed's Zenoh session did not open.
     #[error(transparent)]
     Session(#[from] ptb_zenoh::SessionError),
     /// The bed's thread did not start.
     #[error("cannot start the bed thread: {0}")]
     Thread(#[source] std::io::Error),
-    /// The server ended with an error (its Zenoh declarations, its loop).
-    #[error(transparent)]
-    Server(#[from] ServeError),
     /// The bed's thread panicked.
     #[error("the bed thread panicked")]
     Panicked,
@@ -58,9 +50,9 @@ impl<S: Send + 'static> EmbeddedBed<S> {
             + Send
             + 'static,
     ) -> Result<Self, EmbeddedBedError> {
-        Bed::new(config)?;
+        Bed::new(config).map_err(ServeError::from)?;
         // A crash fault needs a process of its own: refused here, before the thread starts.
-        crate::faults::check(&config.faults, false)?;
+        crate::faults::check(&config.faults, false).map_err(ServeError::from)?;
         let session = ptb_zenoh::open(zenoh)?;
         let config = config.clone();
         let listening = ptb_zenoh::listening_locators(&session);
@@ -134,7 +126,7 @@ pub fn realtime(
     bed_id: &str,
     options: &BedOptions,
 ) -> Result<EmbeddedBed<RealtimeStats>, EmbeddedBedError> {
-    options.validate()?;
+    options.validate().map_err(ServeError::from)?;
     let options = options.clone();
     EmbeddedBed::spawn(
         config,
@@ -155,6 +147,7 @@ pub fn realtime(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::faults::FaultsError;
 
     /// What the embedded bed refuses before its thread starts, by variant.
     #[test]
@@ -170,13 +163,15 @@ mod tests {
         };
         assert!(matches!(
             realtime(&shipped, &zenoh, "b", &options),
-            Err(EmbeddedBedError::Option(_))
+            Err(EmbeddedBedError::Serve(ServeError::Option(_)))
         ));
         let mut crashing = shipped.clone();
         crashing.faults = toml::from_str("[[inject]]\nfault = \"crash\"\nat_s = 1\n").unwrap();
         assert!(matches!(
             lockstep(&crashing, &zenoh, "b"),
-            Err(EmbeddedBedError::Faults(FaultsError::Crash { index: 0 }))
+            Err(EmbeddedBedError::Serve(ServeError::Faults(
+                FaultsError::Crash { index: 0 }
+            )))
         ));
         let config = BedConfig {
             physics_rate_hz: 0.0,
@@ -184,7 +179,7 @@ mod tests {
         };
         assert!(matches!(
             lockstep(&config, &zenoh, "b"),
-            Err(EmbeddedBedError::Config(_))
+            Err(EmbeddedBedError::Serve(ServeError::Config(_)))
         ));
     }
 }
