@@ -14,15 +14,23 @@ fn git(args: &[&str]) -> Option<String> {
 
 fn main() {
     println!("cargo:rerun-if-env-changed=PTBD_COMMIT");
-    // The sources of every crate linked into ptbd, and git's HEAD and index: a new commit or
-    // an edit is seen at the next build.
-    for dir in ["src", "core/src", "rt/src", "../protocol", "../bed-sim"] {
+    // The sources of every crate linked into ptbd (an edit), and git's HEAD and its branch (a
+    // new commit). Not git's index: `git status` (here too) rewrites it when it refreshes file
+    // times, which rebuilt ptbd and every test above it after each test run.
+    for dir in [
+        "src",
+        "core/src",
+        "config/src",
+        "record/src",
+        "report/src",
+        "rt/src",
+        "../protocol",
+        "../bed-sim",
+    ] {
         println!("cargo:rerun-if-changed={dir}");
     }
-    for path in ["HEAD", "index"] {
-        if let Some(p) = git(&["rev-parse", "--git-path", path]) {
-            println!("cargo:rerun-if-changed={p}");
-        }
+    if let Some(p) = git(&["rev-parse", "--git-path", "HEAD"]) {
+        println!("cargo:rerun-if-changed={p}");
     }
     if let Some(r) =
         git(&["symbolic-ref", "-q", "HEAD"]).and_then(|r| git(&["rev-parse", "--git-path", &r]))
